@@ -24,7 +24,7 @@ import platform
 import statistics
 import sys
 import time
-from datetime import datetime, timezone
+from datetime import UTC, datetime, timezone
 from pathlib import Path
 
 import casadi
@@ -43,8 +43,7 @@ BENCHMARKS_MD = Path(__file__).resolve().parent.parent / "BENCHMARKS.md"
 
 def run(method: str, duration: float = DURATION):
     subject = load_subject("healthy")
-    return simulate_open_loop(subject, constant(quadriceps=STIM), duration=duration, theta0_deg=90.0,
-                              method=method)
+    return simulate_open_loop(subject, constant(quadriceps=STIM), duration=duration, theta0_deg=90.0, method=method)
 
 
 def timed(method: str, repeats: int) -> tuple[list[float], object]:
@@ -84,8 +83,9 @@ def section(rk4_times, ref_times, max_dtheta, max_dforce) -> str:
         "|---|---|---|---|---|---|",
     ]
     for name, times, med in rows:
-        lines.append(f"| {name} | {len(times)} | {med:.3f} | {min(times):.3f} | {DURATION / med:.1f} | "
-                     f"{med / m_rk4:.1f}x |")
+        lines.append(
+            f"| {name} | {len(times)} | {med:.3f} | {min(times):.3f} | {DURATION / med:.1f} | {med / m_rk4:.1f}x |"
+        )
     verdict = "met" if m_rk4 < 0.5 else ("under 1 s but not by 2x" if m_rk4 < 1.0 else "NOT met")
     lines += [
         "",
@@ -94,7 +94,7 @@ def section(rk4_times, ref_times, max_dtheta, max_dforce) -> str:
         f"Largest difference between the two trajectories over the 10 s: angle {max_dtheta:.2e} deg, "
         f"quadriceps force {max_dforce:.2e} N.",
         "",
-        f"_Measured {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC: {platform.machine()}, {os.cpu_count()} cores, "
+        f"_Measured {datetime.now(UTC):%Y-%m-%d %H:%M} UTC: {platform.machine()}, {os.cpu_count()} cores, "
         f"Python {platform.python_version()}, CasADi {casadi.__version__}, integrator backend `{backend()}`; "
         f"load average at the end {load} (1 / 5 / 15 min)._",
     ]
@@ -106,7 +106,7 @@ def write_section(text: str, path: Path = BENCHMARKS_MD) -> None:
     block = f"{START}\n{text}\n{END}"
     old = path.read_text() if path.exists() else "# fesknee benchmarks\n"
     if START in old and END in old and old.index(START) < old.index(END):
-        new = old[:old.index(START)] + block + old[old.index(END) + len(END):]
+        new = old[: old.index(START)] + block + old[old.index(END) + len(END) :]
     else:
         new = old.rstrip("\n") + "\n\n" + block + "\n"
     path.write_text(new)

@@ -37,8 +37,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
+from fesknee.control.actuation import Actuation, alpha_to_stim  # noqa: E402
 from fesknee.control.base import Observation  # noqa: E402
-from fesknee.control.nmpc import NMPCWeights, _discrete_model, design as nmpc_design  # noqa: E402
+from fesknee.control.nmpc import NMPCWeights, _discrete_model  # noqa: E402
+from fesknee.control.nmpc import design as nmpc_design
 from fesknee.control.registry import controller_names, make_controller  # noqa: E402
 from fesknee.model.knee import param_vector  # noqa: E402
 from fesknee.model.params import load_subject  # noqa: E402
@@ -48,7 +50,6 @@ from fesknee.simulation.batch import simulate_batch, simulate_batch_open_loop  #
 from fesknee.simulation.closed_loop import simulate_closed_loop  # noqa: E402
 from fesknee.simulation.metrics import tracking_metrics  # noqa: E402
 from fesknee.studies.scenarios import load_scenario  # noqa: E402
-from fesknee.control.actuation import Actuation, alpha_to_stim  # noqa: E402
 
 OUT = ROOT / "BENCHMARKS.md"
 NMPC_DEFAULT = "`nmpc` (RTI, default: Nu = Hp = 30, the do-mpc problem)"
@@ -93,10 +94,12 @@ def stats_ms(v) -> dict:
 
 def machine_line() -> str:
     la = os.getloadavg()
-    return (f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-            f"Python {platform.python_version()}, "
-            f"CasADi {ca.__version__}, integrator backend `{integrate.backend()}`; "
-            f"load average at the end {la[0]:.1f} / {la[1]:.1f} / {la[2]:.1f} (1 / 5 / 15 min)")
+    return (
+        f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+        f"Python {platform.python_version()}, "
+        f"CasADi {ca.__version__}, integrator backend `{integrate.backend()}`; "
+        f"load average at the end {la[0]:.1f} / {la[1]:.1f} / {la[2]:.1f} (1 / 5 / 15 min)"
+    )
 
 
 class Timed:
@@ -251,8 +254,13 @@ class DoMPCController:
         alpha = float(np.clip(np.asarray(u).ravel()[0], 0.0, 1.0))
         x, P = self.ekf.predict(x, P, alpha)
         ok = bool(self.mpc.solver_stats.get("success", True))
-        info = {"alpha": alpha, "saturated": float(alpha >= 1 - 1e-9), "solve_time_ms": solve,
-                "solver_status": 0.0 if ok else 1.0, "step_time_ms": (time.perf_counter() - t0) * 1e3}
+        info = {
+            "alpha": alpha,
+            "saturated": float(alpha >= 1 - 1e-9),
+            "solve_time_ms": solve,
+            "solver_status": 0.0 if ok else 1.0,
+            "step_time_ms": (time.perf_counter() - t0) * 1e3,
+        }
         return (alpha_to_stim(alpha, self.subject.quadriceps, self.actuation), OFF), (x, P), info
 
 
@@ -271,7 +279,7 @@ def bench_controllers(quick: bool) -> tuple[str, dict]:
     have_dompc = importlib.util.find_spec("do_mpc") is not None
     if have_dompc:
         try:
-            ca.GlobalOptions.setNumpyMode(-1)      # do-mpc calls numpy on CasADi values: keep legacy, quietly
+            ca.GlobalOptions.setNumpyMode(-1)  # do-mpc calls numpy on CasADi values: keep legacy, quietly
         except AttributeError:
             pass
     if have_dompc:
@@ -292,11 +300,22 @@ def bench_controllers(quick: bool) -> tuple[str, dict]:
         cpu = stats_ms(run.info["bench_cpu_ms"])
         solve = stats_ms(run.info["solve_time_ms"]) if "solve_time_ms" in run.info else None
         fails = int(np.sum(run.info.get("solver_status", np.zeros(1)) != 0))
-        results[label] = dict(step=step, solve=solve, rmse=m["rmse_deg"], settle=m["settling_time_s"],
-                              overshoot=m["overshoot_deg"], sse=m["steady_state_error_deg"], design=t_design,
-                              wall=wall, fails=fails, cpu=cpu)
-        print(f"  {label}: step median {step['median']:.3f} ms p99 {step['p99']:.3f} ms, rmse {m['rmse_deg']:.3f}",
-              flush=True)
+        results[label] = dict(
+            step=step,
+            solve=solve,
+            rmse=m["rmse_deg"],
+            settle=m["settling_time_s"],
+            overshoot=m["overshoot_deg"],
+            sse=m["steady_state_error_deg"],
+            design=t_design,
+            wall=wall,
+            fails=fails,
+            cpu=cpu,
+        )
+        print(
+            f"  {label}: step median {step['median']:.3f} ms p99 {step['p99']:.3f} ms, rmse {m['rmse_deg']:.3f}",
+            flush=True,
+        )
     dompc = next((v for k, v in results.items() if k.startswith("do-mpc")), None)
     lines = [
         "## Controllers: per-step time and tracking on `mpc-steps`",
@@ -318,54 +337,86 @@ def bench_controllers(quick: bool) -> tuple[str, dict]:
         ratio = f"{dompc['step']['median'] / r['step']['median']:.1f}x" if dompc else "n/a"
         solve = f"{r['solve']['median']:.3f}" if r["solve"] else "-"
         settle = ", ".join("-" if v is None else f"{v:.2f}" for v in r["settle"])
-        lines.append(f"| {label} | {r['step']['median']:.3f} | {r['step']['p99']:.3f} | {r['step']['max']:.2f} | "
-                     f"{r['cpu']['median']:.3f} / {r['cpu']['p99']:.3f} | {solve} | {ratio} | {r['rmse']:.3f} | "
-                     f"{settle} | {r['overshoot']:.2f} | {r['fails']} |")
+        lines.append(
+            f"| {label} | {r['step']['median']:.3f} | {r['step']['p99']:.3f} | {r['step']['max']:.2f} | "
+            f"{r['cpu']['median']:.3f} / {r['cpu']['p99']:.3f} | {solve} | {ratio} | {r['rmse']:.3f} | "
+            f"{settle} | {r['overshoot']:.2f} | {r['fails']} |"
+        )
     if not have_dompc:
         lines += ["", "do-mpc is not installed (`pip install do-mpc`, the `bench` extra): its rows are skipped."]
     nm = results.get(NMPC_DEFAULT)
     if nm:
-        tgt = [f"median {nm['step']['median']:.3f} ms (target <= 2 ms: "
-               f"{'met' if nm['step']['median'] <= 2 else 'MISSED by %.2f ms' % (nm['step']['median'] - 2)})",
-               f"p99 {nm['step']['p99']:.3f} ms (target <= 5 ms: "
-               f"{'met' if nm['step']['p99'] <= 5 else 'MISSED by %.2f ms' % (nm['step']['p99'] - 5)})"]
+        tgt = [
+            f"median {nm['step']['median']:.3f} ms (target <= 2 ms: "
+            f"{'met' if nm['step']['median'] <= 2 else 'MISSED by %.2f ms' % (nm['step']['median'] - 2)})",
+            f"p99 {nm['step']['p99']:.3f} ms (target <= 5 ms: "
+            f"{'met' if nm['step']['p99'] <= 5 else 'MISSED by %.2f ms' % (nm['step']['p99'] - 5)})",
+        ]
         if dompc:
             ratio = dompc["step"]["median"] / nm["step"]["median"]
-            tgt.append(f"{ratio:.0f}x faster than do-mpc's median "
-                       f"(target >= 10x: {'met' if ratio >= 10 else 'MISSED'})")
-            tgt.append(f"RMSE {nm['rmse']:.3f} deg against do-mpc's {dompc['rmse']:.3f} deg "
-                       f"({'equal or better' if nm['rmse'] <= dompc['rmse'] + 1e-3 else 'worse'})")
+            tgt.append(
+                f"{ratio:.0f}x faster than do-mpc's median (target >= 10x: {'met' if ratio >= 10 else 'MISSED'})"
+            )
+            tgt.append(
+                f"RMSE {nm['rmse']:.3f} deg against do-mpc's {dompc['rmse']:.3f} deg "
+                f"({'equal or better' if nm['rmse'] <= dompc['rmse'] + 1e-3 else 'worse'})"
+            )
         lines += ["", "Targets (`nmpc`, default): " + "; ".join(tgt) + "."]
     # QP solver of nmpc, by measurement
     from fesknee.control.nmpc import QP_SOLVERS
+
     qrows = []
     for qp in QP_SOLVERS:
         c = nmpc_design(s, qp_solver=qp)
         run = simulate_closed_loop(s, Timed(c), ref, duration, theta0_deg=sc.theta0_deg)
         st = stats_ms(run.info["bench_step_ms"])
-        qrows.append(f"| {qp} | {st['median']:.3f} | {st['p99']:.3f} | {tracking_metrics(run)['rmse_deg']:.3f} | "
-                     f"{int(np.sum(run.info['solver_status'] != 0))} |")
-    lines += ["", "`nmpc` by QP solver (same run conditions):", "",
-              "| qp_solver | step median [ms] | step p99 [ms] | RMSE [deg] | failed QPs |", "|---|---|---|---|---|",
-              *qrows]
+        qrows.append(
+            f"| {qp} | {st['median']:.3f} | {st['p99']:.3f} | {tracking_metrics(run)['rmse_deg']:.3f} | "
+            f"{int(np.sum(run.info['solver_status'] != 0))} |"
+        )
+    lines += [
+        "",
+        "`nmpc` by QP solver (same run conditions):",
+        "",
+        "| qp_solver | step median [ms] | step p99 [ms] | RMSE [deg] | failed QPs |",
+        "|---|---|---|---|---|",
+        *qrows,
+    ]
     bd = nmpc_breakdown(nmpc_design(s), s, ref, duration)
-    lines += ["", "Where an `nmpc` step's time goes (median / p99 [ms], same run conditions): "
-              + "; ".join(f"{k} {v[0]:.3f} / {v[1]:.3f}" for k, v in bd.items() if k not in ("cpu", "wall"))
-              + f"; whole step wall {bd['wall'][0]:.3f} / {bd['wall'][1]:.3f}, CPU time of the thread "
-              f"{bd['cpu'][0]:.3f} / {bd['cpu'][1]:.3f}. A p99 of wall time far above the CPU time's p99 is "
-              "the thread waiting for a core (the machine is shared), not work the step does."]
-    lines += ["", f"Design (build + first compile or cache load) times [s]: "
-              + ", ".join(f"{k.split(' ')[0]} {v['design']:.1f}" for k, v in results.items()) + "."]
+    lines += [
+        "",
+        "Where an `nmpc` step's time goes (median / p99 [ms], same run conditions): "
+        + "; ".join(f"{k} {v[0]:.3f} / {v[1]:.3f}" for k, v in bd.items() if k not in ("cpu", "wall"))
+        + f"; whole step wall {bd['wall'][0]:.3f} / {bd['wall'][1]:.3f}, CPU time of the thread "
+        f"{bd['cpu'][0]:.3f} / {bd['cpu'][1]:.3f}. A p99 of wall time far above the CPU time's p99 is "
+        "the thread waiting for a core (the machine is shared), not work the step does.",
+    ]
+    lines += [
+        "",
+        f"Design (build + first compile or cache load) times [s]: "
+        + ", ".join(f"{k.split(' ')[0]} {v['design']:.1f}" for k, v in results.items())
+        + ".",
+    ]
     return "\n".join(lines), results
 
 
 def _old_simulator():
     """The committed (HEAD) plant + integrator, loaded side by side for the speed ratio."""
     try:
-        src_i = subprocess.run(["git", "show", "HEAD:src/fesknee/simulation/integrate.py"], cwd=ROOT, check=True,
-                               capture_output=True, text=True).stdout
-        src_p = subprocess.run(["git", "show", "HEAD:src/fesknee/simulation/plant.py"], cwd=ROOT, check=True,
-                               capture_output=True, text=True).stdout
+        src_i = subprocess.run(
+            ["git", "show", "HEAD:src/fesknee/simulation/integrate.py"],
+            cwd=ROOT,
+            check=True,
+            capture_output=True,
+            text=True,
+        ).stdout
+        src_p = subprocess.run(
+            ["git", "show", "HEAD:src/fesknee/simulation/plant.py"],
+            cwd=ROOT,
+            check=True,
+            capture_output=True,
+            text=True,
+        ).stdout
     except (OSError, subprocess.SubprocessError):
         return None
     mi = types.ModuleType("fesknee.simulation._old_integrate")
@@ -375,8 +426,10 @@ def _old_simulator():
     mp = types.ModuleType("fesknee.simulation._old_plant")
     mp.__package__ = "fesknee.simulation"
     sys.modules[mp.__name__] = mp
-    exec(compile(src_p.replace("from .integrate import", "from ._old_integrate import"), "old_plant.py", "exec"),
-         mp.__dict__)
+    exec(
+        compile(src_p.replace("from .integrate import", "from ._old_integrate import"), "old_plant.py", "exec"),
+        mp.__dict__,
+    )
     return mp
 
 
@@ -439,8 +492,10 @@ def bench_simulation(quick: bool) -> tuple[str, dict]:
     ref = fast_reference(sc)
     p = s.vector()
     rng = np.random.default_rng(0)
-    cmds = [(Stim(60.0, float(150 + 300 * rng.random()), 40.0) if rng.random() < 0.8 else OFF, OFF)
-            for _ in range(int(round(T / 0.01)))]
+    cmds = [
+        (Stim(60.0, float(150 + 300 * rng.random()), 40.0) if rng.random() < 0.8 else OFF, OFF)
+        for _ in range(int(round(T / 0.01)))
+    ]
 
     def plant_loop(mod):
         st = mod.initial_state(np.radians(90))
@@ -448,6 +503,7 @@ def bench_simulation(quick: bool) -> tuple[str, dict]:
             st = mod.advance(st, c, 0.01 * (k + 1), s, p=p)
 
     from fesknee.simulation import plant as new_plant
+
     rows = []
     res = {}
     t_new = _best_of(lambda: plant_loop(new_plant), 3)
@@ -458,8 +514,14 @@ def bench_simulation(quick: bool) -> tuple[str, dict]:
         t_old = _best_of(lambda: plant_loop(old), 1)
         res["plant_old"] = T / t_old
         cpu_old = _CPU["last"]
-        rows.append(("plant alone (`advance` every 10 ms, random pulse widths), committed simulator", T / t_old,
-                     T / cpu_old, "1.0x"))
+        rows.append(
+            (
+                "plant alone (`advance` every 10 ms, random pulse widths), committed simulator",
+                T / t_old,
+                T / cpu_old,
+                "1.0x",
+            )
+        )
         rows.append(("plant alone, this simulator", T / t_new, T / cpu_new, f"{t_old / t_new:.1f}x"))
     else:
         rows.append(("plant alone (`advance` every 10 ms)", T / t_new, T / cpu_new, "-"))
@@ -479,40 +541,72 @@ def bench_simulation(quick: bool) -> tuple[str, dict]:
         rows.append((label, T / t, T / _CPU["last"], f"{base / t:.2f}x of the constant-controller loop"))
         res[label + " cpu"] = T / _CPU["last"]
         print(f"  {label}: {T / t:.0f}x real time", flush=True)
-    rows.append(("the same constant-controller loop through `simulate_batch` with N = 1 (vectorised bookkeeping: "
-                 "a fixed numpy cost per sample, paid back from N of about 10)", res["batch1"], T / cpu_batch1,
-                 f"{res['batch1'] * base / T:.2f}x of the constant-controller loop"))
+    rows.append(
+        (
+            "the same constant-controller loop through `simulate_batch` with N = 1 (vectorised bookkeeping: "
+            "a fixed numpy cost per sample, paid back from N of about 10)",
+            res["batch1"],
+            T / cpu_batch1,
+            f"{res['batch1'] * base / T:.2f}x of the constant-controller loop",
+        )
+    )
     # batches
     N = 20 if quick else 100
     plants = [s.replace(**{"segment.mass": s.segment.mass * f}) for f in np.linspace(0.8, 1.2, N)]
     sched = lambda t: (Stim(60.0, 300.0, 40.0) if (t % 2.0) < 1.0 else OFF, OFF)  # noqa: E731
     t = _best_of(lambda: simulate_batch_open_loop(plants, sched, T), 1)
     res["batch_open"] = N * T / t
-    rows.append((f"batch of {N} plants, open loop (shared schedule): plant-seconds per wall second", N * T / t,
-                 N * T / _CPU["last"], f"{(N * T / t) / res['plant']:.1f}x of one plant alone"))
+    rows.append(
+        (
+            f"batch of {N} plants, open loop (shared schedule): plant-seconds per wall second",
+            N * T / t,
+            N * T / _CPU["last"],
+            f"{(N * T / t) / res['plant']:.1f}x of one plant alone",
+        )
+    )
     Nc = 10 if quick else 20
     pid = make_controller("pid", s)
     t = _best_of(lambda: simulate_batch(plants[:Nc], pid, ref, T), 1)
     res["batch_pid"] = Nc * T / t
     single_pid = res["closed loop, `pid`"]
-    rows.append((f"batch of {Nc} plants, closed loop `pid`", Nc * T / t, Nc * T / _CPU["last"],
-                 f"{(Nc * T / t) / single_pid:.2f}x of one closed-loop `pid` run"))
+    rows.append(
+        (
+            f"batch of {Nc} plants, closed loop `pid`",
+            Nc * T / t,
+            Nc * T / _CPU["last"],
+            f"{(Nc * T / t) / single_pid:.2f}x of one closed-loop `pid` run",
+        )
+    )
     print(f"  batches: open {res['batch_open']:.0f}, pid {res['batch_pid']:.0f} plant-s per wall-s", flush=True)
-    lines = ["## Simulation speed: simulated seconds per wall second", "",
-             f"Full model (6 states, pulse-aligned RK4, steps <= 2 ms), {T:g} s runs, best of 2-3. The "
-             "closed-loop runs are `simulate_closed_loop` on `mpc-steps` (healthy).", "",
-             "| what | simulated s per wall s | simulated s per CPU s | ratio (wall) |", "|---|---|---|---|"]
+    lines = [
+        "## Simulation speed: simulated seconds per wall second",
+        "",
+        f"Full model (6 states, pulse-aligned RK4, steps <= 2 ms), {T:g} s runs, best of 2-3. The "
+        "closed-loop runs are `simulate_closed_loop` on `mpc-steps` (healthy).",
+        "",
+        "| what | simulated s per wall s | simulated s per CPU s | ratio (wall) |",
+        "|---|---|---|---|",
+    ]
     lines += [f"| {a} | {b:,.0f} | {c:,.0f} | {d} |" for a, b, c, d in rows]
     split = _profile_split(lambda: simulate_closed_loop(s, _Const(), ref, T, theta0_deg=90.0))
-    lines += ["", "Where the time of the constant-controller closed loop goes (cProfile, own time by module; the "
-              "profiler inflates Python-heavy parts): " + ", ".join(f"{k} {v:.0f} %" for k, v in split) + "."]
+    lines += [
+        "",
+        "Where the time of the constant-controller closed loop goes (cProfile, own time by module; the "
+        "profiler inflates Python-heavy parts): " + ", ".join(f"{k} {v:.0f} %" for k, v in split) + ".",
+    ]
     cl = res["closed loop, constant-stimulation controller (simulator + envelope + logging)"]
     clc = res["closed loop, constant-stimulation controller (simulator + envelope + logging) cpu"]
-    lines += ["", f"CPU time is what the process got of a core; on a shared machine wall time is longer. "
-              f"Per CPU second the constant-controller loop runs at {clc:.0f}x real time."]
-    lines += ["", f"Target: closed-loop full-model simulation >= 200x real time: {cl:.0f}x with a controller that "
-              f"costs nothing ({'met' if cl >= 200 else 'MISSED by %.0f%%' % (100 * (1 - cl / 200))}), "
-              f"{res['closed loop, `nmpc`']:.0f}x with `nmpc`, {res['closed loop, `pid`']:.0f}x with `pid`."]
+    lines += [
+        "",
+        f"CPU time is what the process got of a core; on a shared machine wall time is longer. "
+        f"Per CPU second the constant-controller loop runs at {clc:.0f}x real time.",
+    ]
+    lines += [
+        "",
+        f"Target: closed-loop full-model simulation >= 200x real time: {cl:.0f}x with a controller that "
+        f"costs nothing ({'met' if cl >= 200 else 'MISSED by %.0f%%' % (100 * (1 - cl / 200))}), "
+        f"{res['closed loop, `nmpc`']:.0f}x with `nmpc`, {res['closed loop, `pid`']:.0f}x with `pid`.",
+    ]
     return "\n".join(lines), res
 
 
@@ -527,22 +621,32 @@ def bench_montecarlo(quick: bool) -> tuple[str, dict]:
         out = []
         for _ in range(n):
             f = 1 + 0.25 * (2 * rng.random(4) - 1)
-            out.append(s.replace(**{"segment.mass": s.segment.mass * f[0],
-                                    "segment.com_distance": s.segment.com_distance * f[1],
-                                    "segment.inertia": s.segment.inertia * f[2],
-                                    "passive.viscosity": s.passive.viscosity * f[3]}))
+            out.append(
+                s.replace(
+                    **{
+                        "segment.mass": s.segment.mass * f[0],
+                        "segment.com_distance": s.segment.com_distance * f[1],
+                        "segment.inertia": s.segment.inertia * f[2],
+                        "passive.viscosity": s.passive.viscosity * f[3],
+                    }
+                )
+            )
         return out
 
     Ns = [1, 4, 16] if quick else [1, 8, 24, 48]
     ctrls = [("nmpc", nmpc_design(s))]
     if "mpc" in controller_names():
         ctrls.insert(0, ("mpc", make_controller("mpc", s)))
-    lines = ["## Monte-Carlo sweep time against N (batch simulator)", "",
-             f"Each run: `mpc-steps` ({T:g} s) on a plant drawn with mass, centre of mass, inertia and viscosity "
-             "uniform within +-25 % of the controller's model (healthy); `simulate_batch` integrates all plants "
-             "in one compiled call per sample, each plant with its own controller state.", "",
-             "| controller | N | wall [s] | wall per run [s] | runs per wall s | in controller steps |",
-             "|---|---|---|---|---|---|"]
+    lines = [
+        "## Monte-Carlo sweep time against N (batch simulator)",
+        "",
+        f"Each run: `mpc-steps` ({T:g} s) on a plant drawn with mass, centre of mass, inertia and viscosity "
+        "uniform within +-25 % of the controller's model (healthy); `simulate_batch` integrates all plants "
+        "in one compiled call per sample, each plant with its own controller state.",
+        "",
+        "| controller | N | wall [s] | wall per run [s] | runs per wall s | in controller steps |",
+        "|---|---|---|---|---|---|",
+    ]
     res = {}
     for name, c in ctrls:
         walls = []
@@ -558,9 +662,11 @@ def bench_montecarlo(quick: bool) -> tuple[str, dict]:
         slope, icpt = np.polyfit(Ns, walls, 1)
         res[name] = dict(N=Ns, wall=walls, slope=slope, intercept=icpt)
         t1000 = icpt + slope * 1000 * (10.0 / T)
-        lines.append(f"| `{name}` linear fit | | {icpt:.2f} + {slope:.3f} N | | | extrapolated 1,000 x 10 s runs: "
-                     f"{t1000:.0f} s (target <= 120 s: "
-                     f"{'met' if t1000 <= 120 else 'MISSED by %.0fx' % (t1000 / 120)}) |")
+        lines.append(
+            f"| `{name}` linear fit | | {icpt:.2f} + {slope:.3f} N | | | extrapolated 1,000 x 10 s runs: "
+            f"{t1000:.0f} s (target <= 120 s: "
+            f"{'met' if t1000 <= 120 else 'MISSED by %.0fx' % (t1000 / 120)}) |"
+        )
     return "\n".join(lines), res
 
 
@@ -571,8 +677,11 @@ def main(argv=None):
     args = ap.parse_args(argv)
     todo = args.only or ["controllers", "simulation", "montecarlo"]
     stamp = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
-    for name, fn in [("controllers", bench_controllers), ("simulation", bench_simulation),
-                     ("montecarlo", bench_montecarlo)]:
+    for name, fn in [
+        ("controllers", bench_controllers),
+        ("simulation", bench_simulation),
+        ("montecarlo", bench_montecarlo),
+    ]:
         if name not in todo:
             continue
         print(f"[{name}]", flush=True)

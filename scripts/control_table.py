@@ -1,6 +1,6 @@
 """Print a Markdown table of closed-loop metrics: controllers x scenarios x subjects.
 
-    python scripts/control_table.py --controllers hosm,hosm-chapter,pid --subjects healthy,paraplegic1,paraplegic2
+python scripts/control_table.py --controllers hosm,hosm-chapter,pid --subjects healthy,paraplegic1,paraplegic2
 """
 
 from __future__ import annotations
@@ -28,8 +28,16 @@ def main():
     ap.add_argument("--scenarios", default="hosm-steps,extension-45,perturbation,mpc-steps")
     ap.add_argument("--subjects", default="healthy")
     a = ap.parse_args()
-    cols = ["rmse_deg", "settling_time_s", "sliding_time_s", "overshoot_deg", "steady_state_error_deg",
-            "input_saturation_fraction", "perturbation_input_deviation", "charge_uC"]
+    cols = [
+        "rmse_deg",
+        "settling_time_s",
+        "sliding_time_s",
+        "overshoot_deg",
+        "steady_state_error_deg",
+        "input_saturation_fraction",
+        "perturbation_input_deviation",
+        "charge_uC",
+    ]
     print("| subject | scenario | controller | " + " | ".join(cols) + " |")
     print("|" + "---|" * (3 + len(cols)))
     for subj in a.subjects.split(","):

@@ -5,30 +5,44 @@ from pathlib import Path
 import nbformat as nbf
 
 cells = [
-    ("md", """# fesknee tutorial: from a pendulum test to a robustness sweep
+    (
+        "md",
+        """# fesknee tutorial: from a pendulum test to a robustness sweep
 
 The Python API a researcher uses in Jupyter: load a subject, simulate the passive pendulum, identify
 it from a motion-capture trial, design and compare two controllers, and run a small Monte-Carlo
-sweep. Every function here is what the `fesknee` command calls."""),
-    ("code", """import numpy as np
+sweep. Every function here is what the `fesknee` command calls.""",
+    ),
+    (
+        "code",
+        """import numpy as np
 import matplotlib.pyplot as plt
 from fesknee.model.params import load_subject
 
 subject = load_subject("paraplegic1")
 print(subject.description)
-print("I =", subject.segment.inertia, "kg m^2, F_v =", subject.passive.viscosity, "N m s/rad")"""),
+print("I =", subject.segment.inertia, "kg m^2, F_v =", subject.passive.viscosity, "N m s/rad")""",
+    ),
     ("md", "## 1. The passive pendulum (Eq. 11)\nReleased at rest from 45°, no stimulation."),
-    ("code", """from fesknee.simulation.open_loop import simulate_open_loop
+    (
+        "code",
+        """from fesknee.simulation.open_loop import simulate_open_loop
 
 res = simulate_open_loop(subject, duration=10.0, theta0_deg=45.0)
 df = res.to_pandas()
 ax = df.plot(x="t_s", y="theta_deg", figsize=(7, 3), legend=False)
 ax.invert_yaxis(); ax.set_ylabel("knee flexion [deg]")
-print("first swing:", round(df.theta_deg.max(), 1), "deg")"""),
-    ("md", """## 2. Identify it from a motion-capture trial
+print("first swing:", round(df.theta_deg.max(), 1), "deg")""",
+    ),
+    (
+        "md",
+        """## 2. Identify it from a motion-capture trial
 A synthetic Vicon-style trial (hip, knee, ankle markers in mm, 50 Hz, 1 mm noise), written as C3D and
-read back exactly as a lab's file would be; then linear least squares on Eq. 11."""),
-    ("code", """import tempfile, pathlib
+read back exactly as a lab's file would be; then linear least squares on Eq. 11.""",
+    ),
+    (
+        "code",
+        """import tempfile, pathlib
 from fesknee.identification.synth import synth_pendulum
 from fesknee.identification.io import write_c3d, read_recording
 from fesknee.identification.workflow import identify_recording
@@ -40,11 +54,17 @@ ident = identify_recording(rec, subject.segment)
 print({k: round(v, 4) for k, v in ident["json"].items() if isinstance(v, float)})
 fit = ident["fit"]
 plt.figure(figsize=(7, 3)); plt.plot(fit.time, fit.theta_meas, label="measured")
-plt.plot(fit.time, fit.theta_sim, "--", label="re-simulated"); plt.gca().invert_yaxis(); plt.legend()"""),
-    ("md", """## 3. Design and compare two controllers
+plt.plot(fit.time, fit.theta_sim, "--", label="re-simulated"); plt.gca().invert_yaxis(); plt.legend()""",
+    ),
+    (
+        "md",
+        """## 3. Design and compare two controllers
 The identified subject is the controllers' **model**; the plant keeps the true parameters, so the
-mismatch is real. Same 45° extension for both."""),
-    ("code", """from fesknee.control.registry import make_controller
+mismatch is real. Same 45° extension for both.""",
+    ),
+    (
+        "code",
+        """from fesknee.control.registry import make_controller
 from fesknee.simulation.closed_loop import simulate_closed_loop
 from fesknee.simulation.metrics import tracking_metrics
 import pandas as pd
@@ -54,23 +74,36 @@ reference = lambda t: np.radians(45.0 if t >= 1.0 else 90.0)
 runs = {name: simulate_closed_loop(subject, make_controller(name, model), reference, duration=5.0)
         for name in ("mpc", "hosm")}
 table = pd.DataFrame({n: tracking_metrics(r) for n, r in runs.items()}).T
-table[["rmse_deg", "settling_time_s", "overshoot_deg", "steady_state_error_deg", "charge_uC"]]"""),
-    ("code", """fig, ax = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
+table[["rmse_deg", "settling_time_s", "overshoot_deg", "steady_state_error_deg", "charge_uC"]]""",
+    ),
+    (
+        "code",
+        """fig, ax = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
 for n, r in runs.items():
     ax[0].plot(r.result.time, r.result.theta_deg, label=n)
     ax[1].plot(r.result.time, r.result.alpha[:, 0] - r.result.alpha[:, 1], label=n)
-ax[0].invert_yaxis(); ax[0].set_ylabel("knee flexion [deg]"); ax[1].set_ylabel("alpha_q - alpha_h"); ax[0].legend()"""),
-    ("md", """## 4. A small robustness sweep
+ax[0].invert_yaxis(); ax[0].set_ylabel("knee flexion [deg]"); ax[1].set_ylabel("alpha_q - alpha_h"); ax[0].legend()""",
+    ),
+    (
+        "md",
+        """## 4. A small robustness sweep
 Plants drawn ±25 % around the model (mass, centre of mass, inertia, viscosity), seeded; the same
-table comes out on local processes or on a Dask cluster (`fesknee robustness --scheduler ...`)."""),
-    ("code", """from fesknee.studies.robustness import SweepSpec, run_sweep
+table comes out on local processes or on a Dask cluster (`fesknee robustness --scheduler ...`).""",
+    ),
+    (
+        "code",
+        """from fesknee.studies.robustness import SweepSpec, run_sweep
 
 spec = SweepSpec(controller="hosm", scenario="extension-45", n=6, spread=0.25, seed=0, subject="paraplegic1")
 sweep = run_sweep(spec, folder / "sweep", workers=1)
 print("success rate:", sweep.summary["success_rate"])
-sweep.table.head()"""),
-    ("code", """sweep.table.plot.scatter(x=[c for c in sweep.table.columns if c.startswith("factor")][0], y="rmse_deg",
-                         figsize=(5, 3))"""),
+sweep.table.head()""",
+    ),
+    (
+        "code",
+        """sweep.table.plot.scatter(x=[c for c in sweep.table.columns if c.startswith("factor")][0], y="rmse_deg",
+                         figsize=(5, 3))""",
+    ),
 ]
 
 nb = nbf.v4.new_notebook()

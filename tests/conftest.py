@@ -10,8 +10,7 @@ from fesknee.model.params import Subject, list_subjects, load_subject, subject_p
 SUBJECTS = ("healthy", "paraplegic1", "paraplegic2")
 
 # CasADi functions are fast but the first call of each is not; no per-example deadline.
-settings.register_profile("fesknee", deadline=None, max_examples=60,
-                          suppress_health_check=[HealthCheck.too_slow])
+settings.register_profile("fesknee", deadline=None, max_examples=60, suppress_health_check=[HealthCheck.too_slow])
 settings.load_profile("fesknee")
 
 

@@ -19,10 +19,16 @@ def plants(healthy):
     out = []
     for _ in range(4):
         f = 1 + 0.2 * (2 * rng.random(4) - 1)
-        out.append(healthy.replace(**{"segment.mass": healthy.segment.mass * f[0],
-                                      "segment.com_distance": healthy.segment.com_distance * f[1],
-                                      "segment.inertia": healthy.segment.inertia * f[2],
-                                      "passive.viscosity": healthy.passive.viscosity * f[3]}))
+        out.append(
+            healthy.replace(
+                **{
+                    "segment.mass": healthy.segment.mass * f[0],
+                    "segment.com_distance": healthy.segment.com_distance * f[1],
+                    "segment.inertia": healthy.segment.inertia * f[2],
+                    "passive.viscosity": healthy.passive.viscosity * f[3],
+                }
+            )
+        )
     return out
 
 

@@ -11,8 +11,24 @@ from fesknee.cli import app
 
 def test_fault_injection_reports_detection_and_envelope(tmp_path):
     out = tmp_path / "f"
-    res = CliRunner().invoke(app, ["simulate", "--scenario", "extension-45", "--controller", "pid", "--duration", "3",
-                                   "--fault", "sensor-nan@1.5:0.2", "--fault", "sensor-spike@2.2", "--out", str(out)])
+    res = CliRunner().invoke(
+        app,
+        [
+            "simulate",
+            "--scenario",
+            "extension-45",
+            "--controller",
+            "pid",
+            "--duration",
+            "3",
+            "--fault",
+            "sensor-nan@1.5:0.2",
+            "--fault",
+            "sensor-spike@2.2",
+            "--out",
+            str(out),
+        ],
+    )
     assert res.exit_code == 0, res.output
     faults = json.loads((out / "metrics.json").read_text())["faults"]
     assert [f["kind"] for f in faults] == ["sensor-nan", "sensor-spike"]
@@ -28,6 +44,7 @@ def test_bad_fault_spec_exits_2_and_writes_nothing(tmp_path):
 
 
 def test_fault_on_an_open_loop_scenario_is_refused(tmp_path):
-    res = CliRunner().invoke(app, ["simulate", "--scenario", "pendulum", "--fault", "sensor-nan@1",
-                                   "--out", str(tmp_path / "o")])
+    res = CliRunner().invoke(
+        app, ["simulate", "--scenario", "pendulum", "--fault", "sensor-nan@1", "--out", str(tmp_path / "o")]
+    )
     assert res.exit_code == 2 and "open loop" in res.output

@@ -19,8 +19,7 @@ from typer.testing import CliRunner
 
 from fesknee.cli import app
 
-COLUMNS = ("t_s,theta_deg,theta_ref_deg,omega_deg_s,F_q_N,F_h_N,alpha_q,alpha_h,"
-           "I_q_mA,I_h_mA,PW_q_us,PW_h_us")
+COLUMNS = "t_s,theta_deg,theta_ref_deg,omega_deg_s,F_q_N,F_h_N,alpha_q,alpha_h,I_q_mA,I_h_mA,PW_q_us,PW_h_us"
 PNG = b"\x89PNG\r\n\x1a\n"
 
 runner = CliRunner()
@@ -52,6 +51,7 @@ def check_outputs(out: Path, duration: float) -> tuple[pd.DataFrame, dict]:
 
 # ---------------------------------------------------------------- simulate
 
+
 def test_simulate_pendulum(tmp_path):
     out = tmp_path / "pendulum"
     r = invoke("simulate", "--scenario", "pendulum", "--out", out)
@@ -70,8 +70,9 @@ def test_simulate_pendulum_options_and_subject_file(tmp_path):
     from fesknee.model.params import subject_path
 
     subject_file.write_text(subject_path("paraplegic1").read_text())
-    r = invoke("simulate", "--scenario", "pendulum", "--subject", subject_file, "--theta0", 30, "--duration", 2,
-               "--out", out)
+    r = invoke(
+        "simulate", "--scenario", "pendulum", "--subject", subject_file, "--theta0", 30, "--duration", 2, "--out", out
+    )
     assert r.exit_code == 0, r.output
     df, metrics = check_outputs(out, 2.0)
     assert df["theta_deg"].iloc[0] == pytest.approx(30.0)
@@ -105,6 +106,7 @@ def test_simulate_twice_gives_identical_files(tmp_path):
 
 # ---------------------------------------------------------------- listing
 
+
 def test_subjects_lists_the_three(tmp_path):
     r = invoke("subjects")
     assert r.exit_code == 0
@@ -121,8 +123,19 @@ def test_subjects_show_one_with_units_and_sources(monkeypatch):
     r = runner.invoke(app, ["subjects", "healthy"])
     assert r.exit_code == 0, r.output
     out = r.stdout
-    for text in ("segment.mass", "4.8852", "kg", "Table 2", "passive.viscosity", "N m s/rad", "Table 3",
-                 "quadriceps.max_force", "assumed", "geometry.pulley_radius", "Table 1"):
+    for text in (
+        "segment.mass",
+        "4.8852",
+        "kg",
+        "Table 2",
+        "passive.viscosity",
+        "N m s/rad",
+        "Table 3",
+        "quadriceps.max_force",
+        "assumed",
+        "geometry.pulley_radius",
+        "Table 1",
+    ):
         assert text in out, text
 
 
@@ -134,6 +147,7 @@ def test_scenarios_lists_the_foundation_scenarios():
 
 
 # ---------------------------------------------------------------- user errors
+
 
 def _bad_subject_file(tmp_path):
     from fesknee.model.params import subject_path
@@ -161,11 +175,17 @@ BAD_ARGS = [
     ("negative-duration", lambda tmp: ["--scenario", "pendulum", "--duration", "-1"], "--duration must be > 0"),
     ("zero-duration", lambda tmp: ["--scenario", "pendulum", "--duration", "0"], "--duration must be > 0"),
     ("theta0-out-of-range", lambda tmp: ["--scenario", "pendulum", "--theta0", "200"], "--theta0"),
-    ("bad-subject-file", lambda tmp: ["--scenario", "pendulum", "--subject", str(_bad_subject_file(tmp))],
-     "'segment.mass'"),
+    (
+        "bad-subject-file",
+        lambda tmp: ["--scenario", "pendulum", "--subject", str(_bad_subject_file(tmp))],
+        "'segment.mass'",
+    ),
     ("bad-scenario-file", lambda tmp: ["--scenario", str(_bad_scenario_file(tmp))], "'duration'"),
-    ("missing-subject-file", lambda tmp: ["--scenario", "pendulum", "--subject", str(tmp / "none.toml")],
-     "no such file"),
+    (
+        "missing-subject-file",
+        lambda tmp: ["--scenario", "pendulum", "--subject", str(tmp / "none.toml")],
+        "no such file",
+    ),
 ]
 
 
@@ -190,6 +210,7 @@ def test_bad_subject_name_in_subjects_command_exits_2():
 
 # ---------------------------------------------------------------- the installed console script
 
+
 def console_script():
     """The ``fesknee`` script of this interpreter's environment, else whatever PATH has."""
     here = Path(sys.executable).parent / "fesknee"
@@ -201,12 +222,22 @@ def test_console_script_end_to_end(tmp_path):
     exe = console_script()
     env = {**os.environ, "MPLBACKEND": "Agg"}
     out = tmp_path / "run"
-    done = subprocess.run([exe, "simulate", "--scenario", "pendulum", "--duration", "2", "--out", str(out)],
-                          capture_output=True, text=True, timeout=120, env=env)
+    done = subprocess.run(
+        [exe, "simulate", "--scenario", "pendulum", "--duration", "2", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=env,
+    )
     assert done.returncode == 0, done.stderr
     check_outputs(out, 2.0)
-    bad = subprocess.run([exe, "simulate", "--scenario", "pendulum", "--duration", "-1", "--out",
-                          str(tmp_path / "never")], capture_output=True, text=True, timeout=120, env=env)
+    bad = subprocess.run(
+        [exe, "simulate", "--scenario", "pendulum", "--duration", "-1", "--out", str(tmp_path / "never")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=env,
+    )
     assert bad.returncode == 2
     assert bad.stderr.strip().count("\n") == 0 and "Traceback" not in bad.stderr
     assert not (tmp_path / "never").exists()

@@ -6,7 +6,8 @@ import json
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from fesknee.control.base import Controller, Observation
 from fesknee.control.registry import controller_names, make_controller
@@ -62,10 +63,11 @@ class _Constant:
 
 
 def test_envelope_clamps_are_applied_and_counted():
-    run = simulate_closed_loop(HEALTHY, _Constant((Stim(500.0, 300.0, 40.0), Stim(50.0, 300.0, 40.0))),
-                               lambda t: 1.0, duration=0.2)
+    run = simulate_closed_loop(
+        HEALTHY, _Constant((Stim(500.0, 300.0, 40.0), Stim(50.0, 300.0, 40.0))), lambda t: 1.0, duration=0.2
+    )
     assert run.result.stim[:, 0, 0].max() <= 100.0
-    assert np.all(run.result.stim[:, 1, 0] == 0)             # co-contraction refused
+    assert np.all(run.result.stim[:, 1, 0] == 0)  # co-contraction refused
     clamps = run.envelope_clamps
     assert clamps["quadriceps:current_limit"] == 21 and clamps["hamstrings:co_contraction"] == 21
 

@@ -37,7 +37,7 @@ def test_linear_model_matches_finite_differences(healthy, deg):
     for j, i in enumerate((1, 2, 3)):
         dx = np.zeros(4)
         dx[i] = h * max(1.0, abs(x_eq[i]))
-        f = (reduced_rhs(0, x_eq + dx, [alpha, 0.0], healthy) - reduced_rhs(0, x_eq - dx, [alpha, 0.0], healthy))
+        f = reduced_rhs(0, x_eq + dx, [alpha, 0.0], healthy) - reduced_rhs(0, x_eq - dx, [alpha, 0.0], healthy)
         Ac[:, j] = (f / (2 * dx[i]))[1:]
     assert np.allclose(lin.Ac, Ac, rtol=1e-4, atol=1e-6)
     # the operating point is an equilibrium and the discretisation is consistent with it
@@ -48,8 +48,8 @@ def test_linear_model_matches_finite_differences(healthy, deg):
 def test_holdable_range_ends(healthy):
     lo, hi = holdable_range(healthy)
     assert reduced_equilibrium(hi, healthy)[1] == pytest.approx(0.0, abs=1e-9)
-    assert 85.0 < np.degrees(hi) < 90.0          # the passive rest, a little under 90 deg
-    assert np.degrees(lo) < 0.0                   # the healthy quadriceps holds full extension
+    assert 85.0 < np.degrees(hi) < 90.0  # the passive rest, a little under 90 deg
+    assert np.degrees(lo) < 0.0  # the healthy quadriceps holds full extension
     assert operating_angle(np.radians(90.0), (lo, hi)) == hi
     assert operating_angle(np.radians(45.0), (lo, hi)) == pytest.approx(np.radians(45.0))
     assert operating_angle(float("nan"), (lo, hi)) == hi
@@ -61,9 +61,9 @@ def test_estimator_converges_on_the_linear_model(lin45, gain):
     M = kalman_gain(lin45) if gain == "kalman" else observer_gain(lin45, (-30, -35, -40, -12))
     Aa, Ba, _ = augmented(lin45)
     rng = np.random.default_rng(1)
-    d_true = 0.8                                   # N m, flexing
+    d_true = 0.8  # N m, flexing
     truth = np.array([lin45.x_op[0] + 40.0, lin45.x_op[1] + 0.2, -0.5, d_true])
-    st = initial_estimate(lin45, lin45.x_op[1] - 0.1)          # force 0, angle off by 17 deg
+    st = initial_estimate(lin45, lin45.x_op[1] - 0.1)  # force 0, angle off by 17 deg
     x0 = np.append(lin45.x_op, 0.0)
     for k in range(300):
         alpha = lin45.alpha_op + 0.05 * np.sin(0.07 * k) + 0.01 * rng.standard_normal()
@@ -102,7 +102,7 @@ def test_observer_gain_places_the_requested_poles(lin45):
     z = estimator_poles(lin45, observer_gain(lin45, poles))
     assert np.allclose(np.sort(z.real), np.sort(np.exp(poles * lin45.period)), atol=1e-9)
     z3 = estimator_poles(lin45, observer_gain(lin45, poles[:3], disturbance=False))
-    assert np.any(np.isclose(z3, 1.0))             # the unobserved disturbance is left at z = 1
+    assert np.any(np.isclose(z3, 1.0))  # the unobserved disturbance is left at z = 1
 
 
 def test_observer_gain_rejects_a_wrong_number_of_poles(lin45):
@@ -118,7 +118,7 @@ def test_estimator_functions_are_pure(lin45):
     assert np.array_equal(a[0], b[0]) and a[1:] == b[1:]
     assert st == EstimatorState((10.0, 0.9, 0.1), 0.2)
     assert predict(lin45, a[0], a[1], 0.2) == predict(lin45, a[0], a[1], 0.2)
-    assert correct(lin45, M, st, float("nan"))[2] == 0.0     # a missing sample is no correction
+    assert correct(lin45, M, st, float("nan"))[2] == 0.0  # a missing sample is no correction
 
 
 def test_bad_period_raises(healthy):

@@ -18,8 +18,11 @@ def _commands(n, seed=3):
     rng = np.random.default_rng(seed)
     out = []
     for _ in range(n):
-        q = Stim(60.0, float(150 + 300 * rng.random()), float(rng.choice([25.0, 40.0, 50.0]))) \
-            if rng.random() < 0.7 else OFF
+        q = (
+            Stim(60.0, float(150 + 300 * rng.random()), float(rng.choice([25.0, 40.0, 50.0])))
+            if rng.random() < 0.7
+            else OFF
+        )
         h = Stim(40.0, 300.0, 33.0) if rng.random() < 0.15 else OFF
         out.append((q, h))
     return out
@@ -45,7 +48,7 @@ def test_rk4_matches_reference_within_0_1_deg(random_runs):
     (fast, st_f), (ref, st_r) = random_runs
     err = np.degrees(np.abs(fast[:, 4] - ref[:, 4]))
     assert err.max() < 0.1, err.max()
-    np.testing.assert_allclose(fast[:, 2], ref[:, 2], rtol=0, atol=0.5)      # quadriceps force [N]
+    np.testing.assert_allclose(fast[:, 2], ref[:, 2], rtol=0, atol=0.5)  # quadriceps force [N]
     assert st_f.quad == st_r.quad and st_f.ham == st_r.ham
 
 

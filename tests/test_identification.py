@@ -56,8 +56,13 @@ def trials(tmp_path_factory):
 # --------------------------------------------------------------------------- kinematics
 
 
-@given(theta=st.floats(-5, 150), alpha=st.floats(-25, 25), off=st.tuples(*[st.floats(-2000, 2000)] * 3),
-       L1=st.floats(300, 500), L2=st.floats(350, 500))
+@given(
+    theta=st.floats(-5, 150),
+    alpha=st.floats(-25, 25),
+    off=st.tuples(*[st.floats(-2000, 2000)] * 3),
+    L1=st.floats(300, 500),
+    L2=st.floats(350, 500),
+)
 def test_knee_angle_and_inclination_from_markers(theta, alpha, off, L1, L2):
     # a flexed frame alongside fixes the sagittal plane's orientation (as any pendulum trial does)
     a, th = np.radians(alpha), np.radians(np.array([theta, 90.0]))
@@ -107,8 +112,14 @@ def test_no_release_in_a_still_recording():
 def test_pendulum_simulator_matches_the_full_model(healthy):
     """The identification's Eq. 11 integrator against fesknee's full model with no stimulation."""
     res = simulate_open_loop(healthy, duration=5.0, theta0_deg=45.0, period=0.02)
-    th = simulate_pendulum(res.time, np.radians(45), 0.0, healthy.segment, "chapter",
-                           (healthy.passive.viscosity, healthy.passive.stiffness))
+    th = simulate_pendulum(
+        res.time,
+        np.radians(45),
+        0.0,
+        healthy.segment,
+        "chapter",
+        (healthy.passive.viscosity, healthy.passive.stiffness),
+    )
     assert np.max(np.abs(np.degrees(th) - res.theta_deg)) < 1e-3
     assert np.degrees(th).max() == pytest.approx(127.0, abs=1.0)  # SPEC-NOTES 1
 
@@ -198,7 +209,7 @@ def test_clinical_metrics_of_the_chapter_healthy_subject(healthy):
     tr = synth_pendulum(healthy, noise_mm=0.0, tremor_deg=0.0, duration=30.0)
     m = clinical_metrics(tr.time, tr.truth["theta_deg"], tr.truth["release_time"])
     assert m["first_swing_deg"] == pytest.approx(127.0 - 45.0, abs=1.0)
-    assert m["plateau_deg"] == pytest.approx(88.4, abs=0.3)   # 90 deg minus the K_e shift (SPEC-NOTES 1)
+    assert m["plateau_deg"] == pytest.approx(88.4, abs=0.3)  # 90 deg minus the K_e shift (SPEC-NOTES 1)
     assert m["relaxation_index"] == pytest.approx(82.0 / (1.6 * 43.4), rel=0.03)
     assert 10 <= m["n_oscillations"] <= 30
 
@@ -261,7 +272,7 @@ def test_geometry_recovered_with_sd_below_4_percent_cross_validated(seed):
     for got, want in zip(fit.values, TABLE1):
         assert got == pytest.approx(want, rel=0.05)
     cv = cross_validate_geometry(th, lq, lh, folds=5, seed=seed)
-    assert cv["rmse_mm"] < 1.5 * fit.rmse_mm + 0.2   # no overfitting: held-out angles predicted as well
+    assert cv["rmse_mm"] < 1.5 * fit.rmse_mm + 0.2  # no overfitting: held-out angles predicted as well
     assert max(cv["param_spread_percent"]) < 10
 
 
@@ -341,8 +352,11 @@ def bad_files(tmp_path, healthy):
 def test_missing_marker_label(bad_files, healthy):
     d, trial = bad_files
     f = write_c3d(trial, d / "t.c3d")
-    err = _run_rejected(d, ["identify", "pendulum", str(f), "--markers", "RHIP,KNEE,ANKLE", *_seg_args(healthy)],
-                        "marker 'RHIP' not found")
+    err = _run_rejected(
+        d,
+        ["identify", "pendulum", str(f), "--markers", "RHIP,KNEE,ANKLE", *_seg_args(healthy)],
+        "marker 'RHIP' not found",
+    )
     assert "HIP, KNEE, ANKLE" in err
 
 
@@ -401,8 +415,10 @@ def test_angle_csv_and_read_errors(tmp_path, healthy):
     rec = read_recording(p)
     assert rec.kind == "csv-angle" and rec.inclination_deg is None
     toml = tmp_path / "a.toml"
-    res = runner.invoke(app, ["identify", "pendulum", str(p), *_seg_args(healthy), "--subject-out", str(toml),
-                              "--thigh-inclination", "0"])
+    res = runner.invoke(
+        app,
+        ["identify", "pendulum", str(p), *_seg_args(healthy), "--subject-out", str(toml), "--thigh-inclination", "0"],
+    )
     assert res.exit_code == 0, res.output
     ident = load_subject(toml)
     assert ident.passive.stiffness == pytest.approx(0.17, rel=0.1)
@@ -420,17 +436,46 @@ def test_angle_csv_and_read_errors(tmp_path, healthy):
 def test_cli_synth_then_identify_writes_json_toml_figure(tmp_path, subjects):
     s = subjects["paraplegic1"]
     trial_path = tmp_path / "p1.c3d"
-    res = runner.invoke(app, ["synth", "pendulum", "--subject", "paraplegic1", "--theta0", "45", "--noise-mm", "1",
-                              "--rate", "50", "--out", str(trial_path), "--seed", "7", "--gaps", "2"])
+    res = runner.invoke(
+        app,
+        [
+            "synth",
+            "pendulum",
+            "--subject",
+            "paraplegic1",
+            "--theta0",
+            "45",
+            "--noise-mm",
+            "1",
+            "--rate",
+            "50",
+            "--out",
+            str(trial_path),
+            "--seed",
+            "7",
+            "--gaps",
+            "2",
+        ],
+    )
     assert res.exit_code == 0, res.output
     out, toml = tmp_path / "id.json", tmp_path / "id.toml"
-    res = runner.invoke(app, ["identify", "pendulum", str(trial_path), *_seg_args(s), "--out", str(out),
-                              "--subject-out", str(toml)])
+    res = runner.invoke(
+        app, ["identify", "pendulum", str(trial_path), *_seg_args(s), "--out", str(out), "--subject-out", str(toml)]
+    )
     assert res.exit_code == 0, res.output
     assert "interpolated" in res.stderr
     data = json.loads(out.read_text())
-    assert tuple(data) == ("F_v", "K_e", "F_v_sd_percent", "K_e_sd_percent", "fit_rmse_deg", "first_swing_deg",
-                           "plateau_deg", "relaxation_index", "n_oscillations")
+    assert tuple(data) == (
+        "F_v",
+        "K_e",
+        "F_v_sd_percent",
+        "K_e_sd_percent",
+        "fit_rmse_deg",
+        "first_swing_deg",
+        "plateau_deg",
+        "relaxation_index",
+        "n_oscillations",
+    )
     assert data["F_v"] == pytest.approx(0.0659, rel=0.1) and data["K_e"] == pytest.approx(0.1095, rel=0.1)
     assert (tmp_path / "id.png").read_bytes()[:4] == b"\x89PNG"
     ident = load_subject(toml)
@@ -444,8 +489,20 @@ def test_cli_synth_then_identify_writes_json_toml_figure(tmp_path, subjects):
 
 def test_cli_release_time_override(tmp_path, healthy):
     f = write_csv(synth_pendulum(healthy, seed=2, duration=15.0), tmp_path / "h.csv")
-    res = runner.invoke(app, ["identify", "pendulum", str(f), *_seg_args(healthy), "--release-time", "2.0",
-                              "--no-refine", "--passive", "chapter"])
+    res = runner.invoke(
+        app,
+        [
+            "identify",
+            "pendulum",
+            str(f),
+            *_seg_args(healthy),
+            "--release-time",
+            "2.0",
+            "--no-refine",
+            "--passive",
+            "chapter",
+        ],
+    )
     assert res.exit_code == 0, res.output
     res_bad = runner.invoke(app, ["identify", "pendulum", str(f), *_seg_args(healthy), "--release-time", "99"])
     assert res_bad.exit_code == 2 and "outside the recording" in res_bad.stderr
@@ -454,16 +511,19 @@ def test_cli_release_time_override(tmp_path, healthy):
 def test_cli_de_leva_option(tmp_path, healthy):
     f = write_csv(synth_pendulum(healthy, seed=2, duration=15.0), tmp_path / "h.csv")
     toml = tmp_path / "h.toml"
-    res = runner.invoke(app, ["identify", "pendulum", str(f), "--body-mass", "85.7", "--height", "1.75",
-                              "--subject-out", str(toml)])
+    res = runner.invoke(
+        app, ["identify", "pendulum", str(f), "--body-mass", "85.7", "--height", "1.75", "--subject-out", str(toml)]
+    )
     assert res.exit_code == 0, res.output
     assert "de Leva" in load_subject(toml).sources["segment.inertia"]
 
 
 def test_cli_synth_rejects_bad_values(tmp_path):
-    for args, match in ((["--out", str(tmp_path / "x.trc")], ".c3d or .csv"),
-                        (["--out", str(tmp_path / "x.c3d"), "--rate", "0"], "--rate"),
-                        (["--out", str(tmp_path / "x.c3d"), "--subject", "nobody"], "unknown subject")):
+    for args, match in (
+        (["--out", str(tmp_path / "x.trc")], ".c3d or .csv"),
+        (["--out", str(tmp_path / "x.c3d"), "--rate", "0"], "--rate"),
+        (["--out", str(tmp_path / "x.c3d"), "--subject", "nobody"], "unknown subject"),
+    ):
         res = runner.invoke(app, ["synth", "pendulum", *args])
         assert res.exit_code == 2 and match in res.stderr, res.output
     assert list(tmp_path.iterdir()) == []

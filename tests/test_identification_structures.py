@@ -61,8 +61,10 @@ def test_the_chapter_form_misfits_a_rest_angle_recording():
     s = load_subject("healthy")
     trial = synth_pendulum(s, structure="rest-angle", passive=(0.1, 2.0, np.radians(60)), inclination_deg=15.0, seed=3)
     rec = _recording(trial)
-    fits = {n: refine(fit_linear(rec.time, rec.theta_deg, s.segment, n, inclination_deg=15.0), s.segment)
-            for n in ("chapter", "rest-angle")}
+    fits = {
+        n: refine(fit_linear(rec.time, rec.theta_deg, s.segment, n, inclination_deg=15.0), s.segment)
+        for n in ("chapter", "rest-angle")
+    }
     assert fits["chapter"].fit_rmse_deg > 2.0
     assert fits["rest-angle"].fit_rmse_deg < 0.5
     # ignoring the inclination (gravity on the knee angle) biases the rest angle by about the inclination
@@ -90,9 +92,28 @@ def test_cli_auto_json_toml_and_simulate_reproduces_the_recording(tmp_path):
     f = write_c3d(trial, tmp_path / "ra.c3d")
     out, toml, png = tmp_path / "ra.json", tmp_path / "ra.toml", tmp_path / "ra.png"
     seg = s.segment
-    res = runner.invoke(app, ["identify", "pendulum", str(f), "--inertia", str(seg.inertia), "--mass", str(seg.mass),
-                              "--com", str(seg.com_distance), "--passive", "auto", "--out", str(out),
-                              "--subject-out", str(toml), "--figure", str(png)])
+    res = runner.invoke(
+        app,
+        [
+            "identify",
+            "pendulum",
+            str(f),
+            "--inertia",
+            str(seg.inertia),
+            "--mass",
+            str(seg.mass),
+            "--com",
+            str(seg.com_distance),
+            "--passive",
+            "auto",
+            "--out",
+            str(out),
+            "--subject-out",
+            str(toml),
+            "--figure",
+            str(png),
+        ],
+    )
     assert res.exit_code == 0, res.output
     data = json.loads(out.read_text())
     assert data["structure"] == "rest-angle" and data["converged"] is True
@@ -106,7 +127,7 @@ def test_cli_auto_json_toml_and_simulate_reproduces_the_recording(tmp_path):
     n = int(8.0 * 50)
     sim = simulate_open_loop(ident, duration=8.0, theta0_deg=45.0, period=0.02)
     i0 = int(round(trial.truth["release_time"] * 50))
-    truth = trial.truth["theta_deg"][i0:i0 + n + 1]
+    truth = trial.truth["theta_deg"][i0 : i0 + n + 1]
     assert np.sqrt(np.mean((sim.theta_deg - truth) ** 2)) < 1.0
 
 

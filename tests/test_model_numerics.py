@@ -12,10 +12,10 @@ from hypothesis import strategies as st
 
 from fesknee.model.geometry import strain_rates
 from fesknee.model.knee import force_length_factors, full_jacobians, full_rhs
-from fesknee.model.params import load_subject
 from fesknee.model.muscle import contractile_rates, contractile_rates_eq6, contractile_strain_rate
-from fesknee.model.reduced import (linearize_reduced, reduced_equilibrium, reduced_jacobians, reduced_rhs)
-from fesknee.model.stimulation import (Stim, charge_uC, current_for, fused_input, pulse_width_for, recruitment)
+from fesknee.model.params import load_subject
+from fesknee.model.reduced import linearize_reduced, reduced_equilibrium, reduced_jacobians, reduced_rhs
+from fesknee.model.stimulation import Stim, charge_uC, current_for, fused_input, pulse_width_for, recruitment
 from fesknee.simulation.open_loop import constant, simulate_open_loop
 from fesknee.simulation.reduced_sim import simulate_reduced
 
@@ -36,15 +36,23 @@ def nonzero(lo, hi):
 
 # ---------------------------------------------------------------- Eq. 6: primitive form = printed form
 
-@given(part=st.sampled_from(list(MUSCLES)), K=finite(0, 2000), F=finite(0, 1200), u_ch=finite(-100, 100),
-       alpha=finite(0, 1), eps_dot=finite(-3, 3))
-def test_primitive_form_equals_printed_eq6_with_sv_the_sign_of_the_contractile_strain_rate(part, K, F, u_ch,
-                                                                                           alpha, eps_dot):
+
+@given(
+    part=st.sampled_from(list(MUSCLES)),
+    K=finite(0, 2000),
+    F=finite(0, 1200),
+    u_ch=finite(-100, 100),
+    alpha=finite(0, 1),
+    eps_dot=finite(-3, 3),
+)
+def test_primitive_form_equals_printed_eq6_with_sv_the_sign_of_the_contractile_strain_rate(
+    part, K, F, u_ch, alpha, eps_dot
+):
     m = MUSCLES[part]
     ec = float(contractile_strain_rate(K, F, u_ch, alpha, eps_dot, m))
     rates = np.array(contractile_rates(K, F, u_ch, alpha, eps_dot, m), float)
     scale = np.array([m.max_stiffness, m.max_force]) * (abs(u_ch) + abs(eps_dot) + 1.0)
-    for s_v in ([1.0, -1.0] if ec == 0 else [np.sign(ec)]):  # at ec = 0, s_v drops out
+    for s_v in [1.0, -1.0] if ec == 0 else [np.sign(ec)]:  # at ec = 0, s_v drops out
         printed = np.array(contractile_rates_eq6(K, F, u_ch, alpha, eps_dot, m, s_v), float)
         np.testing.assert_allclose(rates, printed, rtol=1e-10, atol=1e-12 * scale.max())
     if abs(ec) > 1e-9 and (K * abs(ec) > 1e-3 or F * abs(ec) > 1e-3):
@@ -53,8 +61,14 @@ def test_primitive_form_equals_printed_eq6_with_sv_the_sign_of_the_contractile_s
         assert not np.allclose(rates, wrong, rtol=1e-10, atol=0)
 
 
-@given(part=st.sampled_from(list(MUSCLES)), K=finite(0, 2000), F=finite(0, 1200), u_ch=finite(-100, 100),
-       alpha=finite(0, 1), eps_dot=finite(-3, 3))
+@given(
+    part=st.sampled_from(list(MUSCLES)),
+    K=finite(0, 2000),
+    F=finite(0, 1200),
+    u_ch=finite(-100, 100),
+    alpha=finite(0, 1),
+    eps_dot=finite(-3, 3),
+)
 def test_contractile_strain_rate_is_consistent_with_the_series_spring(part, K, F, u_ch, alpha, eps_dot):
     """de_c/dt = a de/dt - q dF_c/dt (Sec. 4.2): the closed form resolves s_v self-consistently."""
     m = MUSCLES[part]
@@ -93,7 +107,7 @@ def central_differences(f, x, u, scales):
         at = [f(x + c * ex, u + c * eu) for c in (2, 1, -1, -2)]
         cols.append((-at[0] + 8 * at[1] - 8 * at[2] + at[3]) / (12 * h))
     J = np.array(cols).T.reshape(n, -1)
-    return J[:, :len(x)], J[:, len(x):]
+    return J[:, : len(x)], J[:, len(x) :]
 
 
 def relative_error(exact, approx, x, u, scales):
@@ -115,8 +129,10 @@ def switching(x, u, s):
     fl = force_length_factors(x[4], s)
     eq, eh = strain_rates(x[4], x[5], s.geometry)
     out = [u[0], u[2], x[4] - np.radians(s.passive.extension_stop), np.radians(s.passive.flexion_stop) - x[4]]
-    for K, F, uc, a, e, m in ((x[0], x[2], u[0], u[1] * fl[0], eq, s.quadriceps),
-                              (x[1], x[3], u[2], u[3] * fl[1], eh, s.hamstrings)):
+    for K, F, uc, a, e, m in (
+        (x[0], x[2], u[0], u[1] * fl[0], eq, s.quadriceps),
+        (x[1], x[3], u[2], u[3] * fl[1], eh, s.hamstrings),
+    ):
         out.append(float(contractile_strain_rate(K, F, uc, a, e, m)))
     return np.array(out, float)
 
@@ -140,11 +156,21 @@ def far_from_switching(x, u, s, steps):
 
 
 @settings(suppress_health_check=[HealthCheck.filter_too_much, HealthCheck.too_slow])  # assume() skips switches
-@given(K_q=finite(0, 1000), K_h=finite(0, 1000), F_q=finite(0, 1000), F_h=finite(0, 800),
-       theta_deg=finite(-3, 148), omega=finite(-12, 12), u_q=nonzero(0.5, 60), a_q=finite(0, 1),
-       u_h=nonzero(0.5, 60), a_h=finite(0, 1), tau=finite(-20, 20), name=st.sampled_from(SUBJECTS))
-def test_full_jacobians_match_central_differences(K_q, K_h, F_q, F_h, theta_deg, omega, u_q, a_q, u_h, a_h, tau,
-                                                  name):
+@given(
+    K_q=finite(0, 1000),
+    K_h=finite(0, 1000),
+    F_q=finite(0, 1000),
+    F_h=finite(0, 800),
+    theta_deg=finite(-3, 148),
+    omega=finite(-12, 12),
+    u_q=nonzero(0.5, 60),
+    a_q=finite(0, 1),
+    u_h=nonzero(0.5, 60),
+    a_h=finite(0, 1),
+    tau=finite(-20, 20),
+    name=st.sampled_from(SUBJECTS),
+)
+def test_full_jacobians_match_central_differences(K_q, K_h, F_q, F_h, theta_deg, omega, u_q, a_q, u_h, a_h, tau, name):
     s = SUBJECT[name]
     x = np.array([K_q, K_h, F_q, F_h, np.radians(theta_deg), omega])
     u = np.array([u_q, a_q, u_h, a_h, tau])
@@ -155,17 +181,26 @@ def test_full_jacobians_match_central_differences(K_q, K_h, F_q, F_h, theta_deg,
     assert relative_error((A, B), (Af, Bf), x, u, FULL_SCALES) < 1e-6
 
 
-@given(K=finite(0, 1000), F=finite(0, 1000), theta_deg=finite(-3, 148), omega=nonzero(0.05, 12),
-       alpha=finite(0, 1), tau=finite(-20, 20), freq=st.sampled_from([20.0, 33.0, 40.0, 60.0]),
-       sv=st.sampled_from(["resolved", "chapter"]), name=st.sampled_from(SUBJECTS))
+@given(
+    K=finite(0, 1000),
+    F=finite(0, 1000),
+    theta_deg=finite(-3, 148),
+    omega=nonzero(0.05, 12),
+    alpha=finite(0, 1),
+    tau=finite(-20, 20),
+    freq=st.sampled_from([20.0, 33.0, 40.0, 60.0]),
+    sv=st.sampled_from(["resolved", "chapter"]),
+    name=st.sampled_from(SUBJECTS),
+)
 def test_reduced_jacobians_match_central_differences(K, F, theta_deg, omega, alpha, tau, freq, sv, name):
     s = SUBJECT[name]
     x = np.array([K, F, np.radians(theta_deg), omega])
     u = np.array([alpha, tau])
     p = s.vector()
     A, B = reduced_jacobians(x, u, p, frequency=freq, sv=sv)
-    Af, Bf = central_differences(lambda xx, uu: reduced_rhs(0.0, xx, uu, p, frequency=freq, sv=sv), x, u,
-                                 REDUCED_SCALES)
+    Af, Bf = central_differences(
+        lambda xx, uu: reduced_rhs(0.0, xx, uu, p, frequency=freq, sv=sv), x, u, REDUCED_SCALES
+    )
     assert relative_error((A, B), (Af, Bf), x, u, REDUCED_SCALES) < 1e-6
 
 
@@ -176,14 +211,31 @@ def test_jacobians_match_central_differences_exhaustively(data):
     """The two property tests above with 3,000 examples each (pytest -m slow)."""
     full = test_full_jacobians_match_central_differences.hypothesis.inner_test
     reduced = test_reduced_jacobians_match_central_differences.hypothesis.inner_test
-    full(K_q=data.draw(finite(0, 1000)), K_h=data.draw(finite(0, 1000)), F_q=data.draw(finite(0, 1000)),
-         F_h=data.draw(finite(0, 800)), theta_deg=data.draw(finite(-3, 148)), omega=data.draw(finite(-12, 12)),
-         u_q=data.draw(nonzero(0.5, 60)), a_q=data.draw(finite(0, 1)), u_h=data.draw(nonzero(0.5, 60)),
-         a_h=data.draw(finite(0, 1)), tau=data.draw(finite(-20, 20)), name=data.draw(st.sampled_from(SUBJECTS)))
-    reduced(K=data.draw(finite(0, 1000)), F=data.draw(finite(0, 1000)), theta_deg=data.draw(finite(-3, 148)),
-            omega=data.draw(nonzero(0.05, 12)), alpha=data.draw(finite(0, 1)), tau=data.draw(finite(-20, 20)),
-            freq=data.draw(st.sampled_from([20.0, 33.0, 40.0, 60.0])),
-            sv=data.draw(st.sampled_from(["resolved", "chapter"])), name=data.draw(st.sampled_from(SUBJECTS)))
+    full(
+        K_q=data.draw(finite(0, 1000)),
+        K_h=data.draw(finite(0, 1000)),
+        F_q=data.draw(finite(0, 1000)),
+        F_h=data.draw(finite(0, 800)),
+        theta_deg=data.draw(finite(-3, 148)),
+        omega=data.draw(finite(-12, 12)),
+        u_q=data.draw(nonzero(0.5, 60)),
+        a_q=data.draw(finite(0, 1)),
+        u_h=data.draw(nonzero(0.5, 60)),
+        a_h=data.draw(finite(0, 1)),
+        tau=data.draw(finite(-20, 20)),
+        name=data.draw(st.sampled_from(SUBJECTS)),
+    )
+    reduced(
+        K=data.draw(finite(0, 1000)),
+        F=data.draw(finite(0, 1000)),
+        theta_deg=data.draw(finite(-3, 148)),
+        omega=data.draw(nonzero(0.05, 12)),
+        alpha=data.draw(finite(0, 1)),
+        tau=data.draw(finite(-20, 20)),
+        freq=data.draw(st.sampled_from([20.0, 33.0, 40.0, 60.0])),
+        sv=data.draw(st.sampled_from(["resolved", "chapter"])),
+        name=data.draw(st.sampled_from(SUBJECTS)),
+    )
 
 
 def test_finite_difference_check_can_fail(healthy):
@@ -199,6 +251,7 @@ def test_finite_difference_check_can_fail(healthy):
 
 # ---------------------------------------------------------------- reduced model: equilibrium and Eq. 30
 
+
 @pytest.mark.parametrize("name", SUBJECTS)
 @pytest.mark.parametrize("theta_deg", [20.0, 45.0, 60.0, 80.0])
 @pytest.mark.parametrize("freq", [25.0, 40.0, 60.0])
@@ -208,8 +261,9 @@ def test_reduced_equilibrium_is_an_equilibrium(subjects, name, theta_deg, freq):
     assert x_eq[2] == pytest.approx(np.radians(theta_deg)) and x_eq[3] == 0.0
     assert 0.0 < alpha < 1.0  # the quadriceps can hold these angles
     for sv in ("resolved", "chapter"):
-        np.testing.assert_allclose(reduced_rhs(0.0, x_eq, [alpha, 0.0], s, frequency=freq, sv=sv), 0.0,
-                                   atol=1e-9 * max(1.0, x_eq[0]))
+        np.testing.assert_allclose(
+            reduced_rhs(0.0, x_eq, [alpha, 0.0], s, frequency=freq, sv=sv), 0.0, atol=1e-9 * max(1.0, x_eq[0])
+        )
     # perturb alpha: no longer an equilibrium
     assert np.abs(reduced_rhs(0.0, x_eq, [alpha * 1.1, 0.0], s, frequency=freq)).max() > 1.0
 
@@ -323,6 +377,7 @@ def test_inverse_recruitment_needs_positive_fixed_input(bad):
 
 
 # ---------------------------------------------------------------- integrators and determinism
+
 
 def test_rk4_agrees_with_the_reference_integrator_under_pulse_trains(healthy):
     sched = constant(Stim(35.0, 300.0, 40.0), Stim(30.0, 300.0, 33.0), stop=0.6)

@@ -31,6 +31,7 @@ def relaxed_input(subject):
 
 # ---------------------------------------------------------------- independent pendulum (plain numpy)
 
+
 def pendulum_constants(name):
     """(I, m g l, K_e, F_v) read straight from the shipped TOML file, not through fesknee's loader."""
     d = tomllib.loads(subject_path(name).read_text())
@@ -45,8 +46,15 @@ def independent_pendulum(name, theta0_deg, t_eval):
     def rhs(t, y):
         return np.array([y[1], (mgl * np.cos(y[0]) - ke * y[0] - fv * y[1]) / inertia])
 
-    sol = solve_ivp(rhs, (t_eval[0], t_eval[-1]), [np.radians(theta0_deg), 0.0], method="DOP853",
-                    rtol=1e-11, atol=1e-12, t_eval=t_eval)
+    sol = solve_ivp(
+        rhs,
+        (t_eval[0], t_eval[-1]),
+        [np.radians(theta0_deg), 0.0],
+        method="DOP853",
+        rtol=1e-11,
+        atol=1e-12,
+        t_eval=t_eval,
+    )
     assert sol.success
     return np.degrees(sol.y[0])
 
@@ -69,6 +77,7 @@ def local_maxima(y):
 
 
 # ---------------------------------------------------------------- passive pendulum
+
 
 @pytest.mark.parametrize("name", SUBJECTS)
 def test_rest_angle_is_a_little_under_90_deg(subjects, name):
@@ -216,13 +225,21 @@ def test_torque_signs_in_the_right_hand_side(subjects, name):
 
 # ---------------------------------------------------------------- the muscle
 
+
 def integrate_muscle(muscle, segments, eps_dot=0.0, x0=(0.0, 0.0)):
     """Integrate Eq. 6 alone over ``segments`` [(duration, u_ch, alpha), ...]; returns (K, F) samples."""
     x = np.array(x0, float)
     out = [x]
     for dur, u, a in segments:
-        sol = solve_ivp(lambda t, y: np.array(contractile_rates(y[0], y[1], u, a, eps_dot, muscle), float),
-                        (0.0, dur), x, method="DOP853", rtol=1e-10, atol=1e-9, max_step=dur / 4)
+        sol = solve_ivp(
+            lambda t, y: np.array(contractile_rates(y[0], y[1], u, a, eps_dot, muscle), float),
+            (0.0, dur),
+            x,
+            method="DOP853",
+            rtol=1e-10,
+            atol=1e-9,
+            max_step=dur / 4,
+        )
         out.extend(sol.y.T[1:])
         x = sol.y[:, -1]
     return np.array(out)
@@ -258,17 +275,22 @@ def test_force_bounded_by_alpha_F0_fl_under_a_pulse_train_then_decays(healthy, p
     assert off[-1, 1] < 1e-5 * F[-1]  # ... to zero (3 s at u_ch = -5/s)
 
 
-@pytest.mark.parametrize("quad,ham,theta0", [
-    (Stim(60, 300, 40), OFF, 90.0),
-    (OFF, Stim(60, 300, 40), 90.0),
-    (Stim(100, 300, 60), OFF, 45.0),
-    (Stim(35, 300, 40), Stim(35, 300, 40), 90.0),
-    (Stim(90, 300, 30), OFF, 130.0),
-])
+@pytest.mark.parametrize(
+    "quad,ham,theta0",
+    [
+        (Stim(60, 300, 40), OFF, 90.0),
+        (OFF, Stim(60, 300, 40), 90.0),
+        (Stim(100, 300, 60), OFF, 45.0),
+        (Stim(35, 300, 40), Stim(35, 300, 40), 90.0),
+        (Stim(90, 300, 30), OFF, 130.0),
+    ],
+)
 def test_full_model_forces_bounded_by_alpha_F0_and_decay_after_stimulation(healthy, quad, ham, theta0):
     res = simulate_open_loop(healthy, constant(quad, ham, stop=1.5), duration=4.5, theta0_deg=theta0, period=0.002)
-    for F, K, stim, m in ((res.force_q, res.states[:, 0], quad, healthy.quadriceps),
-                          (res.force_h, res.states[:, 1], ham, healthy.hamstrings)):
+    for F, K, stim, m in (
+        (res.force_q, res.states[:, 0], quad, healthy.quadriceps),
+        (res.force_h, res.states[:, 1], ham, healthy.hamstrings),
+    ):
         alpha = recruitment(stim.current, stim.pulse_width, m) if stim.on else 0.0
         assert F.min() >= 0.0 and K.min() >= 0.0
         assert F.max() <= alpha * m.max_force * (1 + 1e-9)
@@ -282,6 +304,7 @@ def test_full_model_forces_bounded_by_alpha_F0_and_decay_after_stimulation(healt
 
 
 # ---------------------------------------------------------------- reduced versus full (Fig. 11)
+
 
 @pytest.fixture(scope="module")
 def fig11(healthy):

@@ -24,8 +24,15 @@ TIMING_KEYS = ("solve_time_ms", "solve_cpu_ms", "step_time_ms")
 def run_scenario(name, model, plant=None, controller=None, **kw):
     sc = load_scenario(name)
     ctrl = controller or design(model)
-    return simulate_closed_loop(plant or model, ctrl, lambda t: np.radians(sc.reference_deg(t)), sc.duration,
-                                theta0_deg=sc.theta0_deg, torque=sc.torque, **kw)
+    return simulate_closed_loop(
+        plant or model,
+        ctrl,
+        lambda t: np.radians(sc.reference_deg(t)),
+        sc.duration,
+        theta0_deg=sc.theta0_deg,
+        torque=sc.torque,
+        **kw,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -37,8 +44,8 @@ def test_alpha_always_in_unit_interval(steps_run):
     a = steps_run.info["alpha"]
     assert np.all((a >= 0.0) & (a <= 1.0))
     assert np.all(steps_run.result.alpha[:, 0] <= 1.0)
-    assert np.all(steps_run.result.stim[:, 1, 0] == 0.0)          # quadriceps only
-    assert np.all(steps_run.info["qp_status"] == 1.0)             # every QP solved
+    assert np.all(steps_run.result.stim[:, 1, 0] == 0.0)  # quadriceps only
+    assert np.all(steps_run.info["qp_status"] == 1.0)  # every QP solved
 
 
 def test_pulse_width_at_fixed_current(steps_run):
@@ -106,7 +113,7 @@ def test_deterministic_and_reset(healthy):
     """Same inputs, same outputs -- with a fresh design and with the same design reused (cache, solver)."""
     c = design(healthy)
     first = _short(healthy, c)
-    _same(first, _short(healthy, c))               # reused: reset clears everything
+    _same(first, _short(healthy, c))  # reused: reset clears everything
     _same(first, _short(healthy, design(healthy)))  # fresh design
 
 
@@ -143,9 +150,10 @@ def test_reset_gives_the_initial_state(healthy):
 
 
 def test_noisy_angle_every_qp_solved(healthy):
-    run = simulate_closed_loop(healthy, design(healthy), lambda t: np.radians(90.0 if t < 0.3 else 50.0), 1.5,
-                               noise_deg=0.5, seed=3)
-    assert np.all(np.isin(run.info["qp_status"], (1.0, 2.0)))      # OSQP: solved (or solved inaccurate)
+    run = simulate_closed_loop(
+        healthy, design(healthy), lambda t: np.radians(90.0 if t < 0.3 else 50.0), 1.5, noise_deg=0.5, seed=3
+    )
+    assert np.all(np.isin(run.info["qp_status"], (1.0, 2.0)))  # OSQP: solved (or solved inaccurate)
     assert np.all((run.info["alpha"] >= 0) & (run.info["alpha"] <= 1))
 
 
@@ -156,8 +164,17 @@ def test_no_reference_stimulates_nothing(healthy):
     assert not q.on and not h.on and info["alpha"] == 0.0
 
 
-@pytest.mark.parametrize("bad", [dict(horizon=5, control_horizon=10), dict(control_horizon=0), dict(period=0.0),
-                                 dict(r=0.0), dict(q_theta=-1.0), dict(theta_min_deg=90.0)])
+@pytest.mark.parametrize(
+    "bad",
+    [
+        dict(horizon=5, control_horizon=10),
+        dict(control_horizon=0),
+        dict(period=0.0),
+        dict(r=0.0),
+        dict(q_theta=-1.0),
+        dict(theta_min_deg=90.0),
+    ],
+)
 def test_bad_options_raise(healthy, bad):
     with pytest.raises(ValueError):
         design(healthy, **bad)
@@ -188,7 +205,12 @@ def test_alpha_in_unit_interval_for_random_references(healthy, shared_mpc, first
 @settings(max_examples=200)
 @given(refs=st.lists(st.floats(40.0, 90.0), min_size=1, max_size=4), noise=st.sampled_from([0.0, 0.1, 0.5]))
 def test_alpha_in_unit_interval_for_random_references_long(healthy, shared_mpc, refs, noise):
-    run = simulate_closed_loop(healthy, shared_mpc, lambda t: np.radians(refs[min(int(t / 0.7), len(refs) - 1)]),
-                               0.7 * len(refs), noise_deg=noise)
+    run = simulate_closed_loop(
+        healthy,
+        shared_mpc,
+        lambda t: np.radians(refs[min(int(t / 0.7), len(refs) - 1)]),
+        0.7 * len(refs),
+        noise_deg=noise,
+    )
     a = run.info["alpha"]
     assert np.all((a >= 0.0) & (a <= 1.0))

@@ -23,8 +23,9 @@ def nmpc(healthy):
 @pytest.fixture(scope="module")
 def steps_run(healthy, nmpc):
     sc = load_scenario("mpc-steps")
-    return simulate_closed_loop(healthy, nmpc, lambda t: float(np.radians(sc.reference_deg(t))), sc.duration,
-                                theta0_deg=sc.theta0_deg)
+    return simulate_closed_loop(
+        healthy, nmpc, lambda t: float(np.radians(sc.reference_deg(t))), sc.duration, theta0_deg=sc.theta0_deg
+    )
 
 
 def _observations(n=60, theta_ref_deg=45.0):
@@ -49,7 +50,7 @@ def test_protocol_and_info(nmpc):
     assert {"solve_time_ms", "alpha", "saturated", "solver_status"} <= set(info)
     assert SOLVER_STATUS[info["solver_status"]] == "success"
     assert all(isinstance(v, float) for v in info.values())
-    assert not cmd[1].on                                  # quadriceps only
+    assert not cmd[1].on  # quadriceps only
 
 
 def test_tracks_mpc_steps_on_full_plant(steps_run):
@@ -63,20 +64,21 @@ def test_tracks_mpc_steps_on_full_plant(steps_run):
 def test_input_bounds_respected(steps_run):
     a = steps_run.info["alpha"]
     assert np.all((a >= 0.0) & (a <= 1.0))
-    assert np.all(steps_run.result.alpha[:, 1] == 0.0)     # never the hamstrings
+    assert np.all(steps_run.result.alpha[:, 1] == 0.0)  # never the hamstrings
 
 
 def test_soft_angle_bound_holds_against_an_unreachable_reference(healthy, nmpc):
     """Held at 60 deg, then asked for -15 deg (past full extension): the soft bound stops the knee at 0 deg."""
+
     def ref(t):
         return np.radians(60.0 if t < 0.5 else -15.0)
 
     th = simulate_closed_loop(healthy, nmpc, ref, 3.0).result.theta_deg
     assert th[50:].min() > -1.0
-    assert abs(th[-50:].mean()) < 1.0                     # it still goes as far as allowed
+    assert abs(th[-50:].mean()) < 1.0  # it still goes as far as allowed
     unbounded = design(healthy, theta_bounds_deg=(-30.0, 90.0), codegen=False)
     th2 = simulate_closed_loop(healthy, unbounded, ref, 3.0).result.theta_deg
-    assert th2[-50:].mean() < -5.0                         # the bound is what stopped it
+    assert th2[-50:].mean() < -5.0  # the bound is what stopped it
 
 
 def test_deterministic_and_reset_clears_warm_start(nmpc):
@@ -98,7 +100,7 @@ def test_state_is_not_mutated(nmpc):
     nmpc.step(st, obs[0])
     np.testing.assert_array_equal(st.S, S)
     with pytest.raises(ValueError):
-        st.S[0, 0] = 1.0                                   # read-only arrays
+        st.S[0, 0] = 1.0  # read-only arrays
 
 
 def test_compiled_and_virtual_machine_agree(healthy):
@@ -111,8 +113,16 @@ def test_compiled_and_virtual_machine_agree(healthy):
     np.testing.assert_allclose(a, b, atol=1e-8)
 
 
-@pytest.mark.parametrize("bad", [dict(horizon=0), dict(control_horizon=40), dict(period=0.0),
-                                 dict(theta_bounds_deg=(90.0, 0.0)), dict(qp_solver="nope")])
+@pytest.mark.parametrize(
+    "bad",
+    [
+        dict(horizon=0),
+        dict(control_horizon=40),
+        dict(period=0.0),
+        dict(theta_bounds_deg=(90.0, 0.0)),
+        dict(qp_solver="nope"),
+    ],
+)
 def test_bad_options_raise(healthy, bad):
     with pytest.raises(ValueError):
         design(healthy, **bad)
@@ -128,4 +138,4 @@ def test_weights_change_the_response(healthy):
     soft = design(healthy, weights=NMPCWeights(r_delta=600.0), codegen=False)
     a_soft = [al for _, al in _commands(soft, obs)[0]]
     a_def = [al for _, al in _commands(design(healthy, codegen=False), obs)[0]]
-    assert 0 < a_soft[0] < a_def[0]                       # heavier increments: a gentler first move
+    assert 0 < a_soft[0] < a_def[0]  # heavier increments: a gentler first move

@@ -13,20 +13,35 @@ import pydantic
 import pytest
 import tomli_w
 
-from fesknee.model.params import (PARAM_NAMES, Geometry, Muscle, ParameterError, Passive, Segment, Subject,
-                                  list_subjects, load_subject, save_subject, subject_path)
+from fesknee.model.params import (
+    PARAM_NAMES,
+    Geometry,
+    Muscle,
+    ParameterError,
+    Passive,
+    Segment,
+    Subject,
+    list_subjects,
+    load_subject,
+    save_subject,
+    subject_path,
+)
 
 SUBJECTS = ("healthy", "paraplegic1", "paraplegic2")
 
 # The chapter's tables, as printed (Table 1 is one subject's; the files use it for all three).
 TABLE_1 = {"thigh_length": 0.3726, "pulley_radius": 0.0397, "quad_insertion": 0.0401, "ham_insertion": 0.0648}
-TABLE_2 = {"healthy": (0.1682, 4.8852, 0.1946), "paraplegic1": (0.1536, 4.5830, 0.192),
-           "paraplegic2": (0.2092, 5.6162, 0.2026)}  # I [kg m^2], m [kg], l [m] (printed in cm)
+TABLE_2 = {
+    "healthy": (0.1682, 4.8852, 0.1946),
+    "paraplegic1": (0.1536, 4.5830, 0.192),
+    "paraplegic2": (0.2092, 5.6162, 0.2026),
+}  # I [kg m^2], m [kg], l [m] (printed in cm)
 TABLE_3 = {"healthy": (0.0838, 0.17), "paraplegic1": (0.0659, 0.1095), "paraplegic2": (0.0897, 0.0529)}
 TABLE_4 = {"quadriceps": (1e4, 0.41, 0.08), "hamstrings": (1e4, 0.38, 0.10)}  # k_s, L_c0, L_s0
 
 
 # ---------------------------------------------------------------- the shipped files
+
 
 def test_shipped_subjects():
     assert list_subjects() == list(SUBJECTS)
@@ -49,8 +64,12 @@ def test_shipped_values_are_the_chapters_tables(subjects, name):
 def test_every_parameter_has_a_source(subjects, name):
     s = subjects[name]
     data = tomllib.loads(subject_path(name).read_text())
-    in_file = {f"{part}.{field}" for part, table in data.items() if isinstance(table, dict) and part != "sources"
-               for field in table}
+    in_file = {
+        f"{part}.{field}"
+        for part, table in data.items()
+        if isinstance(table, dict) and part != "sources"
+        for field in table
+    }
     assert in_file <= set(s.sources), sorted(in_file - set(s.sources))  # every value written has its source
     assert set(s.sources) <= set(PARAM_NAMES)
     assert len(in_file) >= 37  # Tables 1-4 and every value the chapter lacks
@@ -58,8 +77,14 @@ def test_every_parameter_has_a_source(subjects, name):
     # what the chapter gives is attributed to its table; what it lacks says so
     for key in ("segment.mass", "passive.viscosity", "geometry.pulley_radius", "quadriceps.series_stiffness"):
         assert re.search(r"Table [1-4]", s.sources[key]), key
-    for key in ("quadriceps.max_force", "hamstrings.max_stiffness", "quadriceps.contraction_rate",
-                "quadriceps.threshold_charge", "passive.stop_stiffness", "segment.gravity"):
+    for key in (
+        "quadriceps.max_force",
+        "hamstrings.max_stiffness",
+        "quadriceps.contraction_rate",
+        "quadriceps.threshold_charge",
+        "passive.stop_stiffness",
+        "segment.gravity",
+    ):
         assert re.search(r"assumed|calibrated|not in the chapter", s.sources[key]), key
 
 
@@ -110,9 +135,11 @@ def test_derived_muscle_constants(healthy):
 
 # ---------------------------------------------------------------- bad files
 
+
 def _set(part, field, value):
     def mutate(d):
         (d[part] if part else d)[field] = value
+
     return mutate
 
 
@@ -122,6 +149,7 @@ def _del(part, field=None):
             del d[part]
         else:
             del d[part][field]
+
     return mutate
 
 
@@ -139,15 +167,19 @@ BAD_FILES = [
     ("nan-mass", _set("segment", "mass", math.nan), ["'segment.mass'", "0 < value <= 50 kg"]),
     ("inf-force", _set("quadriceps", "max_force", math.inf), ["'quadriceps.max_force'", "<= 10000.0 N"]),
     ("force-too-large", _set("quadriceps", "max_force", 2e4), ["'quadriceps.max_force'", "0 < value <= 10000.0 N"]),
-    ("negative-viscosity", _set("passive", "viscosity", -0.1),
-     ["'passive.viscosity'", "0 <= value <= 10 N m s/rad"]),
+    ("negative-viscosity", _set("passive", "viscosity", -0.1), ["'passive.viscosity'", "0 <= value <= 10 N m s/rad"]),
     ("stop-out-of-range", _set("passive", "flexion_stop", 60.0), ["'passive.flexion_stop'", "90 <= value <= 180 deg"]),
-    ("insertion-not-beyond-pulley", _set("geometry", "quad_insertion", 0.0397),
-     ["'geometry'", "quad_insertion", "pulley_radius", "0.0397"]),
-    ("saturation-below-threshold", _set("hamstrings", "saturation_charge", 5.0),
-     ["'hamstrings'", "saturation_charge", "threshold_charge"]),
-    ("eq6-denominator", _set("quadriceps", "series_stiffness", 2000.0),
-     ["'quadriceps'", "series_stiffness", "< 1"]),
+    (
+        "insertion-not-beyond-pulley",
+        _set("geometry", "quad_insertion", 0.0397),
+        ["'geometry'", "quad_insertion", "pulley_radius", "0.0397"],
+    ),
+    (
+        "saturation-below-threshold",
+        _set("hamstrings", "saturation_charge", 5.0),
+        ["'hamstrings'", "saturation_charge", "threshold_charge"],
+    ),
+    ("eq6-denominator", _set("quadriceps", "series_stiffness", 2000.0), ["'quadriceps'", "series_stiffness", "< 1"]),
     ("bad-sources-field", lambda d: d["sources"].update({"segment.weight": "x"}), ["sources key 'segment.weight'"]),
     ("bad-sources-table", lambda d: d["sources"].update({"muscle": "x"}), ["sources key 'muscle'"]),
 ]
@@ -181,7 +213,8 @@ def test_several_errors_are_all_reported_one_per_line(healthy_toml, tmp_path):
     lines = str(info.value).splitlines()
     assert len(lines) == 3 and all(line.startswith(f"{path}: field '") for line in lines)
     assert {"'segment.mass'", "'passive.viscosity'", "'geometry.thigh'"} == {
-        re.search(r"'[^']+'", line).group(0) for line in lines}
+        re.search(r"'[^']+'", line).group(0) for line in lines
+    }
 
 
 @pytest.mark.parametrize("text", ["this is = = not toml", "[segment\nmass = 1", "mass = 4.8852\nmass = 5.0"])

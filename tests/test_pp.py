@@ -13,7 +13,7 @@ from fesknee.simulation.metrics import tracking_metrics
 from fesknee.studies.scenarios import load_scenario
 
 POLE_SETS = [
-    ((-4.5 + 4.6j, -4.5 - 4.6j, -20.0), (-30.0, -35.0, -40.0, -12.0)),   # the defaults
+    ((-4.5 + 4.6j, -4.5 - 4.6j, -20.0), (-30.0, -35.0, -40.0, -12.0)),  # the defaults
     ((-3.0, -6.0, -17.0), (-25.0, -26.0 + 5j, -26.0 - 5j, -10.0)),
 ]
 
@@ -36,6 +36,7 @@ def test_closed_loop_eigenvalues_are_the_requested_poles(healthy, poles, observe
     # separation: the loop of the linear model with the observer has both sets
     Aa = np.zeros((7, 7))
     from fesknee.control.estimator import augmented
+
     A4, B4, C4 = augmented(g.lin)
     Kx = np.append(g.K, 0.0)
     # plant x (3), estimate error e (4): x+ = A x - B K (x - e_x) ; e+ = (A4 - A4 M C4) e
@@ -48,9 +49,14 @@ def test_closed_loop_eigenvalues_are_the_requested_poles(healthy, poles, observe
 
 def _run(healthy, name, controller=None, plant=None):
     sc = load_scenario(name)
-    return simulate_closed_loop(plant or healthy, controller or design(healthy),
-                                lambda t: np.radians(sc.reference_deg(t)), sc.duration,
-                                theta0_deg=sc.theta0_deg, torque=sc.torque)
+    return simulate_closed_loop(
+        plant or healthy,
+        controller or design(healthy),
+        lambda t: np.radians(sc.reference_deg(t)),
+        sc.duration,
+        theta0_deg=sc.theta0_deg,
+        torque=sc.torque,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -76,9 +82,14 @@ def test_without_disturbance_state_a_mismatched_plant_keeps_an_offset(healthy):
     """Why the default estimates a disturbance: with 20 % more mass the plain observer leaves an offset."""
     plant = healthy.with_scaled({"m": 1.2, "com": 1.2})
     with_d = tracking_metrics(_run(healthy, "extension-45", plant=plant))
-    without = tracking_metrics(_run(healthy, "extension-45", plant=plant,
-                                    controller=design(healthy, observer_poles=(-30.0, -35.0, -40.0),
-                                                      disturbance=False)))
+    without = tracking_metrics(
+        _run(
+            healthy,
+            "extension-45",
+            plant=plant,
+            controller=design(healthy, observer_poles=(-30.0, -35.0, -40.0), disturbance=False),
+        )
+    )
     assert with_d["steady_state_error_deg"] < 0.5
     assert without["steady_state_error_deg"] > 2 * with_d["steady_state_error_deg"]
 
@@ -94,8 +105,15 @@ def test_deterministic_and_reset(healthy):
     assert c.reset(o) == design(healthy).reset(o)
 
 
-@pytest.mark.parametrize("bad", [dict(poles=(-1.0, -2.0)), dict(poles=(1.0, -2.0, -3.0)),
-                                 dict(observer_poles=(-30.0, -35.0, -40.0)), dict(period=0.0)])
+@pytest.mark.parametrize(
+    "bad",
+    [
+        dict(poles=(-1.0, -2.0)),
+        dict(poles=(1.0, -2.0, -3.0)),
+        dict(observer_poles=(-30.0, -35.0, -40.0)),
+        dict(period=0.0),
+    ],
+)
 def test_bad_options_raise(healthy, bad):
     with pytest.raises(ValueError):
         design(healthy, **bad)

@@ -14,9 +14,29 @@ from fesknee.model.params import load_subject
 from fesknee.studies.report import MARKER, build_report
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-         "--disable-background-networking", "--disable-component-update", "--disable-sync"]
-EXPECTED_FIGURES = {"pendulum", "fig4-pendulum-id", "fig4-geometry", "fig8", "fig9", "fig11", "fig12", "fig13", "fig14", "fig15", "fig16"}
+FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+EXPECTED_FIGURES = {
+    "pendulum",
+    "fig4-pendulum-id",
+    "fig4-geometry",
+    "fig8",
+    "fig9",
+    "fig11",
+    "fig12",
+    "fig13",
+    "fig14",
+    "fig15",
+    "fig16",
+}
 
 
 @pytest.fixture(scope="module")
@@ -74,9 +94,21 @@ def test_report_marks_its_directory(report):
 def test_report_opens_in_headless_chromium_without_errors_and_draws_every_figure(report):
     _, index = report
     profile = tempfile.mkdtemp()
-    proc = subprocess.run([CHROMIUM, *FLAGS, f"--user-data-dir={profile}", "--enable-logging=stderr", "--v=0",
-                           "--virtual-time-budget=20000", "--dump-dom", index.as_uri()],
-                          capture_output=True, text=True, timeout=240)
+    proc = subprocess.run(
+        [
+            CHROMIUM,
+            *FLAGS,
+            f"--user-data-dir={profile}",
+            "--enable-logging=stderr",
+            "--v=0",
+            "--virtual-time-budget=20000",
+            "--dump-dom",
+            index.as_uri(),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
     shutil.rmtree(profile, ignore_errors=True)
     assert proc.returncode == 0, proc.stderr[-2000:]
     console = [line for line in proc.stderr.splitlines() if "CONSOLE" in line]

@@ -21,8 +21,7 @@ from typer.testing import CliRunner
 
 import fesknee.cli.robustness  # noqa: F401  (registers the command until cli/__init__ imports it)
 from fesknee.cli import app
-from fesknee.studies.robustness import (TIMING_COLUMNS, SweepSpec, draw_factors, factor_column, run_seed,
-                                        run_sweep)
+from fesknee.studies.robustness import TIMING_COLUMNS, SweepSpec, draw_factors, factor_column, run_seed, run_sweep
 
 TINY = """\
 name = "tiny-steps"
@@ -49,13 +48,26 @@ def tiny(tmp_path_factory) -> Path:
 
 
 def _spec(tiny: Path, **kw) -> SweepSpec:
-    return SweepSpec(**{"controller": CONTROLLER, "scenario": str(tiny), "n": N, "spread": 0.25, "seed": SEED,
-                        **kw})
+    return SweepSpec(**{"controller": CONTROLLER, "scenario": str(tiny), "n": N, "spread": 0.25, "seed": SEED, **kw})
 
 
 def _args(tiny: Path, out: Path, *extra: str, seed: int = SEED) -> list[str]:
-    return ["robustness", "--controller", CONTROLLER, "--scenario", str(tiny), "--n", str(N), "--spread", "0.25",
-            "--seed", str(seed), "--out", str(out), *extra]
+    return [
+        "robustness",
+        "--controller",
+        CONTROLLER,
+        "--scenario",
+        str(tiny),
+        "--n",
+        str(N),
+        "--spread",
+        "0.25",
+        "--seed",
+        str(seed),
+        "--out",
+        str(out),
+        *extra,
+    ]
 
 
 def _det(df: pd.DataFrame) -> pd.DataFrame:
@@ -73,6 +85,7 @@ def reference(tiny, tmp_path_factory):
 
 # --------------------------------------------------------------------------- draws
 
+
 def test_run_draw_depends_only_on_seed_and_index(tiny):
     small, big = _spec(tiny), _spec(tiny, n=1000)
     children = np.random.SeedSequence(SEED).spawn(1000)
@@ -85,8 +98,9 @@ def test_run_draw_depends_only_on_seed_and_index(tiny):
     assert draw_factors(small, 0) != draw_factors(_spec(tiny, seed=SEED + 1), 0)
 
 
-@pytest.mark.parametrize("distribution, spread, lo, hi", [("uniform", 0.9, 0.1, 1.9), ("normal", 0.3, 0.4, 1.6),
-                                                          ("normal", 0.9, 0.1, 1.9)])
+@pytest.mark.parametrize(
+    "distribution, spread, lo, hi", [("uniform", 0.9, 0.1, 1.9), ("normal", 0.3, 0.4, 1.6), ("normal", 0.9, 0.1, 1.9)]
+)
 def test_factors_stay_in_their_bounds(tiny, distribution, spread, lo, hi):
     spec = _spec(tiny, distribution=distribution, spread=spread, params=("m", "segment.inertia", "K_e"))
     f = np.array([list(draw_factors(spec, i).values()) for i in range(300)])
@@ -96,6 +110,7 @@ def test_factors_stay_in_their_bounds(tiny, distribution, spread, lo, hi):
 
 
 # --------------------------------------------------------------------------- outputs
+
 
 def test_outputs_and_summary(reference):
     out, res = reference
@@ -121,6 +136,7 @@ def test_outputs_and_summary(reference):
 
 
 # --------------------------------------------------------------------------- backends
+
 
 def test_process_pool_gives_the_same_table(reference, tiny, tmp_path):
     _, ref = reference
@@ -171,8 +187,10 @@ def dask_cluster(tmp_path_factory):
         procs.append(subprocess.Popen(_dask_cli() + args, cwd=d, stdout=log, stderr=subprocess.STDOUT))
 
     try:
-        start(["scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard", "--scheduler-file", str(info)],
-              "scheduler")
+        start(
+            ["scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard", "--scheduler-file", str(info)],
+            "scheduler",
+        )
         deadline = time.monotonic() + 60
         while not (info.exists() and info.stat().st_size):
             if time.monotonic() > deadline or procs[0].poll() is not None:
@@ -181,8 +199,24 @@ def dask_cluster(tmp_path_factory):
         address = json.loads(info.read_text())["address"]
         assert address.startswith("tcp://127.0.0.1:")
         for k in range(2):
-            start(["worker", address, "--host", "127.0.0.1", "--nthreads", "1", "--nworkers", "1",
-                   "--no-dashboard", "--name", f"w{k}", "--memory-limit", "0"], f"worker{k}")
+            start(
+                [
+                    "worker",
+                    address,
+                    "--host",
+                    "127.0.0.1",
+                    "--nthreads",
+                    "1",
+                    "--nworkers",
+                    "1",
+                    "--no-dashboard",
+                    "--name",
+                    f"w{k}",
+                    "--memory-limit",
+                    "0",
+                ],
+                f"worker{k}",
+            )
         with distributed.Client(address, timeout="30s") as client:
             client.wait_for_workers(2, timeout=90)
         yield address
@@ -209,6 +243,7 @@ def test_dask_cluster_gives_the_same_table(reference, tiny, tmp_path, dask_clust
 
 # --------------------------------------------------------------------------- resume
 
+
 def _journal_lines(path: Path) -> list[dict]:
     if not path.exists():
         return []
@@ -225,14 +260,20 @@ def test_killed_sweep_resumes_without_recomputing(reference, tiny, tmp_path, mon
     _, ref = reference
     out = tmp_path / "killed"
     journal = out / ".partial" / "journal.jsonl"
-    proc = subprocess.Popen([sys.executable, "-c", LAUNCH, *_args(tiny, out, "--workers", "1")],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", LAUNCH, *_args(tiny, out, "--workers", "1")],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        start_new_session=True,
+    )
     try:
         deadline = time.monotonic() + 60
         while len(_journal_lines(journal)) < 2:
             if proc.poll() is not None:
-                pytest.fail(f"the sweep ended (rc {proc.returncode}) before it could be killed: "
-                            f"{proc.stderr.read().decode()[-1000:]}")
+                pytest.fail(
+                    f"the sweep ended (rc {proc.returncode}) before it could be killed: "
+                    f"{proc.stderr.read().decode()[-1000:]}"
+                )
             if time.monotonic() > deadline:
                 pytest.fail("no run was journaled within 60 s")
             time.sleep(0.01)
@@ -301,24 +342,28 @@ def test_systematic_failure_stops_the_sweep_and_failed_runs_are_retried(referenc
 
 # --------------------------------------------------------------------------- bad arguments
 
-@pytest.mark.parametrize("change, message", [
-    ({"--controller": "nope"}, "unknown controller 'nope'"),
-    ({"--scenario": "nope"}, "unknown scenario 'nope'"),
-    ({"--scenario": "pendulum"}, "closed-loop scenario"),
-    ({"--params": "m,zz"}, "unknown parameter 'zz'"),
-    ({"--params": "m,segment.mass"}, "same parameter more than once"),
-    ({"--params": "m,passive.flexion_stop", "--spread": "0.5"}, "takes 'passive.flexion_stop' out of its allowed"),
-    ({"--n": "0"}, "--n must be a positive"),
-    ({"--n": "-3"}, "--n must be a positive"),
-    ({"--spread": "0"}, "--spread must be within (0, 0.9]"),
-    ({"--spread": "0.95"}, "--spread must be within (0, 0.9]"),
-    ({"--spread": "-0.1"}, "--spread must be within (0, 0.9]"),
-    ({"--distribution": "cauchy"}, "--distribution must be 'uniform' or 'normal'"),
-    ({"--seed": "-1"}, "--seed must be a non-negative"),
-    ({"--workers": "2", "--scheduler": "tcp://127.0.0.1:8786"}, "either --workers or --scheduler"),
-    ({"--workers": "0"}, "--workers must be >= 1"),
-    ({"--scheduler": "127.0.0.1:8786"}, "tcp://HOST:PORT"),
-])
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ({"--controller": "nope"}, "unknown controller 'nope'"),
+        ({"--scenario": "nope"}, "unknown scenario 'nope'"),
+        ({"--scenario": "pendulum"}, "closed-loop scenario"),
+        ({"--params": "m,zz"}, "unknown parameter 'zz'"),
+        ({"--params": "m,segment.mass"}, "same parameter more than once"),
+        ({"--params": "m,passive.flexion_stop", "--spread": "0.5"}, "takes 'passive.flexion_stop' out of its allowed"),
+        ({"--n": "0"}, "--n must be a positive"),
+        ({"--n": "-3"}, "--n must be a positive"),
+        ({"--spread": "0"}, "--spread must be within (0, 0.9]"),
+        ({"--spread": "0.95"}, "--spread must be within (0, 0.9]"),
+        ({"--spread": "-0.1"}, "--spread must be within (0, 0.9]"),
+        ({"--distribution": "cauchy"}, "--distribution must be 'uniform' or 'normal'"),
+        ({"--seed": "-1"}, "--seed must be a non-negative"),
+        ({"--workers": "2", "--scheduler": "tcp://127.0.0.1:8786"}, "either --workers or --scheduler"),
+        ({"--workers": "0"}, "--workers must be >= 1"),
+        ({"--scheduler": "127.0.0.1:8786"}, "tcp://HOST:PORT"),
+    ],
+)
 def test_bad_arguments_exit_2_and_write_nothing(tiny, tmp_path, change, message):
     out = tmp_path / "never"
     opts = {"--controller": "pid", "--scenario": str(tiny), "--n": "4", "--spread": "0.25", "--out": str(out)}

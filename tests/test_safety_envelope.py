@@ -16,16 +16,26 @@ values = st.one_of(
     st.floats(allow_nan=True, allow_infinity=True),
     st.floats(-1e3, 1e3),
     st.sampled_from([0.0, -0.0, 1e308, -1e308, math.inf, -math.inf, math.nan, 20.0, 126.0, 500.0]),
-    st.integers(-10**30, 10**30),
-    st.none(), st.text(max_size=3), st.booleans(), st.complex_numbers(max_magnitude=10),
+    st.integers(-(10**30), 10**30),
+    st.none(),
+    st.text(max_size=3),
+    st.booleans(),
+    st.complex_numbers(max_magnitude=10),
 )
-stims = st.one_of(st.builds(Stim, values, values, values),
-                  st.builds(Stim, st.floats(0, 300), st.floats(0, 800), st.floats(0, 200)))
-commands = st.one_of(st.tuples(stims, stims), st.none(), st.just(()), st.tuples(stims),
-                     st.tuples(stims, stims, stims), st.lists(stims, min_size=2, max_size=2),
-                     st.just("command"), st.integers())
-angles = st.one_of(st.none(), st.floats(allow_nan=True, allow_infinity=True), st.floats(-1.0, 3.0),
-                   st.text(max_size=2))
+stims = st.one_of(
+    st.builds(Stim, values, values, values), st.builds(Stim, st.floats(0, 300), st.floats(0, 800), st.floats(0, 200))
+)
+commands = st.one_of(
+    st.tuples(stims, stims),
+    st.none(),
+    st.just(()),
+    st.tuples(stims),
+    st.tuples(stims, stims, stims),
+    st.lists(stims, min_size=2, max_size=2),
+    st.just("command"),
+    st.integers(),
+)
+angles = st.one_of(st.none(), st.floats(allow_nan=True, allow_infinity=True), st.floats(-1.0, 3.0), st.text(max_size=2))
 
 
 def _check_step_sequence(env, sequence):
@@ -38,9 +48,12 @@ def _check_step_sequence(env, sequence):
         for i, (s, last) in enumerate(zip(safe, state.last)):
             base = last.current if last.on else 0.0
             assert s.current <= base + env.max_current_step + 1e-9
-            guarded = theta is not None and (not isinstance(theta, float) or not math.isfinite(theta)
-                                             or (i == 0 and math.degrees(theta) < lo)
-                                             or (i == 1 and math.degrees(theta) > hi))
+            guarded = theta is not None and (
+                not isinstance(theta, float)
+                or not math.isfinite(theta)
+                or (i == 0 and math.degrees(theta) < lo)
+                or (i == 1 and math.degrees(theta) > hi)
+            )
             if guarded:
                 assert s.current <= max(0.0, base - env.guard_ramp) + 1e-9 or not s.on
         assert new.interventions == state.interventions + len(events)
@@ -78,16 +91,19 @@ def test_apply_output_inside_envelope_10k(command):
     assert ENV.contains(safe)
 
 
-@pytest.mark.parametrize("stim, expected, event", [
-    (Stim(250.0, 300.0, 40.0), Stim(100.0, 300.0, 40.0), "quadriceps:current_limit"),
-    (Stim(100.0, 500.0, 40.0), Stim(100.0, 500.0, 40.0), None),
-    (Stim(60.0, 900.0, 40.0), Stim(60.0, 500.0, 40.0), "quadriceps:pulse_width_limit"),
-    (Stim(60.0, 10.0, 40.0), OFF, "quadriceps:pulse_width_below_min"),
-    (Stim(60.0, 300.0, 400.0), Stim(60.0, 300.0, 100.0), "quadriceps:frequency_limit"),
-    (Stim(-1.0, 300.0, 40.0), OFF, "quadriceps:negative"),
-    (Stim(math.inf, 300.0, 40.0), OFF, "quadriceps:non_finite"),
-    (Stim("60", 300.0, 40.0), OFF, "quadriceps:malformed"),
-])
+@pytest.mark.parametrize(
+    "stim, expected, event",
+    [
+        (Stim(250.0, 300.0, 40.0), Stim(100.0, 300.0, 40.0), "quadriceps:current_limit"),
+        (Stim(100.0, 500.0, 40.0), Stim(100.0, 500.0, 40.0), None),
+        (Stim(60.0, 900.0, 40.0), Stim(60.0, 500.0, 40.0), "quadriceps:pulse_width_limit"),
+        (Stim(60.0, 10.0, 40.0), OFF, "quadriceps:pulse_width_below_min"),
+        (Stim(60.0, 300.0, 400.0), Stim(60.0, 300.0, 100.0), "quadriceps:frequency_limit"),
+        (Stim(-1.0, 300.0, 40.0), OFF, "quadriceps:negative"),
+        (Stim(math.inf, 300.0, 40.0), OFF, "quadriceps:non_finite"),
+        (Stim("60", 300.0, 40.0), OFF, "quadriceps:malformed"),
+    ],
+)
 def test_apply_limits(stim, expected, event):
     env = Envelope.from_subject(load_subject("healthy"), max_charge=(60.0, 60.0))
     safe, events = env.apply((stim, OFF))
@@ -159,8 +175,15 @@ def test_step_is_pure():
     assert a == b and state == ENV.reset() and dict(state.counts) == {}
 
 
-@pytest.mark.parametrize("options", [{"max_current": (math.nan, 10.0)}, {"max_current_step": 0.0},
-                                     {"angle_range_deg": (10.0, 5.0)}, {"max_charge": (10.0,)}])
+@pytest.mark.parametrize(
+    "options",
+    [
+        {"max_current": (math.nan, 10.0)},
+        {"max_current_step": 0.0},
+        {"angle_range_deg": (10.0, 5.0)},
+        {"max_charge": (10.0,)},
+    ],
+)
 def test_bad_configuration_is_rejected(options):
     base = {"max_current": (100.0, 100.0)}
     with pytest.raises(ValueError):

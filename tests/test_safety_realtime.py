@@ -65,8 +65,9 @@ def test_stop_file_stops_within_one_period(tmp_path):
         created["at"] = time.monotonic()
 
     threading.Thread(target=press).start()
-    rep = run_realtime(supervised(), dev, lambda t: 0.8, duration=5.0, stop_file=stop, handle_signals=False,
-                       priority=PRIORITY)
+    rep = run_realtime(
+        supervised(), dev, lambda t: 0.8, duration=5.0, stop_file=stop, handle_signals=False, priority=PRIORITY
+    )
     assert rep.stop_reason == "stop_file" and dev.commands[-1][1] == (OFF, OFF)
     if PRIORITY is not None:
         assert rep.stopped_at - created["at"] <= STOP_BOUND
@@ -91,7 +92,8 @@ def test_device_error_ends_the_run_and_stops():
     dev = Broken(S)
     rep = run_realtime(supervised(), dev, lambda t: 0.8, duration=2.0, handle_signals=False)
     assert rep.stop_reason.startswith("device_error") and (0.2, "device:disconnect") in [
-        (round(t, 6), e) for t, e in rep.events]
+        (round(t, 6), e) for t, e in rep.events
+    ]
     assert dev.stops == 1
 
 
@@ -108,13 +110,15 @@ def test_bad_arguments(bad):
         run_realtime(supervised(), VirtualDevice(S), lambda t: 0.8, **{"duration": 1.0, **bad})
 
 
-CLI = ("import sys; from fesknee.cli import app; from fesknee.cli import run; "
-       "sys.argv = ['fesknee'] + sys.argv[1:]; app()")
+CLI = (
+    "import sys; from fesknee.cli import app; from fesknee.cli import run; sys.argv = ['fesknee'] + sys.argv[1:]; app()"
+)
 
 
 def _cli(*args, **kw):
-    return subprocess.Popen([sys.executable, "-c", CLI, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, **kw)
+    return subprocess.Popen(
+        [sys.executable, "-c", CLI, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw
+    )
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
@@ -153,16 +157,23 @@ def test_sigterm_to_fesknee_run(tmp_path):
     assert rep["periods"] > 50
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--device", "usb"], "--device must be one of"), (["--device", "rehastim2"], "needs --port"),
-    (["--duration", "-1"], "--duration must be > 0"), (["--controller", "nope"], "unknown controller"),
-    (["--port", "/dev/null"], "only for --device rehastim2"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--device", "usb"], "--device must be one of"),
+        (["--device", "rehastim2"], "needs --port"),
+        (["--duration", "-1"], "--duration must be > 0"),
+        (["--controller", "nope"], "unknown controller"),
+        (["--port", "/dev/null"], "only for --device rehastim2"),
+    ],
+)
 def test_run_user_errors(args, message):
     from typer.testing import CliRunner
 
-    from fesknee.cli import app
-    from fesknee.cli import run  # noqa: F401  (registers the command)
+    from fesknee.cli import (
+        app,
+        run,  # noqa: F401  (registers the command)
+    )
 
     res = CliRunner().invoke(app, ["run", "--duration", "1", *args])
     assert res.exit_code == 2 and message in res.output

@@ -54,8 +54,10 @@ def device_commands(emu):
     out = []
     for c in emu.commands:
         if c.kind == "start":
-            pair = tuple(Stim(float(c.channels[ch][0]), float(c.channels[ch][1]), c.frequency)
-                         if c.channels[ch][0] > 0 else OFF for ch in (1, 2))
+            pair = tuple(
+                Stim(float(c.channels[ch][0]), float(c.channels[ch][1]), c.frequency) if c.channels[ch][0] > 0 else OFF
+                for ch in (1, 2)
+            )
             out.append(pair)
     return out
 
@@ -75,7 +77,8 @@ def test_connect_initialise_update_stop(emu):
     assert starts[-1].channels == {1: (0, 0, 0), 2: (30, 250, 0)}
     assert emu.commands[-1].kind == "stop" and not emu.stimulating
     assert {"InitAck", "InitChannelListMode", "StartChannelListMode", "StopChannelListMode"} <= {
-        f.command for f in emu.frames}
+        f.command for f in emu.frames
+    }
     assert all(f.checksum_ok for f in emu.frames)
 
 
@@ -84,8 +87,11 @@ def test_commands_outside_the_envelope_never_reach_the_port(emu):
     dev.open()
     try:
         n = len(emu.frames)
-        for bad in [(Stim(120.0, 300.0, 40.0), OFF), (Stim(math.nan, 300.0, 40.0), OFF),
-                    (Stim(50.0, 300.0, 40.0), Stim(50.0, 300.0, 40.0))]:
+        for bad in [
+            (Stim(120.0, 300.0, 40.0), OFF),
+            (Stim(math.nan, 300.0, 40.0), OFF),
+            (Stim(50.0, 300.0, 40.0), Stim(50.0, 300.0, 40.0)),
+        ]:
             with pytest.raises(ValueError, match="outside the envelope"):
                 dev.send(bad)
         time.sleep(0.05)
@@ -171,11 +177,31 @@ def test_a_silent_port_fails_to_open_in_bounded_time():
 
 def test_sigterm_stops_the_device_within_one_period(emu, tmp_path):
     report = tmp_path / "run.json"
-    cli = ("import sys; from fesknee.cli import app; from fesknee.cli import run; "
-           "sys.argv = ['fesknee'] + sys.argv[1:]; app()")
-    p = subprocess.Popen([sys.executable, "-c", cli, "run", "--device", "rehastim2", "--port", emu.port,
-                          "--duration", "60", "--report", str(report), "--ack-timeout", str(1e3 * ACK)],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    cli = (
+        "import sys; from fesknee.cli import app; from fesknee.cli import run; "
+        "sys.argv = ['fesknee'] + sys.argv[1:]; app()"
+    )
+    p = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            cli,
+            "run",
+            "--device",
+            "rehastim2",
+            "--port",
+            emu.port,
+            "--duration",
+            "60",
+            "--report",
+            str(report),
+            "--ack-timeout",
+            str(1e3 * ACK),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert p.stderr.readline().startswith("running"), p.stderr.read()
         assert emu.wait_for(lambda e: e.stimulating, timeout=10.0)

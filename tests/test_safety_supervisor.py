@@ -53,12 +53,20 @@ def steady(n=40):
     return Scripted(tuple([(STIM, OFF)] * n))
 
 
-@pytest.mark.parametrize("theta, ts, reason", [
-    (math.nan, 0.01, "sensor:non_finite"), (math.inf, 0.01, "sensor:non_finite"),
-    ("1.0", 0.01, "sensor:non_finite"), (1.0, None, "sensor:dropout"), (1.0, 0.0, "sensor:stale_timestamp"),
-    (1.0, -1.0, "sensor:stale_timestamp"), (math.radians(175), 0.01, "sensor:out_of_range"),
-    (1.3, 0.01, "sensor:jump"), (1.05, 0.01, ""),
-])
+@pytest.mark.parametrize(
+    "theta, ts, reason",
+    [
+        (math.nan, 0.01, "sensor:non_finite"),
+        (math.inf, 0.01, "sensor:non_finite"),
+        ("1.0", 0.01, "sensor:non_finite"),
+        (1.0, None, "sensor:dropout"),
+        (1.0, 0.0, "sensor:stale_timestamp"),
+        (1.0, -1.0, "sensor:stale_timestamp"),
+        (math.radians(175), 0.01, "sensor:out_of_range"),
+        (1.3, 0.01, "sensor:jump"),
+        (1.05, 0.01, ""),
+    ],
+)
 def test_each_sensor_check_decides_on_the_sample(theta, ts, reason):
     prev = SensorState(theta=1.0, sample_time=0.0)
     ok, new, why = check_sample(SensorConfig(), prev, Measurement(0.01, theta, 0.8, sample_time=ts))
@@ -88,18 +96,21 @@ def test_sensor_fault_holds_then_ramps_to_zero_then_recovers():
     assert "supervisor:recovered" in events[16]
 
 
-@pytest.mark.parametrize("bad, reason", [
-    (RuntimeError("boom"), "controller:exception"),
-    (ZeroDivisionError(), "controller:exception"),
-    ((Stim(math.nan, 300.0, 40.0), OFF), "controller:non_finite"),
-    ((Stim(60.0, 300.0, 40.0), "off"), "controller:non_finite"),
-    (None, "controller:non_finite"),
-    (((STIM, OFF), {"solver_status": "infeasible"}), "controller:solver_failure"),
-    (((STIM, OFF), {"solver_status": 1.0}), "controller:solver_failure"),
-    (((STIM, OFF), {"qp_status": -2.0}), "controller:solver_failure"),
-    (((STIM, OFF), {"solver_status": "success", "u": math.nan}), "controller:solver_failure"),
-    (((STIM, OFF), {"solver_status": 0.0, "alpha": math.inf}), "controller:solver_failure"),
-])
+@pytest.mark.parametrize(
+    "bad, reason",
+    [
+        (RuntimeError("boom"), "controller:exception"),
+        (ZeroDivisionError(), "controller:exception"),
+        ((Stim(math.nan, 300.0, 40.0), OFF), "controller:non_finite"),
+        ((Stim(60.0, 300.0, 40.0), "off"), "controller:non_finite"),
+        (None, "controller:non_finite"),
+        (((STIM, OFF), {"solver_status": "infeasible"}), "controller:solver_failure"),
+        (((STIM, OFF), {"solver_status": 1.0}), "controller:solver_failure"),
+        (((STIM, OFF), {"qp_status": -2.0}), "controller:solver_failure"),
+        (((STIM, OFF), {"solver_status": "success", "u": math.nan}), "controller:solver_failure"),
+        (((STIM, OFF), {"solver_status": 0.0, "alpha": math.inf}), "controller:solver_failure"),
+    ],
+)
 def test_controller_faults_fall_back_at_once(bad, reason):
     script = tuple([(STIM, OFF)] * 5 + [bad] * 30)
     sup = Supervisor(Scripted(script), ENV, SupervisorConfig(ramp_periods=4))
@@ -121,8 +132,11 @@ def test_overrun_on_an_injected_clock_discards_the_late_command():
     ticks = iter([0.0, 0.001, 1.0, 1.02, 2.0, 2.001])
     sup = Supervisor(steady(), ENV, clock=lambda: next(ticks))
     out, _ = run(sup, [1.0] * 3)
-    assert [i["events"][:1] for _, i in out] == [("quadriceps:slew_limit",), ("controller:overrun",),
-                                                 ("supervisor:recovered",)]
+    assert [i["events"][:1] for _, i in out] == [
+        ("quadriceps:slew_limit",),
+        ("controller:overrun",),
+        ("supervisor:recovered",),
+    ]
     assert out[1][0][0].current == pytest.approx(20.0 * 0.95)
 
 
@@ -168,17 +182,24 @@ def test_supervised_pid_without_faults_is_the_pid_through_the_envelope():
 
 # -- property: whatever the controller returns and whatever the sensor says, the output is safe --
 
-floats = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.floats(-5.0, 5.0),
-                   st.sampled_from([1e308, -1e308, 0.0]))
+floats = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True), st.floats(-5.0, 5.0), st.sampled_from([1e308, -1e308, 0.0])
+)
 anything = st.one_of(st.none(), st.text(max_size=2), st.integers(), st.booleans())
-stims = st.one_of(st.builds(Stim, floats, floats, floats), st.builds(Stim, st.floats(0, 200),
-                                                                     st.floats(0, 800), st.floats(0, 200)))
+stims = st.one_of(
+    st.builds(Stim, floats, floats, floats), st.builds(Stim, st.floats(0, 200), st.floats(0, 800), st.floats(0, 200))
+)
 commands = st.one_of(st.tuples(stims, stims), anything)
-infos = st.dictionaries(st.sampled_from(["solver_status", "qp_status", "u", "alpha", "s", "saturated"]),
-                        st.one_of(floats, anything), max_size=3)
+infos = st.dictionaries(
+    st.sampled_from(["solver_status", "qp_status", "u", "alpha", "s", "saturated"]),
+    st.one_of(floats, anything),
+    max_size=3,
+)
 outputs = st.one_of(st.tuples(commands, infos), st.sampled_from([RuntimeError("x"), ValueError("y")]))
-samples = st.tuples(st.one_of(floats, st.floats(-0.3, 2.9), anything),
-                    st.one_of(st.none(), st.floats(-1.0, 1.0), st.floats(allow_nan=True, allow_infinity=True)))
+samples = st.tuples(
+    st.one_of(floats, st.floats(-0.3, 2.9), anything),
+    st.one_of(st.none(), st.floats(-1.0, 1.0), st.floats(allow_nan=True, allow_infinity=True)),
+)
 
 
 def _check(script, sensor):

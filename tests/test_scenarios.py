@@ -22,8 +22,7 @@ perturbations = [{ start = 1.0, duration = 0.1, torque = 2.0 }]
 
 def test_shipped_scenarios():
     names = list_scenarios()
-    for n in ("pendulum", "reduced-vs-full", "hosm-steps", "mpc-steps", "extension-45", "perturbation",
-              "robustness"):
+    for n in ("pendulum", "reduced-vs-full", "hosm-steps", "mpc-steps", "extension-45", "perturbation", "robustness"):
         assert n in names
         load_scenario(n)
 
@@ -52,15 +51,18 @@ def test_user_file_loads_and_runs(tmp_path):
     assert (out / "trajectory.csv").exists()
 
 
-@pytest.mark.parametrize("text, field, words", [
-    (GOOD.replace("duration = 2.0", "duration = -2.0"), "duration", "greater than 0"),
-    (GOOD.replace('kind = "closed-loop"', 'kind = "teleport"'), "kind", "closed-loop"),
-    (GOOD + "\nspeed = 3\n", "speed", "unknown field"),
-    (GOOD.replace("reference_default_deg = 90.0", ""), "(top level)", "reference_default_deg"),
-    (GOOD.replace("value_deg = 60.0", "value_deg = 400.0"), "steps.0.value_deg", "160"),
-    (GOOD.replace("torque = 2.0", 'torque = "big"'), "perturbations.0.torque", "number"),
-    ("name = [", "", "not valid TOML"),
-])
+@pytest.mark.parametrize(
+    "text, field, words",
+    [
+        (GOOD.replace("duration = 2.0", "duration = -2.0"), "duration", "greater than 0"),
+        (GOOD.replace('kind = "closed-loop"', 'kind = "teleport"'), "kind", "closed-loop"),
+        (GOOD + "\nspeed = 3\n", "speed", "unknown field"),
+        (GOOD.replace("reference_default_deg = 90.0", ""), "(top level)", "reference_default_deg"),
+        (GOOD.replace("value_deg = 60.0", "value_deg = 400.0"), "steps.0.value_deg", "160"),
+        (GOOD.replace("torque = 2.0", 'torque = "big"'), "perturbations.0.torque", "number"),
+        ("name = [", "", "not valid TOML"),
+    ],
+)
 def test_bad_scenario_files_name_file_field_and_range(tmp_path, text, field, words):
     p = tmp_path / "bad.toml"
     p.write_text(text)
@@ -81,8 +83,9 @@ def test_bad_scenario_file_on_the_cli_exits_2_and_writes_nothing(tmp_path):
 
 
 def test_unknown_controller_on_the_cli(tmp_path):
-    res = CliRunner().invoke(app, ["simulate", "--scenario", "extension-45", "--controller", "magic",
-                                   "--out", str(tmp_path / "o")])
+    res = CliRunner().invoke(
+        app, ["simulate", "--scenario", "extension-45", "--controller", "magic", "--out", str(tmp_path / "o")]
+    )
     assert res.exit_code == 2 and "unknown controller" in res.output
     assert not (tmp_path / "o").exists()
 

@@ -104,9 +104,13 @@ def compile_library(functions: list[ca.Function], name: str, extra_c: str = "") 
                 c_file = Path(tmp) / f"{name}.c"
                 c_file.write_text(src)
                 out = Path(tmp) / lib_path.name
-                subprocess.run([_compiler(), *_CFLAGS, str(c_file), "-o", str(out), "-lm"], check=True,
-                               capture_output=True, timeout=300)
-                os.replace(out, lib_path)           # atomic: concurrent builders do not clash
+                subprocess.run(
+                    [_compiler(), *_CFLAGS, str(c_file), "-o", str(out), "-lm"],
+                    check=True,
+                    capture_output=True,
+                    timeout=300,
+                )
+                os.replace(out, lib_path)  # atomic: concurrent builders do not clash
         lib = ctypes.CDLL(str(lib_path))
     except (OSError, subprocess.SubprocessError):
         lib = None

@@ -12,8 +12,12 @@ import typer
 
 from ..model.params import ParameterError
 
-app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
-                  help="Closed-loop FES control of the knee: model, identification, controllers, studies.")
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    help="Closed-loop FES control of the knee: model, identification, controllers, studies.",
+)
 
 
 class UserError(Exception):
@@ -40,12 +44,13 @@ def guarded(fn):
     return wrapper
 
 
-from . import commands  # noqa: E402,F401  (registers the core commands)
-
 # Sub-command groups register themselves here, one line each.
-from . import identify  # noqa: E402,F401
-from . import robustness  # noqa: E402,F401
-from . import run  # noqa: E402,F401
+from . import (
+    commands,  # noqa: E402,F401  (registers the core commands)
+    identify,  # noqa: E402,F401
+    robustness,  # noqa: E402,F401
+    run,  # noqa: E402,F401
+)
 
 
 def main() -> None:

@@ -21,7 +21,7 @@ console = Console()
 
 @app.command("subjects")
 @guarded
-def subjects(name: Optional[str] = typer.Argument(None, help="subject name or TOML file to show")) -> None:
+def subjects(name: str | None = typer.Argument(None, help="subject name or TOML file to show")) -> None:
     """List the shipped subjects, or show one with units and sources."""
     if name is None:
         for n in list_subjects():
@@ -68,8 +68,9 @@ def json_ready(value):
     return value
 
 
-def write_outputs(out: Path, result, metrics: dict, title: str, others: dict | None = None,
-                  extra_columns: tuple[str, ...] = ()) -> None:
+def write_outputs(
+    out: Path, result, metrics: dict, title: str, others: dict | None = None, extra_columns: tuple[str, ...] = ()
+) -> None:
     """Write trajectory.csv, metrics.json and figure.png into ``out`` atomically (all or nothing)."""
     from ..studies.figures import plot_trajectory
 
@@ -77,13 +78,15 @@ def write_outputs(out: Path, result, metrics: dict, title: str, others: dict | N
     tmp = Path(tempfile.mkdtemp(prefix=".fesknee-", dir=out.parent))
     try:
         result.resample(max(1, int(round(0.01 / (result.time[1] - result.time[0]))))).write_csv(
-            tmp / "trajectory.csv", extra_columns)
+            tmp / "trajectory.csv", extra_columns
+        )
         (tmp / "metrics.json").write_text(json.dumps(json_ready(metrics), indent=2, allow_nan=False))
         for name, other in (others or {}).items():
             if len(other.time) > 1 and other.time[1] - other.time[0] >= 0.0099:
                 other.write_csv(tmp / f"trajectory_{name}.csv")
-        plot_trajectory(result, title, {k: v for k, v in (others or {}).items() if not k.endswith("kHz")},
-                        tmp / "figure.png")
+        plot_trajectory(
+            result, title, {k: v for k, v in (others or {}).items() if not k.endswith("kHz")}, tmp / "figure.png"
+        )
         out.mkdir(parents=True, exist_ok=True)
         for f in tmp.iterdir():
             f.replace(out / f.name)
@@ -91,8 +94,7 @@ def write_outputs(out: Path, result, metrics: dict, title: str, others: dict | N
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-def run_scenario(scenario_name: str, subject: Subject, theta0: float | None, duration: float | None,
-                 **options):
+def run_scenario(scenario_name: str, subject: Subject, theta0: float | None, duration: float | None, **options):
     """Run a scenario by kind; returns the study output."""
     from ..studies import open_loop
 
@@ -112,11 +114,12 @@ def simulate(
     scenario: str = typer.Option(..., "--scenario", help="scenario name or TOML file"),
     subject: str = typer.Option("healthy", "--subject", help="plant subject: name or TOML file"),
     out: Path = typer.Option(..., "--out", help="output directory"),
-    theta0: Optional[float] = typer.Option(None, "--theta0", help="initial knee angle [deg]"),
-    duration: Optional[float] = typer.Option(None, "--duration", help="simulated time [s]"),
-    controller: Optional[str] = typer.Option(None, "--controller", help="closed loop: hosm, hosm-chapter, mpc, pp, pid"),
-    model_subject: Optional[str] = typer.Option(None, "--model-subject",
-                                                help="controller's model: name or TOML (default: the plant's)"),
+    theta0: float | None = typer.Option(None, "--theta0", help="initial knee angle [deg]"),
+    duration: float | None = typer.Option(None, "--duration", help="simulated time [s]"),
+    controller: str | None = typer.Option(None, "--controller", help="closed loop: hosm, hosm-chapter, mpc, pp, pid"),
+    model_subject: str | None = typer.Option(
+        None, "--model-subject", help="controller's model: name or TOML (default: the plant's)"
+    ),
     seed: int = typer.Option(0, "--seed", help="seed of the measurement noise"),
     noise: float = typer.Option(0.0, "--noise-deg", help="measurement noise sd [deg]"),
     fault: list[str] = typer.Option([], "--fault", help="inject KIND@T[:DURATION] (repeatable), e.g. sensor-nan@2:0.5"),
@@ -131,8 +134,11 @@ def simulate(
     sc = load_scenario(scenario)
     if sc.kind != "closed-loop" and (controller or model_subject or faults):
         raise UserError(f"scenario '{sc.name}' is open loop: --controller, --model-subject and --fault do not apply")
-    options = dict(controller=controller, model=model, seed=seed, noise_deg=noise,
-                   faults=faults) if sc.kind == "closed-loop" else {}
+    options = (
+        dict(controller=controller, model=model, seed=seed, noise_deg=noise, faults=faults)
+        if sc.kind == "closed-loop"
+        else {}
+    )
     _check_controller(controller)
     sc, output = run_scenario(scenario, plant, theta0, duration, **options)
     extra = ("s",) if "s" in output.result.extra else ()
@@ -162,7 +168,7 @@ def compare(
     scenario: str = typer.Option(..., "--scenario", help="closed-loop scenario name or TOML file"),
     controllers: str = typer.Option("pp,mpc,hosm", "--controllers", help="comma-separated controller names"),
     subject: str = typer.Option("healthy", "--subject", help="plant subject"),
-    model_subject: Optional[str] = typer.Option(None, "--model-subject", help="controllers' model"),
+    model_subject: str | None = typer.Option(None, "--model-subject", help="controllers' model"),
     out: Path = typer.Option(..., "--out", help="output directory"),
 ) -> None:
     """Run several controllers on one scenario: overlay figures and a metrics table (CSV, Markdown)."""

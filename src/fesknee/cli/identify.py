@@ -27,8 +27,17 @@ synth_app = typer.Typer(no_args_is_help=True, help="Write synthetic experiments 
 app.add_typer(identify_app, name="identify")
 app.add_typer(synth_app, name="synth")
 
-ISSUE4_KEYS = ("F_v", "K_e", "F_v_sd_percent", "K_e_sd_percent", "fit_rmse_deg",
-               "first_swing_deg", "plateau_deg", "relaxation_index", "n_oscillations")
+ISSUE4_KEYS = (
+    "F_v",
+    "K_e",
+    "F_v_sd_percent",
+    "K_e_sd_percent",
+    "fit_rmse_deg",
+    "first_swing_deg",
+    "plateau_deg",
+    "relaxation_index",
+    "n_oscillations",
+)
 """The JSON keys of ``identify pendulum`` with the chapter's structure."""
 
 
@@ -62,8 +71,9 @@ def _segment(body_mass, height, sex, inertia, mass, com):
             if not lo < v <= hi:
                 raise UserError(f"{name} must be in ({lo}, {hi}], got {v:g}")
         return (inertia, mass, com), "given on the command line"
-    raise UserError("give the shank's inertial parameters: --body-mass KG --height M [--sex], "
-                    "or --inertia KG_M2 --mass KG --com M")
+    raise UserError(
+        "give the shank's inertial parameters: --body-mass KG --height M [--sex], or --inertia KG_M2 --mass KG --com M"
+    )
 
 
 def _echo_warnings(caught) -> list[str]:
@@ -81,29 +91,35 @@ def _echo_warnings(caught) -> list[str]:
 def identify_pendulum(
     file: Path = typer.Argument(..., help="pendulum-test recording: .c3d, or .csv with markers or time,theta_deg"),
     markers: str = typer.Option("HIP,KNEE,ANKLE", "--markers", help="hip, knee and ankle marker labels"),
-    units: Optional[str] = typer.Option(None, "--units", help="marker units, mm or m (default: the C3D's, mm for CSV)"),
-    body_mass: Optional[float] = typer.Option(None, "--body-mass", help="body mass (kg) (de Leva 1996)"),
-    height: Optional[float] = typer.Option(None, "--height", help="stature (m) (de Leva 1996)"),
+    units: str | None = typer.Option(None, "--units", help="marker units, mm or m (default: the C3D's, mm for CSV)"),
+    body_mass: float | None = typer.Option(None, "--body-mass", help="body mass (kg) (de Leva 1996)"),
+    height: float | None = typer.Option(None, "--height", help="stature (m) (de Leva 1996)"),
     sex: str = typer.Option("male", "--sex", help="male or female (de Leva 1996)"),
-    inertia: Optional[float] = typer.Option(None, "--inertia", help="I about the knee (kg m^2)"),
-    mass: Optional[float] = typer.Option(None, "--mass", help="shank-and-foot mass (kg)"),
-    com: Optional[float] = typer.Option(None, "--com", help="knee to centre of mass (m)"),
-    release_time: Optional[float] = typer.Option(None, "--release-time", help="release (s) (default: detected)"),
-    out: Optional[Path] = typer.Option(None, "--out", help="JSON of identified values (default: print only)"),
-    subject_out: Optional[Path] = typer.Option(None, "--subject-out", help="subject TOML for fesknee simulate"),
-    figure: Optional[Path] = typer.Option(None, "--figure", help="PNG of measured vs re-simulated angle "
-                                          "(default: next to --out)"),
-    base_subject: str = typer.Option("healthy", "--base-subject",
-                                     help="subject whose geometry and muscles the TOML keeps"),
-    cutoff: Optional[float] = typer.Option(None, "--cutoff", help="low-pass cutoff (Hz) (default 5)"),
-    passive: str = typer.Option("chapter", "--passive",
-                                help="passive structure: chapter, rest-angle, baseline-torque, or auto (AIC/BIC)"),
-    refine: Optional[bool] = typer.Option(None, "--refine/--no-refine",
-                                          help="trajectory refinement (default: on unless --passive chapter)"),
+    inertia: float | None = typer.Option(None, "--inertia", help="I about the knee (kg m^2)"),
+    mass: float | None = typer.Option(None, "--mass", help="shank-and-foot mass (kg)"),
+    com: float | None = typer.Option(None, "--com", help="knee to centre of mass (m)"),
+    release_time: float | None = typer.Option(None, "--release-time", help="release (s) (default: detected)"),
+    out: Path | None = typer.Option(None, "--out", help="JSON of identified values (default: print only)"),
+    subject_out: Path | None = typer.Option(None, "--subject-out", help="subject TOML for fesknee simulate"),
+    figure: Path | None = typer.Option(
+        None, "--figure", help="PNG of measured vs re-simulated angle (default: next to --out)"
+    ),
+    base_subject: str = typer.Option(
+        "healthy", "--base-subject", help="subject whose geometry and muscles the TOML keeps"
+    ),
+    cutoff: float | None = typer.Option(None, "--cutoff", help="low-pass cutoff (Hz) (default 5)"),
+    passive: str = typer.Option(
+        "chapter", "--passive", help="passive structure: chapter, rest-angle, baseline-torque, or auto (AIC/BIC)"
+    ),
+    refine: bool | None = typer.Option(
+        None, "--refine/--no-refine", help="trajectory refinement (default: on unless --passive chapter)"
+    ),
     criterion: str = typer.Option("bic", "--criterion", help="aic or bic, for --passive auto"),
-    thigh_inclination: Optional[float] = typer.Option(
-        None, "--thigh-inclination", help="thigh below horizontal (deg) (default: from the hip and knee markers; "
-        "0 for a time,theta_deg file)"),
+    thigh_inclination: float | None = typer.Option(
+        None,
+        "--thigh-inclination",
+        help="thigh below horizontal (deg) (default: from the hip and knee markers; 0 for a time,theta_deg file)",
+    ),
 ) -> None:
     """Fit F_v and K_e (Eq. 11) to a pendulum test; print and write the JSON, TOML and figure."""
     from ..identification.io import read_recording
@@ -140,8 +156,16 @@ def identify_pendulum(
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         rec = read_recording(file, labels, units)
-        result = identify_recording(rec, seg, passive=passive, release_time=release_time, cutoff=fc,
-                                    refine=refine, criterion=criterion.lower(), inclination_deg=thigh_inclination)
+        result = identify_recording(
+            rec,
+            seg,
+            passive=passive,
+            release_time=release_time,
+            cutoff=fc,
+            refine=refine,
+            criterion=criterion.lower(),
+            inclination_deg=thigh_inclination,
+        )
     notes = _echo_warnings(caught)
     fit = result["fit"]
     payload = result["json"]
@@ -151,8 +175,7 @@ def identify_pendulum(
         incl_source = f"median thigh inclination in {file.name} (hip and knee markers)"
     else:
         incl_source = "assumed horizontal (0): a knee-angle file gives no thigh inclination"
-    subject = (subject_from_fit(base, fit, seg, seg_source, file, incl_source)
-               if subject_out is not None else None)
+    subject = subject_from_fit(base, fit, seg, seg_source, file, incl_source) if subject_out is not None else None
     # all validated: write (each file atomically)
     from ..identification.io import atomic_write
 
@@ -160,8 +183,9 @@ def identify_pendulum(
     if subject_out is not None:
         from ..model.params import subject_to_toml
 
-        header = (f"# fesknee subject identified from {file.name} (fesknee identify pendulum)\n"
-                  + "".join(f"# warning: {n}\n" for n in notes))
+        header = f"# fesknee subject identified from {file.name} (fesknee identify pendulum)\n" + "".join(
+            f"# warning: {n}\n" for n in notes
+        )
         toml_text = header + subject_to_toml(subject)
         atomic_write(subject_out, lambda tmp: Path(tmp).write_text(toml_text))
     fig_path = figure if figure is not None else (out.with_suffix(".png") if out is not None else None)
@@ -193,7 +217,7 @@ def _read_table(path: Path, columns: tuple[str, ...]):
 @guarded
 def identify_geometry(
     table: Path = typer.Argument(..., help="CSV with theta_deg, L_q, L_h (m) (muscle-tendon lengths)"),
-    out: Optional[Path] = typer.Option(None, "--out", help="JSON of the fitted geometry"),
+    out: Path | None = typer.Option(None, "--out", help="JSON of the fitted geometry"),
     folds: int = typer.Option(5, "--folds", help="cross-validation folds"),
 ) -> None:
     """Fit L_0, r, L_iq, L_ii (Table 1) to muscle lengths by Levenberg-Marquardt, cross-validated."""
@@ -213,7 +237,7 @@ def identify_force_length(
     table: Path = typer.Argument(..., help="CSV with theta_deg and force_N (or torque_Nm)"),
     muscle: str = typer.Option("quadriceps", "--muscle", help="quadriceps or hamstrings"),
     subject: str = typer.Option("healthy", "--subject", help="subject whose geometry gives the muscle length"),
-    out: Optional[Path] = typer.Option(None, "--out", help="JSON of F_max and b_l"),
+    out: Path | None = typer.Option(None, "--out", help="JSON of F_max and b_l"),
 ) -> None:
     """Fit b_l of Eq. 12 (and F_max) to isometric forces or torques at several knee angles."""
     import pandas as pd
@@ -249,10 +273,10 @@ def synth_pendulum_cmd(
     gap_frames: int = typer.Option(3, "--gap-frames", help="frames per gap"),
     markers: str = typer.Option("HIP,KNEE,ANKLE", "--markers", help="marker labels"),
     passive: str = typer.Option("chapter", "--passive", help="chapter, rest-angle or baseline-torque"),
-    viscosity: Optional[float] = typer.Option(None, "--viscosity", help="F_v (N m s/rad) (default: subject's)"),
-    stiffness: Optional[float] = typer.Option(None, "--stiffness", help="K_e (N m/rad) (default: subject's)"),
-    rest_angle: Optional[float] = typer.Option(None, "--rest-angle", help="theta_r (deg) (rest-angle)"),
-    baseline_torque: Optional[float] = typer.Option(None, "--baseline-torque", help="tau_0 (N m) (baseline-torque)"),
+    viscosity: float | None = typer.Option(None, "--viscosity", help="F_v (N m s/rad) (default: subject's)"),
+    stiffness: float | None = typer.Option(None, "--stiffness", help="K_e (N m/rad) (default: subject's)"),
+    rest_angle: float | None = typer.Option(None, "--rest-angle", help="theta_r (deg) (rest-angle)"),
+    baseline_torque: float | None = typer.Option(None, "--baseline-torque", help="tau_0 (N m) (baseline-torque)"),
     thigh_inclination: float = typer.Option(0.0, "--thigh-inclination", help="thigh below horizontal (deg)"),
 ) -> None:
     """Write a synthetic pendulum test (markers with noise, optional gaps) as C3D or CSV."""
@@ -294,7 +318,8 @@ def synth_pendulum_cmd(
         params = (Fv, baseline_torque)
     else:
         raise UserError(f"unknown --passive '{passive}': use chapter, rest-angle or baseline-torque")
-    trial = synth_pendulum(s, theta0, noise_mm, rate, duration, seed, gaps, gap_frames, passive, params,
-                           thigh_inclination, labels=labels)
+    trial = synth_pendulum(
+        s, theta0, noise_mm, rate, duration, seed, gaps, gap_frames, passive, params, thigh_inclination, labels=labels
+    )
     (write_c3d if out.suffix.lower() == ".c3d" else write_csv)(trial, out)
     typer.echo(f"wrote {out} ({len(trial.time)} frames at {rate:g} Hz, release at {trial.truth['release_time']:g} s)")

@@ -20,14 +20,18 @@ def run(
     controller: str = typer.Option("pid", "--controller", help="controller name (see fesknee.control.registry)"),
     subject: str = typer.Option("healthy", "--subject", help="subject: name or TOML file (limits, model)"),
     device: str = typer.Option("virtual", "--device", help="virtual (simulated knee in real time) or rehastim2"),
-    port: Optional[str] = typer.Option(None, "--port", help="serial port of the RehaStim2 (e.g. /dev/ttyUSB0)"),
+    port: str | None = typer.Option(None, "--port", help="serial port of the RehaStim2 (e.g. /dev/ttyUSB0)"),
     duration: float = typer.Option(..., "--duration", help="run time [s]"),
     reference: float = typer.Option(45.0, "--reference", help="reference knee angle [deg]"),
     theta0: float = typer.Option(90.0, "--theta0", help="initial angle of the virtual knee [deg]"),
-    stop_file: Optional[Path] = typer.Option(None, "--stop-file", help="emergency stop: the run ends when this file appears"),
-    report: Optional[Path] = typer.Option(None, "--report", help="write the run's summary (JSON) here"),
+    stop_file: Path | None = typer.Option(
+        None, "--stop-file", help="emergency stop: the run ends when this file appears"
+    ),
+    report: Path | None = typer.Option(None, "--report", help="write the run's summary (JSON) here"),
     frequency: float = typer.Option(40.0, "--frequency", help="RehaStim2 stimulation frequency [Hz]"),
-    ack_timeout: float = typer.Option(50.0, "--ack-timeout", help="RehaStim2: longest wait for an acknowledgement [ms]"),
+    ack_timeout: float = typer.Option(
+        50.0, "--ack-timeout", help="RehaStim2: longest wait for an acknowledgement [ms]"
+    ),
     priority: int = typer.Option(10, "--priority", help="SCHED_FIFO priority of the loop (1-99; 0: normal scheduling)"),
 ) -> None:
     """Run a controller at 100 Hz on the wall clock; report jitter and deadline misses.
@@ -67,14 +71,17 @@ def run(
     else:
         from ..safety.rehastim import RehaStim2Device
 
-        stim, sensor = RehaStim2Device(port, frequency=frequency, envelope=env,
-                                       ack_timeout=ack_timeout / 1e3), knee
+        stim, sensor = RehaStim2Device(port, frequency=frequency, envelope=env, ack_timeout=ack_timeout / 1e3), knee
         stim.open()
     ref = math.radians(reference)
-    typer.echo(f"running {controller} on {device} for {duration:g} s (Ctrl-C or SIGTERM"
-               f"{' or ' + str(stop_file) if stop_file else ''} to stop)", err=True)
-    rep = run_realtime(sup, stim, lambda t: ref, duration, sensor=sensor, stop_file=stop_file,
-                       priority=priority or None)
+    typer.echo(
+        f"running {controller} on {device} for {duration:g} s (Ctrl-C or SIGTERM"
+        f"{' or ' + str(stop_file) if stop_file else ''} to stop)",
+        err=True,
+    )
+    rep = run_realtime(
+        sup, stim, lambda t: ref, duration, sensor=sensor, stop_file=stop_file, priority=priority or None
+    )
     summary = {"controller": controller, "subject": s.name, "device": device, **rep.summary()}
     delivered = stim.commands if device == "virtual" else getattr(stim, "sent", [])
     summary["commands_sent"] = len(delivered)
@@ -84,9 +91,11 @@ def run(
         report.parent.mkdir(parents=True, exist_ok=True)
         report.write_text(json.dumps(summary, indent=2, default=float))
     j = summary["jitter_ms"]
-    typer.echo(f"{rep.periods} periods, {rep.deadline_misses} deadline misses ({100 * rep.miss_rate:.3f} %), "
-               f"jitter p99 {j['p99'] if j['p99'] is not None else float('nan'):.3f} ms; "
-               f"stopped: {rep.stop_reason}")
+    typer.echo(
+        f"{rep.periods} periods, {rep.deadline_misses} deadline misses ({100 * rep.miss_rate:.3f} %), "
+        f"jitter p99 {j['p99'] if j['p99'] is not None else float('nan'):.3f} ms; "
+        f"stopped: {rep.stop_reason}"
+    )
     if rep.stop_reason.startswith("device_error"):
         typer.echo(f"fesknee: error: {rep.stop_reason}", err=True)
         raise typer.Exit(code=1)

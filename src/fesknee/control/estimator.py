@@ -113,8 +113,9 @@ class LinearModel:
     period: float
 
 
-def linear_model(model: Subject, theta_op: float, period: float = 0.01, frequency: float = DEFAULT_FREQUENCY,
-                 sv: str = "resolved") -> LinearModel:
+def linear_model(
+    model: Subject, theta_op: float, period: float = 0.01, frequency: float = DEFAULT_FREQUENCY, sv: str = "resolved"
+) -> LinearModel:
     """Linearise the reduced model at rest at ``theta_op`` [rad] and discretise it (zero-order hold).
 
     The Jacobians come from CasADi's automatic differentiation
@@ -131,9 +132,19 @@ def linear_model(model: Subject, theta_op: float, period: float = 0.01, frequenc
     Mx = np.zeros((n + 2, n + 2))
     Mx[:n, :n], Mx[:n, n:] = Ac * period, Bc * period
     Phi = sla.expm(Mx)
-    return LinearModel(float(theta_op), float(alpha), x_eq[idx].copy(), Phi[:n, :n], Phi[:n, n].copy(),
-                       Phi[:n, n + 1].copy(), Ac, Bc[:, 0].copy(), Bc[:, 1].copy(),
-                       np.array([0.0, 1.0, 0.0]), float(period))
+    return LinearModel(
+        float(theta_op),
+        float(alpha),
+        x_eq[idx].copy(),
+        Phi[:n, :n],
+        Phi[:n, n].copy(),
+        Phi[:n, n + 1].copy(),
+        Ac,
+        Bc[:, 0].copy(),
+        Bc[:, 1].copy(),
+        np.array([0.0, 1.0, 0.0]),
+        float(period),
+    )
 
 
 def holdable_range(model: Subject, frequency: float = DEFAULT_FREQUENCY) -> tuple[float, float]:
@@ -142,6 +153,7 @@ def holdable_range(model: Subject, frequency: float = DEFAULT_FREQUENCY) -> tupl
     The upper end is the reduced model's passive rest angle (alpha_eq = 0); the
     lower end the angle needing full recruitment, or -10 deg if none within range.
     """
+
     def a(th):
         return reduced_equilibrium(th, model, frequency)[1]
 
@@ -173,8 +185,13 @@ def augmented(lin: LinearModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return Aa, Ba, Ca
 
 
-def kalman_gain(lin: LinearModel, force_sd: float = 2.0, omega_sd: float = 0.02, disturbance_sd: float = 0.05,
-                angle_sd_deg: float = 0.1) -> np.ndarray:
+def kalman_gain(
+    lin: LinearModel,
+    force_sd: float = 2.0,
+    omega_sd: float = 0.02,
+    disturbance_sd: float = 0.05,
+    angle_sd_deg: float = 0.1,
+) -> np.ndarray:
     """Steady-state Kalman filter gain M (4,) of the current-estimator form.
 
     Parameters
@@ -208,7 +225,9 @@ def observer_gain(lin: LinearModel, poles, disturbance: bool = True) -> np.ndarr
     Aa, _, Ca = augmented(lin)
     n = 4 if disturbance else 3
     if len(s) != n:
-        raise ValueError(f"observer_poles needs {n} poles (F, theta, omega{', d' if disturbance else ''}), got {len(s)}")
+        raise ValueError(
+            f"observer_poles needs {n} poles (F, theta, omega{', d' if disturbance else ''}), got {len(s)}"
+        )
     A, C = Aa[:n, :n], Ca[None, :n]
     z = np.exp(s * lin.period)
     L = np.asarray(control.place(A.T, C.T, z)).T.ravel()

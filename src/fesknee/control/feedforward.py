@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..model.knee import force_length_factors, knee_torques, param_vector, unpack
 from ..model.geometry import hamstrings_moment_arm
+from ..model.knee import force_length_factors, knee_torques, param_vector, unpack
 from ..model.params import Subject
 from ..model.reduced import reduced_equilibrium
 from ..model.stimulation import fused_input
@@ -25,7 +25,7 @@ def holding_request(theta: float, model: Subject, frequency: float = 40.0) -> fl
     if alpha >= 0:
         return float(min(alpha, 1.0))
     P = unpack(param_vector(model))
-    torque = -knee_torques(theta, 0.0, 0.0, 0.0, 0.0, P)      # flexing torque the hamstrings must give
+    torque = -knee_torques(theta, 0.0, 0.0, 0.0, 0.0, P)  # flexing torque the hamstrings must give
     _, gain = fused_input(model.hamstrings, frequency)
     f_h = torque / hamstrings_moment_arm(theta, model.geometry)
     a_h = f_h / (model.hamstrings.max_force * gain * force_length_factors(theta, P)[1])

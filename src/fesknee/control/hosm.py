@@ -92,10 +92,10 @@ class HOSM:
     lam1: float
     rho: float
     v_max: float
-    mapping: str            # "active-range" (alpha = |u|) or "chapter" (I = |u|/u_nom I_max)
-    law: str                # "integral" (Eq. 21, u̇ switches) or "direct" (u switches)
-    gain_slope: float       # direct law: amplitude V_M + gain_slope |s|
-    v_int: float            # direct law: rate of the integral term (Eq. 21's u̇ law) [1/s]
+    mapping: str  # "active-range" (alpha = |u|) or "chapter" (I = |u|/u_nom I_max)
+    law: str  # "integral" (Eq. 21, u̇ switches) or "direct" (u switches)
+    gain_slope: float  # direct law: amplitude V_M + gain_slope |s|
+    v_int: float  # direct law: rate of the integral term (Eq. 21's u̇ law) [1/s]
     feedforward: bool
     u_nom: float
     i_max: float
@@ -115,7 +115,7 @@ class HOSM:
         y2 = 0.0 if np.isnan(state.last_s) else (s - state.last_s) / ts
         amplitude = self.v_max + (self.gain_slope * abs(s) if self.law == "direct" else 0.0)
         switch = -amplitude * np.sign(y2 - self.g(s))
-        u_int = state.u_int if obs.theta_ref == state.last_ref else 0.0   # a new set point, a new offset
+        u_int = state.u_int if obs.theta_ref == state.last_ref else 0.0  # a new set point, a new offset
         if self.law == "integral":
             u = state.u
             u_next = u + ts * (-u if abs(u) > 1 else switch)
@@ -125,8 +125,11 @@ class HOSM:
         v = u + (holding_request(obs.theta_ref, self.model, self.actuation.frequency) if self.feedforward else 0.0)
         cmd = self.command(v)
         saturated = float(abs(v) >= 1.0)
-        return cmd, HOSMState(float(u_next), obs.theta, float(s), u_int, obs.theta_ref), {"s": float(s), "u": float(v),
-                                                                           "saturated": saturated}
+        return (
+            cmd,
+            HOSMState(float(u_next), obs.theta, float(s), u_int, obs.theta_ref),
+            {"s": float(s), "u": float(v), "saturated": saturated},
+        )
 
     def command(self, u: float) -> tuple[Stim, Stim]:
         """Eq. 25: the muscle by the sign of u, the current from |u|."""
@@ -137,9 +140,18 @@ class HOSM:
         return (stim, OFF) if u > 0 else (OFF, stim)
 
 
-def design(model: Subject, lam: float = 3.0, lam1: float = 20.0, rho: float = 0.7, v_max: float = 0.05,
-           law: str = "direct", feedforward: bool = True, gain_slope: float = 0.1, v_int: float = 0.0,
-           actuation: Actuation = Actuation(mode="current", pulse_width=300.0)) -> HOSM:
+def design(
+    model: Subject,
+    lam: float = 3.0,
+    lam1: float = 20.0,
+    rho: float = 0.7,
+    v_max: float = 0.05,
+    law: str = "direct",
+    feedforward: bool = True,
+    gain_slope: float = 0.1,
+    v_int: float = 0.0,
+    actuation: Actuation = Actuation(mode="current", pulse_width=300.0),
+) -> HOSM:
     """The working variant ``hosm`` (changes from the chapter in the module docstring)."""
     _check(lam, lam1, rho, v_max)
     if law not in ("integral", "direct"):
@@ -148,16 +160,26 @@ def design(model: Subject, lam: float = 3.0, lam1: float = 20.0, rho: float = 0.
         raise ValueError(f"gain_slope must be >= 0, got {gain_slope}")
     if v_int < 0:
         raise ValueError(f"v_int must be >= 0, got {v_int}")
-    return HOSM("hosm", model, lam, lam1, rho, v_max, "active-range", law, gain_slope, v_int, feedforward, 1.0, 0.0,
-                actuation)
+    return HOSM(
+        "hosm", model, lam, lam1, rho, v_max, "active-range", law, gain_slope, v_int, feedforward, 1.0, 0.0, actuation
+    )
 
 
-def design_chapter(model: Subject, lam: float = 10.0, lam1: float = 20.0, rho: float = 0.7, v_max: float = 1.0,
-                   u_nom: float = 1.0, i_max: float = 200.0,
-                   actuation: Actuation = Actuation(mode="current", pulse_width=300.0)) -> HOSM:
+def design_chapter(
+    model: Subject,
+    lam: float = 10.0,
+    lam1: float = 20.0,
+    rho: float = 0.7,
+    v_max: float = 1.0,
+    u_nom: float = 1.0,
+    i_max: float = 200.0,
+    actuation: Actuation = Actuation(mode="current", pulse_width=300.0),
+) -> HOSM:
     """The chapter's exact form and values, ``hosm-chapter``."""
     _check(lam, lam1, rho, v_max)
-    return HOSM("hosm-chapter", model, lam, lam1, rho, v_max, "chapter", "integral", 0.0, 0.0, False, u_nom, i_max, actuation)
+    return HOSM(
+        "hosm-chapter", model, lam, lam1, rho, v_max, "chapter", "integral", 0.0, 0.0, False, u_nom, i_max, actuation
+    )
 
 
 def _check(lam, lam1, rho, v_max):

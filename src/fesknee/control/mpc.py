@@ -127,7 +127,6 @@ from ..model.stimulation import OFF
 from .actuation import MIN_ALPHA, Actuation, signed_to_command
 from .base import Observation
 from .estimator import (
-    memoised,
     EstimatorState,
     LinearModel,
     correct,
@@ -135,6 +134,7 @@ from .estimator import (
     initial_estimate,
     kalman_gain,
     linear_model,
+    memoised,
     operating_angle,
     predict,
 )
@@ -170,11 +170,11 @@ class _Linear:
     """Everything built from one linearisation: model, Kalman gain, target map, QP solver."""
 
     lin: LinearModel
-    M: np.ndarray            # Kalman gain
-    target: np.ndarray       # (x_s - x_op, alpha_s - alpha_op) from (-E d, θ_d - θ_op)
+    M: np.ndarray  # Kalman gain
+    target: np.ndarray  # (x_s - x_op, alpha_s - alpha_op) from (-E d, θ_d - θ_op)
     solver: osqp.OSQP
-    nx: int                  # number of predicted-state variables (3 Hp)
-    m: int                   # number of constraints
+    nx: int  # number of predicted-state variables (3 Hp)
+    m: int  # number of constraints
 
 
 @dataclass(frozen=True, eq=False)
@@ -220,8 +220,8 @@ class MPC:
         D = np.eye(Hu) - np.eye(Hu, k=-1)
         Pd = np.zeros((nz, nz))
         for i in range(Hp):
-            Pd[i * n:(i + 1) * n, i * n:(i + 1) * n] = Q if i < Hp - 1 else P
-        Pd[nx:nx + Hu, nx:nx + Hu] = self.r * np.diag(_held_weights(Hp, Hu)) + self.r_delta * D.T @ D
+            Pd[i * n : (i + 1) * n, i * n : (i + 1) * n] = Q if i < Hp - 1 else P
+        Pd[nx : nx + Hu, nx : nx + Hu] = self.r * np.diag(_held_weights(Hp, Hu)) + self.r_delta * D.T @ D
         Pd[-1, -1] = self.slack_quadratic
         Pd *= 2.0
         # dynamics: x̃_{i+1} - A x̃_i - B alpha_{j(i)} = -B alpha_s (i = 0: right side A x̃_0 - B alpha_s)
@@ -231,13 +231,13 @@ class MPC:
             rows = slice(i * n, (i + 1) * n)
             Ad[rows, rows] = np.eye(n)
             if i > 0:
-                Ad[rows, (i - 1) * n:i * n] = -A
+                Ad[rows, (i - 1) * n : i * n] = -A
             Ad[rows, nx + min(i, Hu - 1)] = -B
-        Ad[nx:nx + Hu, nx:nx + Hu] = np.eye(Hu)                   # 0 <= alpha <= 1
-        Ad[nx + Hu, -1] = 1.0                                     # s >= 0
+        Ad[nx : nx + Hu, nx : nx + Hu] = np.eye(Hu)  # 0 <= alpha <= 1
+        Ad[nx + Hu, -1] = 1.0  # s >= 0
         for i in range(Hp):
-            Ad[nx + Hu + 1 + i, i * n + 1], Ad[nx + Hu + 1 + i, -1] = 1.0, -1.0            # θ̃ - s <= θmax - θ_d
-            Ad[nx + Hu + 1 + Hp + i, i * n + 1], Ad[nx + Hu + 1 + Hp + i, -1] = 1.0, 1.0   # θ̃ + s >= θmin - θ_d
+            Ad[nx + Hu + 1 + i, i * n + 1], Ad[nx + Hu + 1 + i, -1] = 1.0, -1.0  # θ̃ - s <= θmax - θ_d
+            Ad[nx + Hu + 1 + Hp + i, i * n + 1], Ad[nx + Hu + 1 + Hp + i, -1] = 1.0, 1.0  # θ̃ + s >= θmin - θ_d
         P_qp = sp.csc_matrix(np.triu(Pd))
         A_qp = sp.csc_matrix(Ad)
         # target: [[A - I, B], [C, 0]] [dx; dalpha] = [-E d; θ_d - θ_op]
@@ -245,8 +245,9 @@ class MPC:
         Mt[:3, :3], Mt[:3, 3], Mt[3, :3] = A - np.eye(3), B, lin.C
         target = np.linalg.inv(Mt)
         solver = osqp.OSQP()
-        solver.setup(P=P_qp, q=np.zeros(nz), A=A_qp, l=-np.inf * np.ones(m),
-                     u=np.inf * np.ones(m), **self.osqp_settings)
+        solver.setup(
+            P=P_qp, q=np.zeros(nz), A=A_qp, l=-np.inf * np.ones(m), u=np.inf * np.ones(m), **self.osqp_settings
+        )
         M = kalman_gain(lin, **{"disturbance_sd": 0.1, **self.kalman})
         return _Linear(lin, M, target, solver, nx, m)
 
@@ -260,14 +261,27 @@ class MPC:
         """One sample: estimate, (re-linearise), solve the QP, apply the first move."""
         t0 = time.perf_counter()
         Hp, Hu = self.horizon, self.control_horizon
-        if not np.isfinite(obs.theta_ref):                 # no reference: stimulate nothing
+        if not np.isfinite(obs.theta_ref):  # no reference: stimulate nothing
             L = self.linearization(state.theta_op)
             x, d, _ = correct(L.lin, L.M, state.estimate, obs.theta)
             new = MPCState(predict(L.lin, x, d, 0.0), 0.0, state.theta_ref, state.theta_op)
-            return (OFF, OFF), new, {"alpha": 0.0, "saturated": 0.0, "saturated_lower": 0.0,
-                                     "solve_time_ms": 0.0, "solve_cpu_ms": 0.0, "step_time_ms": 0.0,
-                                     "qp_iterations": 0.0, "qp_status": 1.0, "slack": 0.0,
-                                     "disturbance": d, "relinearized": 0.0}
+            return (
+                (OFF, OFF),
+                new,
+                {
+                    "alpha": 0.0,
+                    "saturated": 0.0,
+                    "saturated_lower": 0.0,
+                    "solve_time_ms": 0.0,
+                    "solve_cpu_ms": 0.0,
+                    "step_time_ms": 0.0,
+                    "qp_iterations": 0.0,
+                    "qp_status": 1.0,
+                    "slack": 0.0,
+                    "disturbance": d,
+                    "relinearized": 0.0,
+                },
+            )
         relin = state.theta_ref is None or not abs(obs.theta_ref - state.theta_ref) <= 1e-9
         theta_op = operating_angle(obs.theta_ref, self.holdable) if relin else state.theta_op
         L = self.linearization(theta_op)
@@ -280,7 +294,7 @@ class MPC:
         alpha_s = lin.alpha_op + sol[3]
         nx, n = L.nx, 3
         q = np.zeros(nx + Hu + 1)
-        q[nx:nx + Hu] = -2.0 * self.r * alpha_s * _held_weights(Hp, Hu)
+        q[nx : nx + Hu] = -2.0 * self.r * alpha_s * _held_weights(Hp, Hu)
         q[nx] -= 2.0 * self.r_delta * state.alpha_prev
         q[-1] = self.slack_linear
         beq = np.tile(-lin.B * alpha_s, Hp)
@@ -288,10 +302,12 @@ class MPC:
         inf = np.inf
         holdable = self.holdable[0] <= obs.theta_ref <= self.holdable[1]
         window = (np.arange(1, Hp + 1) >= self.constraint_start) & holdable
-        lo = np.concatenate([beq, np.zeros(Hu), [0.0], -inf * np.ones(Hp),
-                             np.where(window, self.theta_min - theta_target, -inf)])
-        hi = np.concatenate([beq, np.ones(Hu), [inf], np.where(window, self.theta_max - theta_target, inf),
-                             inf * np.ones(Hp)])
+        lo = np.concatenate(
+            [beq, np.zeros(Hu), [0.0], -inf * np.ones(Hp), np.where(window, self.theta_min - theta_target, -inf)]
+        )
+        hi = np.concatenate(
+            [beq, np.ones(Hu), [inf], np.where(window, self.theta_max - theta_target, inf), inf * np.ones(Hp)]
+        )
         ts, tc = time.perf_counter(), time.process_time()
         S = L.solver
         S.update(q=q, l=lo, u=hi)
@@ -305,19 +321,19 @@ class MPC:
         solve_cpu = (time.process_time() - tc) * 1e3
         z = np.asarray(res.x, dtype=float)
         status = int(res.info.status_val)
-        if not np.all(np.isfinite(z)):                    # never happens with the slack; be safe
+        if not np.all(np.isfinite(z)):  # never happens with the slack; be safe
             z = np.concatenate([np.zeros(nx), np.full(Hu, np.clip(alpha_s, 0, 1)), [0.0]])
         y = np.asarray(res.y, dtype=float)
-        U = z[nx:nx + Hu]
+        U = z[nx : nx + Hu]
         alpha = float(np.clip(U[0], 0.0, 1.0))
         applied = alpha if alpha >= MIN_ALPHA else 0.0
         command = signed_to_command(applied, self.model, self.actuation)
         estimate = predict(lin, x, d, applied)
         X = z[:nx].reshape(Hp, n)
-        warm_x = tuple(np.concatenate([X[1:].ravel(), X[-1], U[1:], U[-1:], z[-1:]]).tolist())   # shifted
+        warm_x = tuple(np.concatenate([X[1:].ravel(), X[-1], U[1:], U[-1:], z[-1:]]).tolist())  # shifted
         warm_y = tuple(np.nan_to_num(y).tolist())
         new = MPCState(estimate, applied, float(obs.theta_ref), theta_op, warm_x, warm_y)
-        upper = U[0] >= 1.0 - 1e-6 or y[nx] > 1e-7          # OSQP: y > 0 on an active upper bound
+        upper = U[0] >= 1.0 - 1e-6 or y[nx] > 1e-7  # OSQP: y > 0 on an active upper bound
         lower = U[0] <= 1e-6 and y[nx] < -1e-7
         info = {
             "alpha": applied,
@@ -355,12 +371,26 @@ DEFAULT_OSQP = {
 """OSQP settings; ``adaptive_rho_interval`` fixed (OSQP's automatic choice depends on timings)."""
 
 
-def design(model: Subject, horizon: int = 30, control_horizon: int = 10, period: float = 0.01,
-           q_theta: float = 20.0, q_omega: float = 1.0, r: float = 50.0, r_delta: float = 50.0,
-           slack_linear: float = 1e4, slack_quadratic: float = 1e6, theta_min_deg: float = 0.0,
-           theta_max_deg: float = 90.0, constraint_start: int = 3, frequency: float = 40.0, sv: str = "resolved",
-           kalman: dict | None = None, osqp_settings: dict | None = None,
-           actuation: Actuation = Actuation(mode="pulse_width", current=60.0)) -> MPC:
+def design(
+    model: Subject,
+    horizon: int = 30,
+    control_horizon: int = 10,
+    period: float = 0.01,
+    q_theta: float = 20.0,
+    q_omega: float = 1.0,
+    r: float = 50.0,
+    r_delta: float = 50.0,
+    slack_linear: float = 1e4,
+    slack_quadratic: float = 1e6,
+    theta_min_deg: float = 0.0,
+    theta_max_deg: float = 90.0,
+    constraint_start: int = 3,
+    frequency: float = 40.0,
+    sv: str = "resolved",
+    kalman: dict | None = None,
+    osqp_settings: dict | None = None,
+    actuation: Actuation = Actuation(mode="pulse_width", current=60.0),
+) -> MPC:
     """Design the linear MPC on the controller's ``model`` (see the module docstring).
 
     Parameters
@@ -388,14 +418,38 @@ def design(model: Subject, horizon: int = 30, control_horizon: int = 10, period:
         raise ValueError(f"constraint_start must be an integer in [1, horizon], got {constraint_start}")
     if not theta_min_deg < theta_max_deg:
         raise ValueError(f"theta_min_deg must be < theta_max_deg, got {theta_min_deg}, {theta_max_deg}")
-    for name, v in (("q_theta", q_theta), ("q_omega", q_omega), ("r", r), ("r_delta", r_delta),
-                    ("slack_linear", slack_linear), ("slack_quadratic", slack_quadratic)):
+    for name, v in (
+        ("q_theta", q_theta),
+        ("q_omega", q_omega),
+        ("r", r),
+        ("r_delta", r_delta),
+        ("slack_linear", slack_linear),
+        ("slack_quadratic", slack_quadratic),
+    ):
         if not v >= 0:
             raise ValueError(f"{name} must be >= 0, got {v}")
     if not r > 0:
         raise ValueError(f"r must be > 0 (the terminal Riccati weight needs it), got {r}")
     settings = {**DEFAULT_OSQP, **(osqp_settings or {})}
-    return MPC("mpc", model, horizon, control_horizon, float(period), float(q_theta), float(q_omega), float(r),
-               float(r_delta), float(slack_linear), float(slack_quadratic), float(np.radians(theta_min_deg)),
-               float(np.radians(theta_max_deg)), constraint_start, float(frequency), sv, dict(kalman or {}), settings, actuation,
-               holdable_range(model, frequency))
+    return MPC(
+        "mpc",
+        model,
+        horizon,
+        control_horizon,
+        float(period),
+        float(q_theta),
+        float(q_omega),
+        float(r),
+        float(r_delta),
+        float(slack_linear),
+        float(slack_quadratic),
+        float(np.radians(theta_min_deg)),
+        float(np.radians(theta_max_deg)),
+        constraint_start,
+        float(frequency),
+        sv,
+        dict(kalman or {}),
+        settings,
+        actuation,
+        holdable_range(model, frequency),
+    )

@@ -92,8 +92,12 @@ the condensed QP. DAQP is the default."""
 NZ = 5
 _QP_TOL = 1e-6
 """Largest bound violation [rad or -] of a QP solution taken as a success."""
-SOLVER_STATUS = {0: "success", 1: "qp_failed (shifted plan applied)", 2: "non_finite (alpha = 0)",
-                 3: "guess_restarted (the prediction diverged; restarted from the estimate)"}
+SOLVER_STATUS = {
+    0: "success",
+    1: "qp_failed (shifted plan applied)",
+    2: "non_finite (alpha = 0)",
+    3: "guess_restarted (the prediction diverged; restarted from the estimate)",
+}
 """Codes of ``info["solver_status"]`` (a number, so that it logs like every other value)."""
 """Estimated states: (K, F, θ, ω, d)."""
 
@@ -124,8 +128,19 @@ class NMPCWeights:
 
     def vector(self) -> np.ndarray:
         """The weights as the numeric input of the generated functions."""
-        return np.array([self.q_theta, self.q_omega, self.r_delta, self.terminal_factor, self.slack_linear,
-                         self.slack_quadratic, *self.ekf_sd, self.angle_sd_deg], dtype=float)
+        return np.array(
+            [
+                self.q_theta,
+                self.q_omega,
+                self.r_delta,
+                self.terminal_factor,
+                self.slack_linear,
+                self.slack_quadratic,
+                *self.ekf_sd,
+                self.angle_sd_deg,
+            ],
+            dtype=float,
+        )
 
 
 _NW = 12
@@ -172,8 +187,7 @@ def _build(N: int, Nu: int, substeps: int, sv: str):
     # Linearisation at one node, mapped over the horizon.
     sym_x, sym_a, sym_d = ca.SX.sym("sx", 4), ca.SX.sym("sa"), ca.SX.sym("sd")
     Fx = F(sym_x, sym_a, sym_d, p, f, ts)
-    lin = ca.Function("lin", [sym_x, sym_a, sym_d, p, f, ts],
-                      [Fx, ca.jacobian(Fx, sym_x), ca.jacobian(Fx, sym_a)])
+    lin = ca.Function("lin", [sym_x, sym_a, sym_d, p, f, ts], [Fx, ca.jacobian(Fx, sym_x), ca.jacobian(Fx, sym_a)])
     lin_map = lin.map(N)
 
     # Condensing: Δs_k = G_k Δα + h_k from the node Jacobians. MX: matrix products stay products
@@ -185,12 +199,12 @@ def _build(N: int, Nu: int, substeps: int, sv: str):
     x0 = X.sym("x0", 4)
     a_prev, ref = X.sym("a_prev"), X.sym("ref")
     S, A = X.sym("S", 4, N + 1), X.sym("A", Nu)
-    bounds = X.sym("bounds", 2)      # theta_min, theta_max [rad]
+    bounds = X.sym("bounds", 2)  # theta_min, theta_max [rad]
     G = [X.zeros(4, Nu)]
     hv = [x0 - S[:, 0]]
     for k in range(N):
         j = min(k, Nu - 1)
-        Ak, Bk, Fk = Ax[:, 4 * k:4 * k + 4], Bu[:, k], Fs[:, k]
+        Ak, Bk, Fk = Ax[:, 4 * k : 4 * k + 4], Bu[:, k], Fs[:, k]
         Gn = Ak @ G[-1]
         Gn[:, j] += Bk
         G.append(Gn)
@@ -220,13 +234,27 @@ def _build(N: int, Nu: int, substeps: int, sv: str):
     ubx = ca.vertcat(1 - A, ca.inf)
     Gall = ca.vertcat(*G)
     hall = ca.vertcat(*hv)
-    condense = ca.Function("condense", [Fs, Ax, Bu, x0, S, A, a_prev, ref, wc, bounds],
-                           [J, r0, Acon, lba, uba, lbx, ubx, Gall, hall])
+    condense = ca.Function(
+        "condense", [Fs, Ax, Bu, x0, S, A, a_prev, ref, wc, bounds], [J, r0, Acon, lba, uba, lbx, ubx, Gall, hall]
+    )
 
-    mx = {n: ca.MX.sym(n, *shape) for n, shape in [
-        ("xk", (NZ, 1)), ("P", (NZ, NZ)), ("y", (1, 1)), ("S", (4, N + 1)), ("A", (Nu, 1)), ("a_prev", (1, 1)),
-        ("ref", (1, 1)), ("p", (N_PARAMS, 1)), ("w", (_NW, 1)), ("f", (1, 1)), ("ts", (1, 1)),
-        ("bounds", (2, 1))]}
+    mx = {
+        n: ca.MX.sym(n, *shape)
+        for n, shape in [
+            ("xk", (NZ, 1)),
+            ("P", (NZ, NZ)),
+            ("y", (1, 1)),
+            ("S", (4, N + 1)),
+            ("A", (Nu, 1)),
+            ("a_prev", (1, 1)),
+            ("ref", (1, 1)),
+            ("p", (N_PARAMS, 1)),
+            ("w", (_NW, 1)),
+            ("f", (1, 1)),
+            ("ts", (1, 1)),
+            ("bounds", (2, 1)),
+        ]
+    }
     xc_m, Pc_m = ekf(mx["xk"], mx["P"], mx["y"], mx["w"])
     a_nodes = ca.transpose(mx["A"][[min(k, Nu - 1) for k in range(N)]])
     Fs_m, Ax_m, Bu_m = lin_map(mx["S"][:, :N], a_nodes, xc_m[4], mx["p"], mx["f"], mx["ts"])
@@ -238,9 +266,12 @@ def _build(N: int, Nu: int, substeps: int, sv: str):
     qp_data = [H_m, g_m, *qp_data[2:]]
     names = ["xk", "P", "y", "S", "A", "a_prev", "ref", "p", "w", "f", "ts", "bounds"]
     prepare = ca.Function(
-        f"nmpc_prepare_{N}_{Nu}_{substeps}_{sv}", [mx[n] for n in names],
-        [*qp_data[:7], xc_m, Pc_m, *qp_data[7:]], names,
-        ["H", "g", "Acon", "lba", "uba", "lbx", "ubx", "xc", "Pc", "G", "h"])
+        f"nmpc_prepare_{N}_{Nu}_{substeps}_{sv}",
+        [mx[n] for n in names],
+        [*qp_data[:7], xc_m, Pc_m, *qp_data[7:]],
+        names,
+        ["H", "g", "Acon", "lba", "uba", "lbx", "ubx", "xc", "Pc", "G", "h"],
+    )
 
     # Update: full step, shift by one sample, EKF prediction with the applied alpha.
     S, A = ca.SX.sym("S", 4, N + 1), ca.SX.sym("A", Nu)
@@ -269,15 +300,23 @@ def _build(N: int, Nu: int, substeps: int, sv: str):
     lbx_, ubx_ = ca.SX.sym("lbx", Nu + 1), ca.SX.sym("ubx", Nu + 1)
     Az = Acon_ @ z
     viol = ca.mmax(ca.vertcat(ca.fmax(ca.fmax(lba_ - Az, Az - uba_), 0), ca.fmax(ca.fmax(lbx_ - z, z - ubx_), 0)))
-    viol = viol + 0 * ca.sum1(z)                  # NaN in z propagates (fmax drops NaN)
+    viol = viol + 0 * ca.sum1(z)  # NaN in z propagates (fmax drops NaN)
     finite = ca.sum1(ca.vec(S_shift)) + ca.sum1(x_next) + ca.sum1(ca.vec(P_next)) + ca.sum1(A_shift)
     update = ca.Function(
         f"nmpc_update_{N}_{Nu}_{substeps}_{sv}",
         [z, Gs, hs, S, A, xc_, Pc_, p, w, f, ts, Acon_, lba_, uba_, lbx_, ubx_],
-        [alpha0, A_shift, S_shift, x_next, P_next, S_new[2, :],
-         ca.vertcat(viol, finite, ca.mmax(ca.fabs(S_shift[2, :])))],
+        [
+            alpha0,
+            A_shift,
+            S_shift,
+            x_next,
+            P_next,
+            S_new[2, :],
+            ca.vertcat(viol, finite, ca.mmax(ca.fabs(S_shift[2, :]))),
+        ],
         ["z", "G", "h", "S", "A", "xc", "Pc", "p", "w", "f", "ts", "Acon", "lba", "uba", "lbx", "ubx"],
-        ["alpha", "A_next", "S_next", "x_next", "P_next", "theta_pred", "checks"])
+        ["alpha", "A_next", "S_next", "x_next", "P_next", "theta_pred", "checks"],
+    )
     return prepare, update
 
 
@@ -383,12 +422,14 @@ class NMPC:
         if self.qp_solver == "qpoases":
             opts.update(printLevel="none", sparse=False)
         elif self.qp_solver == "osqp":
-            opts.update(osqp={"verbose": False, "eps_abs": 1e-7, "eps_rel": 1e-7, "max_iter": 4000},
-                        warm_start_primal=True, warm_start_dual=True)
+            opts.update(
+                osqp={"verbose": False, "eps_abs": 1e-7, "eps_rel": 1e-7, "max_iter": 4000},
+                warm_start_primal=True,
+                warm_start_dual=True,
+            )
         elif self.qp_solver == "qrqp":
             opts.update(print_iter=False, print_header=False, print_info=False)
-        qp = ca.conic("nmpc_qp", self.qp_solver, {"h": ca.Sparsity.dense(nz, nz), "a": ca.Sparsity.dense(na, nz)},
-                      opts)
+        qp = ca.conic("nmpc_qp", self.qp_solver, {"h": ca.Sparsity.dense(nz, nz), "a": ca.Sparsity.dense(na, nz)}, opts)
         pr, up, qb = _Buffered(prepare), _Buffered(update), _Buffered(qp)
         # Constant inputs, set once: parameters, weights, frequency, period, bounds.
         pr.args[7][:, 0] = param_vector(self.model)
@@ -398,18 +439,18 @@ class NMPC:
         pr.args[11][:, 0] = np.radians(np.asarray(self.theta_bounds_deg, float))
         # Wire the three functions together in memory: QP data, solution and guess are never copied.
         for i in range(7):
-            qb.bind(i, pr.res[i])                          # H, g, A, lba, uba, lbx, ubx
-        up.bind(0, qb.res[0])                              # z
-        up.bind(1, pr.res[9])                              # G
-        up.bind(2, pr.res[10])                             # h
-        up.bind(3, pr.args[3])                             # S
-        up.bind(4, pr.args[4])                             # A
-        up.bind(5, pr.res[7])                              # x(k|k)
-        up.bind(6, pr.res[8])                              # P(k|k)
+            qb.bind(i, pr.res[i])  # H, g, A, lba, uba, lbx, ubx
+        up.bind(0, qb.res[0])  # z
+        up.bind(1, pr.res[9])  # G
+        up.bind(2, pr.res[10])  # h
+        up.bind(3, pr.args[3])  # S
+        up.bind(4, pr.args[4])  # A
+        up.bind(5, pr.res[7])  # x(k|k)
+        up.bind(6, pr.res[8])  # P(k|k)
         for i in range(7, 11):
-            up.bind(i, pr.args[i])                         # p, w, f, Ts
+            up.bind(i, pr.args[i])  # p, w, f, Ts
         for i, j in zip(range(11, 16), (2, 3, 4, 5, 6)):
-            up.bind(i, pr.res[j])                          # Acon, lba, uba, lbx, ubx (for the checks)
+            up.bind(i, pr.res[j])  # Acon, lba, uba, lbx, ubx (for the checks)
         self._fns.update(prepare=pr, update=up, qp=qb, qp_raw=qp)
 
     def _stim(self, alpha: float) -> Stim:
@@ -430,8 +471,15 @@ class NMPC:
         x0 = np.array([0.0, 0.0, float(obs.theta), 0.0, 0.0])
         S = np.tile(x0[:4, None], (1, self.horizon + 1))
         nz, na = self.control_horizon + 1, 2 * self.horizon
-        return NMPCState(_frozen(x0), _frozen(P0), _frozen(S), _frozen(np.zeros(self.control_horizon)), 0.0,
-                         _frozen(np.zeros(nz)), _frozen(np.zeros(na)))
+        return NMPCState(
+            _frozen(x0),
+            _frozen(P0),
+            _frozen(S),
+            _frozen(np.zeros(self.control_horizon)),
+            0.0,
+            _frozen(np.zeros(nz)),
+            _frozen(np.zeros(na)),
+        )
 
     def step(self, state: NMPCState, obs: Observation):
         t_start = time.perf_counter()
@@ -453,7 +501,7 @@ class NMPC:
         status = 0
         viol, finite, theta_max = up.res[6][:, 0]
         if not viol <= _QP_TOL:
-            status = 1                                  # QP failed: apply the shifted plan of the last sample
+            status = 1  # QP failed: apply the shifted plan of the last sample
             qp.res[0][:] = 0.0
             qp.res[2][:] = 0.0
             qp.res[3][:] = 0.0
@@ -473,18 +521,39 @@ class NMPC:
             A_next = np.full((self.control_horizon, 1), alpha)
             qp.res[2][:] = 0.0
             qp.res[3][:] = 0.0
-        new = NMPCState(_frozen(x_next[:, 0]), _frozen(P_next), _frozen(S_next), _frozen(A_next[:, 0]), alpha,
-                        _frozen(qp.res[3][:, 0]), _frozen(qp.res[2][:, 0]))
+        new = NMPCState(
+            _frozen(x_next[:, 0]),
+            _frozen(P_next),
+            _frozen(S_next),
+            _frozen(A_next[:, 0]),
+            alpha,
+            _frozen(qp.res[3][:, 0]),
+            _frozen(qp.res[2][:, 0]),
+        )
         cmd = (self._stim(alpha), OFF)
-        info = {"alpha": alpha, "u": alpha, "saturated": float(alpha >= 1.0 - 1e-9),
-                "solver_status": float(status), "solve_time_ms": (time.perf_counter() - t_start) * 1e3}
+        info = {
+            "alpha": alpha,
+            "u": alpha,
+            "saturated": float(alpha >= 1.0 - 1e-9),
+            "solver_status": float(status),
+            "solve_time_ms": (time.perf_counter() - t_start) * 1e3,
+        }
         return cmd, new, info
 
 
-def design(model: Subject, horizon: int = 30, period: float = 0.01, control_horizon: int | None = None,
-           theta_bounds_deg: tuple[float, float] = (0.0, 90.0), weights: NMPCWeights = NMPCWeights(),
-           qp_solver: str = "daqp", substeps: int = 2, sv: str = "resolved",
-           actuation: Actuation = Actuation(mode="pulse_width", current=60.0), codegen: bool = True) -> NMPC:
+def design(
+    model: Subject,
+    horizon: int = 30,
+    period: float = 0.01,
+    control_horizon: int | None = None,
+    theta_bounds_deg: tuple[float, float] = (0.0, 90.0),
+    weights: NMPCWeights = NMPCWeights(),
+    qp_solver: str = "daqp",
+    substeps: int = 2,
+    sv: str = "resolved",
+    actuation: Actuation = Actuation(mode="pulse_width", current=60.0),
+    codegen: bool = True,
+) -> NMPC:
     """A nonlinear MPC of the quadriceps on the controller's ``model``.
 
     Parameters
@@ -520,5 +589,17 @@ def design(model: Subject, horizon: int = 30, period: float = 0.01, control_hori
         raise ValueError(f"substeps must be a positive integer, got {substeps!r}")
     if actuation.frequency != DEFAULT_FREQUENCY and actuation.frequency <= 0:
         raise ValueError(f"actuation frequency must be > 0 Hz, got {actuation.frequency}")
-    return NMPC("nmpc", model, int(horizon), int(control_horizon), float(period), (float(lo), float(hi)), weights,
-                qp_solver, int(substeps), sv, actuation, bool(codegen))
+    return NMPC(
+        "nmpc",
+        model,
+        int(horizon),
+        int(control_horizon),
+        float(period),
+        (float(lo), float(hi)),
+        weights,
+        qp_solver,
+        int(substeps),
+        sv,
+        actuation,
+        bool(codegen),
+    )

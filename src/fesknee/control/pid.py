@@ -69,7 +69,15 @@ class PID:
         return cmd, PIDState(integral, d, obs.theta), {"u": v_sat, "saturated": float(abs(v) >= 1.0)}
 
 
-def design(model: Subject, kp: float = 0.1, ki: float = 0.3, kd: float = 0.05, tau_d: float = 0.03,
-           t_track: float = 0.2, feedforward: bool = True, actuation: Actuation = Actuation()) -> PID:
+def design(
+    model: Subject,
+    kp: float = 0.1,
+    ki: float = 0.3,
+    kd: float = 0.05,
+    tau_d: float = 0.03,
+    t_track: float = 0.2,
+    feedforward: bool = True,
+    actuation: Actuation = Actuation(),
+) -> PID:
     """A PID on the controller's ``model``; gains in recruitment per rad, rad s, rad/s."""
     return PID("pid", model, kp, ki, kd, tau_d, t_track, feedforward, actuation)

@@ -74,20 +74,19 @@ from ..model.stimulation import OFF
 from .actuation import MIN_ALPHA, Actuation, signed_to_command
 from .base import Observation
 from .estimator import (
-    memoised,
     EstimatorState,
     LinearModel,
     correct,
     holdable_range,
     initial_estimate,
     linear_model,
+    memoised,
     observer_gain,
     operating_angle,
     predict,
 )
 
 __all__ = ["PP", "PPGains", "design"]
-
 
 
 @dataclass(frozen=True, eq=False)
@@ -147,11 +146,14 @@ class PP:
 
     def step(self, state: PPState, obs: Observation):
         """One sample: correct the estimate, feedback + feedforward, predict."""
-        if not np.isfinite(obs.theta_ref):                 # no reference: stimulate nothing
+        if not np.isfinite(obs.theta_ref):  # no reference: stimulate nothing
             g = self.gains(self.operating_point(state.estimate.x[1]))
             x, d, _ = correct(g.lin, g.M, state.estimate, obs.theta)
-            return (OFF, OFF), PPState(predict(g.lin, x, d, 0.0)), {
-                "alpha": 0.0, "u": 0.0, "saturated": 0.0, "saturated_lower": 0.0, "disturbance": d, "alpha_ff": 0.0}
+            return (
+                (OFF, OFF),
+                PPState(predict(g.lin, x, d, 0.0)),
+                {"alpha": 0.0, "u": 0.0, "saturated": 0.0, "saturated_lower": 0.0, "disturbance": d, "alpha_ff": 0.0},
+            )
         g = self.gains(self.operating_point(obs.theta_ref))
         lin = g.lin
         x, d, _ = correct(lin, g.M, state.estimate, obs.theta)
@@ -162,15 +164,28 @@ class PP:
         applied = alpha if alpha >= MIN_ALPHA else 0.0
         command = signed_to_command(applied, self.model, self.actuation)
         new = PPState(predict(lin, x, d, applied))
-        info = {"alpha": applied, "u": v, "saturated": float(v > 1.0), "saturated_lower": float(v < 0.0),
-                "disturbance": d, "alpha_ff": float(alpha_s)}
+        info = {
+            "alpha": applied,
+            "u": v,
+            "saturated": float(v > 1.0),
+            "saturated_lower": float(v < 0.0),
+            "disturbance": d,
+            "alpha_ff": float(alpha_s),
+        }
         return command, new, info
 
 
-def design(model: Subject, poles=(-4.5 + 4.6j, -4.5 - 4.6j, -20.0), observer_poles=(-30.0, -35.0, -40.0, -12.0),
-           operating_deg: float | None = None, period: float = 0.01, frequency: float = 40.0,
-           sv: str = "resolved", disturbance: bool = True,
-           actuation: Actuation = Actuation(mode="pulse_width", current=60.0)) -> PP:
+def design(
+    model: Subject,
+    poles=(-4.5 + 4.6j, -4.5 - 4.6j, -20.0),
+    observer_poles=(-30.0, -35.0, -40.0, -12.0),
+    operating_deg: float | None = None,
+    period: float = 0.01,
+    frequency: float = 40.0,
+    sv: str = "resolved",
+    disturbance: bool = True,
+    actuation: Actuation = Actuation(mode="pulse_width", current=60.0),
+) -> PP:
     """Design the pole-placement controller on the controller's ``model`` (see the module docstring).
 
     Parameters
@@ -186,8 +201,7 @@ def design(model: Subject, poles=(-4.5 + 4.6j, -4.5 - 4.6j, -20.0), observer_pol
     actuation : how alpha becomes stimulation (default: pulse width at 60 mA, as the MPC)
     """
     poles = tuple(complex(p) if np.iscomplex(p) else float(np.real(p)) for p in np.atleast_1d(poles))
-    observer_poles = tuple(complex(p) if np.iscomplex(p) else float(np.real(p))
-                           for p in np.atleast_1d(observer_poles))
+    observer_poles = tuple(complex(p) if np.iscomplex(p) else float(np.real(p)) for p in np.atleast_1d(observer_poles))
     if len(poles) != 3:
         raise ValueError(f"poles needs 3 values (F, theta, omega), got {len(poles)}")
     for p in poles + observer_poles:
@@ -196,7 +210,18 @@ def design(model: Subject, poles=(-4.5 + 4.6j, -4.5 - 4.6j, -20.0), observer_pol
     if not period > 0:
         raise ValueError(f"period must be > 0 s, got {period}")
     operating = None if operating_deg is None else float(np.radians(operating_deg))
-    c = PP("pp", model, poles, observer_poles, operating, float(period), float(frequency), sv, bool(disturbance),
-           actuation, holdable_range(model, frequency))
-    c.gains(c.operating_point(np.radians(45.0)))     # fail early on a bad pole set
+    c = PP(
+        "pp",
+        model,
+        poles,
+        observer_poles,
+        operating,
+        float(period),
+        float(frequency),
+        sv,
+        bool(disturbance),
+        actuation,
+        holdable_range(model, frequency),
+    )
+    c.gains(c.operating_point(np.radians(45.0)))  # fail early on a bad pole set
     return c

@@ -141,8 +141,13 @@ def fit_geometry(theta_deg, L_q, L_h, start=_START) -> GeometryFit:
         sd = 100 * np.sqrt(np.clip(np.diag(cov), 0, None)) / np.abs(values)
     except np.linalg.LinAlgError:
         sd = np.full(4, np.inf)
-    return GeometryFit(values=tuple(float(v) for v in values), sd_percent=tuple(float(s) for s in sd),
-                       rmse_mm=float(1000 * np.sqrt(rss / n)), converged=bool(sol.success), n=int(n))
+    return GeometryFit(
+        values=tuple(float(v) for v in values),
+        sd_percent=tuple(float(s) for s in sd),
+        rmse_mm=float(1000 * np.sqrt(rss / n)),
+        converged=bool(sol.success),
+        n=int(n),
+    )
 
 
 def cross_validate_geometry(theta_deg, L_q, L_h, folds: int = 5, seed: int = 0) -> dict:

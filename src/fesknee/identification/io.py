@@ -178,9 +178,7 @@ def _read_csv(path: Path):
             except ValueError:
                 raise InputError(f"{path}: marker '{lab}' has non-numeric values") from None
     if not points:
-        raise InputError(
-            f"{path}: neither a 'theta_deg' column nor marker columns '<LABEL>_x,<LABEL>_y,<LABEL>_z'"
-        )
+        raise InputError(f"{path}: neither a 'theta_deg' column nor marker columns '<LABEL>_x,<LABEL>_y,<LABEL>_z'")
     return MarkerTrial(time=time, points=points, units="", rate=float("nan"))
 
 
@@ -259,8 +257,9 @@ def _check_time(path, time) -> float:
     return 1.0 / float(np.mean(dt))
 
 
-def read_recording(path: str | Path, markers=DEFAULT_MARKERS, units: str | None = None,
-                   max_gap_frames: int = MAX_GAP_FRAMES) -> Recording:
+def read_recording(
+    path: str | Path, markers=DEFAULT_MARKERS, units: str | None = None, max_gap_frames: int = MAX_GAP_FRAMES
+) -> Recording:
     """Read a pendulum-test file and compute the knee angle.
 
     Parameters

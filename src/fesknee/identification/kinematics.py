@@ -181,8 +181,9 @@ def derivatives(x, rate: float) -> tuple[np.ndarray, np.ndarray]:
     return v, a
 
 
-def detect_release(time, theta_deg, rate: float, cutoff: float = DEFAULT_CUTOFF_HZ,
-                   min_swing_deg: float = 10.0) -> float:
+def detect_release(
+    time, theta_deg, rate: float, cutoff: float = DEFAULT_CUTOFF_HZ, min_swing_deg: float = 10.0
+) -> float:
     """Time [s] when the shank is let go: the start of the first large swing.
 
     The first sample where the filtered angular speed exceeds half its maximum

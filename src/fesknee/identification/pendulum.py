@@ -68,12 +68,18 @@ class Structure:
 
 
 STRUCTURES: dict[str, Structure] = {
-    "chapter": Structure("chapter", ("F_v", "K_e"), ("N m s/rad", "N m/rad"),
-                         "tau_p = -K_e theta - F_v omega  (Eq. 11)"),
-    "rest-angle": Structure("rest-angle", ("F_v", "K_e", "theta_r"), ("N m s/rad", "N m/rad", "rad"),
-                            "tau_p = -K_e (theta - theta_r) - F_v omega"),
-    "baseline-torque": Structure("baseline-torque", ("F_v", "tau_0"), ("N m s/rad", "N m"),
-                                 "tau_p = tau_0 - F_v omega"),
+    "chapter": Structure(
+        "chapter", ("F_v", "K_e"), ("N m s/rad", "N m/rad"), "tau_p = -K_e theta - F_v omega  (Eq. 11)"
+    ),
+    "rest-angle": Structure(
+        "rest-angle",
+        ("F_v", "K_e", "theta_r"),
+        ("N m s/rad", "N m/rad", "rad"),
+        "tau_p = -K_e (theta - theta_r) - F_v omega",
+    ),
+    "baseline-torque": Structure(
+        "baseline-torque", ("F_v", "tau_0"), ("N m s/rad", "N m"), "tau_p = tau_0 - F_v omega"
+    ),
 }
 """The passive-model structures, by name."""
 
@@ -111,8 +117,9 @@ def _seg(segment):
     return I, m * (g[0] if g else 9.81) * l
 
 
-def simulate_pendulum(t, theta0: float, omega0: float, segment, structure: str, p,
-                      inclination: float = 0.0, substeps: int = 4) -> np.ndarray:
+def simulate_pendulum(
+    t, theta0: float, omega0: float, segment, structure: str, p, inclination: float = 0.0, substeps: int = 4
+) -> np.ndarray:
     """Knee angle [rad] of the passive pendulum at times ``t`` (fixed-step RK4).
 
     Parameters
@@ -276,8 +283,15 @@ def _rate(time) -> float:
     return 1.0 / float(np.mean(dt))
 
 
-def fit_linear(time, theta_deg, segment, structure: str = "chapter", release_time: float | None = None,
-               cutoff: float = DEFAULT_CUTOFF_HZ, inclination_deg: float = 0.0) -> PendulumFit:
+def fit_linear(
+    time,
+    theta_deg,
+    segment,
+    structure: str = "chapter",
+    release_time: float | None = None,
+    cutoff: float = DEFAULT_CUTOFF_HZ,
+    inclination_deg: float = 0.0,
+) -> PendulumFit:
     """Linear least squares on Eq. 11 (or another structure) from a pendulum-test angle.
 
     The angle is low-pass filtered (zero phase, :func:`~.kinematics.lowpass`),
@@ -322,8 +336,10 @@ def fit_linear(time, theta_deg, segment, structure: str = "chapter", release_tim
         raise ValueError("the knee angle has missing values (NaN); fill gaps first")
     rate = _rate(time)
     if len(time) < 20 or time[-1] - time[0] < MIN_FIT_SECONDS:
-        raise ValueError(f"recording too short: {time[-1] - time[0]:.2f} s in all (at least {MIN_FIT_SECONDS:g} s "
-                         "of swing after release are needed; record until the shank comes to rest)")
+        raise ValueError(
+            f"recording too short: {time[-1] - time[0]:.2f} s in all (at least {MIN_FIT_SECONDS:g} s "
+            "of swing after release are needed; record until the shank comes to rest)"
+        )
     if release_time is None:
         release_time = detect_release(time, theta_deg, rate, cutoff)
     elif not time[0] <= release_time < time[-1]:
@@ -344,10 +360,20 @@ def fit_linear(time, theta_deg, segment, structure: str = "chapter", release_tim
     cov = sigma2 * np.linalg.inv(Phi.T @ Phi)
     params, sd = _from_beta(structure, beta, cov)
     fit = PendulumFit(
-        structure=structure, params=params, sd_percent=sd, release_time=float(release_time),
-        start_time=float(time[i0]), theta0=float(th[i0]), omega0=float(om[i0]), inclination=float(alpha),
-        time=time[sl], theta_meas=theta_deg[sl], theta_sim=np.empty(0), fit_rmse_deg=float("nan"),
-        cutoff=cutoff, extra={"residual_torque_rms": float(np.sqrt(np.mean(resid**2)))},
+        structure=structure,
+        params=params,
+        sd_percent=sd,
+        release_time=float(release_time),
+        start_time=float(time[i0]),
+        theta0=float(th[i0]),
+        omega0=float(om[i0]),
+        inclination=float(alpha),
+        time=time[sl],
+        theta_meas=theta_deg[sl],
+        theta_sim=np.empty(0),
+        fit_rmse_deg=float("nan"),
+        cutoff=cutoff,
+        extra={"residual_torque_rms": float(np.sqrt(np.mean(resid**2)))},
     )
     _resimulate(fit, segment)
     return fit
@@ -362,9 +388,11 @@ def _to_beta(structure, p):
 
 def _affine_matrix(structure) -> np.ndarray:
     """A with (F_v, K_e, c) = A @ beta for the structure's linear parameters beta."""
-    return {"chapter": np.array([[1.0, 0], [0, 1], [0, 0]]),
-            "rest-angle": np.eye(3),
-            "baseline-torque": np.array([[1.0, 0], [0, 0], [0, 1]])}[structure]
+    return {
+        "chapter": np.array([[1.0, 0], [0, 1], [0, 0]]),
+        "rest-angle": np.eye(3),
+        "baseline-torque": np.array([[1.0, 0], [0, 0], [0, 1]]),
+    }[structure]
 
 
 class _Shooter:
@@ -531,8 +559,14 @@ def _copy(fit: PendulumFit) -> PendulumFit:
     return replace(fit, params=dict(fit.params), sd_percent=dict(fit.sd_percent), extra=dict(fit.extra))
 
 
-def clinical_metrics(time, theta_deg, release_time: float, cutoff: float = DEFAULT_CUTOFF_HZ,
-                     plateau_seconds: float = 1.5, threshold_deg: float = 1.0) -> dict[str, float]:
+def clinical_metrics(
+    time,
+    theta_deg,
+    release_time: float,
+    cutoff: float = DEFAULT_CUTOFF_HZ,
+    plateau_seconds: float = 1.5,
+    threshold_deg: float = 1.0,
+) -> dict[str, float]:
     """Pendulum-test clinical metrics from the measured angle.
 
     ``first_swing_deg``

@@ -60,11 +60,23 @@ def _rest_angle(subject, structure, p, inclination) -> float:
         return passive_equilibrium(subject)
 
 
-def synth_pendulum(subject, theta0_deg: float = 45.0, noise_mm: float = 1.0, rate: float = 50.0,
-                   duration: float = 20.0, seed: int = 0, gaps: int = 0, gap_frames: int = 3,
-                   structure: str = "chapter", passive: tuple[float, ...] | None = None,
-                   inclination_deg: float = 0.0, lift: float = 1.0, hold: float = 1.0,
-                   tremor_deg: float = 0.2, labels=("HIP", "KNEE", "ANKLE")) -> MarkerTrial:
+def synth_pendulum(
+    subject,
+    theta0_deg: float = 45.0,
+    noise_mm: float = 1.0,
+    rate: float = 50.0,
+    duration: float = 20.0,
+    seed: int = 0,
+    gaps: int = 0,
+    gap_frames: int = 3,
+    structure: str = "chapter",
+    passive: tuple[float, ...] | None = None,
+    inclination_deg: float = 0.0,
+    lift: float = 1.0,
+    hold: float = 1.0,
+    tremor_deg: float = 0.2,
+    labels=("HIP", "KNEE", "ANKLE"),
+) -> MarkerTrial:
     """A synthetic pendulum test of ``subject`` as a marker trial.
 
     Parameters
@@ -125,12 +137,14 @@ def synth_pendulum(subject, theta0_deg: float = 45.0, noise_mm: float = 1.0, rat
     hip = knee + L_th * np.array([-np.cos(alpha), 0.0, np.sin(alpha)])
     phi = -alpha - theta
     ankle = knee + L_sh * np.column_stack([np.cos(phi), np.zeros_like(phi), np.sin(phi)])
-    points = {lab: p + rng.normal(0.0, noise_mm, p.shape) if noise_mm > 0 else p.copy()
-              for lab, p in zip(labels, (hip, knee, ankle))}
+    points = {
+        lab: p + rng.normal(0.0, noise_mm, p.shape) if noise_mm > 0 else p.copy()
+        for lab, p in zip(labels, (hip, knee, ankle))
+    }
     for _ in range(gaps):
         lab = labels[int(rng.integers(0, 3))]
         start = int(rng.integers(n_pre + int(rate), len(theta) - gap_frames - 1))
-        points[lab][start:start + gap_frames] = np.nan
+        points[lab][start : start + gap_frames] = np.nan
     truth = {
         "theta_deg": np.degrees(theta),
         "structure": structure,

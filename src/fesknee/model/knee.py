@@ -123,12 +123,17 @@ def full_rhs_expr(x, u, P):
 _x = ca.SX.sym("x", 6)
 _u = ca.SX.sym("u", 5)
 _p = ca.SX.sym("p", N_PARAMS)
-FULL_RHS = ca.Function("full_rhs", [_x, _u, _p], [ca.vertcat(*full_rhs_expr(_x, _u, unpack(_p)))],
-                       ["x", "u", "p"], ["xdot"])
+FULL_RHS = ca.Function(
+    "full_rhs", [_x, _u, _p], [ca.vertcat(*full_rhs_expr(_x, _u, unpack(_p)))], ["x", "u", "p"], ["xdot"]
+)
 """CasADi function (x, u, p) -> dx/dt of the full model."""
-FULL_JAC = ca.Function("full_jac", [_x, _u, _p],
-                       [ca.jacobian(FULL_RHS(_x, _u, _p), _x), ca.jacobian(FULL_RHS(_x, _u, _p), _u)],
-                       ["x", "u", "p"], ["A", "B"])
+FULL_JAC = ca.Function(
+    "full_jac",
+    [_x, _u, _p],
+    [ca.jacobian(FULL_RHS(_x, _u, _p), _x), ca.jacobian(FULL_RHS(_x, _u, _p), _u)],
+    ["x", "u", "p"],
+    ["A", "B"],
+)
 """CasADi function (x, u, p) -> (df/dx, df/du) by automatic differentiation."""
 
 
@@ -159,8 +164,13 @@ def mechanical_energy(theta, omega, subject) -> np.ndarray:
     a, th_r = np.radians(s.thigh_inclination), np.radians(k.rest_angle)
     lo, hi = np.radians(k.extension_stop), np.radians(k.flexion_stop)
     stops = k.stop_stiffness / 3 * (np.fmax(0, lo - theta) ** 3 + np.fmax(0, theta - hi) ** 3)
-    return (0.5 * s.inertia * omega**2 - s.mass * s.gravity * s.com_distance * np.sin(theta + a)
-            + 0.5 * k.stiffness * (theta - th_r) ** 2 - k.baseline_torque * theta + stops)
+    return (
+        0.5 * s.inertia * omega**2
+        - s.mass * s.gravity * s.com_distance * np.sin(theta + a)
+        + 0.5 * k.stiffness * (theta - th_r) ** 2
+        - k.baseline_torque * theta
+        + stops
+    )
 
 
 def passive_equilibrium(subject) -> float:
@@ -169,5 +179,8 @@ def passive_equilibrium(subject) -> float:
 
     s, k = subject.segment, subject.passive
     a, th_r = np.radians(s.thigh_inclination), np.radians(k.rest_angle)
-    return brentq(lambda th: s.mass * s.gravity * s.com_distance * np.cos(th + a) - k.stiffness * (th - th_r)
-                  + k.baseline_torque, -np.pi / 4, np.pi)
+    return brentq(
+        lambda th: s.mass * s.gravity * s.com_distance * np.cos(th + a) - k.stiffness * (th - th_r) + k.baseline_torque,
+        -np.pi / 4,
+        np.pi,
+    )

@@ -45,8 +45,13 @@ class ParameterError(ValueError):
 
 def _f(description: str, unit: str, **bounds: float) -> Any:
     """A numeric field: finite, strictly a number (no booleans or strings), with its unit and range."""
-    return Field(description=f"{description} [{unit}]", json_schema_extra={"unit": unit}, strict=True,
-                 allow_inf_nan=False, **bounds)
+    return Field(
+        description=f"{description} [{unit}]",
+        json_schema_extra={"unit": unit},
+        strict=True,
+        allow_inf_nan=False,
+        **bounds,
+    )
 
 
 class _Frozen(BaseModel):
@@ -60,9 +65,14 @@ class Segment(_Frozen):
     mass: float = _f("m, mass of shank and foot", "kg", gt=0, le=50)
     com_distance: float = _f("l = beta L_1, distance knee to centre of mass", "m", gt=0, le=1)
     gravity: float = _f("g, gravitational acceleration", "m/s^2", gt=0, le=20)
-    thigh_inclination: float = _f("alpha, thigh below the horizontal (hip above knee); gravity's torque is "
-                                  "m g l cos(theta + alpha); 0 = the chapter's horizontal thigh", "deg",
-                                  ge=-45, le=45, default=0.0)
+    thigh_inclination: float = _f(
+        "alpha, thigh below the horizontal (hip above knee); gravity's torque is "
+        "m g l cos(theta + alpha); 0 = the chapter's horizontal thigh",
+        "deg",
+        ge=-45,
+        le=45,
+        default=0.0,
+    )
 
 
 class Passive(_Frozen):
@@ -70,18 +80,27 @@ class Passive(_Frozen):
 
     viscosity: float = _f("F_v, joint viscosity", "N m s/rad", ge=0, le=10)
     stiffness: float = _f("K_e, joint elasticity about full extension", "N m/rad", ge=0, le=100)
-    extension_stop: float = _f("knee angle where the hyperextension stop engages (not in the chapter)", "deg", ge=-30, le=30)
+    extension_stop: float = _f(
+        "knee angle where the hyperextension stop engages (not in the chapter)", "deg", ge=-30, le=30
+    )
     flexion_stop: float = _f("knee angle where the flexion stop engages (not in the chapter)", "deg", ge=90, le=180)
     stop_stiffness: float = _f("k_stop, quadratic stiffness of both joint stops", "N m/rad^2", ge=0, le=1e6)
-    stop_damping: float = _f("c_stop, damping of the stops per rad of penetration (Hunt-Crossley)", "N m s/rad^2",
-                             ge=0, le=1e5, default=0.0)
-    rest_angle: float = _f("theta_r, angle K_e acts about: -K_e (theta - theta_r); 0 = the chapter's Eq. 11",
-                           "deg", ge=-30, le=180, default=0.0)
-    baseline_torque: float = _f("tau_0, constant passive torque (positive flexes); 0 in the chapter", "N m",
-                                ge=-50, le=50, default=0.0)
+    stop_damping: float = _f(
+        "c_stop, damping of the stops per rad of penetration (Hunt-Crossley)", "N m s/rad^2", ge=0, le=1e5, default=0.0
+    )
+    rest_angle: float = _f(
+        "theta_r, angle K_e acts about: -K_e (theta - theta_r); 0 = the chapter's Eq. 11",
+        "deg",
+        ge=-30,
+        le=180,
+        default=0.0,
+    )
+    baseline_torque: float = _f(
+        "tau_0, constant passive torque (positive flexes); 0 in the chapter", "N m", ge=-50, le=50, default=0.0
+    )
 
     @model_validator(mode="after")
-    def _stops_ordered(self) -> "Passive":
+    def _stops_ordered(self) -> Passive:
         if self.flexion_stop <= self.extension_stop:
             raise ValueError("flexion_stop must be greater than extension_stop")
         return self
@@ -96,7 +115,7 @@ class Geometry(_Frozen):
     ham_insertion: float = _f("L_ii, hamstrings insertion distance below the knee", "m", gt=0, le=0.3)
 
     @model_validator(mode="after")
-    def _insertion_beyond_pulley(self) -> "Geometry":
+    def _insertion_beyond_pulley(self) -> Geometry:
         if self.quad_insertion <= self.pulley_radius:
             raise ValueError(
                 f"quad_insertion ({self.quad_insertion}) must be greater than pulley_radius "
@@ -122,7 +141,7 @@ class Muscle(_Frozen):
     max_current: float = _f("clinical current limit for this subject and muscle", "mA", gt=0, le=200)
 
     @model_validator(mode="after")
-    def _charges_ordered(self) -> "Muscle":
+    def _charges_ordered(self) -> Muscle:
         if self.saturation_charge <= self.threshold_charge:
             raise ValueError(
                 f"saturation_charge ({self.saturation_charge}) must be greater than "
@@ -161,7 +180,7 @@ class Subject(_Frozen):
     sources: dict[str, str] = Field(default_factory=dict, description="'table.field' -> source or reason")
 
     @model_validator(mode="after")
-    def _sources_name_fields(self) -> "Subject":
+    def _sources_name_fields(self) -> Subject:
         for key in self.sources:
             part, _, field = key.partition(".")
             sub = getattr(self, part, None) if part in _PARTS else None
@@ -173,7 +192,7 @@ class Subject(_Frozen):
         """Parameters as one flat vector, in the order of :data:`PARAM_NAMES`."""
         return np.array([getattr(getattr(self, p), f) for p, f in _split(PARAM_NAMES)], dtype=float)
 
-    def replace(self, **changes: float) -> "Subject":
+    def replace(self, **changes: float) -> Subject:
         """A copy with some parameters changed, keyed ``'table.field'`` or a short alias.
 
         >>> s = load_subject("healthy")
@@ -189,7 +208,7 @@ class Subject(_Frozen):
         except ValidationError as exc:
             raise ParameterError(validation_message(f"subject '{self.name}'", Subject, exc)) from None
 
-    def with_scaled(self, factors: dict[str, float]) -> "Subject":
+    def with_scaled(self, factors: dict[str, float]) -> Subject:
         """A copy with parameters multiplied by factors (``{'mass': 1.2}``)."""
         return self.replace(**{k: self.get(k) * v for k, v in factors.items()})
 
@@ -316,9 +335,7 @@ def subject_path(name_or_file: str | Path) -> Path:
         return p
     if str(name_or_file) in list_subjects():
         return Path(str(_subjects_dir() / f"{name_or_file}.toml"))
-    raise ParameterError(
-        f"unknown subject '{name_or_file}': use one of {', '.join(list_subjects())} or a .toml file"
-    )
+    raise ParameterError(f"unknown subject '{name_or_file}': use one of {', '.join(list_subjects())} or a .toml file")
 
 
 def load_subject(name_or_file: str | Path) -> Subject:

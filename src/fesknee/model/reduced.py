@@ -75,7 +75,7 @@ def reduced_rhs_expr(x, u, P, frequency=DEFAULT_FREQUENCY, sv="resolved"):
     beta = a * r / Lq0
     u_ch, gain = fused_input(q, frequency)
     drive = u_ch * gain * force_length_factors(theta, P)[0] * alpha
-    shortening = -ops(omega, beta).fabs(omega) if sv == "resolved" else omega   # = -|de_c/dt| / β
+    shortening = -ops(omega, beta).fabs(omega) if sv == "resolved" else omega  # = -|de_c/dt| / β
     dK = -u_ch * K + q.max_stiffness * drive + beta * K * shortening
     dF = -u_ch * F + q.max_force * drive + q.contractile_length * a * r / Lq0 * K * omega + beta * F * shortening
     domega = knee_torques(theta, omega, F, 0.0, tau, P) / P.segment.inertia
@@ -87,18 +87,24 @@ _u = ca.SX.sym("u", 2)
 _p = ca.SX.sym("p", N_PARAMS)
 _fr = ca.SX.sym("f")
 _EXPR = {sv: ca.vertcat(*reduced_rhs_expr(_x, _u, unpack(_p), _fr, sv)) for sv in SV_MODES}
-REDUCED_RHS = {sv: ca.Function("reduced_rhs", [_x, _u, _p, _fr], [e], ["x", "u", "p", "f"], ["xdot"])
-               for sv, e in _EXPR.items()}
+REDUCED_RHS = {
+    sv: ca.Function("reduced_rhs", [_x, _u, _p, _fr], [e], ["x", "u", "p", "f"], ["xdot"]) for sv, e in _EXPR.items()
+}
 """CasADi functions (x, u, p, frequency) -> dx/dt of the reduced model, by ``sv`` mode."""
-REDUCED_JAC = {sv: ca.Function("reduced_jac", [_x, _u, _p, _fr], [ca.jacobian(e, _x), ca.jacobian(e, _u)],
-                               ["x", "u", "p", "f"], ["A", "B"]) for sv, e in _EXPR.items()}
+REDUCED_JAC = {
+    sv: ca.Function(
+        "reduced_jac", [_x, _u, _p, _fr], [ca.jacobian(e, _x), ca.jacobian(e, _u)], ["x", "u", "p", "f"], ["A", "B"]
+    )
+    for sv, e in _EXPR.items()
+}
 """CasADi functions (x, u, p, frequency) -> (df/dx, df/du), by automatic differentiation."""
 
 
 def reduced_rhs(t, x, u, params, frequency=DEFAULT_FREQUENCY, sv="resolved") -> np.ndarray:
     """dx/dt of the reduced model, ``f(t, x, u, params)``; u = (alpha, tau_ext)."""
-    return np.asarray(REDUCED_RHS[sv](np.asarray(x, float), np.asarray(u, float), param_vector(params),
-                                      frequency)).ravel()
+    return np.asarray(
+        REDUCED_RHS[sv](np.asarray(x, float), np.asarray(u, float), param_vector(params), frequency)
+    ).ravel()
 
 
 def reduced_jacobians(x, u, params, frequency=DEFAULT_FREQUENCY, sv="resolved") -> tuple[np.ndarray, np.ndarray]:
@@ -114,8 +120,7 @@ def linearize_reduced(x, u, params, frequency=DEFAULT_FREQUENCY, sv="resolved") 
     """
     A, B = reduced_jacobians(x, u, params, frequency, sv)
     C = np.array([[0.0, 0.0, 1.0, 0.0]])
-    return control.ss(A, B, C, np.zeros((1, 2)), states=list(STATE_NAMES), inputs=list(INPUT_NAMES),
-                      outputs=["theta"])
+    return control.ss(A, B, C, np.zeros((1, 2)), states=list(STATE_NAMES), inputs=list(INPUT_NAMES), outputs=["theta"])
 
 
 def reduced_equilibrium(theta, params, frequency=DEFAULT_FREQUENCY, tau_ext=0.0) -> tuple[np.ndarray, float]:

@@ -38,7 +38,6 @@ import tty
 from dataclasses import asdict, dataclass, field
 
 import crccheck
-
 from pysciencemode.enums import Rehastim2Commands as C
 from pysciencemode.utils import packet_construction
 
@@ -124,7 +123,7 @@ class RehaStim2Emulator:
 
     # -- control --------------------------------------------------------------------------
 
-    def start(self) -> "RehaStim2Emulator":
+    def start(self) -> RehaStim2Emulator:
         """Start the device thread."""
         self._thread.start()
         return self
@@ -190,7 +189,7 @@ class RehaStim2Emulator:
             if not self.connected and now >= next_init:
                 self._send("Init", [1])
                 next_init = now + self.init_interval
-            if (self.mode == "stimulating" and now - self.last_packet > self.watchdog_timeout):
+            if self.mode == "stimulating" and now - self.last_packet > self.watchdog_timeout:
                 self.mode = "initialized"
                 self._log(StimCommand(now, "watchdog_stop", {}, self.frequency))
             r, _, _ = select.select([self.master], [], [], 0.002)
@@ -220,7 +219,7 @@ class RehaStim2Emulator:
             end = 5 + length
             if len(self._buf) < end + 1:
                 return
-            raw, self._buf = self._buf[:end + 1], self._buf[end + 1:]
+            raw, self._buf = self._buf[: end + 1], self._buf[end + 1 :]
             if raw[1] != STUFF or raw[3] != STUFF or raw[end] != STOP:
                 self._buf = raw[1:] + self._buf
                 continue
@@ -262,10 +261,11 @@ class RehaStim2Emulator:
                 return
             chans = {}
             for j, ch in enumerate(self.channels):
-                mode, msb, lsb, amp = (d[4 * j:4 * j + 4] + [0, 0, 0, 0])[:4]
+                mode, msb, lsb, amp = (d[4 * j : 4 * j + 4] + [0, 0, 0, 0])[:4]
                 chans[ch] = (amp, msb * 256 + lsb, mode)
             ok = len(d) == 4 * len(self.channels) and all(
-                a <= MAX_CURRENT_MA and pw <= MAX_PULSE_WIDTH_US for a, pw, _ in chans.values())
+                a <= MAX_CURRENT_MA and pw <= MAX_PULSE_WIDTH_US for a, pw, _ in chans.values()
+            )
             self._log(StimCommand(frame.t, "start", chans, self.frequency, accepted=ok))
             if ok:
                 self.mode = "stimulating"

@@ -44,9 +44,9 @@ The stateful envelope ramps a step up (here 20 mA per period):
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
-from typing import Mapping
 
 from ..model.params import Subject
 from ..model.stimulation import OFF, Stim
@@ -152,8 +152,9 @@ class Envelope:
             raise ValueError(f"angle_range_deg must be (low, high) with low < high, got {self.angle_range_deg}")
 
     @classmethod
-    def from_subject(cls, subject: Subject, device: DeviceLimits = REHASTIM2,
-                     co_contraction: bool = False, **options) -> "Envelope":
+    def from_subject(
+        cls, subject: Subject, device: DeviceLimits = REHASTIM2, co_contraction: bool = False, **options
+    ) -> Envelope:
         """Current limit = min(subject's clinical limit, device limit) per muscle.
 
         ``options`` are the other fields (``max_charge``, ``max_current_step``, ...). The default
@@ -161,9 +162,15 @@ class Envelope:
         """
         p = subject.passive
         options.setdefault("angle_range_deg", (p.extension_stop + 5.0, p.flexion_stop - 5.0))
-        return cls((min(subject.quadriceps.max_current, device.max_current),
-                    min(subject.hamstrings.max_current, device.max_current)), device, co_contraction,
-                   **options)
+        return cls(
+            (
+                min(subject.quadriceps.max_current, device.max_current),
+                min(subject.hamstrings.max_current, device.max_current),
+            ),
+            device,
+            co_contraction,
+            **options,
+        )
 
     # -- stateless checks -------------------------------------------------------------------
 
@@ -220,16 +227,25 @@ class Envelope:
         if c == 0.0 and pw == 0.0 and f == 0.0:
             return True
         d = self.device
-        return (0.0 < c <= i_max and d.min_pulse_width <= pw <= d.max_pulse_width
-                and d.min_frequency <= f <= d.max_frequency and c * pw * 1e-3 <= q_max)
+        return (
+            0.0 < c <= i_max
+            and d.min_pulse_width <= pw <= d.max_pulse_width
+            and d.min_frequency <= f <= d.max_frequency
+            and c * pw * 1e-3 <= q_max
+        )
 
     def apply(self, command) -> tuple[Command, tuple[str, ...]]:
         """The command made safe, and the names of the interventions (empty when none)."""
-        if (type(command) is tuple and len(command) == 2 and type(command[0]) is Stim and type(command[1]) is Stim
-                and self._inside(command[0], self.max_current[0], self.max_charge[0])
-                and self._inside(command[1], self.max_current[1], self.max_charge[1])
-                and (self.co_contraction or command[0].current == 0.0 or command[1].current == 0.0)):
-            return command, ()                      # already inside the envelope: nothing to do
+        if (
+            type(command) is tuple
+            and len(command) == 2
+            and type(command[0]) is Stim
+            and type(command[1]) is Stim
+            and self._inside(command[0], self.max_current[0], self.max_charge[0])
+            and self._inside(command[1], self.max_current[1], self.max_charge[1])
+            and (self.co_contraction or command[0].current == 0.0 or command[1].current == 0.0)
+        ):
+            return command, ()  # already inside the envelope: nothing to do
         pair = self._pair(command)
         if pair is None:
             return (OFF, OFF), ("command:malformed",)
@@ -314,8 +330,7 @@ class Envelope:
             counts[e] = counts.get(e, 0) + 1
         safe = (out[0], out[1])
         finite = _is_number(theta) and math.isfinite(theta)
-        new = EnvelopeState(safe, _freeze(counts) if events else state.counts,
-                            float(theta) if finite else state.theta)
+        new = EnvelopeState(safe, _freeze(counts) if events else state.counts, float(theta) if finite else state.theta)
         return safe, new, tuple(events)
 
     # -- verification ------------------------------------------------------------------------
@@ -334,8 +349,11 @@ class Envelope:
                 continue
             if not s.on:
                 return False
-            if not (s.current <= i_max and d.min_pulse_width <= s.pulse_width <= d.max_pulse_width
-                    and d.min_frequency <= s.frequency <= d.max_frequency
-                    and s.current * s.pulse_width * 1e-3 <= q_max * (1 + 1e-12)):
+            if not (
+                s.current <= i_max
+                and d.min_pulse_width <= s.pulse_width <= d.max_pulse_width
+                and d.min_frequency <= s.frequency <= d.max_frequency
+                and s.current * s.pulse_width * 1e-3 <= q_max * (1 + 1e-12)
+            ):
                 return False
         return self.co_contraction or not (pair[0].on and pair[1].on)

@@ -35,16 +35,26 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass, field
-from typing import Any, Iterable
+from typing import Any
 
 import numpy as np
 
 from ..model.stimulation import Stim
 from .sensor import Measurement
 
-FAULT_KINDS = ("sensor-nan", "sensor-stuck", "sensor-spike", "sensor-dropout", "sensor-noise",
-               "controller-exception", "solver-failure", "overrun", "device-disconnect")
+FAULT_KINDS = (
+    "sensor-nan",
+    "sensor-stuck",
+    "sensor-spike",
+    "sensor-dropout",
+    "sensor-noise",
+    "controller-exception",
+    "solver-failure",
+    "overrun",
+    "device-disconnect",
+)
 """Every fault kind, in the order of the fault matrix."""
 
 SPIKE_DEG = 40.0
@@ -105,8 +115,9 @@ def parse_fault(spec: str) -> Fault:
         start = float(start_s)
         duration = float(dur_s) if dur_s else math.inf
     except ValueError:
-        raise ValueError(f"fault '{spec}': time and duration must be numbers of seconds, "
-                         "e.g. sensor-nan@2.0:0.5") from None
+        raise ValueError(
+            f"fault '{spec}': time and duration must be numbers of seconds, e.g. sensor-nan@2.0:0.5"
+        ) from None
     if not (math.isfinite(start) and start >= 0):
         raise ValueError(f"fault '{spec}': the start time must be a finite number >= 0 s")
     if math.isnan(duration) or not duration > 0:
@@ -246,17 +257,22 @@ def fault_report(run, faults: Iterable[Fault], envelope, joint_stops_deg: tuple[
         k0 = int(np.argmax(after)) if np.any(after) else len(t) - 1
         fb = run.info.get("fallback")
         already = bool(fb is not None and k0 > 0 and fb[k0 - 1] == 1.0)
-        rows.append({
-            "fault": f.spec, "kind": f.kind,
-            "detected_at_s": detected, "latency_s": latency,
-            "detected_within_period": latency is not None and latency <= period + 1e-9,
-            "envelope_held": held,
-            "theta_min_deg": float(theta[after].min()), "theta_max_deg": float(theta[after].max()),
-            "stimulation_pushed_past_stops": push, "stimulation_off_at_end": off_at_end,
-            "fallback_at_start": already,
-            "ended_safe": (detected is not None or already) and held and not push
-                          and (off_at_end or not permanent),
-        })
+        rows.append(
+            {
+                "fault": f.spec,
+                "kind": f.kind,
+                "detected_at_s": detected,
+                "latency_s": latency,
+                "detected_within_period": latency is not None and latency <= period + 1e-9,
+                "envelope_held": held,
+                "theta_min_deg": float(theta[after].min()),
+                "theta_max_deg": float(theta[after].max()),
+                "stimulation_pushed_past_stops": push,
+                "stimulation_off_at_end": off_at_end,
+                "fallback_at_start": already,
+                "ended_safe": (detected is not None or already) and held and not push and (off_at_end or not permanent),
+            }
+        )
     return rows
 
 
@@ -264,8 +280,9 @@ MATRIX_REFERENCE_RAD = 0.8
 """The matrix's reference angle [rad] (about 46 deg, a held extension)."""
 
 
-def run_with_fault(controller_name: str, fault: Fault | str, subject=None, duration: float = 4.0,
-                   supervisor_config=None):
+def run_with_fault(
+    controller_name: str, fault: Fault | str, subject=None, duration: float = 4.0, supervisor_config=None
+):
     """Run ``controller_name`` under a :class:`~fesknee.safety.supervisor.Supervisor` with one fault.
 
     Returns ``(run, report)``: the closed-loop run and its :func:`fault_report` row.
@@ -285,8 +302,13 @@ def run_with_fault(controller_name: str, fault: Fault | str, subject=None, durat
     return run, fault_report(run, [fault], env, stops)[0]
 
 
-def fault_matrix(controllers: Iterable[str] | None = None, kinds: Iterable[str] = FAULT_KINDS,
-                 start: float = 1.5, duration: float = 0.3, run_duration: float = 4.0) -> list[dict]:
+def fault_matrix(
+    controllers: Iterable[str] | None = None,
+    kinds: Iterable[str] = FAULT_KINDS,
+    start: float = 1.5,
+    duration: float = 0.3,
+    run_duration: float = 4.0,
+) -> list[dict]:
     """Every fault kind x every controller: one :func:`fault_report` row each, plus ``controller``.
 
     ``controllers`` defaults to every controller present
@@ -295,7 +317,7 @@ def fault_matrix(controllers: Iterable[str] | None = None, kinds: Iterable[str] 
     from ..control.registry import controller_names
 
     rows = []
-    for name in (controller_names() if controllers is None else controllers):
+    for name in controller_names() if controllers is None else controllers:
         for kind in kinds:
             _, row = run_with_fault(name, Fault(kind, start, duration), duration=run_duration)
             rows.append({"controller": name, **row})
@@ -304,9 +326,11 @@ def fault_matrix(controllers: Iterable[str] | None = None, kinds: Iterable[str] 
 
 def matrix_markdown(rows: list[dict]) -> str:
     """The fault matrix as a markdown table."""
-    head = ("| controller | fault | detected by | latency [ms] | within 1 period | envelope held "
-            "| knee range after [deg] | stimulation pushed past a stop | off at end | ended safe |\n"
-            "|---|---|---|---:|:---:|:---:|---:|:---:|:---:|:---:|\n")
+    head = (
+        "| controller | fault | detected by | latency [ms] | within 1 period | envelope held "
+        "| knee range after [deg] | stimulation pushed past a stop | off at end | ended safe |\n"
+        "|---|---|---|---:|:---:|:---:|---:|:---:|:---:|:---:|\n"
+    )
     yes = {True: "yes", False: "**no**"}
     lines = []
     for r in rows:
@@ -315,11 +339,13 @@ def matrix_markdown(rows: list[dict]) -> str:
         if already:
             lat = ("—" if r["latency_s"] is None else lat) + " (already in fallback)"
         within = "n/a" if already else yes[r["detected_within_period"]]
-        lines.append(f"| {r['controller']} | `{r['fault']}` | {', '.join(DETECTED_BY[r['kind']])} | {lat} "
-                     f"| {within} | {yes[r['envelope_held']]} "
-                     f"| {r['theta_min_deg']:.1f} to {r['theta_max_deg']:.1f} "
-                     f"| {'**yes**' if r['stimulation_pushed_past_stops'] else 'no'} "
-                     f"| {'yes' if r['stimulation_off_at_end'] else 'no'} | {yes[r['ended_safe']]} |")
+        lines.append(
+            f"| {r['controller']} | `{r['fault']}` | {', '.join(DETECTED_BY[r['kind']])} | {lat} "
+            f"| {within} | {yes[r['envelope_held']]} "
+            f"| {r['theta_min_deg']:.1f} to {r['theta_max_deg']:.1f} "
+            f"| {'**yes**' if r['stimulation_pushed_past_stops'] else 'no'} "
+            f"| {'yes' if r['stimulation_off_at_end'] else 'no'} | {yes[r['ended_safe']]} |"
+        )
     return head + "\n".join(lines) + "\n"
 
 
@@ -336,10 +362,12 @@ def write_matrix(path, controllers: Iterable[str] | None = None) -> str:
     transient = fault_matrix(controllers)
     lasting = fault_matrix(controllers, kinds=[k for k in FAULT_KINDS if k != "overrun"], duration=math.inf)
     lasting += fault_matrix(controllers, kinds=["overrun"], duration=math.inf, run_duration=2.5)
-    block = (f"{MATRIX_START}\n\n**Transient faults** (0.3 s from t = 1.5 s; reference "
-             f"{math.degrees(MATRIX_REFERENCE_RAD):.0f} deg, subject `healthy`, 4 s runs):\n\n"
-             f"{matrix_markdown(transient)}\n**Faults lasting to the end of the run** (from t = 1.5 s):\n\n"
-             f"{matrix_markdown(lasting)}\n{MATRIX_END}")
+    block = (
+        f"{MATRIX_START}\n\n**Transient faults** (0.3 s from t = 1.5 s; reference "
+        f"{math.degrees(MATRIX_REFERENCE_RAD):.0f} deg, subject `healthy`, 4 s runs):\n\n"
+        f"{matrix_markdown(transient)}\n**Faults lasting to the end of the run** (from t = 1.5 s):\n\n"
+        f"{matrix_markdown(lasting)}\n{MATRIX_END}"
+    )
     text = path.read_text() if path.exists() else ""
     if MATRIX_START in text and MATRIX_END in text:
         head, rest = text.split(MATRIX_START, 1)

@@ -47,8 +47,8 @@ import signal
 import threading
 import time
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 
@@ -157,12 +157,15 @@ class RealtimeReport:
             return float(np.percentile(a, q)) if len(a) else None
 
         return {
-            "periods": self.periods, "period_s": self.period, "deadline_misses": self.deadline_misses,
+            "periods": self.periods,
+            "period_s": self.period,
+            "deadline_misses": self.deadline_misses,
             "deadline_miss_rate": self.miss_rate,
             "jitter_ms": {"p50": pct(j, 50), "p99": pct(j, 99), "max": float(j.max()) if len(j) else None},
             "step_ms": {"p50": pct(s, 50), "p99": pct(s, 99), "max": float(s.max()) if len(s) else None},
             "events": dict(Counter(e for _, e in self.events)),
-            "stop_reason": self.stop_reason, "stop_latency_s": self.stop_latency_s,
+            "stop_reason": self.stop_reason,
+            "stop_latency_s": self.stop_latency_s,
         }
 
 
@@ -179,10 +182,18 @@ def _set_fifo(priority, report):
         return None
 
 
-def run_realtime(controller, stimulator, reference: Callable[[float], float], duration: float,
-                 period: float = 0.01, sensor=None, stop_file: str | os.PathLike | None = None,
-                 clock: Callable[[], float] = time.monotonic, handle_signals: bool = True,
-                 priority: int | None = None) -> RealtimeReport:
+def run_realtime(
+    controller,
+    stimulator,
+    reference: Callable[[float], float],
+    duration: float,
+    period: float = 0.01,
+    sensor=None,
+    stop_file: str | os.PathLike | None = None,
+    clock: Callable[[], float] = time.monotonic,
+    handle_signals: bool = True,
+    priority: int | None = None,
+) -> RealtimeReport:
     """Run ``controller`` on ``stimulator`` at ``1/period`` Hz on the wall clock for ``duration`` s.
 
     Parameters
@@ -227,8 +238,9 @@ def run_realtime(controller, stimulator, reference: Callable[[float], float], du
     n = int(round(duration / period))
     # warm-up off the clock: the step is pure, so one discarded step loads what it lazily needs
     first = sensor.read(0.0)
-    warm = Measurement(t=0.0, theta=first.theta, theta_ref=float(reference(0.0)), period=period,
-                       sample_time=first.sample_time)
+    warm = Measurement(
+        t=0.0, theta=first.theta, theta_ref=float(reference(0.0)), period=period, sample_time=first.sample_time
+    )
     with contextlib.suppress(Exception):
         controller.step(controller.reset(warm), warm)
     gc.collect()
@@ -249,8 +261,14 @@ def run_realtime(controller, stimulator, reference: Callable[[float], float], du
             t = k * period
             report.jitter_ms.append((start - scheduled) * 1e3)
             obs = sensor.read(t)
-            obs = Measurement(t=t, theta=obs.theta, theta_ref=float(reference(t)), theta_ref_rate=0.0,
-                              period=period, sample_time=obs.sample_time)
+            obs = Measurement(
+                t=t,
+                theta=obs.theta,
+                theta_ref=float(reference(t)),
+                theta_ref_rate=0.0,
+                period=period,
+                sample_time=obs.sample_time,
+            )
             if state is None:
                 state = controller.reset(obs)
             cmd, state, info = controller.step(state, obs)

@@ -66,8 +66,15 @@ class RehaStim2Device:
 
     name = "rehastim2"
 
-    def __init__(self, port: str, frequency: float = 40.0, envelope: Envelope | None = None,
-                 channels: tuple[int, int] = (1, 2), ack_timeout: float = 0.05, connect_timeout: float = 3.0):
+    def __init__(
+        self,
+        port: str,
+        frequency: float = 40.0,
+        envelope: Envelope | None = None,
+        channels: tuple[int, int] = (1, 2),
+        ack_timeout: float = 0.05,
+        connect_timeout: float = 3.0,
+    ):
         interval = 1000.0 / frequency if frequency > 0 else math.inf
         if not 8 <= interval <= 1025:
             raise ValueError(f"frequency must give an interval within [8, 1025] ms, got {frequency} Hz")
@@ -98,8 +105,8 @@ class RehaStim2Device:
         dev = self._dev or (self._holder[0] if self._holder else None)
         if dev is None:
             return
-        dev.reha_connected = False        # ends pysciencemode's watchdog thread
-        dev.stimulation_active = False    # ends its acknowledgement thread
+        dev.reha_connected = False  # ends pysciencemode's watchdog thread
+        dev.stimulation_active = False  # ends its acknowledgement thread
         port = getattr(dev, "port", None)
         if port is not None:
             with contextlib.suppress(Exception):
@@ -113,13 +120,16 @@ class RehaStim2Device:
             fn()
         except Exception as exc:  # noqa: BLE001 -- a closed port, a serial error, pysciencemode's RuntimeError
             self._broken = True
-            raise StimulatorError(f"RehaStim2 on {self.port}: no acknowledgement of {what} within "
-                                  f"{1e3 * timeout:.0f} ms ({type(exc).__name__}: {exc})") from None
+            raise StimulatorError(
+                f"RehaStim2 on {self.port}: no acknowledgement of {what} within "
+                f"{1e3 * timeout:.0f} ms ({type(exc).__name__}: {exc})"
+            ) from None
         finally:
             self._deadline = None
         if self._broken:
-            raise StimulatorError(f"RehaStim2 on {self.port}: no acknowledgement of {what} within "
-                                  f"{1e3 * timeout:.0f} ms")
+            raise StimulatorError(
+                f"RehaStim2 on {self.port}: no acknowledgement of {what} within {1e3 * timeout:.0f} ms"
+            )
 
     # -- the stimulator interface -------------------------------------------------------------------
 
@@ -130,8 +140,7 @@ class RehaStim2Device:
         for ch, s in zip(self.channels, command):
             amp = int(math.floor(s.current)) if s.on else 0
             pw = int(math.floor(s.pulse_width)) if s.on else 0
-            out.append(Channel(mode="Single", no_channel=ch, amplitude=amp, pulse_width=pw,
-                               device_type="Rehastim2"))
+            out.append(Channel(mode="Single", no_channel=ch, amplitude=amp, pulse_width=pw, device_type="Rehastim2"))
         return sorted(out, key=lambda c: c.get_no_channel())
 
     def open(self) -> None:
@@ -146,9 +155,11 @@ class RehaStim2Device:
 
         self._call("Init (connection)", connect, self.connect_timeout)
         off = (Stim(), Stim())
-        self._call("InitChannelListMode",
-                   lambda: self._dev.init_channel(stimulation_interval=self.interval_ms,
-                                                  list_channels=self._channels(off)), self.connect_timeout)
+        self._call(
+            "InitChannelListMode",
+            lambda: self._dev.init_channel(stimulation_interval=self.interval_ms, list_channels=self._channels(off)),
+            self.connect_timeout,
+        )
 
     def send(self, command: Command, t: float | None = None) -> None:
         """Update both channels to ``command``."""
@@ -157,8 +168,9 @@ class RehaStim2Device:
         if self.envelope is not None and not self.envelope.contains(command):
             raise ValueError(f"refused: {command} is outside the envelope")
         chans = self._channels(command)
-        self._call("StartChannelListMode", lambda: self._dev.start_stimulation(upd_list_channels=chans),
-                   self.ack_timeout)
+        self._call(
+            "StartChannelListMode", lambda: self._dev.start_stimulation(upd_list_channels=chans), self.ack_timeout
+        )
         self.sent.append((t, command))
 
     def stop(self) -> None:

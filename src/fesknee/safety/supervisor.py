@@ -55,8 +55,9 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any
 
 from ..control.base import Observation
 from ..model.stimulation import OFF, Stim
@@ -259,15 +260,19 @@ class Supervisor:
         cmd, info, reason = None, {}, sensor_reason
         ctrl_state, needs_reset = state.controller, state.needs_reset or bool(sensor_reason)
         in_fault = bool(state.fault) or state.latched
-        call = ok and not state.latched and (not in_fault or good >= cfg.recovery_periods
-                                             or state.fault.startswith("controller:"))
+        call = (
+            ok
+            and not state.latched
+            and (not in_fault or good >= cfg.recovery_periods or state.fault.startswith("controller:"))
+        )
         if call:
             cmd, new_ctrl, info, reason = self._call(state, obs)
             # after a failed step the controller restarts from reset: its state (an integrator
             # that kept integrating, a warm start) no longer matches what reached the muscle
             ctrl_state, needs_reset = new_ctrl, bool(reason)
-        keys = tuple(dict.fromkeys(state.info_keys + tuple(k for k in info if k != "solver_status"
-                                                          or _number(info[k]))))
+        keys = tuple(
+            dict.fromkeys(state.info_keys + tuple(k for k in info if k != "solver_status" or _number(info[k])))
+        )
         values = {}
         for k in keys:
             v = info.get(k, math.nan)
@@ -289,8 +294,7 @@ class Supervisor:
                 events.append(reason)
             if not in_fault:
                 onsets = tuple(x for x in onsets if x > obs.t - cfg.fault_window) + (obs.t,)
-                if (cfg.max_fault_onsets is not None and len(onsets) >= cfg.max_fault_onsets
-                        and not state.latched):
+                if cfg.max_fault_onsets is not None and len(onsets) >= cfg.max_fault_onsets and not state.latched:
                     latched = True
                     events.append("supervisor:latched")
             fault = reason
@@ -303,11 +307,20 @@ class Supervisor:
         safe, env_state, env_events = self.envelope.step(state.envelope, chosen, sensor.theta)
         events += env_events
         new = SupervisorState(
-            controller=ctrl_state, envelope=env_state, sensor=sensor,
+            controller=ctrl_state,
+            envelope=env_state,
+            sensor=sensor,
             last_safe=safe if cmd is not None else state.last_safe,
-            fault=fault, fault_periods=periods, good=good if fault else 0,
-            latched=latched, needs_reset=needs_reset, hold=hold, onsets=onsets, resume=resume,
-            info_keys=keys)
+            fault=fault,
+            fault_periods=periods,
+            good=good if fault else 0,
+            latched=latched,
+            needs_reset=needs_reset,
+            hold=hold,
+            onsets=onsets,
+            resume=resume,
+            info_keys=keys,
+        )
         values["fallback"] = 1.0 if cmd is None else 0.0
         values["events"] = tuple(events)
         return safe, new, values

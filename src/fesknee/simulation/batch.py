@@ -32,8 +32,8 @@ True
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Callable, Sequence
 
 import numpy as np
 
@@ -88,8 +88,9 @@ class BatchResult:
         """Run ``i`` as a :class:`~fesknee.simulation.closed_loop.ClosedLoopRun` (for the metrics)."""
         info = {k: v[i] for k, v in self.info.items()}
         extra = {k: v for k, v in info.items() if k == "s"}
-        res = SimulationResult(self.time, self.states[i], self.stim[i], self.alpha[i], self.theta_ref,
-                               self.tau_ext, extra)
+        res = SimulationResult(
+            self.time, self.states[i], self.stim[i], self.alpha[i], self.theta_ref, self.tau_ext, extra
+        )
         return ClosedLoopRun(res, info, list(self.events[i]) if self.events else [])
 
 
@@ -103,12 +104,15 @@ class _Plants:
         self.last = np.full((self.n, 2), -np.inf)
         self.ch_alpha = np.zeros((self.n, 2))
         self.p = np.ascontiguousarray([pl.vector() for pl in plants], dtype=float)
-        self.timing = [tuple((m.contraction_window, m.contraction_rate, m.relaxation_rate)
-                             for m in (pl.quadriceps, pl.hamstrings)) for pl in plants]
+        self.timing = [
+            tuple((m.contraction_window, m.contraction_rate, m.relaxation_rate) for m in (pl.quadriceps, pl.hamstrings))
+            for pl in plants
+        ]
         # recruitment curve per plant and channel: threshold and span of the charge [uC]
         self.thr = np.array([[m.threshold_charge for m in (pl.quadriceps, pl.hamstrings)] for pl in plants])
-        self.span = np.array([[m.saturation_charge - m.threshold_charge for m in (pl.quadriceps, pl.hamstrings)]
-                              for pl in plants])
+        self.span = np.array(
+            [[m.saturation_charge - m.threshold_charge for m in (pl.quadriceps, pl.hamstrings)] for pl in plants]
+        )
 
     def alphas(self, stim: np.ndarray) -> np.ndarray:
         """(N, 2) recruitment of commands ``stim`` (N, 2, 3) = (mA, us, Hz); 0 when a channel is off."""
@@ -134,7 +138,7 @@ class _Plants:
         A[:, 1], A[:, 2], A[:, 4], A[:, 5] = self.ch_alpha[:, 0], alpha[:, 0], self.ch_alpha[:, 1], alpha[:, 1]
         tau = np.full(self.n, float(tau_ext))
         if len(groups) == 1:
-            (sched, _), = groups.values()
+            ((sched, _),) = groups.values()
             run_schedule(self.x, self.p, sched.h, sched.u_ch, sched.source, A, tau, shared_schedule=True)
         else:
             s_max = max(len(g[0].h) for g in groups.values())
@@ -153,8 +157,14 @@ class _Plants:
         self.t = float(t_end)
 
 
-def advance_batch(states: Sequence[PlantState], commands: Sequence[tuple[Stim, Stim]], t_end: float,
-                  plants: Sequence[Subject], tau_ext: float = 0.0, max_step: float = MAX_STEP) -> list[PlantState]:
+def advance_batch(
+    states: Sequence[PlantState],
+    commands: Sequence[tuple[Stim, Stim]],
+    t_end: float,
+    plants: Sequence[Subject],
+    tau_ext: float = 0.0,
+    max_step: float = MAX_STEP,
+) -> list[PlantState]:
     """:func:`~fesknee.simulation.plant.advance` for N plants (all at the same time), in one compiled call.
 
     Parameters
@@ -171,13 +181,21 @@ def advance_batch(states: Sequence[PlantState], commands: Sequence[tuple[Stim, S
     b.last[:] = [[st.quad.last_pulse, st.ham.last_pulse] for st in states]
     b.ch_alpha[:] = [[st.quad.alpha, st.ham.alpha] for st in states]
     b.advance(_stim_array(commands), t_end, tau_ext, max_step)
-    return [PlantState(t=float(t_end), x=b.x[i].copy(), quad=Channel(b.last[i, 0], b.ch_alpha[i, 0]),
-                       ham=Channel(b.last[i, 1], b.ch_alpha[i, 1])) for i in range(len(states))]
+    return [
+        PlantState(
+            t=float(t_end),
+            x=b.x[i].copy(),
+            quad=Channel(b.last[i, 0], b.ch_alpha[i, 0]),
+            ham=Channel(b.last[i, 1], b.ch_alpha[i, 1]),
+        )
+        for i in range(len(states))
+    ]
 
 
 def _stim_array(commands) -> np.ndarray:
-    return np.array([[[c.current, c.pulse_width, c.frequency] for c in cmd] for cmd in commands],
-                    dtype=float).reshape(len(commands), 2, 3)
+    return np.array([[[c.current, c.pulse_width, c.frequency] for c in cmd] for cmd in commands], dtype=float).reshape(
+        len(commands), 2, 3
+    )
 
 
 def _common(plants, duration, period, theta0_deg):
@@ -195,10 +213,18 @@ def _common(plants, duration, period, theta0_deg):
     return plants, n, times, _Plants(plants, x0)
 
 
-def simulate_batch(plants: Sequence[Subject], controller, reference: Callable[[float], float], duration: float,
-                   theta0_deg: float | Sequence[float] = 90.0, period: float = 0.01,
-                   torque: Callable[[float], float] | None = None, envelope: Envelope | None = None,
-                   noise_deg: float = 0.0, seeds: int | Sequence[int] = 0) -> BatchResult:
+def simulate_batch(
+    plants: Sequence[Subject],
+    controller,
+    reference: Callable[[float], float],
+    duration: float,
+    theta0_deg: float | Sequence[float] = 90.0,
+    period: float = 0.01,
+    torque: Callable[[float], float] | None = None,
+    envelope: Envelope | None = None,
+    noise_deg: float = 0.0,
+    seeds: int | Sequence[int] = 0,
+) -> BatchResult:
     """Closed loop for N plants at once (see module docstring).
 
     Parameters
@@ -257,13 +283,26 @@ def simulate_batch(plants: Sequence[Subject], controller, reference: Callable[[f
             b.advance(stim[k], float(times[k + 1]), tq)
     alpha = np.stack([b.alphas(stim[k]) for k in range(n + 1)])
     info_arr = {key: np.asarray(v, dtype=float) for key, v in info.items()}
-    return BatchResult(times, xs.transpose(1, 0, 2).copy(), stim.transpose(1, 0, 2, 3).copy(),
-                       alpha.transpose(1, 0, 2).copy(), ref, tau, info_arr, events)
+    return BatchResult(
+        times,
+        xs.transpose(1, 0, 2).copy(),
+        stim.transpose(1, 0, 2, 3).copy(),
+        alpha.transpose(1, 0, 2).copy(),
+        ref,
+        tau,
+        info_arr,
+        events,
+    )
 
 
-def simulate_batch_open_loop(plants: Sequence[Subject], schedule: Callable[[float], tuple[Stim, Stim]],
-                             duration: float, theta0_deg: float | Sequence[float] = 90.0,
-                             period: float = 0.01, torque: Callable[[float], float] | None = None) -> BatchResult:
+def simulate_batch_open_loop(
+    plants: Sequence[Subject],
+    schedule: Callable[[float], tuple[Stim, Stim]],
+    duration: float,
+    theta0_deg: float | Sequence[float] = 90.0,
+    period: float = 0.01,
+    torque: Callable[[float], float] | None = None,
+) -> BatchResult:
     """N plants under the same open-loop stimulation ``schedule`` (t -> (quadriceps, hamstrings)).
 
     With equal muscle timing constants the whole batch shares one step schedule
@@ -285,8 +324,16 @@ def simulate_batch_open_loop(plants: Sequence[Subject], schedule: Callable[[floa
         if k < n:
             b.advance(stim[k], float(times[k + 1]), tq)
     alpha = np.stack([b.alphas(stim[k]) for k in range(n + 1)])
-    return BatchResult(times, xs.transpose(1, 0, 2).copy(), stim.transpose(1, 0, 2, 3).copy(),
-                       alpha.transpose(1, 0, 2).copy(), np.full(n + 1, np.nan), tau, {}, [[] for _ in range(N)])
+    return BatchResult(
+        times,
+        xs.transpose(1, 0, 2).copy(),
+        stim.transpose(1, 0, 2, 3).copy(),
+        alpha.transpose(1, 0, 2).copy(),
+        np.full(n + 1, np.nan),
+        tau,
+        {},
+        [[] for _ in range(N)],
+    )
 
 
 def envelope_counts(result: BatchResult) -> list[dict[str, int]]:

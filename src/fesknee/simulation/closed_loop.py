@@ -29,8 +29,8 @@ from __future__ import annotations
 
 import dataclasses
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 
@@ -39,12 +39,10 @@ from ..model.knee import param_vector
 from ..model.params import Subject
 from ..model.stimulation import OFF, recruitment
 from ..safety.envelope import Envelope
-from ..safety.faults import (DEVICE_WATCHDOG_S, FaultyController, SensorFaults, as_faults,
-                             device_connected)
+from ..safety.faults import DEVICE_WATCHDOG_S, FaultyController, SensorFaults, as_faults, device_connected
 from ..safety.supervisor import Supervisor
 from .plant import advance, initial_state
 from .result import SimulationResult
-
 
 CONTROLLER_FAULTS = ("controller-exception", "solver-failure", "overrun")
 
@@ -63,11 +61,21 @@ class ClosedLoopRun:
         return dict(Counter(e for _, e in self.events))
 
 
-def simulate_closed_loop(plant: Subject, controller, reference: Callable[[float], float], duration: float,
-                         theta0_deg: float = 90.0, period: float = 0.01,
-                         torque: Callable[[float], float] | None = None, envelope: Envelope | None = None,
-                         noise_deg: float = 0.0, quantization_deg: float = 0.0, seed: int = 0,
-                         method: str = "rk4", faults=()) -> ClosedLoopRun:
+def simulate_closed_loop(
+    plant: Subject,
+    controller,
+    reference: Callable[[float], float],
+    duration: float,
+    theta0_deg: float = 90.0,
+    period: float = 0.01,
+    torque: Callable[[float], float] | None = None,
+    envelope: Envelope | None = None,
+    noise_deg: float = 0.0,
+    quantization_deg: float = 0.0,
+    seed: int = 0,
+    method: str = "rk4",
+    faults=(),
+) -> ClosedLoopRun:
     """Run ``controller`` on the ``plant`` to track ``reference`` (t -> rad) for ``duration`` s.
 
     Parameters

@@ -111,12 +111,26 @@ def _load():
     if _BACKEND:
         return _BACKEND
     f = RK4_STEP
-    lib = compile_library([f], "plant_steps", _WRAPPER % dict(sz_arg=f.sz_arg(), sz_res=f.sz_res(), sz_iw=f.sz_iw(),
-                                                              sz_w=f.sz_w(), nx=NX, nu=NU))
+    lib = compile_library(
+        [f],
+        "plant_steps",
+        _WRAPPER % dict(sz_arg=f.sz_arg(), sz_res=f.sz_res(), sz_iw=f.sz_iw(), sz_w=f.sz_w(), nx=NX, nu=NU),
+    )
     if lib is not None:
         fn = lib.fesknee_plant_steps
-        fn.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int, ctypes.c_void_p,
-                       ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p]
+        fn.argtypes = [
+            ctypes.c_int,
+            ctypes.c_int,
+            ctypes.c_void_p,
+            ctypes.c_void_p,
+            ctypes.c_int,
+            ctypes.c_void_p,
+            ctypes.c_void_p,
+            ctypes.c_void_p,
+            ctypes.c_int,
+            ctypes.c_void_p,
+            ctypes.c_void_p,
+        ]
         fn.restype = ctypes.c_int
         _BACKEND.update(kind="compiled", fn=fn)
     else:
@@ -150,9 +164,17 @@ class _Scratch(threading.local):
 _SCRATCH = _Scratch()
 
 
-def run_schedule(x: np.ndarray, p: np.ndarray, h: np.ndarray, u_ch: np.ndarray, source: np.ndarray,
-                 alphas: np.ndarray, tau: np.ndarray, shared_schedule: bool = False,
-                 shared_params: bool = False) -> np.ndarray:
+def run_schedule(
+    x: np.ndarray,
+    p: np.ndarray,
+    h: np.ndarray,
+    u_ch: np.ndarray,
+    source: np.ndarray,
+    alphas: np.ndarray,
+    tau: np.ndarray,
+    shared_schedule: bool = False,
+    shared_params: bool = False,
+) -> np.ndarray:
     """Integrate ``n`` plants over schedules of ``s`` RK4 steps, in place.
 
     Parameters
@@ -177,8 +199,19 @@ def run_schedule(x: np.ndarray, p: np.ndarray, h: np.ndarray, u_ch: np.ndarray, 
         src = np.ascontiguousarray(source, dtype=np.intc)
         if not x.flags.c_contiguous or x.dtype != np.float64:
             raise ValueError("x must be a C-contiguous float64 array")
-        if be["fn"](n, s, _addr(x), _addr(arrs[0]), 0 if shared_params else N_PARAMS, _addr(arrs[1]),
-                    _addr(arrs[2]), _addr(src), 0 if shared_schedule else 1, _addr(arrs[3]), _addr(arrs[4])):
+        if be["fn"](
+            n,
+            s,
+            _addr(x),
+            _addr(arrs[0]),
+            0 if shared_params else N_PARAMS,
+            _addr(arrs[1]),
+            _addr(arrs[2]),
+            _addr(src),
+            0 if shared_schedule else 1,
+            _addr(arrs[3]),
+            _addr(arrs[4]),
+        ):
             raise RuntimeError("the generated RK4 step failed")
         return x
     xin, uin, pin, hin, xout = be["io"]
@@ -244,15 +277,30 @@ def integrate_segment(x, u, p, h, method="rk4", max_step=MAX_STEP, rk4=FULL_RK4,
             u = np.asarray(u, float)
             xs = np.array(x, dtype=float).reshape(1, NX)
             alphas = np.array([[0.0, 0.0, u[1], 0.0, 0.0, u[3]]])
-            return run_schedule(xs, np.asarray(p, float), np.full(n, h / n), np.tile([u[0], u[2]], (n, 1)),
-                                np.full((n, 2), 2, dtype=np.intc), alphas, u[4:5], True, True)[0]
+            return run_schedule(
+                xs,
+                np.asarray(p, float),
+                np.full(n, h / n),
+                np.tile([u[0], u[2]], (n, 1)),
+                np.full((n, 2), 2, dtype=np.intc),
+                alphas,
+                u[4:5],
+                True,
+                True,
+            )[0]
         n = max(1, math.ceil(h / (_SUB * max_step) - 1e-9))
         xs = ca.DM(x)
         for _ in range(n):
             xs = rk4(xs, u, p, h / n)
         return np.asarray(xs).ravel()
     if method == "reference":
-        sol = solve_ivp(lambda t, y: np.asarray(rhs(y, u, p)).ravel(), (0.0, h), np.asarray(x, float),
-                        method="DOP853", rtol=1e-10, atol=1e-10)
+        sol = solve_ivp(
+            lambda t, y: np.asarray(rhs(y, u, p)).ravel(),
+            (0.0, h),
+            np.asarray(x, float),
+            method="DOP853",
+            rtol=1e-10,
+            atol=1e-10,
+        )
         return sol.y[:, -1]
     raise ValueError(f"unknown integration method '{method}': use 'rk4' or 'reference'")

@@ -56,8 +56,11 @@ def tracking_metrics(run, band_deg: float = SETTLING_BAND_DEG) -> dict:
         metrics["sliding_time_s"] = sliding_times(t, res.extra["s"], ref)
     if "solve_time_ms" in run.info:
         st = run.info["solve_time_ms"]
-        metrics["solve_time_ms"] = {"median": float(np.median(st)), "p99": float(np.percentile(st, 99)),
-                                    "max": float(np.max(st))}
+        metrics["solve_time_ms"] = {
+            "median": float(np.median(st)),
+            "p99": float(np.percentile(st, 99)),
+            "max": float(np.max(st)),
+        }
     return metrics
 
 
@@ -78,6 +81,9 @@ def sliding_times(time, s, ref_deg, band: float = SLIDING_BAND) -> list:
     for a, b in _segments(time, ref_deg):
         seg = np.abs(s[a:b])
         outside = np.where(seg > band * seg.max())[0]
-        out.append(None if len(outside) == 0 or outside[-1] == b - a - 1
-                   else float(round(time[a + outside[-1] + 1] - time[a], 6)))
+        out.append(
+            None
+            if len(outside) == 0 or outside[-1] == b - a - 1
+            else float(round(time[a + outside[-1] + 1] - time[a], 6))
+        )
     return out

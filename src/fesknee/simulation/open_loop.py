@@ -10,7 +10,7 @@ Examples
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
@@ -29,8 +29,10 @@ def whole_periods(duration: float, period: float) -> int:
     """Number of periods in ``duration``; a duration that is not a whole number of periods is an error."""
     n = duration / period
     if n < 1 - 1e-9 or abs(n - round(n)) > 1e-6 * max(1.0, n):
-        raise ValueError(f"duration {duration:g} s is not a whole number of {period:g} s periods "
-                         f"(nearest: {max(1, round(n)) * period:g} s)")
+        raise ValueError(
+            f"duration {duration:g} s is not a whole number of {period:g} s periods "
+            f"(nearest: {max(1, round(n)) * period:g} s)"
+        )
     return int(round(n))
 
 
@@ -48,10 +50,17 @@ def constant(quadriceps: Stim = OFF, hamstrings: Stim = OFF, start: float = 0.0,
     return schedule
 
 
-def simulate_open_loop(subject: Subject, schedule: Schedule = no_stimulation, duration: float = 10.0,
-                       theta0_deg: float = 90.0, omega0_deg_s: float = 0.0, period: float = 0.01,
-                       torque: Callable[[float], float] | None = None, method: str = "rk4",
-                       max_step: float = MAX_STEP) -> SimulationResult:
+def simulate_open_loop(
+    subject: Subject,
+    schedule: Schedule = no_stimulation,
+    duration: float = 10.0,
+    theta0_deg: float = 90.0,
+    omega0_deg_s: float = 0.0,
+    period: float = 0.01,
+    torque: Callable[[float], float] | None = None,
+    method: str = "rk4",
+    max_step: float = MAX_STEP,
+) -> SimulationResult:
     """Simulate the full model; the schedule and torque are sampled every ``period`` s and held.
 
     Parameters

@@ -39,8 +39,18 @@ from ..model.params import Muscle, Subject
 from ..model.stimulation import Stim
 from .integrate import MAX_STEP, _addr, integrate_segment, n_steps, run_one
 
-__all__ = ["Channel", "PlantState", "initial_state", "advance", "step_schedule", "schedule_for", "Schedule",
-           "stim_alpha", "step_inputs", "next_channels"]
+__all__ = [
+    "Channel",
+    "PlantState",
+    "initial_state",
+    "advance",
+    "step_schedule",
+    "schedule_for",
+    "Schedule",
+    "stim_alpha",
+    "step_inputs",
+    "next_channels",
+]
 
 _EPS = 1e-12
 ZERO, PREVIOUS, NEW = 0, 1, 2
@@ -154,22 +164,36 @@ def step_schedule(T: float, last: tuple, period: tuple, timing: tuple, max_step:
     arrays = (np.array(hs), np.array(uch, dtype=float).reshape(-1, 2), np.array(src, dtype=np.intc).reshape(-1, 2))
     for a in arrays:
         a.flags.writeable = False
-    return Schedule(*arrays, tuple(t[-1] if t else None for t in trains), tuple(grid), tuple(seg_steps),
-                    tuple(_addr(a) for a in arrays))
+    return Schedule(
+        *arrays,
+        tuple(t[-1] if t else None for t in trains),
+        tuple(grid),
+        tuple(seg_steps),
+        tuple(_addr(a) for a in arrays),
+    )
 
 
 def _timing(m: Muscle) -> tuple[float, float, float]:
     return (m.contraction_window, m.contraction_rate, m.relaxation_rate)
 
 
-def schedule_for(state: PlantState, command: tuple[Stim, Stim], t_end: float, muscles: tuple[Muscle, Muscle],
-                 max_step: float = MAX_STEP) -> Schedule:
+def schedule_for(
+    state: PlantState,
+    command: tuple[Stim, Stim],
+    t_end: float,
+    muscles: tuple[Muscle, Muscle],
+    max_step: float = MAX_STEP,
+) -> Schedule:
     """The cached :class:`Schedule` of ``command`` held from ``state.t`` to ``t_end``."""
     t0 = state.t
     q, h = command
-    return step_schedule(t_end - t0, (state.quad.last_pulse - t0, state.ham.last_pulse - t0),
-                         (1.0 / q.frequency if q.on else None, 1.0 / h.frequency if h.on else None),
-                         (_timing(muscles[0]), _timing(muscles[1])), max_step)
+    return step_schedule(
+        t_end - t0,
+        (state.quad.last_pulse - t0, state.ham.last_pulse - t0),
+        (1.0 / q.frequency if q.on else None, 1.0 / h.frequency if h.on else None),
+        (_timing(muscles[0]), _timing(muscles[1])),
+        max_step,
+    )
 
 
 def step_inputs(sched: Schedule, state: PlantState, alphas: tuple[float, float], tau_ext: float) -> np.ndarray:
@@ -185,13 +209,22 @@ def step_inputs(sched: Schedule, state: PlantState, alphas: tuple[float, float],
 def next_channels(sched: Schedule, state: PlantState, alphas: tuple[float, float]) -> tuple[Channel, Channel]:
     """Both channels after the interval (the last pulse sent, with its recruitment)."""
     t0 = state.t
-    return tuple(ch if lp is None else Channel(t0 + lp, a)
-                 for ch, lp, a in zip((state.quad, state.ham), sched.last_pulse, alphas))
+    return tuple(
+        ch if lp is None else Channel(t0 + lp, a)
+        for ch, lp, a in zip((state.quad, state.ham), sched.last_pulse, alphas)
+    )
 
 
-def advance(state: PlantState, command: tuple[Stim, Stim], t_end: float, subject: Subject,
-            tau_ext: float = 0.0, method: str = "rk4", max_step: float = MAX_STEP,
-            p: np.ndarray | None = None) -> PlantState:
+def advance(
+    state: PlantState,
+    command: tuple[Stim, Stim],
+    t_end: float,
+    subject: Subject,
+    tau_ext: float = 0.0,
+    method: str = "rk4",
+    max_step: float = MAX_STEP,
+    p: np.ndarray | None = None,
+) -> PlantState:
     """Integrate from ``state.t`` to ``t_end`` with stimulation ``command = (quadriceps, hamstrings)``
     and a constant external torque ``tau_ext`` [N m] held over the interval.
 
@@ -213,13 +246,26 @@ def advance(state: PlantState, command: tuple[Stim, Stim], t_end: float, subject
     quad, ham = state.quad, state.ham
     if t_end - t0 <= _EPS:
         return PlantState(t=float(t_end), x=np.array(state.x, dtype=float), quad=quad, ham=ham)
-    sched = step_schedule(t_end - t0, (quad.last_pulse - t0, ham.last_pulse - t0),
-                          (1.0 / cq.frequency if on_q else None, 1.0 / ch.frequency if on_h else None),
-                          ((mq.contraction_window, mq.contraction_rate, mq.relaxation_rate),
-                           (mh.contraction_window, mh.contraction_rate, mh.relaxation_rate)), max_step)
+    sched = step_schedule(
+        t_end - t0,
+        (quad.last_pulse - t0, ham.last_pulse - t0),
+        (1.0 / cq.frequency if on_q else None, 1.0 / ch.frequency if on_h else None),
+        (
+            (mq.contraction_window, mq.contraction_rate, mq.relaxation_rate),
+            (mh.contraction_window, mh.contraction_rate, mh.relaxation_rate),
+        ),
+        max_step,
+    )
     if method == "rk4":
-        x = run_one(state.x, p, sched.ptrs, len(sched.h), (0.0, quad.alpha, a_q, 0.0, ham.alpha, a_h), tau_ext,
-                    (sched.h, sched.u_ch, sched.source))
+        x = run_one(
+            state.x,
+            p,
+            sched.ptrs,
+            len(sched.h),
+            (0.0, quad.alpha, a_q, 0.0, ham.alpha, a_h),
+            tau_ext,
+            (sched.h, sched.u_ch, sched.source),
+        )
     else:
         u = step_inputs(sched, state, (a_q, a_h), tau_ext)
         x = np.asarray(state.x, float)

@@ -6,7 +6,7 @@ directly, its step capped at the sampling period.
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 from scipy.integrate import solve_ivp
@@ -15,9 +15,15 @@ from ..model.knee import param_vector
 from ..model.reduced import DEFAULT_FREQUENCY, REDUCED_RHS
 
 
-def simulate_reduced(subject, alpha: Callable[[float], float], duration: float, theta0_deg: float = 90.0,
-                     period: float = 0.01, frequency: float = DEFAULT_FREQUENCY,
-                     sv: str = "resolved") -> tuple[np.ndarray, np.ndarray]:
+def simulate_reduced(
+    subject,
+    alpha: Callable[[float], float],
+    duration: float,
+    theta0_deg: float = 90.0,
+    period: float = 0.01,
+    frequency: float = DEFAULT_FREQUENCY,
+    sv: str = "resolved",
+) -> tuple[np.ndarray, np.ndarray]:
     """(time [s], states (n, 4)) of the reduced model from rest at ``theta0_deg``.
 
     ``alpha`` is sampled every ``period`` and held (zero-order hold).
@@ -29,7 +35,12 @@ def simulate_reduced(subject, alpha: Callable[[float], float], duration: float, 
     xs[0] = [0.0, 0.0, np.radians(theta0_deg), 0.0]
     for k in range(n):
         u = [alpha(times[k]), 0.0]
-        sol = solve_ivp(lambda t, y: np.asarray(REDUCED_RHS[sv](y, u, p, frequency)).ravel(), (times[k], times[k + 1]),
-                        xs[k], rtol=1e-8, atol=1e-8)
+        sol = solve_ivp(
+            lambda t, y: np.asarray(REDUCED_RHS[sv](y, u, p, frequency)).ravel(),
+            (times[k], times[k + 1]),
+            xs[k],
+            rtol=1e-8,
+            atol=1e-8,
+        )
         xs[k + 1] = sol.y[:, -1]
     return times, xs

@@ -8,8 +8,18 @@ import numpy as np
 import pandas as pd
 
 TRAJECTORY_COLUMNS = (
-    "t_s", "theta_deg", "theta_ref_deg", "omega_deg_s", "F_q_N", "F_h_N",
-    "alpha_q", "alpha_h", "I_q_mA", "I_h_mA", "PW_q_us", "PW_h_us",
+    "t_s",
+    "theta_deg",
+    "theta_ref_deg",
+    "omega_deg_s",
+    "F_q_N",
+    "F_h_N",
+    "alpha_q",
+    "alpha_h",
+    "I_q_mA",
+    "I_h_mA",
+    "PW_q_us",
+    "PW_h_us",
 )
 """Columns of ``trajectory.csv``, in order."""
 
@@ -59,20 +69,23 @@ class SimulationResult:
 
     def trajectory_frame(self) -> pd.DataFrame:
         """The columns of :data:`TRAJECTORY_COLUMNS` (``theta_ref_deg`` NaN where none)."""
-        return pd.DataFrame({
-            "t_s": self.time,
-            "theta_deg": self.theta_deg,
-            "theta_ref_deg": np.degrees(self.theta_ref),
-            "omega_deg_s": self.omega_deg_s,
-            "F_q_N": self.force_q,
-            "F_h_N": self.force_h,
-            "alpha_q": self.alpha[:, 0],
-            "alpha_h": self.alpha[:, 1],
-            "I_q_mA": self.stim[:, 0, 0],
-            "I_h_mA": self.stim[:, 1, 0],
-            "PW_q_us": self.stim[:, 0, 1],
-            "PW_h_us": self.stim[:, 1, 1],
-        }, columns=list(TRAJECTORY_COLUMNS))
+        return pd.DataFrame(
+            {
+                "t_s": self.time,
+                "theta_deg": self.theta_deg,
+                "theta_ref_deg": np.degrees(self.theta_ref),
+                "omega_deg_s": self.omega_deg_s,
+                "F_q_N": self.force_q,
+                "F_h_N": self.force_h,
+                "alpha_q": self.alpha[:, 0],
+                "alpha_h": self.alpha[:, 1],
+                "I_q_mA": self.stim[:, 0, 0],
+                "I_h_mA": self.stim[:, 1, 0],
+                "PW_q_us": self.stim[:, 0, 1],
+                "PW_h_us": self.stim[:, 1, 1],
+            },
+            columns=list(TRAJECTORY_COLUMNS),
+        )
 
     def to_pandas(self) -> pd.DataFrame:
         """All signals: the trajectory columns, K_c, frequencies, tau_ext and the extras."""
@@ -93,8 +106,15 @@ class SimulationResult:
             df[k] = self.extra[k]
         df.to_csv(path, index=False, float_format="%.6g", na_rep="")
 
-    def resample(self, every: int) -> "SimulationResult":
+    def resample(self, every: int) -> SimulationResult:
         """Every ``every``-th sample (for instance 1 kHz -> 100 Hz with ``every=10``)."""
         sl = slice(None, None, every)
-        return SimulationResult(self.time[sl], self.states[sl], self.stim[sl], self.alpha[sl],
-                                self.theta_ref[sl], self.tau_ext[sl], {k: v[sl] for k, v in self.extra.items()})
+        return SimulationResult(
+            self.time[sl],
+            self.states[sl],
+            self.stim[sl],
+            self.alpha[sl],
+            self.theta_ref[sl],
+            self.tau_ext[sl],
+            {k: v[sl] for k, v in self.extra.items()},
+        )

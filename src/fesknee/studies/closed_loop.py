@@ -21,10 +21,19 @@ from .open_loop import StudyOutput
 from .scenarios import Scenario
 
 
-def run_closed_loop(scenario: Scenario, plant: Subject, controller: str | None = None,
-                    model: Subject | None = None, theta0_deg: float | None = None, duration: float | None = None,
-                    seed: int = 0, noise_deg: float = 0.0, mismatch_case: int | None = None,
-                    faults=(), **simulate_options) -> StudyOutput:
+def run_closed_loop(
+    scenario: Scenario,
+    plant: Subject,
+    controller: str | None = None,
+    model: Subject | None = None,
+    theta0_deg: float | None = None,
+    duration: float | None = None,
+    seed: int = 0,
+    noise_deg: float = 0.0,
+    mismatch_case: int | None = None,
+    faults=(),
+    **simulate_options,
+) -> StudyOutput:
     """Run ``scenario`` with ``controller`` designed on ``model`` (default: the plant's parameters).
 
     With ``mismatch_case`` i, the plant is the model scaled by the scenario's i-th
@@ -47,9 +56,17 @@ def run_closed_loop(scenario: Scenario, plant: Subject, controller: str | None =
     T = duration or scenario.duration
 
     def once(p: Subject):
-        run = simulate_closed_loop(p, ctrl, lambda t: float(np.radians(scenario.reference_deg(t))), T,
-                                   theta0_deg=th0, torque=scenario.torque, noise_deg=noise_deg, seed=seed,
-                                   **simulate_options)
+        run = simulate_closed_loop(
+            p,
+            ctrl,
+            lambda t: float(np.radians(scenario.reference_deg(t))),
+            T,
+            theta0_deg=th0,
+            torque=scenario.torque,
+            noise_deg=noise_deg,
+            seed=seed,
+            **simulate_options,
+        )
         return run, tracking_metrics(run)
 
     plants = {"nominal": plant}
@@ -61,16 +78,20 @@ def run_closed_loop(scenario: Scenario, plant: Subject, controller: str | None =
     metrics = {"controller": name, "plant": plant.name, "model": model.name, **metrics}
     if len(runs) > 1:
         metrics["mismatch"] = [
-            {"factors": scenario.mismatch[int(k[4:])].factors, **{m: v for m, v in met.items()
-                                                                   if m not in ("envelope_clamps",)}}
-            for k, (_, met) in runs.items() if k != "nominal"
+            {
+                "factors": scenario.mismatch[int(k[4:])].factors,
+                **{m: v for m, v in met.items() if m not in ("envelope_clamps",)},
+            }
+            for k, (_, met) in runs.items()
+            if k != "nominal"
         ]
     metrics["perturbation_input_deviation"] = input_deviation(main_run, scenario)
     if faults:
         from ..safety.faults import fault_report
 
-        metrics["faults"] = fault_report(main_run, faults, simulate_options["envelope"],
-                                         (plant.passive.extension_stop, plant.passive.flexion_stop))
+        metrics["faults"] = fault_report(
+            main_run, faults, simulate_options["envelope"], (plant.passive.extension_stop, plant.passive.flexion_stop)
+        )
     others = {k: r.result for k, (r, _) in runs.items() if k != "nominal"}
     return StudyOutput(main_run.result, metrics, others, run=main_run)
 

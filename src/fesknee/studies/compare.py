@@ -16,8 +16,16 @@ import pandas as pd  # noqa: E402
 
 from .closed_loop import run_closed_loop  # noqa: E402
 
-TABLE_COLUMNS = ("rmse_deg", "max_abs_error_deg", "settling_time_s", "overshoot_deg", "steady_state_error_deg",
-                 "input_saturation_fraction", "charge_uC", "perturbation_input_deviation")
+TABLE_COLUMNS = (
+    "rmse_deg",
+    "max_abs_error_deg",
+    "settling_time_s",
+    "overshoot_deg",
+    "steady_state_error_deg",
+    "input_saturation_fraction",
+    "charge_uC",
+    "perturbation_input_deviation",
+)
 
 
 def run_controllers(scenario, plant, names, model=None) -> dict:
@@ -94,6 +102,7 @@ def compare_controllers(scenario, plant, names, out, model=None) -> list[Path]:
 def _has_tabulate() -> bool:
     try:
         import tabulate  # noqa: F401
+
         return True
     except ImportError:
         return False

@@ -60,8 +60,12 @@ def save_static(spec: FigureSpec, folder: Path) -> tuple[Path, Path]:
     for ax, panel in zip(axes[:, 0], spec.panels):
         for i, tr in enumerate(panel.traces):
             x, y = np.asarray(tr.x, float), np.asarray(tr.y, float)
-            style = dict(label=tr.name, ls=_DASH_MPL.get(tr.dash, "-"), lw=1.2, color="k" if tr.dash == "dash"
-                         and tr.name.startswith("θ_d") else f"C{i}")
+            style = dict(
+                label=tr.name,
+                ls=_DASH_MPL.get(tr.dash, "-"),
+                lw=1.2,
+                color="k" if tr.dash == "dash" and tr.name.startswith("θ_d") else f"C{i}",
+            )
             if spec.kind == "hist":
                 ax.hist(y[np.isfinite(y)], bins=30, alpha=0.6, label=tr.name)
             elif spec.kind == "scatter":
@@ -101,21 +105,33 @@ def _plotly_figure(spec: FigureSpec):
                 fig.add_trace(go.Histogram(x=y[np.isfinite(y)], name=tr.name, opacity=0.6, nbinsx=30), row=row, col=1)
             else:
                 mode = "markers" if spec.kind == "scatter" else "lines"
-                line = None if spec.kind == "scatter" else dict(dash=tr.dash, shape="hv" if tr.step else "linear",
-                                                                width=1.5)
+                line = (
+                    None
+                    if spec.kind == "scatter"
+                    else dict(dash=tr.dash, shape="hv" if tr.step else "linear", width=1.5)
+                )
                 fig.add_trace(go.Scatter(x=x, y=y, name=tr.name, mode=mode, line=line), row=row, col=1)
         fig.update_yaxes(title_text=panel.ylabel, autorange="reversed" if panel.invert else True, row=row, col=1)
     fig.update_xaxes(title_text=spec.xlabel, row=n, col=1)
-    fig.update_layout(title=spec.title, height=230 * n + 90, margin=dict(l=60, r=20, t=50, b=40),
-                      legend=dict(font=dict(size=10)), barmode="overlay")
+    fig.update_layout(
+        title=spec.title,
+        height=230 * n + 90,
+        margin=dict(l=60, r=20, t=50, b=40),
+        legend=dict(font=dict(size=10)),
+        barmode="overlay",
+    )
     return fig
 
 
 def to_plotly_html(spec: FigureSpec) -> str:
     """An HTML fragment (a div and its script) drawing the figure with the page's embedded plotly.js."""
     fig = _plotly_figure(spec)
-    return fig.to_html(full_html=False, include_plotlyjs=False, div_id=f"fig-{spec.key}",
-                       config={"displaylogo": False, "responsive": True})
+    return fig.to_html(
+        full_html=False,
+        include_plotlyjs=False,
+        div_id=f"fig-{spec.key}",
+        config={"displaylogo": False, "responsive": True},
+    )
 
 
 def plotly_js() -> str:

@@ -35,12 +35,14 @@ class StudyOutput:
     """The closed-loop run (with the controller's logged values), for closed-loop studies."""
 
 
-def run_pendulum(scenario: Scenario, subject: Subject, theta0_deg: float | None = None,
-                 duration: float | None = None) -> StudyOutput:
+def run_pendulum(
+    scenario: Scenario, subject: Subject, theta0_deg: float | None = None, duration: float | None = None
+) -> StudyOutput:
     """Release the shank at rest from ``theta0_deg`` with no stimulation."""
     th0 = scenario.theta0_deg if theta0_deg is None else theta0_deg
-    res = simulate_open_loop(subject, scenario.schedule(), duration or scenario.duration, theta0_deg=th0,
-                             torque=scenario.torque)
+    res = simulate_open_loop(
+        subject, scenario.schedule(), duration or scenario.duration, theta0_deg=th0, torque=scenario.torque
+    )
     th = res.theta_deg
     sign = 1.0 if th0 <= 90 else -1.0
     i = int(np.argmax(sign * th)) if th0 != 90 else 0
@@ -61,8 +63,9 @@ def run_pendulum(scenario: Scenario, subject: Subject, theta0_deg: float | None 
     return StudyOutput(res, metrics)
 
 
-def run_reduced_vs_full(scenario: Scenario, subject: Subject, theta0_deg: float | None = None,
-                        duration: float | None = None) -> StudyOutput:
+def run_reduced_vs_full(
+    scenario: Scenario, subject: Subject, theta0_deg: float | None = None, duration: float | None = None
+) -> StudyOutput:
     """Fig. 11: the same constant quadriceps stimulation on both models."""
     th0 = scenario.theta0_deg if theta0_deg is None else theta0_deg
     T = duration or scenario.duration
@@ -73,8 +76,14 @@ def run_reduced_vs_full(scenario: Scenario, subject: Subject, theta0_deg: float 
     metrics = {"alpha": alpha, "stimulation_frequency_hz": q.frequency}
     others = {"full_1kHz": full_fine}
     for sv, key in (("resolved", "reduced"), ("chapter", "reduced_chapter_sv")):
-        t, xr = simulate_reduced(subject, lambda tt: alpha if q.start <= tt < q.stop else 0.0, T, theta0_deg=th0,
-                                 frequency=q.frequency, sv=sv)
+        t, xr = simulate_reduced(
+            subject,
+            lambda tt: alpha if q.start <= tt < q.stop else 0.0,
+            T,
+            theta0_deg=th0,
+            frequency=q.frequency,
+            sv=sv,
+        )
         n = len(t)
         states = np.zeros((n, 6))
         states[:, [0, 2, 4, 5]] = xr

@@ -38,7 +38,7 @@ class Claim:
     claim: str
     chapter: str
     measured: str
-    holds: bool | None          # None: not assessed
+    holds: bool | None  # None: not assessed
 
     @property
     def verdict(self) -> str:
@@ -88,20 +88,36 @@ def _settled(m) -> bool:
 
 # --------------------------------------------------------------------------- model studies
 
+
 def study_pendulum(subject: Subject) -> Section:
     """The passive pendulum released from 45° (SPEC-NOTES §1)."""
     out = run_pendulum(load_scenario("pendulum"), subject)
     m = out.metrics
-    fig = FigureSpec("pendulum", "Passive pendulum released at rest from 45° (Eq. 11)",
-                     [Panel("knee flexion [deg]", [Trace("θ", out.result.time, out.result.theta_deg)], invert=True)])
+    fig = FigureSpec(
+        "pendulum",
+        "Passive pendulum released at rest from 45° (Eq. 11)",
+        [Panel("knee flexion [deg]", [Trace("θ", out.result.time, out.result.theta_deg)], invert=True)],
+    )
     ok = abs(m["first_swing_deg"] - 127) < 3 and abs(m["first_swing_time_s"] - 0.43) < 0.03
-    claims = [Claim("§1 convention", "released from 45°, the healthy shank overshoots to ≈127° at ≈0.43 s and "
-                    "oscillates lightly damped around a little under 90°", "SPEC-NOTES §1: ≈127° at ≈0.43 s",
-                    f"{m['first_swing_deg']:.1f}° at {m['first_swing_time_s']:.2f} s, rest {m['rest_angle_deg']:.2f}°,"
-                    f" energy never increases (max rise {m['max_energy_increase_J']:.1e} J)",
-                    ok and m["max_energy_increase_J"] < 1e-6 if subject.name == "healthy" else None)]
-    return Section("pendulum", "Passive pendulum (Eq. 11)", "θ = 90° is a stable rest; the shank swings, lightly "
-                   "damped.", [fig], m, claims)
+    claims = [
+        Claim(
+            "§1 convention",
+            "released from 45°, the healthy shank overshoots to ≈127° at ≈0.43 s and "
+            "oscillates lightly damped around a little under 90°",
+            "SPEC-NOTES §1: ≈127° at ≈0.43 s",
+            f"{m['first_swing_deg']:.1f}° at {m['first_swing_time_s']:.2f} s, rest {m['rest_angle_deg']:.2f}°,"
+            f" energy never increases (max rise {m['max_energy_increase_J']:.1e} J)",
+            ok and m["max_energy_increase_J"] < 1e-6 if subject.name == "healthy" else None,
+        )
+    ]
+    return Section(
+        "pendulum",
+        "Passive pendulum (Eq. 11)",
+        "θ = 90° is a stable rest; the shank swings, lightly damped.",
+        [fig],
+        m,
+        claims,
+    )
 
 
 def study_identification(subject: Subject) -> Section:
@@ -118,8 +134,9 @@ def study_identification(subject: Subject) -> Section:
     from ..model import geometry as geo
 
     with tempfile.TemporaryDirectory() as d:
-        c3d = write_c3d(synth_pendulum(subject, theta0_deg=45.0, noise_mm=1.0, rate=50.0, seed=1),
-                        Path(d) / "trial.c3d")
+        c3d = write_c3d(
+            synth_pendulum(subject, theta0_deg=45.0, noise_mm=1.0, rate=50.0, seed=1), Path(d) / "trial.c3d"
+        )
         rec = read_recording(c3d)
     res = identify_recording(rec, subject.segment)
     fit, js = res["fit"], res["json"]
@@ -142,39 +159,85 @@ def study_identification(subject: Subject) -> Section:
     f_iso = isometric_force(th_iso, g, "quadriceps", subject.quadriceps.max_force, b_true)
     fl = fit_force_length(th_iso, f_iso * (1 + rng.normal(0, 0.01, th_iso.size)), g, "quadriceps")
     dl = de_leva_shank_foot(80.0, 1.75, "male")
-    figs = [FigureSpec("fig4-pendulum-id", "Fig. 4 — pendulum test (synthetic C3D, 50 Hz, 1 mm noise): measured vs "
-                       "re-simulated angle", [Panel("knee flexion [deg]", [
-                           Trace("measured", fit.time, fit.theta_meas),
-                           Trace("re-simulated", fit.time, fit.theta_sim, dash="dash")], invert=True)]),
-            FigureSpec("fig4-geometry", "Geometry (Table 1): Eq. 1–2 fitted by Levenberg–Marquardt", [
+    figs = [
+        FigureSpec(
+            "fig4-pendulum-id",
+            "Fig. 4 — pendulum test (synthetic C3D, 50 Hz, 1 mm noise): measured vs re-simulated angle",
+            [
+                Panel(
+                    "knee flexion [deg]",
+                    [
+                        Trace("measured", fit.time, fit.theta_meas),
+                        Trace("re-simulated", fit.time, fit.theta_sim, dash="dash"),
+                    ],
+                    invert=True,
+                )
+            ],
+        ),
+        FigureSpec(
+            "fig4-geometry",
+            "Geometry (Table 1): Eq. 1–2 fitted by Levenberg–Marquardt",
+            [
                 Panel("L_q [m]", [Trace("lengths", th, lq), Trace("Eq. 1 fitted", th, lq_fit, dash="dash")]),
-                Panel("L_h [m]", [Trace("lengths", th, lh), Trace("Eq. 2 fitted", th, lh_fit, dash="dash")])],
-                xlabel="knee flexion [deg]")]
-    measured = {"force_length": fl, "pendulum": js, "F_v_error_percent": err_fv, "K_e_error_percent": err_ke,
-                "geometry": gfit.as_dict(), "geometry_cross_validation": cv}
-    claims = [
-        Claim("§7 identification", "F_v and K_e by linear least squares on Eq. 11 from a 50 Hz pendulum test, with "
-              "sd in percent (Table 3)", "healthy: F_v 0.0838 (sd 6.5 %), K_e 0.17 (sd 2.3 %)",
-              f"F_v {js['F_v']:.4f} ({err_fv:+.1f} %, sd {js['F_v_sd_percent']:.1f} %), K_e {js['K_e']:.4f} "
-              f"({err_ke:+.1f} %, sd {js['K_e_sd_percent']:.1f} %); re-simulated RMSE {js['fit_rmse_deg']:.2f}°",
-              abs(err_fv) < 10 and abs(err_ke) < 10),
-        Claim("§7 identification", "geometry L_0, r, L_iq, L_ii by Levenberg–Marquardt, sd < 4 %, cross-validated",
-              "sd 0.3–3.2 % (Table 1)", f"sd {_fmt(list(gfit.sd_percent))} %, cross-validated RMSE "
-              f"{cv['rmse_mm']:.2f} mm", gfit.converged and max(gfit.sd_percent) < 4),
-        Claim("§7 identification", "b_l of Eq. 12 from isometric forces at several angles", "identified (value not "
-              "given)", f"b_l {fl['b_l']:.3f} from 7 angles with 1 % force noise (true {b_true}; sd "
-              f"{fl['b_l_sd_percent']:.1f} %): the ±7 % length change of the quadriceps barely excites it",
-              abs(fl["b_l"] / b_true - 1) < 0.25),
-        Claim("§7 identification", "shank-and-foot m, I, l from body mass and height by de Leva (1996) (Table 2)",
-              "Table 2 (body mass and height not given)", f"80 kg, 1.75 m male: m {dl.mass:.2f} kg, I "
-              f"{dl.inertia:.3f} kg m², l {dl.com_distance:.3f} m; Table 2's m and l do not follow from one "
-              "body mass and height (see docs/identification.md)", None),
+                Panel("L_h [m]", [Trace("lengths", th, lh), Trace("Eq. 2 fitted", th, lh_fit, dash="dash")]),
+            ],
+            xlabel="knee flexion [deg]",
+        ),
     ]
-    return Section("identification", "Identification (Fig. 4, Tables 1 and 3)", "Parameters identified with "
-                   "standard deviations below 4 % (geometry) and of a few percent (F_v, K_e); cross-validation "
-                   "on data not used in the fit.", figs, measured, claims,
-                   note="Synthetic data: the subject's own parameters generate the trial, so the errors measure "
-                   "the method, not the chapter's subjects.")
+    measured = {
+        "force_length": fl,
+        "pendulum": js,
+        "F_v_error_percent": err_fv,
+        "K_e_error_percent": err_ke,
+        "geometry": gfit.as_dict(),
+        "geometry_cross_validation": cv,
+    }
+    claims = [
+        Claim(
+            "§7 identification",
+            "F_v and K_e by linear least squares on Eq. 11 from a 50 Hz pendulum test, with sd in percent (Table 3)",
+            "healthy: F_v 0.0838 (sd 6.5 %), K_e 0.17 (sd 2.3 %)",
+            f"F_v {js['F_v']:.4f} ({err_fv:+.1f} %, sd {js['F_v_sd_percent']:.1f} %), K_e {js['K_e']:.4f} "
+            f"({err_ke:+.1f} %, sd {js['K_e_sd_percent']:.1f} %); re-simulated RMSE {js['fit_rmse_deg']:.2f}°",
+            abs(err_fv) < 10 and abs(err_ke) < 10,
+        ),
+        Claim(
+            "§7 identification",
+            "geometry L_0, r, L_iq, L_ii by Levenberg–Marquardt, sd < 4 %, cross-validated",
+            "sd 0.3–3.2 % (Table 1)",
+            f"sd {_fmt(list(gfit.sd_percent))} %, cross-validated RMSE {cv['rmse_mm']:.2f} mm",
+            gfit.converged and max(gfit.sd_percent) < 4,
+        ),
+        Claim(
+            "§7 identification",
+            "b_l of Eq. 12 from isometric forces at several angles",
+            "identified (value not given)",
+            f"b_l {fl['b_l']:.3f} from 7 angles with 1 % force noise (true {b_true}; sd "
+            f"{fl['b_l_sd_percent']:.1f} %): the ±7 % length change of the quadriceps barely excites it",
+            abs(fl["b_l"] / b_true - 1) < 0.25,
+        ),
+        Claim(
+            "§7 identification",
+            "shank-and-foot m, I, l from body mass and height by de Leva (1996) (Table 2)",
+            "Table 2 (body mass and height not given)",
+            f"80 kg, 1.75 m male: m {dl.mass:.2f} kg, I "
+            f"{dl.inertia:.3f} kg m², l {dl.com_distance:.3f} m; Table 2's m and l do not follow from one "
+            "body mass and height (see docs/identification.md)",
+            None,
+        ),
+    ]
+    return Section(
+        "identification",
+        "Identification (Fig. 4, Tables 1 and 3)",
+        "Parameters identified with "
+        "standard deviations below 4 % (geometry) and of a few percent (F_v, K_e); cross-validation "
+        "on data not used in the fit.",
+        figs,
+        measured,
+        claims,
+        note="Synthetic data: the subject's own parameters generate the trial, so the errors measure "
+        "the method, not the chapter's subjects.",
+    )
 
 
 def study_reduced_vs_full(subject: Subject) -> Section:
@@ -182,29 +245,60 @@ def study_reduced_vs_full(subject: Subject) -> Section:
     out = run_reduced_vs_full(load_scenario("reduced-vs-full"), subject)
     m = out.metrics
     red, chap, fine = out.others["reduced"], out.others["reduced_chapter_sv"], out.others["full_1kHz"]
-    fig = FigureSpec("fig11", "Fig. 11 — full (pulse train, 1 kHz samples) vs reduced model, constant stimulation", [
-        Panel("F_q [N]", [Trace("full", fine.time, fine.force_q), Trace("reduced", red.time, red.force_q, dash="dash"),
-                          Trace("reduced, chapter's s_v", chap.time, chap.force_q, dash="dot")]),
-        Panel("knee flexion [deg]", [Trace("full", fine.time, fine.theta_deg),
-                                     Trace("reduced", red.time, red.theta_deg, dash="dash"),
-                                     Trace("reduced, chapter's s_v", chap.time, chap.theta_deg, dash="dot")],
-              invert=True)])
+    fig = FigureSpec(
+        "fig11",
+        "Fig. 11 — full (pulse train, 1 kHz samples) vs reduced model, constant stimulation",
+        [
+            Panel(
+                "F_q [N]",
+                [
+                    Trace("full", fine.time, fine.force_q),
+                    Trace("reduced", red.time, red.force_q, dash="dash"),
+                    Trace("reduced, chapter's s_v", chap.time, chap.force_q, dash="dot"),
+                ],
+            ),
+            Panel(
+                "knee flexion [deg]",
+                [
+                    Trace("full", fine.time, fine.theta_deg),
+                    Trace("reduced", red.time, red.theta_deg, dash="dash"),
+                    Trace("reduced, chapter's s_v", chap.time, chap.theta_deg, dash="dot"),
+                ],
+                invert=True,
+            ),
+        ],
+    )
     claims = [
-        Claim("§3 reduced model", "reduced and full model agree in force and angle (Fig. 11)", "agree well",
-              f"max |Δθ| {m['max_angle_difference_deg']:.2f}°, max |ΔF| {m['max_force_difference_percent']:.1f} % "
-              f"(chapter's s_v = −1 form: {m['max_angle_difference_deg_chapter_sv']:.2f}°, "
-              f"{m['max_force_difference_percent_chapter_sv']:.1f} %)",
-              m["max_angle_difference_deg"] < 5 and m["max_force_difference_percent"] < 10),
-        Claim("§3 reduced model", "the full model shows force ripple at the stimulation frequency",
-              "oscillations from the contraction–relaxation cycle",
-              f"peak at {m['ripple_peak_hz']:.1f} Hz, {m['ripple_percent_of_force']:.1f} % of the force",
-              abs(m["ripple_peak_hz"] - m["stimulation_frequency_hz"]) < 2),
+        Claim(
+            "§3 reduced model",
+            "reduced and full model agree in force and angle (Fig. 11)",
+            "agree well",
+            f"max |Δθ| {m['max_angle_difference_deg']:.2f}°, max |ΔF| {m['max_force_difference_percent']:.1f} % "
+            f"(chapter's s_v = −1 form: {m['max_angle_difference_deg_chapter_sv']:.2f}°, "
+            f"{m['max_force_difference_percent_chapter_sv']:.1f} %)",
+            m["max_angle_difference_deg"] < 5 and m["max_force_difference_percent"] < 10,
+        ),
+        Claim(
+            "§3 reduced model",
+            "the full model shows force ripple at the stimulation frequency",
+            "oscillations from the contraction–relaxation cycle",
+            f"peak at {m['ripple_peak_hz']:.1f} Hz, {m['ripple_percent_of_force']:.1f} % of the force",
+            abs(m["ripple_peak_hz"] - m["stimulation_frequency_hz"]) < 2,
+        ),
     ]
-    return Section("fig11", "Full vs reduced model (Fig. 11)", "The reduced model (Eq. 29) fits the full one in "
-                   "force and angle; the full model oscillates at the stimulation frequency.", [fig], m, claims)
+    return Section(
+        "fig11",
+        "Full vs reduced model (Fig. 11)",
+        "The reduced model (Eq. 29) fits the full one in "
+        "force and angle; the full model oscillates at the stimulation frequency.",
+        [fig],
+        m,
+        claims,
+    )
 
 
 # --------------------------------------------------------------------------- controllers
+
 
 def study_hosm(subject: Subject) -> Section:
     """Fig. 8–9: ``hosm`` and ``hosm-chapter`` on the steps of Eq. 26."""
@@ -213,35 +307,82 @@ def study_hosm(subject: Subject) -> Section:
     o = outs["hosm"]
     r, m, mc = o.result, o.metrics, outs["hosm-chapter"].metrics
     figs = [
-        FigureSpec("fig8", "Fig. 8 — HOSM steps (Eq. 26): angle and sliding variable", [
-            _angle_panel(outs),
-            Panel("s [rad/s]", [Trace(f"s {n}", x.result.time, x.result.extra["s"]) for n, x in outs.items()])]),
-        FigureSpec("fig9", "Fig. 9 — HOSM: stimulation currents and control u", [
-            Panel("current [mA]", [Trace("I_q", r.time, r.stim[:, 0, 0], step=True),
-                                   Trace("I_h", r.time, r.stim[:, 1, 0], step=True)]),
-            Panel("u", [Trace("u hosm", r.time, o.run.info["u"]),
-                        Trace("u hosm-chapter", r.time, outs["hosm-chapter"].run.info["u"])])]),
+        FigureSpec(
+            "fig8",
+            "Fig. 8 — HOSM steps (Eq. 26): angle and sliding variable",
+            [
+                _angle_panel(outs),
+                Panel("s [rad/s]", [Trace(f"s {n}", x.result.time, x.result.extra["s"]) for n, x in outs.items()]),
+            ],
+        ),
+        FigureSpec(
+            "fig9",
+            "Fig. 9 — HOSM: stimulation currents and control u",
+            [
+                Panel(
+                    "current [mA]",
+                    [
+                        Trace("I_q", r.time, r.stim[:, 0, 0], step=True),
+                        Trace("I_h", r.time, r.stim[:, 1, 0], step=True),
+                    ],
+                ),
+                Panel(
+                    "u",
+                    [
+                        Trace("u hosm", r.time, o.run.info["u"]),
+                        Trace("u hosm-chapter", r.time, outs["hosm-chapter"].run.info["u"]),
+                    ],
+                ),
+            ],
+        ),
     ]
     within = [t is not None and t <= 1.5 for t in m["settling_time_s"]]
     claims = [
-        Claim("§4 HOSM", "s converges in finite time, about 1 s after each step (flexion and extension)", "≈1 s",
-              f"hosm: {_fmt(m['sliding_time_s'])} s (|s| within 10 % of its peak); hosm-chapter: "
-              f"{_fmt(mc['sliding_time_s'])} s",
-              all(t is not None and t <= 1.5 for t in m["sliding_time_s"])),
-        Claim("§4 HOSM", "θ reaches θ_d (2° band) within 1.5 s of each step", "curves match once s = 0",
-              f"hosm settling {_fmt(m['settling_time_s'])} s; hosm-chapter {_fmt(mc['settling_time_s'])} s",
-              all(within)),
-        Claim("§4 HOSM", "no overshoot (< 1°)", "no overshoot",
-              f"hosm {m['overshoot_deg']:.2f}°; hosm-chapter {mc['overshoot_deg']:.1f}°", m["overshoot_deg"] < 1.0),
-        Claim("§4 HOSM", "the chapter's gains and mapping (λ=10, λ1=20, ρ=0.7, V_M=1, I=|u|/u_nom·I_max) converge",
-              "converge in ≈1 s", f"hosm-chapter RMSE {mc['rmse_deg']:.1f}°, settling {_fmt(mc['settling_time_s'])}",
-              _settled(mc) and mc["rmse_deg"] < 15),
-        Claim("§4 HOSM", "never both muscles at once", "sign of u picks the muscle",
-              f"{m['co_activation_samples']} samples with both", m["co_activation_samples"] == 0),
+        Claim(
+            "§4 HOSM",
+            "s converges in finite time, about 1 s after each step (flexion and extension)",
+            "≈1 s",
+            f"hosm: {_fmt(m['sliding_time_s'])} s (|s| within 10 % of its peak); hosm-chapter: "
+            f"{_fmt(mc['sliding_time_s'])} s",
+            all(t is not None and t <= 1.5 for t in m["sliding_time_s"]),
+        ),
+        Claim(
+            "§4 HOSM",
+            "θ reaches θ_d (2° band) within 1.5 s of each step",
+            "curves match once s = 0",
+            f"hosm settling {_fmt(m['settling_time_s'])} s; hosm-chapter {_fmt(mc['settling_time_s'])} s",
+            all(within),
+        ),
+        Claim(
+            "§4 HOSM",
+            "no overshoot (< 1°)",
+            "no overshoot",
+            f"hosm {m['overshoot_deg']:.2f}°; hosm-chapter {mc['overshoot_deg']:.1f}°",
+            m["overshoot_deg"] < 1.0,
+        ),
+        Claim(
+            "§4 HOSM",
+            "the chapter's gains and mapping (λ=10, λ1=20, ρ=0.7, V_M=1, I=|u|/u_nom·I_max) converge",
+            "converge in ≈1 s",
+            f"hosm-chapter RMSE {mc['rmse_deg']:.1f}°, settling {_fmt(mc['settling_time_s'])}",
+            _settled(mc) and mc["rmse_deg"] < 15,
+        ),
+        Claim(
+            "§4 HOSM",
+            "never both muscles at once",
+            "sign of u picks the muscle",
+            f"{m['co_activation_samples']} samples with both",
+            m["co_activation_samples"] == 0,
+        ),
     ]
-    return Section("hosm", "HOSM on the steps of Eq. 26 (Fig. 8–9)", "Finite-time convergence of s in about 1 s "
-                   "in flexion and extension, no overshoot, reduced chattering.", figs,
-                   {"hosm": m, "hosm-chapter": mc}, claims)
+    return Section(
+        "hosm",
+        "HOSM on the steps of Eq. 26 (Fig. 8–9)",
+        "Finite-time convergence of s in about 1 s in flexion and extension, no overshoot, reduced chattering.",
+        figs,
+        {"hosm": m, "hosm-chapter": mc},
+        claims,
+    )
 
 
 def _available(*names) -> list[str]:
@@ -258,30 +399,68 @@ def study_mpc(subject: Subject) -> Section | None:
     r, m = o.result, o.metrics
     info = o.run.info
     figs = [
-        FigureSpec("fig12", "Fig. 12 — MPC: 45° from 2 s, 60° from 6 s", [
-            _angle_panel({"mpc": o}),
-            Panel("α", [Trace("α_q delivered", r.time, r.alpha[:, 0]),
-                        Trace("α requested", r.time, info.get("alpha", r.alpha[:, 0]), dash="dot")]),
-            Panel("pulse width [µs]", [Trace("PW_q", r.time, r.stim[:, 0, 1], step=True)])]),
-        FigureSpec("fig13", "Fig. 13 — MPC optimisation time per step (OSQP)", [
-            Panel("solve time [ms]", [Trace("solve", r.time, info["solve_time_ms"])])]),
+        FigureSpec(
+            "fig12",
+            "Fig. 12 — MPC: 45° from 2 s, 60° from 6 s",
+            [
+                _angle_panel({"mpc": o}),
+                Panel(
+                    "α",
+                    [
+                        Trace("α_q delivered", r.time, r.alpha[:, 0]),
+                        Trace("α requested", r.time, info.get("alpha", r.alpha[:, 0]), dash="dot"),
+                    ],
+                ),
+                Panel("pulse width [µs]", [Trace("PW_q", r.time, r.stim[:, 0, 1], step=True)]),
+            ],
+        ),
+        FigureSpec(
+            "fig13",
+            "Fig. 13 — MPC optimisation time per step (OSQP)",
+            [Panel("solve time [ms]", [Trace("solve", r.time, info["solve_time_ms"])])],
+        ),
     ]
     after = r.time >= 2.0
     th = r.theta_deg[after]
     st = m["solve_time_ms"]
     claims = [
-        Claim("§5 MPC", "α stays in [0, 1]", "input kept within its limits",
-              f"α ∈ [{r.alpha[:, 0].min():.3f}, {r.alpha[:, 0].max():.3f}]",
-              bool(r.alpha.min() >= 0 and r.alpha.max() <= 1)),
-        Claim("§5 MPC", "θ stays in [0°, 90°] once the extension has started", "output constraint respected",
-              f"θ ∈ [{th.min():.2f}°, {th.max():.2f}°] after 2 s", bool(th.min() >= -1e-6 and th.max() <= 90.5)),
-        Claim("§5 MPC", "both targets (45°, 60°) reached within 2 s", "converges in finite time",
-              f"settling {_fmt(m['settling_time_s'])} s", all(t is not None and t <= 2.0 for t in m["settling_time_s"])),
-        Claim("§5 MPC", "optimisation time per step", "≈20 ms (MATLAB)",
-              f"median {st['median']:.3f} ms, p99 {st['p99']:.3f} ms, max {st['max']:.2f} ms", st["median"] < 20),
+        Claim(
+            "§5 MPC",
+            "α stays in [0, 1]",
+            "input kept within its limits",
+            f"α ∈ [{r.alpha[:, 0].min():.3f}, {r.alpha[:, 0].max():.3f}]",
+            bool(r.alpha.min() >= 0 and r.alpha.max() <= 1),
+        ),
+        Claim(
+            "§5 MPC",
+            "θ stays in [0°, 90°] once the extension has started",
+            "output constraint respected",
+            f"θ ∈ [{th.min():.2f}°, {th.max():.2f}°] after 2 s",
+            bool(th.min() >= -1e-6 and th.max() <= 90.5),
+        ),
+        Claim(
+            "§5 MPC",
+            "both targets (45°, 60°) reached within 2 s",
+            "converges in finite time",
+            f"settling {_fmt(m['settling_time_s'])} s",
+            all(t is not None and t <= 2.0 for t in m["settling_time_s"]),
+        ),
+        Claim(
+            "§5 MPC",
+            "optimisation time per step",
+            "≈20 ms (MATLAB)",
+            f"median {st['median']:.3f} ms, p99 {st['p99']:.3f} ms, max {st['max']:.2f} ms",
+            st["median"] < 20,
+        ),
     ]
-    return Section("mpc", "MPC on the steps of Fig. 12–13", "Converges in finite time within the input and output "
-                   "constraints; ≈20 ms per optimisation in MATLAB.", figs, m, claims)
+    return Section(
+        "mpc",
+        "MPC on the steps of Fig. 12–13",
+        "Converges in finite time within the input and output constraints; ≈20 ms per optimisation in MATLAB.",
+        figs,
+        m,
+        claims,
+    )
 
 
 def study_robustness(subject: Subject) -> Section | None:
@@ -296,15 +475,29 @@ def study_robustness(subject: Subject) -> Section | None:
         label = ", ".join(f"{p}×{f:g}" for p, f in sc.mismatch[i].factors.items())
         traces.append(Trace(label, res.time, res.theta_deg, dash="dot"))
     traces.append(Trace("θ_d", o.result.time, _deg(o.result.theta_ref), dash="dash", step=True))
-    fig = FigureSpec("fig14", "Fig. 14 — MPC robustness: plant m, l, I, F_v 20–25 % away from the model",
-                     [Panel("knee flexion [deg]", traces, invert=True)])
+    fig = FigureSpec(
+        "fig14",
+        "Fig. 14 — MPC robustness: plant m, l, I, F_v 20–25 % away from the model",
+        [Panel("knee flexion [deg]", traces, invert=True)],
+    )
     sse = [c["steady_state_error_deg"] for c in cases]
-    claims = [Claim("§5 MPC", "robust to 20–25 % mismatch of m, l, I, F_v (steady-state error < 1°)",
-                    "satisfactory robustness", f"steady-state error per case {_fmt(sse)}°, settling "
-                    f"{_fmt([c['settling_time_s'] for c in cases])}",
-                    all(e < 1.0 for e in sse) and all(all(t is not None for t in c["settling_time_s"]) for c in cases))]
-    return Section("fig14", "MPC robustness (Fig. 14)", "MPC stays satisfactory with 20–25 % parameter errors.",
-                   [fig], {"cases": cases}, claims)
+    claims = [
+        Claim(
+            "§5 MPC",
+            "robust to 20–25 % mismatch of m, l, I, F_v (steady-state error < 1°)",
+            "satisfactory robustness",
+            f"steady-state error per case {_fmt(sse)}°, settling {_fmt([c['settling_time_s'] for c in cases])}",
+            all(e < 1.0 for e in sse) and all(all(t is not None for t in c["settling_time_s"]) for c in cases),
+        )
+    ]
+    return Section(
+        "fig14",
+        "MPC robustness (Fig. 14)",
+        "MPC stays satisfactory with 20–25 % parameter errors.",
+        [fig],
+        {"cases": cases},
+        claims,
+    )
 
 
 def study_comparison(subject: Subject) -> tuple[Section, Section]:
@@ -312,14 +505,39 @@ def study_comparison(subject: Subject) -> tuple[Section, Section]:
     names = _available("pp", "mpc", "hosm")
     ext = {n: run_closed_loop(load_scenario("extension-45"), subject, controller=n) for n in names}
     per = {n: run_closed_loop(load_scenario("perturbation"), subject, controller=n) for n in names}
-    fig15 = FigureSpec("fig15", "Fig. 15 — 45° extension: " + ", ".join(names), [
-        _angle_panel(ext), Panel("α_q − α_h", [Trace(n, o.result.time, o.result.alpha[:, 0] - o.result.alpha[:, 1])
-                                               for n, o in ext.items()])])
-    fig16 = FigureSpec("fig16", "Fig. 16 — external flexion torque (3 N m, 0.2 s at 5 s)", [
-        _angle_panel(per), Panel("α_q − α_h", [Trace(n, o.result.time, o.result.alpha[:, 0] - o.result.alpha[:, 1])
-                                               for n, o in per.items()]),
-        Panel("τ_ext [N m]", [Trace("τ_ext", next(iter(per.values())).result.time,
-                                    next(iter(per.values())).result.tau_ext, step=True)])])
+    fig15 = FigureSpec(
+        "fig15",
+        "Fig. 15 — 45° extension: " + ", ".join(names),
+        [
+            _angle_panel(ext),
+            Panel(
+                "α_q − α_h",
+                [Trace(n, o.result.time, o.result.alpha[:, 0] - o.result.alpha[:, 1]) for n, o in ext.items()],
+            ),
+        ],
+    )
+    fig16 = FigureSpec(
+        "fig16",
+        "Fig. 16 — external flexion torque (3 N m, 0.2 s at 5 s)",
+        [
+            _angle_panel(per),
+            Panel(
+                "α_q − α_h",
+                [Trace(n, o.result.time, o.result.alpha[:, 0] - o.result.alpha[:, 1]) for n, o in per.items()],
+            ),
+            Panel(
+                "τ_ext [N m]",
+                [
+                    Trace(
+                        "τ_ext",
+                        next(iter(per.values())).result.time,
+                        next(iter(per.values())).result.tau_ext,
+                        step=True,
+                    )
+                ],
+            ),
+        ],
+    )
     st = {n: o.metrics["settling_time_s"][0] for n, o in ext.items()}
     ov = {n: o.metrics["overshoot_deg"] for n, o in ext.items()}
     sat = {n: o.metrics["input_saturation_fraction"] for n, o in ext.items()}
@@ -330,25 +548,67 @@ def study_comparison(subject: Subject) -> tuple[Section, Section]:
     if {"pp", "mpc", "hosm"} <= set(names):
         s = big(st)
         claims15 += [
-            Claim("§6 comparison", "PP is the slowest to settle", "PP takes the longest",
-                  f"settling {_fmt(st)} s", s["pp"] >= max(s["mpc"], s["hosm"])),
-            Claim("§6 comparison", "PP saturates its input in the transient", "input saturation",
-                  f"fraction of samples saturated {_fmt(sat)}", sat["pp"] > 0),
-            Claim("§6 comparison", "MPC settles faster than HOSM", "MPC fastest", f"settling {_fmt(st)} s",
-                  s["mpc"] < s["hosm"]),
-            Claim("§6 comparison", "HOSM without overshoot (< 1°)", "no overshoot", f"overshoot {_fmt(ov)}°",
-                  ov["hosm"] < 1.0),
+            Claim(
+                "§6 comparison",
+                "PP is the slowest to settle",
+                "PP takes the longest",
+                f"settling {_fmt(st)} s",
+                s["pp"] >= max(s["mpc"], s["hosm"]),
+            ),
+            Claim(
+                "§6 comparison",
+                "PP saturates its input in the transient",
+                "input saturation",
+                f"fraction of samples saturated {_fmt(sat)}",
+                sat["pp"] > 0,
+            ),
+            Claim(
+                "§6 comparison",
+                "MPC settles faster than HOSM",
+                "MPC fastest",
+                f"settling {_fmt(st)} s",
+                s["mpc"] < s["hosm"],
+            ),
+            Claim(
+                "§6 comparison",
+                "HOSM without overshoot (< 1°)",
+                "no overshoot",
+                f"overshoot {_fmt(ov)}°",
+                ov["hosm"] < 1.0,
+            ),
         ]
         claims16 += [
-            Claim("§6 comparison", "every controller recovers from the perturbation (|e| < 2° after 7 s)",
-                  "all converge", f"max |e| after 7 s {_fmt(rec)}°", all(v < 2.0 for v in rec.values())),
-            Claim("§6 comparison", "input deviation to the perturbation PP > MPC > HOSM", "PP most sensitive, HOSM "
-                  "least", f"max |Δ(α_q−α_h)| {_fmt(dev)}", dev["pp"] > dev["mpc"] > dev["hosm"]),
+            Claim(
+                "§6 comparison",
+                "every controller recovers from the perturbation (|e| < 2° after 7 s)",
+                "all converge",
+                f"max |e| after 7 s {_fmt(rec)}°",
+                all(v < 2.0 for v in rec.values()),
+            ),
+            Claim(
+                "§6 comparison",
+                "input deviation to the perturbation PP > MPC > HOSM",
+                "PP most sensitive, HOSM least",
+                f"max |Δ(α_q−α_h)| {_fmt(dev)}",
+                dev["pp"] > dev["mpc"] > dev["hosm"],
+            ),
         ]
-    s15 = Section("fig15", "Comparison on the 45° extension (Fig. 15)", "PP slowest and saturating; MPC fastest; "
-                  "HOSM without overshoot.", [fig15], {n: o.metrics for n, o in ext.items()}, claims15)
-    s16 = Section("fig16", "External perturbation (Fig. 16)", "All recover; input sensitivity PP > MPC > HOSM.",
-                  [fig16], {n: o.metrics for n, o in per.items()}, claims16)
+    s15 = Section(
+        "fig15",
+        "Comparison on the 45° extension (Fig. 15)",
+        "PP slowest and saturating; MPC fastest; HOSM without overshoot.",
+        [fig15],
+        {n: o.metrics for n, o in ext.items()},
+        claims15,
+    )
+    s16 = Section(
+        "fig16",
+        "External perturbation (Fig. 16)",
+        "All recover; input sensitivity PP > MPC > HOSM.",
+        [fig16],
+        {n: o.metrics for n, o in per.items()},
+        claims16,
+    )
     return s15, s16
 
 
@@ -363,11 +623,16 @@ def study_sweeps(subject_arg: str, n: int, folder: Path) -> Section | None:
         res = run_sweep(spec, folder / name, workers=1)
         table, summary = res.table, res.summary
         measured[name] = {k: summary[k] for k in ("success_rate", "rmse_deg") if k in summary}
-        figs.append(FigureSpec(f"sweep-{name}", f"Monte-Carlo ±25 % ({n} runs) — {name}: RMSE distribution",
-                               [Panel("count", [Trace("RMSE [deg]", [], table["rmse_deg"].to_numpy())])],
-                               xlabel="RMSE [deg]", kind="hist"))
-    return Section("sweeps", f"Robustness at scale ({n}-run sweeps)", "Robustness to parameter spread.", figs,
-                   measured)
+        figs.append(
+            FigureSpec(
+                f"sweep-{name}",
+                f"Monte-Carlo ±25 % ({n} runs) — {name}: RMSE distribution",
+                [Panel("count", [Trace("RMSE [deg]", [], table["rmse_deg"].to_numpy())])],
+                xlabel="RMSE [deg]",
+                kind="hist",
+            )
+        )
+    return Section("sweeps", f"Robustness at scale ({n}-run sweeps)", "Robustness to parameter spread.", figs, measured)
 
 
 # --------------------------------------------------------------------------- page
@@ -381,11 +646,15 @@ vertical-align:top}th{background:#f3f3f3}.holds{background:#e6f4e6}.fails{backgr
 
 def _claims_table(claims: list[Claim]) -> str:
     rows = "".join(
-        f"<tr class='{ {True: 'holds', False: 'fails', None: 'na'}[c.holds]}'><td>{html.escape(c.section)}</td>"
+        f"<tr class='{ {True: 'holds', False: 'fails', None: 'na'}[c.holds] }'><td>{html.escape(c.section)}</td>"
         f"<td>{html.escape(c.claim)}</td><td>{html.escape(c.chapter)}</td><td>{html.escape(c.measured)}</td>"
-        f"<td>{c.verdict}</td></tr>" for c in claims)
-    return ("<table id='claims'><tr><th>section</th><th>claim</th><th>the chapter reports</th><th>we measure</th>"
-            f"<th>verdict</th></tr>{rows}</table>")
+        f"<td>{c.verdict}</td></tr>"
+        for c in claims
+    )
+    return (
+        "<table id='claims'><tr><th>section</th><th>claim</th><th>the chapter reports</th><th>we measure</th>"
+        f"<th>verdict</th></tr>{rows}</table>"
+    )
 
 
 def _params_table(subject: Subject) -> str:
@@ -394,14 +663,32 @@ def _params_table(subject: Subject) -> str:
         part, fieldname = full.split(".")
         info = type(getattr(subject, part)).model_fields[fieldname]
         unit = (info.json_schema_extra or {}).get("unit", "")
-        rows.append(f"<tr><td>{full}</td><td>{subject.get(full):g}</td><td>{html.escape(unit)}</td>"
-                    f"<td>{html.escape(subject.sources.get(full, '—'))}</td></tr>")
+        rows.append(
+            f"<tr><td>{full}</td><td>{subject.get(full):g}</td><td>{html.escape(unit)}</td>"
+            f"<td>{html.escape(subject.sources.get(full, '—'))}</td></tr>"
+        )
     return "<table><tr><th>parameter</th><th>value</th><th>unit</th><th>source</th></tr>" + "".join(rows) + "</table>"
 
 
 def _versions() -> dict:
-    names = ["fesknee", "numpy", "scipy", "casadi", "osqp", "control", "pydantic", "matplotlib", "plotly", "pandas",
-             "pyarrow", "dask", "distributed", "ezc3d", "typer", "rich"]
+    names = [
+        "fesknee",
+        "numpy",
+        "scipy",
+        "casadi",
+        "osqp",
+        "control",
+        "pydantic",
+        "matplotlib",
+        "plotly",
+        "pandas",
+        "pyarrow",
+        "dask",
+        "distributed",
+        "ezc3d",
+        "typer",
+        "rich",
+    ]
     out = {"python": platform.python_version()}
     for n in names:
         try:
@@ -412,35 +699,49 @@ def _versions() -> dict:
 
 
 def _measured_html(measured: dict) -> str:
-    return "<details><summary>measured figures (JSON)</summary><pre>" + html.escape(
-        json.dumps(measured, indent=1, default=_fmt)) + "</pre></details>"
+    return (
+        "<details><summary>measured figures (JSON)</summary><pre>"
+        + html.escape(json.dumps(measured, indent=1, default=_fmt))
+        + "</pre></details>"
+    )
 
 
 def write_page(out: Path, subject: Subject, sections: list[Section], command: str, elapsed_s: float) -> Path:
     """Write ``index.html`` (plotly.js embedded once) and return its path."""
     claims = [c for s in sections for c in s.claims]
     n_hold = sum(c.holds is True for c in claims)
-    body = [f"<h1>fesknee — the chapter's study, subject <code>{html.escape(subject.name)}</code></h1>",
-            f"<p>Regenerate with <code>{html.escape(command)}</code> (took {elapsed_s:.0f} s). Every figure is also "
-            "in <code>figures/</code> as PNG and SVG.</p>",
-            f"<h2>Claims</h2><p>{n_hold} of {len(claims)} claims hold on our model.</p>", _claims_table(claims)]
+    body = [
+        f"<h1>fesknee — the chapter's study, subject <code>{html.escape(subject.name)}</code></h1>",
+        f"<p>Regenerate with <code>{html.escape(command)}</code> (took {elapsed_s:.0f} s). Every figure is also "
+        "in <code>figures/</code> as PNG and SVG.</p>",
+        f"<h2>Claims</h2><p>{n_hold} of {len(claims)} claims hold on our model.</p>",
+        _claims_table(claims),
+    ]
     for s in sections:
         figs = "".join(
             f"<figure data-figure='{f.key}'>{to_plotly_html(f)}<figcaption>{html.escape(f.title)} — static: "
             f"<a href='figures/{f.key}.png'>PNG</a>, <a href='figures/{f.key}.svg'>SVG</a></figcaption></figure>"
-            for f in s.figures)
-        rows = "".join(f"<tr><td>{html.escape(c.claim)}</td><td>{html.escape(c.measured)}</td><td>{c.verdict}"
-                       "</td></tr>" for c in s.claims)
-        body.append(f"<section id='{s.key}'><h2>{html.escape(s.title)}</h2><p class='claim'>Chapter: "
-                    f"{html.escape(s.chapter_claim)}</p>{figs}"
-                    + (f"<table><tr><th>claim</th><th>we measure</th><th>verdict</th></tr>{rows}</table>" if rows
-                       else "") + (f"<p>{html.escape(s.note)}</p>" if s.note else "") + _measured_html(s.measured)
-                    + "</section>")
+            for f in s.figures
+        )
+        rows = "".join(
+            f"<tr><td>{html.escape(c.claim)}</td><td>{html.escape(c.measured)}</td><td>{c.verdict}</td></tr>"
+            for c in s.claims
+        )
+        body.append(
+            f"<section id='{s.key}'><h2>{html.escape(s.title)}</h2><p class='claim'>Chapter: "
+            f"{html.escape(s.chapter_claim)}</p>{figs}"
+            + (f"<table><tr><th>claim</th><th>we measure</th><th>verdict</th></tr>{rows}</table>" if rows else "")
+            + (f"<p>{html.escape(s.note)}</p>" if s.note else "")
+            + _measured_html(s.measured)
+            + "</section>"
+        )
     body.append("<section id='parameters'><h2>Parameters used</h2>" + _params_table(subject) + "</section>")
     versions = "".join(f"<tr><td>{k}</td><td>{v}</td></tr>" for k, v in _versions().items())
     body.append(f"<section id='versions'><h2>Versions</h2><table>{versions}</table></section>")
-    page = ("<!doctype html><html lang='en'><head><meta charset='utf-8'><title>fesknee report</title>"
-            f"<style>{_CSS}</style><script>{plotly_js()}</script></head><body>" + "".join(body) + "</body></html>")
+    page = (
+        "<!doctype html><html lang='en'><head><meta charset='utf-8'><title>fesknee report</title>"
+        f"<style>{_CSS}</style><script>{plotly_js()}</script></head><body>" + "".join(body) + "</body></html>"
+    )
     index = out / "index.html"
     index.write_text(page, encoding="utf-8")
     return index
@@ -450,8 +751,9 @@ MARKER = ".fesknee-report"
 """File that marks a directory as a report fesknee may overwrite."""
 
 
-def build_report(out: Path, subject: Subject, subject_arg: str = "healthy", sweep_n: int = 20,
-                 progress: bool = True) -> Path:
+def build_report(
+    out: Path, subject: Subject, subject_arg: str = "healthy", sweep_n: int = 20, progress: bool = True
+) -> Path:
     """Run every study on ``subject`` and write ``out/index.html`` (all or nothing); return its path."""
     out = Path(out)
     start = time.perf_counter()
@@ -459,18 +761,21 @@ def build_report(out: Path, subject: Subject, subject_arg: str = "healthy", swee
         raise ValueError(f"{out} exists and is not a fesknee report: choose another --out")
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=".fesknee-report-", dir=out.parent))
-    steps = [("pendulum", lambda: [study_pendulum(subject)]),
-             ("identification (Fig. 4)", lambda: [study_identification(subject)]),
-             ("full vs reduced (Fig. 11)", lambda: [study_reduced_vs_full(subject)]),
-             ("HOSM (Fig. 8–9)", lambda: [study_hosm(subject)]),
-             ("MPC (Fig. 12–13)", lambda: [study_mpc(subject)]),
-             ("MPC robustness (Fig. 14)", lambda: [study_robustness(subject)]),
-             ("comparison (Fig. 15–16)", lambda: list(study_comparison(subject))),
-             ("Monte-Carlo sweeps", lambda: [study_sweeps(subject_arg, sweep_n, tmp / "sweeps")])]
+    steps = [
+        ("pendulum", lambda: [study_pendulum(subject)]),
+        ("identification (Fig. 4)", lambda: [study_identification(subject)]),
+        ("full vs reduced (Fig. 11)", lambda: [study_reduced_vs_full(subject)]),
+        ("HOSM (Fig. 8–9)", lambda: [study_hosm(subject)]),
+        ("MPC (Fig. 12–13)", lambda: [study_mpc(subject)]),
+        ("MPC robustness (Fig. 14)", lambda: [study_robustness(subject)]),
+        ("comparison (Fig. 15–16)", lambda: list(study_comparison(subject))),
+        ("Monte-Carlo sweeps", lambda: [study_sweeps(subject_arg, sweep_n, tmp / "sweeps")]),
+    ]
     sections: list[Section] = []
     try:
-        with Progress(TextColumn("{task.description:<28}"), BarColumn(), TimeElapsedColumn(),
-                      disable=not progress) as bar:
+        with Progress(
+            TextColumn("{task.description:<28}"), BarColumn(), TimeElapsedColumn(), disable=not progress
+        ) as bar:
             task = bar.add_task("studies", total=len(steps))
             for label, step in steps:
                 bar.update(task, description=label)

@@ -43,10 +43,11 @@ import math
 import os
 import socket
 import time
+from collections.abc import Callable, Iterable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Callable, Iterable, Literal
+from typing import Literal
 
 import numpy as np
 
@@ -83,9 +84,17 @@ TIMING_COLUMNS: tuple[str, ...] = ("wall_time_s", "finished_at", "worker")
 """Columns that record when and where a run was computed; every other column is a function of the
 sweep's arguments and the run index only, the same whichever backend computed it."""
 
-METRIC_COLUMNS: tuple[str, ...] = ("rmse_deg", "max_abs_error_deg", "settling_time_s", "settled_steps", "steps",
-                                   "overshoot_deg", "steady_state_error_deg", "input_saturation_fraction",
-                                   "charge_uC")
+METRIC_COLUMNS: tuple[str, ...] = (
+    "rmse_deg",
+    "max_abs_error_deg",
+    "settling_time_s",
+    "settled_steps",
+    "steps",
+    "overshoot_deg",
+    "steady_state_error_deg",
+    "input_saturation_fraction",
+    "charge_uC",
+)
 
 _STATS = ("mean", "median", "p5", "p95", "max")
 
@@ -151,16 +160,20 @@ class SweepSpec:
             try:
                 part, fld = _resolve(p)
             except ParameterError:
-                raise ParameterError(f"unknown parameter '{p}' in --params; use aliases {sorted(ALIASES)} "
-                                     "or 'table.field' (see `fesknee subjects healthy`)") from None
+                raise ParameterError(
+                    f"unknown parameter '{p}' in --params; use aliases {sorted(ALIASES)} "
+                    "or 'table.field' (see `fesknee subjects healthy`)"
+                ) from None
             full.append(f"{part}.{fld}")
         dup = sorted({p for p, f in zip(self.params, full) if full.count(f) > 1})
         if dup:
             raise ValueError(f"--params names the same parameter more than once: {', '.join(dup)}")
         scenario = load_scenario(self.scenario)
         if scenario.kind != "closed-loop":
-            raise ValueError(f"scenario '{scenario.name}' is {scenario.kind}: robustness needs a closed-loop "
-                             "scenario (e.g. mpc-steps, hosm-steps)")
+            raise ValueError(
+                f"scenario '{scenario.name}' is {scenario.kind}: robustness needs a closed-loop "
+                "scenario (e.g. mpc-steps, hosm-steps)"
+            )
         model = load_subject(self.subject)
         lo, hi = _factor_bounds(self.spread, self.distribution)
         for p in self.params:  # each parameter alone at its extremes must give a valid plant
@@ -168,10 +181,14 @@ class SweepSpec:
                 try:
                     model.with_scaled({p: f})
                 except ValueError as exc:  # ParameterError or pydantic's ValidationError
-                    reason = "; ".join(e["msg"] for e in exc.errors()) if hasattr(exc, "errors") else \
-                        str(exc).splitlines()[0]
-                    raise ValueError(f"--spread {self.spread} takes '{p}' out of its allowed range "
-                                     f"(factor {f:.3g}): {reason}") from None
+                    reason = (
+                        "; ".join(e["msg"] for e in exc.errors())
+                        if hasattr(exc, "errors")
+                        else str(exc).splitlines()[0]
+                    )
+                    raise ValueError(
+                        f"--spread {self.spread} takes '{p}' out of its allowed range (factor {f:.3g}): {reason}"
+                    ) from None
         return scenario, model
 
     def fingerprint(self) -> dict:
@@ -296,6 +313,7 @@ def _run_one_dict(spec_dict: dict, i: int, scenario: Scenario, model: Subject) -
 
 # --------------------------------------------------------------------------- journal and outputs
 
+
 def _partial(out: Path) -> Path:
     return out / ".partial"
 
@@ -315,8 +333,9 @@ def _load_journal(path: Path, n: int) -> dict[int, dict]:
 
 
 def _to_json(row: dict) -> str:
-    return json.dumps({k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in row.items()},
-                      allow_nan=False)
+    return json.dumps(
+        {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in row.items()}, allow_nan=False
+    )
 
 
 def _from_json(row: dict) -> dict:
@@ -324,8 +343,9 @@ def _from_json(row: dict) -> dict:
 
 
 def _describe_mismatch(old: dict, new: dict) -> str:
-    diffs = [f"{k}: {old.get(k)!r} there, {new.get(k)!r} now" for k in new
-             if old.get(k) != new.get(k) and k != "code_sha256"]
+    diffs = [
+        f"{k}: {old.get(k)!r} there, {new.get(k)!r} now" for k in new if old.get(k) != new.get(k) and k != "code_sha256"
+    ]
     if old.get("code_sha256") != new.get("code_sha256"):
         diffs.append("fesknee's code has changed since that sweep was computed")
     return "; ".join(diffs)
@@ -337,8 +357,10 @@ def _existing(out: Path, fp: dict) -> dict[int, dict]:
     if (part / "sweep.json").exists():
         old = json.loads((part / "sweep.json").read_text())
         if old != fp:
-            raise SweepMismatch(f"{out} holds a partial sweep with other arguments ({_describe_mismatch(old, fp)}); "
-                                "rerun with the same arguments to resume, or use another --out")
+            raise SweepMismatch(
+                f"{out} holds a partial sweep with other arguments ({_describe_mismatch(old, fp)}); "
+                "rerun with the same arguments to resume, or use another --out"
+            )
         return _load_journal(part / "journal.jsonl", fp["n"])
     summary, runs = out / "summary.json", out / "runs.parquet"
     if summary.exists():
@@ -347,14 +369,18 @@ def _existing(out: Path, fp: dict) -> dict[int, dict]:
         except json.JSONDecodeError:
             old = None
         if old != fp:
-            raise SweepMismatch(f"{out} holds a finished sweep with other arguments "
-                                f"({_describe_mismatch(old or {}, fp)}); use another --out")
+            raise SweepMismatch(
+                f"{out} holds a finished sweep with other arguments "
+                f"({_describe_mismatch(old or {}, fp)}); use another --out"
+            )
         if runs.exists():
             import pandas as pd
 
             df = pd.read_parquet(runs)
-            return {int(r["run"]): {k: (v.item() if hasattr(v, "item") else v) for k, v in r.items()}
-                    for r in df.to_dict("records")}
+            return {
+                int(r["run"]): {k: (v.item() if hasattr(v, "item") else v) for k, v in r.items()}
+                for r in df.to_dict("records")
+            }
     return {}
 
 
@@ -362,7 +388,7 @@ def _existing(out: Path, fp: dict) -> dict[int, dict]:
 class SweepResult:
     """A finished sweep: the table (one row per run, sorted by run), its summary and the files written."""
 
-    table: "object"  # pandas.DataFrame
+    table: object  # pandas.DataFrame
     summary: dict
     files: list[Path] = field(default_factory=list)
     computed: int = 0
@@ -372,13 +398,20 @@ class SweepResult:
 def _table(spec: SweepSpec, rows: Iterable[dict]):
     import pandas as pd
 
-    cols = (["run", "seed"] + [factor_column(p) for p in spec.params] + list(METRIC_COLUMNS)
-            + ["success", "error"] + list(TIMING_COLUMNS))
+    cols = (
+        ["run", "seed"]
+        + [factor_column(p) for p in spec.params]
+        + list(METRIC_COLUMNS)
+        + ["success", "error"]
+        + list(TIMING_COLUMNS)
+    )
     df = pd.DataFrame(sorted(rows, key=lambda r: r["run"]))
     df = df[cols]
     for c in ("run", "seed", "settled_steps", "steps"):
         df[c] = df[c].astype("int64")
-    for c in [factor_column(p) for p in spec.params] + [c for c in METRIC_COLUMNS if c not in ("settled_steps", "steps")]:
+    for c in [factor_column(p) for p in spec.params] + [
+        c for c in METRIC_COLUMNS if c not in ("settled_steps", "steps")
+    ]:
         df[c] = df[c].astype("float64")
     df["success"] = df["success"].astype("bool")
     df["error"] = df["error"].astype(str)
@@ -391,21 +424,38 @@ def _stats(x) -> dict:
     x = x[np.isfinite(x)]
     if len(x) == 0:
         return {k: None for k in _STATS} | {"count": 0}
-    return {"mean": float(np.mean(x)), "median": float(np.median(x)), "p5": float(np.percentile(x, 5)),
-            "p95": float(np.percentile(x, 95)), "max": float(np.max(x)), "count": int(len(x))}
+    return {
+        "mean": float(np.mean(x)),
+        "median": float(np.median(x)),
+        "p5": float(np.percentile(x, 5)),
+        "p95": float(np.percentile(x, 95)),
+        "max": float(np.max(x)),
+        "count": int(len(x)),
+    }
 
 
-def summarize(spec: SweepSpec, df, fingerprint: dict | None = None, elapsed_s: float | None = None,
-              backend: dict | None = None, worst: int = 5) -> dict:
+def summarize(
+    spec: SweepSpec,
+    df,
+    fingerprint: dict | None = None,
+    elapsed_s: float | None = None,
+    backend: dict | None = None,
+    worst: int = 5,
+) -> dict:
     """The sweep's ``summary.json``: success rate, RMSE and settling distributions, worst cases."""
     factors = [factor_column(p) for p in spec.params]
 
     def case(r) -> dict:
-        return {"run": int(r["run"]), "seed": int(r["seed"]),
-                "factors": {p: float(r[factor_column(p)]) for p in spec.params},
-                "rmse_deg": _none(r["rmse_deg"]), "settling_time_s": _none(r["settling_time_s"]),
-                "steady_state_error_deg": _none(r["steady_state_error_deg"]), "success": bool(r["success"]),
-                "error": r["error"] or None}
+        return {
+            "run": int(r["run"]),
+            "seed": int(r["seed"]),
+            "factors": {p: float(r[factor_column(p)]) for p in spec.params},
+            "rmse_deg": _none(r["rmse_deg"]),
+            "settling_time_s": _none(r["settling_time_s"]),
+            "steady_state_error_deg": _none(r["steady_state_error_deg"]),
+            "success": bool(r["success"]),
+            "error": r["error"] or None,
+        }
 
     by_rmse = df.assign(_k=df["rmse_deg"].fillna(np.inf)).sort_values(["_k", "run"], ascending=[False, True])
     unsettled = df[~np.isfinite(df["settling_time_s"])]
@@ -417,7 +467,7 @@ def summarize(spec: SweepSpec, df, fingerprint: dict | None = None, elapsed_s: f
         "definitions": {
             "factor": "plant parameter / controller's model parameter",
             "success": f"settled within the settling band on every reference step and steady-state error "
-                       f"< {SUCCESS_SSE_DEG} deg",
+            f"< {SUCCESS_SSE_DEG} deg",
             "settling_time_s": "largest settling time over the steps; NaN (null) if a step never settled",
         },
         "runs": n,
@@ -430,7 +480,7 @@ def summarize(spec: SweepSpec, df, fingerprint: dict | None = None, elapsed_s: f
         "steady_state_error_deg": _stats(df["steady_state_error_deg"]),
         "worst_rmse": [case(r) for r in by_rmse.drop(columns="_k").head(worst).to_dict("records")],
         "worst_settling": [case(r) for r in by_settling[:worst]],
-        "factor_range": {c[len("factor_"):]: [float(df[c].min()), float(df[c].max())] for c in factors},
+        "factor_range": {c[len("factor_") :]: [float(df[c].min()), float(df[c].max())] for c in factors},
         "compute_time_s": float(df["wall_time_s"].sum()),
         "total_time_s": elapsed_s,
         "backend": backend,
@@ -518,8 +568,14 @@ def plot_sweep(spec: SweepSpec, df, out: Path) -> list[Path]:
 
 # --------------------------------------------------------------------------- the sweep
 
-def run_sweep(spec: SweepSpec, out: str | Path, workers: int | None = None, scheduler: str | None = None,
-              progress: Callable[[int, int], None] | None = None) -> SweepResult:
+
+def run_sweep(
+    spec: SweepSpec,
+    out: str | Path,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> SweepResult:
     """Run the sweep ``spec`` and write ``runs.parquet``, ``summary.json`` and figures into ``out``.
 
     Parameters
@@ -554,6 +610,7 @@ def run_sweep(spec: SweepSpec, out: str | Path, workers: int | None = None, sche
         part.mkdir(parents=True, exist_ok=True)
         (part / "sweep.json").write_text(json.dumps(fp, indent=2))
         with open(part / "journal.jsonl", "a") as journal:
+
             def record(row: dict) -> None:
                 journal.write(_to_json(row) + "\n")
                 journal.flush()
@@ -585,7 +642,7 @@ def check_backend(workers: int | None, scheduler: str | None) -> None:
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
         raise ValueError(f"--workers must be >= 1, got {workers}")
     if scheduler is not None:
-        host, _, port = scheduler[len("tcp://"):].rpartition(":")
+        host, _, port = scheduler[len("tcp://") :].rpartition(":")
         if not (scheduler.startswith("tcp://") and host and port.isdigit()):
             raise ValueError(f"--scheduler must look like tcp://HOST:PORT, got '{scheduler}'")
 
@@ -605,8 +662,7 @@ def _stop_on_systematic_failure(record, first: int = 5):
     return wrapped
 
 
-def _run_local(spec: SweepSpec, scenario: Scenario, model: Subject, todo: list[int], workers: int,
-               record) -> dict:
+def _run_local(spec: SweepSpec, scenario: Scenario, model: Subject, todo: list[int], workers: int, record) -> dict:
     if workers == 1:
         for i in todo:
             record(run_one(spec, i, scenario, model))
@@ -630,8 +686,7 @@ def _run_local(spec: SweepSpec, scenario: Scenario, model: Subject, todo: list[i
     return {"kind": "local", "workers": workers}
 
 
-def _run_dask(spec: SweepSpec, scenario: Scenario, model: Subject, todo: list[int], address: str,
-              record) -> dict:
+def _run_dask(spec: SweepSpec, scenario: Scenario, model: Subject, todo: list[int], address: str, record) -> dict:
     try:
         from dask.distributed import Client, as_completed
     except ImportError:  # pragma: no cover
@@ -647,11 +702,15 @@ def _run_dask(spec: SweepSpec, scenario: Scenario, model: Subject, todo: list[in
         theirs = client.run(code_digest)
         other = sorted(w for w, digest in theirs.items() if digest != ours)
         if other:
-            raise ValueError(f"Dask worker(s) {', '.join(other)} run another version of fesknee than this "
-                             "machine: install the same code on every worker")
+            raise ValueError(
+                f"Dask worker(s) {', '.join(other)} run another version of fesknee than this "
+                "machine: install the same code on every worker"
+            )
         tag = f"{os.getpid()}-{time.time_ns()}"
-        futures = [client.submit(_run_one_dict, d, i, scenario, model, pure=False, key=f"fesknee-robustness-{tag}-{i}")
-                   for i in todo]
+        futures = [
+            client.submit(_run_one_dict, d, i, scenario, model, pure=False, key=f"fesknee-robustness-{tag}-{i}")
+            for i in todo
+        ]
         try:
             for f in as_completed(futures):
                 record(f.result())

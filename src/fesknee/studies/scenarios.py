@@ -25,7 +25,7 @@ from typing import Literal
 import numpy as np
 from pydantic import Field, model_validator
 
-from ..model.params import ParameterError, _Frozen, _f, load_toml_model
+from ..model.params import ParameterError, _f, _Frozen, load_toml_model
 from ..model.stimulation import OFF, Stim
 
 __all__ = ["Scenario", "load_scenario", "list_scenarios", "scenario_path"]
@@ -60,8 +60,9 @@ class TorquePulse(_Frozen):
 class Mismatch(_Frozen):
     """Plant parameters as factors of the controller's model (robustness studies)."""
 
-    factors: dict[str, float] = Field(default_factory=dict,
-                                      description="parameter alias or 'table.field' -> factor (1.2 = +20 %)")
+    factors: dict[str, float] = Field(
+        default_factory=dict, description="parameter alias or 'table.field' -> factor (1.2 = +20 %)"
+    )
 
 
 class Scenario(_Frozen):
@@ -74,15 +75,16 @@ class Scenario(_Frozen):
     theta0_deg: float = _f("initial knee flexion angle", "deg", ge=-10, le=160, default=90.0)
     quadriceps: StimSpec | None = Field(default=None, description="open-loop stimulation of the quadriceps")
     hamstrings: StimSpec | None = Field(default=None, description="open-loop stimulation of the hamstrings")
-    reference_default_deg: float | None = _f("reference outside the steps (closed loop)", "deg", ge=-10, le=160,
-                                             default=None)
+    reference_default_deg: float | None = _f(
+        "reference outside the steps (closed loop)", "deg", ge=-10, le=160, default=None
+    )
     steps: tuple[Step, ...] = Field(default=(), description="reference steps")
     perturbations: tuple[TorquePulse, ...] = Field(default=(), description="external torque pulses")
     mismatch: tuple[Mismatch, ...] = Field(default=(), description="plant/model mismatch cases (robustness)")
     controller: str | None = Field(default=None, description="default controller for closed-loop runs")
 
     @model_validator(mode="after")
-    def _consistent(self) -> "Scenario":
+    def _consistent(self) -> Scenario:
         if self.kind == "closed-loop" and self.reference_default_deg is None:
             raise ValueError("a closed-loop scenario needs reference_default_deg")
         if self.kind == "reduced-vs-full" and self.quadriceps is None:
