@@ -422,7 +422,7 @@ def test_angle_csv_and_read_errors(tmp_path, healthy):
     assert res.exit_code == 0, res.output
     ident = load_subject(toml)
     assert ident.passive.stiffness == pytest.approx(0.17, rel=0.1)
-    assert ident.sources["segment.thigh_inclination"] == "given with --thigh-inclination"
+    assert ident.sources["segment.thigh_inclination_deg"] == "given with --thigh-inclination"
     (tmp_path / "x.txt2").write_text("nothing")
     with pytest.raises(InputError, match="unknown file type"):
         read_recording(tmp_path / "x.txt2")

@@ -121,8 +121,8 @@ def test_cli_auto_json_toml_and_simulate_reproduces_the_recording(tmp_path):
     assert {"chapter", "rest-angle", "baseline-torque"} <= set(data["structures"])
     assert png.exists()
     ident = load_subject(toml)
-    assert ident.passive.rest_angle == pytest.approx(70.0, abs=1.0)
-    assert ident.segment.thigh_inclination == pytest.approx(10.0, abs=0.3)
+    assert ident.passive.rest_angle_deg == pytest.approx(70.0, abs=1.0)
+    assert ident.segment.thigh_inclination_deg == pytest.approx(10.0, abs=0.3)
     # fesknee's own model, with the TOML, reproduces the recording from the release
     n = int(8.0 * 50)
     sim = simulate_open_loop(ident, duration=8.0, theta0_deg=45.0, period=0.02)
@@ -133,12 +133,12 @@ def test_cli_auto_json_toml_and_simulate_reproduces_the_recording(tmp_path):
 
 def test_model_defaults_keep_the_chapter_equation():
     s = load_subject("healthy")
-    assert s.passive.rest_angle == 0.0 and s.passive.baseline_torque == 0.0 and s.segment.thigh_inclination == 0.0
+    assert s.passive.rest_angle_deg == 0.0 and s.passive.baseline_torque == 0.0 and s.segment.thigh_inclination_deg == 0.0
     P = unpack(param_vector(s))
     th = np.radians(50.0)
     chapter = s.segment.mass * s.segment.gravity * s.segment.com_distance * np.cos(th) - s.passive.stiffness * th
     assert float(knee_torques(th, 0.0, 0.0, 0.0, 0.0, P)) == pytest.approx(chapter)
-    t = s.replace(**{"passive.rest_angle": 70.0, "passive.stiffness": 2.0, "segment.thigh_inclination": 10.0})
+    t = s.replace(**{"passive.rest_angle_deg": 70.0, "passive.stiffness": 2.0, "segment.thigh_inclination_deg": 10.0})
     eq = np.degrees(passive_equilibrium(t))
     assert 70.0 < eq < 80.0  # between theta_r and gravity's 90 - 10 deg
     b = s.replace(**{"passive.stiffness": 0.0, "passive.baseline_torque": 1.0})

@@ -128,7 +128,7 @@ def switching(x, u, s):
     the distances to both joint stops, and both contractile strain rates (s_v)."""
     fl = force_length_factors(x[4], s)
     eq, eh = strain_rates(x[4], x[5], s.geometry)
-    out = [u[0], u[2], x[4] - np.radians(s.passive.extension_stop), np.radians(s.passive.flexion_stop) - x[4]]
+    out = [u[0], u[2], x[4] - np.radians(s.passive.extension_stop_deg), np.radians(s.passive.flexion_stop_deg) - x[4]]
     for K, F, uc, a, e, m in (
         (x[0], x[2], u[0], u[1] * fl[0], eq, s.quadriceps),
         (x[1], x[3], u[2], u[3] * fl[1], eh, s.hamstrings),

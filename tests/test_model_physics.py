@@ -171,7 +171,7 @@ def test_mechanical_energy_never_increases_without_stimulation(subjects, name, t
     res = simulate_open_loop(s, duration=5.0, theta0_deg=theta0, period=0.002)
     assert np.all(res.states[:, :4] == 0.0)  # muscles stay relaxed
     th, om = res.states[:, 4], res.states[:, 5]
-    assert np.degrees(th).min() > s.passive.extension_stop and np.degrees(th).max() < s.passive.flexion_stop
+    assert np.degrees(th).min() > s.passive.extension_stop_deg and np.degrees(th).max() < s.passive.flexion_stop_deg
     energy = mechanical_energy(th, om, s)
     assert np.diff(energy).max() <= 1e-9
     # and it is lost exactly to the viscosity: E(0) - E(t) = ∫ F_v ω² dt

@@ -122,9 +122,9 @@ def identify_recording(
 def subject_from_fit(base, fit, seg, seg_source: str, file: Path, incl_source: str = ""):
     """The base subject with the identified segment and passive terms, sources saying so.
 
-    The structure is carried by ``passive.rest_angle`` and ``passive.baseline_torque``
+    The structure is carried by ``passive.rest_angle_deg`` and ``passive.baseline_torque``
     (both 0 for the chapter's Eq. 11) and the thigh's inclination by
-    ``segment.thigh_inclination``; ``fesknee simulate`` uses them.
+    ``segment.thigh_inclination_deg``; ``fesknee simulate`` uses them.
     """
     from ..model.params import ParameterError
 
@@ -143,10 +143,10 @@ def subject_from_fit(base, fit, seg, seg_source: str, file: Path, incl_source: s
         "segment.inertia": I,
         "segment.mass": m,
         "segment.com_distance": l,
-        "segment.thigh_inclination": round(float(np.degrees(fit.inclination)), 3),
+        "segment.thigh_inclination_deg": round(float(np.degrees(fit.inclination)), 3),
         "passive.viscosity": p["F_v"],
         "passive.stiffness": p.get("K_e", 0.0),
-        "passive.rest_angle": float(np.degrees(p.get("theta_r", 0.0))),
+        "passive.rest_angle_deg": float(np.degrees(p.get("theta_r", 0.0))),
         "passive.baseline_torque": p.get("tau_0", 0.0),
     }
     sources = dict(base.sources)
@@ -155,10 +155,10 @@ def subject_from_fit(base, fit, seg, seg_source: str, file: Path, incl_source: s
             "segment.inertia": seg_source,
             "segment.mass": seg_source,
             "segment.com_distance": seg_source,
-            "segment.thigh_inclination": incl_source or f"median thigh inclination in {file.name}",
+            "segment.thigh_inclination_deg": incl_source or f"median thigh inclination in {file.name}",
             "passive.viscosity": how + sd_text("F_v"),
             "passive.stiffness": (how + sd_text("K_e")) if "K_e" in p else f"0: structure {fit.structure} has no K_e",
-            "passive.rest_angle": (how + sd_text("theta_r")) if "theta_r" in p else f"0: structure {fit.structure}",
+            "passive.rest_angle_deg": (how + sd_text("theta_r")) if "theta_r" in p else f"0: structure {fit.structure}",
             "passive.baseline_torque": (how + sd_text("tau_0")) if "tau_0" in p else f"0: structure {fit.structure}",
         }
     )

@@ -11,7 +11,7 @@ Equation of motion (Eq. 5, signs of SPEC-NOTES 1)::
     I dω/dt = - r F_q + OH(θ) F_h + m g l cos θ - K_e θ - F_v ω + τ_ext
 
 (with the optional passive structures of issue 8, ``m g l cos(θ + α) - K_e (θ - θ_r) + τ_0``;
-α = ``segment.thigh_inclination``, θ_r = ``passive.rest_angle``, τ_0 = ``passive.baseline_torque``,
+α = ``segment.thigh_inclination_deg``, θ_r = ``passive.rest_angle_deg``, τ_0 = ``passive.baseline_torque``,
 all 0 by default, which is the chapter's Eq. 5)
 
 The quadriceps extends (θ decreases), the hamstrings flex; gravity holds the
@@ -77,8 +77,8 @@ def knee_torques(theta, omega, F_q, F_h, tau_ext, P):
     return (
         -geo.quadriceps_moment_arm(theta, g) * F_q
         + geo.hamstrings_moment_arm(theta, g) * F_h
-        + s.mass * s.gravity * s.com_distance * m.cos(theta + s.thigh_inclination * (np.pi / 180))
-        - P.passive.stiffness * (theta - P.passive.rest_angle * (np.pi / 180))
+        + s.mass * s.gravity * s.com_distance * m.cos(theta + s.thigh_inclination_deg * (np.pi / 180))
+        - P.passive.stiffness * (theta - P.passive.rest_angle_deg * (np.pi / 180))
         + P.passive.baseline_torque
         - P.passive.viscosity * omega
         + joint_stop_torque(theta, P.passive, omega)
@@ -87,13 +87,13 @@ def knee_torques(theta, omega, F_q, F_h, tau_ext, P):
 
 
 def joint_stop_torque(theta, passive, omega=0.0):
-    """Soft end-of-range stops [N m], zero inside [extension_stop, flexion_stop] (Eq. 5 unchanged there).
+    """Soft end-of-range stops [N m], zero inside [extension_stop_deg, flexion_stop_deg] (Eq. 5 unchanged there).
 
     Past a stop by δ [rad]: k_stop δ² pushing back, and Hunt-Crossley damping -c_stop δ ω, so an
     impact dissipates energy and the restoring torque stays continuous at the stop.
     """
     m = ops(theta, omega, passive.stop_stiffness)
-    lo, hi = passive.extension_stop * (np.pi / 180), passive.flexion_stop * (np.pi / 180)
+    lo, hi = passive.extension_stop_deg * (np.pi / 180), passive.flexion_stop_deg * (np.pi / 180)
     d_lo, d_hi = m.fmax(0.0, lo - theta), m.fmax(0.0, theta - hi)
     return passive.stop_stiffness * (d_lo**2 - d_hi**2) - passive.stop_damping * (d_lo + d_hi) * omega
 
@@ -161,8 +161,8 @@ def mechanical_energy(theta, omega, subject) -> np.ndarray:
     """
     s, k = subject.segment, subject.passive
     theta, omega = np.asarray(theta), np.asarray(omega)
-    a, th_r = np.radians(s.thigh_inclination), np.radians(k.rest_angle)
-    lo, hi = np.radians(k.extension_stop), np.radians(k.flexion_stop)
+    a, th_r = np.radians(s.thigh_inclination_deg), np.radians(k.rest_angle_deg)
+    lo, hi = np.radians(k.extension_stop_deg), np.radians(k.flexion_stop_deg)
     stops = k.stop_stiffness / 3 * (np.fmax(0, lo - theta) ** 3 + np.fmax(0, theta - hi) ** 3)
     return (
         0.5 * s.inertia * omega**2
@@ -178,7 +178,7 @@ def passive_equilibrium(subject) -> float:
     from scipy.optimize import brentq
 
     s, k = subject.segment, subject.passive
-    a, th_r = np.radians(s.thigh_inclination), np.radians(k.rest_angle)
+    a, th_r = np.radians(s.thigh_inclination_deg), np.radians(k.rest_angle_deg)
     return brentq(
         lambda th: s.mass * s.gravity * s.com_distance * np.cos(th + a) - k.stiffness * (th - th_r) + k.baseline_torque,
         -np.pi / 4,

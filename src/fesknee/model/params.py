@@ -65,7 +65,7 @@ class Segment(_Frozen):
     mass: float = _f("m, mass of shank and foot", "kg", gt=0, le=50)
     com_distance: float = _f("l = beta L_1, distance knee to centre of mass", "m", gt=0, le=1)
     gravity: float = _f("g, gravitational acceleration", "m/s^2", gt=0, le=20)
-    thigh_inclination: float = _f(
+    thigh_inclination_deg: float = _f(
         "alpha, thigh below the horizontal (hip above knee); gravity's torque is "
         "m g l cos(theta + alpha); 0 = the chapter's horizontal thigh",
         "deg",
@@ -80,15 +80,15 @@ class Passive(_Frozen):
 
     viscosity: float = _f("F_v, joint viscosity", "N m s/rad", ge=0, le=10)
     stiffness: float = _f("K_e, joint elasticity about full extension", "N m/rad", ge=0, le=100)
-    extension_stop: float = _f(
+    extension_stop_deg: float = _f(
         "knee angle where the hyperextension stop engages (not in the chapter)", "deg", ge=-30, le=30
     )
-    flexion_stop: float = _f("knee angle where the flexion stop engages (not in the chapter)", "deg", ge=90, le=180)
+    flexion_stop_deg: float = _f("knee angle where the flexion stop engages (not in the chapter)", "deg", ge=90, le=180)
     stop_stiffness: float = _f("k_stop, quadratic stiffness of both joint stops", "N m/rad^2", ge=0, le=1e6)
     stop_damping: float = _f(
         "c_stop, damping of the stops per rad of penetration (Hunt-Crossley)", "N m s/rad^2", ge=0, le=1e5, default=0.0
     )
-    rest_angle: float = _f(
+    rest_angle_deg: float = _f(
         "theta_r, angle K_e acts about: -K_e (theta - theta_r); 0 = the chapter's Eq. 11",
         "deg",
         ge=-30,
@@ -101,8 +101,8 @@ class Passive(_Frozen):
 
     @model_validator(mode="after")
     def _stops_ordered(self) -> Passive:
-        if self.flexion_stop <= self.extension_stop:
-            raise ValueError("flexion_stop must be greater than extension_stop")
+        if self.flexion_stop_deg <= self.extension_stop_deg:
+            raise ValueError("flexion_stop_deg must be greater than extension_stop_deg")
         return self
 
 

@@ -161,7 +161,7 @@ class Envelope:
         angle guard range is the subject's joint stops moved 5 deg inwards.
         """
         p = subject.passive
-        options.setdefault("angle_range_deg", (p.extension_stop + 5.0, p.flexion_stop - 5.0))
+        options.setdefault("angle_range_deg", (p.extension_stop_deg + 5.0, p.flexion_stop_deg - 5.0))
         return cls(
             (
                 min(subject.quadriceps.max_current, device.max_current),

@@ -298,7 +298,7 @@ def run_with_fault(
     env = Envelope.from_subject(subject)
     sup = Supervisor(make_controller(controller_name, subject), env, supervisor_config or SupervisorConfig())
     run = simulate_closed_loop(subject, sup, lambda t: MATRIX_REFERENCE_RAD, duration=duration, faults=[fault])
-    stops = (subject.passive.extension_stop, subject.passive.flexion_stop)
+    stops = (subject.passive.extension_stop_deg, subject.passive.flexion_stop_deg)
     return run, fault_report(run, [fault], env, stops)[0]
 
 
