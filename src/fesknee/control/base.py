@@ -1,20 +1,19 @@
-"""The controller protocol shared by every controller.
+"""The controller protocol: observation, command, explicit state, the ``info`` keys.
 
-A controller is a frozen design (gains, matrices, its internal model's
-parameters) with two pure methods::
+A controller is a frozen design with two pure methods::
 
     state = controller.reset(obs)                       # explicit controller state
     command, state, info = controller.step(state, obs)  # one sample, nothing mutated
 
-``command`` is the stimulation per muscle, ``(quadriceps, hamstrings)`` as
-:class:`~fesknee.model.stimulation.Stim` (mA, us, Hz). ``info`` is a dict of
-named scalars to log: ``saturated`` (bool: the request hit the controller's own
-actuator bound), optionally ``s`` (sliding variable), ``u`` (control variable),
-``alpha`` (requested recruitment) and ``solve_time_ms``.
+and, optionally, their batched forms over N plants in lockstep
+(:meth:`BatchController.reset_batch`, :meth:`BatchController.step_batch`);
+:func:`as_batch` gives any controller a batched form (a loop over the scalar
+step when it has none). Time comes from the simulator: ``obs.t`` and
+``obs.period`` are the only clock a controller may read. Angles are radians.
 
-Two runs with the same observations give the same commands, and ``reset``
-is all it takes to start again (no hidden warm-start state: a solver's warm
-start lives in ``state`` too).
+``command`` is ``(quadriceps, hamstrings)`` as :class:`~fesknee.model.stimulation.Stim`
+(mA, us, Hz); batched, an array (N, 2, 3) of the same numbers. ``info`` maps the
+names of :data:`INFO_KEYS` (and only those) to numbers; batched, to (N,) arrays.
 """
 
 from __future__ import annotations
@@ -22,10 +21,46 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
+import numpy as np
+
 from ..model.stimulation import Stim
+
+__all__ = [
+    "Command",
+    "Observation",
+    "ObservationBatch",
+    "Controller",
+    "BatchController",
+    "INFO_KEYS",
+    "REQUIRED_INFO",
+    "as_batch",
+    "commands_to_array",
+    "array_to_commands",
+]
 
 Command = tuple[Stim, Stim]
 """Stimulation of (quadriceps, hamstrings)."""
+
+INFO_KEYS: dict[str, str] = {
+    "u": "the controller's signed recruitment request before its own clipping [1]: > 0 quadriceps, "
+    "< 0 hamstrings, |u| = 1 full recruitment",
+    "saturated": "1 when the request reached full recruitment (|u| >= 1, or the QP's upper input bound)",
+    "saturated_lower": "1 when a quadriceps-only controller's request was held at alpha = 0 (it wanted flexion)",
+    "solver_ok": "1 when the step's optimisation succeeded (always 1 without a solver)",
+    "solve_time_ms": "wall time of the step's optimisation [ms] (0 without a solver)",
+    "s": "sliding variable [rad/s] (sliding-mode controllers)",
+    "disturbance_Nm": "estimated input-disturbance torque [N m] (controllers with a disturbance observer)",
+    "feedforward": "the feedforward part of u [1]",
+    "slack_rad": "output-constraint slack of an MPC [rad]",
+    "qp_iterations": "iterations of the QP solver",
+    "relinearized": "1 at a sample where the controller linearised its model again",
+    "fallback": "1 while the supervisor replaces the controller's command by its fallback",
+    "events": "tuple of 'source:reason' strings (supervisor, envelope); not a number",
+}
+"""The only ``info`` keys a controller may return, each with one meaning."""
+
+REQUIRED_INFO = ("u", "saturated", "solver_ok", "solve_time_ms")
+"""Keys every controller returns at every step."""
 
 
 @dataclass(frozen=True)
@@ -34,11 +69,11 @@ class Observation:
 
     Attributes
     ----------
-    t : time [s]
-    theta : measured knee flexion angle [rad]
-    theta_ref : reference angle [rad]
-    theta_ref_rate : reference rate [rad/s] (0 for steps)
-    period : sampling period Ts [s]
+    t : time [s], from the simulator or the real-time loop
+    theta : measured knee flexion angle [rad] (NaN when no valid sample)
+    theta_ref : reference angle [rad] (NaN: no reference, stimulate nothing)
+    theta_ref_rate : reference rate [rad/s]
+    period : sampling period Ts [s]; the step holds its command for this long
     """
 
     t: float
@@ -48,9 +83,38 @@ class Observation:
     period: float = 0.01
 
 
+@dataclass(frozen=True)
+class ObservationBatch:
+    """N observations at one common sample (N plants in lockstep).
+
+    Attributes
+    ----------
+    t : time [s] (common)
+    theta, theta_ref, theta_ref_rate : (N,) arrays [rad, rad, rad/s]
+    period : sampling period [s] (common)
+    """
+
+    t: float
+    theta: np.ndarray
+    theta_ref: np.ndarray
+    theta_ref_rate: np.ndarray
+    period: float = 0.01
+
+    @property
+    def n(self) -> int:
+        """Number of plants N."""
+        return int(np.shape(self.theta)[0])
+
+    def item(self, i: int) -> Observation:
+        """Observation ``i`` as a scalar :class:`Observation`."""
+        return Observation(
+            float(self.t), float(self.theta[i]), float(self.theta_ref[i]), float(self.theta_ref_rate[i]), self.period
+        )
+
+
 @runtime_checkable
 class Controller(Protocol):
-    """The step protocol (see module docstring)."""
+    """The step protocol (see the module docstring)."""
 
     name: str
 
@@ -58,4 +122,91 @@ class Controller(Protocol):
         """The controller's state before the first sample."""
 
     def step(self, state: Any, obs: Observation) -> tuple[Command, Any, dict]:
-        """One sample: the command, the next state and named values to log."""
+        """One sample: the command, the next state and the values of :data:`INFO_KEYS`."""
+
+
+@runtime_checkable
+class BatchController(Protocol):
+    """A controller stepping N plants at once; plant i's numbers are those of the scalar step."""
+
+    name: str
+
+    def reset_batch(self, obs: ObservationBatch) -> Any:
+        """The state of N controllers before the first sample."""
+
+    def step_batch(self, state: Any, obs: ObservationBatch) -> tuple[np.ndarray, Any, dict]:
+        """One sample of N controllers: commands (N, 2, 3), next state, info of (N,) arrays."""
+
+
+def commands_to_array(commands) -> np.ndarray:
+    """A sequence of N :data:`Command` as an (N, 2, 3) float array (mA, us, Hz)."""
+    out = np.zeros((len(commands), 2, 3))
+    for i, (q, h) in enumerate(commands):
+        out[i, 0] = (q.current, q.pulse_width, q.frequency)
+        out[i, 1] = (h.current, h.pulse_width, h.frequency)
+    return out
+
+
+def array_to_commands(a: np.ndarray) -> list[Command]:
+    """The inverse of :func:`commands_to_array`."""
+    return [(Stim(*map(float, row[0])), Stim(*map(float, row[1]))) for row in np.asarray(a, dtype=float)]
+
+
+@dataclass(frozen=True)
+class _Looped:
+    """The batched form of a scalar controller: N scalar steps, one per plant."""
+
+    controller: Any
+
+    @property
+    def name(self) -> str:
+        return getattr(self.controller, "name", "controller")
+
+    def reset_batch(self, obs: ObservationBatch) -> tuple:
+        return tuple(self.controller.reset(obs.item(i)) for i in range(obs.n))
+
+    def step_batch(self, state: tuple, obs: ObservationBatch):
+        cmds, states, infos = [], [], []
+        for i in range(obs.n):
+            cmd, st, info = self.controller.step(state[i], obs.item(i))
+            cmds.append(cmd)
+            states.append(st)
+            infos.append(info)
+        return _stack_commands(cmds), tuple(states), _stack_info(infos)
+
+
+def _stack_commands(cmds) -> np.ndarray:
+    out = np.zeros((len(cmds), 2, 3))
+    for i, cmd in enumerate(cmds):
+        try:
+            q, h = cmd
+            out[i, 0] = (q.current, q.pulse_width, q.frequency)
+            out[i, 1] = (h.current, h.pulse_width, h.frequency)
+        except (TypeError, ValueError, AttributeError):
+            out[i] = np.nan  # a malformed command: non-finite, which every envelope turns off
+    return out
+
+
+def _stack_info(infos: list[dict]) -> dict:
+    keys = list(dict.fromkeys(k for info in infos for k in info))
+    out: dict = {}
+    for k in keys:
+        if k == "events":
+            out[k] = [tuple(info.get(k, ())) for info in infos]
+        else:
+            out[k] = np.array([_number(info.get(k, np.nan)) for info in infos], dtype=float)
+    return out
+
+
+def _number(v) -> float:
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return float("nan")
+
+
+def as_batch(controller) -> BatchController:
+    """``controller`` itself when it steps batches, else a loop over its scalar step."""
+    if hasattr(controller, "step_batch") and hasattr(controller, "reset_batch"):
+        return controller
+    return _Looped(controller)

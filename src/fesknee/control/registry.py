@@ -1,44 +1,108 @@
 """Controllers by name: ``make_controller("mpc", model_subject, **options)``.
 
-Each entry names a module with a ``design(model, **options)`` function, imported
-on first use. Unknown names and unknown options raise :class:`ValueError`.
+Each name maps to a design function ``design(model, **options) -> controller``.
+The shipped ones are imported on first use; a user's package adds its own with
+:func:`register_controller` or through the entry-point group
+``fesknee.controllers`` (``name = "package.module:design"``), after which every
+command lists and uses them. Unknown names and unknown options raise
+:class:`ValueError`.
+
+Examples
+--------
+>>> "pid" in controller_names()
+True
+>>> make_controller("pid", None, gain=1)
+Traceback (most recent call last):
+...
+ValueError: controller 'pid' has no option(s) ['gain']; options: ['kp', 'ki', 'kd', 'tau_d', 't_track', 'feedforward', 'actuation']
 """
 
 from __future__ import annotations
 
 import importlib
 import inspect
+from collections.abc import Callable
+from importlib.metadata import entry_points
+from typing import Any
 
 from ..model.params import Subject
 
-CONTROLLERS = {
-    "hosm": ("fesknee.control.hosm", "design", {}),
-    "hosm-chapter": ("fesknee.control.hosm", "design_chapter", {}),
-    "mpc": ("fesknee.control.mpc", "design", {}),
-    "pp": ("fesknee.control.pp", "design", {}),
-    "pid": ("fesknee.control.pid", "design", {}),
-    "nmpc": ("fesknee.control.nmpc", "design", {}),
+__all__ = ["register_controller", "controller_names", "make_controller", "design_function", "ENTRY_POINT_GROUP"]
+
+ENTRY_POINT_GROUP = "fesknee.controllers"
+"""Entry-point group of users' controllers: ``name = "module:design"``."""
+
+_SHIPPED: dict[str, str] = {
+    "hosm": "fesknee.control.hosm:design",
+    "hosm-chapter": "fesknee.control.hosm:design_chapter",
+    "mpc": "fesknee.control.mpc:design",
+    "nmpc": "fesknee.control.nmpc:design",
+    "pp": "fesknee.control.pp:design",
+    "pid": "fesknee.control.pid:design",
 }
-"""name -> (module, design function, default options)."""
+"""name -> ``module:function`` of the shipped controllers."""
+
+_REGISTERED: dict[str, Callable[..., Any] | str] = {}
+_ENTRY_POINTS_LOADED: list[bool] = []
+
+
+def register_controller(name: str, design: Callable[..., Any] | str, replace: bool = False) -> None:
+    """Make ``design(model, **options)`` available as controller ``name`` to every command.
+
+    Parameters
+    ----------
+    name : the name used on the command line and by :func:`make_controller`
+    design : the design function, or its ``"module:function"`` path (imported on first use)
+    replace : allow replacing an existing name (a shipped controller cannot be replaced)
+    """
+    if not isinstance(name, str) or not name or any(c.isspace() or c == "," for c in name):
+        raise ValueError(f"a controller name must be a non-empty word without spaces or commas, got {name!r}")
+    if name in _SHIPPED:
+        raise ValueError(f"'{name}' is a shipped controller and cannot be replaced")
+    if name in _REGISTERED and not replace:
+        raise ValueError(f"controller '{name}' is already registered (pass replace=True to replace it)")
+    if not (callable(design) or (isinstance(design, str) and ":" in design)):
+        raise ValueError(f"design must be a function or a 'module:function' string, got {design!r}")
+    _REGISTERED[name] = design
+
+
+def _load_entry_points() -> None:
+    if _ENTRY_POINTS_LOADED:
+        return
+    _ENTRY_POINTS_LOADED.append(True)
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        if ep.name not in _SHIPPED and ep.name not in _REGISTERED:
+            _REGISTERED[ep.name] = ep.value
 
 
 def controller_names() -> list[str]:
-    """Names of the controllers whose module is present."""
-    names = []
-    for name, (mod, _, _) in CONTROLLERS.items():
-        if importlib.util.find_spec(mod) is not None:
-            names.append(name)
-    return names
+    """Names of every available controller: the shipped ones, then users' (registered or entry points)."""
+    _load_entry_points()
+    return list(_SHIPPED) + sorted(_REGISTERED)
+
+
+def design_function(name: str) -> Callable[..., Any]:
+    """The design function of controller ``name``."""
+    _load_entry_points()
+    target = _SHIPPED.get(name, _REGISTERED.get(name))
+    if target is None:
+        raise ValueError(f"unknown controller '{name}': use one of {', '.join(controller_names())}")
+    if callable(target):
+        return target
+    module, _, attr = target.partition(":")
+    try:
+        return getattr(importlib.import_module(module), attr)
+    except (ImportError, AttributeError) as exc:
+        raise ValueError(f"controller '{name}' cannot be loaded from '{target}': {exc}") from None
 
 
 def make_controller(name: str, model: Subject, **options):
     """Design the controller ``name`` on the internal ``model`` parameters."""
-    if name not in controller_names():
-        raise ValueError(f"unknown controller '{name}': use one of {', '.join(controller_names())}")
-    mod, fn, defaults = CONTROLLERS[name]
-    design = getattr(importlib.import_module(mod), fn)
-    accepted = inspect.signature(design).parameters
+    design = design_function(name)
+    params = inspect.signature(design).parameters
+    accepted = list(params)[1:]
+    takes_any = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
     unknown = [k for k in options if k not in accepted]
-    if unknown:
-        raise ValueError(f"controller '{name}' has no option(s) {unknown}; options: {[k for k in accepted][1:]}")
-    return design(model, **{**defaults, **options})
+    if unknown and not takes_any:
+        raise ValueError(f"controller '{name}' has no option(s) {unknown}; options: {accepted}")
+    return design(model, **options)
