@@ -258,7 +258,7 @@ class DoMPCController:
             "alpha": alpha,
             "saturated": float(alpha >= 1 - 1e-9),
             "solve_time_ms": solve,
-            "solver_status": 0.0 if ok else 1.0,
+            "solver_ok": 1.0 if ok else 0.0,
             "step_time_ms": (time.perf_counter() - t0) * 1e3,
         }
         return (alpha_to_stim(alpha, self.subject.quadriceps, self.actuation), OFF), (x, P), info
@@ -299,7 +299,7 @@ def bench_controllers(quick: bool) -> tuple[str, dict]:
         step = stats_ms(run.info["bench_step_ms"])
         cpu = stats_ms(run.info["bench_cpu_ms"])
         solve = stats_ms(run.info["solve_time_ms"]) if "solve_time_ms" in run.info else None
-        fails = int(np.sum(run.info.get("solver_status", np.zeros(1)) != 0))
+        fails = int(np.sum(run.info.get("solver_ok", np.ones(1)) != 1))
         results[label] = dict(
             step=step,
             solve=solve,
@@ -372,7 +372,7 @@ def bench_controllers(quick: bool) -> tuple[str, dict]:
         st = stats_ms(run.info["bench_step_ms"])
         qrows.append(
             f"| {qp} | {st['median']:.3f} | {st['p99']:.3f} | {tracking_metrics(run)['rmse_deg']:.3f} | "
-            f"{int(np.sum(run.info['solver_status'] != 0))} |"
+            f"{int(np.sum(run.info['solver_ok'] != 1))} |"
         )
     lines += [
         "",

@@ -18,7 +18,7 @@ from fesknee.simulation.closed_loop import simulate_closed_loop
 from fesknee.simulation.metrics import tracking_metrics
 from fesknee.studies.scenarios import load_scenario
 
-TIMING_KEYS = ("solve_time_ms", "solve_cpu_ms", "step_time_ms")
+TIMING_KEYS = ("solve_time_ms", "step_time_ms")
 
 
 def run_scenario(name, model, plant=None, controller=None, **kw):
@@ -45,7 +45,7 @@ def test_alpha_always_in_unit_interval(steps_run):
     assert np.all((a >= 0.0) & (a <= 1.0))
     assert np.all(steps_run.result.alpha[:, 0] <= 1.0)
     assert np.all(steps_run.result.stim[:, 1, 0] == 0.0)  # quadriceps only
-    assert np.all(steps_run.info["qp_status"] == 1.0)  # every QP solved
+    assert np.all(steps_run.info["solver_ok"] == 1.0)  # every QP solved
 
 
 def test_pulse_width_at_fixed_current(steps_run):
@@ -153,7 +153,7 @@ def test_noisy_angle_every_qp_solved(healthy):
     run = simulate_closed_loop(
         healthy, design(healthy), lambda t: np.radians(90.0 if t < 0.3 else 50.0), 1.5, noise_deg=0.5, seed=3
     )
-    assert np.all(np.isin(run.info["qp_status"], (1.0, 2.0)))  # OSQP: solved (or solved inaccurate)
+    assert np.all(run.info["solver_ok"] == 1.0)  # OSQP: solved (or solved inaccurate)
     assert np.all((run.info["alpha"] >= 0) & (run.info["alpha"] <= 1))
 
 

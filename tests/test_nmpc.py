@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from fesknee.control.base import Controller, Observation
-from fesknee.control.nmpc import SOLVER_STATUS, NMPCWeights, design
+from fesknee.control.nmpc import NMPCWeights, design
 from fesknee.control.registry import make_controller
 from fesknee.simulation.closed_loop import simulate_closed_loop
 from fesknee.simulation.metrics import tracking_metrics
@@ -47,8 +47,8 @@ def test_protocol_and_info(nmpc):
     assert isinstance(nmpc, Controller) and nmpc.name == "nmpc"
     obs = _observations(1)[0]
     cmd, st, info = nmpc.step(nmpc.reset(obs), obs)
-    assert {"solve_time_ms", "alpha", "saturated", "solver_status"} <= set(info)
-    assert SOLVER_STATUS[info["solver_status"]] == "success"
+    assert {"solve_time_ms", "alpha", "saturated", "solver_ok"} <= set(info)
+    assert info["solver_ok"] == 1.0
     assert all(isinstance(v, float) for v in info.values())
     assert not cmd[1].on  # quadriceps only
 
@@ -58,7 +58,7 @@ def test_tracks_mpc_steps_on_full_plant(steps_run):
     assert len(m["settling_time_s"]) == 2
     assert all(s is not None and s <= 2.0 for s in m["settling_time_s"]), m["settling_time_s"]
     assert m["steady_state_error_deg"] < 0.5
-    assert np.all(steps_run.info["solver_status"] == 0)
+    assert np.all(steps_run.info["solver_ok"] == 1.0)
 
 
 def test_input_bounds_respected(steps_run):

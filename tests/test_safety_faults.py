@@ -71,7 +71,7 @@ def test_faulty_controller():
     with pytest.raises(InjectedFault):
         FaultyController(pid, (Fault("controller-exception", 1.0, 0.1),)).step(st, obs)
     cmd, _, info = FaultyController(pid, (Fault("solver-failure", 0.5),)).step(st, obs)
-    assert info["solver_status"] == "max_iter" and cmd[0].current == 1e6
+    assert info["solver_ok"] == 0.0 and cmd[0].current == 1e6
     assert FaultyController(pid, (Fault("overrun", 2.0),)).step(st, obs)[0] == pid.step(st, obs)[0]
 
 

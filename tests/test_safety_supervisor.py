@@ -104,11 +104,11 @@ def test_sensor_fault_holds_then_ramps_to_zero_then_recovers():
         ((Stim(math.nan, 300.0, 40.0), OFF), "controller:non_finite"),
         ((Stim(60.0, 300.0, 40.0), "off"), "controller:non_finite"),
         (None, "controller:non_finite"),
-        (((STIM, OFF), {"solver_status": "infeasible"}), "controller:solver_failure"),
-        (((STIM, OFF), {"solver_status": 1.0}), "controller:solver_failure"),
-        (((STIM, OFF), {"qp_status": -2.0}), "controller:solver_failure"),
-        (((STIM, OFF), {"solver_status": "success", "u": math.nan}), "controller:solver_failure"),
-        (((STIM, OFF), {"solver_status": 0.0, "alpha": math.inf}), "controller:solver_failure"),
+        (((STIM, OFF), {"solver_ok": 0.0}), "controller:solver_failure"),
+        (((STIM, OFF), {"solver_ok": math.nan}), "controller:solver_failure"),
+        (((STIM, OFF), {"solver_ok": "yes"}), "controller:solver_failure"),
+        (((STIM, OFF), {"solver_ok": 1.0, "u": math.nan}), "controller:solver_failure"),
+        (((STIM, OFF), {"solver_ok": 1.0, "alpha": math.inf}), "controller:solver_failure"),
     ],
 )
 def test_controller_faults_fall_back_at_once(bad, reason):
@@ -121,9 +121,9 @@ def test_controller_faults_fall_back_at_once(bad, reason):
     assert all(info["fallback"] == 1.0 for _, info in out[5:])
 
 
-@pytest.mark.parametrize("status", ["success", "Solve_Succeeded", 0.0, True])
+@pytest.mark.parametrize("status", [1.0, 1])
 def test_successful_solves_pass(status):
-    sup = Supervisor(Scripted((((STIM, OFF), {"solver_status": status, "u": 0.5}),)), ENV)
+    sup = Supervisor(Scripted((((STIM, OFF), {"solver_ok": status, "u": 0.5}),)), ENV)
     out, _ = run(sup, [1.0] * 3)
     assert all(info["fallback"] == 0.0 for _, info in out)
 
@@ -191,7 +191,7 @@ stims = st.one_of(
 )
 commands = st.one_of(st.tuples(stims, stims), anything)
 infos = st.dictionaries(
-    st.sampled_from(["solver_status", "qp_status", "u", "alpha", "s", "saturated"]),
+    st.sampled_from(["solver_ok", "u", "alpha", "s", "saturated"]),
     st.one_of(floats, anything),
     max_size=3,
 )

@@ -128,7 +128,14 @@ class HOSM:
         return (
             cmd,
             HOSMState(float(u_next), obs.theta, float(s), u_int, obs.theta_ref),
-            {"s": float(s), "u": float(v), "saturated": saturated},
+            {
+                "s": float(s),
+                "u": float(v),
+                "alpha": float(np.clip(v, -1, 1)),
+                "saturated": saturated,
+                "solver_ok": 1.0,
+                "solve_time_ms": 0.0,
+            },
         )
 
     def command(self, u: float) -> tuple[Stim, Stim]:

@@ -272,13 +272,13 @@ class MPC:
                     "alpha": 0.0,
                     "saturated": 0.0,
                     "saturated_lower": 0.0,
+                    "u": 0.0,
+                    "solver_ok": 1.0,
                     "solve_time_ms": 0.0,
-                    "solve_cpu_ms": 0.0,
                     "step_time_ms": 0.0,
                     "qp_iterations": 0.0,
-                    "qp_status": 1.0,
-                    "slack": 0.0,
-                    "disturbance": d,
+                    "slack_rad": 0.0,
+                    "disturbance_Nm": d,
                     "relinearized": 0.0,
                 },
             )
@@ -337,15 +337,15 @@ class MPC:
         lower = U[0] <= 1e-6 and y[nx] < -1e-7
         info = {
             "alpha": applied,
+            "u": float(U[0]),
             "saturated": float(upper),
             "saturated_lower": float(lower),
             "solve_time_ms": solve_ms,
-            "solve_cpu_ms": solve_cpu,
             "step_time_ms": (time.perf_counter() - t0) * 1e3,
             "qp_iterations": float(res.info.iter),
-            "qp_status": float(status),
-            "slack": float(max(z[-1], 0.0)),
-            "disturbance": d,
+            "solver_ok": float(status in (1, 2)),
+            "slack_rad": float(max(z[-1], 0.0)),
+            "disturbance_Nm": d,
             "relinearized": float(relin),
         }
         return command, new, info

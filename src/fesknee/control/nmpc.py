@@ -61,8 +61,8 @@ Examples
 >>> obs = Observation(t=0.0, theta=np.radians(90), theta_ref=np.radians(45))
 >>> st = c.reset(obs)
 >>> cmd, st, info = c.step(st, obs)
->>> cmd[0].on, bool(0 < info["alpha"] <= 1), SOLVER_STATUS[info["solver_status"]]
-(True, True, 'success')
+>>> cmd[0].on, bool(0 < info["alpha"] <= 1), info["solver_ok"]
+(True, True, 1.0)
 """
 
 from __future__ import annotations
@@ -535,7 +535,7 @@ class NMPC:
             "alpha": alpha,
             "u": alpha,
             "saturated": float(alpha >= 1.0 - 1e-9),
-            "solver_status": float(status),
+            "solver_ok": float(status == 0),
             "solve_time_ms": (time.perf_counter() - t_start) * 1e3,
         }
         return cmd, new, info

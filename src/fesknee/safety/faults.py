@@ -157,7 +157,7 @@ class FaultyController:
         cmd, new, info = self.controller.step(state, obs)
         if _active(self.faults, "solver-failure", obs.t):
             huge = Stim(1e6, 1e6, 1e6)
-            return (huge, huge), new, {**info, "solver_status": "max_iter", "u": math.nan}
+            return (huge, huge), new, {**info, "solver_ok": 0.0, "u": math.nan}
         if _active(self.faults, "overrun", obs.t):
             end = time.thread_time() + OVERRUN_FACTOR * obs.period
             while time.thread_time() < end:  # a real overrun: the step computes past its deadline

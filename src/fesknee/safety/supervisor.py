@@ -8,10 +8,9 @@ loop run it like any controller. Each period:
 1. the sample is checked (:func:`fesknee.safety.sensor.check_sample`);
 2. if it is plausible, the wrapped controller steps; its step is a fault when it
    raises (``controller:exception``), returns a malformed or non-finite command
-   (``controller:non_finite``), reports a failed solve -- ``info["solver_status"]``
-   neither 0 nor one of :data:`SOLVER_SUCCESS`, ``info["qp_status"]`` not one of
-   :data:`QP_STATUS_SUCCESS`, or a non-finite ``u``/``alpha`` even when the solver
-   says success (``controller:solver_failure``) -- or takes longer than the
+   (``controller:non_finite``), reports a failed solve -- ``info["solver_ok"]``
+   other than 1, or a non-finite ``u``/``alpha`` even when the solver says success
+   (``controller:solver_failure``) -- or takes longer than the
    deadline (``controller:overrun``; the late command is discarded);
 3. on a fault the **fallback** replaces the command: the last safe command is held
    for ``hold_periods`` (sensor faults) or ``controller_hold_periods`` (controller
@@ -63,10 +62,6 @@ from ..control.base import Observation
 from ..model.stimulation import OFF, Stim
 from .envelope import Command, Envelope, EnvelopeState
 from .sensor import SensorConfig, SensorState, check_sample
-
-SOLVER_SUCCESS = frozenset({"success", "solved", "optimal", "solve_succeeded", "ok"})
-"""Values of ``info["solver_status"]`` (case-insensitive) that mean a successful solve; ``True`` and
-the number 0 too (any other number is a failure code)."""
 
 _COMMAND_FAULTS = ("non_finite", "malformed", "negative")
 
@@ -166,22 +161,9 @@ def _number(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
-QP_STATUS_SUCCESS = frozenset({1, 2})
-"""Values of ``info["qp_status"]`` (OSQP's codes) that mean success: solved, solved inaccurate."""
-
-
-def _status_ok(status) -> bool:
-    if status is True:
-        return True
-    if isinstance(status, str):
-        return status.lower() in SOLVER_SUCCESS
-    return _number(status) and status == 0
-
-
 def _solver_failed(info: dict) -> bool:
-    if "solver_status" in info and not _status_ok(info["solver_status"]):
-        return True
-    if "qp_status" in info and not (_number(info["qp_status"]) and info["qp_status"] in QP_STATUS_SUCCESS):
+    """A failed solve: ``solver_ok`` present and not 1, or a non-finite ``u`` / ``alpha``."""
+    if "solver_ok" in info and not (_number(info["solver_ok"]) and info["solver_ok"] == 1):
         return True
     return any(k in info and not (_number(info[k]) and math.isfinite(info[k])) for k in ("u", "alpha"))
 
@@ -270,15 +252,11 @@ class Supervisor:
             # after a failed step the controller restarts from reset: its state (an integrator
             # that kept integrating, a warm start) no longer matches what reached the muscle
             ctrl_state, needs_reset = new_ctrl, bool(reason)
-        keys = tuple(
-            dict.fromkeys(state.info_keys + tuple(k for k in info if k != "solver_status" or _number(info[k])))
-        )
+        keys = tuple(dict.fromkeys(state.info_keys + tuple(k for k in info if k != "events")))
         values = {}
         for k in keys:
             v = info.get(k, math.nan)
             values[k] = float(v) if _number(v) else math.nan
-        if "solver_status" in info and not _number(info["solver_status"]):
-            values["solver_ok"] = 0.0 if reason == "controller:solver_failure" else 1.0
         onsets, latched = state.onsets, state.latched or (cfg.latch and cmd is None)
         resume = 0
         if cmd is not None:
