@@ -133,7 +133,9 @@ def test_cli_auto_json_toml_and_simulate_reproduces_the_recording(tmp_path):
 
 def test_model_defaults_keep_the_chapter_equation():
     s = load_subject("healthy")
-    assert s.passive.rest_angle_deg == 0.0 and s.passive.baseline_torque == 0.0 and s.segment.thigh_inclination_deg == 0.0
+    assert (
+        s.passive.rest_angle_deg == 0.0 and s.passive.baseline_torque == 0.0 and s.segment.thigh_inclination_deg == 0.0
+    )
     P = unpack(param_vector(s))
     th = np.radians(50.0)
     chapter = s.segment.mass * s.segment.gravity * s.segment.com_distance * np.cos(th) - s.passive.stiffness * th

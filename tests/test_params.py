@@ -168,7 +168,11 @@ BAD_FILES = [
     ("inf-force", _set("quadriceps", "max_force", math.inf), ["'quadriceps.max_force'", "<= 10000.0 N"]),
     ("force-too-large", _set("quadriceps", "max_force", 2e4), ["'quadriceps.max_force'", "0 < value <= 10000.0 N"]),
     ("negative-viscosity", _set("passive", "viscosity", -0.1), ["'passive.viscosity'", "0 <= value <= 10 N m s/rad"]),
-    ("stop-out-of-range", _set("passive", "flexion_stop_deg", 60.0), ["'passive.flexion_stop_deg'", "90 <= value <= 180 deg"]),
+    (
+        "stop-out-of-range",
+        _set("passive", "flexion_stop_deg", 60.0),
+        ["'passive.flexion_stop_deg'", "90 <= value <= 180 deg"],
+    ),
     (
         "insertion-not-beyond-pulley",
         _set("geometry", "quad_insertion", 0.0397),

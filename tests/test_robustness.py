@@ -351,7 +351,10 @@ def test_systematic_failure_stops_the_sweep_and_failed_runs_are_retried(referenc
         ({"--scenario": "pendulum"}, "closed-loop scenario"),
         ({"--params": "m,zz"}, "unknown parameter 'zz'"),
         ({"--params": "m,segment.mass"}, "same parameter more than once"),
-        ({"--params": "m,passive.flexion_stop_deg", "--spread": "0.5"}, "takes 'passive.flexion_stop_deg' out of its allowed"),
+        (
+            {"--params": "m,passive.flexion_stop_deg", "--spread": "0.5"},
+            "takes 'passive.flexion_stop_deg' out of its allowed",
+        ),
         ({"--n": "0"}, "--n must be a positive"),
         ({"--n": "-3"}, "--n must be a positive"),
         ({"--spread": "0"}, "--spread must be within (0, 0.9]"),

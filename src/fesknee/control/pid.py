@@ -66,14 +66,18 @@ class PID:
         v_sat = float(np.clip(v, -1.0, 1.0)) if np.isfinite(v) else 0.0
         integral = state.integral + obs.period * (e + (v_sat - v) / (self.ki * self.t_track) if self.ki > 0 else e)
         cmd = signed_to_command(v_sat, self.model, self.actuation)
-        return cmd, PIDState(integral, d, obs.theta), {
-            "u": float(v),
-            "alpha": v_sat,
-            "saturated": float(abs(v) >= 1.0),
-            "solver_ok": 1.0,
-            "solve_time_ms": 0.0,
-            "feedforward": v_ff,
-        }
+        return (
+            cmd,
+            PIDState(integral, d, obs.theta),
+            {
+                "u": float(v),
+                "alpha": v_sat,
+                "saturated": float(abs(v) >= 1.0),
+                "solver_ok": 1.0,
+                "solve_time_ms": 0.0,
+                "feedforward": v_ff,
+            },
+        )
 
 
 def design(

@@ -152,8 +152,16 @@ class PP:
             return (
                 (OFF, OFF),
                 PPState(predict(g.lin, x, d, 0.0)),
-                {"alpha": 0.0, "u": 0.0, "saturated": 0.0, "saturated_lower": 0.0, "solver_ok": 1.0, "solve_time_ms": 0.0,
-                 "disturbance_Nm": d, "feedforward": 0.0},
+                {
+                    "alpha": 0.0,
+                    "u": 0.0,
+                    "saturated": 0.0,
+                    "saturated_lower": 0.0,
+                    "solver_ok": 1.0,
+                    "solve_time_ms": 0.0,
+                    "disturbance_Nm": d,
+                    "feedforward": 0.0,
+                },
             )
         g = self.gains(self.operating_point(obs.theta_ref))
         lin = g.lin

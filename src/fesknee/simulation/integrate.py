@@ -42,7 +42,17 @@ from scipy.integrate import solve_ivp
 from .._codegen import compile_library
 from ..model.knee import FULL_RHS, N_PARAMS
 
-__all__ = ["MAX_STEP", "FULL_RK4", "RK4_STEP", "integrate_segment", "run_schedule", "run_one", "n_steps", "backend"]
+__all__ = [
+    "rk4_expr",
+    "MAX_STEP",
+    "FULL_RK4",
+    "RK4_STEP",
+    "integrate_segment",
+    "run_schedule",
+    "run_one",
+    "n_steps",
+    "backend",
+]
 
 MAX_STEP = 2e-3
 """Default largest RK4 step [s]."""
@@ -50,20 +60,31 @@ _SUB = 4
 NX, NU = 6, 5
 
 
+def rk4_expr(f, x, h, substeps: int = 1):
+    """The classical Runge-Kutta step: ``x`` advanced by ``h`` in ``substeps`` equal steps of dx/dt = f(x).
+
+    ``f`` maps a state to its rate (numbers, numpy arrays or CasADi expressions alike): the one RK4
+    formula of fesknee, used by the plant's integrator, the NMPC's prediction model and the pendulum fit.
+
+    >>> float(rk4_expr(lambda x: -x, 1.0, 0.1))    # exp(-0.1) = 0.904837418...
+    0.9048375
+    """
+    dt = h / substeps
+    for _ in range(substeps):
+        k1 = f(x)
+        k2 = f(x + dt / 2 * k1)
+        k3 = f(x + dt / 2 * k2)
+        k4 = f(x + dt * k3)
+        x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return x
+
+
 def _rk4_function(rhs: ca.Function, nx: int, nu: int, np_: int, sub: int, name: str = "rk4") -> ca.Function:
     x = ca.SX.sym("x", nx)
     u = ca.SX.sym("u", nu)
     p = ca.SX.sym("p", np_)
     h = ca.SX.sym("h")
-    xs = x
-    dt = h / sub
-    for _ in range(sub):
-        k1 = rhs(xs, u, p)
-        k2 = rhs(xs + dt / 2 * k1, u, p)
-        k3 = rhs(xs + dt / 2 * k2, u, p)
-        k4 = rhs(xs + dt * k3, u, p)
-        xs = xs + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return ca.Function(name, [x, u, p, h], [xs])
+    return ca.Function(name, [x, u, p, h], [rk4_expr(lambda xs: rhs(xs, u, p), x, h, sub)])
 
 
 FULL_RK4 = _rk4_function(FULL_RHS, NX, NU, N_PARAMS, _SUB)

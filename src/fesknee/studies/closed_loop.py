@@ -90,7 +90,10 @@ def run_closed_loop(
         from ..safety.faults import fault_report
 
         metrics["faults"] = fault_report(
-            main_run, faults, simulate_options["envelope"], (plant.passive.extension_stop_deg, plant.passive.flexion_stop_deg)
+            main_run,
+            faults,
+            simulate_options["envelope"],
+            (plant.passive.extension_stop_deg, plant.passive.flexion_stop_deg),
         )
     others = {k: r.result for k, (r, _) in runs.items() if k != "nominal"}
     return StudyOutput(main_run.result, metrics, others, run=main_run)
