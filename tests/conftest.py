@@ -16,8 +16,8 @@ settings.load_profile("fesknee")
 
 @pytest.fixture(scope="session")
 def subjects() -> dict[str, Subject]:
-    """The three shipped subjects, loaded once."""
-    assert tuple(list_subjects()) == SUBJECTS
+    """The three shipped subjects, loaded once (the ``*-v0`` variants keep fesknee 0.1's muscle)."""
+    assert set(SUBJECTS) <= set(list_subjects())
     return {name: load_subject(name) for name in SUBJECTS}
 
 

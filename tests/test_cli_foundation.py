@@ -111,7 +111,7 @@ def test_subjects_lists_the_three(tmp_path):
     r = invoke("subjects")
     assert r.exit_code == 0
     names = [line.split("\t")[0] for line in r.stdout.splitlines()]
-    assert names == ["healthy", "paraplegic1", "paraplegic2"]
+    assert names == ["healthy", "healthy-v0", "paraplegic1", "paraplegic1-v0", "paraplegic2", "paraplegic2-v0"]
 
 
 def test_subjects_show_one_with_units_and_sources(monkeypatch):

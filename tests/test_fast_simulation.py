@@ -10,7 +10,7 @@ import pytest
 from fesknee.model.stimulation import OFF, Stim
 from fesknee.simulation import integrate
 from fesknee.simulation.closed_loop import simulate_closed_loop
-from fesknee.simulation.plant import PlantState, advance, initial_state, step_schedule
+from fesknee.simulation.plant import PlantState, advance, initial_state, muscle_timing, step_schedule
 
 
 def _commands(n, seed=3):
@@ -84,7 +84,7 @@ def test_integrate_segment_is_one_call_and_matches_reference(healthy):
 
 def test_schedule_splits_at_pulse_and_window_edges(healthy):
     q = healthy.quadriceps
-    timing = ((q.contraction_window, q.contraction_rate, q.relaxation_rate),) * 2
+    timing = (muscle_timing(q),) * 2
     s = step_schedule(0.05, (-math.inf, -math.inf), (0.025, None), timing, 0.002)
     # pulses at 0 and 25 ms, windows end at 20 and 45 ms
     assert s.segments == (0.0, 0.02, 0.025, 0.045, 0.05)

@@ -44,7 +44,7 @@ TABLE_4 = {"quadriceps": (1e4, 0.41, 0.08), "hamstrings": (1e4, 0.38, 0.10)}  # 
 
 
 def test_shipped_subjects():
-    assert list_subjects() == list(SUBJECTS)
+    assert list_subjects() == sorted([*SUBJECTS, *(f"{n}-v0" for n in SUBJECTS)])
 
 
 @pytest.mark.parametrize("name", SUBJECTS)
@@ -239,7 +239,7 @@ def test_not_utf8(tmp_path):
 def test_missing_file_and_unknown_name(tmp_path):
     with pytest.raises(ParameterError, match=r"nowhere\.toml: no such file"):
         load_subject(tmp_path / "nowhere.toml")
-    with pytest.raises(ParameterError, match="unknown subject 'nobody': use one of healthy, paraplegic1, paraplegic2"):
+    with pytest.raises(ParameterError, match="unknown subject 'nobody': use one of healthy, healthy-v0, paraplegic1"):
         load_subject("nobody")
 
 

@@ -17,7 +17,8 @@ all 0 by default, which is the chapter's Eq. 5)
 The quadriceps extends (θ decreases), the hamstrings flex; gravity holds the
 shank hanging near 90°. Each muscle follows :mod:`fesknee.model.muscle` with
 its strain rate from the geometry and alpha scaled by the force-length factor
-(Eq. 12) at its current length.
+(Eq. 12) at its current length, the force-velocity factor and the fitness
+(:func:`effective_recruitments`; both 1 in fesknee 0.1).
 
 The right-hand side is written once (:func:`full_rhs_expr`) and evaluated with
 numpy or as a CasADi function (symbolic, for Jacobians and controllers;
@@ -42,7 +43,7 @@ import numpy as np
 
 from . import geometry as geo
 from ._math import ops
-from .muscle import contractile_rates, force_length
+from .muscle import contractile_rates, force_length, force_velocity
 from .params import PARAM_NAMES, Subject
 
 STATE_NAMES = ("K_q", "K_h", "F_q", "F_h", "theta", "omega")
@@ -99,12 +100,28 @@ def joint_stop_torque(theta, passive, omega=0.0):
 
 
 def force_length_factors(theta, P):
-    """(f_l quadriceps, f_l hamstrings) of Eq. 12 at knee angle ``theta``."""
+    """(f_l quadriceps, f_l hamstrings) of Eq. 12 at knee angle ``theta``.
+
+    l_bar = L(theta) / L(theta_opt) with each muscle's ``optimal_angle_deg`` (90 deg: the rest length).
+    """
     g = _geometry(P)
-    Lq0, Lh0 = geo.rest_lengths(g)
+    d2r = np.pi / 180
+    Lq0 = geo.quadriceps_length(P.quadriceps.optimal_angle_deg * d2r, g)
+    Lh0 = geo.hamstrings_length(P.hamstrings.optimal_angle_deg * d2r, g)
     return (
         force_length(geo.quadriceps_length(theta, g) / Lq0, P.quadriceps.force_length_width),
         force_length(geo.hamstrings_length(theta, g) / Lh0, P.hamstrings.force_length_width),
+    )
+
+
+def effective_recruitments(theta, omega, a_q, a_h, P):
+    """(alpha~_q, alpha~_h) = alpha f_l(theta) f_v(de/dt) mu: what Eq. 6 receives as alpha."""
+    eps_q, eps_h = geo.strain_rates(theta, omega, _geometry(P))
+    fl_q, fl_h = force_length_factors(theta, P)
+    q, h = P.quadriceps, P.hamstrings
+    return (
+        a_q * fl_q * force_velocity(eps_q, q) * q.fitness,
+        a_h * fl_h * force_velocity(eps_h, h) * h.fitness,
     )
 
 
@@ -113,9 +130,9 @@ def full_rhs_expr(x, u, P):
     K_q, K_h, F_q, F_h, theta, omega = (x[i] for i in range(6))
     u_q, a_q, u_h, a_h, tau = (u[i] for i in range(5))
     eps_q, eps_h = geo.strain_rates(theta, omega, _geometry(P))
-    fl_q, fl_h = force_length_factors(theta, P)
-    dK_q, dF_q = contractile_rates(K_q, F_q, u_q, a_q * fl_q, eps_q, P.quadriceps)
-    dK_h, dF_h = contractile_rates(K_h, F_h, u_h, a_h * fl_h, eps_h, P.hamstrings)
+    ae_q, ae_h = effective_recruitments(theta, omega, a_q, a_h, P)
+    dK_q, dF_q = contractile_rates(K_q, F_q, u_q, ae_q, eps_q, P.quadriceps)
+    dK_h, dF_h = contractile_rates(K_h, F_h, u_h, ae_h, eps_h, P.hamstrings)
     domega = knee_torques(theta, omega, F_q, F_h, tau, P) / P.segment.inertia
     return [dK_q, dK_h, dF_q, dF_h, omega, domega]
 

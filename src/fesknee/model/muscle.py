@@ -35,8 +35,36 @@ from ._math import ops
 
 
 def force_length(l_bar, width):
-    """Eq. 12: f_l = exp(-((l_bar - 1) / b_l)^2), l_bar = L / L_rest [1]."""
+    """Eq. 12: f_l = exp(-((l_bar - 1) / b_l)^2), l_bar = L / L_opt [1]."""
     return ops(l_bar, width).exp(-(((l_bar - 1.0) / width) ** 2))
+
+
+def force_velocity(eps_dot, muscle):
+    """Hill's force-velocity factor f_v of the muscle's strain rate ``eps_dot`` [1/s] (< 0 shortening).
+
+    With z = c_v eps_dot (``force_velocity_slope``), K = ``force_velocity_curvature`` and
+    N = ``eccentric_force_ratio``::
+
+        shortening (z < 0):   f_v = max(0, 1 + z / (1 - z K / (1 + K)))  = (1 - v/v_max)/(1 + K v/v_max)
+        lengthening (z >= 0): f_v = 1 + z / (1 + z / (N - 1))           -> N as z grows
+
+    v = -eps_dot, v_max = (1 + K)/c_v. Both branches have value 1 and slope c_v at eps_dot = 0 (C1);
+    c_v = 0 gives f_v = 1 exactly (no force-velocity term, fesknee 0.1).
+
+    >>> from fesknee.model.params import load_subject
+    >>> q = load_subject("healthy").quadriceps
+    >>> float(force_velocity(0.0, q))
+    1.0
+    >>> bool(force_velocity(-0.3, q) < 1.0 < force_velocity(0.3, q))
+    True
+    """
+    m = ops(eps_dot, muscle.force_velocity_slope)
+    z = muscle.force_velocity_slope * eps_dot
+    k, n = muscle.force_velocity_curvature, muscle.eccentric_force_ratio
+    zs, zl = m.fmin(z, 0.0), m.fmax(z, 0.0)
+    shortening = m.fmax(0.0, 1.0 + zs / (1.0 - zs * k / (1.0 + k)))
+    lengthening = 1.0 + zl / (1.0 + zl / (n - 1.0))
+    return shortening + lengthening - 1.0
 
 
 def contractile_strain_rate(K, F, u_ch, alpha, eps_dot, muscle):
@@ -58,7 +86,7 @@ def contractile_rates(K, F, u_ch, alpha, eps_dot, muscle):
     ----------
     K, F : contractile stiffness [N/m] and force [N]
     u_ch : chemical input [1/s]; > 0 contraction, < 0 relaxation
-    alpha : effective recruitment in [0, 1] (already times the force-length factor)
+    alpha : effective recruitment in [0, 1] (already times the force-length, force-velocity and fitness factors)
     eps_dot : strain rate of the whole muscle, de/dt [1/s]
     muscle : :class:`~fesknee.model.params.Muscle` (or any object with its fields)
     """

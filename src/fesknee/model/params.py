@@ -125,7 +125,13 @@ class Geometry(_Frozen):
 
 
 class Muscle(_Frozen):
-    """One muscle group: Eq. 6-8 (Table 4), Eq. 12, the pulse-train input and recruitment."""
+    """One muscle group: Eq. 6-8 (Table 4), Eq. 12, the pulse-train input and recruitment.
+
+    The fields after ``max_current`` refine what the chapter leaves open (issue 12, ``docs/model.md``
+    section 6); each has a neutral default that gives fesknee 0.1's muscle exactly (the ``*-v0``
+    subjects): box chemical input, recruitment linear in charge, force-length centred at 90 deg, no
+    force-velocity term, full fitness.
+    """
 
     series_stiffness: float = _f("k_s, stiffness of the series element E_s", "N/m", gt=0, le=1e7)
     contractile_length: float = _f("L_c0, rest length of the contractile element E_c", "m", gt=0, le=1)
@@ -133,12 +139,95 @@ class Muscle(_Frozen):
     max_stiffness: float = _f("k0, maximal stiffness of the contractile element", "N/m", gt=0, le=1e6)
     max_force: float = _f("F0, maximal isometric force of the contractile element", "N", gt=0, le=1e4)
     force_length_width: float = _f("b_l, width of the force-length Gaussian (Eq. 12)", "1", gt=0, le=5)
-    contraction_rate: float = _f("u_ch during the contraction window after a pulse (> 0)", "1/s", gt=0, le=1000)
-    relaxation_rate: float = _f("|u_ch| outside the window (u_ch = -relaxation_rate)", "1/s", gt=0, le=1000)
-    contraction_window: float = _f("duration of u_ch > 0 after each pulse", "s", gt=0, le=0.2)
-    threshold_charge: float = _f("charge per pulse I*PW where recruitment starts", "uC", ge=0, le=200)
-    saturation_charge: float = _f("charge per pulse I*PW at full recruitment", "uC", gt=0, le=500)
+    contraction_rate: float = _f(
+        "u_c, rate of u_ch while the pulse's activation is full (u+ = u_c x after a pulse)", "1/s", gt=0, le=1000
+    )
+    relaxation_rate: float = _f(
+        "u_r, rate of relaxation once the activation has gone (u- = u_r (1 - x)); u_ch = -u_r at rest",
+        "1/s",
+        gt=0,
+        le=1000,
+    )
+    contraction_window: float = _f(
+        "T_w, plateau of full activation (x = 1) after each pulse; with activation_decay 0 the 20 ms box of v0",
+        "s",
+        gt=0,
+        le=0.2,
+    )
+    threshold_charge: float = _f(
+        "Q_thr, charge per pulse I*PW where recruitment starts (at PW -> 0 when inverse_chronaxie > 0)",
+        "uC",
+        ge=0,
+        le=200,
+    )
+    saturation_charge: float = _f(
+        "Q_sat, charge per pulse I*PW at full recruitment (at PW -> 0 when inverse_chronaxie > 0)", "uC", gt=0, le=500
+    )
     max_current: float = _f("clinical current limit for this subject and muscle", "mA", gt=0, le=200)
+    activation_decay: float = _f(
+        "tau_d, decay time of the activation after the plateau, x = e^(-s/tau_d)(1+K)/(K+e^(-s/tau_d)); "
+        "0 = activation ends with the plateau (the box of v0)",
+        "s",
+        ge=0,
+        le=1,
+        default=0.0,
+    )
+    activation_saturation: float = _f(
+        "K, saturation of the activation decay (Ding 2003's K_m: small K holds x near 1, then drops)",
+        "1",
+        gt=0,
+        le=100,
+        default=1.0,
+    )
+    inverse_chronaxie: float = _f(
+        "1/T_ch, Weiss's strength-duration law: the charge that recruits grows as Q (1 + PW/T_ch); "
+        "0 = charge alone recruits (v0)",
+        "1/ms",
+        ge=0,
+        le=100,
+        default=0.0,
+    )
+    recruitment_smoothness: float = _f(
+        "lambda, shape between threshold and saturation: alpha = (1-lambda) x + lambda (3x^2 - 2x^3); "
+        "0 = linear (v0), 1 = smooth sigmoid",
+        "1",
+        ge=0,
+        le=1,
+        default=0.0,
+    )
+    optimal_angle_deg: float = _f(
+        "theta_opt, knee angle of the optimal length of the force-length curve (Eq. 12: l_bar = L / L(theta_opt)); "
+        "90 = the rest length (v0)",
+        "deg",
+        ge=-10,
+        le=150,
+        default=90.0,
+    )
+    force_velocity_slope: float = _f(
+        "c_v, Hill force-velocity term, f_v = 1 + c_v de/dt near isometric (de/dt the muscle's strain rate); "
+        "v_max = (1 + K_v)/c_v; 0 = none (v0)",
+        "s",
+        ge=0,
+        le=10,
+        default=0.0,
+    )
+    force_velocity_curvature: float = _f(
+        "K_v, curvature of Hill's shortening branch f_v = (1 - v/v_max)/(1 + K_v v/v_max) (Hill's F0/a)",
+        "1",
+        gt=0,
+        le=20,
+        default=4.0,
+    )
+    eccentric_force_ratio: float = _f(
+        "N_v, force-velocity asymptote when lengthening (f_v -> N_v)", "1", gt=1, le=2, default=1.5
+    )
+    fitness: float = _f(
+        "mu, fitness: fraction of the force the muscle can give now (1 rested; fatigue lowers it)",
+        "1",
+        gt=0,
+        le=1,
+        default=1.0,
+    )
 
     @model_validator(mode="after")
     def _charges_ordered(self) -> Muscle:
@@ -323,7 +412,7 @@ def list_subjects() -> list[str]:
     """Names of the shipped subject files.
 
     >>> list_subjects()
-    ['healthy', 'paraplegic1', 'paraplegic2']
+    ['healthy', 'healthy-v0', 'paraplegic1', 'paraplegic1-v0', 'paraplegic2', 'paraplegic2-v0']
     """
     return sorted(p.name[:-5] for p in _subjects_dir().iterdir() if p.name.endswith(".toml"))
 

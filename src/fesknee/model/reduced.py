@@ -8,13 +8,14 @@ on alpha; the tendon is stiff (p = q = 0, so de_c/dt = a de/dt). With
 de/dt = r ω / L0_q and the force-length factor f_l(θ), state x = (K, F, θ, ω),
 input u = (alpha, tau_ext)::
 
-    dK/dt = -u_ch K + u_ch g k0 f_l(θ) alpha - β K |ω|
-    dF/dt = -u_ch F + u_ch g F0 f_l(θ) alpha + (b r / L0_q) K ω - β F |ω|
+    dK/dt = -u_ch K + u_ch g k0 f_l(θ) f_v(ω) mu alpha - β K |ω|
+    dF/dt = -u_ch F + u_ch g F0 f_l(θ) f_v(ω) mu alpha + (b r / L0_q) K ω - β F |ω|
     dθ/dt = ω
     dω/dt = (-r F + m g l cos θ - K_e θ - F_v ω + tau_ext) / I
 
-with β = a r / L0_q (the chapter's b = r/L_c0 when L0_q = L_c0 a) and
-b = L_c0 a (Eq. 8). Compared with the printed Eq. 29: d = +b r / L0_q (printed
+with β = a r / L0_q (the chapter's b = r/L_c0 when L0_q = L_c0 a),
+b = L_c0 a (Eq. 8), f_v the force-velocity factor at de/dt = r ω / L0_q and mu the
+fitness (both 1 in fesknee 0.1; :func:`~fesknee.model.knee.effective_recruitments`). Compared with the printed Eq. 29: d = +b r / L0_q (printed
 -r, in the other sign convention), the torque of F is -r F (extension), and
 the K_e θ term, missing in print, is kept.
 
@@ -50,7 +51,7 @@ import numpy as np
 
 from . import geometry as geo
 from ._math import ops
-from .knee import N_PARAMS, _geometry, force_length_factors, knee_torques, param_vector, unpack
+from .knee import N_PARAMS, _geometry, effective_recruitments, knee_torques, param_vector, unpack
 from .stimulation import fused_input
 
 STATE_NAMES = ("K", "F", "theta", "omega")
@@ -74,7 +75,7 @@ def reduced_rhs_expr(x, u, P, frequency=DEFAULT_FREQUENCY, sv="resolved"):
     a = (q.contractile_length + q.series_length) / q.contractile_length
     beta = a * r / Lq0
     u_ch, gain = fused_input(q, frequency)
-    drive = u_ch * gain * force_length_factors(theta, P)[0] * alpha
+    drive = u_ch * gain * effective_recruitments(theta, omega, alpha, 0.0, P)[0]
     shortening = -ops(omega, beta).fabs(omega) if sv == "resolved" else omega  # = -|de_c/dt| / β
     dK = -u_ch * K + q.max_stiffness * drive + beta * K * shortening
     dF = -u_ch * F + q.max_force * drive + q.contractile_length * a * r / Lq0 * K * omega + beta * F * shortening
@@ -133,6 +134,7 @@ def reduced_equilibrium(theta, params, frequency=DEFAULT_FREQUENCY, tau_ext=0.0)
     q = P.quadriceps
     F = knee_torques(theta, 0.0, 0.0, 0.0, tau_ext, P) / P.geometry.pulley_radius
     u_ch, gain = fused_input(q, frequency)
-    alpha = F / (q.max_force * gain * force_length_factors(theta, P)[0])
-    K = q.max_stiffness * gain * force_length_factors(theta, P)[0] * alpha
+    per_alpha = effective_recruitments(theta, 0.0, 1.0, 0.0, P)[0]  # f_l(theta) mu (f_v = 1 at rest)
+    alpha = F / (q.max_force * gain * per_alpha)
+    K = q.max_stiffness * gain * per_alpha * alpha
     return np.array([K, F, theta, 0.0]), float(alpha)

@@ -39,11 +39,11 @@ import numpy as np
 
 from ..control.base import Observation
 from ..model.params import Subject
-from ..model.stimulation import OFF, Stim
+from ..model.stimulation import OFF, RecruitmentCurve, Stim, recruitment
 from ..safety.envelope import Envelope
 from .closed_loop import ClosedLoopRun
 from .integrate import MAX_STEP, NX, run_schedule
-from .plant import Channel, PlantState, initial_state, step_schedule
+from .plant import Channel, PlantState, initial_state, muscle_timing, step_schedule
 from .result import SimulationResult
 
 __all__ = ["BatchResult", "simulate_batch", "simulate_batch_open_loop", "advance_batch"]
@@ -104,21 +104,13 @@ class _Plants:
         self.last = np.full((self.n, 2), -np.inf)
         self.ch_alpha = np.zeros((self.n, 2))
         self.p = np.ascontiguousarray([pl.vector() for pl in plants], dtype=float)
-        self.timing = [
-            tuple((m.contraction_window, m.contraction_rate, m.relaxation_rate) for m in (pl.quadriceps, pl.hamstrings))
-            for pl in plants
-        ]
-        # recruitment curve per plant and channel: threshold and span of the charge [uC]
-        self.thr = np.array([[m.threshold_charge for m in (pl.quadriceps, pl.hamstrings)] for pl in plants])
-        self.span = np.array(
-            [[m.saturation_charge - m.threshold_charge for m in (pl.quadriceps, pl.hamstrings)] for pl in plants]
-        )
+        self.timing = [tuple(muscle_timing(m) for m in (pl.quadriceps, pl.hamstrings)) for pl in plants]
+        self.curve = RecruitmentCurve.of([[pl.quadriceps, pl.hamstrings] for pl in plants])
 
     def alphas(self, stim: np.ndarray) -> np.ndarray:
         """(N, 2) recruitment of commands ``stim`` (N, 2, 3) = (mA, us, Hz); 0 when a channel is off."""
         on = np.all(stim > 0, axis=2)
-        a = np.clip((stim[:, :, 0] * stim[:, :, 1] * 1e-3 - self.thr) / self.span, 0.0, 1.0)
-        return np.where(on, a, 0.0)
+        return np.where(on, recruitment(stim[:, :, 0], stim[:, :, 1], self.curve), 0.0)
 
     def advance(self, stim: np.ndarray, t_end: float, tau_ext: float, max_step: float = MAX_STEP) -> None:
         """Integrate every plant to ``t_end`` with its command held (``stim`` as in :meth:`alphas`)."""

@@ -47,6 +47,7 @@ __all__ = [
     "MAX_STEP",
     "FULL_RK4",
     "RK4_STEP",
+    "CLAMPED_RK4_STEP",
     "integrate_segment",
     "run_schedule",
     "run_one",
@@ -91,6 +92,25 @@ FULL_RK4 = _rk4_function(FULL_RHS, NX, NU, N_PARAMS, _SUB)
 """CasADi function (x, u, p, h) -> x after four RK4 steps of h/4 on the full model."""
 RK4_STEP = _rk4_function(FULL_RHS, NX, NU, N_PARAMS, 1, "fesknee_rk4_step")
 """CasADi function (x, u, p, h) -> x after one RK4 step of length h on the full model."""
+
+
+def _clamped_step() -> ca.Function:
+    z = ca.SX.sym("z", 5)  # K_q, K_h, F_q, F_h, theta
+    v = ca.SX.sym("v", 5)  # u_q, alpha_q, u_h, alpha_h, omega (imposed)
+    p = ca.SX.sym("p", N_PARAMS)
+    h = ca.SX.sym("h")
+
+    def rhs(zs):
+        xdot = FULL_RHS(ca.vertcat(zs[0:4], zs[4], v[4]), ca.vertcat(v[0:4], 0.0), p)
+        return ca.vertcat(xdot[0:4], v[4])
+
+    return ca.Function("fesknee_clamped_rk4_step", [z, v, p, h], [rk4_expr(rhs, z, h)])
+
+
+CLAMPED_RK4_STEP = _clamped_step()
+"""CasADi function (z, v, p, h) -> z after one RK4 step of the full model with the knee driven by a
+dynamometer: z = (K_q, K_h, F_q, F_h, theta), v = (u_q, alpha_q, u_h, alpha_h, omega); theta moves at
+the imposed omega (0: isometric clamp), the muscles follow the full model's rows of Eq. 10."""
 
 _WRAPPER = r"""
 int fesknee_plant_steps(int n, int s, casadi_real* x, const casadi_real* p, int p_stride,

@@ -36,8 +36,8 @@ import numpy as np
 
 from ..model.knee import param_vector
 from ..model.params import Muscle, Subject
-from ..model.stimulation import Stim
-from .integrate import MAX_STEP, _addr, integrate_segment, n_steps, run_one
+from ..model.stimulation import Stim, recruitment
+from .integrate import CLAMPED_RK4_STEP, MAX_STEP, _addr, integrate_segment, n_steps, run_one
 
 __all__ = [
     "Channel",
@@ -45,11 +45,12 @@ __all__ = [
     "initial_state",
     "advance",
     "step_schedule",
-    "schedule_for",
+    "muscle_timing",
     "Schedule",
     "stim_alpha",
     "step_inputs",
-    "next_channels",
+    "ClampedResponse",
+    "simulate_clamped",
 ]
 
 _EPS = 1e-12
@@ -81,12 +82,10 @@ def initial_state(theta, omega=0.0, t=0.0) -> PlantState:
 
 
 def stim_alpha(stim: Stim, muscle: Muscle) -> float:
-    """Recruitment of ``stim`` (0 when off); the scalar form of :func:`~fesknee.model.stimulation.recruitment`."""
+    """Recruitment of ``stim`` (0 when off): :func:`~fesknee.model.stimulation.recruitment` of its current and width."""
     if not stim.on:
         return 0.0
-    q = stim.current * stim.pulse_width * 1e-3
-    a = (q - muscle.threshold_charge) / (muscle.saturation_charge - muscle.threshold_charge)
-    return 0.0 if a < 0.0 else 1.0 if a > 1.0 else float(a)
+    return recruitment(float(stim.current), float(stim.pulse_width), muscle)
 
 
 @dataclass(frozen=True, eq=False)
@@ -99,8 +98,8 @@ class Schedule:
     u_ch : (s, 2) chemical input of (quadriceps, hamstrings) on each step [1/s]
     source : (s, 2) where each step's alpha comes from: ZERO, PREVIOUS (last pulse) or NEW (command)
     last_pulse : (quadriceps, hamstrings) time of the last pulse sent in the interval, relative, or None
-    segments : (k + 1,) segment edges, relative (for the reference integrator)
-    seg_steps : (k,) index of each segment's first step
+    segments : (k + 1,) edges of the runs of steps with the same input, relative (for the reference integrator)
+    seg_steps : (k,) index of each run's first step
     ptrs : addresses of (h, u_ch, source), for the compiled integrator
     """
 
@@ -121,6 +120,57 @@ def _train(last: float, period: float | None, T: float) -> list[float]:
     return [first + k * period for k in range(n) if first + k * period < T - _EPS]
 
 
+def muscle_timing(m: Muscle) -> tuple[float, float, float, float, float]:
+    """The timing constants of ``m``'s chemical input, as :func:`step_schedule` takes them (hashable).
+
+    (contraction_window, contraction_rate, relaxation_rate, activation_decay, activation_saturation).
+    """
+    return (m.contraction_window, m.contraction_rate, m.relaxation_rate, m.activation_decay, m.activation_saturation)
+
+
+_X_NEGLIGIBLE = 1e-9
+"""Mean activation below which a step is pure relaxation (the contraction it would add is < 1e-9 alpha F0)."""
+
+
+def _tail(s: float, window: float, decay: float, sat: float) -> float:
+    """Integral of the activation after the plateau over [T_w, s] (the scalar form of the model's)."""
+    r = s - window
+    if r <= 0.0:
+        return 0.0
+    return decay * (1.0 + sat) * math.log((1.0 + sat) / (sat + math.exp(-r / decay)))
+
+
+def _channel_step(t0: float, t1: float, lst: float, s: int, timing) -> tuple:
+    """One channel on the step [t0, t1] after its last pulse ``lst``: (kind, rate, source, contraction fraction).
+
+    kind "c": u_ch = +rate (contraction, the pulse's alpha); "r": u_ch = -rate (relaxation); "m": both at
+    once -- contraction for the first ``fraction`` of the step, relaxation for the rest, each at ``rate``.
+    """
+    window, rate_c, rate_r, decay, sat = timing
+    if lst == -math.inf:
+        return "r", rate_r, ZERO, 0.0
+    mid = 0.5 * (t0 + t1)
+    if mid < lst + window:
+        return "c", rate_c, s, 1.0
+    if not decay > 0:
+        return "r", rate_r, ZERO, 0.0
+    h = t1 - t0
+    x = (_tail(t1 - lst, window, decay, sat) - _tail(t0 - lst, window, decay, sat)) / h
+    if x < _X_NEGLIGIBLE:
+        return "r", rate_r, ZERO, 0.0
+    x = min(x, 1.0)
+    u_pos, u_neg = rate_c * x, rate_r * (1.0 - x)
+    rate = u_pos + u_neg
+    lam, g = rate * h, u_pos / rate
+    # Exact split: over the step, contracting for A/lam of it then relaxing, both at ``rate``, maps F
+    # (and K) exactly as du+ (aF0 - F) - u- F would at fixed length: e^-B = g + (1 - g) e^-lam, A = lam - B.
+    b = -math.log(g + (1.0 - g) * math.exp(-lam))
+    frac = (lam - b) / lam
+    if frac >= 1.0 - 1e-12:
+        return "c", rate, s, 1.0
+    return "m", rate, s, frac
+
+
 @lru_cache(maxsize=8192)
 def step_schedule(T: float, last: tuple, period: tuple, timing: tuple, max_step: float) -> Schedule:
     """The :class:`Schedule` of an interval of length ``T`` (cached).
@@ -130,69 +180,63 @@ def step_schedule(T: float, last: tuple, period: tuple, timing: tuple, max_step:
     T : interval length [s]
     last : per channel, time of the last pulse relative to the interval's start (<= 0, or -inf)
     period : per channel, pulse period [s], or None when the channel is off
-    timing : per channel, (contraction_window, contraction_rate, relaxation_rate)
+    timing : per channel, :func:`muscle_timing` of its muscle
     max_step : largest RK4 step [s]
+
+    Each pulse opens the plateau (u_ch = +u_c with the pulse's alpha); after it, while the activation
+    decays, each step of at most ``max_step`` carries the mean activation of the step and is split into
+    a contraction and a relaxation part (``_channel_step``); with no decay (the v0 box) u_ch = -u_r.
     """
     trains = [_train(lp, per, T) for lp, per in zip(last, period)]
     edges = {0.0, T}
-    for lp, train, (window, _, _) in zip(last, trains, timing):
+    for lp, train, tm in zip(last, trains, timing):
         for pt in [lp, *train]:
-            for e in (pt, pt + window):
+            for e in (pt, pt + tm[0]):
                 if _EPS < e < T - _EPS:
                     edges.add(e)
     grid = sorted(edges)
-    hs, uch, src, seg_steps = [], [], [], []
+    hs, uch, src, starts = [], [], [], []
     for a, b in zip(grid[:-1], grid[1:]):
         mid = 0.5 * (a + b)
-        u_row, s_row = [], []
-        for lp, train, (window, rate_c, rate_r) in zip(last, trains, timing):
+        pulses = []
+        for lp, train in zip(last, trains):
             lst, s = lp, PREVIOUS
             for pt in train:
                 if pt <= mid:
                     lst, s = pt, NEW
-            if mid < lst + window:
-                u_row.append(rate_c)
-                s_row.append(s)
-            else:
-                u_row.append(-rate_r)
-                s_row.append(ZERO)
+            pulses.append((lst, s))
         n = n_steps(b - a, max_step)
-        seg_steps.append(len(hs))
-        hs += [(b - a) / n] * n
-        uch += [u_row] * n
-        src += [s_row] * n
+        h = (b - a) / n
+        for k in range(n):
+            t0 = a + k * h
+            chans = [_channel_step(t0, t0 + h, lst, s, tm) for (lst, s), tm in zip(pulses, timing)]
+            cuts = sorted({c[3] for c in chans if c[0] == "m"})
+            if not cuts:
+                starts.append(t0)
+                hs.append(h)
+                uch.append([c[1] if c[0] == "c" else -c[1] for c in chans])
+                src.append([c[2] for c in chans])
+                continue
+            lo = 0.0
+            for hi in [*cuts, 1.0]:
+                f = 0.5 * (lo + hi)
+                starts.append(t0 + lo * h)
+                hs.append((hi - lo) * h)
+                uch.append([c[1] if c[0] == "c" or (c[0] == "m" and f < c[3]) else -c[1] for c in chans])
+                src.append([c[2] if c[0] == "c" or (c[0] == "m" and f < c[3]) else ZERO for c in chans])
+                lo = hi
     arrays = (np.array(hs), np.array(uch, dtype=float).reshape(-1, 2), np.array(src, dtype=np.intc).reshape(-1, 2))
-    for a in arrays:
-        a.flags.writeable = False
+    for arr in arrays:
+        arr.flags.writeable = False
+    # runs of steps with one input, for the reference integrator
+    seg_steps = [j for j in range(len(hs)) if j == 0 or uch[j] != uch[j - 1] or src[j] != src[j - 1]]
+    segments = [starts[j] for j in seg_steps] + [T]
     return Schedule(
         *arrays,
         tuple(t[-1] if t else None for t in trains),
-        tuple(grid),
+        tuple(segments),
         tuple(seg_steps),
-        tuple(_addr(a) for a in arrays),
-    )
-
-
-def _timing(m: Muscle) -> tuple[float, float, float]:
-    return (m.contraction_window, m.contraction_rate, m.relaxation_rate)
-
-
-def schedule_for(
-    state: PlantState,
-    command: tuple[Stim, Stim],
-    t_end: float,
-    muscles: tuple[Muscle, Muscle],
-    max_step: float = MAX_STEP,
-) -> Schedule:
-    """The cached :class:`Schedule` of ``command`` held from ``state.t`` to ``t_end``."""
-    t0 = state.t
-    q, h = command
-    return step_schedule(
-        t_end - t0,
-        (state.quad.last_pulse - t0, state.ham.last_pulse - t0),
-        (1.0 / q.frequency if q.on else None, 1.0 / h.frequency if h.on else None),
-        (_timing(muscles[0]), _timing(muscles[1])),
-        max_step,
+        tuple(_addr(arr) for arr in arrays),
     )
 
 
@@ -204,15 +248,6 @@ def step_inputs(sched: Schedule, state: PlantState, alphas: tuple[float, float],
     u[:, 3] = np.array((0.0, state.ham.alpha, alphas[1]))[sched.source[:, 1]]
     u[:, 4] = tau_ext
     return u
-
-
-def next_channels(sched: Schedule, state: PlantState, alphas: tuple[float, float]) -> tuple[Channel, Channel]:
-    """Both channels after the interval (the last pulse sent, with its recruitment)."""
-    t0 = state.t
-    return tuple(
-        ch if lp is None else Channel(t0 + lp, a)
-        for ch, lp, a in zip((state.quad, state.ham), sched.last_pulse, alphas)
-    )
 
 
 def advance(
@@ -250,10 +285,7 @@ def advance(
         t_end - t0,
         (quad.last_pulse - t0, ham.last_pulse - t0),
         (1.0 / cq.frequency if on_q else None, 1.0 / ch.frequency if on_h else None),
-        (
-            (mq.contraction_window, mq.contraction_rate, mq.relaxation_rate),
-            (mh.contraction_window, mh.contraction_rate, mh.relaxation_rate),
-        ),
+        (muscle_timing(mq), muscle_timing(mh)),
         max_step,
     )
     if method == "rk4":
@@ -277,3 +309,91 @@ def advance(
     if lh is not None:
         ham = Channel(t0 + lh, a_h)
     return PlantState(t=float(t_end), x=x, quad=quad, ham=ham)
+
+
+@dataclass(frozen=True)
+class ClampedResponse:
+    """The muscles' response with the knee driven by a dynamometer (:func:`simulate_clamped`).
+
+    Attributes
+    ----------
+    time : (n,) [s]
+    theta : (n,) knee angle [rad]
+    force : (n, 2) contractile forces F_q, F_h [N]
+    torque : (n, 2) their knee torques [N m]: extension r F_q and flexion OH(theta) F_h, both >= 0
+    alpha : (quadriceps, hamstrings) recruitment of the command
+    """
+
+    time: np.ndarray
+    theta: np.ndarray
+    force: np.ndarray
+    torque: np.ndarray
+    alpha: tuple[float, float]
+
+
+def simulate_clamped(
+    subject: Subject,
+    command: tuple[Stim, Stim],
+    duration: float,
+    theta0: float,
+    omega: float = 0.0,
+    stim_end: float = math.inf,
+    sample: float = 1e-3,
+    max_step: float = MAX_STEP,
+) -> ClampedResponse:
+    """The full model's muscles with the knee held by a dynamometer: theta(t) = theta0 + omega t.
+
+    ``command`` is held from t = 0 (its first pulses at once) until ``stim_end`` [s], then both
+    channels are off; ``omega`` [rad/s] is 0 for an isometric clamp, < 0 for an isokinetic extension
+    (quadriceps shortening). The muscles follow Eq. 10's rows with the same pulse-aligned schedule as
+    :func:`advance`; the equation of motion is replaced by the imposed motion (what the dynamometer's
+    motor does). A single pulse: ``stim_end`` shorter than the period.
+
+    >>> import numpy as np
+    >>> from fesknee.model.params import load_subject
+    >>> s = load_subject("healthy")
+    >>> r = simulate_clamped(s, (Stim(100, 500, 50), Stim()), 0.5, np.radians(60))
+    >>> bool(r.torque[-1, 0] > 10), float(r.torque[-1, 1])
+    (True, 0.0)
+    """
+    from ..model import geometry as geo
+
+    if not duration > 0 or not sample > 0:
+        raise ValueError(f"duration and sample must be > 0 s, got {duration}, {sample}")
+    p = param_vector(subject)
+    muscles = (subject.quadriceps, subject.hamstrings)
+    timing = tuple(muscle_timing(m) for m in muscles)
+    alphas = tuple(stim_alpha(c, m) for c, m in zip(command, muscles))
+    periods = tuple(1.0 / c.frequency if c.on else None for c in command)
+    buf, ev = CLAMPED_RK4_STEP.buffer()
+    z, v, pin, hin, zout = np.zeros(5), np.zeros(5), np.array(p, dtype=float), np.zeros(1), np.zeros(5)
+    for i, arr in enumerate((z, v, pin, hin)):
+        buf.set_arg(i, memoryview(arr))
+    buf.set_res(0, memoryview(zout))
+    z[4], v[4] = float(theta0), float(omega)
+    n = int(round(duration / sample))
+    times = np.arange(n + 1) * sample
+    out = np.empty((n + 1, 5))
+    last, prev = [-math.inf, -math.inf], [0.0, 0.0]
+    out[0] = z
+    for k in range(n):
+        t0 = times[k]
+        on = tuple(per if t0 < stim_end - _EPS else None for per in periods)
+        sched = step_schedule(sample, (last[0] - t0, last[1] - t0), on, timing, max_step)
+        choice = ((0.0, prev[0], alphas[0]), (0.0, prev[1], alphas[1]))
+        for j in range(len(sched.h)):
+            v[0], v[2] = sched.u_ch[j]
+            v[1], v[3] = choice[0][sched.source[j, 0]], choice[1][sched.source[j, 1]]
+            hin[0] = sched.h[j]
+            ev()
+            z[:] = zout
+        for c in range(2):
+            if sched.last_pulse[c] is not None:
+                last[c], prev[c] = t0 + sched.last_pulse[c], alphas[c]
+        out[k + 1] = z
+    theta = out[:, 4]
+    g = subject.geometry
+    torque = np.column_stack(
+        [geo.quadriceps_moment_arm(theta, g) * out[:, 2], geo.hamstrings_moment_arm(theta, g) * out[:, 3]]
+    )
+    return ClampedResponse(times, theta, out[:, 2:4].copy(), torque, alphas)
