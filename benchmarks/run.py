@@ -47,7 +47,7 @@ from fesknee.model.params import load_subject  # noqa: E402
 from fesknee.model.stimulation import OFF, Stim  # noqa: E402
 from fesknee.simulation import integrate  # noqa: E402
 from fesknee.simulation.batch import simulate_batch, simulate_batch_open_loop  # noqa: E402
-from fesknee.simulation.closed_loop import simulate_closed_loop  # noqa: E402
+from fesknee.studies.simulate import simulate_closed_loop  # noqa: E402
 from fesknee.simulation.metrics import tracking_metrics  # noqa: E402
 from fesknee.studies.scenarios import load_scenario  # noqa: E402
 
@@ -139,7 +139,7 @@ def nmpc_breakdown(c, s, ref, duration) -> dict:
 
         b.ev = timed
     try:
-        run = simulate_closed_loop(s, Timed(c), ref, duration, theta0_deg=90.0)
+        run = simulate_closed_loop(s, Timed(c), ref, duration, theta0=np.radians(90.0))
     finally:
         for key in acc:
             fns[key].ev = saved[key]
@@ -293,7 +293,7 @@ def bench_controllers(quick: bool) -> tuple[str, dict]:
         obs = Observation(0.0, np.radians(90), np.radians(90))
         c.step(c.reset(obs), obs)
         t0 = time.perf_counter()
-        run = simulate_closed_loop(s, Timed(c), ref, duration, theta0_deg=sc.theta0_deg)
+        run = simulate_closed_loop(s, Timed(c), ref, duration, theta0=np.radians(sc.theta0_deg))
         wall = time.perf_counter() - t0
         m = tracking_metrics(run)
         step = stats_ms(run.info["bench_step_ms"])
@@ -368,7 +368,7 @@ def bench_controllers(quick: bool) -> tuple[str, dict]:
     qrows = []
     for qp in QP_SOLVERS:
         c = nmpc_design(s, qp_solver=qp)
-        run = simulate_closed_loop(s, Timed(c), ref, duration, theta0_deg=sc.theta0_deg)
+        run = simulate_closed_loop(s, Timed(c), ref, duration, theta0=np.radians(sc.theta0_deg))
         st = stats_ms(run.info["bench_step_ms"])
         qrows.append(
             f"| {qp} | {st['median']:.3f} | {st['p99']:.3f} | {tracking_metrics(run)['rmse_deg']:.3f} | "
@@ -535,7 +535,7 @@ def bench_simulation(quick: bool) -> tuple[str, dict]:
     cpu_batch1 = _CPU["last"]
     base = None
     for label, c in ctrls:
-        t = _best_of(lambda: simulate_closed_loop(s, c, ref, T, theta0_deg=90.0), 2)
+        t = _best_of(lambda: simulate_closed_loop(s, c, ref, T, theta0=np.radians(90.0)), 2)
         res[label] = T / t
         base = base or t
         rows.append((label, T / t, T / _CPU["last"], f"{base / t:.2f}x of the constant-controller loop"))
@@ -588,7 +588,7 @@ def bench_simulation(quick: bool) -> tuple[str, dict]:
         "|---|---|---|---|",
     ]
     lines += [f"| {a} | {b:,.0f} | {c:,.0f} | {d} |" for a, b, c, d in rows]
-    split = _profile_split(lambda: simulate_closed_loop(s, _Const(), ref, T, theta0_deg=90.0))
+    split = _profile_split(lambda: simulate_closed_loop(s, _Const(), ref, T, theta0=np.radians(90.0)))
     lines += [
         "",
         "Where the time of the constant-controller closed loop goes (cProfile, own time by module; the "

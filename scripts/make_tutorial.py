@@ -65,7 +65,7 @@ mismatch is real. Same 45° extension for both.""",
     (
         "code",
         """from fesknee.control.registry import make_controller
-from fesknee.simulation.closed_loop import simulate_closed_loop
+from fesknee.studies.simulate import simulate_closed_loop
 from fesknee.simulation.metrics import tracking_metrics
 import pandas as pd
 

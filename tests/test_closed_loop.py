@@ -13,10 +13,10 @@ from fesknee.control.base import Controller, Observation
 from fesknee.control.registry import controller_names, make_controller
 from fesknee.model.params import load_subject
 from fesknee.model.stimulation import OFF, Stim
-from fesknee.simulation.closed_loop import simulate_closed_loop
 from fesknee.simulation.metrics import tracking_metrics
 from fesknee.studies.closed_loop import run_closed_loop
 from fesknee.studies.scenarios import load_scenario
+from fesknee.studies.simulate import simulate_closed_loop
 
 HEALTHY = load_subject("healthy")
 

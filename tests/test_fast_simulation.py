@@ -9,8 +9,8 @@ import pytest
 
 from fesknee.model.stimulation import OFF, Stim
 from fesknee.simulation import integrate
-from fesknee.simulation.closed_loop import simulate_closed_loop
 from fesknee.simulation.plant import PlantState, advance, initial_state, step_schedule
+from fesknee.studies.simulate import simulate_closed_loop
 
 
 def _commands(n, seed=3):

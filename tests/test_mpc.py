@@ -14,9 +14,9 @@ from hypothesis import strategies as st
 from fesknee.control.base import Observation
 from fesknee.control.mpc import design
 from fesknee.control.registry import make_controller
-from fesknee.simulation.closed_loop import simulate_closed_loop
 from fesknee.simulation.metrics import tracking_metrics
 from fesknee.studies.scenarios import load_scenario
+from fesknee.studies.simulate import simulate_closed_loop
 
 TIMING_KEYS = ("solve_time_ms", "step_time_ms")
 
@@ -29,7 +29,7 @@ def run_scenario(name, model, plant=None, controller=None, **kw):
         ctrl,
         lambda t: np.radians(sc.reference_deg(t)),
         sc.duration,
-        theta0_deg=sc.theta0_deg,
+        theta0=float(np.radians(sc.theta0_deg)),
         torque=sc.torque,
         **kw,
     )

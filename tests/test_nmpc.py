@@ -8,9 +8,9 @@ import pytest
 from fesknee.control.base import Controller, Observation
 from fesknee.control.nmpc import NMPCWeights, design
 from fesknee.control.registry import make_controller
-from fesknee.simulation.closed_loop import simulate_closed_loop
 from fesknee.simulation.metrics import tracking_metrics
 from fesknee.studies.scenarios import load_scenario
+from fesknee.studies.simulate import simulate_closed_loop
 
 
 @pytest.fixture(scope="module")
@@ -24,7 +24,11 @@ def nmpc(healthy):
 def steps_run(healthy, nmpc):
     sc = load_scenario("mpc-steps")
     return simulate_closed_loop(
-        healthy, nmpc, lambda t: float(np.radians(sc.reference_deg(t))), sc.duration, theta0_deg=sc.theta0_deg
+        healthy,
+        nmpc,
+        lambda t: float(np.radians(sc.reference_deg(t))),
+        sc.duration,
+        theta0=float(np.radians(sc.theta0_deg)),
     )
 
 

@@ -8,9 +8,9 @@ import pytest
 from fesknee.control.base import Observation
 from fesknee.control.estimator import estimator_poles
 from fesknee.control.pp import design
-from fesknee.simulation.closed_loop import simulate_closed_loop
 from fesknee.simulation.metrics import tracking_metrics
 from fesknee.studies.scenarios import load_scenario
+from fesknee.studies.simulate import simulate_closed_loop
 
 POLE_SETS = [
     ((-4.5 + 4.6j, -4.5 - 4.6j, -20.0), (-30.0, -35.0, -40.0, -12.0)),  # the defaults
@@ -54,7 +54,7 @@ def _run(healthy, name, controller=None, plant=None):
         controller or design(healthy),
         lambda t: np.radians(sc.reference_deg(t)),
         sc.duration,
-        theta0_deg=sc.theta0_deg,
+        theta0=float(np.radians(sc.theta0_deg)),
         torque=sc.torque,
     )
 

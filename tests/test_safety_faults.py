@@ -14,12 +14,10 @@ from fesknee.safety.faults import (
     FaultyController,
     InjectedFault,
     SensorFaults,
-    fault_report,
-    matrix_markdown,
     parse_fault,
-    run_with_fault,
 )
-from fesknee.simulation.closed_loop import simulate_closed_loop
+from fesknee.studies.fault_matrix import fault_report, matrix_markdown, run_with_fault
+from fesknee.studies.simulate import simulate_closed_loop
 
 S = load_subject("healthy")
 

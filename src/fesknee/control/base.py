@@ -34,6 +34,8 @@ __all__ = [
     "INFO_KEYS",
     "REQUIRED_INFO",
     "as_batch",
+    "stack_commands",
+    "stack_info",
     "commands_to_array",
     "array_to_commands",
 ]
@@ -94,6 +96,8 @@ class ObservationBatch:
     t : time [s] (common)
     theta, theta_ref, theta_ref_rate : (N,) arrays [rad, rad, rad/s]
     period : sampling period [s] (common)
+    sample_time : (N,) the sensor's time stamps of the samples [s] (NaN: no sample arrived), or
+        ``None``: every sample taken at ``t``
     """
 
     t: float
@@ -101,6 +105,7 @@ class ObservationBatch:
     theta_ref: np.ndarray
     theta_ref_rate: np.ndarray
     period: float = 0.01
+    sample_time: np.ndarray | None = None
 
     @property
     def n(self) -> int:
@@ -174,10 +179,11 @@ class _Looped:
             cmds.append(cmd)
             states.append(st)
             infos.append(info)
-        return _stack_commands(cmds), tuple(states), _stack_info(infos)
+        return stack_commands(cmds), tuple(states), stack_info(infos)
 
 
-def _stack_commands(cmds) -> np.ndarray:
+def stack_commands(cmds) -> np.ndarray:
+    """N commands as an (N, 2, 3) array; a malformed command becomes NaN (which every envelope turns off)."""
     out = np.zeros((len(cmds), 2, 3))
     for i, cmd in enumerate(cmds):
         try:
@@ -189,7 +195,8 @@ def _stack_commands(cmds) -> np.ndarray:
     return out
 
 
-def _stack_info(infos: list[dict]) -> dict:
+def stack_info(infos: list[dict]) -> dict:
+    """N ``info`` dicts as one dict of (N,) arrays (NaN where a run lacks a key); ``events`` as N tuples."""
     keys = list(dict.fromkeys(k for info in infos for k in info))
     out: dict = {}
     for k in keys:

@@ -11,10 +11,10 @@ Examples
 --------
 >>> "pid" in controller_names()
 True
->>> make_controller("pid", None, gain=1)
+>>> make_controller("pid", None, gain=1)  # doctest: +ELLIPSIS
 Traceback (most recent call last):
 ...
-ValueError: controller 'pid' has no option(s) ['gain']; options: ['kp', 'ki', 'kd', 'tau_d', 't_track', 'feedforward', 'actuation']
+ValueError: controller 'pid' has no option(s) ['gain']; options: ['kp', 'ki', ...]
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""One expression, two back-ends: numpy for arrays, CasADi for symbols."""
+"""One expression, two back-ends: numpy for arrays, CasADi for symbols; the one RK4 formula."""
 
 from __future__ import annotations
 
@@ -14,3 +14,22 @@ def ops(*values):
 def sign(v):
     """sign(v) with sign(0) = 0 for numpy arrays and CasADi symbols alike."""
     return ops(v).sign(v)
+
+
+def rk4_expr(f, x, h, substeps: int = 1):
+    """The classical Runge-Kutta step: ``x`` advanced by ``h`` in ``substeps`` equal steps of dx/dt = f(x).
+
+    ``f`` maps a state to its rate (numbers, numpy arrays or CasADi expressions alike): the one RK4
+    formula of fesknee, used by the plant's integrator, the NMPC's prediction model and the pendulum fit.
+
+    >>> float(rk4_expr(lambda x: -x, 1.0, 0.1))    # exp(-0.1) = 0.904837418...
+    0.9048375
+    """
+    dt = h / substeps
+    for _ in range(substeps):
+        k1 = f(x)
+        k2 = f(x + dt / 2 * k1)
+        k3 = f(x + dt / 2 * k2)
+        k4 = f(x + dt * k3)
+        x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return x

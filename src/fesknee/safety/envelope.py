@@ -48,6 +48,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
 
+import numpy as np
+
 from ..model.params import Subject
 from ..model.stimulation import OFF, Stim
 
@@ -256,6 +258,47 @@ class Envelope:
             events += ev
         self._exclusive(out, events)
         return (out[0], out[1]), tuple(events)
+
+    def inside_batch(self, commands) -> np.ndarray:
+        """(N,) True where the command (N, 2, 3) is one :meth:`apply` passes unchanged (its fast path)."""
+        c = np.asarray(commands, dtype=float)
+        d = self.device
+        i_max = np.asarray(self.max_current)[None, :]
+        q_max = np.asarray(self.max_charge)[None, :]
+        cur, pw, f = c[:, :, 0], c[:, :, 1], c[:, :, 2]
+        off = (cur == 0.0) & (pw == 0.0) & (f == 0.0)
+        with np.errstate(invalid="ignore"):
+            ok = (
+                (cur > 0.0)
+                & (cur <= i_max)
+                & (pw >= d.min_pulse_width)
+                & (pw <= d.max_pulse_width)
+                & (f >= d.min_frequency)
+                & (f <= d.max_frequency)
+                & (cur * pw * 1e-3 <= q_max)
+            )
+        inside = np.all(off | ok, axis=1)
+        if not self.co_contraction:
+            inside &= (cur[:, 0] == 0.0) | (cur[:, 1] == 0.0)
+        return inside
+
+    def apply_batch(self, commands) -> tuple[np.ndarray, list[tuple[str, ...]]]:
+        """:meth:`apply` for N commands (N, 2, 3) = (mA, us, Hz): the safe commands and each one's events.
+
+        Row i is exactly ``apply`` of command i (commands already inside pass unchanged, the others
+        go through the same checks).
+        """
+        c = np.array(commands, dtype=float).reshape(-1, 2, 3)
+        events: list[tuple[str, ...]] = [()] * len(c)
+        for i in np.flatnonzero(~self.inside_batch(c)):
+            row = c[i]
+            cmd, ev = self.apply((Stim(*map(float, row[0])), Stim(*map(float, row[1]))))
+            c[i] = (
+                (cmd[0].current, cmd[0].pulse_width, cmd[0].frequency),
+                (cmd[1].current, cmd[1].pulse_width, cmd[1].frequency),
+            )
+            events[i] = ev
+        return c, events
 
     # -- stateful (pure) envelope ------------------------------------------------------------
 

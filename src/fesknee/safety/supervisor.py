@@ -58,10 +58,12 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from ..control.base import Observation
+import numpy as np
+
+from ..control.base import Observation, ObservationBatch, stack_commands, stack_info
 from ..model.stimulation import OFF, Stim
 from .envelope import Command, Envelope, EnvelopeState
-from .sensor import SensorConfig, SensorState, check_sample
+from .sensor import Measurement, SensorConfig, SensorState, check_sample
 
 _COMMAND_FAULTS = ("non_finite", "malformed", "negative")
 
@@ -302,3 +304,33 @@ class Supervisor:
         values["fallback"] = 1.0 if cmd is None else 0.0
         values["events"] = tuple(events)
         return safe, new, values
+
+    # -- N plants in lockstep ---------------------------------------------------------------------
+
+    @staticmethod
+    def _item(obs: ObservationBatch, i: int) -> Observation:
+        if obs.sample_time is None:
+            return obs.item(i)
+        ts = float(obs.sample_time[i])
+        return Measurement(
+            t=float(obs.t),
+            theta=float(obs.theta[i]),
+            theta_ref=float(obs.theta_ref[i]),
+            theta_ref_rate=float(obs.theta_ref_rate[i]),
+            period=obs.period,
+            sample_time=ts if np.isfinite(ts) else None,
+        )
+
+    def reset_batch(self, obs: ObservationBatch) -> tuple:
+        """N supervisors' states (see :meth:`reset`)."""
+        return tuple(self.reset(self._item(obs, i)) for i in range(obs.n))
+
+    def step_batch(self, state: tuple, obs: ObservationBatch):
+        """One period for N plants: run i is :meth:`step` of run i (its own faults, fallback, envelope)."""
+        cmds, states, infos = [], [], []
+        for i in range(obs.n):
+            cmd, st, info = self.step(state[i], self._item(obs, i))
+            cmds.append(cmd)
+            states.append(st)
+            infos.append(info)
+        return stack_commands(cmds), tuple(states), stack_info(infos)

@@ -40,6 +40,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from .._codegen import compile_library
+from ..model._math import rk4_expr
 from ..model.knee import FULL_RHS, N_PARAMS
 
 __all__ = [
@@ -58,25 +59,6 @@ MAX_STEP = 2e-3
 """Default largest RK4 step [s]."""
 _SUB = 4
 NX, NU = 6, 5
-
-
-def rk4_expr(f, x, h, substeps: int = 1):
-    """The classical Runge-Kutta step: ``x`` advanced by ``h`` in ``substeps`` equal steps of dx/dt = f(x).
-
-    ``f`` maps a state to its rate (numbers, numpy arrays or CasADi expressions alike): the one RK4
-    formula of fesknee, used by the plant's integrator, the NMPC's prediction model and the pendulum fit.
-
-    >>> float(rk4_expr(lambda x: -x, 1.0, 0.1))    # exp(-0.1) = 0.904837418...
-    0.9048375
-    """
-    dt = h / substeps
-    for _ in range(substeps):
-        k1 = f(x)
-        k2 = f(x + dt / 2 * k1)
-        k3 = f(x + dt / 2 * k2)
-        k4 = f(x + dt * k3)
-        x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return x
 
 
 def _rk4_function(rhs: ca.Function, nx: int, nu: int, np_: int, sub: int, name: str = "rk4") -> ca.Function:

@@ -1,5 +1,8 @@
 """Open-loop simulation of the full model under a stimulation schedule.
 
+An open loop is the one loop (:func:`fesknee.simulation.loop.run_loop`) with a schedule in place of
+the controller (:class:`ScheduleController`): the stimulation depends on time only.
+
 Examples
 --------
 >>> from fesknee.model.params import load_subject
@@ -10,30 +13,30 @@ Examples
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
-from ..model.knee import param_vector
 from ..model.params import Subject
-from ..model.stimulation import OFF, Stim, recruitment
+from ..model.stimulation import OFF, Stim
 from .integrate import MAX_STEP
-from .plant import advance, initial_state
+from .loop import LoopResult, run_loop, whole_periods
 from .result import SimulationResult
+
+__all__ = [
+    "Schedule",
+    "ScheduleController",
+    "no_stimulation",
+    "constant",
+    "simulate_open_loop",
+    "simulate_batch_open_loop",
+    "whole_periods",
+]
 
 Schedule = Callable[[float], tuple[Stim, Stim]]
 """Stimulation as a function of time: t -> (quadriceps, hamstrings)."""
-
-
-def whole_periods(duration: float, period: float) -> int:
-    """Number of periods in ``duration``; a duration that is not a whole number of periods is an error."""
-    n = duration / period
-    if n < 1 - 1e-9 or abs(n - round(n)) > 1e-6 * max(1.0, n):
-        raise ValueError(
-            f"duration {duration:g} s is not a whole number of {period:g} s periods "
-            f"(nearest: {max(1, round(n)) * period:g} s)"
-        )
-    return int(round(n))
 
 
 def no_stimulation(t: float) -> tuple[Stim, Stim]:
@@ -50,6 +53,80 @@ def constant(quadriceps: Stim = OFF, hamstrings: Stim = OFF, start: float = 0.0,
     return schedule
 
 
+@dataclass(frozen=True)
+class ScheduleController:
+    """The schedule's stimulation at ``obs.t``, whatever is measured (the controller of an open loop)."""
+
+    schedule: Schedule
+    name: str = "open-loop"
+
+    def reset(self, obs):
+        """No state."""
+        return None
+
+    def step(self, state, obs):
+        """The scheduled command."""
+        q, h = self.schedule(obs.t)
+        return (q, h), None, {}
+
+    def reset_batch(self, obs):
+        """No state."""
+        return None
+
+    def step_batch(self, state, obs):
+        """The scheduled command, for every plant."""
+        q, h = self.schedule(obs.t)
+        row = np.array([[q.current, q.pulse_width, q.frequency], [h.current, h.pulse_width, h.frequency]], float)
+        return np.broadcast_to(row, (obs.n, 2, 3)), None, {}
+
+
+def _no_reference(t: float) -> float:
+    return math.nan
+
+
+def simulate_batch_open_loop(
+    plants: Sequence[Subject],
+    schedule: Schedule = no_stimulation,
+    duration: float = 10.0,
+    theta0_deg: float | Sequence[float] = 90.0,
+    period: float = 0.01,
+    torque: Callable[[float], float] | None = None,
+    omega0_deg_s: float | Sequence[float] = 0.0,
+    method: str = "rk4",
+    max_step: float = MAX_STEP,
+) -> LoopResult:
+    """N plants under one open-loop stimulation ``schedule``, sampled every ``period`` s and held.
+
+    Parameters
+    ----------
+    plants : the plants' parameters
+    schedule : t -> (quadriceps, hamstrings) stimulation
+    duration : simulated time [s], a whole number of periods
+    theta0_deg, omega0_deg_s : initial knee angle(s) [deg] and velocity (velocities) [deg/s]
+    period : sampling period of the schedule and of the result [s]
+    torque : optional external torque t -> N m (positive flexes)
+    method : ``"rk4"`` (fast, pulse-aligned) or ``"reference"`` (adaptive DOP853, rtol 1e-10)
+    max_step : largest RK4 step [s]
+    """
+    if not (isinstance(duration, (int, float)) and duration > 0):
+        raise ValueError(f"duration must be > 0 s, got {duration}")
+    if not period > 0:
+        raise ValueError(f"period must be > 0 s, got {period}")
+    whole_periods(duration, period)
+    return run_loop(
+        plants,
+        ScheduleController(schedule),
+        _no_reference,
+        duration,
+        theta0=np.radians(np.asarray(theta0_deg, dtype=float)),
+        omega0=np.radians(np.asarray(omega0_deg_s, dtype=float)),
+        period=period,
+        torque=torque,
+        method=method,
+        max_step=max_step,
+    )
+
+
 def simulate_open_loop(
     subject: Subject,
     schedule: Schedule = no_stimulation,
@@ -61,39 +138,8 @@ def simulate_open_loop(
     method: str = "rk4",
     max_step: float = MAX_STEP,
 ) -> SimulationResult:
-    """Simulate the full model; the schedule and torque are sampled every ``period`` s and held.
-
-    Parameters
-    ----------
-    subject : the plant's parameters
-    schedule : t -> (quadriceps, hamstrings) stimulation
-    duration : simulated time [s], > 0
-    theta0_deg, omega0_deg_s : initial knee angle [deg] and velocity [deg/s]
-    period : sampling period of the schedule and of the result [s]
-    torque : optional external torque t -> N m (positive flexes)
-    method : ``"rk4"`` (fast, pulse-aligned) or ``"reference"`` (adaptive DOP853, rtol 1e-10)
-    """
-    if not duration > 0:
-        raise ValueError(f"duration must be > 0 s, got {duration}")
-    if not period > 0:
-        raise ValueError(f"period must be > 0 s, got {period}")
-    n = whole_periods(duration, period)
-    p = param_vector(subject)
-    muscles = (subject.quadriceps, subject.hamstrings)
-    state = initial_state(np.radians(theta0_deg), np.radians(omega0_deg_s))
-    xs = np.empty((n + 1, 6))
-    stim = np.zeros((n + 1, 2, 3))
-    alpha = np.zeros((n + 1, 2))
-    tau = np.zeros(n + 1)
-    times = np.arange(n + 1) * period
-    for k in range(n + 1):
-        t = times[k]
-        cmd = schedule(t)
-        tq = torque(t) if torque is not None else 0.0
-        xs[k] = state.x
-        stim[k] = [[c.current, c.pulse_width, c.frequency] for c in cmd]
-        alpha[k] = [recruitment(c.current, c.pulse_width, m) if c.on else 0.0 for c, m in zip(cmd, muscles)]
-        tau[k] = tq
-        if k < n:
-            state = advance(state, cmd, times[k + 1], subject, tau_ext=tq, method=method, max_step=max_step, p=p)
-    return SimulationResult(times, xs, stim, alpha, np.full(n + 1, np.nan), tau)
+    """One plant under ``schedule``: :func:`simulate_batch_open_loop` with N = 1 (same parameters)."""
+    out = simulate_batch_open_loop(
+        [subject], schedule, duration, theta0_deg, period, torque, omega0_deg_s, method, max_step
+    )
+    return out.run(0).result

@@ -36,12 +36,15 @@ import numpy as np
 
 from ..model.knee import param_vector
 from ..model.params import Muscle, Subject
-from ..model.stimulation import Stim
-from .integrate import MAX_STEP, _addr, integrate_segment, n_steps, run_one
+from ..model.stimulation import Stim, recruitment
+from .integrate import MAX_STEP, _addr, integrate_segment, n_steps, run_one, run_schedule
 
 __all__ = [
     "Channel",
     "PlantState",
+    "PlantBatch",
+    "BatchState",
+    "advance_batch",
     "initial_state",
     "advance",
     "step_schedule",
@@ -277,3 +280,164 @@ def advance(
     if lh is not None:
         ham = Channel(t0 + lh, a_h)
     return PlantState(t=float(t_end), x=x, quad=quad, ham=ham)
+
+
+# ----------------------------------------------------------------------------- N plants in lockstep
+
+
+@dataclass(frozen=True, eq=False)
+class PlantBatch:
+    """N plants' parameters, prepared once for :func:`advance_batch`.
+
+    Attributes
+    ----------
+    subjects : the N subjects
+    p : (N, N_PARAMS) parameter vectors
+    timing : per plant, the two channels' pulse-train timing (see :func:`step_schedule`)
+    """
+
+    subjects: tuple[Subject, ...]
+    p: np.ndarray
+    timing: tuple
+    _groups: tuple = field(default=(), repr=False)
+
+    @classmethod
+    def of(cls, subjects) -> PlantBatch:
+        """The batch of ``subjects`` (a sequence of :class:`~fesknee.model.params.Subject`)."""
+        subjects = tuple(subjects)
+        if not subjects:
+            raise ValueError("a batch needs at least one plant")
+        if not all(isinstance(s, Subject) for s in subjects):
+            raise ValueError("plants must be Subject objects (use Subject.replace for Monte-Carlo draws)")
+        p = np.ascontiguousarray([s.vector() for s in subjects], dtype=float)
+        p.flags.writeable = False
+        timing = tuple((_timing(s.quadriceps), _timing(s.hamstrings)) for s in subjects)
+        groups: dict = {}
+        for i, s in enumerate(subjects):  # plants sharing a muscle share one vectorised recruitment call
+            groups.setdefault((s.quadriceps, s.hamstrings), []).append(i)
+        return cls(subjects, p, timing, tuple((k, np.array(v)) for k, v in groups.items()))
+
+    @property
+    def n(self) -> int:
+        """Number of plants N."""
+        return len(self.subjects)
+
+    def alphas(self, stim: np.ndarray) -> np.ndarray:
+        """(N, 2) recruitment of the commands ``stim`` (N, 2, 3) = (mA, us, Hz); 0 where a channel is off."""
+        stim = np.asarray(stim, dtype=float)
+        out = np.zeros((self.n, 2))
+        on = np.all(stim > 0, axis=2)
+        for muscles, idx in self._groups:
+            for c, m in enumerate(muscles):
+                a = np.asarray(recruitment(stim[idx, c, 0], stim[idx, c, 1], m), dtype=float)
+                out[idx, c] = np.where(on[idx, c], a, 0.0)
+        return out
+
+
+@dataclass(frozen=True, eq=False)
+class BatchState:
+    """N plant states at one common time: states (N, 6), last pulse (N, 2) and its recruitment (N, 2)."""
+
+    t: float
+    x: np.ndarray
+    last_pulse: np.ndarray
+    alpha: np.ndarray
+
+    @classmethod
+    def of(cls, states) -> BatchState:
+        """The batch of N :class:`PlantState` (all at the same time)."""
+        states = list(states)
+        t = states[0].t
+        if any(abs(s.t - t) > _EPS for s in states):
+            raise ValueError("the plant states of a batch must all be at the same time")
+        return cls(
+            float(t),
+            np.array([s.x for s in states], dtype=float).reshape(len(states), 6),
+            np.array([[s.quad.last_pulse, s.ham.last_pulse] for s in states], dtype=float),
+            np.array([[s.quad.alpha, s.ham.alpha] for s in states], dtype=float),
+        )
+
+    @classmethod
+    def initial(cls, theta, omega=0.0, t: float = 0.0) -> BatchState:
+        """Muscles relaxed, knees at ``theta`` (N,) [rad] moving at ``omega`` [rad/s]."""
+        theta = np.atleast_1d(np.asarray(theta, dtype=float))
+        n = len(theta)
+        x = np.zeros((n, 6))
+        x[:, 4], x[:, 5] = theta, np.broadcast_to(np.asarray(omega, dtype=float), (n,))
+        return cls(float(t), x, np.full((n, 2), -math.inf), np.zeros((n, 2)))
+
+    @property
+    def n(self) -> int:
+        """Number of plants N."""
+        return self.x.shape[0]
+
+    def item(self, i: int) -> PlantState:
+        """Plant ``i``'s :class:`PlantState`."""
+        return PlantState(
+            self.t,
+            self.x[i].copy(),
+            Channel(float(self.last_pulse[i, 0]), float(self.alpha[i, 0])),
+            Channel(float(self.last_pulse[i, 1]), float(self.alpha[i, 1])),
+        )
+
+
+def advance_batch(
+    state: BatchState,
+    stim: np.ndarray,
+    t_end: float,
+    plants: PlantBatch,
+    tau_ext=0.0,
+    max_step: float = MAX_STEP,
+) -> BatchState:
+    """:func:`advance` for N plants in lockstep, in one compiled call; plant i's numbers are :func:`advance`'s.
+
+    Parameters
+    ----------
+    state : the N plants' state
+    stim : (N, 2, 3) commands (quadriceps, hamstrings) x (mA, us, Hz) held until ``t_end``
+    t_end : [s]
+    plants : the N plants' parameters (:meth:`PlantBatch.of`)
+    tau_ext : external torque [N m], shared or (N,)
+    max_step : largest RK4 step [s]
+    """
+    t0 = state.t
+    if t_end < t0 - _EPS:
+        raise ValueError(f"t_end ({t_end}) is before the state's time ({t0})")
+    n = state.n
+    stim = np.asarray(stim, dtype=float).reshape(n, 2, 3)
+    on = np.all(stim > 0, axis=2)
+    alpha = plants.alphas(stim)
+    if t_end - t0 <= _EPS:
+        return BatchState(float(t_end), state.x.copy(), state.last_pulse, state.alpha)
+    T = t_end - t0
+    rel = (state.last_pulse - t0).tolist()
+    freq = stim[:, :, 2].tolist()
+    onl = on.tolist()
+    groups: dict = {}
+    for i in range(n):
+        per = (1.0 / freq[i][0] if onl[i][0] else None, 1.0 / freq[i][1] if onl[i][1] else None)
+        sched = step_schedule(T, (rel[i][0], rel[i][1]), per, plants.timing[i], max_step)
+        groups.setdefault(id(sched), (sched, []))[1].append(i)
+    A = np.zeros((n, 6))
+    A[:, 1], A[:, 2], A[:, 4], A[:, 5] = state.alpha[:, 0], alpha[:, 0], state.alpha[:, 1], alpha[:, 1]
+    tau = np.ascontiguousarray(np.broadcast_to(np.asarray(tau_ext, dtype=float), (n,)))
+    x = np.array(state.x, dtype=float, order="C")
+    if len(groups) == 1:
+        ((sched, _),) = groups.values()
+        run_schedule(x, plants.p, sched.h, sched.u_ch, sched.source, A, tau, shared_schedule=True)
+    else:
+        s_max = max(len(g[0].h) for g in groups.values())
+        h = np.zeros((n, s_max))
+        u_ch = np.zeros((n, s_max, 2))
+        src = np.zeros((n, s_max, 2), dtype=np.intc)
+        for sched, idx in groups.values():
+            m = len(sched.h)
+            h[idx, :m], u_ch[idx, :m], src[idx, :m] = sched.h, sched.u_ch, sched.source
+        run_schedule(x, plants.p, h, u_ch, src, A, tau)
+    last, ch_alpha = state.last_pulse.copy(), state.alpha.copy()
+    for sched, idx in groups.values():
+        for c in range(2):
+            if sched.last_pulse[c] is not None:
+                last[idx, c] = t0 + sched.last_pulse[c]
+                ch_alpha[idx, c] = alpha[idx, c]
+    return BatchState(float(t_end), x, last, ch_alpha)

@@ -36,7 +36,7 @@ def simulate_reduced(
     for k in range(n):
         u = [alpha(times[k]), 0.0]
         sol = solve_ivp(
-            lambda t, y: np.asarray(REDUCED_RHS[sv](y, u, p, frequency)).ravel(),
+            lambda t, y, u=u: np.asarray(REDUCED_RHS[sv](y, u, p, frequency)).ravel(),
             (times[k], times[k + 1]),
             xs[k],
             rtol=1e-8,

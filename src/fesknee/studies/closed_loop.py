@@ -15,10 +15,10 @@ import numpy as np
 
 from ..control.registry import make_controller
 from ..model.params import Subject
-from ..simulation.closed_loop import simulate_closed_loop
 from ..simulation.metrics import tracking_metrics
 from .open_loop import StudyOutput
 from .scenarios import Scenario
+from .simulate import simulate_closed_loop
 
 
 def run_closed_loop(
@@ -61,7 +61,7 @@ def run_closed_loop(
             ctrl,
             lambda t: float(np.radians(scenario.reference_deg(t))),
             T,
-            theta0_deg=th0,
+            theta0=float(np.radians(th0)),
             torque=scenario.torque,
             noise_deg=noise_deg,
             seed=seed,
@@ -87,7 +87,7 @@ def run_closed_loop(
         ]
     metrics["perturbation_input_deviation"] = input_deviation(main_run, scenario)
     if faults:
-        from ..safety.faults import fault_report
+        from .fault_matrix import fault_report
 
         metrics["faults"] = fault_report(
             main_run,

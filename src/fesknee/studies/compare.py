@@ -7,13 +7,10 @@ import shutil
 import tempfile
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from .._figure import subplots
 from .closed_loop import run_closed_loop  # noqa: E402
 
 TABLE_COLUMNS = (
@@ -58,7 +55,7 @@ def overlay_figures(outputs: dict, title: str = ""):
     }
     figs = {}
     for key, (label, get) in signals.items():
-        fig, ax = plt.subplots(figsize=(8, 3.2))
+        fig, ax = subplots(figsize=(8, 3.2))
         for i, (n, o) in enumerate(outputs.items()):
             ax.plot(o.result.time, get(o.result), color=f"C{i}", label=n, lw=1.2)
         if key == "theta":
@@ -86,7 +83,6 @@ def compare_controllers(scenario, plant, names, out, model=None) -> list[Path]:
         (tmp / "metrics.md").write_text(table.to_markdown(index=False) if _has_tabulate() else _markdown(table))
         for key, fig in overlay_figures(outputs, f"{scenario.name} — {plant.name}").items():
             fig.savefig(tmp / f"{key}.png", dpi=110)
-            plt.close(fig)
         for n, o in outputs.items():
             o.result.write_csv(tmp / f"trajectory_{n}.csv", ("s",) if "s" in o.result.extra else ())
         out.mkdir(parents=True, exist_ok=True)

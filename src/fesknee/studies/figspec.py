@@ -50,13 +50,11 @@ _DASH_MPL = {"solid": "-", "dash": "--", "dot": ":", "dashdot": "-."}
 
 def save_static(spec: FigureSpec, folder: Path) -> tuple[Path, Path]:
     """Write ``key.png`` and ``key.svg`` with matplotlib; return both paths."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # no pyplot: no backend switch, nothing left open
 
     n = len(spec.panels)
-    fig, axes = plt.subplots(n, 1, figsize=(8, 2.4 * n + 0.6), sharex=spec.kind == "line", squeeze=False)
+    fig = Figure(figsize=(8, 2.4 * n + 0.6))
+    axes = fig.subplots(n, 1, sharex=spec.kind == "line", squeeze=False)
     for ax, panel in zip(axes[:, 0], spec.panels):
         for i, tr in enumerate(panel.traces):
             x, y = np.asarray(tr.x, float), np.asarray(tr.y, float)
@@ -87,7 +85,6 @@ def save_static(spec: FigureSpec, folder: Path) -> tuple[Path, Path]:
     png, svg = folder / f"{spec.key}.png", folder / f"{spec.key}.svg"
     fig.savefig(png, dpi=110)
     fig.savefig(svg)
-    plt.close(fig)
     return png, svg
 
 

@@ -2,16 +2,14 @@
 
 from __future__ import annotations
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import numpy as np
+from matplotlib.figure import Figure
 
 
 def plot_trajectory(result, title: str = "", others: dict | None = None, path=None):
     """Angle (with reference), forces and stimulation currents against time; optionally saved."""
-    fig, axes = plt.subplots(3, 1, figsize=(8, 7.5), sharex=True)
+    fig = Figure(figsize=(8, 7.5))  # no pyplot: no backend switch, nothing left open
+    axes = fig.subplots(3, 1, sharex=True)
     ax = axes[0]
     ax.plot(result.time, result.theta_deg, label="θ", color="C0")
     if np.any(np.isfinite(result.theta_ref)):
@@ -38,5 +36,4 @@ def plot_trajectory(result, title: str = "", others: dict | None = None, path=No
     fig.tight_layout()
     if path is not None:
         fig.savefig(path, dpi=110)
-        plt.close(fig)
     return fig

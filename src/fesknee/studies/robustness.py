@@ -506,17 +506,14 @@ def _versions() -> dict:
 
 def plot_sweep(spec: SweepSpec, df, out: Path) -> list[Path]:
     """Write ``rmse_hist.png``, ``settling_hist.png`` and ``params_vs_rmse.png`` into ``out``."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from .._figure import subplots
 
     out = Path(out)
     title = f"{spec.controller} on {Path(spec.scenario).stem}: {len(df)} runs, ±{spec.spread:g} {spec.distribution}"
     files = []
     ok = df["success"].to_numpy()
 
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig, ax = subplots(figsize=(6, 4))
     r = df["rmse_deg"].to_numpy(dtype=float)
     r = r[np.isfinite(r)]
     ax.hist(r, bins=min(50, max(5, len(r) // 10)), color="tab:blue")
@@ -526,9 +523,8 @@ def plot_sweep(spec: SweepSpec, df, out: Path) -> list[Path]:
     fig.tight_layout()
     files.append(out / "rmse_hist.png")
     fig.savefig(files[-1], dpi=120)
-    plt.close(fig)
 
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig, ax = subplots(figsize=(6, 4))
     s = df["settling_time_s"].to_numpy(dtype=float)
     never = int(np.sum(~np.isfinite(s)))
     s = s[np.isfinite(s)]
@@ -540,12 +536,11 @@ def plot_sweep(spec: SweepSpec, df, out: Path) -> list[Path]:
     fig.tight_layout()
     files.append(out / "settling_hist.png")
     fig.savefig(files[-1], dpi=120)
-    plt.close(fig)
 
     k = len(spec.params)
     cols = min(k, 4)
     rows = math.ceil(k / cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 3.0 * rows), squeeze=False, sharey=True)
+    fig, axes = subplots(rows, cols, figsize=(3.2 * cols, 3.0 * rows), squeeze=False, sharey=True)
     rm = df["rmse_deg"].to_numpy(dtype=float)
     for j, p in enumerate(spec.params):
         ax = axes[j // cols][j % cols]
@@ -562,7 +557,6 @@ def plot_sweep(spec: SweepSpec, df, out: Path) -> list[Path]:
     fig.tight_layout()
     files.append(out / "params_vs_rmse.png")
     fig.savefig(files[-1], dpi=120)
-    plt.close(fig)
     return files
 
 

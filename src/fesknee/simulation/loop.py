@@ -1,0 +1,311 @@
+"""The one closed loop: N plants in lockstep, sample by sample; the only owner of time.
+
+Every period Ts, for all N plants at once (one sample is one call of each)::
+
+    θ(t) --sensor--> ObservationBatch --controller.step_batch--> commands (N, 2, 3)
+         --link--> delivered (N, 2, 3) --advance_batch, held over Ts--> θ(t + Ts)
+
+The plant is the full model with its pulse trains (:func:`~fesknee.simulation.plant.advance_batch`).
+The controller is anything following :mod:`fesknee.control.base` (a scalar controller is stepped once
+per plant by :func:`~fesknee.control.base.as_batch`). The sensor and the link are hooks: the default
+sensor adds seeded Gaussian noise and quantisation, the default link delivers every command; fault
+injection (``fesknee.safety.faults``) and device watchdogs plug in as wrappers of these hooks. This
+module applies no stimulation envelope: the safety chain wraps the controller
+(``fesknee.safety``), and :func:`fesknee.simulate_closed_loop` always builds one.
+
+Run i's numbers depend on its own plant, seed and the shared inputs only, never on N or on the
+other runs of the batch.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from ..control.base import ObservationBatch, as_batch
+from ..model.params import Subject
+from ..model.stimulation import Stim
+from .closed_loop import ClosedLoopRun
+from .integrate import MAX_STEP
+from .plant import BatchState, PlantBatch, advance, advance_batch
+from .result import SimulationResult
+
+__all__ = [
+    "run_loop",
+    "whole_periods",
+    "LoopResult",
+    "NoisySensor",
+    "PerfectLink",
+    "SensorRun",
+    "LinkRun",
+    "MAX_DURATION_S",
+]
+
+MAX_DURATION_S = 4 * 3600.0
+"""Longest simulated time of one call [s] (a guard against a mistyped duration)."""
+
+
+class SensorRun(Protocol):
+    """A sensor during one run of N plants: the measurement of the true angles at ``t``."""
+
+    def measure(self, t: float, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """(measured angles (N,) [rad], the samples' time stamps (N,) [s] -- NaN: no sample -- or None: at ``t``)."""
+
+
+class LinkRun(Protocol):
+    """The link to the stimulators during one run: what reaches each plant of the commands sent."""
+
+    def deliver(self, t: float, commands: np.ndarray) -> tuple[np.ndarray, list[tuple[int, str]]]:
+        """(delivered commands (N, 2, 3), events as (run index, 'source:reason'))."""
+
+
+@dataclass(frozen=True)
+class NoisySensor:
+    """The default sensor: the true angle plus seeded Gaussian noise, then quantised.
+
+    Attributes
+    ----------
+    noise_sd : standard deviation of the noise [rad]
+    quantization : quantisation step [rad] (0: none)
+    """
+
+    noise_sd: float = 0.0
+    quantization: float = 0.0
+
+    def __post_init__(self):
+        for name in ("noise_sd", "quantization"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0 rad, got {v!r}")
+
+    def start(self, seeds: Sequence[int]) -> SensorRun:
+        """The sensor of one run: one generator per plant, ``numpy.random.default_rng(seeds[i])``."""
+        return _NoisyRun(self, [np.random.default_rng(int(s)) for s in seeds])
+
+
+@dataclass
+class _NoisyRun:
+    spec: NoisySensor
+    rngs: list
+
+    def measure(self, t: float, theta: np.ndarray) -> tuple[np.ndarray, None]:
+        meas = np.array(theta, dtype=float)
+        if self.spec.noise_sd > 0:
+            meas = meas + self.spec.noise_sd * np.array([r.standard_normal() for r in self.rngs])
+        q = self.spec.quantization
+        if q > 0:
+            meas = q * np.round(meas / q)
+        return meas, None
+
+
+@dataclass(frozen=True)
+class PerfectLink:
+    """The default link: every command reaches its plant at once."""
+
+    def start(self, n: int) -> LinkRun:
+        """The link of one run of ``n`` plants."""
+        return _Perfect()
+
+
+class _Perfect:
+    def deliver(self, t: float, commands: np.ndarray) -> tuple[np.ndarray, list]:
+        return commands, []
+
+
+@dataclass(frozen=True)
+class LoopResult:
+    """N closed-loop runs on a common time grid.
+
+    Attributes
+    ----------
+    time : (n,) [s]
+    states : (N, n, 6) full-model states
+    stim : (N, n, 2, 3) commands delivered to the plants: (quadriceps, hamstrings) x (mA, us, Hz)
+    alpha : (N, n, 2) recruitment of the delivered commands
+    theta_meas : (N, n) measured angles [rad] (NaN: no sample)
+    theta_ref : (n,) reference [rad]
+    tau_ext : (n,) external torque [N m]
+    info : the controller's ``info`` values, each (N, n)
+    events : per run, ``(t, 'source:reason')`` of the controller chain and the link
+    """
+
+    time: np.ndarray
+    states: np.ndarray
+    stim: np.ndarray
+    alpha: np.ndarray
+    theta_meas: np.ndarray
+    theta_ref: np.ndarray
+    tau_ext: np.ndarray
+    info: dict[str, np.ndarray] = field(default_factory=dict)
+    events: list[list[tuple[float, str]]] = field(default_factory=list)
+
+    @property
+    def n_runs(self) -> int:
+        """Number of runs N."""
+        return self.states.shape[0]
+
+    @property
+    def theta_deg(self) -> np.ndarray:
+        """(N, n) knee flexion angle [deg]."""
+        return np.degrees(self.states[:, :, 4])
+
+    def run(self, i: int) -> ClosedLoopRun:
+        """Run ``i`` as a :class:`~fesknee.simulation.closed_loop.ClosedLoopRun`."""
+        info = {k: v[i] for k, v in self.info.items()}
+        extra = {k: v for k, v in info.items() if k == "s"}
+        res = SimulationResult(
+            self.time, self.states[i], self.stim[i], self.alpha[i], self.theta_ref, self.tau_ext, extra
+        )
+        return ClosedLoopRun(res, info, list(self.events[i]) if self.events else [], self.theta_meas[i])
+
+
+def whole_periods(duration: float, period: float) -> int:
+    """Number of periods in ``duration``; a duration that is not a whole number of periods is an error."""
+    n = duration / period
+    if n < 1 - 1e-9 or abs(n - round(n)) > 1e-6 * max(1.0, n):
+        raise ValueError(
+            f"duration {duration:g} s is not a whole number of {period:g} s periods "
+            f"(nearest: {max(1, round(n)) * period:g} s)"
+        )
+    return int(round(n))
+
+
+def _broadcast(value, n: int, name: str) -> np.ndarray:
+    a = np.asarray(value, dtype=float)
+    if a.ndim == 0:
+        a = np.full(n, float(a))
+    if a.shape != (n,):
+        raise ValueError(f"{name} must be one number or one per plant ({n}), got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} must be finite, got {a}")
+    return a
+
+
+def run_loop(
+    plants: Subject | Sequence[Subject],
+    controller: Any,
+    reference: Callable[[float], float],
+    duration: float,
+    *,
+    theta0: float | Sequence[float] = math.pi / 2,
+    omega0: float | Sequence[float] = 0.0,
+    period: float = 0.01,
+    torque: Callable[[float], float] | None = None,
+    reference_rate: Callable[[float], float] | None = None,
+    sensor: Any = None,
+    link: Any = None,
+    seeds: int | Sequence[int] = 0,
+    method: str = "rk4",
+    max_step: float = MAX_STEP,
+) -> LoopResult:
+    """Run ``controller`` on N ``plants`` in lockstep for ``duration`` seconds (see the module docstring).
+
+    Parameters
+    ----------
+    plants : one subject or N subjects (the plants' parameters; the controller has its own model)
+    controller : one controller design for all plants (:mod:`fesknee.control.base`)
+    reference : t [s] -> reference angle [rad], shared by the plants
+    duration : simulated time [s], a whole number of periods, at most :data:`MAX_DURATION_S`
+    theta0 : initial knee angle(s) [rad]
+    omega0 : initial knee angular velocity (velocities) [rad/s]
+    period : sampling period Ts [s]
+    torque : external torque t [s] -> N m (positive flexes), held over each period
+    reference_rate : t [s] -> reference rate [rad/s] (default 0: a piecewise-constant reference)
+    sensor : an object with ``start(seeds) -> SensorRun`` (default :class:`NoisySensor` without noise)
+    link : an object with ``start(n) -> LinkRun`` (default :class:`PerfectLink`)
+    seeds : the sensor's seed per plant (one number: the same seed for every plant)
+    method : ``"rk4"`` (compiled, fixed steps of at most ``max_step``) or ``"reference"`` (adaptive
+        DOP853 per pulse segment, for validation; one plant at a time)
+    max_step : largest RK4 step [s]
+
+    Returns
+    -------
+    LoopResult
+    """
+    plants = [plants] if isinstance(plants, Subject) else list(plants)
+    batch = PlantBatch.of(plants)
+    N = batch.n
+    if not (isinstance(period, (int, float)) and math.isfinite(period) and period > 0):
+        raise ValueError(f"period must be a finite number > 0 s, got {period!r}")
+    if not (isinstance(duration, (int, float)) and math.isfinite(duration) and 0 < duration <= MAX_DURATION_S):
+        raise ValueError(f"duration must be within (0, {MAX_DURATION_S:g}] s, got {duration!r}")
+    if method not in ("rk4", "reference"):
+        raise ValueError(f"unknown integration method '{method}': use 'rk4' or 'reference'")
+    n = whole_periods(duration, period)
+    theta0 = _broadcast(theta0, N, "theta0")
+    omega0 = _broadcast(omega0, N, "omega0")
+    seeds = [int(seeds)] * N if np.ndim(seeds) == 0 else [int(s) for s in seeds]
+    if len(seeds) != N:
+        raise ValueError(f"got {len(seeds)} seeds for {N} plants")
+    sense = (sensor if sensor is not None else NoisySensor()).start(seeds)
+    deliver = (link if link is not None else PerfectLink()).start(N)
+    ctrl = as_batch(controller)
+    times = np.arange(n + 1) * period
+    xs = np.empty((n + 1, N, 6))
+    stim = np.zeros((n + 1, N, 2, 3))
+    meas_log = np.empty((n + 1, N))
+    ref, tau = np.empty(n + 1), np.zeros(n + 1)
+    info: dict[str, np.ndarray] = {}
+    events: list[list[tuple[float, str]]] = [[] for _ in range(N)]
+    state = BatchState.initial(theta0, omega0)
+    singles = [state.item(i) for i in range(N)] if method == "reference" else None
+    cstate = None
+    zeros = np.zeros(N)
+    for k in range(n + 1):
+        t = float(times[k])
+        r = float(reference(t))
+        rate = float(reference_rate(t)) if reference_rate is not None else 0.0
+        tq = float(torque(t)) if torque is not None else 0.0
+        ref[k], tau[k] = r, tq
+        xs[k] = state.x
+        theta, stamp = sense.measure(t, state.x[:, 4])
+        meas_log[k] = theta
+        obs = ObservationBatch(t, theta, np.full(N, r), zeros + rate, period, stamp)
+        if cstate is None:
+            cstate = ctrl.reset_batch(obs)
+        cmds, cstate, values = ctrl.step_batch(cstate, obs)
+        evs = values.get("events")
+        if evs is not None:
+            for i, ev in enumerate(evs):
+                if ev:
+                    events[i].extend((t, str(e)) for e in ev)
+        for key, v in values.items():
+            if key == "events":
+                continue
+            if key not in info:
+                info[key] = np.full((n + 1, N), np.nan)
+            info[key][k] = v
+        cmds, link_events = deliver.deliver(t, np.asarray(cmds, dtype=float))
+        for i, e in link_events:
+            events[i].append((t, e))
+        stim[k] = cmds
+        if k < n:
+            t_next = float(times[k + 1])
+            if singles is None:
+                state = advance_batch(state, cmds, t_next, batch, tq, max_step)
+            else:
+                singles = [
+                    advance(st, _pair(cmds[i]), t_next, pl, tau_ext=tq, method=method, max_step=max_step)
+                    for i, (st, pl) in enumerate(zip(singles, plants, strict=True))
+                ]
+                state = BatchState.of(singles)
+    alpha = np.stack([batch.alphas(stim[k]) for k in range(n + 1)])
+    return LoopResult(
+        times,
+        xs.transpose(1, 0, 2).copy(),
+        stim.transpose(1, 0, 2, 3).copy(),
+        alpha.transpose(1, 0, 2).copy(),
+        meas_log.T.copy(),
+        ref,
+        tau,
+        {k: v.T.copy() for k, v in info.items()},
+        events,
+    )
+
+
+def _pair(row: np.ndarray) -> tuple[Stim, Stim]:
+    return Stim(*map(float, row[0])), Stim(*map(float, row[1]))

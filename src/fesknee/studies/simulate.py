@@ -1,0 +1,165 @@
+"""Simulating a controller on a plant: the one loop behind the safety chain, with its faults.
+
+:func:`simulate_closed_loop` (one plant) and :func:`simulate_batch` (N plants in lockstep) build the
+safety chain (:func:`fesknee.safety.chain.safety_chain`), plug the injected faults into the loop's
+sensor, controller and link, and run :func:`fesknee.simulation.loop.run_loop`. Every command passes
+the envelope; ``safety="supervised"`` adds the real-time loop's supervisor. Angles are radians.
+
+Examples
+--------
+>>> from fesknee.model.params import load_subject
+>>> from fesknee.control.registry import make_controller
+>>> s = load_subject("healthy")
+>>> run = simulate_closed_loop(s, make_controller("pid", s), lambda t: 1.2, duration=1.0)
+>>> len(run.result.time)
+101
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from ..model.params import Subject
+from ..safety.chain import SAFETY_MODES, safety_chain
+from ..safety.envelope import Envelope
+from ..safety.faults import DeviceLink, FaultyController, FaultySensor, as_faults
+from ..safety.supervisor import Supervisor, SupervisorConfig
+from ..simulation.closed_loop import ClosedLoopRun
+from ..simulation.loop import LoopResult, NoisySensor, run_loop
+
+__all__ = ["simulate_closed_loop", "simulate_batch", "CONTROLLER_FAULTS"]
+
+CONTROLLER_FAULTS = ("controller-exception", "solver-failure", "overrun")
+"""Fault kinds injected into the controller (the others act on the sensor or the link)."""
+
+
+def _chain(controller, subject, safety, envelope, supervisor, faults):
+    if safety not in SAFETY_MODES:
+        raise ValueError(f"unknown safety chain '{safety}': use one of {', '.join(SAFETY_MODES)}")
+    inject = any(f.kind in CONTROLLER_FAULTS for f in faults)
+    if isinstance(controller, Supervisor):  # already a chain: keep it (and its envelope)
+        if inject:
+            controller = dataclasses.replace(controller, controller=FaultyController(controller.controller, faults))
+        return controller
+    if inject:
+        controller = FaultyController(controller, faults)
+    return safety_chain(controller, subject, safety, envelope, supervisor if safety == "supervised" else None)
+
+
+def _hooks(faults, noise_deg, quantization_deg, duration):
+    for f in faults:
+        if f.start > duration + 1e-9:
+            raise ValueError(f"fault '{f.spec}' starts after the end of the run ({duration:g} s)")
+    sensor = NoisySensor(math.radians(noise_deg), math.radians(quantization_deg))
+    if any(f.kind.startswith("sensor-") for f in faults):
+        sensor = FaultySensor(faults, sensor)
+    link = DeviceLink(faults) if any(f.kind == "device-disconnect" for f in faults) else None
+    return sensor, link
+
+
+def simulate_batch(
+    plants: Sequence[Subject],
+    controller: Any,
+    reference: Callable[[float], float],
+    duration: float,
+    *,
+    theta0: float | Sequence[float] = math.pi / 2,
+    period: float = 0.01,
+    torque: Callable[[float], float] | None = None,
+    reference_rate: Callable[[float], float] | None = None,
+    safety: str = "envelope",
+    envelope: Envelope | None = None,
+    supervisor: SupervisorConfig | None = None,
+    noise_deg: float = 0.0,
+    quantization_deg: float = 0.0,
+    seeds: int | Sequence[int] = 0,
+    method: str = "rk4",
+    faults: Sequence = (),
+) -> LoopResult:
+    """Run ``controller`` behind the safety chain on N ``plants`` in lockstep.
+
+    Parameters
+    ----------
+    plants : N plant subjects (the controller was designed on its own model)
+    controller : a controller (:mod:`fesknee.control.base`), or a ready
+        :class:`~fesknee.safety.supervisor.Supervisor`
+    reference : t [s] -> reference angle [rad]
+    duration : simulated time [s]
+    theta0 : initial knee angle(s) [rad]
+    period : sampling period Ts [s]
+    torque : external torque t [s] -> N m (positive flexes)
+    reference_rate : t [s] -> reference rate [rad/s] (default 0)
+    safety : ``"envelope"`` (the stateless envelope: the chapter's studies) or ``"supervised"``
+    envelope : the envelope (default: the first plant subject's limits)
+    supervisor : the supervisor's configuration (``safety="supervised"``)
+    noise_deg, quantization_deg : measurement noise sd and quantisation step [deg]
+    seeds : measurement-noise seed per plant (one number: the same for all)
+    method : ``"rk4"`` or ``"reference"`` (see :func:`~fesknee.simulation.loop.run_loop`)
+    faults : :class:`~fesknee.safety.faults.Fault` objects or ``KIND@T[:DURATION]`` strings
+
+    Returns
+    -------
+    LoopResult
+    """
+    plants = list(plants)
+    if not plants:
+        raise ValueError("a batch needs at least one plant")
+    faults = as_faults(faults)
+    for name, v in (("noise_deg", noise_deg), ("quantization_deg", quantization_deg)):
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+            raise ValueError(f"{name} must be a finite number >= 0 deg, got {v!r}")
+    sensor, link = _hooks(faults, noise_deg, quantization_deg, duration)
+    chain = _chain(controller, plants[0], safety, envelope, supervisor, faults)
+    return run_loop(
+        plants,
+        chain,
+        reference,
+        duration,
+        theta0=theta0,
+        period=period,
+        torque=torque,
+        reference_rate=reference_rate,
+        sensor=sensor,
+        link=link,
+        seeds=seeds,
+        method=method,
+    )
+
+
+def simulate_closed_loop(
+    plant: Subject,
+    controller: Any,
+    reference: Callable[[float], float],
+    duration: float,
+    *,
+    theta0: float = math.pi / 2,
+    seed: int = 0,
+    **options,
+) -> ClosedLoopRun:
+    """Run ``controller`` behind the safety chain on one ``plant``: :func:`simulate_batch` with N = 1.
+
+    ``seed`` is the measurement noise's seed; every other option is :func:`simulate_batch`'s.
+    """
+    if "seeds" in options:
+        raise TypeError("simulate_closed_loop takes seed=, not seeds=")
+    unknown = set(options) - _OPTIONS
+    if unknown:
+        raise TypeError(f"simulate_closed_loop() got unexpected keyword argument(s) {sorted(unknown)}")
+    return simulate_batch([plant], controller, reference, duration, theta0=theta0, seeds=seed, **options).run(0)
+
+
+_OPTIONS = {
+    "period",
+    "torque",
+    "reference_rate",
+    "safety",
+    "envelope",
+    "supervisor",
+    "noise_deg",
+    "quantization_deg",
+    "method",
+    "faults",
+}
