@@ -48,6 +48,7 @@ def guarded(fn):
 from . import (
     commands,  # noqa: E402,F401  (registers the core commands)
     identify,  # noqa: E402,F401
+    physiology,  # noqa: E402,F401
     robustness,  # noqa: E402,F401
     run,  # noqa: E402,F401
 )

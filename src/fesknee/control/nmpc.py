@@ -78,7 +78,7 @@ from .._codegen import fast_function
 from ..model.knee import N_PARAMS, param_vector
 from ..model.params import Subject
 from ..model.reduced import DEFAULT_FREQUENCY, REDUCED_RHS
-from ..model.stimulation import OFF, Stim
+from ..model.stimulation import OFF, Stim, pulse_width_for
 from .actuation import MIN_ALPHA, Actuation, alpha_to_stim
 from .base import Observation
 
@@ -460,8 +460,7 @@ class NMPC:
             return alpha_to_stim(alpha, m, act)
         if alpha < MIN_ALPHA:
             return OFF
-        charge = m.threshold_charge + alpha * (m.saturation_charge - m.threshold_charge)
-        return Stim(act.current, charge * 1e3 / act.current, act.frequency)
+        return Stim(act.current, pulse_width_for(min(float(alpha), 1.0), act.current, m), act.frequency)
 
     # -- protocol -------------------------------------------------------------------------------
     def reset(self, obs: Observation) -> NMPCState:

@@ -15,7 +15,8 @@ input u = (alpha, tau_ext)::
 
 with β = a r / L0_q (the chapter's b = r/L_c0 when L0_q = L_c0 a),
 b = L_c0 a (Eq. 8), f_v the force-velocity factor at de/dt = r ω / L0_q and mu the
-fitness (both 1 in fesknee 0.1; :func:`~fesknee.model.knee.effective_recruitments`). Compared with the printed Eq. 29: d = +b r / L0_q (printed
+fitness (both 1 in fesknee 0.1; :func:`~fesknee.model.knee.effective_recruitments`).
+Compared with the printed Eq. 29: d = +b r / L0_q (printed
 -r, in the other sign convention), the torque of F is -r F (extension), and
 the K_e θ term, missing in print, is kept.
 

@@ -139,8 +139,10 @@ def recruitment(current_mA, pulse_width_us, muscle):
     >>> bool(np.all(np.diff(a) > 0))
     True
     """
-    if type(current_mA) in (float, int) and type(pulse_width_us) in (float, int) and not isinstance(
-        muscle, RecruitmentCurve
+    if (
+        type(current_mA) in (float, int)
+        and type(pulse_width_us) in (float, int)
+        and not isinstance(muscle, RecruitmentCurve)
     ):
         return _scalar_recruitment(float(current_mA), float(pulse_width_us), muscle)
     i, pw = np.asarray(current_mA, dtype=float), np.asarray(pulse_width_us, dtype=float)
@@ -152,23 +154,33 @@ def recruitment(current_mA, pulse_width_us, muscle):
 
 def _x_for(alpha, lam):
     """Invert alpha = x - lam x (1 - x)(1 - 2x) on [0, 1] (a monotone cubic; closed form)."""
-    alpha = np.asarray(alpha, dtype=float)
-    lam = np.asarray(lam, dtype=float)
-    # x = 1/2 + y:  2 lam y^3 - (1 + lam/2) y + (alpha - 1/2) = 0, the root in [-1/2, 1/2]
+    # x = 1/2 + y:  2 lam y^3 - (1 + lam/2) y + (alpha - 1/2) = 0, its root in [-1/2, 1/2] (trigonometric form)
+    if type(alpha) is float and type(lam) is float:
+        if lam < 1e-9:
+            return alpha
+        p = -(1.0 + lam / 2.0) / (2.0 * lam)
+        r = 2.0 * math.sqrt(-p / 3.0)
+        arg = min(1.0, max(-1.0, 3.0 * (alpha - 0.5) / (2.0 * lam) / (p * r)))
+        return min(1.0, max(0.0, 0.5 + r * math.cos(math.acos(arg) / 3.0 - 2.0 * math.pi / 3.0)))
+    alpha, lam = np.asarray(alpha, dtype=float), np.asarray(lam, dtype=float)
     with np.errstate(divide="ignore", invalid="ignore"):
         p = -(1.0 + lam / 2.0) / (2.0 * lam)
-        q = (alpha - 0.5) / (2.0 * lam)
         r = 2.0 * np.sqrt(-p / 3.0)
-        arg = np.clip(3.0 * q / (p * r), -1.0, 1.0)
+        arg = np.clip(3.0 * (alpha - 0.5) / (2.0 * lam) / (p * r), -1.0, 1.0)
         y = r * np.cos(np.arccos(arg) / 3.0 - 2.0 * np.pi / 3.0)
     return np.where(lam < 1e-9, alpha, np.clip(0.5 + y, 0.0, 1.0))
 
 
 def _strength_for(alpha, muscle):
-    alpha = np.asarray(alpha, dtype=float)
-    if np.any((alpha < 0) | (alpha > 1)) or not np.all(np.isfinite(alpha)):
-        raise ValueError(f"alpha must be in [0, 1], got {alpha}")
-    x = _x_for(alpha, muscle.recruitment_smoothness)
+    """The recruiting strength S [uC] that recruits ``alpha`` (alpha checked to be in [0, 1])."""
+    if type(alpha) is float:
+        if not 0.0 <= alpha <= 1.0:
+            raise ValueError(f"alpha must be in [0, 1], got {alpha}")
+    else:
+        alpha = np.asarray(alpha, dtype=float)
+        if np.any((alpha < 0) | (alpha > 1)) or not np.all(np.isfinite(alpha)):
+            raise ValueError(f"alpha must be in [0, 1], got {alpha}")
+    x = _x_for(alpha, float(muscle.recruitment_smoothness))
     return muscle.threshold_charge + x * (muscle.saturation_charge - muscle.threshold_charge)
 
 
@@ -178,22 +190,37 @@ def pulse_width_for(alpha, current_mA, muscle):
     alpha = 0 maps to the threshold pulse width (no fibres recruited yet). With a strength-duration
     term a current at or below the rheobase of the fibres in question recruits them at no pulse
     width: the answer is then +inf (see :func:`max_recruitment`).
+
+    >>> from fesknee.model.params import load_subject
+    >>> q = load_subject("healthy").quadriceps
+    >>> pw = pulse_width_for(0.5, 80.0, q)
+    >>> round(recruitment(80.0, pw, q), 9)
+    0.5
     """
     if not current_mA > 0:
         raise ValueError(f"current must be > 0 mA, got {current_mA}")
-    s = _strength_for(alpha, muscle)
+    s = _strength_for(alpha if type(alpha) is not int else float(alpha), muscle)
     den = current_mA - muscle.inverse_chronaxie * s
+    if type(s) is float:
+        return 1e3 * s / den if den > 0 else math.inf
     with np.errstate(divide="ignore"):
         pw = np.where(den > 0, 1e3 * s / np.where(den > 0, den, 1.0), np.inf)
     return float(pw) if np.ndim(pw) == 0 else pw
 
 
 def current_for(alpha, pulse_width_us, muscle):
-    """Inverse recruitment at fixed pulse width: the current [mA] that recruits ``alpha``."""
+    """Inverse recruitment at fixed pulse width: the current [mA] that recruits ``alpha``.
+
+    >>> from fesknee.model.params import load_subject
+    >>> q = load_subject("healthy").quadriceps
+    >>> round(recruitment(current_for(0.25, 300.0, q), 300.0, q), 9)
+    0.25
+    """
     if not pulse_width_us > 0:
         raise ValueError(f"pulse width must be > 0 us, got {pulse_width_us}")
-    s = _strength_for(alpha, muscle)
-    return s * 1e3 * (1.0 + muscle.inverse_chronaxie * pulse_width_us * 1e-3) / pulse_width_us
+    s = _strength_for(alpha if type(alpha) is not int else float(alpha), muscle)
+    k = muscle.inverse_chronaxie
+    return s * 1e3 * (1.0 + k * pulse_width_us * 1e-3) / pulse_width_us if k else s * 1e3 / pulse_width_us
 
 
 def max_recruitment(current_mA, muscle, max_pulse_width_us=math.inf) -> float:
@@ -274,7 +301,9 @@ def fused_input(muscle, frequency_hz):
     if not isinstance(frequency_hz, (ca.SX, ca.MX)) and not frequency_hz > 0:
         raise ValueError(f"frequency must be > 0 Hz, got {frequency_hz}")
     m = ops(frequency_hz, muscle.contraction_window, muscle.activation_decay)
-    x = m.fmin(1.0, muscle.contraction_window * frequency_hz) + frequency_hz * _tail_integral(1.0 / frequency_hz, muscle)
+    x = m.fmin(1.0, muscle.contraction_window * frequency_hz) + frequency_hz * _tail_integral(
+        1.0 / frequency_hz, muscle
+    )
     u_pos, u_neg = drive_rates(x, muscle)
     u_eff = u_pos + u_neg
     gain = u_pos / u_eff

@@ -190,19 +190,19 @@ def step_schedule(T: float, last: tuple, period: tuple, timing: tuple, max_step:
     decays, each step of at most ``max_step`` carries the mean activation of the step and is split into
     a contraction and a relaxation part (``_channel_step``); with no decay (the v0 box) u_ch = -u_r.
     """
-    trains = [_train(lp, per, T) for lp, per in zip(last, period)]
+    trains = [_train(lp, per, T) for lp, per in zip(last, period, strict=True)]
     edges = {0.0, T}
-    for lp, train, tm in zip(last, trains, timing):
+    for lp, train, tm in zip(last, trains, timing, strict=True):
         for pt in [lp, *train]:
             for e in (pt, pt + tm[0]):
                 if _EPS < e < T - _EPS:
                     edges.add(e)
     grid = sorted(edges)
     hs, uch, src, starts = [], [], [], []
-    for a, b in zip(grid[:-1], grid[1:]):
+    for a, b in zip(grid[:-1], grid[1:], strict=True):
         mid = 0.5 * (a + b)
         pulses = []
-        for lp, train in zip(last, trains):
+        for lp, train in zip(last, trains, strict=True):
             lst, s = lp, PREVIOUS
             for pt in train:
                 if pt <= mid:
@@ -212,7 +212,7 @@ def step_schedule(T: float, last: tuple, period: tuple, timing: tuple, max_step:
         h = (b - a) / n
         for k in range(n):
             t0 = a + k * h
-            chans = [_channel_step(t0, t0 + h, lst, s, tm) for (lst, s), tm in zip(pulses, timing)]
+            chans = [_channel_step(t0, t0 + h, lst, s, tm) for (lst, s), tm in zip(pulses, timing, strict=True)]
             cuts = sorted({c[3] for c in chans if c[0] == "m"})
             if not cuts:
                 starts.append(t0)
@@ -505,14 +505,16 @@ def simulate_clamped(
     theta0: float,
     omega: float = 0.0,
     stim_end: float = math.inf,
+    move_start: float = 0.0,
     sample: float = 1e-3,
     max_step: float = MAX_STEP,
 ) -> ClampedResponse:
-    """The full model's muscles with the knee held by a dynamometer: theta(t) = theta0 + omega t.
+    """The full model's muscles with the knee held by a dynamometer: theta = theta0 + omega (t - move_start)+.
 
     ``command`` is held from t = 0 (its first pulses at once) until ``stim_end`` [s], then both
     channels are off; ``omega`` [rad/s] is 0 for an isometric clamp, < 0 for an isokinetic extension
-    (quadriceps shortening). The muscles follow Eq. 10's rows with the same pulse-aligned schedule as
+    (quadriceps shortening), imposed from ``move_start`` [s] on (a whole number of samples).
+    The muscles follow Eq. 10's rows with the same pulse-aligned schedule as
     :func:`advance`; the equation of motion is replaced by the imposed motion (what the dynamometer's
     motor does). A single pulse: ``stim_end`` shorter than the period.
 
@@ -530,15 +532,16 @@ def simulate_clamped(
     p = param_vector(subject)
     muscles = (subject.quadriceps, subject.hamstrings)
     timing = tuple(muscle_timing(m) for m in muscles)
-    alphas = tuple(stim_alpha(c, m) for c, m in zip(command, muscles))
+    alphas = tuple(stim_alpha(c, m) for c, m in zip(command, muscles, strict=True))
     periods = tuple(1.0 / c.frequency if c.on else None for c in command)
     buf, ev = CLAMPED_RK4_STEP.buffer()
     z, v, pin, hin, zout = np.zeros(5), np.zeros(5), np.array(p, dtype=float), np.zeros(1), np.zeros(5)
     for i, arr in enumerate((z, v, pin, hin)):
         buf.set_arg(i, memoryview(arr))
     buf.set_res(0, memoryview(zout))
-    z[4], v[4] = float(theta0), float(omega)
+    z[4] = float(theta0)
     n = int(round(duration / sample))
+    k_move = int(round(move_start / sample))
     times = np.arange(n + 1) * sample
     out = np.empty((n + 1, 5))
     last, prev = [-math.inf, -math.inf], [0.0, 0.0]
@@ -548,6 +551,7 @@ def simulate_clamped(
         on = tuple(per if t0 < stim_end - _EPS else None for per in periods)
         sched = step_schedule(sample, (last[0] - t0, last[1] - t0), on, timing, max_step)
         choice = ((0.0, prev[0], alphas[0]), (0.0, prev[1], alphas[1]))
+        v[4] = float(omega) if k >= k_move else 0.0
         for j in range(len(sched.h)):
             v[0], v[2] = sched.u_ch[j]
             v[1], v[3] = choice[0][sched.source[j, 0]], choice[1][sched.source[j, 1]]

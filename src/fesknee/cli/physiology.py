@@ -1,0 +1,38 @@
+"""``fesknee physiology SUBJECT``: the physiology card (issue 12.1), beside its literature bands."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from . import app, guarded
+
+
+@app.command("physiology")
+@guarded
+def physiology(
+    subject: str = typer.Argument(..., help="subject name or TOML file"),
+    out: Path | None = typer.Option(None, "--out", help="folder for physiology.json, physiology_table.csv, figures"),
+    population: str | None = typer.Option(
+        None, "--population", help="bands to compare with: able_bodied or sci (default: by subject name)"
+    ),
+) -> None:
+    """Measure the subject's muscles at a simulated dynamometer and compare with the literature."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from ..model.params import load_subject
+    from ..studies.physiology import run_physiology
+
+    m, rows = run_physiology(load_subject(subject), out, population)
+    table = Table(title=f"physiology card: {m.subject} ({rows[0].population} bands)")
+    for col in ("property", "value", "unit", "band", "verdict", "source"):
+        table.add_column(col, overflow="fold")
+    for r in rows:
+        table.add_row(r.label, f"{r.value:.3g}", r.unit, f"[{r.low:g}, {r.high:g}]", r.verdict, r.source)
+    Console(width=160).print(table)
+    n_out = sum(not r.inside for r in rows)
+    typer.echo(
+        f"{len(rows) - n_out} of {len(rows)} properties inside their band" + (f"; written to {out}" if out else "")
+    )
