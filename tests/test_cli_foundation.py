@@ -18,6 +18,8 @@ import tomli_w
 from typer.testing import CliRunner
 
 from fesknee.cli import app
+from fesknee.model.params import load_subject
+from fesknee.model.stimulation import recruitment
 
 COLUMNS = "t_s,theta_deg,theta_ref_deg,omega_deg_s,F_q_N,F_h_N,alpha_q,alpha_h,I_q_mA,I_h_mA,PW_q_us,PW_h_us"
 PNG = b"\x89PNG\r\n\x1a\n"
@@ -85,7 +87,8 @@ def test_simulate_reduced_vs_full(tmp_path):
     assert r.exit_code == 0, r.output
     df, metrics = check_outputs(out, 2.0)
     assert (df["I_q_mA"] == 35.0).all() and (df["PW_q_us"] == 300.0).all() and (df["I_h_mA"] == 0).all()
-    np.testing.assert_allclose(df["alpha_q"], 0.1875)
+    # the CSV carries the recruitment of 35 mA x 300 us on the shipped quadriceps (the model's curve)
+    np.testing.assert_allclose(df["alpha_q"], recruitment(35.0, 300.0, load_subject("healthy").quadriceps))
     assert (df["alpha_h"] == 0).all()
     assert df["theta_deg"].iloc[-1] < 80.0  # the quadriceps extended the knee
     assert metrics["max_angle_difference_deg"] < 3.0

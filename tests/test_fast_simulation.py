@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from fesknee.model.params import load_subject
 from fesknee.model.stimulation import OFF, Stim
 from fesknee.simulation import integrate
 from fesknee.simulation.plant import PlantState, advance, initial_state, muscle_timing, step_schedule
@@ -82,8 +83,8 @@ def test_integrate_segment_is_one_call_and_matches_reference(healthy):
         integrate.integrate_segment(x0, u, p, 0.01, method="euler")
 
 
-def test_schedule_splits_at_pulse_and_window_edges(healthy):
-    q = healthy.quadriceps
+def test_schedule_splits_at_pulse_and_window_edges():
+    q = load_subject("healthy-v0").quadriceps  # the box input: a window of 20 ms after each pulse
     timing = (muscle_timing(q),) * 2
     s = step_schedule(0.05, (-math.inf, -math.inf), (0.025, None), timing, 0.002)
     # pulses at 0 and 25 ms, windows end at 20 and 45 ms

@@ -11,11 +11,20 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from fesknee.model.geometry import strain_rates
-from fesknee.model.knee import force_length_factors, full_jacobians, full_rhs
+from fesknee.model.knee import effective_recruitments, full_jacobians, full_rhs
 from fesknee.model.muscle import contractile_rates, contractile_rates_eq6, contractile_strain_rate
 from fesknee.model.params import load_subject
 from fesknee.model.reduced import linearize_reduced, reduced_equilibrium, reduced_jacobians, reduced_rhs
-from fesknee.model.stimulation import Stim, charge_uC, current_for, fused_input, pulse_width_for, recruitment
+from fesknee.model.stimulation import (
+    RecruitmentCurve,
+    Stim,
+    charge_uC,
+    current_for,
+    fused_input,
+    max_recruitment,
+    pulse_width_for,
+    recruitment,
+)
 from fesknee.simulation.open_loop import constant, simulate_open_loop
 from fesknee.simulation.reduced_sim import simulate_reduced
 
@@ -124,16 +133,20 @@ def relative_error(exact, approx, x, u, scales):
 
 
 def switching(x, u, s):
-    """The quantities whose sign a sign()/fabs()/fmax() of the full model switches on: both u_ch,
-    the distances to both joint stops, and both contractile strain rates (s_v)."""
-    fl = force_length_factors(x[4], s)
+    """The quantities whose sign a sign()/fabs()/fmax()/fmin() of the full model switches on: both u_ch,
+    the distances to both joint stops, both contractile strain rates (s_v), and the force-velocity
+    factor's branch points (the muscle strain rate, C1 there, and full shortening speed v_max)."""
     eq, eh = strain_rates(x[4], x[5], s.geometry)
+    aq, ah = effective_recruitments(x[4], x[5], u[1], u[3], s)
     out = [u[0], u[2], x[4] - np.radians(s.passive.extension_stop_deg), np.radians(s.passive.flexion_stop_deg) - x[4]]
     for K, F, uc, a, e, m in (
-        (x[0], x[2], u[0], u[1] * fl[0], eq, s.quadriceps),
-        (x[1], x[3], u[2], u[3] * fl[1], eh, s.hamstrings),
+        (x[0], x[2], u[0], aq, eq, s.quadriceps),
+        (x[1], x[3], u[2], ah, eh, s.hamstrings),
     ):
         out.append(float(contractile_strain_rate(K, F, uc, a, e, m)))
+        if m.force_velocity_slope > 0:
+            z = m.force_velocity_slope * e
+            out += [z, z + (1 + m.force_velocity_curvature)]
     return np.array(out, float)
 
 
@@ -311,25 +324,49 @@ def test_linearize_reduced_is_a_4_state_statespace_matching_the_jacobians(subjec
 # ---------------------------------------------------------------- recruitment
 
 Q = HEALTHY.quadriceps
+Q_V0 = load_subject("healthy-v0").quadriceps
+
+
+def by_definition(current, pw, m):
+    """alpha written out from docs/model.md 6, independently of the code's form: Weiss's law raises the
+    threshold and saturation charges to Q (1 + PW/T_ch); (1 - lambda) x + lambda smoothstep(x) between."""
+    grow = 1 + pw * m.inverse_chronaxie / 1000
+    lo, hi = m.threshold_charge * grow, m.saturation_charge * grow
+    x = min(1.0, max(0.0, (current * pw / 1000 - lo) / (hi - lo)))
+    lam = m.recruitment_smoothness
+    return (1 - lam) * x + lam * (3 * x**2 - 2 * x**3)
+
+
+@pytest.mark.parametrize("m", [Q, HEALTHY.hamstrings, Q_V0], ids=["quadriceps", "hamstrings", "v0"])
+@given(current=finite(0, 200), pw=finite(0, 1000))
+def test_recruitment_is_the_documented_curve(m, current, pw):
+    assert recruitment(current, pw, m) == pytest.approx(by_definition(current, pw, m), abs=1e-12)
 
 
 @given(i1=finite(0, 200), pw1=finite(0, 1000), i2=finite(0, 200), pw2=finite(0, 1000))
-def test_recruitment_is_monotone_in_charge(i1, pw1, i2, pw2):
+def test_recruitment_is_monotone_in_current_and_in_pulse_width(i1, pw1, i2, pw2):
     a1, a2 = recruitment(i1, pw1, Q), recruitment(i2, pw2, Q)
     assert 0.0 <= a1 <= 1.0 and 0.0 <= a2 <= 1.0
-    if charge_uC(i1, pw1) <= charge_uC(i2, pw2):
-        assert a1 <= a2
     if i1 <= i2:
         assert recruitment(i1, pw1, Q) <= recruitment(i2, pw1, Q)
     if pw1 <= pw2:
         assert recruitment(i1, pw1, Q) <= recruitment(i1, pw2, Q)
+    if charge_uC(i1, pw1) <= charge_uC(i2, pw2):  # by charge only without a strength-duration term
+        assert recruitment(i1, pw1, Q_V0) <= recruitment(i2, pw2, Q_V0)
+
+
+def test_strength_duration_a_long_pulse_recruits_less_for_the_same_charge():
+    """Weiss: the same 15 uC as 100 mA x 150 us recruits more than as 30 mA x 500 us; not so by charge alone."""
+    assert recruitment(100.0, 150.0, Q) > recruitment(30.0, 500.0, Q) + 0.1
+    assert recruitment(100.0, 150.0, Q_V0) == recruitment(30.0, 500.0, Q_V0)
 
 
 @pytest.mark.parametrize("part", ["quadriceps", "hamstrings"])
 def test_recruitment_threshold_and_saturation(healthy, part):
     m = getattr(healthy, part)
     pw = 300.0
-    i_thr, i_sat = m.threshold_charge * 1e3 / pw, m.saturation_charge * 1e3 / pw
+    grow = 1 + pw * m.inverse_chronaxie / 1000  # Weiss's law, from the file's numbers
+    i_thr, i_sat = m.threshold_charge * grow * 1e3 / pw, m.saturation_charge * grow * 1e3 / pw
     assert recruitment(0.0, pw, m) == 0.0
     assert recruitment(0.99 * i_thr, pw, m) == 0.0
     assert recruitment(i_thr, pw, m) == pytest.approx(0.0, abs=1e-12)
@@ -337,27 +374,76 @@ def test_recruitment_threshold_and_saturation(healthy, part):
     assert recruitment(0.99 * i_sat, pw, m) < 1.0
     assert recruitment(i_sat, pw, m) == pytest.approx(1.0)
     assert recruitment(2 * i_sat, pw, m) == 1.0
-    assert recruitment(50.0, 300.0, healthy.quadriceps) == pytest.approx(0.375)  # docstring example
+    # the sigmoid (smoothness 1) leaves the threshold and meets the saturation with zero slope
+    d = 1e-3 * (i_sat - i_thr)
+    assert recruitment(i_thr + d, pw, m) < 1e-5 and recruitment(i_sat - d, pw, m) > 1 - 1e-5
+    assert recruitment(0.5 * (i_thr + i_sat), pw, m) == pytest.approx(0.5, abs=1e-12)
+    assert recruitment(50.0, 300.0, Q_V0) == pytest.approx(0.375)  # the v0 docstring example
+
+
+def reachable(alpha, current, m):
+    """True when ``current`` exceeds the rheobase of the fibres recruited at ``alpha`` (by the definition)."""
+    lam = m.recruitment_smoothness
+    xs = np.linspace(0, 1, 200001)
+    x = xs[np.argmin(np.abs((1 - lam) * xs + lam * (3 * xs**2 - 2 * xs**3) - alpha))]
+    strength = m.threshold_charge + x * (m.saturation_charge - m.threshold_charge)
+    return current > 1.001 * strength * m.inverse_chronaxie
 
 
 @given(alpha=finite(0, 1), current=finite(1, 200), pw=finite(10, 1000))
 def test_inverse_recruitment_round_trips(alpha, current, pw):
-    assert recruitment(current, pulse_width_for(alpha, current, Q), Q) == pytest.approx(alpha, abs=1e-12)
-    assert recruitment(current_for(alpha, pw, Q), pw, Q) == pytest.approx(alpha, abs=1e-12)
+    pw_needed = pulse_width_for(alpha, current, Q)
+    if reachable(alpha, current, Q):
+        assert recruitment(current, pw_needed, Q) == pytest.approx(alpha, abs=1e-9)
+    else:  # below the rheobase of those fibres no pulse width recruits them
+        assert pw_needed == np.inf or recruitment(current, pw_needed, Q) == pytest.approx(alpha, abs=1e-9)
+    assert recruitment(current_for(alpha, pw, Q), pw, Q) == pytest.approx(alpha, abs=1e-9)
+    assert recruitment(current, pulse_width_for(alpha, current, Q_V0), Q_V0) == pytest.approx(alpha, abs=1e-12)
 
 
-@given(current=finite(1, 200), charge=finite(Q.threshold_charge + 1e-9, Q.saturation_charge - 1e-9))
+def test_unreachable_recruitment_needs_an_infinite_pulse():
+    rheobase_full = Q.saturation_charge * Q.inverse_chronaxie  # [mA]
+    assert pulse_width_for(1.0, 0.99 * rheobase_full, Q) == np.inf
+    assert np.isfinite(pulse_width_for(1.0, 1.01 * rheobase_full, Q))
+    assert max_recruitment(0.99 * rheobase_full, Q) < 1.0 and max_recruitment(1.01 * rheobase_full, Q) == 1.0
+    assert max_recruitment(60.0, Q, 500.0) == pytest.approx(recruitment(60.0, 500.0, Q))
+
+
+@given(current=finite(1, 200), charge=finite(Q.threshold_charge * 1.001, Q.saturation_charge * 0.999))
 def test_recruitment_round_trips_on_its_active_range(current, charge):
-    pw = charge * 1e3 / current  # a (current, pulse width) pair whose charge is on the active range
+    # a pulse width putting the strength Q / (1 + PW/T_ch) on the active range (solved by hand from Weiss)
+    den = current - charge * Q.inverse_chronaxie
+    assume(den > 1e-3 * current)
+    pw = charge * 1e3 / den
     alpha = recruitment(current, pw, Q)
     assert 0.0 < alpha < 1.0
-    assert pulse_width_for(alpha, current, Q) == pytest.approx(pw, rel=1e-9)
-    assert current_for(alpha, pw, Q) == pytest.approx(current, rel=1e-9)
+    assert pulse_width_for(alpha, current, Q) == pytest.approx(pw, rel=1e-7)
+    assert current_for(alpha, pw, Q) == pytest.approx(current, rel=1e-7)
 
 
 def test_inverse_recruitment_is_vectorised():
     a = np.linspace(0, 1, 11)
-    np.testing.assert_allclose(recruitment(60.0, pulse_width_for(a, 60.0, Q), Q), a, atol=1e-12)
+    np.testing.assert_allclose(recruitment(100.0, pulse_width_for(a, 100.0, Q), Q), a, atol=1e-9)
+    np.testing.assert_allclose(recruitment(current_for(a, 300.0, Q), 300.0, Q), a, atol=1e-9)
+
+
+def test_array_and_batch_forms_give_the_scalar_values(subjects):
+    rng = np.random.default_rng(3)
+    cur, pw = rng.uniform(0, 150, (6, 2)), rng.uniform(0, 600, (6, 2))
+    cur[0, 0], pw[1, 1] = 0.0, 0.0
+    muscles = [[subjects[n].quadriceps, subjects[n].hamstrings] for n in ("healthy", "paraplegic1", "paraplegic2")] * 2
+    muscles[5] = [Q_V0, Q_V0]
+    curve = RecruitmentCurve.of(muscles)
+    assert curve.threshold_charge.shape == (6, 2)
+    batch = recruitment(cur, pw, curve)
+    scalar = [[recruitment(float(cur[i, c]), float(pw[i, c]), muscles[i][c]) for c in range(2)] for i in range(6)]
+    np.testing.assert_allclose(batch, scalar, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(
+        recruitment(cur[:, 0], pw[:, 0], Q),
+        [recruitment(float(c), float(p), Q) for c, p in zip(cur[:, 0], pw[:, 0])],
+        atol=1e-15,
+    )
+    assert np.isnan(recruitment(np.nan, 300.0, Q)) and np.isnan(recruitment(np.array([np.nan]), 300.0, Q)[0])
 
 
 @pytest.mark.parametrize("alpha", [-0.01, 1.01, np.nan, np.inf, [0.5, 1.5]])
@@ -368,7 +454,7 @@ def test_bad_alpha_raises(alpha):
         current_for(alpha, 300.0, Q)
 
 
-@pytest.mark.parametrize("bad", [0.0, -10.0])
+@pytest.mark.parametrize("bad", [0.0, -10.0, np.nan])
 def test_inverse_recruitment_needs_positive_fixed_input(bad):
     with pytest.raises(ValueError, match="current"):
         pulse_width_for(0.5, bad, Q)

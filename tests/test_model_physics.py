@@ -15,9 +15,10 @@ from scipy.optimize import brentq
 
 from fesknee.model.knee import full_jacobians, full_rhs, mechanical_energy, passive_equilibrium
 from fesknee.model.muscle import contractile_rates, force_length
-from fesknee.model.params import subject_path
+from fesknee.model.params import load_subject, subject_path
 from fesknee.model.stimulation import OFF, Stim, recruitment
 from fesknee.simulation.open_loop import constant, simulate_open_loop
+from fesknee.simulation.plant import muscle_timing, step_schedule
 from fesknee.studies.open_loop import run_pendulum, run_reduced_vs_full
 from fesknee.studies.scenarios import load_scenario
 
@@ -255,24 +256,45 @@ def test_isometric_tetanus_converges_to_alpha_k0_and_alpha_F0(healthy, part, alp
     assert F == pytest.approx(alpha * m.max_force, rel=1e-6)
 
 
+def schedule_segments(muscle, period, T, alpha, last=-np.inf):
+    """The plant's own chemical input for one muscle: [(duration, u_ch, alpha), ...] over T seconds.
+
+    A train of period ``period`` (None: off) after a last pulse at ``last`` (relative): what
+    :func:`~fesknee.simulation.plant.step_schedule` gives the integrator, step by step.
+    """
+    sch = step_schedule(T, (last, -np.inf), (period, None), (muscle_timing(muscle),) * 2, 2e-3)
+    return [(h, u, alpha if src != 0 else 0.0) for h, u, src in zip(sch.h, sch.u_ch[:, 0], sch.source[:, 0])], sch
+
+
 @pytest.mark.parametrize("part", ["quadriceps", "hamstrings"])
 @pytest.mark.parametrize("alpha,l_bar,freq", [(0.3, 1.0, 40.0), (1.0, 0.85, 25.0), (0.7, 1.15, 60.0)])
-def test_force_bounded_by_alpha_F0_fl_under_a_pulse_train_then_decays(healthy, part, alpha, l_bar, freq):
-    m = getattr(healthy, part)
+@pytest.mark.parametrize("name", ["healthy", "healthy-v0"])
+def test_force_bounded_by_alpha_F0_fl_under_a_pulse_train_then_decays(part, alpha, l_bar, freq, name):
+    m = getattr(load_subject(name), part)
     fl = float(force_length(l_bar, m.force_length_width))
-    period, window = 1.0 / freq, min(m.contraction_window, 1.0 / freq)
-    pulse = [(window, m.contraction_rate, alpha * fl)]
-    if window < period:
-        pulse.append((period - window, -m.relaxation_rate, 0.0))
-    on = integrate_muscle(m, pulse * int(round(1.0 * freq)))
+    on_segments, sch = schedule_segments(m, 1.0 / freq, 0.6, alpha * fl)
+    on = integrate_muscle(m, on_segments)
     K, F = on[:, 0], on[:, 1]
     assert F.max() <= alpha * fl * m.max_force * (1 + 1e-9)
     assert K.max() <= alpha * fl * m.max_stiffness * (1 + 1e-9)
     assert F.min() >= 0.0 and K.min() >= 0.0
     assert F[-1] > 0.5 * alpha * fl * m.max_force  # it did contract
-    off = integrate_muscle(m, [(0.1, -m.relaxation_rate, 0.0)] * 30, x0=on[-1])
-    assert np.all(np.diff(off[:, 1]) <= 0)  # relaxes monotonically ...
-    assert off[-1, 1] < 1e-5 * F[-1]  # ... to zero (3 s at u_ch = -5/s)
+    off_segments, _ = schedule_segments(m, None, 3.0, alpha * fl, last=sch.last_pulse[0] - 0.6)
+    off = integrate_muscle(m, off_segments, x0=on[-1])
+    assert off[:, 1].max() <= alpha * fl * m.max_force * (1 + 1e-9)
+    # at the end of each whole step (a step ends in relaxation: split steps contract, then relax)
+    x, ends, t = on[-1], [], 0.0
+    for seg in off_segments:
+        if t > 0.4:  # the first 0.4 s after the train: the force has fallen under 1 % by then
+            break
+        x, t = integrate_muscle(m, [seg], x0=x)[-1], t + seg[0]
+        if seg[1] < 0:
+            ends.append(x[1])
+    ends = np.array(ends)
+    assert ends[-1] < 0.01 * F[-1] or m.relaxation_rate < 10  # (v0 relaxes at 5/s: slower)
+    peak = int(np.argmax(ends))  # the last pulse's activation may still add force for a while ...
+    assert np.all(np.diff(ends[peak:]) <= 1e-12 * m.max_force)  # ... then the force relaxes monotonically
+    assert off[-1, 1] < 1e-5 * F[-1]  # ... to zero
 
 
 @pytest.mark.parametrize(
@@ -293,11 +315,14 @@ def test_full_model_forces_bounded_by_alpha_F0_and_decay_after_stimulation(healt
     ):
         alpha = recruitment(stim.current, stim.pulse_width, m) if stim.on else 0.0
         assert F.min() >= 0.0 and K.min() >= 0.0
-        assert F.max() <= alpha * m.max_force * (1 + 1e-9)
-        after = res.time >= 1.5 + m.contraction_window
+        # a lengthening muscle may exceed alpha F0 (force-velocity), never alpha F0 times the eccentric asymptote
+        assert F.max() <= alpha * m.max_force * m.eccentric_force_ratio * (1 + 1e-9)
         if stim.on:
             assert F[res.time < 1.5].max() > 0.3 * alpha * m.max_force
-            assert np.all(np.diff(F[after]) <= 1e-9)
+            after = res.time >= 1.5
+            peak = int(np.argmax(F[after]))
+            assert res.time[after][peak] < 1.5 + 0.2  # the last pulse's activation is spent within 0.2 s ...
+            assert np.all(np.diff(F[after][peak:]) <= 1e-9)  # ... and then the force only falls
             assert F[-1] < 1e-4 * F.max()
         else:
             assert F.max() == 0.0
@@ -308,10 +333,10 @@ def test_full_model_forces_bounded_by_alpha_F0_and_decay_after_stimulation(healt
 
 @pytest.fixture(scope="module")
 def fig11(healthy):
-    """The shipped reduced-vs-full scenario (40 Hz, 5 s), and the same at 50 and 60 Hz (2 s)."""
+    """The shipped reduced-vs-full scenario (40 Hz, 5 s), and the same at 60 and 100 Hz (2 s)."""
     sc = load_scenario("reduced-vs-full")
     runs = {40.0: run_reduced_vs_full(sc, healthy)}
-    for f in (50.0, 60.0):
+    for f in (60.0, 100.0):
         fused = sc.model_copy(update={"quadriceps": sc.quadriceps.model_copy(update={"frequency": f})})
         runs[f] = run_reduced_vs_full(fused, healthy, duration=2.0)
     return runs
@@ -331,7 +356,18 @@ def test_fig11_scenario_is_the_documented_one(fig11):
     sc = load_scenario("reduced-vs-full")
     assert (sc.quadriceps.current, sc.quadriceps.pulse_width, sc.quadriceps.frequency) == (35.0, 300.0, 40.0)
     assert sc.hamstrings is None and sc.theta0_deg == 90.0
-    assert fig11[40.0].metrics["alpha"] == pytest.approx(0.1875)
+    assert fig11[40.0].metrics["alpha"] == pytest.approx(recruitment_by_definition(35.0, 300.0, "healthy"), rel=1e-12)
+
+
+def recruitment_by_definition(current, pw, name):
+    """alpha from the subject file's numbers by the definitions of docs/model.md 6, written out here:
+    Weiss's law raises the threshold and saturation charges to Q (1 + PW/T_ch); smoothstep between them."""
+    q = tomllib.loads(subject_path(name).read_text())["quadriceps"]
+    grow = 1 + pw * q["inverse_chronaxie"] / 1000
+    lo, hi = q["threshold_charge"] * grow, q["saturation_charge"] * grow
+    x = min(1.0, max(0.0, (current * pw / 1000 - lo) / (hi - lo)))
+    lam = q["recruitment_smoothness"]
+    return (1 - lam) * x + lam * (3 * x**2 - 2 * x**3)
 
 
 def test_fig11_reduced_follows_full_angle_and_force(fig11):
@@ -359,19 +395,19 @@ def test_fig11_full_model_shows_ripple_at_the_stimulation_frequency(fig11):
     assert out.metrics["ripple_peak_hz"] == pytest.approx(40.0, abs=1.0)
     assert out.metrics["ripple_percent_of_force"] > 1.0
     fine = out.others["full_1kHz"]
-    assert ripple_amplitude(fine, 40.0) > 0.005  # > 0.5 % of the mean force, at 40 Hz itself
+    assert ripple_amplitude(fine, 40.0) > 0.002  # > 0.2 % of the mean force, at 40 Hz itself
     assert ripple_amplitude(fine, 40.0) > 10 * ripple_amplitude(fine, 33.0)
 
 
-@pytest.mark.parametrize("freq", [50.0, 60.0])
-def test_no_ripple_when_u_ch_never_relaxes(fig11, healthy, freq):
-    assert freq >= 1.0 / healthy.quadriceps.contraction_window
-    out = fig11[freq]
-    assert out.metrics["ripple_percent_of_force"] < 0.1
-    assert ripple_amplitude(out.others["full_1kHz"], freq) < 5e-4  # 10x below the 40 Hz ripple
-    # fused input: the reduced model (gain 1) now matches the force closely
-    assert out.metrics["max_force_difference_percent"] < 0.5
-    assert out.metrics["max_angle_difference_deg"] < 1.5
+def test_ripple_fades_as_the_frequency_rises_and_the_reduced_model_closes_in(fig11):
+    """The activation decays between pulses at every frequency, less the shorter the period (docs/model.md 6)."""
+    amp = {f: ripple_amplitude(fig11[f].others["full_1kHz"], f) for f in (40.0, 60.0, 100.0)}
+    assert amp[40.0] > 1.5 * amp[60.0] > 1.5 * 1.5 * amp[100.0]
+    assert fig11[100.0].metrics["ripple_percent_of_force"] < 0.5
+    # fused input: the reduced model matches the force better and better
+    err = {f: fig11[f].metrics["max_force_difference_percent"] for f in (40.0, 60.0, 100.0)}
+    assert err[100.0] < err[60.0] < err[40.0] and err[100.0] < 1.0
+    assert fig11[100.0].metrics["max_angle_difference_deg"] < 0.5
 
 
 @pytest.mark.slow

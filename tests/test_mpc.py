@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 from fesknee.control.base import Observation
 from fesknee.control.mpc import design
 from fesknee.control.registry import make_controller
+from fesknee.model.stimulation import pulse_width_for
 from fesknee.simulation.metrics import tracking_metrics
 from fesknee.studies.scenarios import load_scenario
 from fesknee.studies.simulate import simulate_closed_loop
@@ -48,12 +49,13 @@ def test_alpha_always_in_unit_interval(steps_run):
     assert np.all(steps_run.info["solver_ok"] == 1.0)  # every QP solved
 
 
-def test_pulse_width_at_fixed_current(steps_run):
+def test_pulse_width_at_fixed_current(steps_run, healthy):
     q = steps_run.result.stim[:, 0, :]
     on = q[:, 0] > 0
     assert on.any()
     assert np.all(q[on, 0] == 60.0) and np.all(q[on, 2] == 40.0)
-    assert np.all((q[on, 1] >= 100.0) & (q[on, 1] <= 500.0))
+    pw_threshold = pulse_width_for(0.0, 60.0, healthy.quadriceps)  # the recruitment threshold at 60 mA
+    assert np.all((q[on, 1] >= pw_threshold) & (q[on, 1] <= 500.0))
 
 
 def test_angle_within_output_constraint_once_extension_started(steps_run):

@@ -180,7 +180,7 @@ BAD_FILES = [
     ),
     (
         "saturation-below-threshold",
-        _set("hamstrings", "saturation_charge", 5.0),
+        _set("hamstrings", "saturation_charge", 1.0),
         ["'hamstrings'", "saturation_charge", "threshold_charge"],
     ),
     ("eq6-denominator", _set("quadriceps", "series_stiffness", 2000.0), ["'quadriceps'", "series_stiffness", "< 1"]),

@@ -10,7 +10,7 @@ Examples
 --------
 >>> from fesknee.model.params import load_subject
 >>> q, h = signed_to_command(0.5, load_subject("healthy"))
->>> q.current, q.pulse_width, h.on
+>>> round(q.current, 1), q.pulse_width, h.on
 (60.0, 300.0, False)
 """
 

@@ -40,7 +40,7 @@ Examples
 >>> from fesknee.model.params import load_subject
 >>> lin = linear_model(load_subject("healthy"), np.radians(45))
 >>> lin.A.shape, round(lin.alpha_op, 3)
-((3, 3), 0.177)
+((3, 3), 0.184)
 >>> M = kalman_gain(lin)
 >>> bool(np.all(np.abs(estimator_poles(lin, M)) < 1))
 True

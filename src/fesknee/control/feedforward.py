@@ -3,7 +3,7 @@
 >>> import numpy as np
 >>> from fesknee.model.params import load_subject
 >>> round(holding_request(np.radians(45), load_subject("healthy")), 3)
-0.177
+0.184
 >>> holding_request(np.radians(130), load_subject("healthy")) < 0     # hamstrings hold flexion
 True
 """

@@ -24,9 +24,8 @@ The chapter also assumes the contractile element always shortens (s_v = -1,
 |ω| replaced by -ω). That holds while the knee extends but not when it flexes
 back; with a stiff tendon s_v = sign(ω) exactly, so by default
 (``sv="resolved"``) we keep |ω|. ``sv="chapter"`` gives the chapter's form.
-On the Fig. 11 scenario (healthy, 35 mA, 300 us, 40 Hz) the resolved form
-follows the full model within 1.2 deg (force 1.7 %), the chapter's within 8.1 deg
-(force 6.4 %): see ``docs/model.md``. Either way the linearisation at rest
+``docs/model.md`` (section 9) compares both with the full model on the Fig. 11
+scenario. Either way the linearisation at rest
 (ω = 0) is the same, except for the β K ω terms the chapter's form keeps.
 
 Examples
@@ -36,7 +35,7 @@ Examples
 >>> s = load_subject("healthy")
 >>> x_eq, alpha = reduced_equilibrium(np.radians(45), s)
 >>> round(alpha, 3)
-0.177
+0.184
 >>> bool(np.allclose(reduced_rhs(0, x_eq, [alpha, 0.0], s), 0))
 True
 >>> sys = linearize_reduced(x_eq, [alpha, 0.0], s)

@@ -131,8 +131,8 @@ def muscle_timing(m: Muscle) -> tuple[float, float, float, float, float]:
     return (m.contraction_window, m.contraction_rate, m.relaxation_rate, m.activation_decay, m.activation_saturation)
 
 
-_X_NEGLIGIBLE = 1e-9
-"""Mean activation below which a step is pure relaxation (the contraction it would add is < 1e-9 alpha F0)."""
+_G_NEGLIGIBLE = 1e-6
+"""Contraction share u+ / (u+ + u-) below which a step is pure relaxation (its force target < 1e-6 alpha F0)."""
 
 
 def _tail(s: float, window: float, decay: float, sat: float) -> float:
@@ -159,18 +159,20 @@ def _channel_step(t0: float, t1: float, lst: float, s: int, timing) -> tuple:
         return "r", rate_r, ZERO, 0.0
     h = t1 - t0
     x = (_tail(t1 - lst, window, decay, sat) - _tail(t0 - lst, window, decay, sat)) / h
-    if x < _X_NEGLIGIBLE:
-        return "r", rate_r, ZERO, 0.0
     x = min(x, 1.0)
     u_pos, u_neg = rate_c * x, rate_r * (1.0 - x)
     rate = u_pos + u_neg
     lam, g = rate * h, u_pos / rate
+    if g < _G_NEGLIGIBLE:
+        return "r", rate_r, ZERO, 0.0
     # Exact split: over the step, contracting for A/lam of it then relaxing, both at ``rate``, maps F
     # (and K) exactly as du+ (aF0 - F) - u- F would at fixed length: e^-B = g + (1 - g) e^-lam, A = lam - B.
     b = -math.log(g + (1.0 - g) * math.exp(-lam))
     frac = (lam - b) / lam
     if frac >= 1.0 - 1e-12:
         return "c", rate, s, 1.0
+    if frac <= 1e-12:
+        return "r", rate, ZERO, 0.0
     return "m", rate, s, frac
 
 

@@ -52,6 +52,8 @@ __all__ = [
     "physiology_report",
     "write_card",
     "run_physiology",
+    "TIMING_FIELDS",
+    "calibrate_timing",
 ]
 
 CARD_KEYS = (
@@ -583,3 +585,66 @@ def run_physiology(subject: Subject, out=None, population: str | None = None, pr
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
     return m, rows
+
+
+TIMING_FIELDS = (
+    "contraction_window",
+    "activation_decay",
+    "activation_saturation",
+    "contraction_rate",
+    "relaxation_rate",
+)
+"""The chemical input's parameters that :func:`calibrate_timing` chooses (both muscles alike)."""
+
+_TIMING_KEYS = (
+    "twitch_time_to_peak_ms",
+    "twitch_half_relaxation_ms",
+    "tetanic_rise_ms",
+    "tetanic_half_relaxation_ms",
+    "force_frequency.10",
+    "force_frequency.20",
+    "force_frequency.30",
+)
+
+
+def _timing_values(subject: Subject, protocol: Protocol) -> dict:
+    (tw, _), _ = _twitch(subject, protocol)
+    tet, _ = _tetanus(subject, protocol)
+    ff, _ = _force_frequency(subject, protocol)
+    return {**tw, **tet, **{f"force_frequency.{k}": v for k, v in ff.items()}}
+
+
+def calibrate_timing(
+    subject: Subject, population: str, start=None, bands: Bands | None = None, max_evaluations: int = 400
+) -> tuple[dict, dict]:
+    """Choose the chemical input (:data:`TIMING_FIELDS`) so that the twitch, tetanus and force-frequency
+    properties sit as deep inside their bands as they can (Nelder-Mead on the smallest relative margin).
+
+    Deterministic (no random start). The same values go to both muscles (no separate band for the
+    hamstrings). Returns ({field: value}, {property: value}); the shipped subjects' timing came from
+    ``calibrate_timing(load_subject("healthy-v0"), "able_bodied", start=...)`` (``docs/model.md`` 11).
+    """
+    from scipy.optimize import minimize
+
+    bands = bands or load_bands()
+    protocol = Protocol(frequencies_hz=(10.0, 20.0, 30.0, 100.0), train_s=1.6)
+    lims = {k: getattr(bands.bands[k], population) for k in _TIMING_KEYS}
+    x0 = np.log(np.asarray(start if start is not None else (1e-3, 0.06, 0.05, 16.0, 150.0), dtype=float))
+
+    def subject_of(z) -> Subject:
+        v = dict(zip(TIMING_FIELDS, np.exp(z).tolist(), strict=True))
+        return subject.replace(**{f"{m}.{f}": x for m in ("quadriceps", "hamstrings") for f, x in v.items()})
+
+    def objective(z) -> float:
+        try:
+            vals = _timing_values(subject_of(z), protocol)
+        except (ValueError, ParameterError):
+            return 10.0
+        margins = [min(vals[k] - lo, hi - vals[k]) / (hi - lo) for k, (lo, hi) in lims.items()]
+        if not all(math.isfinite(m) for m in margins):
+            return 10.0
+        return -min(margins) - 0.1 * float(np.mean(margins))
+
+    res = minimize(objective, x0, method="Nelder-Mead", options={"maxfev": max_evaluations, "xatol": 1e-4})
+    best = dict(zip(TIMING_FIELDS, np.exp(res.x).tolist(), strict=True))
+    return best, _timing_values(subject_of(res.x), protocol)
