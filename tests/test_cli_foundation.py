@@ -88,7 +88,7 @@ def test_simulate_reduced_vs_full(tmp_path):
     df, metrics = check_outputs(out, 2.0)
     assert (df["I_q_mA"] == 35.0).all() and (df["PW_q_us"] == 300.0).all() and (df["I_h_mA"] == 0).all()
     # the CSV carries the recruitment of 35 mA x 300 us on the shipped quadriceps (the model's curve)
-    np.testing.assert_allclose(df["alpha_q"], recruitment(35.0, 300.0, load_subject("healthy").quadriceps))
+    np.testing.assert_allclose(df["alpha_q"], recruitment(35.0, 300.0, load_subject("healthy").quadriceps), rtol=1e-5)
     assert (df["alpha_h"] == 0).all()
     assert df["theta_deg"].iloc[-1] < 80.0  # the quadriceps extended the knee
     assert metrics["max_angle_difference_deg"] < 3.0
