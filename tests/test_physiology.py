@@ -300,3 +300,28 @@ def test_bands_file_is_validated(tmp_path):
     bands = load_bands()
     assert all(b.source for b in bands.bands.values())
     assert bands.population_of(load_subject("paraplegic1")) == "sci"
+
+
+@pytest.mark.slow
+def test_calibrate_timing_moves_the_timing_into_its_bands():
+    """A few Nelder-Mead steps from fesknee 0.1's box already improve the smallest margin (pytest -m slow)."""
+    from fesknee.studies.physiology import calibrate_timing
+
+    v0 = load_subject("healthy-v0")
+    bands = load_bands()
+    start = (0.02, 0.01, 1.0, 20.0, 5.0)
+    keys = ("twitch_time_to_peak_ms", "twitch_half_relaxation_ms", "tetanic_rise_ms")
+
+    def worst(vals):
+        return min(min(vals[k] - lo, hi - vals[k]) / (hi - lo) for k in keys for lo, hi in [bands.bands[k].able_bodied])
+
+    _, before = calibrate_timing(v0, "able_bodied", start=start, max_evaluations=1)
+    best, after = calibrate_timing(v0, "able_bodied", start=start, max_evaluations=40)
+    assert worst(after) > worst(before)
+    assert set(best) == {
+        "contraction_window",
+        "activation_decay",
+        "activation_saturation",
+        "contraction_rate",
+        "relaxation_rate",
+    }

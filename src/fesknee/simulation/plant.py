@@ -3,16 +3,22 @@
 :func:`advance` takes an explicit :class:`PlantState` and the stimulation held
 over an interval, and returns the new state; nothing is mutated. Each channel
 sends a pulse every 1/f while it is on; the first pulse of a train comes at
-once. During ``contraction_window`` after a pulse u_ch = +contraction_rate with
-the alpha of that pulse; otherwise u_ch = -relaxation_rate (relaxation).
-Time is split at every pulse and window edge before integrating.
+once. Each pulse starts the muscle's activation (plateau, then decay:
+:mod:`fesknee.model.stimulation`); each RK4 step carries the step's mean
+activation as a contraction part (u_ch > 0, the pulse's alpha) then a
+relaxation part (u_ch < 0), so that Eq. 6 sees one sign at a time
+(``docs/model.md`` 6). With no decay this is the box of fesknee 0.1: u_ch =
++contraction_rate during ``contraction_window`` after a pulse, -relaxation_rate
+otherwise. Time is split at every pulse and plateau edge before integrating.
 
-Speed. The timing of an interval -- where the pulses and window edges fall,
-which u_ch holds on each piece, how many RK4 steps each piece takes -- depends
+Speed. The timing of an interval -- where the pulses and plateau edges fall,
+which u_ch holds on each step, how many RK4 steps each piece takes -- depends
 only on the times since the last pulses, the channels' on/off state and
-frequencies and the muscles' timing constants, not on the state or the
-recruitment. It is computed once and cached (:func:`step_schedule`); an
-interval then costs one call of :func:`~fesknee.simulation.integrate.run_one`.
+frequencies and the muscles' timing constants (:func:`muscle_timing`), not on
+the state or the recruitment. It is computed once and cached
+(:func:`step_schedule`); an interval then costs one call of
+:func:`~fesknee.simulation.integrate.run_one`. :func:`simulate_clamped` is the
+same plant at a dynamometer (knee angle imposed), for the physiology card.
 
 Examples
 --------
