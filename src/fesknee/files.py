@@ -1,0 +1,399 @@
+"""Files: safe reading of inputs and all-or-nothing writing of outputs, for every command.
+
+Inputs are read only from regular files, with a size cap (:func:`read_input_file`): a
+device (``/dev/zero``), a FIFO or a folder is refused with the file named.
+
+Outputs are checked before any long work (:func:`check_output_dir`,
+:func:`check_output_file`) and written all or nothing: a folder is filled in a
+staging folder beside it and renamed into place (:func:`write_output_dir`), a set of
+single files is written to temporaries and renamed (:func:`write_output_files`). A
+folder written by fesknee holds a marker (:data:`MARKER`); a later run may replace
+it, never mix its files with the new ones, and never touches a non-empty folder
+without the marker. Written files keep the user's umask. JSON is strict
+(:func:`strict_json`): a non-finite number is refused, never turned into ``null``.
+
+This module imports nothing else from fesknee, so every layer may use it.
+
+Examples
+--------
+>>> import tempfile, pathlib
+>>> root = pathlib.Path(tempfile.mkdtemp())
+>>> files = write_output_dir(root / "run", lambda d: (d / "a.txt").write_text("1"), command="doc")
+>>> sorted(p.name for p in (root / "run").iterdir())
+['.fesknee-output.json', 'a.txt']
+>>> _ = write_output_dir(root / "run", lambda d: (d / "b.txt").write_text("2"), command="doc")
+>>> sorted(p.name for p in (root / "run").iterdir())     # replaced, not mixed
+['.fesknee-output.json', 'b.txt']
+>>> strict_json({"x": float("nan")})
+Traceback (most recent call last):
+...
+fesknee.files.OutputError: non-finite number at 'x' (NaN): refused rather than written
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import shutil
+import stat
+import tempfile
+import time
+from collections.abc import Callable, Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+__all__ = [
+    "InputFileError",
+    "OutputError",
+    "MARKER",
+    "MAX_TOML_BYTES",
+    "read_input_file",
+    "check_output_dir",
+    "check_output_file",
+    "is_fesknee_output",
+    "open_output_dir",
+    "write_output_dir",
+    "write_output_files",
+    "strict_json",
+    "umask",
+]
+
+MARKER = ".fesknee-output.json"
+"""File that marks a folder as written by fesknee (which command, when, which files)."""
+
+_LEGACY_MARKERS = (".fesknee-report",)
+"""Markers of earlier versions (the report's), also recognised as fesknee outputs."""
+
+MAX_TOML_BYTES = 1 << 20
+"""Largest subject or scenario file read [bytes] (1 MiB; the shipped ones are under 10 kB)."""
+
+_PSEUDO_FILESYSTEMS = ("/proc", "/sys")
+
+
+class InputFileError(ValueError):
+    """An input file cannot be read as asked; the message names the file and why."""
+
+
+class OutputError(ValueError):
+    """An output cannot be written where asked, or would hold a meaningless value; the message says why."""
+
+
+# --------------------------------------------------------------------------- inputs
+
+
+def read_input_file(path: str | Path, *, what: str = "input", max_bytes: int = MAX_TOML_BYTES) -> bytes:
+    """The bytes of a regular file of at most ``max_bytes``; :class:`InputFileError` otherwise.
+
+    The file is opened without blocking (a FIFO cannot hang the call) and checked on the open
+    descriptor (no race between the check and the read).
+
+    Examples
+    --------
+    >>> read_input_file("/dev/zero", what="subject")
+    Traceback (most recent call last):
+    ...
+    fesknee.files.InputFileError: /dev/zero: not a regular file (a device, FIFO or socket): give a subject file
+    """
+    p = Path(path)
+    try:
+        fd = os.open(p, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0))
+    except FileNotFoundError:
+        raise InputFileError(f"{p}: no such file") from None
+    except IsADirectoryError:
+        raise InputFileError(f"{p}: is a folder, not a {what} file") from None
+    except OSError as exc:
+        raise InputFileError(f"{p}: cannot be read ({exc.strerror or exc})") from None
+    try:
+        st = os.fstat(fd)
+        if stat.S_ISDIR(st.st_mode):
+            raise InputFileError(f"{p}: is a folder, not a {what} file")
+        if not stat.S_ISREG(st.st_mode):
+            raise InputFileError(f"{p}: not a regular file (a device, FIFO or socket): give a {what} file")
+        if st.st_size > max_bytes:
+            raise InputFileError(f"{p}: {st.st_size} bytes; a {what} file is at most {max_bytes} bytes")
+        chunks, size = [], 0
+        while True:
+            try:
+                chunk = os.read(fd, min(1 << 20, max_bytes + 1 - size))
+            except OSError as exc:
+                raise InputFileError(f"{p}: cannot be read ({exc.strerror or exc})") from None
+            if not chunk:
+                break
+            chunks.append(chunk)
+            size += len(chunk)
+            if size > max_bytes:  # grew while being read
+                raise InputFileError(f"{p}: more than {max_bytes} bytes; a {what} file is at most that")
+        return b"".join(chunks)
+    finally:
+        os.close(fd)
+
+
+# --------------------------------------------------------------------------- output checks
+
+
+def umask() -> int:
+    """The process's umask (read without changing it where the system allows)."""
+    with contextlib.suppress(OSError, ValueError, IndexError):
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    old = os.umask(0o022)  # elsewhere: set and restore (not thread-safe, but brief)
+    os.umask(old)
+    return old
+
+
+def _pseudo_fs(path: Path) -> str | None:
+    real = os.path.realpath(path)
+    for root in _PSEUDO_FILESYSTEMS:
+        if real == root or real.startswith(root + os.sep):
+            return root
+    return None
+
+
+def is_fesknee_output(folder: str | Path) -> bool:
+    """True when ``folder`` holds fesknee's marker (so a later run may replace it)."""
+    folder = Path(folder)
+    return any((folder / m).is_file() for m in (MARKER, *_LEGACY_MARKERS))
+
+
+def _nearest_existing(path: Path) -> Path:
+    p = Path(os.path.abspath(path))
+    while not os.path.lexists(p):
+        p = p.parent
+    return p
+
+
+def _probe_writable(folder: Path, label: str) -> None:
+    """Create and remove a folder in ``folder`` (a real test: permissions, read-only mounts, quotas)."""
+    try:
+        d = tempfile.mkdtemp(prefix=".fesknee-probe-", dir=folder)
+        os.rmdir(d)
+    except OSError as exc:
+        raise OutputError(f"{label}: cannot write in {folder} ({exc.strerror or exc})") from None
+
+
+def _staging_parent(out: Path) -> tuple[Path, bool]:
+    """Where to stage ``out``: (folder, beside) -- beside OUT when its parent is writable, else inside OUT."""
+    anchor = _nearest_existing(Path(os.path.abspath(out)).parent)
+    if not anchor.is_dir():
+        raise OutputError(f"--out {out}: {anchor} is a file, not a folder")
+    try:
+        _probe_writable(anchor, f"--out {out}")
+        return anchor, True
+    except OutputError:
+        if out.is_dir():  # e.g. a mounted, writable folder in a read-only parent: stage inside it
+            _probe_writable(out, f"--out {out}")
+            return out, False
+        raise
+
+
+def check_output_dir(out: str | Path) -> Path:
+    """Check, before any long work, that ``out`` can receive a fesknee output folder.
+
+    Refused, with :class:`OutputError`: an existing file; a folder under ``/proc`` or ``/sys``; a
+    non-empty folder that is not a fesknee output; a place that cannot be written (tested by
+    creating a folder there).
+
+    Examples
+    --------
+    >>> check_output_dir("/proc/results")
+    Traceback (most recent call last):
+    ...
+    fesknee.files.OutputError: --out /proc/results: /proc is a kernel pseudo-filesystem, not a place for files
+    """
+    out = Path(out)
+    root = _pseudo_fs(out)
+    if root is not None:
+        raise OutputError(f"--out {out}: {root} is a kernel pseudo-filesystem, not a place for files")
+    if os.path.lexists(out):
+        if not out.is_dir():
+            raise OutputError(f"--out {out} exists and is not a folder: give a folder name")
+        try:
+            entries = list(os.scandir(out))
+        except OSError as exc:
+            raise OutputError(f"--out {out}: cannot list the folder ({exc.strerror or exc})") from None
+        if entries and not is_fesknee_output(out):
+            raise OutputError(
+                f"--out {out} is a non-empty folder that fesknee did not write: choose another --out "
+                "(fesknee replaces only its own output folders)"
+            )
+    _staging_parent(out)
+    return out
+
+
+def check_output_file(path: str | Path, suffixes: Iterable[str] | None = None, option: str = "--out") -> Path:
+    """Check, before any long work, that the single file ``path`` can be written.
+
+    ``suffixes`` (e.g. ``(".json",)``) are the accepted endings, case-insensitive.
+    """
+    path = Path(path)
+    if suffixes is not None:
+        allowed = tuple(s.lower() for s in suffixes)
+        if path.suffix.lower() not in allowed:
+            raise OutputError(f"{option} {path}: must end in {' or '.join(allowed)}")
+    root = _pseudo_fs(path)
+    if root is not None:
+        raise OutputError(f"{option} {path}: {root} is a kernel pseudo-filesystem, not a place for files")
+    if path.is_dir():
+        raise OutputError(f"{option} {path} is a folder: give a file name")
+    if os.path.lexists(path) and not path.is_file():
+        raise OutputError(f"{option} {path} exists and is not a regular file")
+    anchor = _nearest_existing(Path(os.path.abspath(path)).parent)
+    if not anchor.is_dir():
+        raise OutputError(f"{option} {path}: {anchor} is a file, not a folder")
+    _probe_writable(anchor, f"{option} {path}")
+    return path
+
+
+# --------------------------------------------------------------------------- writing
+
+
+def _marker_text(command: str, files: list[str]) -> str:
+    return json.dumps(
+        {"written_by": "fesknee", "command": command, "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "files": files},
+        indent=2,
+    )
+
+
+def _apply_umask(root: Path) -> None:
+    """Modes as a plain ``open``/``mkdir`` would give them (temporary files and folders are private)."""
+    mask = umask()
+    for dirpath, dirnames, filenames in os.walk(root):
+        os.chmod(dirpath, 0o777 & ~mask)
+        for f in filenames:
+            p = os.path.join(dirpath, f)
+            if not os.path.islink(p):
+                os.chmod(p, 0o666 & ~mask)
+
+
+def open_output_dir(out: str | Path, command: str) -> Path:
+    """Create ``out`` (checked with :func:`check_output_dir`) with fesknee's marker, for outputs written
+    as they are computed (a sweep's journal, a real-time recording). Returns ``out``."""
+    out = check_output_dir(out)
+    out.mkdir(parents=True, exist_ok=True)
+    if not is_fesknee_output(out):
+        (out / MARKER).write_text(_marker_text(command, []))
+    return out
+
+
+def write_output_dir(out: str | Path, write: Callable[[Path], Any], *, command: str) -> list[Path]:
+    """Write a whole output folder, all or nothing; return the files written (the marker excluded).
+
+    ``write(staging)`` fills a staging folder; when it returns, ``out`` is replaced by it: a previous
+    fesknee output there is removed, never mixed with the new files. When ``write`` raises, nothing
+    is left behind and ``out`` is untouched. If ``out``'s parent cannot be written but ``out`` is an
+    existing writable folder, the staging folder is made inside it and each file is renamed into
+    place (atomic per file).
+    """
+    out = check_output_dir(out)
+    if out.is_symlink() and out.is_dir():  # write where the link points, keep the link
+        out = Path(os.path.realpath(out))
+    staging_parent, beside = _staging_parent(out)
+    if beside:
+        Path(os.path.abspath(out)).parent.mkdir(parents=True, exist_ok=True)
+        staging_parent = Path(os.path.abspath(out)).parent
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.fesknee-", dir=staging_parent))
+    try:
+        write(tmp)
+        names = sorted(p.name for p in tmp.iterdir() if p.name != MARKER)
+        (tmp / MARKER).write_text(_marker_text(command, names))
+        _apply_umask(tmp)
+        if beside:
+            _swap_into_place(tmp, out)
+        else:
+            _move_inside(tmp, out, names)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return [out / n for n in names]
+
+
+def _swap_into_place(tmp: Path, out: Path) -> None:
+    if not os.path.lexists(out):
+        os.rename(tmp, out)
+        return
+    old = Path(tempfile.mkdtemp(prefix=f".{out.name}.fesknee-old-", dir=tmp.parent))
+    os.rmdir(old)
+    os.rename(out, old)
+    try:
+        os.rename(tmp, out)
+    except OSError:
+        os.rename(old, out)  # put the previous output back
+        raise
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def _move_inside(tmp: Path, out: Path, names: list[str]) -> None:
+    previous = [p for p in out.iterdir() if p != tmp and p.name not in names and p.name != MARKER]
+    for p in previous:  # the previous fesknee output (check_output_dir allowed only that)
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p)
+        else:
+            p.unlink()
+    for n in names:
+        os.replace(tmp / n, out / n)
+    os.replace(tmp / MARKER, out / MARKER)
+
+
+def write_output_files(targets: Mapping[str | Path, Callable[[Path], Any]], option: str = "--out") -> list[Path]:
+    """Write several single files all or nothing: each ``write(tmp_path)`` fills a temporary beside its
+    target; only when every one succeeded are they renamed into place. Modes follow the umask."""
+    paths = [check_output_file(p, option=option) for p in targets]
+    temps: list[tuple[Path, Path]] = []
+    try:
+        for path, write in zip(paths, targets.values()):
+            parent = Path(os.path.abspath(path)).parent
+            parent.mkdir(parents=True, exist_ok=True)
+            fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=parent)
+            os.close(fd)
+            temps.append((Path(name), path))
+            write(Path(name))
+            os.chmod(name, 0o666 & ~umask())
+        for tmp, path in temps:
+            os.replace(tmp, path)
+        temps = []
+    finally:
+        for tmp, _ in temps:
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+    return paths
+
+
+# --------------------------------------------------------------------------- JSON
+
+
+def _finite(value: Any, where: str) -> Any:
+    if isinstance(value, Mapping):
+        return {str(k): _finite(v, f"{where}.{k}" if where else str(k)) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v, f"{where}[{i}]") for i, v in enumerate(value)]
+    if isinstance(value, bool) or value is None or isinstance(value, str):
+        return value
+    if hasattr(value, "item") and callable(value.item) and getattr(value, "shape", None) == ():
+        value = value.item()  # numpy scalars
+    if isinstance(value, bool):
+        return value
+    if isinstance(value, int):
+        return int(value)
+    if isinstance(value, float):
+        if not math.isfinite(value):
+            raise OutputError(
+                f"non-finite number at '{where or '(top level)'}' ({'NaN' if math.isnan(value) else value}): "
+                "refused rather than written"
+            )
+        return float(value)
+    raise OutputError(f"'{where}': a {type(value).__name__} is not a JSON value")
+
+
+def strict_json(value: Any, indent: int | None = 2) -> str:
+    """``value`` as strict JSON text; numpy scalars become numbers; NaN or infinity anywhere raise
+    :class:`OutputError` naming where (``None`` stays ``null``: "not applicable", by choice).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> strict_json({"a": np.float64(1.5), "b": [1, None]}, indent=None)
+    '{"a": 1.5, "b": [1, null]}'
+    """
+    return json.dumps(_finite(value, ""), indent=indent, allow_nan=False)
