@@ -5,6 +5,16 @@ A subject file has one table per part of the model (``segment``, ``passive``,
 where each value comes from (``"segment.mass" = "Table 2"``). Units are in each
 field's description; ``fesknee subjects show NAME`` prints them.
 
+Beyond each field's range, a subject must be physically consistent -- the inertia about
+the knee at least half that of its mass at the centre of mass (I >= 0.5 m l^2, see
+:data:`INERTIA_FLOOR`), a passive rest angle between the joint stops -- and integrable
+by the simulator's fixed-step RK4 (:data:`INTEGRATOR_STEP_S`): every mode of the full
+model's Jacobian, at states across the joint's range, has |lambda| h <= 2.5, inside
+RK4's stability region. A refusal names the field and its allowed range for that subject.
+
+A bare name (``healthy``) is always a shipped subject; a user's file is given as a path
+(it contains ``/`` or ends in ``.toml``); files are read only if regular and small.
+
 Examples
 --------
 >>> from fesknee.model.params import load_subject
@@ -17,6 +27,7 @@ Examples
 
 from __future__ import annotations
 
+import os
 import tomllib
 from importlib import resources
 from pathlib import Path
@@ -24,6 +35,9 @@ from typing import Any
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic_core import InitErrorDetails, PydanticCustomError
+
+from ..files import InputFileError, read_input_file
 
 __all__ = [
     "Segment",
@@ -36,7 +50,26 @@ __all__ = [
     "list_subjects",
     "subject_path",
     "PARAM_NAMES",
+    "INERTIA_FLOOR",
+    "INTEGRATOR_STEP_S",
+    "RK4_STABLE_RADIUS",
+    "fastest_mode",
+    "resolve_data_file",
 ]
+
+INERTIA_FLOOR = 0.5
+"""Smallest accepted I / (m l^2). A rigid shank and foot has I = m (l^2 + k^2) >= m l^2 about the knee.
+The chapter's own values sit below that bound: Table 2 gives I = 0.91 m l^2 for each of its subjects (I,
+m and l come from separate regressions), and its Fig. 14 mismatch cases go down to 0.62 m l^2; a
++-25 % sweep of m, l and I, to 0.35. fesknee refuses an inertia under half the bound -- a unit slip or a
+typo, not a shank -- and accepts the chapter's studies (the +-25 % sweep loses 3.5 % of its draws)."""
+
+INTEGRATOR_STEP_S = 2e-3
+"""The plant's fixed RK4 step [s] (``fesknee.simulation.integrate.MAX_STEP``; a test keeps them equal)."""
+
+RK4_STABLE_RADIUS = 2.5
+"""Largest |lambda h| accepted: the classical RK4 is stable on the whole left half-disc of radius 2.6
+(|R(z)| <= 0.98) and on none of radius 2.7; 2.5 keeps |R(z)| <= 0.88."""
 
 
 class ParameterError(ValueError):
@@ -121,6 +154,11 @@ class Geometry(_Frozen):
                 f"quad_insertion ({self.quad_insertion}) must be greater than pulley_radius "
                 f"({self.pulley_radius}): Eq. 1 takes sqrt(L_iq^2 - r^2)"
             )
+        if self.thigh_length <= self.ham_insertion:
+            raise ValueError(
+                f"thigh_length ({self.thigh_length}) must be greater than ham_insertion ({self.ham_insertion}): "
+                "Eq. 2's hamstrings length L_0 + L_ii cos(theta) must stay positive up to 180 deg"
+            )
         return self
 
 
@@ -188,6 +226,34 @@ class Subject(_Frozen):
                 raise ValueError(f"sources key '{key}' names no parameter (use 'table.field')")
         return self
 
+    @model_validator(mode="after")
+    def _physically_consistent(self) -> Subject:
+        seg = self.segment
+        floor = INERTIA_FLOOR * seg.mass * seg.com_distance**2
+        if seg.inertia < floor:
+            _refuse(
+                ("segment", "inertia"),
+                seg.inertia,
+                f"{seg.inertia:g} kg m^2 is less than the inertia of the mass at the centre of mass "
+                f"(m l^2 = {seg.mass:g} x {seg.com_distance:g}^2 = {seg.mass * seg.com_distance**2:.4g} kg m^2): "
+                f"no rigid shank has that (allowed for this mass and com_distance: "
+                f"{floor:.4g} <= inertia <= 5 kg m^2, i.e. at least {INERTIA_FLOOR:g} m l^2)",
+            )
+        lo, hi = self.passive.extension_stop_deg, self.passive.flexion_stop_deg
+        t_lo, t_hi = _passive_torque_deg(self, lo), _passive_torque_deg(self, hi)
+        if not (t_lo > 0 > t_hi):
+            which = "extension" if t_lo <= 0 else "flexion"
+            _refuse(
+                ("passive",),
+                None,
+                f"the passive knee has no rest angle between its stops ({lo:g} to {hi:g} deg): gravity, "
+                f"stiffness and baseline torque push it past the {which} stop (torque {t_lo:.3g} N m at "
+                f"{lo:g} deg, {t_hi:.3g} N m at {hi:g} deg; positive flexes): check passive.baseline_torque, "
+                "passive.stiffness, passive.rest_angle_deg and segment.thigh_inclination_deg",
+            )
+        _check_integrable(self)
+        return self
+
     def vector(self) -> np.ndarray:
         """Parameters as one flat vector, in the order of :data:`PARAM_NAMES`."""
         return np.array([getattr(getattr(self, p), f) for p, f in _split(PARAM_NAMES)], dtype=float)
@@ -238,6 +304,9 @@ ALIASES = {
 }
 
 
+_MODELS: dict[str, type[BaseModel]] = dict(zip(_PARTS, (Segment, Passive, Geometry, Muscle, Muscle)))
+
+
 def _split(names):
     return [n.split(".") for n in names]
 
@@ -250,6 +319,148 @@ def _resolve(key: str) -> tuple[str, str]:
         )
     part, field = full.split(".")
     return part, field
+
+
+_CUSTOM_ERRORS = ("inconsistent_subject",)
+
+
+def _refuse(loc: tuple, value, message: str):
+    """Raise a validation error located at ``loc`` (so the message names the field)."""
+    raise ValidationError.from_exception_data(
+        "Subject",
+        [InitErrorDetails(type=PydanticCustomError("inconsistent_subject", message), loc=loc, input=value)],
+    )
+
+
+def _passive_torque_deg(subject: Subject, theta_deg: float) -> float:
+    """The passive knee torque [N m] at rest at ``theta_deg`` (the model's own function)."""
+    from .knee import knee_torques  # model/knee.py imports this module: imported when first needed
+
+    return float(knee_torques(np.radians(theta_deg), 0.0, 0.0, 0.0, 0.0, subject))
+
+
+def _probe_states(P) -> tuple[np.ndarray, np.ndarray]:
+    """States (6, k) and inputs (5, k) across the joint's range where the Jacobian is evaluated.
+
+    Angles span the stops and go past each by the penetration where the stop balances the largest
+    torque (gravity and both muscles at F0); velocities -5, 0, 5 rad/s; muscles relaxed, or both at
+    full stiffness, 90 % of F0, full recruitment and contracting.
+    """
+    lo, hi = np.radians(P.passive.extension_stop_deg), np.radians(P.passive.flexion_stop_deg)
+    thetas = list(np.linspace(lo, hi, 9))
+    if P.passive.stop_stiffness > 0:
+        s, g = P.segment, P.geometry
+        tau = s.mass * s.gravity * s.com_distance + g.pulley_radius * P.quadriceps.max_force
+        tau += (g.thigh_length * g.ham_insertion / abs(g.thigh_length - g.ham_insertion)) * P.hamstrings.max_force
+        depth = min(float(np.sqrt(tau / P.passive.stop_stiffness)), np.radians(15.0))
+        thetas += [lo - depth, hi + depth]
+    q, h = P.quadriceps, P.hamstrings
+    xs, us = [], []
+    for th in thetas:
+        for om in (-5.0, 0.0, 5.0):
+            xs.append([0.0, 0.0, 0.0, 0.0, th, om])
+            us.append([-q.relaxation_rate, 0.0, -h.relaxation_rate, 0.0, 0.0])
+            xs.append([q.max_stiffness, h.max_stiffness, 0.9 * q.max_force, 0.9 * h.max_force, th, om])
+            us.append([q.contraction_rate, 1.0, h.contraction_rate, 1.0, 0.0])
+    return np.array(xs).T, np.array(us).T
+
+
+def fastest_mode(subject_or_vector) -> tuple[float, np.ndarray]:
+    """(max |lambda| [1/s], the state where it occurs) over the full model's Jacobians at the probe states.
+
+    RK4 with step h integrates the model stably when ``max |lambda| * h <= RK4_STABLE_RADIUS``.
+
+    >>> rate, x = fastest_mode(load_subject("healthy"))
+    >>> bool(rate * INTEGRATOR_STEP_S < RK4_STABLE_RADIUS)
+    True
+    """
+    from .knee import FULL_JAC, unpack  # see _passive_torque_deg
+
+    p = subject_or_vector.vector() if isinstance(subject_or_vector, Subject) else np.asarray(subject_or_vector)
+    X, U = _probe_states(unpack(p))
+    k = X.shape[1]
+    A, _ = FULL_JAC.map(k)(X, U, np.repeat(p[:, None], k, axis=1))
+    A = np.asarray(A).reshape(6, k, 6).transpose(1, 0, 2)
+    ev = np.abs(np.linalg.eigvals(A))
+    ev[~np.isfinite(ev)] = np.inf
+    i = np.unravel_index(int(np.argmax(ev)), ev.shape)
+    return float(ev[i]), X[:, i[0]]
+
+
+_STIFFNESS_REMEDIES = (  # (field, direction): which single changes can make the model integrable
+    ("segment.inertia", +1),
+    ("passive.stop_damping", -1),
+    ("passive.viscosity", -1),
+)
+
+
+def _bounds(name: str) -> tuple[float | None, float | None]:
+    """(lower, upper) bound of field ``name`` in the schema."""
+    part, field = name.split(".")
+    lo = hi = None
+    for m in _MODELS[part].model_fields[field].metadata:
+        for attr in ("gt", "ge"):
+            if getattr(m, attr, None) is not None:
+                lo = getattr(m, attr)
+        for attr in ("lt", "le"):
+            if getattr(m, attr, None) is not None:
+                hi = getattr(m, attr)
+    return lo, hi
+
+
+def _remedy(p: np.ndarray, name: str, direction: int, limit: float) -> float | None:
+    """The bound on ``name`` (the others fixed), within its schema range, where the fastest mode is ``limit``;
+    None if not even the range's end makes the model integrable."""
+    i = PARAM_NAMES.index(name)
+    lo, hi = _bounds(name)
+    q = p.copy()
+    q[i] = float(hi if direction > 0 else (lo or 0.0))
+    if fastest_mode(q)[0] > limit:
+        return None
+    good, bad = q[i], float(p[i])
+    for _ in range(40):
+        mid = float(np.sqrt(good * bad)) if good > 0 and bad > 0 else 0.5 * (good + bad)
+        q[i] = mid
+        if fastest_mode(q)[0] <= limit:
+            good = mid
+        else:
+            bad = mid
+    return good
+
+
+def _check_integrable(subject: Subject) -> None:
+    limit = RK4_STABLE_RADIUS / INTEGRATOR_STEP_S
+    rate, x = fastest_mode(subject)
+    if rate <= limit:
+        return
+    p = subject.vector()
+    remedies = []
+    for name, direction in _STIFFNESS_REMEDIES:
+        bound = _remedy(p, name, direction, limit)
+        if bound is not None:
+            value = p[PARAM_NAMES.index(name)]
+            cost = abs(np.log(max(bound, 1e-300) / value)) if value > 0 else np.inf
+            remedies.append((cost, name, direction, bound))
+    remedies.sort()
+    where = f"at theta = {np.degrees(x[4]):.0f} deg, omega = {x[5]:g} rad/s" + (
+        ", muscles contracting" if x[2] > 0 else ", muscles relaxed"
+    )
+    head = (
+        f"too stiff for fesknee's fixed-step RK4 ({INTEGRATOR_STEP_S * 1e3:g} ms steps): the full model's "
+        f"fastest mode is {rate:.3g} 1/s ({where}); RK4 is stable up to {limit:.0f} 1/s"
+    )
+    if not remedies:
+        _refuse(("segment", "inertia"), subject.segment.inertia, head + "; no single field within its range fixes it")
+    unit = {n: (_MODELS[n.split(".")[0]].model_fields[n.split(".")[1]].json_schema_extra or {}).get("unit", "")
+            for _, n, _, _ in remedies}
+    text = [f"{n.split('.')[1]} {'>=' if d > 0 else '<='} {b:.3g} {unit[n]}" for _, n, d, b in remedies]
+    first = remedies[0][1]
+    others = "".join(f", or {n} {'>=' if d > 0 else '<='} {b:.3g} {unit[n]}" for _, n, d, b in remedies[1:])
+    _refuse(
+        tuple(first.split(".")),
+        subject.get(first),
+        f"{subject.get(first):g} {unit[first]} makes the subject {head} (allowed for this subject: {text[0]}{others})",
+    )
 
 
 def _allowed(model: type[BaseModel], loc: tuple) -> str:
@@ -295,7 +506,7 @@ def validation_message(path: str | Path, model: type[BaseModel], err: Validation
             msg = "unknown field"
         else:
             msg = e["msg"]
-        allowed = _allowed(model, loc)
+        allowed = _allowed(model, loc) if kind not in _CUSTOM_ERRORS else ""
         lines.append(f"{path}: field '{field}': {msg}" + (f" ({allowed})" if allowed else ""))
     return "\n".join(lines)
 
@@ -303,10 +514,11 @@ def validation_message(path: str | Path, model: type[BaseModel], err: Validation
 def load_toml_model(path: str | Path, model: type[BaseModel]) -> Any:
     """Load and validate a TOML file against ``model``; raise :class:`ParameterError`."""
     path = Path(path)
+    what = "subject" if model is Subject else "scenario" if model.__name__ == "Scenario" else "parameter"
     try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ParameterError(f"{path}: no such file") from None
+        data = tomllib.loads(read_input_file(path, what=what).decode("utf-8"))
+    except InputFileError as exc:
+        raise ParameterError(str(exc)) from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ParameterError(f"{path}: not valid TOML: {exc}") from None
     try:
@@ -328,14 +540,43 @@ def list_subjects() -> list[str]:
     return sorted(p.name[:-5] for p in _subjects_dir().iterdir() if p.name.endswith(".toml"))
 
 
-def subject_path(name_or_file: str | Path) -> Path:
-    """Path of a shipped subject by name, or the given file."""
-    p = Path(name_or_file)
-    if p.suffix == ".toml" or p.exists():
+def resolve_data_file(name_or_file: str | Path, shipped: list[str], folder, what: str) -> Path:
+    """The file a ``--subject``/``--scenario`` argument names.
+
+    A :class:`~pathlib.Path`, or text containing ``/`` or ending in ``.toml``, is a user's file.
+    Other text is the name of a shipped file -- whatever exists in the working directory -- and
+    an unknown name is refused, saying when a file of that name exists (give it as a path).
+    """
+    if isinstance(name_or_file, Path):
+        return name_or_file
+    text = str(name_or_file)
+    if "/" in text or os.sep in text or text.lower().endswith(".toml"):
+        p = Path(text)
+        if not p.exists() and p.name.lower().endswith(".toml") and p.name[:-5] in shipped and "/" not in text:
+            raise ParameterError(
+                f"{text}: no such file (the shipped {what} is named '{p.name[:-5]}', without .toml)"
+            )
         return p
-    if str(name_or_file) in list_subjects():
-        return Path(str(_subjects_dir() / f"{name_or_file}.toml"))
-    raise ParameterError(f"unknown subject '{name_or_file}': use one of {', '.join(list_subjects())} or a .toml file")
+    if text in shipped:
+        return Path(str(folder / f"{text}.toml"))
+    hint = ""
+    if os.path.lexists(text):
+        hint = f"; '{text}' in the working directory is not read by its bare name: give it as a path, ./{text}"
+    raise ParameterError(
+        f"unknown {what} '{text}': use one of {', '.join(shipped)}, or a file given as a path "
+        f"(containing '/' or ending in .toml){hint}"
+    )
+
+
+def subject_path(name_or_file: str | Path) -> Path:
+    """Path of a shipped subject by name, or of a user's file given as a path (see :func:`resolve_data_file`).
+
+    >>> subject_path("healthy").name
+    'healthy.toml'
+    >>> str(subject_path("./healthy"))
+    'healthy'
+    """
+    return resolve_data_file(name_or_file, list_subjects(), _subjects_dir(), "subject")
 
 
 def load_subject(name_or_file: str | Path) -> Subject:

@@ -25,7 +25,7 @@ from typing import Literal
 import numpy as np
 from pydantic import Field, model_validator
 
-from ..model.params import ParameterError, _f, _Frozen, load_toml_model
+from ..model.params import ParameterError, _f, _Frozen, load_toml_model, resolve_data_file
 from ..model.stimulation import OFF, Stim
 
 __all__ = ["Scenario", "load_scenario", "list_scenarios", "scenario_path"]
@@ -134,13 +134,9 @@ def list_scenarios() -> list[str]:
 
 
 def scenario_path(name_or_file: str | Path) -> Path:
-    """Path of a shipped scenario by name, or the given file."""
-    p = Path(name_or_file)
-    if p.suffix == ".toml" or p.exists():
-        return p
-    if str(name_or_file) in list_scenarios():
-        return Path(str(_dir() / f"{name_or_file}.toml"))
-    raise ParameterError(f"unknown scenario '{name_or_file}': use one of {', '.join(list_scenarios())} or a .toml file")
+    """Path of a shipped scenario by name, or of a user's file given as a path (contains ``/`` or ends in
+    ``.toml``; see :func:`fesknee.model.params.resolve_data_file`)."""
+    return resolve_data_file(name_or_file, list_scenarios(), _dir(), "scenario")
 
 
 def load_scenario(name_or_file: str | Path) -> Scenario:
