@@ -40,7 +40,7 @@ def test_bad_fault_spec_exits_2_and_writes_nothing(tmp_path):
         out = tmp_path / spec.replace("@", "_").replace(":", "_")
         res = CliRunner().invoke(app, ["simulate", "--scenario", "extension-45", "--fault", spec, "--out", str(out)])
         assert res.exit_code == 2, (spec, res.output)
-        assert "Traceback" not in res.output and not out.exists()
+        assert isinstance(res.exception, SystemExit) and not out.exists()  # a clean exit, no exception
 
 
 def test_fault_on_an_open_loop_scenario_is_refused(tmp_path):

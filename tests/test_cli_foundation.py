@@ -172,8 +172,15 @@ def _bad_scenario_file(tmp_path):
 BAD_ARGS = [
     ("unknown-subject", lambda tmp: ["--scenario", "pendulum", "--subject", "nobody"], "unknown subject 'nobody'"),
     ("unknown-scenario", lambda tmp: ["--scenario", "nothing"], "unknown scenario 'nothing'"),
-    ("negative-duration", lambda tmp: ["--scenario", "pendulum", "--duration", "-1"], "--duration must be > 0"),
-    ("zero-duration", lambda tmp: ["--scenario", "pendulum", "--duration", "0"], "--duration must be > 0"),
+    (
+        "negative-duration",
+        lambda tmp: ["--scenario", "pendulum", "--duration", "-1"],
+        "--duration -1: outside the allowed range 0 < value <= 600.0 s",
+    ),
+    ("zero-duration", lambda tmp: ["--scenario", "pendulum", "--duration", "0"], "--duration 0: outside the allowed"),
+    ("infinite-duration", lambda tmp: ["--scenario", "pendulum", "--duration", "inf"], "--duration inf: outside"),
+    ("huge-duration", lambda tmp: ["--scenario", "pendulum", "--duration", "1e9"], "--duration 1e+09: outside"),
+    ("noise-out-of-range", lambda tmp: ["--scenario", "extension-45", "--noise-deg", "11"], "--noise-deg 11: outside"),
     ("theta0-out-of-range", lambda tmp: ["--scenario", "pendulum", "--theta0", "200"], "--theta0"),
     (
         "bad-subject-file",
@@ -198,14 +205,13 @@ def test_bad_arguments_exit_2_with_one_line_and_write_nothing(tmp_path, make_arg
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("fesknee: error: "), r.stderr
     assert expected in lines[0]
-    assert "Traceback" not in r.output
-    assert not isinstance(r.exception, Exception) or isinstance(r.exception, SystemExit)
+    assert isinstance(r.exception, SystemExit)  # a clean exit: no exception escaped the command
     assert not out.exists()
 
 
 def test_bad_subject_name_in_subjects_command_exits_2():
     r = runner.invoke(app, ["subjects", "nobody"])
-    assert r.exit_code == 2 and "unknown subject 'nobody'" in r.stderr and "Traceback" not in r.output
+    assert r.exit_code == 2 and "unknown subject 'nobody'" in r.stderr and isinstance(r.exception, SystemExit)
 
 
 # ---------------------------------------------------------------- the installed console script

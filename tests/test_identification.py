@@ -336,7 +336,7 @@ def _run_rejected(tmp_path, args, match):
     res = runner.invoke(app, args + ["--out", str(out), "--subject-out", str(toml), "--figure", str(png)])
     assert res.exit_code == 2, res.output
     err = res.stderr.strip()
-    assert len(err.splitlines()) == 1 and "Traceback" not in res.output
+    assert len(err.splitlines()) == 1 and isinstance(res.exception, SystemExit)  # a clean exit, no exception
     assert match in err, err
     assert not out.exists() and not toml.exists() and not png.exists()
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []

@@ -80,7 +80,7 @@ def test_parameters_versions_and_command_are_in_the_page(report):
 
 def test_report_refuses_to_overwrite_a_foreign_directory(tmp_path):
     (tmp_path / "thesis.tex").write_text("precious")
-    with pytest.raises(ValueError, match="not a fesknee report"):
+    with pytest.raises(ValueError, match="fesknee did not write"):
         build_report(tmp_path, load_subject("healthy"), progress=False)
     assert (tmp_path / "thesis.tex").read_text() == "precious"
 

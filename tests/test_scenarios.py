@@ -78,7 +78,7 @@ def test_bad_scenario_file_on_the_cli_exits_2_and_writes_nothing(tmp_path):
     out = tmp_path / "out"
     res = CliRunner().invoke(app, ["simulate", "--scenario", str(p), "--out", str(out)])
     assert res.exit_code == 2
-    assert "duration" in res.output and "Traceback" not in res.output
+    assert "duration" in res.output and isinstance(res.exception, SystemExit)  # a clean exit, no exception
     assert not out.exists()
 
 

@@ -1,7 +1,9 @@
 """The ``fesknee`` command: a thin typer layer over the Python API.
 
-User errors (bad file, unknown name, value out of range) end with exit code 2
-and a one-line reason, no traceback, and nothing written.
+User errors (bad file, unknown name, value out of range, an output that cannot be
+written, a run whose result would be non-finite) end with exit code 2 and a
+one-line reason, no traceback, and nothing written. An operating-system failure
+during the work (a full disk) ends with exit code 1 and its reason.
 """
 
 from __future__ import annotations
@@ -40,6 +42,9 @@ def guarded(fn):
             return fn(*args, **kwargs)
         except (ParameterError, UserError, ValueError, FileNotFoundError) as exc:
             fail(str(exc).replace("\n", "; "))
+        except OSError as exc:  # not the user's input: the system failed under the work
+            typer.echo(f"fesknee: error: {exc}".replace("\n", "; "), err=True)
+            raise typer.Exit(code=1) from None
 
     return wrapper
 

@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
-
 import typer
 
 from . import app, guarded
@@ -13,11 +11,16 @@ from . import app, guarded
 @app.command("robustness")
 @guarded
 def robustness(
-    controller: str = typer.Option(..., "--controller", help="controller name (hosm, hosm-chapter, mpc, pp, pid)"),
-    scenario: str = typer.Option(..., "--scenario", help="closed-loop scenario name or TOML file"),
+    controller: str = typer.Option(..., "--controller", help="a registered controller name (hosm, mpc, pp, pid, ...)"),
+    scenario: str = typer.Option(..., "--scenario", help="closed-loop scenario: a shipped name or a TOML file path"),
     n: int = typer.Option(..., "--n", help="number of runs"),
+    subject: str = typer.Option(
+        "healthy",
+        "--subject",
+        help="the controller's model (a shipped name or a TOML path): plants are drawn around it",
+    ),
     spread: float = typer.Option(
-        0.25, "--spread", help="half-width (uniform) or sd (normal) of the factors, in (0, 0.9]"
+        0.25, "--spread", help="half-width (uniform) or sd (normal) of the factors, in (0, 0.9] [1]"
     ),
     params: str = typer.Option(
         "m,com,I,F_v",
@@ -27,14 +30,21 @@ def robustness(
     distribution: str = typer.Option("uniform", "--distribution", help="uniform or normal"),
     seed: int = typer.Option(0, "--seed", help="the sweep's seed: run i draws from child i of SeedSequence(seed)"),
     workers: int | None = typer.Option(None, "--workers", help="local worker processes (default: CPU count)"),
-    scheduler: str | None = typer.Option(None, "--scheduler", help="Dask scheduler tcp://HOST:PORT"),
-    out: Path = typer.Option(..., "--out", help="output directory (runs.parquet, summary.json, figures)"),
+    scheduler: str | None = typer.Option(
+        None, "--scheduler", help="Dask scheduler: tls://HOST:PORT (with the --tls-* files) or tcp://HOST:PORT"
+    ),
+    tls_ca_file: Path | None = typer.Option(None, "--tls-ca-file", help="tls://: CA certificate (PEM) to trust"),
+    tls_cert: Path | None = typer.Option(None, "--tls-cert", help="tls://: this client's certificate (PEM)"),
+    tls_key: Path | None = typer.Option(None, "--tls-key", help="tls://: this client's private key (PEM)"),
+    out: Path = typer.Option(..., "--out", help="output folder (runs.parquet, summary.json, figures)"),
 ) -> None:
     """Monte-Carlo robustness: run the scenario on N plants drawn around the controller's model.
 
     Writes DIR/runs.parquet (one row per run), DIR/summary.json and PNG figures. An interrupted sweep
     resumes from DIR/.partial when rerun with the same arguments.
     """
+    import warnings
+
     from rich.progress import (
         BarColumn,
         MofNCompleteColumn,
@@ -44,14 +54,28 @@ def robustness(
         TimeRemainingColumn,
     )
 
-    from ..studies.robustness import SweepFailed, SweepSpec, check_backend, run_sweep
+    from ..files import check_output_dir
+    from ..studies.robustness import SchedulerSecurityWarning, SweepFailed, SweepSpec, check_backend, run_sweep
 
-    check_backend(workers, scheduler)
+    security = {"ca_file": tls_ca_file, "cert": tls_cert, "key": tls_key}
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", SchedulerSecurityWarning)
+        check_backend(workers, scheduler, security)
+    for w in caught:
+        typer.echo(f"fesknee: warning: {w.message}", err=True)
     names = tuple(p.strip() for p in params.split(",") if p.strip())
     spec = SweepSpec(
-        controller=controller, scenario=scenario, n=n, spread=spread, params=names, distribution=distribution, seed=seed
+        controller=controller,
+        scenario=scenario,
+        n=n,
+        spread=spread,
+        params=names,
+        distribution=distribution,
+        seed=seed,
+        subject=subject,
     )
     spec.validate()  # every argument checked before anything is written
+    check_output_dir(out)
 
     with Progress(
         TextColumn("robustness"),
@@ -67,7 +91,9 @@ def robustness(
             bar.update(task, completed=done, total=total)
 
         try:
-            res = run_sweep(spec, out, workers=workers, scheduler=scheduler, progress=progress)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", SchedulerSecurityWarning)  # already said
+                res = run_sweep(spec, out, workers=workers, scheduler=scheduler, progress=progress, security=security)
         except SweepFailed as exc:
             bar.stop()
             typer.echo(f"fesknee: error: {exc}; the finished runs are kept in {out}/.partial", err=True)
@@ -78,11 +104,21 @@ def robustness(
         typer.echo(f"fesknee: error: every run failed (first: {first}); see {out}/runs.parquet", err=True)
         raise typer.Exit(code=1)
     rmse = s["rmse_deg"]
+    causes = ", ".join(f"{k} {v}" for k, v in s["failures"]["by_cause"].items() if v) or "none"
+    median = f"{rmse['median']:.3g}" if rmse["median"] is not None else "-"
+    p95 = f"{rmse['p95']:.3g}" if rmse["p95"] is not None else "-"
     typer.echo(
-        f"{s['successes']}/{s['runs']} runs succeeded ({100 * s['success_rate']:.1f} %); "
-        f"RMSE median {rmse['median']:.3g} deg, p95 {rmse['p95']:.3g} deg; "
+        f"{s['successes']}/{s['runs']} runs succeeded ({100 * s['success_rate']:.1f} %); failures by cause: {causes}; "
+        f"RMSE median {median} deg, p95 {p95} deg; "
         f"{res.computed} computed, {res.reused} resumed, {s['total_time_s']:.1f} s"
     )
+    if s["invalid_plants"]:
+        valid = s["success_rate_valid_plants"]
+        typer.echo(
+            f"{s['invalid_plants']} drawn plant(s) refused by the subject schema (not simulated); "
+            f"{'-' if valid is None else f'{100 * valid:.1f} %'} of the valid plants succeeded",
+            err=True,
+        )
     if s["errors"]:
         typer.echo(f"{s['errors']} run(s) could not be simulated: see the 'error' column", err=True)
-    typer.echo(f"wrote {out}/runs.parquet, summary.json, rmse_hist.png, settling_hist.png, params_vs_rmse.png")
+    typer.echo(f"wrote {out}/" + ", ".join(f.name for f in res.files))

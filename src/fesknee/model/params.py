@@ -55,6 +55,7 @@ __all__ = [
     "RK4_STABLE_RADIUS",
     "fastest_mode",
     "resolve_data_file",
+    "THETA_RANGE_DEG",
 ]
 
 INERTIA_FLOOR = 0.5
@@ -339,15 +340,23 @@ def _passive_torque_deg(subject: Subject, theta_deg: float) -> float:
     return float(knee_torques(np.radians(theta_deg), 0.0, 0.0, 0.0, 0.0, subject))
 
 
+THETA_RANGE_DEG = (-10.0, 160.0)
+"""Knee angles a run may start from or be asked to reach (scenario files, the command line) [deg]."""
+
+PROBE_OMEGA = 10.0
+"""Largest knee speed of the probe states [rad/s] (a released pendulum reaches about 6 rad/s)."""
+
+
 def _probe_states(P) -> tuple[np.ndarray, np.ndarray]:
     """States (6, k) and inputs (5, k) across the joint's range where the Jacobian is evaluated.
 
-    Angles span the stops and go past each by the penetration where the stop balances the largest
-    torque (gravity and both muscles at F0); velocities -5, 0, 5 rad/s; muscles relaxed, or both at
-    full stiffness, 90 % of F0, full recruitment and contracting.
+    Angles span the stops, the range a run may start in (:data:`THETA_RANGE_DEG`), and go past each
+    stop by the depth where it balances the largest torque (gravity and both muscles at F0);
+    velocities -10, 0, 10 rad/s; muscles relaxed, or both at full stiffness, 90 % of F0, full
+    recruitment and contracting.
     """
     lo, hi = np.radians(P.passive.extension_stop_deg), np.radians(P.passive.flexion_stop_deg)
-    thetas = list(np.linspace(lo, hi, 9))
+    thetas = list(np.linspace(lo, hi, 9)) + list(np.radians(THETA_RANGE_DEG))
     if P.passive.stop_stiffness > 0:
         s, g = P.segment, P.geometry
         tau = s.mass * s.gravity * s.com_distance + g.pulley_radius * P.quadriceps.max_force
@@ -357,7 +366,7 @@ def _probe_states(P) -> tuple[np.ndarray, np.ndarray]:
     q, h = P.quadriceps, P.hamstrings
     xs, us = [], []
     for th in thetas:
-        for om in (-5.0, 0.0, 5.0):
+        for om in (-PROBE_OMEGA, 0.0, PROBE_OMEGA):
             xs.append([0.0, 0.0, 0.0, 0.0, th, om])
             us.append([-q.relaxation_rate, 0.0, -h.relaxation_rate, 0.0, 0.0])
             xs.append([q.max_stiffness, h.max_stiffness, 0.9 * q.max_force, 0.9 * h.max_force, th, om])
@@ -451,8 +460,10 @@ def _check_integrable(subject: Subject) -> None:
     )
     if not remedies:
         _refuse(("segment", "inertia"), subject.segment.inertia, head + "; no single field within its range fixes it")
-    unit = {n: (_MODELS[n.split(".")[0]].model_fields[n.split(".")[1]].json_schema_extra or {}).get("unit", "")
-            for _, n, _, _ in remedies}
+    unit = {
+        n: (_MODELS[n.split(".")[0]].model_fields[n.split(".")[1]].json_schema_extra or {}).get("unit", "")
+        for _, n, _, _ in remedies
+    }
     text = [f"{n.split('.')[1]} {'>=' if d > 0 else '<='} {b:.3g} {unit[n]}" for _, n, d, b in remedies]
     first = remedies[0][1]
     others = "".join(f", or {n} {'>=' if d > 0 else '<='} {b:.3g} {unit[n]}" for _, n, d, b in remedies[1:])
@@ -553,9 +564,7 @@ def resolve_data_file(name_or_file: str | Path, shipped: list[str], folder, what
     if "/" in text or os.sep in text or text.lower().endswith(".toml"):
         p = Path(text)
         if not p.exists() and p.name.lower().endswith(".toml") and p.name[:-5] in shipped and "/" not in text:
-            raise ParameterError(
-                f"{text}: no such file (the shipped {what} is named '{p.name[:-5]}', without .toml)"
-            )
+            raise ParameterError(f"{text}: no such file (the shipped {what} is named '{p.name[:-5]}', without .toml)")
         return p
     if text in shipped:
         return Path(str(folder / f"{text}.toml"))

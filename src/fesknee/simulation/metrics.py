@@ -1,4 +1,14 @@
-"""Tracking and effort metrics of a closed-loop run (the keys of ``metrics.json``)."""
+"""Tracking and effort metrics of a closed-loop run (the keys of ``metrics.json``).
+
+A *step* is a change of the reference, and also the start of a run whose angle is
+more than the settling band away from the reference (a step from theta0 at t = 0).
+Each step is labelled by its time, the angle it starts from and the reference it goes
+to, and carries its own settling time, 10-90 % rise time, overshoot, integral of
+|error| (IAE) and largest error after the transient (after the angle first reached
+the settling band). A run whose state is not finite has no metrics:
+:func:`tracking_metrics` raises :class:`NonFiniteRun`, so a diverged run can never
+score as perfect. :data:`METRIC_DEFINITIONS` says what every key means.
+"""
 
 from __future__ import annotations
 
@@ -6,6 +16,67 @@ import numpy as np
 
 SETTLING_BAND_DEG = 2.0
 """Band around the reference for the settling time [deg]."""
+
+STEADY_STATE_WINDOW_S = 0.5
+"""The steady-state error is the mean |error| over the last this-many seconds of a step [s]."""
+
+CHANNELS = ("quadriceps", "hamstrings")
+"""Event sources that are the envelope's (``"quadriceps:current_limit"`` ...)."""
+
+METRIC_DEFINITIONS: dict[str, str] = {
+    "rmse_deg": "root mean square of theta - theta_ref over the whole run [deg]",
+    "max_abs_error_deg": "largest |theta - theta_ref| over the whole run, the steps themselves included [deg]",
+    "max_error_after_transient_deg": "largest |theta - theta_ref| after each step's transient (from the first "
+    f"entry into the +-{SETTLING_BAND_DEG:g} deg band to the next step), over the steps [deg]; null if a step "
+    "never reached the band",
+    "iae_deg_s": "integral of |theta - theta_ref| dt over the steps, from the first step to the end of the run, "
+    "as the sum of |error| x sampling period [deg s]; 0 without a step",
+    "settling_time_s": f"per step, in order: time from the step until theta stays within +-{SETTLING_BAND_DEG:g} deg "
+    "of the reference up to the next step [s]; null if it never does",
+    "rise_time_s": "per step, in order: time from 10 % to 90 % of the way from from_deg to to_deg [s]; null if "
+    "90 % is never reached before the next step",
+    "overshoot_deg": "largest excursion past a step's new reference in the step's direction, over the steps [deg]",
+    "steady_state_error_deg": f"largest, over the steps, mean |theta - theta_ref| over the last "
+    f"{STEADY_STATE_WINDOW_S:g} s of the step [deg]",
+    "steps": "one entry per step: time_s, from_deg (the previous reference; theta0 for a step at the start), "
+    "to_deg (the new reference) and that step's settling_time_s, rise_time_s, overshoot_deg, iae_deg_s, "
+    "max_error_after_transient_deg, steady_state_error_deg",
+    "input_saturation_fraction": "fraction of samples where the controller's request reached full recruitment",
+    "charge_uC": "total charge delivered, sum over channels of I PW f dt [uC]",
+    "co_activation_samples": "samples with both channels stimulated",
+    "envelope_clamps": "interventions of the stimulation envelope by 'channel:reason' (current, pulse width, "
+    "charge, slew, angle guard, co-contraction); events of other sources are under 'events'",
+    "events": "sensor, controller, supervisor and device events by 'source:reason' (not envelope clamps)",
+    "solver_failures": "samples where the controller reported a failed optimisation (solver_ok = 0)",
+    "sliding_time_s": "per step: time after which |s| stays within 10 % of its peak in that step [s]; null if never",
+    "solve_time_ms": "median, p99 and max wall time of the controller's optimisation per step [ms]",
+}
+"""What each key of :func:`tracking_metrics` means (written into ``metrics.json``)."""
+
+
+class NonFiniteRun(ValueError):
+    """The simulated state became NaN or infinite: the run has no meaningful metric."""
+
+    def __init__(self, t: float, what: str):
+        self.t, self.what = float(t), what
+        super().__init__(
+            f"the simulation went non-finite at t = {self.t:g} s ({what}): the plant or the controller "
+            "diverged, so there is no meaningful result"
+        )
+
+
+_STATE = ("K_q", "K_h", "F_q", "F_h", "theta", "omega")
+
+
+def check_finite(result) -> None:
+    """Raise :class:`NonFiniteRun` at the first sample where the state, stimulation or time is not finite."""
+    bad = ~np.isfinite(result.states).all(axis=1)
+    bad |= ~np.isfinite(result.stim.reshape(len(result.time), -1)).all(axis=1)
+    bad |= ~np.isfinite(result.time)
+    if bad.any():
+        k = int(np.argmax(bad))
+        cols = [n for n, v in zip(_STATE, result.states[k]) if not np.isfinite(v)] or ["stimulation"]
+        raise NonFiniteRun(result.time[k] if np.isfinite(result.time[k]) else k, ", ".join(cols))
 
 
 def _segments(time, ref_deg):
@@ -15,52 +86,107 @@ def _segments(time, ref_deg):
     return [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
 
 
-def tracking_metrics(run, band_deg: float = SETTLING_BAND_DEG) -> dict:
-    """Metrics of a :class:`~fesknee.simulation.closed_loop.ClosedLoopRun`.
+def reference_steps(time, theta_deg, ref_deg, band_deg: float = SETTLING_BAND_DEG) -> list[tuple[int, int, float]]:
+    """(start, end, from_deg) of each step: every change of the reference, and the run's start when
+    theta(0) is more than ``band_deg`` from the reference (a step from theta0)."""
+    steps = [(a, b, float(ref_deg[a - 1])) for a, b in _segments(time, ref_deg)]
+    first_end = steps[0][0] if steps else len(time)
+    if len(time) and abs(theta_deg[0] - ref_deg[0]) > band_deg:
+        steps.insert(0, (0, first_end, float(theta_deg[0])))
+    return steps
 
-    ``settling_time_s`` has one entry per reference step: time from the step until
-    the angle stays within ``band_deg`` of the reference until the next step
-    (``None`` if it never does). ``overshoot_deg`` is the largest excursion past a
-    new reference in the direction of its step; ``steady_state_error_deg`` the
-    largest mean |error| over the last 0.5 s of a step.
+
+def _step_metrics(t, dt, th, ref, a, b, start_deg, band_deg) -> dict:
+    to = float(ref[a])
+    e = th[a:b] - ref[a:b]
+    ae = np.abs(e)
+    ts = t[a:b] - t[a]
+    outside = np.where(ae > band_deg)[0]
+    if len(outside) == 0:
+        settling = 0.0
+    elif outside[-1] == b - a - 1:
+        settling = None
+    else:
+        settling = float(round(ts[outside[-1] + 1], 6))
+    size = to - start_deg
+    direction = np.sign(size)
+    progress = (th[a:b] - start_deg) / size if size != 0 else np.ones(b - a)
+    i10, i90 = np.where(progress >= 0.1)[0], np.where(progress >= 0.9)[0]
+    rise = float(round(ts[i90[0]] - ts[i10[0]], 6)) if len(i90) and len(i10) else None
+    inside = np.where(ae <= band_deg)[0]
+    after = float(np.max(ae[inside[0] :])) if len(inside) else None
+    tail = ts >= ts[-1] - STEADY_STATE_WINDOW_S
+    return {
+        "time_s": float(round(t[a], 6)),
+        "from_deg": round(float(start_deg), 6),
+        "to_deg": round(to, 6),
+        "settling_time_s": settling,
+        "rise_time_s": rise,
+        "overshoot_deg": float(np.max(direction * (th[a:b] - to), initial=0.0)) if direction else 0.0,
+        "iae_deg_s": float(np.sum(ae * dt[a:b])),
+        "max_error_after_transient_deg": after,
+        "steady_state_error_deg": float(np.mean(ae[tail])),
+    }
+
+
+def _max_or_none(values):
+    return None if any(v is None for v in values) or not values else float(max(values))
+
+
+def tracking_metrics(run, band_deg: float = SETTLING_BAND_DEG) -> dict:
+    """Metrics of a closed-loop run (``run.result``, ``run.info``, ``run.events``); see :data:`METRIC_DEFINITIONS`.
+
+    Raises :class:`NonFiniteRun` when the run's state is not finite. A run without any step (it starts
+    at its constant reference) has an empty ``steps`` list and no settling times.
     """
     res = run.result
+    check_finite(res)
     t, th, ref = res.time, res.theta_deg, np.degrees(res.theta_ref)
+    if not np.isfinite(ref).all():
+        raise ValueError("tracking_metrics needs a finite reference at every sample (a closed-loop run)")
     err = th - ref
-    settling, overshoot, sse = [], 0.0, 0.0
-    for a, b in _segments(t, ref):
-        e = np.abs(err[a:b])
-        outside = np.where(e > band_deg)[0]
-        if len(outside) == 0:
-            settling.append(0.0)
-        elif outside[-1] == b - a - 1:
-            settling.append(None)
-        else:
-            settling.append(float(round(t[a + outside[-1] + 1] - t[a], 6)))
-        direction = np.sign(ref[a] - ref[a - 1])
-        overshoot = max(overshoot, float(np.max(direction * (th[a:b] - ref[a]), initial=0.0)))
-        tail = t[a:b] >= t[b - 1] - 0.5
-        sse = max(sse, float(np.mean(e[tail])))
+    bounds = reference_steps(t, th, ref, band_deg)
+    dt = np.diff(t, append=t[-1] + (t[-1] - t[-2] if len(t) > 1 else 0.0))
+    steps = [_step_metrics(t, dt, th, ref, a, b, start, band_deg) for a, b, start in bounds]
+    events = getattr(run, "events", None)
+    if events is None:  # an object with only the envelope's counts
+        clamps, others = dict(getattr(run, "envelope_clamps", {}) or {}), {}
+    else:
+        clamps, others = {}, {}
+        for _, e in events:
+            bucket = clamps if e.split(":", 1)[0] in CHANNELS else others
+            bucket[e] = bucket.get(e, 0) + 1
+    info = getattr(run, "info", {}) or {}
     metrics = {
         "rmse_deg": float(np.sqrt(np.mean(err**2))),
         "max_abs_error_deg": float(np.max(np.abs(err))),
-        "settling_time_s": settling,
-        "overshoot_deg": overshoot,
-        "steady_state_error_deg": sse,
-        "input_saturation_fraction": float(np.mean(run.info.get("saturated", np.zeros(len(t))))),
-        "envelope_clamps": run.envelope_clamps,
+        "max_error_after_transient_deg": _max_or_none([s["max_error_after_transient_deg"] for s in steps]),
+        "iae_deg_s": float(sum(s["iae_deg_s"] for s in steps)),
+        "settling_time_s": [s["settling_time_s"] for s in steps],
+        "rise_time_s": [s["rise_time_s"] for s in steps],
+        "overshoot_deg": float(max((s["overshoot_deg"] for s in steps), default=0.0)),
+        "steady_state_error_deg": float(max((s["steady_state_error_deg"] for s in steps), default=0.0)),
+        "steps": steps,
+        "input_saturation_fraction": float(np.mean(np.nan_to_num(info.get("saturated", np.zeros(len(t)))))),
+        "envelope_clamps": clamps,
+        "events": others,
         "charge_uC": charge_uC(res),
         "co_activation_samples": int(np.sum((res.stim[:, 0, 0] > 0) & (res.stim[:, 1, 0] > 0))),
     }
+    if "solver_ok" in info:
+        ok = np.asarray(info["solver_ok"], dtype=float)
+        metrics["solver_failures"] = int(np.sum(np.isfinite(ok) & (ok != 1.0)))
     if "s" in res.extra:
-        metrics["sliding_time_s"] = sliding_times(t, res.extra["s"], ref)
-    if "solve_time_ms" in run.info:
-        st = run.info["solve_time_ms"]
-        metrics["solve_time_ms"] = {
-            "median": float(np.median(st)),
-            "p99": float(np.percentile(st, 99)),
-            "max": float(np.max(st)),
-        }
+        metrics["sliding_time_s"] = sliding_times(t, res.extra["s"], ref, theta_deg=th)
+    if "solve_time_ms" in info:
+        st = np.asarray(info["solve_time_ms"], dtype=float)
+        st = st[np.isfinite(st)]
+        if len(st):
+            metrics["solve_time_ms"] = {
+                "median": float(np.median(st)),
+                "p99": float(np.percentile(st, 99)),
+                "max": float(np.max(st)),
+            }
     return metrics
 
 
@@ -75,10 +201,17 @@ SLIDING_BAND = 0.1
 """Fraction of the step's peak |s| that counts as 'on the sliding surface'."""
 
 
-def sliding_times(time, s, ref_deg, band: float = SLIDING_BAND) -> list:
-    """Per reference step: time after which |s| stays within ``band`` x its peak in that step."""
+def sliding_times(time, s, ref_deg, band: float = SLIDING_BAND, theta_deg=None) -> list:
+    """Per reference step: time after which |s| stays within ``band`` x its peak in that step.
+
+    With ``theta_deg`` the steps are those of :func:`reference_steps` (a start away from the reference
+    included), as in :func:`tracking_metrics`; without, the changes of the reference only."""
+    if theta_deg is None:
+        bounds = _segments(time, ref_deg)
+    else:
+        bounds = [(a, b) for a, b, _ in reference_steps(time, theta_deg, ref_deg)]
     out = []
-    for a, b in _segments(time, ref_deg):
+    for a, b in bounds:
         seg = np.abs(s[a:b])
         outside = np.where(seg > band * seg.max())[0]
         out.append(

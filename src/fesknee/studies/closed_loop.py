@@ -1,5 +1,10 @@
 """Closed-loop studies: a scenario, a controller, a plant and the controller's model.
 
+The metrics are :func:`~fesknee.simulation.metrics.tracking_metrics` of the nominal run (and of each
+mismatch case); a run whose state goes non-finite raises
+:class:`~fesknee.simulation.metrics.NonFiniteRun` rather than giving numbers, and a fault that
+would start after the end of the run is refused before simulating.
+
 Examples
 --------
 >>> from fesknee.model.params import load_subject
@@ -19,6 +24,20 @@ from ..simulation.closed_loop import simulate_closed_loop
 from ..simulation.metrics import tracking_metrics
 from .open_loop import StudyOutput
 from .scenarios import Scenario
+
+
+def check_faults(faults, duration: float) -> tuple:
+    """Faults parsed (``KIND@T[:DURATION]`` strings or objects); one starting at or after the end of the
+    run (``duration`` s) is refused: it could never act."""
+    from ..safety.faults import as_faults
+
+    parsed = as_faults(faults)
+    for f in parsed:
+        if f.start >= duration:
+            raise ValueError(
+                f"--fault {f.spec}: starts at {f.start:g} s, at or after the end of the run ({duration:g} s)"
+            )
+    return parsed
 
 
 def run_closed_loop(
@@ -42,18 +61,17 @@ def run_closed_loop(
     """
     name = controller or scenario.controller or "pid"
     model = model or plant
+    T = duration or scenario.duration
+    faults = check_faults(faults, T)
     ctrl = make_controller(name, model)
     if faults:
         from ..safety.envelope import Envelope
-        from ..safety.faults import as_faults
         from ..safety.supervisor import Supervisor
 
-        faults = as_faults(faults)
         envelope = Envelope.from_subject(plant)
         ctrl = Supervisor(ctrl, envelope)
         simulate_options = {**simulate_options, "faults": faults, "envelope": envelope}
     th0 = scenario.theta0_deg if theta0_deg is None else theta0_deg
-    T = duration or scenario.duration
 
     def once(p: Subject):
         run = simulate_closed_loop(

@@ -1,31 +1,61 @@
-"""Several controllers on one scenario: overlay figures and a metrics table."""
+"""Several controllers on one scenario: overlay figures and tidy metrics tables.
+
+``metrics.csv`` has one row per controller (run-level metrics, one value per cell);
+``steps.csv`` one row per controller and reference step (time, from, to and the step's
+metrics); values are rounded to a precision that suits their unit (:func:`_rounded`).
+"""
 
 from __future__ import annotations
 
-import json
-import shutil
-import tempfile
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+import pandas as pd
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
-
-from .closed_loop import run_closed_loop  # noqa: E402
+from ..files import check_output_dir, write_output_dir
+from .closed_loop import run_closed_loop
 
 TABLE_COLUMNS = (
     "rmse_deg",
     "max_abs_error_deg",
-    "settling_time_s",
+    "max_error_after_transient_deg",
+    "iae_deg_s",
     "overshoot_deg",
     "steady_state_error_deg",
     "input_saturation_fraction",
     "charge_uC",
     "perturbation_input_deviation",
+    "solver_failures",
 )
+"""Run-level columns of ``metrics.csv`` (one row per controller)."""
+
+STEP_COLUMNS = (
+    "time_s",
+    "from_deg",
+    "to_deg",
+    "settling_time_s",
+    "rise_time_s",
+    "overshoot_deg",
+    "iae_deg_s",
+    "max_error_after_transient_deg",
+    "steady_state_error_deg",
+)
+"""Columns of ``steps.csv`` (one row per controller and step), after ``controller`` and ``step``."""
+
+_DECIMALS = {"_deg": 3, "_s": 3, "_deg_s": 3, "_uC": 1, "_ms": 3, "_fraction": 4, "deviation": 4}
+
+
+def _rounded(column: str, value):
+    """``value`` at a precision that suits its unit (the column's suffix); None stays empty."""
+    if value is None or isinstance(value, (bool, str)):
+        return value
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    for suffix, digits in sorted(_DECIMALS.items(), key=lambda kv: -len(kv[0])):
+        if column.endswith(suffix):
+            return round(float(value), digits)
+    return float(f"{float(value):.6g}")
 
 
 def run_controllers(scenario, plant, names, model=None) -> dict:
@@ -34,18 +64,30 @@ def run_controllers(scenario, plant, names, model=None) -> dict:
 
 
 def metrics_table(outputs: dict) -> pd.DataFrame:
-    """One row per controller with the main metrics."""
+    """One row per controller, one value per cell: the run-level metrics of :data:`TABLE_COLUMNS`,
+    the number of steps, the median solve time and the envelope clamps and other events in total."""
     rows = []
     for n, o in outputs.items():
         m = o.metrics
-        row = {"controller": n}
+        row = {"controller": n, "steps": len(m.get("steps", []))}
         for c in TABLE_COLUMNS:
-            v = m.get(c)
-            row[c] = json.dumps(v) if isinstance(v, list) else v
+            row[c] = _rounded(c, m.get(c))
+        row["envelope_clamps"] = int(sum(m.get("envelope_clamps", {}).values()))
+        row["events"] = int(sum(m.get("events", {}).values()))
         if "solve_time_ms" in m:
-            row["solve_time_median_ms"] = m["solve_time_ms"]["median"]
+            row["solve_time_median_ms"] = _rounded("_ms", m["solve_time_ms"]["median"])
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+def steps_table(outputs: dict) -> pd.DataFrame:
+    """One row per controller and step (``step`` counts from 1), the columns of :data:`STEP_COLUMNS`."""
+    rows = [
+        {"controller": n, "step": k + 1, **{c: _rounded(c, st.get(c)) for c in STEP_COLUMNS}}
+        for n, o in outputs.items()
+        for k, st in enumerate(o.metrics.get("steps", []))
+    ]
+    return pd.DataFrame(rows, columns=["controller", "step", *STEP_COLUMNS])
 
 
 def overlay_figures(outputs: dict, title: str = ""):
@@ -58,7 +100,8 @@ def overlay_figures(outputs: dict, title: str = ""):
     }
     figs = {}
     for key, (label, get) in signals.items():
-        fig, ax = plt.subplots(figsize=(8, 3.2))
+        fig = Figure(figsize=(8, 3.2))  # no pyplot: importing this module switches no backend
+        ax = fig.subplots()
         for i, (n, o) in enumerate(outputs.items()):
             ax.plot(o.result.time, get(o.result), color=f"C{i}", label=n, lw=1.2)
         if key == "theta":
@@ -74,43 +117,62 @@ def overlay_figures(outputs: dict, title: str = ""):
     return figs
 
 
+def parse_controllers(text: str | list[str] | tuple[str, ...]) -> list[str]:
+    """Controller names from ``"pp,mpc,hosm"`` (or a list), each checked; an empty list is refused."""
+    from .simulate import check_controller
+
+    names = [c.strip() for c in text.split(",")] if isinstance(text, str) else [str(c).strip() for c in text]
+    names = [n for n in names if n]
+    if not names:
+        raise ValueError(f"--controllers '{text}' names no controller: give e.g. pp,mpc,hosm")
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise ValueError(f"--controllers names {', '.join(dup)} more than once")
+    for n in names:
+        check_controller(n)
+    return names
+
+
 def compare_controllers(scenario, plant, names, out, model=None) -> list[Path]:
-    """Run, then write ``metrics.csv``, ``metrics.md`` and ``<signal>.png`` into ``out`` (all or nothing)."""
+    """Check, run, then write ``metrics.csv``, ``steps.csv``, ``metrics.md``, ``<signal>.png`` and
+    ``trajectory_<controller>.csv`` into ``out`` (all or nothing, :func:`fesknee.files.write_output_dir`).
+
+    ``scenario`` and ``plant``/``model`` may be objects or names/paths; the output folder is checked
+    before anything is simulated and a run that goes non-finite is refused."""
+    from ..model.params import load_subject
+    from .scenarios import load_scenario
+
+    names = parse_controllers(names)
+    scenario = scenario if not isinstance(scenario, (str, Path)) else load_scenario(scenario)
+    if scenario.kind != "closed-loop":
+        raise ValueError(f"scenario '{scenario.name}' is {scenario.kind}: compare needs a closed-loop scenario")
+    plant = plant if not isinstance(plant, (str, Path)) else load_subject(plant)
+    model = model if not isinstance(model, (str, Path)) else load_subject(model)
+    check_output_dir(out)
     outputs = run_controllers(scenario, plant, names, model)
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=".fesknee-", dir=out.parent))
-    try:
-        table = metrics_table(outputs)
+
+    def write(tmp: Path) -> None:
+        table, steps = metrics_table(outputs), steps_table(outputs)
         table.to_csv(tmp / "metrics.csv", index=False)
-        (tmp / "metrics.md").write_text(table.to_markdown(index=False) if _has_tabulate() else _markdown(table))
+        steps.to_csv(tmp / "steps.csv", index=False)
+        md = _markdown(table) + "\n" + _markdown(steps)
+        (tmp / "metrics.md").write_text(md)
         for key, fig in overlay_figures(outputs, f"{scenario.name} — {plant.name}").items():
             fig.savefig(tmp / f"{key}.png", dpi=110)
-            plt.close(fig)
         for n, o in outputs.items():
             o.result.write_csv(tmp / f"trajectory_{n}.csv", ("s",) if "s" in o.result.extra else ())
-        out.mkdir(parents=True, exist_ok=True)
-        written = []
-        for f in sorted(tmp.iterdir()):
-            f.replace(out / f.name)
-            written.append(out / f.name)
-        return written
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
 
-
-def _has_tabulate() -> bool:
-    try:
-        import tabulate  # noqa: F401
-
-        return True
-    except ImportError:
-        return False
+    return write_output_dir(out, write, command="compare")
 
 
 def _markdown(df: pd.DataFrame) -> str:
     cols = list(df.columns)
-    fmt = lambda v: f"{v:.4g}" if isinstance(v, float) else str(v)  # noqa: E731
+
+    def fmt(v) -> str:
+        if v is None or (isinstance(v, float) and not np.isfinite(v)):
+            return ""
+        return f"{v:g}" if isinstance(v, float) else str(v)
+
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     lines += ["| " + " | ".join(fmt(v) for v in row) + " |" for row in df.itertuples(index=False)]
     return "\n".join(lines) + "\n"

@@ -13,7 +13,6 @@ import html
 import importlib.metadata as md
 import json
 import platform
-import shutil
 import tempfile
 import time
 from dataclasses import dataclass, field
@@ -755,24 +754,23 @@ def build_report(
     out: Path, subject: Subject, subject_arg: str = "healthy", sweep_n: int = 20, progress: bool = True
 ) -> Path:
     """Run every study on ``subject`` and write ``out/index.html`` (all or nothing); return its path."""
+    from ..files import write_output_dir
+
     out = Path(out)
     start = time.perf_counter()
-    if out.exists() and not (out / MARKER).exists() and any(out.iterdir()):
-        raise ValueError(f"{out} exists and is not a fesknee report: choose another --out")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=".fesknee-report-", dir=out.parent))
-    steps = [
-        ("pendulum", lambda: [study_pendulum(subject)]),
-        ("identification (Fig. 4)", lambda: [study_identification(subject)]),
-        ("full vs reduced (Fig. 11)", lambda: [study_reduced_vs_full(subject)]),
-        ("HOSM (Fig. 8–9)", lambda: [study_hosm(subject)]),
-        ("MPC (Fig. 12–13)", lambda: [study_mpc(subject)]),
-        ("MPC robustness (Fig. 14)", lambda: [study_robustness(subject)]),
-        ("comparison (Fig. 15–16)", lambda: list(study_comparison(subject))),
-        ("Monte-Carlo sweeps", lambda: [study_sweeps(subject_arg, sweep_n, tmp / "sweeps")]),
-    ]
-    sections: list[Section] = []
-    try:
+
+    def fill(tmp: Path) -> None:
+        steps = [
+            ("pendulum", lambda: [study_pendulum(subject)]),
+            ("identification (Fig. 4)", lambda: [study_identification(subject)]),
+            ("full vs reduced (Fig. 11)", lambda: [study_reduced_vs_full(subject)]),
+            ("HOSM (Fig. 8–9)", lambda: [study_hosm(subject)]),
+            ("MPC (Fig. 12–13)", lambda: [study_mpc(subject)]),
+            ("MPC robustness (Fig. 14)", lambda: [study_robustness(subject)]),
+            ("comparison (Fig. 15–16)", lambda: list(study_comparison(subject))),
+            ("Monte-Carlo sweeps", lambda: [study_sweeps(subject_arg, sweep_n, tmp / "sweeps")]),
+        ]
+        sections: list[Section] = []
         with Progress(
             TextColumn("{task.description:<28}"), BarColumn(), TimeElapsedColumn(), disable=not progress
         ) as bar:
@@ -790,9 +788,7 @@ def build_report(
         command = f"fesknee reproduce --out {out} --subject {subject_arg}"
         write_page(tmp, subject, sections, command, time.perf_counter() - start)
         (tmp / MARKER).write_text("written by fesknee reproduce\n")
-        if out.exists():
-            shutil.rmtree(out)
-        tmp.replace(out)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+
+    # the folder is checked before the studies run, and replaced all or nothing when they are done
+    write_output_dir(out, fill, command="reproduce")
     return out / "index.html"

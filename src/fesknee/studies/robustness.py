@@ -13,9 +13,16 @@ standard deviation), ``z`` redrawn until ``|spread * z| <= min(2 * spread, 0.9)`
 a normal truncated at two standard deviations, and symmetrically narrower when
 that would reach below a factor of 0.1 (a plant with a negative mass is no plant).
 
-A run *succeeds* when the angle settled (stayed within
-:data:`~fesknee.simulation.metrics.SETTLING_BAND_DEG` of the reference) on every
-step and the steady-state error is below :data:`SUCCESS_SSE_DEG`.
+A run *succeeds* when its plant is valid, its state stayed finite, it has at least
+one step (:func:`~fesknee.simulation.metrics.reference_steps`), the angle settled
+(stayed within :data:`~fesknee.simulation.metrics.SETTLING_BAND_DEG` of the reference)
+on every step and the steady-state error is below :data:`SUCCESS_SSE_DEG`; otherwise
+its ``failure`` column names the first cause of :data:`FAILURE_CAUSES` that applies,
+and ``summary.json`` counts failures by cause.
+
+The scheduler may be ``tcp://`` (a warning when it is not on this machine: Dask
+unpickles what it is sent, so whoever answers runs code here) or ``tls://`` with
+Dask's TLS security (:func:`dask_security`).
 
 Results are journaled as they arrive in ``DIR/.partial/journal.jsonl`` (one JSON
 line per finished run, flushed and fsynced); a rerun with the same arguments
@@ -51,6 +58,7 @@ from typing import Literal
 
 import numpy as np
 
+from ..files import check_output_dir, open_output_dir, read_input_file, strict_json, write_output_dir
 from ..model.params import ALIASES, ParameterError, Subject, _resolve, load_subject, subject_path
 from .scenarios import Scenario, load_scenario, scenario_path
 
@@ -69,6 +77,11 @@ __all__ = [
     "SweepFailed",
     "check_backend",
     "code_digest",
+    "FAILURE_CAUSES",
+    "classify",
+    "sweep_row",
+    "dask_security",
+    "SchedulerSecurityWarning",
 ]
 
 DEFAULT_PARAMS: tuple[str, ...] = ("m", "com", "I", "F_v")
@@ -95,8 +108,24 @@ METRIC_COLUMNS: tuple[str, ...] = (
     "input_saturation_fraction",
     "charge_uC",
 )
+"""Columns of each run's metrics (NaN when the run has none)."""
 
 _STATS = ("mean", "median", "p5", "p95", "max")
+
+FAILURE_CAUSES: dict[str, str] = {
+    "invalid_plant": "the drawn plant is refused by the subject schema (physically inconsistent or too stiff to "
+    "integrate): it was not simulated",
+    "non_finite": "the simulated state became NaN or infinite (the plant or the controller diverged)",
+    "error": "the run raised an error (see the 'error' column)",
+    "never_stepped": "the scenario has no step for this run: nothing was tracked",
+    "not_settled": "some step never settled within the settling band",
+    "steady_state_error": f"settled, but the steady-state error is >= {SUCCESS_SSE_DEG} deg",
+}
+"""Why a run failed, in the order they are tested (the first that applies is the run's ``failure``)."""
+
+
+class SchedulerSecurityWarning(UserWarning):
+    """A plain-tcp Dask scheduler that is not on this machine: whoever answers can run code here."""
 
 
 class SweepMismatch(ValueError):
@@ -257,52 +286,88 @@ def factor_column(p: str) -> str:
     return f"factor_{p}"
 
 
+def classify(metrics: dict | None, cause: str | None = None) -> str:
+    """The run's failure cause (a key of :data:`FAILURE_CAUSES`), or ``""`` for a success.
+
+    ``cause`` is given when the run produced no metrics (``invalid_plant``, ``non_finite``, ``error``)."""
+    if metrics is None:
+        return cause or "error"
+    st = metrics["settling_time_s"]
+    if not st:
+        return "never_stepped"
+    if any(s is None for s in st):
+        return "not_settled"
+    if not metrics["steady_state_error_deg"] < SUCCESS_SSE_DEG:
+        return "steady_state_error"
+    return ""
+
+
+def sweep_row(
+    spec: SweepSpec, i: int, metrics: dict | None, error: str = "", cause: str | None = None, t0: float | None = None
+) -> dict:
+    """Run ``i``'s row of ``runs.parquet`` from its metrics (None when it has none, with ``cause``)."""
+    factors = draw_factors(spec, i)
+    row: dict = {"run": int(i), "seed": run_seed(spec, i)}
+    row.update({factor_column(p): f for p, f in factors.items()})
+    if metrics is not None:
+        st = metrics["settling_time_s"]
+        settled = [s for s in st if s is not None]
+        row.update(
+            rmse_deg=float(metrics["rmse_deg"]),
+            max_abs_error_deg=float(metrics["max_abs_error_deg"]),
+            settling_time_s=float(max(st)) if st and len(settled) == len(st) else math.nan,
+            settled_steps=len(settled),
+            steps=len(st),
+            overshoot_deg=float(metrics["overshoot_deg"]),
+            steady_state_error_deg=float(metrics["steady_state_error_deg"]),
+            input_saturation_fraction=float(metrics["input_saturation_fraction"]),
+            charge_uC=float(metrics["charge_uC"]),
+        )
+    else:
+        row.update({c: math.nan for c in METRIC_COLUMNS})
+        row.update(settled_steps=0, steps=0)
+    failure = classify(metrics, cause)
+    row["success"] = failure == ""
+    row["failure"] = failure
+    row["error"] = error
+    row["wall_time_s"] = time.perf_counter() - t0 if t0 is not None else math.nan
+    row["finished_at"] = time.time()
+    row["worker"] = f"{socket.gethostname()}:{os.getpid()}"
+    return row
+
+
 def run_one(spec: SweepSpec, i: int, scenario: Scenario | None = None, model: Subject | None = None) -> dict:
     """Run ``i`` of the sweep and return its row (see ``docs/robustness.md`` for the columns).
 
     ``scenario`` and ``model`` default to the files ``spec`` names; a sweep loads them once and hands
-    the same objects to every run. A plant that cannot be built or simulated gives a row with NaN
-    metrics, ``success`` False and the reason in ``error``.
+    the same objects to every run. A plant the schema refuses, a run that goes non-finite or raises
+    gives a row with NaN metrics, ``success`` False, its cause in ``failure`` and the reason in ``error``.
     """
+    from ..simulation.metrics import NonFiniteRun
     from .closed_loop import run_closed_loop
 
     t0 = time.perf_counter()
     scenario = scenario if scenario is not None else load_scenario(spec.scenario)
     model = model if model is not None else load_subject(spec.subject)
-    factors = draw_factors(spec, i)
-    seed = run_seed(spec, i)
-    row: dict = {"run": int(i), "seed": seed}
-    row.update({factor_column(p): f for p, f in factors.items()})
-    error = ""
+    error, cause, m = "", None, None
     try:
-        plant = model.with_scaled(factors)
-        m = run_closed_loop(scenario, plant, controller=spec.controller, model=model, seed=seed).metrics
-    except Exception as exc:  # a failed plant is a result of the sweep, not the end of it
-        error = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"[:300]
-        m = None
-    if m is not None:
-        st = m["settling_time_s"]
-        settled = [s for s in st if s is not None]
-        row.update(
-            rmse_deg=float(m["rmse_deg"]),
-            max_abs_error_deg=float(m["max_abs_error_deg"]),
-            settling_time_s=float(max(st)) if st and len(settled) == len(st) else math.nan,
-            settled_steps=len(settled),
-            steps=len(st),
-            overshoot_deg=float(m["overshoot_deg"]),
-            steady_state_error_deg=float(m["steady_state_error_deg"]),
-            input_saturation_fraction=float(m["input_saturation_fraction"]),
-            charge_uC=float(m["charge_uC"]),
-        )
-        row["success"] = bool(len(settled) == len(st) and m["steady_state_error_deg"] < SUCCESS_SSE_DEG)
+        plant = model.with_scaled(draw_factors(spec, i))
+    except ValueError as exc:  # ParameterError: physically inconsistent or not integrable
+        error, cause = _reason(exc), "invalid_plant"
     else:
-        row.update({c: math.nan for c in METRIC_COLUMNS})
-        row.update(settled_steps=0, steps=0, success=False)
-    row["error"] = error
-    row["wall_time_s"] = time.perf_counter() - t0
-    row["finished_at"] = time.time()
-    row["worker"] = f"{socket.gethostname()}:{os.getpid()}"
-    return row
+        try:
+            m = run_closed_loop(
+                scenario, plant, controller=spec.controller, model=model, seed=run_seed(spec, i)
+            ).metrics
+        except NonFiniteRun as exc:
+            error, cause = _reason(exc), "non_finite"
+        except Exception as exc:  # a failed run is a result of the sweep, not the end of it
+            error, cause = _reason(exc), "error"
+    return sweep_row(spec, i, m, error, cause, t0)
+
+
+def _reason(exc: BaseException) -> str:
+    return f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"[:300]
 
 
 def _run_one_dict(spec_dict: dict, i: int, scenario: Scenario, model: Subject) -> dict:
@@ -402,7 +467,7 @@ def _table(spec: SweepSpec, rows: Iterable[dict]):
         ["run", "seed"]
         + [factor_column(p) for p in spec.params]
         + list(METRIC_COLUMNS)
-        + ["success", "error"]
+        + ["success", "failure", "error"]
         + list(TIMING_COLUMNS)
     )
     df = pd.DataFrame(sorted(rows, key=lambda r: r["run"]))
@@ -415,6 +480,7 @@ def _table(spec: SweepSpec, rows: Iterable[dict]):
         df[c] = df[c].astype("float64")
     df["success"] = df["success"].astype("bool")
     df["error"] = df["error"].astype(str)
+    df["failure"] = df["failure"].astype(str)
     df["worker"] = df["worker"].astype(str)
     return df.reset_index(drop=True)
 
@@ -454,6 +520,7 @@ def summarize(
             "settling_time_s": _none(r["settling_time_s"]),
             "steady_state_error_deg": _none(r["steady_state_error_deg"]),
             "success": bool(r["success"]),
+            "failure": r["failure"] or None,
             "error": r["error"] or None,
         }
 
@@ -462,26 +529,38 @@ def summarize(
     settled = df[np.isfinite(df["settling_time_s"])].sort_values(["settling_time_s", "run"], ascending=[False, True])
     by_settling = unsettled.sort_values("run").to_dict("records") + settled.to_dict("records")
     n = len(df)
+    invalid = int((df["failure"] == "invalid_plant").sum())
+    successes = int(df["success"].sum())
     return {
         "sweep": fingerprint or spec.fingerprint(),
         "definitions": {
             "factor": "plant parameter / controller's model parameter",
-            "success": f"settled within the settling band on every reference step and steady-state error "
-            f"< {SUCCESS_SSE_DEG} deg",
+            "success": "the plant is valid, the run stayed finite, has at least one step, settled within the "
+            f"settling band on every step and its steady-state error is < {SUCCESS_SSE_DEG} deg",
+            "success_rate": "successes / runs (every drawn plant counts)",
+            "success_rate_valid_plants": "successes / (runs - invalid_plant): the plants the schema accepts",
+            "failures": "runs that did not succeed, counted by their first cause (the 'failure' column)",
+            "failure_causes": dict(FAILURE_CAUSES),
             "settling_time_s": "largest settling time over the steps; NaN (null) if a step never settled",
         },
         "runs": n,
-        "successes": int(df["success"].sum()),
-        "success_rate": float(df["success"].mean()) if n else None,
-        "never_settled": int(len(unsettled)),
-        "errors": int((df["error"] != "").sum()),
+        "successes": successes,
+        "success_rate": float(successes / n) if n else None,
+        "invalid_plants": invalid,
+        "success_rate_valid_plants": float(successes / (n - invalid)) if n - invalid else None,
+        "failures": {
+            "count": n - successes,
+            "by_cause": {c: int((df["failure"] == c).sum()) for c in FAILURE_CAUSES},
+        },
+        "never_settled": int((df["failure"] == "not_settled").sum()),
+        "errors": int((df["failure"] == "error").sum()),
         "rmse_deg": _stats(df["rmse_deg"]),
         "settling_time_s": _stats(df["settling_time_s"]),
         "steady_state_error_deg": _stats(df["steady_state_error_deg"]),
         "worst_rmse": [case(r) for r in by_rmse.drop(columns="_k").head(worst).to_dict("records")],
         "worst_settling": [case(r) for r in by_settling[:worst]],
         "factor_range": {c[len("factor_") :]: [float(df[c].min()), float(df[c].max())] for c in factors},
-        "compute_time_s": float(df["wall_time_s"].sum()),
+        "compute_time_s": float(np.nansum(df["wall_time_s"].to_numpy(dtype=float))),
         "total_time_s": elapsed_s,
         "backend": backend,
         "versions": _versions(),
@@ -506,29 +585,29 @@ def _versions() -> dict:
 
 def plot_sweep(spec: SweepSpec, df, out: Path) -> list[Path]:
     """Write ``rmse_hist.png``, ``settling_hist.png`` and ``params_vs_rmse.png`` into ``out``."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # no pyplot: no backend is switched
 
     out = Path(out)
     title = f"{spec.controller} on {Path(spec.scenario).stem}: {len(df)} runs, ±{spec.spread:g} {spec.distribution}"
     files = []
     ok = df["success"].to_numpy()
 
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig = Figure(figsize=(6, 4))
+    ax = fig.subplots()
     r = df["rmse_deg"].to_numpy(dtype=float)
     r = r[np.isfinite(r)]
     ax.hist(r, bins=min(50, max(5, len(r) // 10)), color="tab:blue")
     ax.set_xlabel("RMSE [deg]")
     ax.set_ylabel("runs")
-    ax.set_title(title, fontsize=9)
+    causes = df.loc[~df["success"], "failure"].value_counts()
+    failed = ", ".join(f"{c} {int(k)}" for c, k in causes.items()) or "none"
+    ax.set_title(f"{title}\nsuccess {int(ok.sum())}/{len(df)}; failures: {failed}", fontsize=9)
     fig.tight_layout()
     files.append(out / "rmse_hist.png")
     fig.savefig(files[-1], dpi=120)
-    plt.close(fig)
 
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig = Figure(figsize=(6, 4))
+    ax = fig.subplots()
     s = df["settling_time_s"].to_numpy(dtype=float)
     never = int(np.sum(~np.isfinite(s)))
     s = s[np.isfinite(s)]
@@ -540,12 +619,12 @@ def plot_sweep(spec: SweepSpec, df, out: Path) -> list[Path]:
     fig.tight_layout()
     files.append(out / "settling_hist.png")
     fig.savefig(files[-1], dpi=120)
-    plt.close(fig)
 
     k = len(spec.params)
     cols = min(k, 4)
     rows = math.ceil(k / cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 3.0 * rows), squeeze=False, sharey=True)
+    fig = Figure(figsize=(3.2 * cols, 3.0 * rows))
+    axes = fig.subplots(rows, cols, squeeze=False, sharey=True)
     rm = df["rmse_deg"].to_numpy(dtype=float)
     for j, p in enumerate(spec.params):
         ax = axes[j // cols][j % cols]
@@ -562,7 +641,6 @@ def plot_sweep(spec: SweepSpec, df, out: Path) -> list[Path]:
     fig.tight_layout()
     files.append(out / "params_vs_rmse.png")
     fig.savefig(files[-1], dpi=120)
-    plt.close(fig)
     return files
 
 
@@ -575,37 +653,40 @@ def run_sweep(
     workers: int | None = None,
     scheduler: str | None = None,
     progress: Callable[[int, int], None] | None = None,
+    security: dict | None = None,
 ) -> SweepResult:
     """Run the sweep ``spec`` and write ``runs.parquet``, ``summary.json`` and figures into ``out``.
 
     Parameters
     ----------
     spec : the sweep's arguments (validated here)
-    out : output directory; its ``.partial`` journal makes an interrupted sweep resumable
+    out : output folder (new, empty, or a fesknee output: a partial sweep there is resumed, a finished
+        one with the same arguments reused); its ``.partial`` journal makes an interrupted sweep resumable
     workers : local worker processes (default: the number of CPUs); 1 runs in this process
-    scheduler : ``tcp://HOST:PORT`` of a Dask distributed scheduler (instead of ``workers``)
+    scheduler : ``tcp://HOST:PORT`` or ``tls://HOST:PORT`` of a Dask distributed scheduler (instead of
+        ``workers``)
     progress : called as ``progress(done, total)`` after each finished run (and once at the start)
+    security : for ``tls://``: ``{"ca_file", "cert", "key"}`` paths (see :func:`dask_security`)
 
     Returns
     -------
     SweepResult : ``.table`` (pandas, sorted by run), ``.summary`` (the JSON), ``.files``, and how many
     runs were ``computed`` now and ``reused`` from the journal.
     """
-    check_backend(workers, scheduler)
+    check_backend(workers, scheduler, security)
     scenario, model = spec.validate()
     fp = spec.fingerprint()
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"--out {out} exists and is not a directory")
+    out = check_output_dir(out)
     done = _existing(out, fp) if out.exists() else {}
-    done = {i: r for i, r in done.items() if not r.get("error")}  # failed runs are cheap: try them again
-    reused = len(done)
+    done = {i: r for i, r in done.items() if r.get("failure", "error" if r.get("error") else "") != "error"}
+    reused = len(done)  # runs that raised are retried (a broken installation since fixed); others are results
     todo = [i for i in range(spec.n) if i not in done]
     t0 = time.perf_counter()
     if progress:
         progress(len(done), spec.n)
     backend: dict
     if todo:
+        open_output_dir(out, command="robustness")
         part = _partial(out)
         part.mkdir(parents=True, exist_ok=True)
         (part / "sweep.json").write_text(json.dumps(fp, indent=2))
@@ -621,7 +702,7 @@ def run_sweep(
 
             record = _stop_on_systematic_failure(record)
             if scheduler is not None:
-                backend = _run_dask(spec, scenario, model, todo, scheduler, record)
+                backend = _run_dask(spec, scenario, model, todo, scheduler, record, security)
             else:
                 backend = _run_local(spec, scenario, model, todo, workers or os.cpu_count() or 1, record)
     else:
@@ -635,27 +716,92 @@ def run_sweep(
     return SweepResult(df, summary, files, computed=len(todo), reused=reused)
 
 
-def check_backend(workers: int | None, scheduler: str | None) -> None:
-    """Raise :class:`ValueError` unless at most one backend is given and it is well formed."""
+def _is_loopback(host: str) -> bool:
+    import ipaddress
+
+    host = host.strip("[]")
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        pass
+    try:
+        addrs = {a[4][0] for a in socket.getaddrinfo(host, None)}
+    except OSError:
+        return False
+    return bool(addrs) and all(ipaddress.ip_address(a.split("%")[0]).is_loopback for a in addrs)
+
+
+def check_backend(workers: int | None, scheduler: str | None, security: dict | None = None) -> None:
+    """Raise :class:`ValueError` unless at most one backend is given and it is well formed; warn
+    (:class:`SchedulerSecurityWarning`) on a plain-tcp scheduler that is not on this machine."""
+    import warnings
+
     if workers is not None and scheduler is not None:
         raise ValueError("give either --workers or --scheduler, not both")
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
         raise ValueError(f"--workers must be >= 1, got {workers}")
-    if scheduler is not None:
-        host, _, port = scheduler[len("tcp://") :].rpartition(":")
-        if not (scheduler.startswith("tcp://") and host and port.isdigit()):
-            raise ValueError(f"--scheduler must look like tcp://HOST:PORT, got '{scheduler}'")
+    security = {k: v for k, v in (security or {}).items() if v is not None}
+    if scheduler is None:
+        if security:
+            raise ValueError("--tls-ca-file, --tls-cert and --tls-key go with --scheduler tls://HOST:PORT")
+        return
+    proto, _, rest = scheduler.partition("://")
+    host, _, port = rest.rpartition(":")
+    if proto not in ("tcp", "tls") or not (host and port.isdigit()):
+        raise ValueError(f"--scheduler must look like tcp://HOST:PORT or tls://HOST:PORT, got '{scheduler}'")
+    if proto == "tcp":
+        if security:
+            raise ValueError("--tls-ca-file, --tls-cert and --tls-key need --scheduler tls://HOST:PORT, not tcp://")
+        if not _is_loopback(host):
+            warnings.warn(
+                f"--scheduler {scheduler} is plain tcp to another machine: Dask unpickles what it receives, "
+                "so whoever answers at that address can run code here; use tls:// with --tls-ca-file, "
+                "--tls-cert and --tls-key",
+                SchedulerSecurityWarning,
+                stacklevel=2,
+            )
+    else:
+        dask_security(security)
+
+
+def dask_security(security: dict | None):
+    """A ``distributed.security.Security`` requiring TLS: ``ca_file`` (the CA that signed the scheduler's
+    certificate) and this client's ``cert`` and ``key`` (PEM files; the key may be inside the cert file).
+
+    Each file is checked to exist before connecting."""
+    security = {k: v for k, v in (security or {}).items() if v is not None}
+    unknown = set(security) - {"ca_file", "cert", "key"}
+    if unknown:
+        raise ValueError(f"unknown TLS option(s) {sorted(unknown)}: use ca_file, cert, key")
+    if "ca_file" not in security or "cert" not in security:
+        raise ValueError(
+            "--scheduler tls://... needs --tls-ca-file (the CA of the scheduler's certificate) and --tls-cert "
+            "(this client's certificate, PEM; with --tls-key unless the key is in the same file)"
+        )
+    for option, key in (("--tls-ca-file", "ca_file"), ("--tls-cert", "cert"), ("--tls-key", "key")):
+        if key in security:
+            read_input_file(security[key], what="PEM", max_bytes=1 << 20)
+    from distributed.security import Security
+
+    return Security(
+        require_encryption=True,
+        tls_ca_file=str(security["ca_file"]),
+        tls_client_cert=str(security["cert"]),
+        tls_client_key=str(security["key"]) if "key" in security else None,
+    )
 
 
 def _stop_on_systematic_failure(record, first: int = 5):
-    """Wrap ``record``: if the first ``first`` runs computed all fail with the same error, stop the sweep
-    (it is a broken installation or code, not a property of the plants)."""
+    """Wrap ``record``: if the first ``first`` runs computed all raise the same error, stop the sweep (it is a
+    broken installation or code, not a property of the plants: invalid or diverging plants do not count)."""
     seen: list[str] = []
 
     def wrapped(row: dict) -> None:
         record(row)
         if len(seen) < first:
-            seen.append(row["error"])
+            seen.append(row["error"] if row.get("failure") == "error" else "")
             if len(seen) == first and seen[0] and len(set(seen)) == 1:
                 raise SweepFailed(f"the first {first} runs all failed with: {seen[0]}")
 
@@ -686,13 +832,16 @@ def _run_local(spec: SweepSpec, scenario: Scenario, model: Subject, todo: list[i
     return {"kind": "local", "workers": workers}
 
 
-def _run_dask(spec: SweepSpec, scenario: Scenario, model: Subject, todo: list[int], address: str, record) -> dict:
+def _run_dask(
+    spec: SweepSpec, scenario: Scenario, model: Subject, todo: list[int], address: str, record, security=None
+) -> dict:
     try:
         from dask.distributed import Client, as_completed
     except ImportError:  # pragma: no cover
         raise ValueError("--scheduler needs dask[distributed]: pip install 'dask[distributed]'") from None
+    kwargs = {"security": dask_security(security)} if address.startswith("tls://") else {}
     try:
-        client = Client(address, timeout="10s")
+        client = Client(address, timeout="10s", **kwargs)
     except (OSError, TimeoutError) as exc:
         raise ValueError(f"cannot reach the Dask scheduler at {address}: {exc}") from None
     d = asdict(spec)
@@ -723,21 +872,11 @@ def _run_dask(spec: SweepSpec, scenario: Scenario, model: Subject, todo: list[in
 
 
 def _write_outputs(spec: SweepSpec, df, summary: dict, out: Path) -> list[Path]:
-    """Write the final files via a temporary directory, then drop the journal."""
-    import shutil
-    import tempfile
+    """Replace ``out`` (journal included) by the final files, all or nothing."""
 
-    out.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=".fesknee-", dir=out))
-    try:
+    def write(tmp: Path) -> None:
         df.to_parquet(tmp / "runs.parquet", engine="pyarrow", index=False)
-        (tmp / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False))
+        (tmp / "summary.json").write_text(strict_json(summary) + "\n")
         plot_sweep(spec, df, tmp)
-        files = []
-        for f in sorted(tmp.iterdir()):
-            f.replace(out / f.name)
-            files.append(out / f.name)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-    shutil.rmtree(_partial(out), ignore_errors=True)
-    return files
+
+    return write_output_dir(out, write, command="robustness")

@@ -28,7 +28,10 @@ from pydantic import Field, model_validator
 from ..model.params import ParameterError, _f, _Frozen, load_toml_model, resolve_data_file
 from ..model.stimulation import OFF, Stim
 
-__all__ = ["Scenario", "load_scenario", "list_scenarios", "scenario_path"]
+__all__ = ["Scenario", "RunOptions", "load_scenario", "list_scenarios", "scenario_path", "MAX_DURATION_S"]
+
+MAX_DURATION_S = 600.0
+"""Longest simulated time, in a scenario file or on the command line [s]."""
 
 
 class StimSpec(_Frozen):
@@ -71,7 +74,7 @@ class Scenario(_Frozen):
     name: str = Field(description="short name")
     description: str = Field(default="", description="what it reproduces")
     kind: Literal["open-loop", "reduced-vs-full", "closed-loop"] = Field(description="how it is run")
-    duration: float = _f("simulated time", "s", gt=0, le=600)
+    duration: float = _f("simulated time", "s", gt=0, le=MAX_DURATION_S)
     theta0_deg: float = _f("initial knee flexion angle", "deg", ge=-10, le=160, default=90.0)
     quadriceps: StimSpec | None = Field(default=None, description="open-loop stimulation of the quadriceps")
     hamstrings: StimSpec | None = Field(default=None, description="open-loop stimulation of the hamstrings")
@@ -101,6 +104,15 @@ class Scenario(_Frozen):
             ref = np.where((t >= s.start) & (t < s.stop), s.value_deg, ref)
         return ref
 
+    def step_times(self, theta0_deg: float | None = None, band_deg: float = 2.0) -> list[float]:
+        """Times [s] of the reference's steps: its changes, and t = 0 when the run starts more than
+        ``band_deg`` away from the reference (a step from theta0; :mod:`fesknee.simulation.metrics`)."""
+        if self.reference_default_deg is None:
+            return []
+        th0 = self.theta0_deg if theta0_deg is None else theta0_deg
+        start = [0.0] if abs(th0 - float(self.reference_deg(0.0))) > band_deg else []
+        return start + self.reference_changes()
+
     def reference_changes(self) -> list[float]:
         """Times [s] where the reference changes value, inside the run."""
         grid = np.round(np.arange(0, self.duration + 1e-9, 0.01), 10)
@@ -122,6 +134,51 @@ class Scenario(_Frozen):
             )
 
         return sched
+
+
+class RunOptions(_Frozen):
+    """Options of one run given outside the scenario file (the command line's ``--theta0`` ...), with
+    the same ranges as the file's fields; ``None`` keeps the scenario's value."""
+
+    theta0_deg: float | None = _f("initial knee flexion angle", "deg", ge=-10, le=160, default=None)
+    duration: float | None = _f("simulated time", "s", gt=0, le=MAX_DURATION_S, default=None)
+    noise_deg: float = _f("measurement noise standard deviation", "deg", ge=0, le=10, default=0.0)
+    seed: int = Field(default=0, ge=0, strict=True, description="seed of the measurement noise")
+
+    @classmethod
+    def checked(cls, **values) -> RunOptions:
+        """Validated options; a value out of range raises :class:`ParameterError` naming the option
+        (``--duration``), the value and the allowed range.
+
+        >>> RunOptions.checked(duration=1e9)
+        Traceback (most recent call last):
+        ...
+        fesknee.model.params.ParameterError: --duration 1e+09: outside the allowed range 0 < value <= 600.0 s
+        """
+        from pydantic import ValidationError
+
+        from ..model.params import _allowed
+
+        clean = {
+            k: (float(v) if isinstance(v, int) and not isinstance(v, bool) and k != "seed" else v)
+            for k, v in values.items()
+        }
+        try:
+            return cls.model_validate(clean)
+        except ValidationError as exc:
+            lines = []
+            for e in exc.errors():
+                name = str(e["loc"][0]) if e["loc"] else "?"
+                option = "--" + {"theta0_deg": "theta0", "noise_deg": "noise-deg"}.get(name, name)
+                allowed = _allowed(cls, tuple(e["loc"])).replace("allowed: ", "")
+                v = values.get(name)
+                shown = f"{v:g}" if isinstance(v, float) else str(v)
+                lines.append(
+                    f"{option} {shown}: outside the allowed range {allowed}"
+                    if allowed
+                    else f"{option} {shown}: {e['msg']}"
+                )
+            raise ParameterError("; ".join(lines)) from None
 
 
 def _dir():

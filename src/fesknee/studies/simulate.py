@@ -1,0 +1,175 @@
+"""One simulation as a command runs it: inputs checked, the scenario dispatched by kind, outputs written.
+
+:func:`simulate_to_folder` is what ``fesknee simulate`` calls: every input is validated
+(subject and scenario files, run options against the schema's ranges, the controller's
+name, faults inside the run) and the output folder checked *before* the simulation;
+a run that goes non-finite is refused (:class:`~fesknee.simulation.metrics.NonFiniteRun`);
+the files -- ``trajectory.csv``, ``metrics.json`` (with a ``definitions`` block),
+``figure.png`` -- are written all or nothing by :func:`fesknee.files.write_output_dir`.
+
+Examples
+--------
+>>> import tempfile, pathlib
+>>> out = pathlib.Path(tempfile.mkdtemp()) / "run"
+>>> done = simulate_to_folder(out, scenario="pendulum", duration=1.0)
+>>> sorted(p.name for p in done.files)
+['figure.png', 'metrics.json', 'trajectory.csv']
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ..files import check_output_dir, strict_json, write_output_dir
+from ..model.params import Subject, load_subject
+from ..simulation.metrics import METRIC_DEFINITIONS, check_finite
+from .closed_loop import check_faults
+from .open_loop import StudyOutput
+from .scenarios import RunOptions, Scenario, load_scenario
+
+__all__ = ["SimulationDone", "run_scenario", "simulate_to_folder", "check_controller", "check_faults", "DEFINITIONS"]
+
+DEFINITIONS: dict[str, str] = {
+    **METRIC_DEFINITIONS,
+    "controller": "the controller's name",
+    "plant": "the simulated subject (the plant)",
+    "model": "the subject the controller was designed on",
+    "mismatch": "the scenario's mismatch cases: each case's factors and metrics (plant = model x factors)",
+    "perturbation_input_deviation": "largest change of alpha_q - alpha_h from its mean over the 0.5 s before the "
+    "first perturbation, during it and 1 s after [1]; null without a perturbation",
+    "faults": "per injected fault: when it was detected, by which event, and whether the envelope held",
+    "theta0_deg": "initial knee angle [deg]",
+    "first_swing_deg": "the angle at the first extremum after release (an absolute angle) [deg]",
+    "first_swing_time_s": "time of that extremum [s]",
+    "final_deg": "the angle at the end of the run [deg]",
+    "rest_angle_deg": "the passive equilibrium: gravity balancing the passive torque [deg]",
+    "energy_lost_J": "mechanical energy at the start minus at the end [J]",
+    "max_energy_increase_J": "largest rise of mechanical energy between samples (0 for a passive knee) [J]",
+    "alpha": "recruitment of the constant quadriceps stimulation [1]",
+    "stimulation_frequency_hz": "its pulse frequency [Hz]",
+    "max_angle_difference_deg": "largest |theta_full - theta_reduced| [deg]",
+    "rms_angle_difference_deg": "root mean square of theta_full - theta_reduced [deg]",
+    "max_force_difference_percent": "largest |F_full - F_reduced| after 0.5 s, in % of the reduced model's mean",
+    "ripple_peak_hz": "dominant frequency of the full model's force ripple, last second [Hz]",
+    "ripple_amplitude_N": "peak-to-peak force ripple, last second [N]",
+    "ripple_percent_of_force": "that ripple in % of the mean force",
+}
+"""What every key of a ``metrics.json`` means; each file carries the definitions of its own keys
+(``_chapter_sv`` variants mean the same, computed with the chapter's s_v)."""
+
+
+@dataclass(frozen=True)
+class SimulationDone:
+    """What :func:`simulate_to_folder` did: the scenario, the study's output and the files written."""
+
+    scenario: Scenario
+    output: StudyOutput
+    files: list[Path] = field(default_factory=list)
+
+
+def check_controller(name: str | None) -> None:
+    """Raise :class:`ValueError` unless ``name`` is None or a registered controller."""
+    from ..control.registry import controller_names
+
+    if name is not None and name not in controller_names():
+        raise ValueError(f"unknown controller '{name}': use one of {', '.join(controller_names())}")
+
+
+def run_scenario(
+    scenario: Scenario,
+    subject: Subject,
+    options: RunOptions | None = None,
+    controller: str | None = None,
+    model: Subject | None = None,
+    faults=(),
+) -> StudyOutput:
+    """Run ``scenario`` on ``subject`` by its kind (open loop, reduced vs full, closed loop); the result
+    is checked finite (:class:`~fesknee.simulation.metrics.NonFiniteRun` otherwise)."""
+    from . import open_loop
+
+    options = options or RunOptions()
+    if scenario.kind != "closed-loop" and (controller or model is not None or faults):
+        raise ValueError(
+            f"scenario '{scenario.name}' is open loop: --controller, --model-subject and --fault do not apply"
+        )
+    T = options.duration or scenario.duration
+    if scenario.kind == "open-loop":
+        out = open_loop.run_pendulum(scenario, subject, options.theta0_deg, options.duration)
+    elif scenario.kind == "reduced-vs-full":
+        out = open_loop.run_reduced_vs_full(scenario, subject, options.theta0_deg, options.duration)
+    else:
+        from .closed_loop import run_closed_loop
+
+        check_controller(controller)
+        out = run_closed_loop(
+            scenario,
+            subject,
+            controller=controller,
+            model=model,
+            theta0_deg=options.theta0_deg,
+            duration=T,
+            seed=options.seed,
+            noise_deg=options.noise_deg,
+            faults=check_faults(faults, T),
+        )
+    check_finite(out.result)
+    for other in out.others.values():
+        check_finite(other)
+    return out
+
+
+def _write(tmp: Path, output: StudyOutput, title: str) -> None:
+    from .figures import plot_trajectory
+
+    result, others = output.result, output.others
+    extra = ("s",) if "s" in result.extra else ()
+    every = max(1, int(round(0.01 / (result.time[1] - result.time[0])))) if len(result.time) > 1 else 1
+    result.resample(every).write_csv(tmp / "trajectory.csv", extra)
+    metrics = {"definitions": {k: v for k, v in DEFINITIONS.items() if k in output.metrics}, **output.metrics}
+    (tmp / "metrics.json").write_text(strict_json(metrics) + "\n")
+    for name, other in others.items():
+        if len(other.time) > 1 and other.time[1] - other.time[0] >= 0.0099:
+            other.write_csv(tmp / f"trajectory_{name}.csv")
+    shown = {k: v for k, v in others.items() if not k.endswith("kHz")}
+    plot_trajectory(result, title, shown, tmp / "figure.png")
+
+
+def simulate_to_folder(
+    out: str | Path,
+    scenario: str | Path = "pendulum",
+    subject: str | Path = "healthy",
+    controller: str | None = None,
+    model_subject: str | Path | None = None,
+    theta0_deg: float | None = None,
+    duration: float | None = None,
+    seed: int = 0,
+    noise_deg: float = 0.0,
+    faults=(),
+) -> SimulationDone:
+    """Check everything, simulate ``scenario`` on ``subject`` and write the outputs into ``out``.
+
+    Parameters
+    ----------
+    out : output folder (new, empty, or an earlier fesknee output, which is replaced)
+    scenario, subject, model_subject : shipped names or files given as paths
+    controller : closed loop: the controller's name (default: the scenario's)
+    theta0_deg, duration : override the scenario's initial angle [deg] and duration [s]
+    seed, noise_deg : seed and standard deviation [deg] of the measurement noise
+    faults : ``KIND@T[:DURATION]`` strings to inject (closed loop)
+    """
+    options = RunOptions.checked(theta0_deg=theta0_deg, duration=duration, noise_deg=noise_deg, seed=seed)
+    plant = load_subject(subject)
+    model = load_subject(model_subject) if model_subject is not None else None
+    sc = load_scenario(scenario)
+    if sc.kind == "closed-loop":
+        check_controller(controller)
+        check_faults(faults, options.duration or sc.duration)
+    elif controller or model is not None or faults:
+        raise ValueError(f"scenario '{sc.name}' is open loop: --controller, --model-subject and --fault do not apply")
+    check_output_dir(out)
+    output = run_scenario(sc, plant, options, controller=controller, model=model, faults=faults)
+    who = output.metrics.get("controller")
+    title = f"{sc.name} — {plant.name}" + (f" — {who}" if who else "")
+    files = write_output_dir(out, lambda tmp: _write(tmp, output, title), command="simulate")
+    return SimulationDone(sc, output, files)
