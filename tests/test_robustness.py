@@ -21,7 +21,17 @@ from typer.testing import CliRunner
 
 import fesknee.cli.robustness  # noqa: F401  (registers the command until cli/__init__ imports it)
 from fesknee.cli import app
-from fesknee.studies.robustness import TIMING_COLUMNS, SweepSpec, draw_factors, factor_column, run_seed, run_sweep
+from fesknee.studies.robustness import (
+    FAILURE_CAUSES,
+    TIMING_COLUMNS,
+    SchedulerSecurityWarning,
+    SweepSpec,
+    check_backend,
+    draw_factors,
+    factor_column,
+    run_seed,
+    run_sweep,
+)
 
 TINY = """\
 name = "tiny-steps"
@@ -128,11 +138,14 @@ def test_outputs_and_summary(reference):
     worst = s["worst_rmse"][0]
     row = df.loc[df["rmse_deg"].idxmax()]
     assert (worst["run"], worst["seed"]) == (row["run"], row["seed"])
-    assert s["never_settled"] == int(df["settling_time_s"].isna().sum())
-    # success = settled on every step and steady-state error < 1 deg
-    expected = df["settling_time_s"].notna() & (df["steady_state_error_deg"] < 1.0)
-    assert (df["success"] == expected).all()
+    # the failures are counted by cause, and every run is a success or has exactly one cause
+    assert s["failures"]["count"] == N - s["successes"] == sum(s["failures"]["by_cause"].values())
+    assert set(s["failures"]["by_cause"]) == set(FAILURE_CAUSES)
+    assert ((df["failure"] == "") == df["success"]).all()
+    assert s["never_settled"] == int((df["failure"] == "not_settled").sum())
+    assert set(s["definitions"]["failure_causes"]) == set(FAILURE_CAUSES)
     assert s["sweep"]["seed"] == SEED and s["sweep"]["n"] == N
+    assert (out / ".fesknee-output.json").exists()
 
 
 # --------------------------------------------------------------------------- backends
@@ -147,7 +160,7 @@ def test_process_pool_gives_the_same_table(reference, tiny, tmp_path):
 
 
 def test_pid_same_table_in_process_and_in_a_pool(tiny, tmp_path):
-    spec = _spec(tiny, controller="pid", distribution="normal", params=("m", "segment.inertia", "K_e"))
+    spec = _spec(tiny, controller="pid", distribution="normal", spread=0.2, params=("m", "segment.inertia", "K_e"))
     one = run_sweep(spec, tmp_path / "one", workers=1)
     two = run_sweep(spec, tmp_path / "two", workers=2)
     pd.testing.assert_frame_equal(_det(one.table), _det(two.table))
@@ -364,7 +377,12 @@ def test_systematic_failure_stops_the_sweep_and_failed_runs_are_retried(referenc
         ({"--seed": "-1"}, "--seed must be a non-negative"),
         ({"--workers": "2", "--scheduler": "tcp://127.0.0.1:8786"}, "either --workers or --scheduler"),
         ({"--workers": "0"}, "--workers must be >= 1"),
-        ({"--scheduler": "127.0.0.1:8786"}, "tcp://HOST:PORT"),
+        ({"--scheduler": "127.0.0.1:8786"}, "tcp://HOST:PORT or tls://HOST:PORT"),
+        ({"--scheduler": "tls://127.0.0.1:8786"}, "needs --tls-ca-file"),
+        ({"--scheduler": "tcp://127.0.0.1:8786", "--tls-ca-file": "ca.pem"}, "need --scheduler tls://"),
+        ({"--tls-cert": "c.pem"}, "go with --scheduler tls://"),
+        ({"--subject": "nobody"}, "unknown subject 'nobody'"),
+        ({"--spread": "0.9", "--params": "I"}, "takes 'I' out of its allowed range"),
     ],
 )
 def test_bad_arguments_exit_2_and_write_nothing(tiny, tmp_path, change, message):
@@ -377,3 +395,248 @@ def test_bad_arguments_exit_2_and_write_nothing(tiny, tmp_path, change, message)
     assert message in result.output
     assert len(result.output.strip().splitlines()) == 1
     assert not out.exists()
+
+
+def test_a_foreign_out_folder_is_refused_before_any_run(tiny, tmp_path, monkeypatch):
+    out = tmp_path / "thesis"
+    out.mkdir()
+    (out / "chapter.tex").write_text("precious")
+    monkeypatch.setattr("fesknee.studies.robustness.run_one", lambda *a, **k: pytest.fail("a run was started"))
+    result = CliRunner().invoke(app, _args(tiny, out, "--workers", "1"))
+    assert result.exit_code == 2 and isinstance(result.exception, SystemExit)
+    assert "fesknee did not write" in result.output
+    assert sorted(p.name for p in out.iterdir()) == ["chapter.tex"]
+
+
+# --------------------------------------------------------------------------- success judged on known outcomes
+
+STEADY = """\
+name = "hold-at-rest"
+kind = "closed-loop"
+duration = 1.0
+theta0_deg = 90.0
+reference_default_deg = 90.0
+"""
+
+FROM_THETA0 = """\
+name = "from-theta0"
+kind = "closed-loop"
+duration = 3.0
+theta0_deg = 90.0
+reference_default_deg = 60.0
+"""
+
+
+def _weak_subject(path: Path) -> Path:
+    """healthy with a quadriceps of 100 N: holding 45 deg needs m g l cos(45 deg) / r = 166 N of force."""
+    import tomllib
+
+    import tomli_w
+
+    from fesknee.model.params import subject_path
+
+    data = tomllib.loads(subject_path("healthy").read_text())
+    data["quadriceps"]["max_force"] = 100.0
+    path.write_text(tomli_w.dumps(data))
+    return path
+
+
+def test_a_plant_that_cannot_reach_the_target_fails(tiny, tmp_path):
+    weak = _weak_subject(tmp_path / "weak.toml")
+    spec = SweepSpec(controller="pid", scenario=str(tiny), n=3, spread=0.05, seed=1, subject=str(weak))
+    res = run_sweep(spec, tmp_path / "weak", workers=1)
+    df = res.table
+    assert (df["failure"] == "not_settled").all() and not df["success"].any(), df[["failure", "rmse_deg"]]
+    assert (df["rmse_deg"] > 5).all()  # it really did not get there
+    assert res.summary["success_rate"] == 0.0 and res.summary["failures"]["by_cause"]["not_settled"] == 3
+
+
+def test_a_diverging_plant_fails_as_non_finite(tiny, tmp_path, monkeypatch):
+    from fesknee.model.params import Subject
+
+    def unchecked(self, factors):  # the plant the schema would refuse: I = 1e-5 kg m^2 (it diverges)
+        return self.model_copy(update={"segment": self.segment.model_copy(update={"inertia": 1e-5})})
+
+    monkeypatch.setattr(Subject, "with_scaled", unchecked)
+    spec = SweepSpec(controller="pid", scenario=str(tiny), n=2, spread=0.1, seed=0)
+    res = run_sweep(spec, tmp_path / "nan", workers=1)
+    df = res.table
+    assert (df["failure"] == "non_finite").all() and not df["success"].any()
+    assert df["rmse_deg"].isna().all() and df["error"].str.contains("non-finite").all()
+    assert res.summary["failures"]["by_cause"]["non_finite"] == 2
+
+
+def test_a_plant_the_schema_refuses_fails_as_invalid_and_is_counted_apart(tiny, tmp_path):
+    spec = SweepSpec(controller="pid", scenario=str(tiny), n=40, spread=0.3, seed=3, params=("m", "com", "I"))
+    res = run_sweep(spec, tmp_path / "bad", workers=2)
+    df = res.table
+    ratio = 0.1682 * df["factor_I"] / (4.8852 * df["factor_m"] * (0.1946 * df["factor_com"]) ** 2)
+    invalid = ratio < 0.5  # I < m l^2 / 2: no rigid shank
+    assert invalid.any() and (~invalid).any()
+    assert ((df["failure"] == "invalid_plant") == invalid).all()
+    assert df.loc[invalid, "error"].str.contains("segment.inertia").all()
+    s = res.summary
+    assert s["invalid_plants"] == int(invalid.sum())
+    assert s["success_rate"] == pytest.approx(s["successes"] / 40)
+    assert s["success_rate_valid_plants"] == pytest.approx(s["successes"] / (40 - s["invalid_plants"]))
+
+
+def test_a_run_without_a_step_fails_and_a_step_from_theta0_counts(tmp_path):
+    steady, start = tmp_path / "steady.toml", tmp_path / "start.toml"
+    steady.write_text(STEADY)
+    start.write_text(FROM_THETA0)
+    res = run_sweep(SweepSpec(controller="pid", scenario=str(steady), n=2, spread=0.1), tmp_path / "a", workers=1)
+    assert (res.table["failure"] == "never_stepped").all() and (res.table["steps"] == 0).all()
+    res = run_sweep(SweepSpec(controller="pid", scenario=str(start), n=2, spread=0.1), tmp_path / "b", workers=1)
+    assert (res.table["steps"] == 1).all() and res.table["success"].all(), res.table[["failure", "rmse_deg"]]
+
+
+def test_hosm_chapter_on_a_constant_reference_is_no_longer_a_success(tmp_path):
+    # issue 11: 100 % success with RMSE 39.5 deg before; the step from theta0 now has to settle
+    sc = tmp_path / "const.toml"
+    sc.write_text(FROM_THETA0.replace("60.0", "45.0").replace("3.0", "4.0"))
+    res = run_sweep(SweepSpec(controller="hosm-chapter", scenario=str(sc), n=2, spread=0.1), tmp_path / "c", workers=1)
+    assert (res.table["rmse_deg"] > 30).all()
+    assert not res.table["success"].any() and (res.table["failure"] == "not_settled").all()
+
+
+def test_subject_option_designs_on_it_and_draws_plants_around_it(tiny, tmp_path, monkeypatch):
+    from fesknee.model.params import load_subject
+
+    seen = []
+
+    def spy(scenario, plant, controller=None, model=None, seed=0):
+        seen.append((plant, model))
+        raise RuntimeError("stop here")
+
+    monkeypatch.setattr("fesknee.studies.closed_loop.run_closed_loop", spy)
+    spec = SweepSpec(controller="pid", scenario=str(tiny), n=2, spread=0.2, seed=5, subject="paraplegic1")
+    from fesknee.studies.robustness import run_one
+
+    _, model = spec.validate()
+    run_one(spec, 1, *spec.validate())
+    plant, used = seen[0]
+    p1 = load_subject("paraplegic1")
+    assert used == p1 == model
+    f = draw_factors(spec, 1)
+    assert plant.segment.mass == pytest.approx(p1.segment.mass * f["m"])
+    assert plant.passive.viscosity == pytest.approx(p1.passive.viscosity * f["F_v"])
+    assert spec.fingerprint()["subject"] == "paraplegic1"
+
+
+def test_subject_option_on_the_command_line(tiny, tmp_path):
+    out = tmp_path / "p2"
+    r = CliRunner().invoke(app, _args(tiny, out, "--workers", "1", "--subject", "paraplegic2"))
+    assert r.exit_code == 0, r.output
+    s = json.loads((out / "summary.json").read_text())
+    assert s["sweep"]["subject"] == "paraplegic2"
+    assert "failures by cause" in r.output
+
+
+# --------------------------------------------------------------------------- a scheduler that can be trusted
+
+
+def test_plain_tcp_to_another_machine_warns_and_loopback_does_not():
+    with pytest.warns(SchedulerSecurityWarning, match="whoever answers"):
+        check_backend(None, "tcp://10.20.30.40:8786")
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_backend(None, "tcp://127.0.0.1:8786")
+        check_backend(None, "tcp://localhost:8786")
+
+
+def _openssl(*args, cwd):
+    subprocess.run(["openssl", *args], cwd=cwd, check=True, capture_output=True, timeout=60)
+
+
+def _throwaway_pki(d: Path, ca: str = "ca") -> None:
+    """A CA and certificates for scheduler, worker and client (P-256, one day, SAN 127.0.0.1)."""
+    ec = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"]
+    _openssl("req", "-x509", *ec, "-keyout", f"{ca}.key", "-out", f"{ca}.pem", "-days", "1", "-subj", "/CN=t", cwd=d)
+    (d / "san.ext").write_text("subjectAltName=IP:127.0.0.1\n")
+    for name in ("scheduler", "worker", "client"):
+        _openssl("req", *ec, "-keyout", f"{name}.key", "-out", f"{name}.csr", "-subj", "/CN=127.0.0.1", cwd=d)
+        _openssl(
+            "x509", "-req", "-in", f"{name}.csr", "-CA", f"{ca}.pem", "-CAkey", f"{ca}.key", "-CAcreateserial",
+            "-out", f"{name}.pem", "-days", "1", "-extfile", "san.ext", cwd=d,
+        )  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def tls_cluster(tmp_path_factory):
+    """A Dask scheduler and one worker speaking TLS only, on 127.0.0.1, with throw-away certificates."""
+    distributed = pytest.importorskip("distributed")
+    d = tmp_path_factory.mktemp("tls")
+    _throwaway_pki(d)
+    info, procs, logs = d / "scheduler.json", [], []
+
+    def start(args, name):
+        log = open(d / f"{name}.log", "w")  # noqa: SIM115  (closed in the finally below)
+        logs.append(log)
+        procs.append(subprocess.Popen(_dask_cli() + args, cwd=d, stdout=log, stderr=subprocess.STDOUT))
+
+    tls = ["--tls-ca-file", str(d / "ca.pem")]
+    try:
+        start(
+            ["scheduler", "--host", "127.0.0.1", "--port", "0", "--protocol", "tls", "--no-dashboard",
+             "--scheduler-file", str(info), *tls, "--tls-cert", str(d / "scheduler.pem"),
+             "--tls-key", str(d / "scheduler.key")],
+            "scheduler",
+        )  # fmt: skip
+        deadline = time.monotonic() + 60
+        while not (info.exists() and info.stat().st_size):
+            if time.monotonic() > deadline or procs[0].poll() is not None:
+                pytest.fail(f"TLS scheduler did not start: {(d / 'scheduler.log').read_text()[-2000:]}")
+            time.sleep(0.1)
+        address = json.loads(info.read_text())["address"]
+        assert address.startswith("tls://127.0.0.1:")
+        start(
+            ["worker", address, "--host", "127.0.0.1", "--nthreads", "1", "--nworkers", "1", "--no-dashboard",
+             "--memory-limit", "0", *tls, "--tls-cert", str(d / "worker.pem"), "--tls-key", str(d / "worker.key")],
+            "worker",
+        )  # fmt: skip
+        sec = distributed.security.Security(
+            tls_ca_file=str(d / "ca.pem"),
+            tls_client_cert=str(d / "client.pem"),
+            tls_client_key=str(d / "client.key"),
+            require_encryption=True,
+        )
+        with distributed.Client(address, security=sec, timeout="30s") as client:
+            client.wait_for_workers(1, timeout=90)
+        yield address, d
+    finally:
+        _stop(procs[1:])
+        _stop(procs[:1])
+        for log in logs:
+            log.close()
+
+
+def test_tls_scheduler_runs_the_sweep_and_refuses_a_client_it_does_not_know(reference, tiny, tmp_path, tls_cluster):
+    _, ref = reference
+    address, d = tls_cluster
+    creds = [
+        "--tls-ca-file",
+        str(d / "ca.pem"),
+        "--tls-cert",
+        str(d / "client.pem"),
+        "--tls-key",
+        str(d / "client.key"),
+    ]
+    out = tmp_path / "tls"
+    result = CliRunner().invoke(app, _args(tiny, out, "--scheduler", address, *creds))
+    assert result.exit_code == 0, result.output
+    df = pd.read_parquet(out / "runs.parquet")
+    pd.testing.assert_frame_equal(_det(df), _det(ref.table))
+    assert json.loads((out / "summary.json").read_text())["backend"]["scheduler"] == address
+    # a client whose certificate the cluster's CA did not sign is not let in (nothing written)
+    other = tmp_path / "pki"
+    other.mkdir()
+    _throwaway_pki(other, ca="rogue")
+    bad = ["--tls-ca-file", str(d / "ca.pem"), "--tls-cert", str(other / "client.pem"), "--tls-key",
+           str(other / "client.key")]  # fmt: skip
+    refused = CliRunner().invoke(app, _args(tiny, tmp_path / "never", "--scheduler", address, *bad))
+    assert refused.exit_code == 2 and isinstance(refused.exception, SystemExit), refused.output
+    assert "cannot reach the Dask scheduler" in refused.output
+    assert not (tmp_path / "never" / "runs.parquet").exists()

@@ -1,16 +1,53 @@
-"""The stimulation envelope: limits, slew, charge, angle guard; property tests with hypothesis."""
+"""The stimulation envelope: limits, slew, charge, angle guard; property tests with hypothesis.
+
+The properties are judged by literal limits -- the clinical current limit read from the shipped
+subject file itself, the RehaStim2's ranges and the assumed 50 uC charge limit written here as
+numbers -- as well as by the envelope's own :meth:`~Envelope.contains`, so an envelope whose
+limits drifted (or whose ``contains`` agreed with a wrong ``apply``) would fail them.
+"""
 
 import math
+import tomllib
 
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from fesknee.model.params import load_subject
+from fesknee.model.params import load_subject, subject_path
 from fesknee.model.stimulation import OFF, Stim
 from fesknee.safety.envelope import Envelope, EnvelopeState
 
 ENV = Envelope.from_subject(load_subject("healthy"))
+
+_FILE = tomllib.loads(subject_path("healthy").read_text())
+LIMIT_MA = (_FILE["quadriceps"]["max_current"], _FILE["hamstrings"]["max_current"])  # the file's own numbers
+DEVICE_MAX_MA, PW_US, FREQ_HZ, CHARGE_UC = 126.0, (20.0, 500.0), (1.0, 100.0), 50.0  # RehaStim2; clinical
+
+
+def test_literal_limits_are_the_shipped_files():
+    assert LIMIT_MA == (100.0, 100.0)  # what healthy.toml says; the envelope must not exceed it
+
+
+def within_literal_limits(command, co_contraction: bool = False) -> bool:
+    """Each channel off (all zeros), or on with current in (0, min(file, 126)] mA, pulse width in
+    [20, 500] us, frequency in [1, 100] Hz, charge I PW <= 50 uC; not both on unless co-contraction."""
+    if not isinstance(command, tuple) or len(command) != 2:
+        return False
+    for s, limit in zip(command, LIMIT_MA, strict=True):
+        values = (s.current, s.pulse_width, s.frequency)
+        if not all(type(v) is float and math.isfinite(v) for v in values):
+            return False
+        if values == (0.0, 0.0, 0.0):
+            continue
+        if not (
+            0.0 < s.current <= min(limit, DEVICE_MAX_MA)
+            and PW_US[0] <= s.pulse_width <= PW_US[1]
+            and FREQ_HZ[0] <= s.frequency <= FREQ_HZ[1]
+            and s.current * s.pulse_width * 1e-3 <= CHARGE_UC * (1 + 1e-12)
+        ):
+            return False
+    return co_contraction or not (command[0].current > 0 and command[1].current > 0)
+
 
 values = st.one_of(
     st.floats(allow_nan=True, allow_infinity=True),
@@ -43,9 +80,10 @@ def _check_step_sequence(env, sequence):
     for command, theta in sequence:
         safe, new, events = env.step(state, command, theta)
         assert env.contains(safe), (command, safe)
+        assert within_literal_limits(safe, env.co_contraction), (command, safe)
         assert all(isinstance(v, float) for s in safe for v in (s.current, s.pulse_width, s.frequency))
         lo, hi = env.angle_range_deg
-        for i, (s, last) in enumerate(zip(safe, state.last)):
+        for i, (s, last) in enumerate(zip(safe, state.last, strict=True)):
             base = last.current if last.on else 0.0
             assert s.current <= base + env.max_current_step + 1e-9
             guarded = theta is not None and (
@@ -65,6 +103,7 @@ def _check_step_sequence(env, sequence):
 def test_apply_output_inside_envelope(command):
     safe, events = ENV.apply(command)
     assert ENV.contains(safe)
+    assert within_literal_limits(safe), (command, safe)
     assert ENV.apply(safe) == (safe, ())  # idempotent: a safe command passes unchanged
 
 
@@ -89,6 +128,7 @@ def test_step_output_inside_envelope_10k(sequence, co):
 def test_apply_output_inside_envelope_10k(command):
     safe, _ = ENV.apply(command)
     assert ENV.contains(safe)
+    assert within_literal_limits(safe), (command, safe)
 
 
 @pytest.mark.parametrize(
