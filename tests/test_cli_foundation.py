@@ -32,7 +32,7 @@ def invoke(*args):
 def check_outputs(out: Path, duration: float) -> tuple[pd.DataFrame, dict]:
     """The three files exist; the CSV has exactly the columns, 100 Hz, finite values, empty reference."""
     assert {"trajectory.csv", "metrics.json", "figure.png"} <= {p.name for p in out.iterdir()}
-    assert not [p for p in out.parent.iterdir() if p.name.startswith(".fesknee-")]  # no temporary left over
+    assert not [p for p in out.parent.iterdir() if ".fesknee-" in p.name]  # no temporary left over
     text = (out / "trajectory.csv").read_text()
     assert text.splitlines()[0] == COLUMNS
     df = pd.read_csv(out / "trajectory.csv")
@@ -43,8 +43,15 @@ def check_outputs(out: Path, duration: float) -> tuple[pd.DataFrame, dict]:
     assert all(line.split(",")[2] == "" for line in text.splitlines()[1:])  # empty, not "nan"
     values = df.drop(columns="theta_ref_deg").to_numpy(float)
     assert np.all(np.isfinite(values))
-    metrics = json.loads((out / "metrics.json").read_text())
-    assert metrics and all(not isinstance(v, float) or math.isfinite(v) for v in metrics.values())
+    metrics = json.loads((out / "metrics.json").read_text(), parse_constant=lambda c: pytest.fail(f"{c} in JSON"))
+    # the required keys are numbers (not nulls standing for NaN) and agree with the trajectory itself
+    for key in ("theta0_deg", "first_swing_deg", "final_deg") if "first_swing_deg" in metrics else ():
+        assert isinstance(metrics[key], float) and math.isfinite(metrics[key]), key
+    if "final_deg" in metrics:
+        assert metrics["final_deg"] == pytest.approx(df["theta_deg"].iloc[-1], abs=1e-3)
+        assert metrics["theta0_deg"] == pytest.approx(df["theta_deg"].iloc[0], abs=1e-3)
+        assert np.min(np.abs(df["theta_deg"] - metrics["first_swing_deg"])) < 1e-3
+    assert set(metrics) - {"definitions"} <= set(metrics["definitions"])
     assert (out / "figure.png").read_bytes()[:8] == PNG and (out / "figure.png").stat().st_size > 10_000
     return df, metrics
 

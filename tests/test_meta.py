@@ -22,7 +22,6 @@ def test_every_public_object_has_a_docstring():
         for name, obj in vars(mod).items():
             if name.startswith("_") or getattr(obj, "__module__", None) != mod.__name__:
                 continue
-            if inspect.isfunction(obj) or inspect.isclass(obj):
-                if not (obj.__doc__ or "").strip():
-                    missing.append(f"{mod.__name__}.{name}")
+            if (inspect.isfunction(obj) or inspect.isclass(obj)) and not (obj.__doc__ or "").strip():
+                missing.append(f"{mod.__name__}.{name}")
     assert not missing, "undocumented: " + ", ".join(missing)

@@ -592,3 +592,17 @@ def test_any_subject_and_scenario_gives_a_finite_consistent_result_or_exit_2(sub
 @given(subject_files(), scenario_files(), st.sampled_from(["pid", "hosm", "hosm-chapter", "pp"]))
 def test_any_subject_and_scenario_gives_a_finite_consistent_result_or_exit_2_many(subject, scenario, controller):
     _check_property(subject, scenario, controller)
+
+
+@pytest.mark.parametrize("name", ["pendulum", "reduced-vs-full", "hosm-steps", "perturbation", "robustness"])
+def test_every_metric_of_every_shipped_scenario_is_defined(tmp_path, name):
+    from fesknee.studies.simulate import simulate_to_folder
+
+    kind = load_scenario(name).kind
+    done = simulate_to_folder(
+        tmp_path / name, scenario=name, duration=1.5, controller="pid" if kind == "closed-loop" else None
+    )
+    m = json.loads((tmp_path / name / "metrics.json").read_text())
+    undefined = set(m) - {"definitions"} - set(m["definitions"])
+    assert not undefined, undefined
+    assert set(done.output.metrics) == set(m) - {"definitions"}

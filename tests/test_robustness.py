@@ -6,6 +6,7 @@ Every sweep here is tiny (6 runs of a 2 s scenario) so the file runs in well und
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -195,7 +196,7 @@ def dask_cluster(tmp_path_factory):
     procs: list[subprocess.Popen] = []
 
     def start(args, name):
-        log = open(d / f"{name}.log", "w")
+        log = open(d / f"{name}.log", "w")  # noqa: SIM115  (closed in the finally below)
         logs.append(log)
         procs.append(subprocess.Popen(_dask_cli() + args, cwd=d, stdout=log, stderr=subprocess.STDOUT))
 
@@ -262,10 +263,8 @@ def _journal_lines(path: Path) -> list[dict]:
         return []
     rows = []
     for line in path.read_text().splitlines():
-        try:
+        with contextlib.suppress(json.JSONDecodeError):  # a line cut short by the kill
             rows.append(json.loads(line))
-        except json.JSONDecodeError:
-            pass
     return rows
 
 

@@ -260,7 +260,7 @@ def _marker_text(command: str, files: list[str]) -> str:
 def _apply_umask(root: Path) -> None:
     """Modes as a plain ``open``/``mkdir`` would give them (temporary files and folders are private)."""
     mask = umask()
-    for dirpath, dirnames, filenames in os.walk(root):
+    for dirpath, _dirnames, filenames in os.walk(root):
         os.chmod(dirpath, 0o777 & ~mask)
         for f in filenames:
             p = os.path.join(dirpath, f)
@@ -342,7 +342,7 @@ def write_output_files(targets: Mapping[str | Path, Callable[[Path], Any]], opti
     paths = [check_output_file(p, option=option) for p in targets]
     temps: list[tuple[Path, Path]] = []
     try:
-        for path, write in zip(paths, targets.values()):
+        for path, write in zip(paths, targets.values(), strict=True):
             parent = Path(os.path.abspath(path)).parent
             parent.mkdir(parents=True, exist_ok=True)
             fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=parent)

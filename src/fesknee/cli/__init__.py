@@ -50,11 +50,11 @@ def guarded(fn):
 
 
 # Sub-command groups register themselves here, one line each.
-from . import (
-    commands,  # noqa: E402,F401  (registers the core commands)
-    identify,  # noqa: E402,F401
-    robustness,  # noqa: E402,F401
-    run,  # noqa: E402,F401
+from . import (  # noqa: E402
+    commands,  # noqa: F401  (registers the core commands)
+    identify,  # noqa: F401
+    robustness,  # noqa: F401
+    run,  # noqa: F401
 )
 
 

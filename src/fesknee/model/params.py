@@ -289,7 +289,7 @@ _PARTS = ("segment", "passive", "geometry", "quadriceps", "hamstrings")
 
 PARAM_NAMES: tuple[str, ...] = tuple(
     f"{part}.{field}"
-    for part, cls in zip(_PARTS, (Segment, Passive, Geometry, Muscle, Muscle))
+    for part, cls in zip(_PARTS, (Segment, Passive, Geometry, Muscle, Muscle), strict=True)
     for field in cls.model_fields
 )
 """Names of the flat parameter vector, ``'table.field'``."""
@@ -305,7 +305,7 @@ ALIASES = {
 }
 
 
-_MODELS: dict[str, type[BaseModel]] = dict(zip(_PARTS, (Segment, Passive, Geometry, Muscle, Muscle)))
+_MODELS: dict[str, type[BaseModel]] = dict(zip(_PARTS, (Segment, Passive, Geometry, Muscle, Muscle), strict=True))
 
 
 def _split(names):

@@ -75,7 +75,7 @@ def check_finite(result) -> None:
     bad |= ~np.isfinite(result.time)
     if bad.any():
         k = int(np.argmax(bad))
-        cols = [n for n, v in zip(_STATE, result.states[k]) if not np.isfinite(v)] or ["stimulation"]
+        cols = [n for n, v in zip(_STATE, result.states[k], strict=True) if not np.isfinite(v)] or ["stimulation"]
         raise NonFiniteRun(result.time[k] if np.isfinite(result.time[k]) else k, ", ".join(cols))
 
 
@@ -83,7 +83,7 @@ def _segments(time, ref_deg):
     """(start index, end index) of each reference step after the first sample."""
     change = np.where(np.abs(np.diff(ref_deg)) > 1e-9)[0] + 1
     bounds = list(change) + [len(time)]
-    return [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
+    return [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
 
 
 def reference_steps(time, theta_deg, ref_deg, band_deg: float = SETTLING_BAND_DEG) -> list[tuple[int, int, float]]:

@@ -194,7 +194,7 @@ class SweepSpec:
                     "or 'table.field' (see `fesknee subjects healthy`)"
                 ) from None
             full.append(f"{part}.{fld}")
-        dup = sorted({p for p, f in zip(self.params, full) if full.count(f) > 1})
+        dup = sorted({p for p, f in zip(self.params, full, strict=True) if full.count(f) > 1})
         if dup:
             raise ValueError(f"--params names the same parameter more than once: {', '.join(dup)}")
         scenario = load_scenario(self.scenario)
@@ -572,14 +572,13 @@ def _none(v):
 
 
 def _versions() -> dict:
+    import contextlib
     from importlib.metadata import PackageNotFoundError, version
 
     out = {}
     for pkg in ("fesknee", "numpy", "scipy", "casadi", "pandas", "pyarrow", "distributed"):
-        try:
+        with contextlib.suppress(PackageNotFoundError):
             out[pkg] = version(pkg)
-        except PackageNotFoundError:
-            pass
     return out
 
 
@@ -780,9 +779,9 @@ def dask_security(security: dict | None):
             "--scheduler tls://... needs --tls-ca-file (the CA of the scheduler's certificate) and --tls-cert "
             "(this client's certificate, PEM; with --tls-key unless the key is in the same file)"
         )
-    for option, key in (("--tls-ca-file", "ca_file"), ("--tls-cert", "cert"), ("--tls-key", "key")):
-        if key in security:
-            read_input_file(security[key], what="PEM", max_bytes=1 << 20)
+    for key in ("ca_file", "cert", "key"):
+        if key in security:  # a missing or unreadable file is named now, not as a TLS error later
+            read_input_file(security[key], what="PEM certificate or key", max_bytes=1 << 20)
     from distributed.security import Security
 
     return Security(

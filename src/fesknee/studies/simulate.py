@@ -28,7 +28,7 @@ from .closed_loop import check_faults
 from .open_loop import StudyOutput
 from .scenarios import RunOptions, Scenario, load_scenario
 
-__all__ = ["SimulationDone", "run_scenario", "simulate_to_folder", "check_controller", "check_faults", "DEFINITIONS"]
+__all__ = ["SimulationDone", "run_scenario", "simulate_to_folder", "check_controller", "definitions_of", "DEFINITIONS"]
 
 DEFINITIONS: dict[str, str] = {
     **METRIC_DEFINITIONS,
@@ -57,6 +57,18 @@ DEFINITIONS: dict[str, str] = {
 }
 """What every key of a ``metrics.json`` means; each file carries the definitions of its own keys
 (``_chapter_sv`` variants mean the same, computed with the chapter's s_v)."""
+
+
+def definitions_of(metrics: dict) -> dict[str, str]:
+    """The definitions of the keys of ``metrics`` (a ``_chapter_sv`` key means its base key, computed with
+    the chapter's s_v). A key without a definition is left out here; the tests require every key that
+    the shipped scenarios produce to have one."""
+    out = {}
+    for key in metrics:
+        base = key.removesuffix("_chapter_sv")
+        if base in DEFINITIONS:
+            out[key] = DEFINITIONS[base] + (" (with the chapter's s_v)" if base != key else "")
+    return out
 
 
 @dataclass(frozen=True)
@@ -126,7 +138,7 @@ def _write(tmp: Path, output: StudyOutput, title: str) -> None:
     extra = ("s",) if "s" in result.extra else ()
     every = max(1, int(round(0.01 / (result.time[1] - result.time[0])))) if len(result.time) > 1 else 1
     result.resample(every).write_csv(tmp / "trajectory.csv", extra)
-    metrics = {"definitions": {k: v for k, v in DEFINITIONS.items() if k in output.metrics}, **output.metrics}
+    metrics = {"definitions": definitions_of(output.metrics), **output.metrics}
     (tmp / "metrics.json").write_text(strict_json(metrics) + "\n")
     for name, other in others.items():
         if len(other.time) > 1 and other.time[1] - other.time[0] >= 0.0099:
