@@ -290,9 +290,12 @@ class Envelope:
         """
         c = np.array(commands, dtype=float).reshape(-1, 2, 3)
         events: list[tuple[str, ...]] = [()] * len(c)
-        for i in np.flatnonzero(~self.inside_batch(c)):
+        rows = range(len(c)) if len(c) <= 2 else np.flatnonzero(~self.inside_batch(c))
+        for i in rows:
             row = c[i]
             cmd, ev = self.apply((Stim(*map(float, row[0])), Stim(*map(float, row[1]))))
+            if not ev:
+                continue
             c[i] = (
                 (cmd[0].current, cmd[0].pulse_width, cmd[0].frequency),
                 (cmd[1].current, cmd[1].pulse_width, cmd[1].frequency),

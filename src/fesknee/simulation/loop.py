@@ -48,6 +48,10 @@ __all__ = [
 MAX_DURATION_S = 4 * 3600.0
 """Longest simulated time of one call [s] (a guard against a mistyped duration)."""
 
+SCALAR_MAX_N = 2
+"""Batches of at most this many plants step each plant with the scalar transition
+(:func:`~fesknee.simulation.plant.advance`, the same numbers with less overhead per sample)."""
+
 
 class SensorRun(Protocol):
     """A sensor during one run of N plants: the measurement of the true angles at ``t``."""
@@ -252,17 +256,20 @@ def run_loop(
     info: dict[str, np.ndarray] = {}
     events: list[list[tuple[float, str]]] = [[] for _ in range(N)]
     state = BatchState.initial(theta0, omega0)
-    singles = [state.item(i) for i in range(N)] if method == "reference" else None
+    # A few plants go through the scalar transition (the same numbers, less numpy overhead per sample).
+    singles = [state.item(i) for i in range(N)] if method == "reference" or N <= SCALAR_MAX_N else None
     cstate = None
     zeros = np.zeros(N)
+    alpha = np.zeros((n + 1, N, 2))
     for k in range(n + 1):
         t = float(times[k])
         r = float(reference(t))
         rate = float(reference_rate(t)) if reference_rate is not None else 0.0
         tq = float(torque(t)) if torque is not None else 0.0
         ref[k], tau[k] = r, tq
-        xs[k] = state.x
-        theta, stamp = sense.measure(t, state.x[:, 4])
+        x_now = state.x if singles is None else np.array([st.x for st in singles])
+        xs[k] = x_now
+        theta, stamp = sense.measure(t, x_now[:, 4])
         meas_log[k] = theta
         obs = ObservationBatch(t, theta, np.full(N, r), zeros + rate, period, stamp)
         if cstate is None:
@@ -283,17 +290,16 @@ def run_loop(
         for i, e in link_events:
             events[i].append((t, e))
         stim[k] = cmds
+        alpha[k] = batch.alphas(cmds)
         if k < n:
             t_next = float(times[k + 1])
             if singles is None:
-                state = advance_batch(state, cmds, t_next, batch, tq, max_step)
+                state = advance_batch(state, cmds, t_next, batch, tq, max_step, alpha=alpha[k])
             else:
                 singles = [
-                    advance(st, _pair(cmds[i]), t_next, pl, tau_ext=tq, method=method, max_step=max_step)
+                    advance(st, _pair(cmds[i]), t_next, pl, tau_ext=tq, method=method, max_step=max_step, p=batch.p[i])
                     for i, (st, pl) in enumerate(zip(singles, plants, strict=True))
                 ]
-                state = BatchState.of(singles)
-    alpha = np.stack([batch.alphas(stim[k]) for k in range(n + 1)])
     return LoopResult(
         times,
         xs.transpose(1, 0, 2).copy(),

@@ -325,6 +325,9 @@ class PlantBatch:
     def alphas(self, stim: np.ndarray) -> np.ndarray:
         """(N, 2) recruitment of the commands ``stim`` (N, 2, 3) = (mA, us, Hz); 0 where a channel is off."""
         stim = np.asarray(stim, dtype=float)
+        if self.n == 1:  # the scalar form: no numpy overhead for one plant
+            (q, h), s = stim[0], self.subjects[0]
+            return np.array([[stim_alpha(Stim(*q), s.quadriceps), stim_alpha(Stim(*h), s.hamstrings)]])
         out = np.zeros((self.n, 2))
         on = np.all(stim > 0, axis=2)
         for muscles, idx in self._groups:
@@ -388,6 +391,7 @@ def advance_batch(
     plants: PlantBatch,
     tau_ext=0.0,
     max_step: float = MAX_STEP,
+    alpha: np.ndarray | None = None,
 ) -> BatchState:
     """:func:`advance` for N plants in lockstep, in one compiled call; plant i's numbers are :func:`advance`'s.
 
@@ -399,6 +403,7 @@ def advance_batch(
     plants : the N plants' parameters (:meth:`PlantBatch.of`)
     tau_ext : external torque [N m], shared or (N,)
     max_step : largest RK4 step [s]
+    alpha : (N, 2) the commands' recruitment, if the caller has it (:meth:`PlantBatch.alphas`)
     """
     t0 = state.t
     if t_end < t0 - _EPS:
@@ -406,7 +411,7 @@ def advance_batch(
     n = state.n
     stim = np.asarray(stim, dtype=float).reshape(n, 2, 3)
     on = np.all(stim > 0, axis=2)
-    alpha = plants.alphas(stim)
+    alpha = plants.alphas(stim) if alpha is None else alpha
     if t_end - t0 <= _EPS:
         return BatchState(float(t_end), state.x.copy(), state.last_pulse, state.alpha)
     T = t_end - t0
