@@ -18,6 +18,8 @@ names of :data:`INFO_KEYS` (and only those) to numbers; batched, to (N,) arrays.
 
 from __future__ import annotations
 
+import dataclasses
+import inspect
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
@@ -34,6 +36,8 @@ __all__ = [
     "INFO_KEYS",
     "REQUIRED_INFO",
     "as_batch",
+    "merge_states",
+    "reset_where",
     "stack_commands",
     "stack_info",
     "commands_to_array",
@@ -134,7 +138,11 @@ class Controller(Protocol):
 
 @runtime_checkable
 class BatchController(Protocol):
-    """A controller stepping N plants at once; plant i's numbers are those of the scalar step."""
+    """A controller stepping N plants at once; plant i's numbers are those of the scalar step.
+
+    Its state holds the runs along the first axis of every array in it (a dataclass or tuple of
+    arrays), so that :func:`reset_where` can start some runs again and keep the others.
+    """
 
     name: str
 
@@ -169,8 +177,12 @@ class _Looped:
     def name(self) -> str:
         return getattr(self.controller, "name", "controller")
 
-    def reset_batch(self, obs: ObservationBatch) -> tuple:
-        return tuple(self.controller.reset(obs.item(i)) for i in range(obs.n))
+    def reset_batch(self, obs: ObservationBatch, state: tuple | None = None, where=None) -> tuple:
+        if state is None or where is None:
+            return tuple(self.controller.reset(obs.item(i)) for i in range(obs.n))
+        return tuple(
+            self.controller.reset(obs.item(i)) if w else st for i, (st, w) in enumerate(zip(state, where, strict=True))
+        )
 
     def step_batch(self, state: tuple, obs: ObservationBatch):
         cmds, states, infos = [], [], []
@@ -212,6 +224,45 @@ def _number(v) -> float:
         return float(v)
     except (TypeError, ValueError):
         return float("nan")
+
+
+def merge_states(where: np.ndarray, new: Any, old: Any) -> Any:
+    """The batched state with runs ``where`` from ``new`` and the others from ``old``.
+
+    Arrays are merged along their first axis; dataclasses and tuples field by field; anything else
+    (a number, a string) must be the same in both and is kept.
+    """
+    where = np.asarray(where, dtype=bool)
+    if isinstance(new, np.ndarray):
+        mask = where.reshape((-1,) + (1,) * (new.ndim - 1))
+        return np.where(mask, new, old)
+    if dataclasses.is_dataclass(new) and not isinstance(new, type):
+        return dataclasses.replace(
+            old,
+            **{
+                f.name: merge_states(where, getattr(new, f.name), getattr(old, f.name))
+                for f in dataclasses.fields(new)
+                if f.init
+            },
+        )
+    if isinstance(new, tuple):
+        return type(new)(merge_states(where, a, b) for a, b in zip(new, old, strict=True))
+    return old
+
+
+def reset_where(controller, obs: ObservationBatch, state: Any, where: np.ndarray) -> Any:
+    """``state`` with the runs ``where`` started again from ``obs`` (the others unchanged).
+
+    Uses the controller's ``reset_batch(obs, state=..., where=...)`` when it has one, else
+    :func:`merge_states` of a fresh ``reset_batch(obs)`` into ``state``.
+    """
+    try:
+        params = inspect.signature(controller.reset_batch).parameters
+    except (TypeError, ValueError):
+        params = {}
+    if "where" in params:
+        return controller.reset_batch(obs, state=state, where=where)
+    return merge_states(where, controller.reset_batch(obs), state)
 
 
 def as_batch(controller) -> BatchController:

@@ -58,12 +58,10 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
-
-from ..control.base import Observation, ObservationBatch, stack_commands, stack_info
+from ..control.base import Observation, ObservationBatch
 from ..model.stimulation import OFF, Stim
 from .envelope import Command, Envelope, EnvelopeState
-from .sensor import Measurement, SensorConfig, SensorState, check_sample
+from .sensor import SensorConfig, SensorState, check_sample
 
 _COMMAND_FAULTS = ("non_finite", "malformed", "negative")
 
@@ -210,21 +208,26 @@ class Supervisor:
             return None, ctrl_state, {}, "controller:exception"
         elapsed = self.clock() - start
         info = dict(info) if isinstance(info, dict) else {}
+        cmd, reason = self._judge(cmd, info, elapsed, obs.period)
+        return cmd, new_state, info, reason
+
+    def _judge(self, cmd, info: dict, elapsed: float, period: float):
+        """(the command, or None, and the fault reason or '') of a controller step that returned."""
         _, ev = self.envelope.apply(cmd)
         if any(e.split(":")[1] in _COMMAND_FAULTS for e in ev):
-            return None, new_state, info, "controller:non_finite"
+            return None, "controller:non_finite"
         if _solver_failed(info):
-            return None, new_state, info, "controller:solver_failure"
-        deadline = self.config.deadline if self.config.deadline is not None else obs.period
+            return None, "controller:solver_failure"
+        deadline = self.config.deadline if self.config.deadline is not None else period
         if elapsed > deadline:
-            return None, new_state, info, "controller:overrun"
-        return cmd, new_state, info, ""
+            return None, "controller:overrun"
+        return cmd, ""
 
     def _soft_start(self, command, last: Command) -> Command:
         """``command`` with each channel's charge per phase at most last's + max_charge / resume_periods."""
         safe, _ = self.envelope.apply(command)
         out = []
-        for s, prev, q_max in zip(safe, last, self.envelope.max_charge):
+        for s, prev, q_max in zip(safe, last, self.envelope.max_charge, strict=True):
             if not s.on:
                 out.append(s)
                 continue
@@ -237,6 +240,10 @@ class Supervisor:
 
     def step(self, state: SupervisorState, obs: Observation) -> tuple[Command, SupervisorState, dict]:
         """One period (see the module docstring)."""
+        return self._step(state, obs, self._call)
+
+    def _step(self, state: SupervisorState, obs: Observation, call_controller) -> tuple[Command, SupervisorState, dict]:
+        """:meth:`step`, the controller called as ``call_controller(state, obs)`` (see :meth:`_call`)."""
         cfg = self.config
         ok, sensor, sensor_reason = check_sample(cfg.sensor, state.sensor, obs)
         events: list[str] = []
@@ -250,7 +257,7 @@ class Supervisor:
             and (not in_fault or good >= cfg.recovery_periods or state.fault.startswith("controller:"))
         )
         if call:
-            cmd, new_ctrl, info, reason = self._call(state, obs)
+            cmd, new_ctrl, info, reason = call_controller(state, obs)
             # after a failed step the controller restarts from reset: its state (an integrator
             # that kept integrating, a warm start) no longer matches what reached the muscle
             ctrl_state, needs_reset = new_ctrl, bool(reason)
@@ -307,30 +314,14 @@ class Supervisor:
 
     # -- N plants in lockstep ---------------------------------------------------------------------
 
-    @staticmethod
-    def _item(obs: ObservationBatch, i: int) -> Observation:
-        if obs.sample_time is None:
-            return obs.item(i)
-        ts = float(obs.sample_time[i])
-        return Measurement(
-            t=float(obs.t),
-            theta=float(obs.theta[i]),
-            theta_ref=float(obs.theta_ref[i]),
-            theta_ref_rate=float(obs.theta_ref_rate[i]),
-            period=obs.period,
-            sample_time=ts if np.isfinite(ts) else None,
-        )
+    def reset_batch(self, obs: ObservationBatch):
+        """N supervisors' states (see :meth:`reset` and :mod:`fesknee.safety.supervisor_batch`)."""
+        from .supervisor_batch import reset_batch
 
-    def reset_batch(self, obs: ObservationBatch) -> tuple:
-        """N supervisors' states (see :meth:`reset`)."""
-        return tuple(self.reset(self._item(obs, i)) for i in range(obs.n))
+        return reset_batch(self, obs)
 
-    def step_batch(self, state: tuple, obs: ObservationBatch):
-        """One period for N plants: run i is :meth:`step` of run i (its own faults, fallback, envelope)."""
-        cmds, states, infos = [], [], []
-        for i in range(obs.n):
-            cmd, st, info = self.step(state[i], self._item(obs, i))
-            cmds.append(cmd)
-            states.append(st)
-            infos.append(info)
-        return stack_commands(cmds), tuple(states), stack_info(infos)
+    def step_batch(self, state, obs: ObservationBatch):
+        """One period for N plants: run i's numbers are :meth:`step`'s for run i alone."""
+        from .supervisor_batch import step_batch
+
+        return step_batch(self, state, obs)

@@ -46,6 +46,10 @@ def _chain(controller, subject, safety, envelope, supervisor, faults):
         return controller
     if inject:
         controller = FaultyController(controller, faults)
+    if safety == "supervised" and supervisor is None and not any(f.kind == "overrun" for f in faults):
+        # a simulated run's numbers must not depend on how loaded the machine is: the controller's
+        # time is checked against its deadline only when an overrun is what the run is about
+        supervisor = SupervisorConfig(deadline=math.inf)
     return safety_chain(controller, subject, safety, envelope, supervisor if safety == "supervised" else None)
 
 
@@ -94,7 +98,9 @@ def simulate_batch(
     reference_rate : t [s] -> reference rate [rad/s] (default 0)
     safety : ``"envelope"`` (the stateless envelope: the chapter's studies) or ``"supervised"``
     envelope : the envelope (default: the first plant subject's limits)
-    supervisor : the supervisor's configuration (``safety="supervised"``)
+    supervisor : the supervisor's configuration (``safety="supervised"``); by default the supervisor of
+        the real-time loop, except that the controller's deadline is not checked (simulated results
+        would depend on the machine's load) unless an ``overrun`` fault is injected
     noise_deg, quantization_deg : measurement noise sd and quantisation step [deg]
     seeds : measurement-noise seed per plant (one number: the same for all)
     method : ``"rk4"`` or ``"reference"`` (see :func:`~fesknee.simulation.loop.run_loop`)
