@@ -1,57 +1,39 @@
-"""State estimation from the knee angle alone, with an offset (disturbance) state.
+"""Angle-only state estimation on the linearised reduced model, with a disturbance state.
 
-The chapter's MPC "only uses the knee angle as feedback"; its controllers still
-need the muscle force and the angular velocity. This module estimates them on
-the **discretised linearisation of the reduced model** (Eq. 29-30 in our
-convention, :mod:`fesknee.model.reduced`) at rest at an operating angle, and
-adds one **input-disturbance state** d: an unknown external torque [N m] acting
-through the ``tau_ext`` column of the model, held constant by the model (a
-random walk for the filter). Any mismatch between the controller's model and
-the plant -- mass, centre of mass, inertia, passive terms, recruitment, force
-ripple, the relaxation of an unstimulated muscle -- shows up at steady state as
-a constant torque error; the filter attributes it to d and a controller that
-aims at the steady state *including* d (the target calculation of
-:mod:`fesknee.control.mpc`, the feedforward of :mod:`fesknee.control.pp`)
-reaches the reference with **zero steady-state error** (offset-free tracking:
-one disturbance per measured output, Muske & Badgwell 2002, Pannocchia &
-Rawlings 2003). The augmented model is observable for every operating angle
-(the DC gain from the torque to the angle is not zero).
-
-States. At rest (ω = 0) the linearised stiffness K does not act on F, θ or ω
-(it enters dF/dt only through K ω), so K is neither observable from the angle
-nor needed to predict it: the estimator and the controllers work on the three
-states ``(F, theta, omega)``, plus ``d``. The estimate is kept in absolute
-units (N, rad, rad/s, N m), so that changing the linearisation (the MPC
-re-linearises when the reference changes) needs no change of coordinates.
-
-Two gains are provided: :func:`kalman_gain` (steady-state Kalman filter, used
-by the MPC) and :func:`observer_gain` (pole placement on the dual, used by the
-pole-placement controller). Both are used in the *current-estimator* form::
+The reduced model (Eq. 29, our convention, :mod:`fesknee.model.reduced`) is
+linearised at rest at an operating angle (Eq. 30, CasADi Jacobians) and
+discretised by a zero-order hold at the observation's period, on the states
+(F, θ, ω) -- at rest the stiffness K acts on none of them, so it is dropped --
+plus an input-disturbance torque d [N m] through the ``tau_ext`` column, held
+constant by the model (offset-free tracking: Muske & Badgwell 2002). Current-
+estimator form, with a steady-state Kalman gain (:func:`kalman_gain`, MPC) or
+a placed observer gain (:func:`observer_gain`, pole placement)::
 
     x̂(k|k)   = x̂(k|k-1) + M (θ_k - C x̂(k|k-1))                (correct)
     x̂(k+1|k) = x_op + A (x̂(k|k) - x_op) + B (α_k - α_op) + E d̂  (predict)
 
-The estimator's state is an explicit, immutable :class:`EstimatorState`,
-carried inside the controller's state.
+Estimates are absolute (N, rad, rad/s, N m), so a new linearisation needs no
+change of coordinates. :class:`DesignCache` is the controllers' explicit,
+bounded cache of per-(angle, period) designs. Why and how: ``docs/control-mpc-pp.md``.
 
 Examples
 --------
 >>> import numpy as np
 >>> from fesknee.model.params import load_subject
->>> lin = linear_model(load_subject("healthy"), np.radians(45))
+>>> lin = linear_model(load_subject("healthy"), np.radians(45), period=0.01)
 >>> lin.A.shape, round(lin.alpha_op, 3)
 ((3, 3), 0.177)
 >>> M = kalman_gain(lin)
 >>> bool(np.all(np.abs(estimator_poles(lin, M)) < 1))
 True
->>> st = initial_estimate(lin, np.radians(50))
->>> x, d, innovation = correct(lin, M, st, np.radians(50))
+>>> x, d, innovation = correct(lin, M, initial_estimate(lin, np.radians(50)), np.radians(50))
 >>> round(float(np.degrees(x[1])), 1)
 50.0
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import control
@@ -69,6 +51,7 @@ __all__ = [
     "holdable_range",
     "operating_angle",
     "augmented",
+    "KalmanNoise",
     "kalman_gain",
     "observer_gain",
     "estimator_poles",
@@ -76,6 +59,8 @@ __all__ = [
     "initial_estimate",
     "correct",
     "predict",
+    "DesignCache",
+    "MEMO_SIZE",
 ]
 
 STATES = ("F", "theta", "omega", "d")
@@ -121,8 +106,8 @@ def linear_model(
     The Jacobians come from CasADi's automatic differentiation
     (:func:`~fesknee.model.reduced.reduced_jacobians`).
     """
-    if not period > 0:
-        raise ValueError(f"period must be > 0 s, got {period}")
+    if not (math.isfinite(period) and period > 0):
+        raise ValueError(f"period must be a finite number > 0 s, got {period}")
     x_eq, alpha = reduced_equilibrium(theta_op, model, frequency)
     A4, B4 = reduced_jacobians(x_eq, [alpha, 0.0], model, frequency, sv)
     idx = np.array(_KEEP)
@@ -185,30 +170,40 @@ def augmented(lin: LinearModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return Aa, Ba, Ca
 
 
-def kalman_gain(
-    lin: LinearModel,
-    force_sd: float = 2.0,
-    omega_sd: float = 0.02,
-    disturbance_sd: float = 0.05,
-    angle_sd_deg: float = 0.1,
-) -> np.ndarray:
+@dataclass(frozen=True)
+class KalmanNoise:
+    """Noise levels of the steady-state Kalman filter (per sample), the defaults written once.
+
+    Attributes
+    ----------
+    force_sd : process noise on the force [N] (fusion ripple, recruitment error)
+    omega_sd : process noise on the rate [rad/s] (torque errors)
+    disturbance_sd : random-walk step of the disturbance torque [N m]
+    angle_sd : measurement noise of the angle [rad] (0.1 deg, a goniometer)
+    """
+
+    force_sd: float = 2.0
+    omega_sd: float = 0.02
+    disturbance_sd: float = 0.05
+    angle_sd: float = float(np.radians(0.1))
+
+    def __post_init__(self):
+        for name in ("force_sd", "omega_sd", "disturbance_sd", "angle_sd"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"KalmanNoise.{name} must be a finite number > 0, got {v!r}")
+
+
+def kalman_gain(lin: LinearModel, noise: KalmanNoise = KalmanNoise()) -> np.ndarray:
     """Steady-state Kalman filter gain M (4,) of the current-estimator form.
 
-    Parameters
-    ----------
-    lin : the linear model
-    force_sd : process noise on the force per sample [N] (fusion ripple, recruitment error)
-    omega_sd : process noise on the rate per sample [rad/s] (torque errors)
-    disturbance_sd : random-walk step of the disturbance torque per sample [N m]
-    angle_sd_deg : measurement noise [deg]
-
-    The defaults make the disturbance estimate settle in about 0.3 s on the
-    healthy subject while the angle noise of a goniometer (0.1 deg) is not
+    With the default :class:`KalmanNoise` the disturbance estimate settles in
+    about 0.3 s on the healthy subject while 0.1 deg of angle noise is not
     amplified much.
     """
     Aa, _, Ca = augmented(lin)
-    Q = np.diag([force_sd**2, 1e-10, omega_sd**2, disturbance_sd**2])
-    R = np.array([[np.radians(angle_sd_deg) ** 2]])
+    Q = np.diag([noise.force_sd**2, 1e-10, noise.omega_sd**2, noise.disturbance_sd**2])
+    R = np.array([[noise.angle_sd**2]])
     P = sla.solve_discrete_are(Aa.T, Ca[:, None], Q, R)
     return (P @ Ca) / (Ca @ P @ Ca + R[0, 0])
 
@@ -272,18 +267,43 @@ def predict(lin: LinearModel, x: np.ndarray, d: float, alpha: float) -> Estimato
 
 
 MEMO_SIZE = 256
-"""Designs kept per controller (one per operating angle; the oldest is dropped first)."""
+"""Entries a :class:`DesignCache` keeps (one per operating angle and period; the oldest is dropped first)."""
 
 
-def memoised(cache: dict, key: float, build):
-    """``cache[key]``, built by ``build(key)`` on first use; at most :data:`MEMO_SIZE` entries.
+class DesignCache:
+    """A bounded, explicit cache of designs, owned by a controller design: a **pure cache**.
 
-    >>> c = {}
-    >>> memoised(c, 1.0, lambda k: k * 2), memoised(c, 1.0, lambda k: 0)
-    (2.0, 2.0)
+    What it holds under a key depends only on that key (and on the frozen
+    design that owns it), so dropping an entry, or the whole cache, changes no
+    result: an entry is rebuilt identically on the next use. Entries may carry
+    live solver workspaces and scratch buffers; those are overwritten in full
+    before every use and never carry information from one step to the next.
+    Not thread-safe: step one design from one thread at a time.
+
+    >>> c = DesignCache()
+    >>> c.get(1.0, lambda k: k * 2), c.get(1.0, lambda k: 0), len(c)
+    (2.0, 2.0, 1)
     """
-    if key not in cache:
-        if len(cache) >= MEMO_SIZE:
-            cache.pop(next(iter(cache)))
-        cache[key] = build(key)
-    return cache[key]
+
+    __slots__ = ("_entries", "size")
+
+    def __init__(self, size: int = MEMO_SIZE):
+        self._entries: dict = {}
+        self.size = int(size)
+
+    def get(self, key, build):
+        """``build(key)`` on first use of ``key``, the stored entry afterwards."""
+        entries = self._entries
+        entry = entries.get(key)
+        if entry is None:
+            if len(entries) >= self.size:
+                entries.pop(next(iter(entries)))
+            entry = entries[key] = build(key)
+        return entry
+
+    def clear(self) -> None:
+        """Drop every entry (they are rebuilt on demand)."""
+        self._entries.clear()
+
+    def __len__(self) -> int:
+        return len(self._entries)

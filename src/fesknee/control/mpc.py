@@ -1,455 +1,589 @@
-"""Linear MPC of the knee angle with the quadriceps (Section 4), QP solved by OSQP.
+"""Linear MPC of the knee angle with the quadriceps (Section 4, Eq. 27-28) on a condensed QP.
 
-Model. The reduced model (Eq. 29, our convention) linearised at rest at an
-operating angle and discretised with a zero-order hold at Ts = 0.01 s, on the
-states (F, θ, ω) (see :mod:`fesknee.control.estimator` for why K is dropped),
-input alpha, plus the estimator's disturbance torque d.
+Model: the reduced model (Eq. 29) linearised at rest at the reference (Eq. 30),
+discretised at the observation's period, on (F, θ, ω) with the disturbance
+torque d of :mod:`fesknee.control.estimator` (steady-state Kalman filter). The
+target (x_s, α_s) is the linear model's steady state at θ_d with d̂ (offset-free).
+Every sample, in U = (α_0 .. α_{Hu-1}) (held after Hu) and one slack s >= 0::
 
-Estimation. Only the angle is measured: a steady-state Kalman filter with a
-disturbance state (:func:`~fesknee.control.estimator.kalman_gain`) gives
-(F, θ, ω) and d. The target (x_s, alpha_s) is the steady state of the linear
-model *with* d at θ = θ_d, so that the tracking is offset-free under model
-mismatch (zero steady-state error while alpha_s is inside [0, 1]). A reference
-the quadriceps cannot hold (past the passive rest angle, such as the 90 deg
-rest) is aimed at the nearest holdable angle instead (the passive rest): alpha
-would sit at 0 either way, and aiming exactly at the 90 deg output bound made
-the QP degenerate (up to OSQP's 4000-iteration limit with angle noise).
+    min  Σ_{i=1}^{Hp-1} |x_i - x_s|²_Q + |x_Hp - x_s|²_P + Σ_{i<Hp} r (α_i - α_s)²
+         + Σ_{i<Hu} r_Δ (α_i - α_{i-1})² + ρ₁ s + ρ₂ s²
+    s.t. 0 <= α_i <= 1,   θ_min - s <= θ_i <= θ_max + s  (i = constraint_start .. Hp)
 
-Problem (Eq. 27-28), at every sample, in the recruitments
-U = (alpha_0 ... alpha_{Hu-1}) -- the input is held at alpha_{Hu-1} from Hu to
-Hp -- and one slack s >= 0::
+Q = diag(0, q_θ, q_ω), P the discrete Riccati solution of (A, B, Q, r). The
+states are eliminated (condensed QP: Hu + 1 variables, simple bounds and
+2 (Hp - constraint_start + 1) rows) and the QP solved by DAQP (dual active set,
+cold start: the working set is rewritten before every solve) or OSQP
+(``qp_solver="osqp"``, warm start carried in the state). Per (operating angle,
+period), its matrices -- the estimator, the target map and the QP's linear
+term and bounds as fixed matrix products of (x̂, d̂, θ_d, α_prev, 1) -- and its
+solver workspace live in a :class:`~fesknee.control.estimator.DesignCache`.
+Weights, tuning and measured results: ``docs/control-mpc-pp.md``.
 
-    min  sum_{i=1}^{Hp-1} |x_i - x_s|_Q^2 + |x_Hp - x_s|_P^2
-         + sum_{i=0}^{Hp-1} r (alpha_i - alpha_s)^2 + sum_{i=0}^{Hu-1} r_d (alpha_i - alpha_{i-1})^2
-         + rho_1 s + rho_2 s^2
-    s.t. 0 <= alpha_i <= 1                       (hard input constraint)
-         0 deg - s <= θ_i <= 90 deg + s, i = 3..Hp (soft output constraint)
-
-with Q = diag(0, q_theta, q_omega) on (F, θ, ω), alpha_{-1} the previous
-command, and the terminal weight P the solution of the discrete Riccati
-equation of (A, B, Q, r) (the infinite-horizon cost of the unconstrained LQ
-controller). The slack keeps the QP feasible whatever the state (exact penalty:
-rho_1 is large, so the output constraint holds whenever it can). The output
-constraint starts at the third predicted sample (``constraint_start``): alpha
-acts on θ through the force and the rate (relative degree 3), so θ_1 and θ_2
-are all but fixed by the current state and constraining them only forces the
-slack (and, at the 90 deg start, a degenerate QP). The output constraint is
-imposed while the reference is one the quadriceps can hold: at the 90 deg rest
-reference, which lies beyond the passive rest angle, the only action the
-quadriceps has -- extending -- moves away from the reference, and with angle
-noise around 90 deg the exact penalty made the MPC kick alpha to about 0.75 at
-rest (and OSQP hit its iteration limit). The QP is kept
-in its sparse form -- the predicted states are variables and the model is an
-equality constraint (3 Hp + Hu + 1 = 101 variables, 161 constraints with the
-defaults) -- because OSQP (ADMM) converged slowly on the condensed form, whose
-30 angle rows are nearly parallel and nearly active at the 90 deg rest
-reference (thousands of iterations; the sparse form needs tens to hundreds).
-
-Weights (defaults; θ in rad, alpha in [0, 1]): q_theta = 20, q_omega = 1,
-r = 50, r_d = 50, rho_1 = 1e4, rho_2 = 1e6. The angle weight sets the speed; the
-rate weight q_omega adds the damping the plant lacks (F_v ≈ 0.08 N m s/rad); r
-keeps alpha near its steady-state value alpha_s and r_d keeps it from
-chattering against the 17 1/s force lag and the angle noise. They were chosen
-among about twenty combinations (q_theta 20 or 50, q_omega 1 to 5, r 1 to 50,
-r_d 20 to 100) on generic criteria -- worst settling time and overshoot over
-``extension-45``, ``mpc-steps`` and the two symmetric ``robustness`` cases --
-not on the chapter's claims. With small r the optimum is a short kick of
-alpha ≈ 0.4 and a ballistic swing of the lightly damped shank, fast on the
-nominal plant but 20-65 deg of overshoot when the plant is lighter than the
-model; r = 50 brings that to 18 deg, and no weighting tried removes it (a
-reference trajectory of 0.15-0.3 s did not either). The Kalman filter's disturbance
-random walk (0.1 N m per sample) puts the disturbance pole near -13 1/s, next to
-the pole-placement observer's -12.
-See ``docs/control-mpc-pp.md`` for the figures obtained with them.
-
-Re-linearisation. The controller's state remembers the reference it last saw.
-When the reference changes (by more than 1e-9 rad, i.e. at every step of a
-piecewise-constant reference, and at the first sample), the model is
-linearised again at the equilibrium of the new reference -- the reference
-clipped to the angles the quadriceps can hold at rest
-(:func:`~fesknee.control.estimator.holdable_range`; the 90 deg rest reference
-is linearised at the passive rest angle, alpha = 0) -- and the terminal
-weight, the Kalman gain, the target map and the QP matrices are rebuilt from
-it. Between reference changes the linearisation is fixed (the chapter's
-"controller parameters calculated offline"). The estimate is kept in absolute
-units, so it carries over unchanged.
-
-Determinism. Each linearisation's QP matrices and its OSQP solver object are
-memoised in the design (a pure cache: what is cached depends only on the
-operating angle). Every solve then starts from the same solver data: the
-vectors q, l, u are rewritten, rho is reset to its initial value (OSQP adapts
-it during a solve) and the iterate is warm-started from the primal and dual
-solution carried in the controller's state (zeros after ``reset``). OSQP's
-automatic rho-update interval depends on timings, so a fixed interval is set.
-The command is therefore a pure function of (state, obs).
-
-``info`` records per step: ``alpha`` (applied), ``saturated`` (the first move
-is at the upper bound alpha = 1: full recruitment, the saturation the chapter
-speaks of, and the same meaning as |v| >= 1 for the signed PID),
-``saturated_lower`` (the first move is held at alpha = 0 by its bound: the
-optimum would need a flexing muscle, as at the 90 deg rest reference),
-``solve_time_ms`` (wall time of the QP solve, OSQP update + solve),
-``solve_cpu_ms`` (the same in process CPU time, less sensitive to a loaded machine),
-``step_time_ms`` (the whole step, including a re-linearisation: about 5 ms of
-CPU with single-threaded BLAS, several times more when a multi-threaded
-OpenBLAS competes for a loaded machine -- set ``OPENBLAS_NUM_THREADS=1`` for
-real-time use),
-``qp_iterations``, ``qp_status`` (OSQP's code, 1 = solved; 1 also when no QP
-is needed because there is no reference, and nothing is stimulated), ``slack`` [rad],
-``disturbance`` [N m] (d̂) and ``relinearized``.
-
-Examples
---------
 >>> import numpy as np
 >>> from fesknee.model.params import load_subject
 >>> from fesknee.control.base import Observation
 >>> c = design(load_subject("healthy"))
->>> c.name, c.horizon, c.control_horizon
-('mpc', 30, 10)
->>> obs = Observation(t=0.0, theta=np.radians(90), theta_ref=np.radians(45))
+>>> c.config.horizon, c.config.control_horizon
+(30, 10)
+>>> obs = Observation(t=0.0, theta=np.radians(90), theta_ref=np.radians(45), period=0.01)
 >>> (q, h), state, info = c.step(c.reset(obs), obs)
->>> q.current, 0 <= info["alpha"] <= 1, h.on
-(60.0, True, False)
+>>> q.current, 0 < info["alpha"] <= 1, h.on, info["solver_ok"]
+(60.0, True, False, 1.0)
 """
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Any, ClassVar
 
+import daqp
 import numpy as np
 import osqp
 import scipy.linalg as sla
 import scipy.sparse as sp
 
 from ..model.params import Subject
+from ..model.reduced import SV_MODES
 from ..model.stimulation import OFF
-from .actuation import MIN_ALPHA, Actuation, signed_to_command
-from .base import Observation
-from .estimator import (
-    EstimatorState,
-    LinearModel,
-    correct,
-    holdable_range,
-    initial_estimate,
-    kalman_gain,
-    linear_model,
-    memoised,
-    operating_angle,
-    predict,
+from .actuation import MIN_ALPHA, Actuation, signed_to_array, signed_to_command
+from .base import Observation, ObservationBatch
+from .config import check_angle_bounds, check_int, check_nonnegative, check_positive, config_from_options
+from .estimator import DesignCache, KalmanNoise, LinearModel, holdable_range, kalman_gain, linear_model
+
+__all__ = ["MPC", "MPCConfig", "MPCState", "MPCBatchState", "MPCPlan", "MPCLinearization", "QP_SOLVERS", "design"]
+
+QP_SOLVERS = ("daqp", "osqp")
+"""Solvers of the condensed QP: DAQP (default) and OSQP."""
+
+INF = 1e30
+"""DAQP's infinity (an inactive bound)."""
+
+DAQP_SETTINGS = MappingProxyType({"iter_limit": 1000})
+"""DAQP settings (merged under ``solver_settings``)."""
+
+OSQP_SETTINGS = MappingProxyType(
+    {
+        "verbose": False,
+        "eps_abs": 1e-7,
+        "eps_rel": 1e-7,
+        "max_iter": 4000,
+        "polishing": True,
+        "warm_starting": True,
+        "adaptive_rho": True,
+        "adaptive_rho_interval": 25,
+        "rho": 0.1,
+    }
 )
+"""OSQP settings; ``adaptive_rho_interval`` fixed (OSQP's automatic choice depends on timings)."""
 
-__all__ = ["MPC", "MPCState", "design"]
+_P_NAMES = ("F", "theta", "omega", "d", "theta_target", "alpha_prev", "one")
+"""The parameter vector p of the fixed matrix products (see :class:`MPCLinearization`)."""
 
-"""Linearisations kept in memory per design (evicted ones are rebuilt identically)."""
+
+@dataclass(frozen=True)
+class MPCConfig:
+    """Options of the linear MPC (the defaults are written here only). Angles [rad].
+
+    Attributes
+    ----------
+    horizon, control_horizon : Hp and Hu [samples], 1 <= Hu <= Hp; the input is held after Hu
+    q_theta, q_omega : weights on the angle [1/rad²] and rate [s²/rad²] errors
+    r, r_delta : weights on α - α_s (> 0) and on the moves α_i - α_{i-1}
+    slack_linear, slack_quadratic : penalties ρ₁ [1/rad], ρ₂ [1/rad²] on the output slack
+    theta_bounds : soft output constraint (θ_min, θ_max) [rad]
+    constraint_start : first predicted sample (1..Hp) the output constraint applies to
+    sv : reduced model form, one of :data:`fesknee.model.reduced.SV_MODES`
+    kalman : noise levels of the Kalman filter
+    qp_solver : one of :data:`QP_SOLVERS`
+    solver_settings : settings of the QP solver, merged over :data:`DAQP_SETTINGS` / :data:`OSQP_SETTINGS`
+    actuation : how α becomes stimulation; its frequency is the one the reduced model averages over
+    """
+
+    horizon: int = 30
+    control_horizon: int = 10
+    q_theta: float = 20.0
+    q_omega: float = 1.0
+    r: float = 50.0
+    r_delta: float = 50.0
+    slack_linear: float = 1e4
+    slack_quadratic: float = 1e6
+    theta_bounds: tuple[float, float] = (0.0, math.pi / 2)
+    constraint_start: int = 3
+    sv: str = "resolved"
+    kalman: KalmanNoise = KalmanNoise(disturbance_sd=0.1)
+    qp_solver: str = "daqp"
+    solver_settings: Any = field(default_factory=dict)
+    actuation: Actuation = Actuation(mode="pulse_width", current=60.0)
+
+    def __post_init__(self):
+        hp = check_int("horizon", self.horizon, 1)
+        check_int("control_horizon", self.control_horizon, 1, hp)
+        check_int("constraint_start", self.constraint_start, 1, hp)
+        for name in ("q_theta", "q_omega", "r_delta", "slack_linear", "slack_quadratic"):
+            object.__setattr__(self, name, check_nonnegative(name, getattr(self, name)))
+        object.__setattr__(self, "r", check_positive("r (the terminal Riccati weight needs r > 0)", self.r))
+        object.__setattr__(self, "theta_bounds", check_angle_bounds("theta_bounds", self.theta_bounds))
+        if self.sv not in SV_MODES:
+            raise ValueError(f"sv must be one of {SV_MODES}, got {self.sv!r}")
+        if not isinstance(self.kalman, KalmanNoise):
+            raise ValueError(f"kalman must be a KalmanNoise, got {self.kalman!r}")
+        if self.qp_solver not in QP_SOLVERS:
+            raise ValueError(f"qp_solver must be one of {QP_SOLVERS}, got {self.qp_solver!r}")
+        if not isinstance(self.actuation, Actuation):
+            raise ValueError(f"actuation must be an Actuation, got {self.actuation!r}")
+        defaults = DAQP_SETTINGS if self.qp_solver == "daqp" else OSQP_SETTINGS
+        unknown = set(self.solver_settings) - set(defaults)
+        if unknown:
+            raise ValueError(f"solver_settings: unknown {self.qp_solver} setting(s) {sorted(unknown)}")
+        object.__setattr__(self, "solver_settings", MappingProxyType({**defaults, **dict(self.solver_settings)}))
 
 
 @dataclass(frozen=True)
 class MPCState:
-    """The MPC's state: estimate, last command, linearisation in use, warm start.
+    """The MPC's state (immutable).
 
     Attributes
     ----------
-    estimate : the estimator's prediction x̂(k|k-1), d̂
-    alpha_prev : the command applied at the previous sample
+    estimate : the Kalman prediction x̂(k|k-1) = (F, θ, ω, d) [N, rad, rad/s, N m]
+    alpha_prev : the recruitment applied at the previous sample
     theta_ref : the reference the linearisation was made for [rad] (None before the first step)
     theta_op : the operating angle of the linearisation [rad]
-    warm_x, warm_y : OSQP primal and dual warm start (None: cold start)
+    warm : OSQP's warm start (primal, dual) of the next solve, None after a reset (unused by DAQP)
     """
 
-    estimate: EstimatorState
+    estimate: tuple[float, float, float, float]
     alpha_prev: float
     theta_ref: float | None
     theta_op: float
-    warm_x: tuple | None = None
-    warm_y: tuple | None = None
+    warm: tuple | None = None
 
 
 @dataclass(frozen=True, eq=False)
-class _Linear:
-    """Everything built from one linearisation: model, Kalman gain, target map, QP solver."""
+class MPCBatchState:
+    """The state of N MPCs in lockstep (read-only arrays; row i is plant i's :class:`MPCState`).
+
+    ``theta_ref`` is NaN where :class:`MPCState` has None; ``warm`` is None or
+    a tuple of N OSQP warm starts.
+    """
+
+    estimate: np.ndarray
+    alpha_prev: np.ndarray
+    theta_ref: np.ndarray
+    theta_op: np.ndarray
+    warm: tuple | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class MPCLinearization:
+    """Everything precomputed for one (operating angle, period): pure data, read-only arrays.
+
+    With p = (F̂, θ̂, ω̂, d̂, θ_target, α_prev, 1) after the Kalman correction, the
+    QP is ``min ½ z'Hz + (Gf p)'z`` over z = (α_0 .. α_{Hu-1}, s) subject to
+    ``lb <= z <= ub`` and ``θ_min - Gc p <= A_con z <= θ_max - Gc p`` (upper
+    rows, then lower rows); ``Pm @ (F̂, θ̂, ω̂, d̂, α, 1)`` is the next prediction
+    and ``alpha_s @ p`` the target recruitment.
+    """
 
     lin: LinearModel
-    M: np.ndarray  # Kalman gain
-    target: np.ndarray  # (x_s - x_op, alpha_s - alpha_op) from (-E d, θ_d - θ_op)
-    solver: osqp.OSQP
-    nx: int  # number of predicted-state variables (3 Hp)
-    m: int  # number of constraints
+    M: np.ndarray
+    H: np.ndarray
+    Gf: np.ndarray
+    Gc: np.ndarray
+    A_con: np.ndarray
+    Pm: np.ndarray
+    alpha_s: np.ndarray
+
+
+@dataclass(frozen=True)
+class MPCPlan:
+    """A QP's raw result, before anything is clipped (see :meth:`MPC.plan`).
+
+    Attributes
+    ----------
+    alphas : the planned recruitments (α_0 .. α_{Hu-1}) as the solver returned them
+    slack : the output slack s [rad]
+    ok : the solver reported an optimal solution and it is finite
+    status : the solver's own code (DAQP exitflag 1 = optimal; OSQP status_val 1 = solved)
+    iterations : the solver's iterations
+    lower, upper : the simple bounds of (α, s) given to the solver
+    rows, row_lower, row_upper : the output-constraint rows and their bounds (±1e30: inactive)
+    """
+
+    alphas: tuple
+    slack: float
+    ok: bool
+    status: int
+    iterations: int
+    lower: tuple
+    upper: tuple
+    rows: np.ndarray
+    row_lower: np.ndarray
+    row_upper: np.ndarray
+
+
+class _Workspace:
+    """A solver and its buffers for one linearisation (a cache entry; overwritten before every solve)."""
+
+    def __init__(self, L: MPCLinearization, cfg: MPCConfig):
+        nz, nr = L.H.shape[0], L.A_con.shape[0]
+        self.p = np.zeros(len(_P_NAMES))
+        self.q = np.zeros(6)
+        self.f = np.zeros(nz)
+        self.c = np.zeros(nr // 2)
+        self.bu = np.concatenate([np.ones(nz - 1), [INF], np.full(nr, INF)])
+        self.bl = np.concatenate([np.zeros(nz), np.full(nr, -INF)])
+        self.sense = np.zeros(nz + nr, dtype=np.intc)
+        self.kind = cfg.qp_solver
+        self.settings = dict(cfg.solver_settings)
+        if self.kind == "daqp":
+            self.solver = daqp.Model()
+            self.solver.settings = self.settings
+            flag, _ = self.solver.setup(L.H.copy(), self.f, L.A_con.copy(), self.bu, self.bl, self.sense)
+            if flag < 0:
+                raise ValueError(f"DAQP could not set up the MPC's QP (exitflag {flag}): check the weights")
+        else:
+            self.solver = osqp.OSQP()
+            A = sp.csc_matrix(np.vstack([np.eye(nz), L.A_con]))
+            self.solver.setup(
+                P=sp.csc_matrix(np.triu(L.H)), q=self.f, A=A, l=self.bl, u=self.bu, **self.settings
+            )
+
+    def solve(self, warm):
+        """Solve with the current buffers: (z, status, ok, iterations, first multiplier, next warm start)."""
+        if self.kind == "daqp":
+            self.solver.update(f=self.f, bupper=self.bu, blower=self.bl, sense=self.sense)
+            z, _, flag, info = self.solver.solve()
+            ok = flag == 1 and math.isfinite(z.sum())
+            return z, int(flag), ok, int(info["iterations"]), float(info["lam"][0]), None
+        S = self.solver
+        S.update(q=self.f, l=self.bl, u=self.bu)
+        S.update_settings(rho=self.settings["rho"])
+        n, m = self.f.shape[0], self.bu.shape[0]
+        S.warm_start(x=np.zeros(n) if warm is None else warm[0], y=np.zeros(m) if warm is None else warm[1])
+        res = S.solve(raise_error=False)
+        z, y = np.asarray(res.x, dtype=float), np.asarray(res.y, dtype=float)
+        status = int(res.info.status_val)
+        ok = status in (1, 2) and math.isfinite(z.sum())
+        nxt = (np.concatenate([z[1:-1], z[-2:-1], z[-1:]]), np.nan_to_num(y)) if ok else None
+        return z, status, ok, int(res.info.iter), float(y[0]) if ok else 0.0, nxt
 
 
 @dataclass(frozen=True, eq=False)
 class MPC:
-    """A linear MPC design (see the module docstring). Build it with :func:`design`."""
+    """A linear MPC design (see the module docstring). Build it with :func:`design`.
 
-    name: str
-    model: Subject
-    horizon: int
-    control_horizon: int
-    period: float
-    q_theta: float
-    q_omega: float
-    r: float
-    r_delta: float
-    slack_linear: float
-    slack_quadratic: float
-    theta_min: float
-    theta_max: float
-    constraint_start: int
-    frequency: float
-    sv: str
-    kalman: dict
-    osqp_settings: dict
-    actuation: Actuation
-    holdable: tuple[float, float]
-    _cache: dict = field(default_factory=dict, repr=False, compare=False)
-
-    # --- design for one operating angle -------------------------------------------------------
-    def linearization(self, theta_op: float) -> _Linear:
-        """The memoised design at the operating angle ``theta_op`` [rad]."""
-        return memoised(self._cache, float(theta_op), self._build)
-
-    def _build(self, theta_op: float) -> _Linear:
-        lin = linear_model(self.model, theta_op, self.period, self.frequency, self.sv)
-        A, B = lin.A, lin.B
-        n, Hp, Hu = 3, self.horizon, self.control_horizon
-        Q = np.diag([0.0, self.q_theta, self.q_omega])
-        P = sla.solve_discrete_are(A, B[:, None], Q, np.array([[self.r]]))
-        nx, nz = Hp * n, Hp * n + Hu + 1
-        # cost 1/2 z' P z + q' z, z = (x̃_1..x̃_Hp, alpha_0..alpha_{Hu-1}, s), x̃ = x - x_s
-        # (assembled densely: the QP is small, and scipy.sparse assembly cost more than the rest)
-        D = np.eye(Hu) - np.eye(Hu, k=-1)
-        Pd = np.zeros((nz, nz))
-        for i in range(Hp):
-            Pd[i * n : (i + 1) * n, i * n : (i + 1) * n] = Q if i < Hp - 1 else P
-        Pd[nx : nx + Hu, nx : nx + Hu] = self.r * np.diag(_held_weights(Hp, Hu)) + self.r_delta * D.T @ D
-        Pd[-1, -1] = self.slack_quadratic
-        Pd *= 2.0
-        # dynamics: x̃_{i+1} - A x̃_i - B alpha_{j(i)} = -B alpha_s (i = 0: right side A x̃_0 - B alpha_s)
-        m = nx + Hu + 1 + 2 * Hp
-        Ad = np.zeros((m, nz))
-        for i in range(Hp):
-            rows = slice(i * n, (i + 1) * n)
-            Ad[rows, rows] = np.eye(n)
-            if i > 0:
-                Ad[rows, (i - 1) * n : i * n] = -A
-            Ad[rows, nx + min(i, Hu - 1)] = -B
-        Ad[nx : nx + Hu, nx : nx + Hu] = np.eye(Hu)  # 0 <= alpha <= 1
-        Ad[nx + Hu, -1] = 1.0  # s >= 0
-        for i in range(Hp):
-            Ad[nx + Hu + 1 + i, i * n + 1], Ad[nx + Hu + 1 + i, -1] = 1.0, -1.0  # θ̃ - s <= θmax - θ_d
-            Ad[nx + Hu + 1 + Hp + i, i * n + 1], Ad[nx + Hu + 1 + Hp + i, -1] = 1.0, 1.0  # θ̃ + s >= θmin - θ_d
-        P_qp = sp.csc_matrix(np.triu(Pd))
-        A_qp = sp.csc_matrix(Ad)
-        # target: [[A - I, B], [C, 0]] [dx; dalpha] = [-E d; θ_d - θ_op]
-        Mt = np.zeros((4, 4))
-        Mt[:3, :3], Mt[:3, 3], Mt[3, :3] = A - np.eye(3), B, lin.C
-        target = np.linalg.inv(Mt)
-        solver = osqp.OSQP()
-        solver.setup(
-            P=P_qp, q=np.zeros(nz), A=A_qp, l=-np.inf * np.ones(m), u=np.inf * np.ones(m), **self.osqp_settings
-        )
-        M = kalman_gain(lin, **{"disturbance_sd": 0.1, **self.kalman})
-        return _Linear(lin, M, target, solver, nx, m)
-
-    # --- protocol ---------------------------------------------------------------------------
-    def reset(self, obs: Observation) -> MPCState:
-        """Start again: estimate at rest at the measured angle, no warm start."""
-        lin = self.linearization(operating_angle(obs.theta_ref, self.holdable)).lin
-        return MPCState(initial_estimate(lin, obs.theta), 0.0, None, lin.theta_op)
-
-    def step(self, state: MPCState, obs: Observation):
-        """One sample: estimate, (re-linearise), solve the QP, apply the first move."""
-        t0 = time.perf_counter()
-        Hp, Hu = self.horizon, self.control_horizon
-        if not np.isfinite(obs.theta_ref):  # no reference: stimulate nothing
-            L = self.linearization(state.theta_op)
-            x, d, _ = correct(L.lin, L.M, state.estimate, obs.theta)
-            new = MPCState(predict(L.lin, x, d, 0.0), 0.0, state.theta_ref, state.theta_op)
-            return (
-                (OFF, OFF),
-                new,
-                {
-                    "alpha": 0.0,
-                    "saturated": 0.0,
-                    "saturated_lower": 0.0,
-                    "u": 0.0,
-                    "solver_ok": 1.0,
-                    "solve_time_ms": 0.0,
-                    "step_time_ms": 0.0,
-                    "qp_iterations": 0.0,
-                    "slack_rad": 0.0,
-                    "disturbance_Nm": d,
-                    "relinearized": 0.0,
-                },
-            )
-        relin = state.theta_ref is None or not abs(obs.theta_ref - state.theta_ref) <= 1e-9
-        theta_op = operating_angle(obs.theta_ref, self.holdable) if relin else state.theta_op
-        L = self.linearization(theta_op)
-        lin = L.lin
-        x, d, innovation = correct(lin, L.M, state.estimate, obs.theta)
-        # target steady state with the disturbance
-        theta_target = float(np.clip(obs.theta_ref, *self.holdable))
-        sol = L.target @ np.array([*(-lin.E * d), theta_target - lin.theta_op])
-        x_s = lin.x_op + sol[:3]
-        alpha_s = lin.alpha_op + sol[3]
-        nx, n = L.nx, 3
-        q = np.zeros(nx + Hu + 1)
-        q[nx : nx + Hu] = -2.0 * self.r * alpha_s * _held_weights(Hp, Hu)
-        q[nx] -= 2.0 * self.r_delta * state.alpha_prev
-        q[-1] = self.slack_linear
-        beq = np.tile(-lin.B * alpha_s, Hp)
-        beq[:n] += lin.A @ (x - x_s)
-        inf = np.inf
-        holdable = self.holdable[0] <= obs.theta_ref <= self.holdable[1]
-        window = (np.arange(1, Hp + 1) >= self.constraint_start) & holdable
-        lo = np.concatenate(
-            [beq, np.zeros(Hu), [0.0], -inf * np.ones(Hp), np.where(window, self.theta_min - theta_target, -inf)]
-        )
-        hi = np.concatenate(
-            [beq, np.ones(Hu), [inf], np.where(window, self.theta_max - theta_target, inf), inf * np.ones(Hp)]
-        )
-        ts, tc = time.perf_counter(), time.process_time()
-        S = L.solver
-        S.update(q=q, l=lo, u=hi)
-        S.update_settings(rho=self.osqp_settings.get("rho", 0.1))
-        m = len(lo)
-        wx = np.asarray(state.warm_x) if state.warm_x is not None else np.zeros(nx + Hu + 1)
-        wy = np.asarray(state.warm_y) if state.warm_y is not None else np.zeros(m)
-        S.warm_start(x=wx, y=wy)
-        res = S.solve(raise_error=False)
-        solve_ms = (time.perf_counter() - ts) * 1e3
-        solve_cpu = (time.process_time() - tc) * 1e3
-        z = np.asarray(res.x, dtype=float)
-        status = int(res.info.status_val)
-        if not np.all(np.isfinite(z)):  # never happens with the slack; be safe
-            z = np.concatenate([np.zeros(nx), np.full(Hu, np.clip(alpha_s, 0, 1)), [0.0]])
-        y = np.asarray(res.y, dtype=float)
-        U = z[nx : nx + Hu]
-        alpha = float(np.clip(U[0], 0.0, 1.0))
-        applied = alpha if alpha >= MIN_ALPHA else 0.0
-        command = signed_to_command(applied, self.model, self.actuation)
-        estimate = predict(lin, x, d, applied)
-        X = z[:nx].reshape(Hp, n)
-        warm_x = tuple(np.concatenate([X[1:].ravel(), X[-1], U[1:], U[-1:], z[-1:]]).tolist())  # shifted
-        warm_y = tuple(np.nan_to_num(y).tolist())
-        new = MPCState(estimate, applied, float(obs.theta_ref), theta_op, warm_x, warm_y)
-        upper = U[0] >= 1.0 - 1e-6 or y[nx] > 1e-7  # OSQP: y > 0 on an active upper bound
-        lower = U[0] <= 1e-6 and y[nx] < -1e-7
-        info = {
-            "alpha": applied,
-            "u": float(U[0]),
-            "saturated": float(upper),
-            "saturated_lower": float(lower),
-            "solve_time_ms": solve_ms,
-            "step_time_ms": (time.perf_counter() - t0) * 1e3,
-            "qp_iterations": float(res.info.iter),
-            "solver_ok": float(status in (1, 2)),
-            "slack_rad": float(max(z[-1], 0.0)),
-            "disturbance_Nm": d,
-            "relinearized": float(relin),
-        }
-        return command, new, info
-
-
-def _held_weights(Hp: int, Hu: int) -> np.ndarray:
-    w = np.ones(Hu)
-    w[-1] = Hp - Hu + 1
-    return w
-
-
-DEFAULT_OSQP = {
-    "verbose": False,
-    "eps_abs": 1e-5,
-    "eps_rel": 1e-5,
-    "max_iter": 4000,
-    "polishing": True,
-    "warm_starting": True,
-    "adaptive_rho": True,
-    "adaptive_rho_interval": 25,
-    "rho": 0.1,
-}
-"""OSQP settings; ``adaptive_rho_interval`` fixed (OSQP's automatic choice depends on timings)."""
-
-
-def design(
-    model: Subject,
-    horizon: int = 30,
-    control_horizon: int = 10,
-    period: float = 0.01,
-    q_theta: float = 20.0,
-    q_omega: float = 1.0,
-    r: float = 50.0,
-    r_delta: float = 50.0,
-    slack_linear: float = 1e4,
-    slack_quadratic: float = 1e6,
-    theta_min_deg: float = 0.0,
-    theta_max_deg: float = 90.0,
-    constraint_start: int = 3,
-    frequency: float = 40.0,
-    sv: str = "resolved",
-    kalman: dict | None = None,
-    osqp_settings: dict | None = None,
-    actuation: Actuation = Actuation(mode="pulse_width", current=60.0),
-) -> MPC:
-    """Design the linear MPC on the controller's ``model`` (see the module docstring).
-
-    Parameters
+    Attributes
     ----------
     model : the controller's model of the subject
-    horizon, control_horizon : Hp and Hu [samples]; the input is held after Hu
-    period : sampling period Ts [s]; the controller must be stepped at this period
-    q_theta, q_omega : weights on the angle [1/rad^2] and rate [s^2/rad^2] errors
-    r, r_delta : weights on alpha - alpha_s and on the moves alpha_i - alpha_{i-1}
-    slack_linear, slack_quadratic : penalties on the output-constraint slack [1/rad, 1/rad^2]
-    theta_min_deg, theta_max_deg : soft output constraint [deg]
-    constraint_start : first predicted sample (1..Hp) the output constraint applies to
-    frequency : stimulation frequency the reduced model averages over [Hz]
-    sv : reduced model form (``"resolved"`` or ``"chapter"``), see :mod:`fesknee.model.reduced`
-    kalman : keyword arguments of :func:`~fesknee.control.estimator.kalman_gain`
-             (default here: ``disturbance_sd=0.1``)
-    osqp_settings : OSQP settings, merged over :data:`DEFAULT_OSQP`
-    actuation : how alpha becomes stimulation (default: pulse width at 60 mA, 40 Hz)
+    config : the options
+    holdable : angles [rad] the quadriceps alone can hold (α_eq in [0, 1]); references are clipped to it
+    cache : the pure cache of per-(angle, period) linearisations and their solver workspaces
     """
-    if not (isinstance(horizon, int) and isinstance(control_horizon, int) and 1 <= control_horizon <= horizon):
-        raise ValueError(f"need integers 1 <= control_horizon <= horizon, got {control_horizon}, {horizon}")
-    if not period > 0:
-        raise ValueError(f"period must be > 0 s, got {period}")
-    if not (isinstance(constraint_start, int) and 1 <= constraint_start <= horizon):
-        raise ValueError(f"constraint_start must be an integer in [1, horizon], got {constraint_start}")
-    if not theta_min_deg < theta_max_deg:
-        raise ValueError(f"theta_min_deg must be < theta_max_deg, got {theta_min_deg}, {theta_max_deg}")
-    for name, v in (
-        ("q_theta", q_theta),
-        ("q_omega", q_omega),
-        ("r", r),
-        ("r_delta", r_delta),
-        ("slack_linear", slack_linear),
-        ("slack_quadratic", slack_quadratic),
-    ):
-        if not v >= 0:
-            raise ValueError(f"{name} must be >= 0, got {v}")
-    if not r > 0:
-        raise ValueError(f"r must be > 0 (the terminal Riccati weight needs it), got {r}")
-    settings = {**DEFAULT_OSQP, **(osqp_settings or {})}
-    return MPC(
-        "mpc",
-        model,
-        horizon,
-        control_horizon,
-        float(period),
-        float(q_theta),
-        float(q_omega),
-        float(r),
-        float(r_delta),
-        float(slack_linear),
-        float(slack_quadratic),
-        float(np.radians(theta_min_deg)),
-        float(np.radians(theta_max_deg)),
-        constraint_start,
-        float(frequency),
-        sv,
-        dict(kalman or {}),
-        settings,
-        actuation,
-        holdable_range(model, frequency),
-    )
+
+    name: ClassVar[str] = "mpc"
+    model: Subject
+    config: MPCConfig
+    holdable: tuple[float, float]
+    cache: DesignCache = field(default_factory=DesignCache, repr=False, compare=False)
+
+    # --- design for one operating angle and period ----------------------------------------------
+    def linearization(self, theta_op: float, period: float) -> MPCLinearization:
+        """The memoised design at the operating angle ``theta_op`` [rad] and sampling ``period`` [s]."""
+        return self._entry(float(theta_op), float(period))[0]
+
+    def _entry(self, theta_op: float, period: float):
+        return self.cache.get((theta_op, period), self._build)
+
+    def _build(self, key):
+        theta_op, period = key
+        cfg = self.config
+        lin = linear_model(self.model, theta_op, period, cfg.actuation.frequency, cfg.sv)
+        L = _condense(lin, cfg)
+        return L, _Workspace(L, cfg)
+
+    def operating_angle(self, theta_ref: float) -> float:
+        """The linearisation angle [rad] for ``theta_ref``: clipped to the holdable range (NaN: passive rest)."""
+        lo, hi = self.holdable
+        return hi if not math.isfinite(theta_ref) else lo if theta_ref < lo else hi if theta_ref > hi else theta_ref
+
+    # --- protocol ---------------------------------------------------------------------------------
+    def reset(self, obs: Observation) -> MPCState:
+        """Start again from the observation alone: at rest at the measured angle, no disturbance, cold start."""
+        theta = float(obs.theta) if math.isfinite(obs.theta) else self.holdable[1]
+        return MPCState((0.0, theta, 0.0, 0.0), 0.0, None, self.operating_angle(obs.theta_ref))
+
+    def plan(self, state: MPCState, obs: Observation) -> MPCPlan:
+        """The QP of this sample and its raw solution (what :meth:`step` would solve), nothing clipped."""
+        ref = float(obs.theta_ref)
+        relin = state.theta_ref is None or not abs(ref - state.theta_ref) <= 1e-9
+        L, W = self._entry(self.operating_angle(ref) if relin else state.theta_op, float(obs.period))
+        self._parameters(L, W, state, obs.theta, ref)
+        z, status, ok, iters, _, _ = self._solve(L, W, ref, state.warm)
+        nz = L.H.shape[0]
+        return MPCPlan(
+            tuple(z[: nz - 1].tolist()),
+            float(z[nz - 1]),
+            bool(ok),
+            status,
+            iters,
+            tuple(W.bl[:nz].tolist()),
+            tuple(W.bu[:nz].tolist()),
+            L.A_con.copy(),
+            W.bl[nz:].copy(),
+            W.bu[nz:].copy(),
+        )
+
+    def _parameters(self, L, W, state, theta, ref) -> tuple[float, float, float, float]:
+        x0, x1, x2, d = state.estimate
+        innov = theta - x1 if math.isfinite(theta) else 0.0
+        M0, M1, M2, M3 = L.M.tolist()
+        lo, hi = self.holdable
+        target = lo if ref < lo else hi if ref > hi else ref
+        xc = (x0 + M0 * innov, x1 + M1 * innov, x2 + M2 * innov, d + M3 * innov)
+        p = W.p
+        p[0], p[1], p[2], p[3], p[4], p[5], p[6] = (*xc, target, state.alpha_prev, 1.0)
+        return xc
+
+    def _solve(self, L, W, ref, warm):
+        """The linear term and the output bounds from ``W.p``, then the solve."""
+        np.dot(L.Gf, W.p, out=W.f)
+        np.dot(L.Gc, W.p, out=W.c)
+        self._bounds(W, ref)
+        return W.solve(warm)
+
+    def _bounds(self, W, ref):
+        """Output-constraint bounds from the free response ``W.c``, while the quadriceps can hold ``ref``."""
+        nz, nr = W.f.shape[0], W.c.shape[0]
+        lo, hi = self.holdable
+        if lo <= ref <= hi:
+            th_min, th_max = self.config.theta_bounds
+            np.subtract(th_max, W.c, out=W.bu[nz : nz + nr])
+            np.subtract(th_min, W.c, out=W.bl[nz + nr :])
+        else:
+            W.bu[nz : nz + nr] = INF
+            W.bl[nz + nr :] = -INF
+
+    def step(self, state: MPCState, obs: Observation):
+        """One sample: correct the estimate, (re-linearise), solve the QP, apply the first move, predict."""
+        t0 = time.perf_counter()
+        ref = float(obs.theta_ref)
+        period = float(obs.period)
+        if not math.isfinite(ref):  # no reference: stimulate nothing, keep estimating
+            L, W = self._entry(state.theta_op, period)
+            xc = self._parameters(L, W, state, obs.theta, self.holdable[1])
+            new = MPCState(self._predict(L, W, xc, 0.0), 0.0, state.theta_ref, state.theta_op, None)
+            return (OFF, OFF), new, _info(0.0, 0.0, False, False, True, 0.0, t0, 0, 0.0, xc[3], False)
+        relin = state.theta_ref is None or not abs(ref - state.theta_ref) <= 1e-9
+        theta_op = self.operating_angle(ref) if relin else state.theta_op
+        L, W = self._entry(theta_op, period)
+        xc = self._parameters(L, W, state, obs.theta, ref)
+        ts = time.perf_counter()
+        z, status, ok, iters, lam0, warm = self._solve(L, W, ref, state.warm)
+        solve_ms = (time.perf_counter() - ts) * 1e3
+        if ok:
+            u, s = float(z[0]), float(z[-1])
+        else:  # never seen with the slack; be safe: hold the target recruitment, report the failure
+            u, s = float(L.alpha_s @ W.p), 0.0
+        alpha = 0.0 if not u > 0.0 else 1.0 if u > 1.0 else u
+        applied = alpha if alpha >= MIN_ALPHA else 0.0
+        command = signed_to_command(applied, self.model, self.config.actuation)
+        new = MPCState(self._predict(L, W, xc, applied), applied, ref, theta_op, warm)
+        upper = u >= 1.0 - 1e-6
+        lower = u <= 1e-6 and lam0 < 0.0
+        return command, new, _info(applied, u, upper, lower, ok, solve_ms, t0, iters, max(s, 0.0), xc[3], relin)
+
+    @staticmethod
+    def _predict(L, W, xc, alpha) -> tuple[float, float, float, float]:
+        q = W.q
+        q[0], q[1], q[2], q[3], q[4], q[5] = (*xc, alpha, 1.0)
+        x = (L.Pm @ q).tolist()
+        return (x[0], x[1], x[2], xc[3])
+
+    # --- batched protocol -------------------------------------------------------------------------
+    def reset_batch(self, obs: ObservationBatch) -> MPCBatchState:
+        """:meth:`reset` of N plants."""
+        theta = np.asarray(obs.theta, dtype=float)
+        n = theta.shape[0]
+        est = np.zeros((n, 4))
+        est[:, 1] = np.where(np.isfinite(theta), theta, self.holdable[1])
+        ops = np.array([self.operating_angle(float(r)) for r in np.asarray(obs.theta_ref, dtype=float)])
+        return MPCBatchState(_ro(est), _ro(np.zeros(n)), _ro(np.full(n, np.nan)), _ro(ops), None)
+
+    def step_batch(self, state: MPCBatchState, obs: ObservationBatch):
+        """:meth:`step` of N plants: vectorised estimator and target, the N QPs in a loop."""
+        t0 = time.perf_counter()
+        ref = np.asarray(obs.theta_ref, dtype=float)
+        theta = np.asarray(obs.theta, dtype=float)
+        period = float(obs.period)
+        n = ref.shape[0]
+        has_ref = np.isfinite(ref)
+        relin = has_ref & ~(np.abs(ref - state.theta_ref) <= 1e-9)
+        lo, hi = self.holdable
+        clipped = np.clip(np.where(has_ref, ref, hi), lo, hi)
+        theta_op = np.where(relin, clipped, state.theta_op)
+        innov = np.where(np.isfinite(theta), theta - state.estimate[:, 1], 0.0)
+        xc = np.empty((n, 4))
+        est = np.empty((n, 4))
+        u = np.zeros(n)
+        slack = np.zeros(n)
+        ok = np.ones(n, dtype=bool)
+        iters = np.zeros(n)
+        lam0 = np.zeros(n)
+        solve_ms = np.zeros(n)
+        warm_in = state.warm
+        warm_out = [None] * n
+        for op in np.unique(theta_op):
+            idx = np.flatnonzero(theta_op == op)
+            L, W = self._entry(float(op), period)
+            xc[idx] = state.estimate[idx] + innov[idx, None] * L.M
+            P = np.empty((idx.shape[0], len(_P_NAMES)))
+            P[:, :4] = xc[idx]
+            P[:, 4] = clipped[idx]
+            P[:, 5] = state.alpha_prev[idx]
+            P[:, 6] = 1.0
+            F = P @ L.Gf.T
+            C = P @ L.Gc.T
+            target = P @ L.alpha_s
+            for j, i in enumerate(idx):
+                if not has_ref[i]:
+                    continue
+                ts = time.perf_counter()
+                W.f[:] = F[j]
+                W.c[:] = C[j]
+                self._bounds(W, ref[i])
+                z, _, ok_i, it, l0, warm_out[i] = W.solve(None if warm_in is None else warm_in[i])
+                solve_ms[i] = (time.perf_counter() - ts) * 1e3
+                ok[i], iters[i], lam0[i] = ok_i, it, l0
+                u[i], slack[i] = (z[0], z[-1]) if ok_i else (target[j], 0.0)
+            alpha = np.where(u[idx] > 0.0, np.minimum(u[idx], 1.0), 0.0)
+            applied = np.where(alpha >= MIN_ALPHA, alpha, 0.0)
+            Q = np.empty((idx.shape[0], 6))
+            Q[:, :4] = xc[idx]
+            Q[:, 4] = applied
+            Q[:, 5] = 1.0
+            est[idx, :3] = Q @ L.Pm.T
+            est[idx, 3] = xc[idx, 3]
+        alpha = np.where(u > 0.0, np.minimum(u, 1.0), 0.0)
+        applied = np.where(has_ref & (alpha >= MIN_ALPHA), alpha, 0.0)
+        commands = signed_to_array(applied, self.model, self.config.actuation)
+        new_ref = np.where(has_ref, ref, state.theta_ref)
+        new = MPCBatchState(
+            _ro(est),
+            _ro(applied),
+            _ro(new_ref),
+            _ro(theta_op),
+            None if self.config.qp_solver == "daqp" else tuple(warm_out),
+        )
+        step_ms = (time.perf_counter() - t0) * 1e3
+        info = {
+            "alpha": applied,
+            "u": u,
+            "saturated": (has_ref & (u >= 1.0 - 1e-6)).astype(float),
+            "saturated_lower": (has_ref & (u <= 1e-6) & (lam0 < 0.0)).astype(float),
+            "solver_ok": ok.astype(float),
+            "solve_time_ms": solve_ms,
+            "step_time_ms": np.full(n, step_ms / max(n, 1)),
+            "qp_iterations": iters,
+            "slack_rad": np.maximum(slack, 0.0),
+            "disturbance_Nm": xc[:, 3].copy(),
+            "relinearized": relin.astype(float),
+        }
+        return commands, new, info
+
+
+def _ro(a: np.ndarray) -> np.ndarray:
+    a.flags.writeable = False
+    return a
+
+
+def _info(alpha, u, upper, lower, ok, solve_ms, t0, iters, slack, d, relin) -> dict:
+    return {
+        "alpha": alpha,
+        "u": u,
+        "saturated": 1.0 if upper else 0.0,
+        "saturated_lower": 1.0 if lower else 0.0,
+        "solver_ok": 1.0 if ok else 0.0,
+        "solve_time_ms": solve_ms,
+        "step_time_ms": (time.perf_counter() - t0) * 1e3,
+        "qp_iterations": float(iters),
+        "slack_rad": slack,
+        "disturbance_Nm": d,
+        "relinearized": 1.0 if relin else 0.0,
+    }
+
+
+def _condense(lin: LinearModel, cfg: MPCConfig) -> MPCLinearization:
+    """The condensed QP of one linearisation (see :class:`MPCLinearization`)."""
+    A, B, E = lin.A, lin.B, lin.E
+    n, Hp, Hu, cs = 3, cfg.horizon, cfg.control_horizon, cfg.constraint_start
+    Q = np.diag([0.0, cfg.q_theta, cfg.q_omega])
+    P = sla.solve_discrete_are(A, B[:, None], Q, np.array([[cfg.r]]))
+    # x̃_{i+1} = Phi[i] x̃_0 + G[i] w, w = α - α_s (Hu), x̃ = x - x_s; the input is held after Hu
+    Phi, G = np.zeros((Hp, n, n)), np.zeros((Hp, n, Hu))
+    Ai, Gi = np.eye(n), np.zeros((n, Hu))
+    for i in range(Hp):
+        Ai, Gi = A @ Ai, A @ Gi
+        Gi[:, min(i, Hu - 1)] += B
+        Phi[i], G[i] = Ai, Gi
+    held = np.ones(Hu)
+    held[-1] = Hp - Hu + 1
+    Hw = cfg.r * np.diag(held)
+    Fx = np.zeros((Hu, n))
+    for i in range(Hp):
+        Qi = P if i == Hp - 1 else Q
+        Hw += G[i].T @ Qi @ G[i]
+        Fx += G[i].T @ Qi @ Phi[i]
+    D = np.eye(Hu) - np.eye(Hu, k=-1)
+    nz = Hu + 1
+    H = np.zeros((nz, nz))
+    H[:Hu, :Hu] = 2.0 * (Hw + cfg.r_delta * D.T @ D)
+    H[Hu, Hu] = 2.0 * cfg.slack_quadratic
+    H = 0.5 * (H + H.T)
+    # target: [[A - I, B], [C, 0]] (x_s - x_op, α_s - α_op) = (-E d, θ_t - θ_op), affine in p
+    Mt = np.zeros((4, 4))
+    Mt[:3, :3], Mt[:3, 3], Mt[3, :3] = A - np.eye(3), B, lin.C
+    T = np.linalg.inv(Mt)
+    dx_d, dx_t = -T[:3, :3] @ E, T[:3, 3]
+    da_d, da_t = float(-T[3, :3] @ E), float(T[3, 3])
+    npar = len(_P_NAMES)
+    X0 = np.zeros((n, npar))  # x̃_0 = x̂ - x_s
+    X0[:, :3] = np.eye(3)
+    X0[:, 3] = -dx_d
+    X0[:, 4] = -dx_t
+    X0[:, 6] = -(lin.x_op - dx_t * lin.theta_op)
+    a_s = np.zeros(npar)  # α_s
+    a_s[3], a_s[4], a_s[6] = da_d, da_t, lin.alpha_op - da_t * lin.theta_op
+    e_prev = np.zeros(npar)
+    e_prev[5] = 1.0
+    Gf = np.zeros((nz, npar))
+    Gf[:Hu] = 2.0 * (Fx @ X0 - np.outer(Hw @ np.ones(Hu), a_s))
+    Gf[0] -= 2.0 * cfg.r_delta * e_prev
+    Gf[Hu, 6] = cfg.slack_linear
+    # predicted angle of the free response, θ_i = c_i(p) + G_θ[i] α, for i = cs .. Hp
+    rows = range(cs - 1, Hp)
+    e_t = np.zeros(npar)
+    e_t[4] = 1.0
+    Gc = np.array([e_t + Phi[i][1] @ X0 - G[i][1].sum() * a_s for i in rows])
+    Gth = np.array([G[i][1] for i in rows])
+    ones = np.ones((len(rows), 1))
+    A_con = np.vstack([np.hstack([Gth, -ones]), np.hstack([Gth, ones])])
+    Pm = np.zeros((n, 6))  # x̂(k+1|k) from (x̂(k|k), d̂, α, 1)
+    Pm[:, :3], Pm[:, 3], Pm[:, 4] = A, E, B
+    Pm[:, 5] = lin.x_op - A @ lin.x_op - B * lin.alpha_op
+    M = kalman_gain(lin, cfg.kalman)
+    return MPCLinearization(lin, *(_ro(np.ascontiguousarray(a)) for a in (M, H, Gf, Gc, A_con, Pm, a_s)))
+
+
+def design(model: Subject, **options) -> MPC:
+    """Design the linear MPC on the controller's ``model``; ``options`` are the fields of :class:`MPCConfig`.
+
+    >>> from fesknee.model.params import load_subject
+    >>> design(load_subject("healthy"), horizon=20, control_horizon=5).config.horizon
+    20
+    """
+    cfg = config_from_options("mpc", MPCConfig, options)
+    return MPC(model, cfg, holdable_range(model, cfg.actuation.frequency))
