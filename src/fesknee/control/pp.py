@@ -1,238 +1,325 @@
-"""Pole placement: state feedback, observer and reference feedforward (the chapter's reference controller).
+"""Pole placement on the linearised reduced model: ``pp`` and the chapter's classical ``pp-classic``.
 
-Model: the reduced model (Eq. 29) linearised at rest at an operating angle and
-discretised (ZOH, Ts) on the states (F, θ, ω) -- K is dropped, see
-:mod:`fesknee.control.estimator` -- with the input alpha (quadriceps only).
+Model: the reduced model (Eq. 29) linearised at rest (Eq. 30) at an operating
+angle, discretised at the observation's period, on (F, θ, ω); input α
+(quadriceps). Law, every sample, with x̂ from an observer fed by the angle::
 
-Control law, every sample::
+    α = α_s - K (x̂ - x_s),  clipped to [0, 1];  eig(A - B K) = exp(poles · Ts)  (control.place)
 
-    alpha = alpha_s - K (x̂ - x_s),   clipped to [0, 1]
+(x_s, α_s) is the linear model's steady state at θ = θ_d -- the static pre-gain
+(Franklin-Powell N̄): α_s - K x_s = α_op + N̄ (θ_d - θ_op) - K x_op, N̄ = N_u + K N_x.
+The observer gain is placed on the dual at ``observer_poles``.
 
-* K places the eigenvalues of A - B K at z = exp(s Ts) for the requested
-  continuous-time ``poles`` s (``control.place``).
-* x̂ and d̂ come from an observer fed by the angle alone: the model with the
-  disturbance-torque state of :mod:`fesknee.control.estimator`, its gain placed
-  on the dual system at ``observer_poles`` (``control.place`` on (A', C')).
-* (x_s, alpha_s) is the reference feedforward: the steady state of the linear
-  model at θ = θ_d with the estimated disturbance, i.e. the equilibrium
-  recruitment alpha_op of the operating angle plus the DC-gain-correct terms
-  N_u (θ_d - θ_op) + N_d d̂ (N_u, N_d from the linear model's steady-state
-  equations, Franklin-Powell's N̄). With the default re-linearisation the
-  operating angle *is* θ_d, so alpha_s = alpha_eq(θ_d) + N_d d̂. The d̂ term
-  makes the tracking offset-free under model mismatch, as for the MPC (same
-  disturbance model), so that the comparison is about the transients.
+- ``pp``: observer with the disturbance torque d of :mod:`fesknee.control.estimator`
+  (α_s then includes d̂: offset-free), re-linearised at every reference.
+- ``pp-classic``: one fixed design at 45 deg, observer without a disturbance
+  state, no re-linearisation: the chapter's classical reference.
 
-Re-linearisation (default ``operating_deg=None``): like the MPC, the model is
-linearised at the equilibrium of the current reference, clipped to the angles
-the quadriceps can hold (the 90 deg rest reference uses the passive rest
-angle), and K and the observer gain are placed again there -- the same poles at
-every operating point. ``operating_deg=45`` gives one fixed linear design at
-45 deg (the classic textbook controller).
+Poles (both, continuous time, 1/s): controller -4.5 ± 4.6j and -20 (the
+shank's pendulum pair -0.23 ± 6.5j at 45 deg kept at its natural frequency
+with ζ = 0.7; the force lag -17 moved a little); observer -30, -35, -40
+(F, θ, ω) and, for ``pp``, -12 (d). Why, and the measured results:
+``docs/control-mpc-pp.md``.
 
-``info``: ``alpha`` (applied), ``u`` (the unclipped request), ``saturated``
-(u > 1: the request exceeds full recruitment), ``saturated_lower`` (u < 0: the
-law asks for a flexing muscle), ``disturbance`` (d̂, N m), ``alpha_ff`` (alpha_s).
-
-Poles (defaults, continuous time, 1/s):
-
-* ``poles = (-4.5 + 4.6j, -4.5 - 4.6j, -20)``: the open-loop pendulum pair
-  (about -0.23 ± 6.5j at 45 deg: F_v ≈ 0.08 N m s/rad gives ζ ≈ 0.035) is
-  moved to the same natural frequency (6.5 rad/s) with damping ζ = 0.7 --
-  feedback adds damping without asking the muscle to make the leg faster than
-  its own pendulum, 2 % settling in about 4/(ζ ω_n) ≈ 0.9 s of the linear
-  loop; the force pole (open loop -u_ch ≈ -17 1/s, the 17 1/s lag of the
-  force behind alpha) is moved only a little, to -20, since speeding up the
-  muscle's lag costs large alpha swings for little gain in settling.
-* ``observer_poles = (-30, -35, -40, -12)``: the (F, θ, ω) estimation error
-  about 5-8 times faster than the controlled pendulum, the disturbance a bit
-  slower (-12 1/s, about 0.33 s to settle) so that the angle noise is not
-  turned into large torque estimates.
-
-Measured results, and how they compare with the chapter's claims about PP
-(slowest, saturating): ``docs/control-mpc-pp.md``.
-
-Examples
---------
 >>> import numpy as np
 >>> from fesknee.model.params import load_subject
 >>> c = design(load_subject("healthy"))
->>> g = c.gains(np.radians(45))
+>>> g = c.gains(np.radians(45), 0.01)
 >>> z = np.linalg.eigvals(g.lin.A - np.outer(g.lin.B, g.K))
->>> bool(np.allclose(np.sort_complex(z), np.sort_complex(np.exp(np.array(c.poles) * 0.01))))
+>>> bool(np.allclose(np.sort_complex(z), np.sort_complex(np.exp(np.array(c.config.poles) * 0.01))))
 True
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import control
 import numpy as np
 
 from ..model.params import Subject
+from ..model.reduced import SV_MODES
 from ..model.stimulation import OFF
-from .actuation import MIN_ALPHA, Actuation, signed_to_command
-from .base import Observation
-from .estimator import (
-    EstimatorState,
-    LinearModel,
-    correct,
-    holdable_range,
-    initial_estimate,
-    linear_model,
-    memoised,
-    observer_gain,
-    operating_angle,
-    predict,
-)
+from .actuation import MIN_ALPHA, Actuation, signed_to_array, signed_to_command
+from .base import Observation, ObservationBatch
+from .config import config_from_options
+from .estimator import DesignCache, LinearModel, holdable_range, linear_model, observer_gain
 
-__all__ = ["PP", "PPGains", "design"]
+__all__ = ["PP", "PPConfig", "PPClassicConfig", "PPGains", "PPState", "PPBatchState", "design", "design_classic"]
+
+
+def _poles(name: str, values, n: int | None) -> tuple:
+    try:
+        arr = np.atleast_1d(np.asarray(values, dtype=complex))
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a sequence of numbers [1/s], got {values!r}") from None
+    out = tuple(complex(p) if p.imag != 0 else float(p.real) for p in arr)
+    if n is not None and len(out) != n:
+        raise ValueError(f"{name} needs {n} values, got {len(out)}")
+    for p in out:
+        if not (np.isfinite(p) and np.real(p) < 0):
+            raise ValueError(f"{name} must be finite and stable (real part < 0) [1/s], got {p}")
+    if sum(np.iscomplex(p) for p in out) and not np.allclose(np.sort_complex(arr), np.sort_complex(arr.conj())):
+        raise ValueError(f"{name}: complex poles must come in conjugate pairs, got {out}")
+    return out
+
+
+@dataclass(frozen=True)
+class PPConfig:
+    """Options of ``pp`` (the defaults are written here only). Angles [rad], poles [1/s].
+
+    Attributes
+    ----------
+    poles : closed-loop poles of (F, θ, ω), continuous time; z = exp(s Ts)
+    observer_poles : estimation-error poles of (F, θ, ω, d), or of (F, θ, ω) without ``disturbance``
+    operating : fixed linearisation angle [rad]; None re-linearises at each reference
+    disturbance : estimate a disturbance torque (offset-free tracking)
+    sv : reduced model form, one of :data:`fesknee.model.reduced.SV_MODES`
+    actuation : how α becomes stimulation; its frequency is the one the reduced model averages over
+    """
+
+    poles: tuple = (-4.5 + 4.6j, -4.5 - 4.6j, -20.0)
+    observer_poles: tuple = (-30.0, -35.0, -40.0, -12.0)
+    operating: float | None = None
+    disturbance: bool = True
+    sv: str = "resolved"
+    actuation: Actuation = Actuation(mode="pulse_width", current=60.0)
+
+    def __post_init__(self):
+        object.__setattr__(self, "disturbance", bool(self.disturbance))
+        object.__setattr__(self, "poles", _poles("poles", self.poles, 3))
+        object.__setattr__(
+            self, "observer_poles", _poles("observer_poles", self.observer_poles, 4 if self.disturbance else 3)
+        )
+        if self.operating is not None:
+            op = float(self.operating)
+            if not (math.isfinite(op) and abs(op) <= 2 * math.pi):
+                raise ValueError(f"operating must be an angle in rad (|.| <= 2 pi) or None, got {self.operating!r}")
+            object.__setattr__(self, "operating", op)
+        if self.sv not in SV_MODES:
+            raise ValueError(f"sv must be one of {SV_MODES}, got {self.sv!r}")
+        if not isinstance(self.actuation, Actuation):
+            raise ValueError(f"actuation must be an Actuation, got {self.actuation!r}")
+
+
+@dataclass(frozen=True)
+class PPClassicConfig(PPConfig):
+    """Options of ``pp-classic``: :class:`PPConfig` with one fixed design at 45 deg and no disturbance state."""
+
+    observer_poles: tuple = (-30.0, -35.0, -40.0)
+    operating: float | None = math.radians(45.0)
+    disturbance: bool = False
+
+    def __post_init__(self):
+        super().__post_init__()
+        if self.operating is None:
+            raise ValueError("pp-classic is one fixed design: operating must be an angle [rad], not None")
 
 
 @dataclass(frozen=True, eq=False)
 class PPGains:
-    """The design at one operating angle: linear model, state-feedback gain K, observer gain M, target map."""
+    """The design at one (operating angle, period): pure data.
+
+    Attributes
+    ----------
+    lin : the linear model
+    K : state-feedback gain (3,)
+    M : observer gain (4,) of the current-estimator form (zero disturbance entry without it)
+    Nbar : the static pre-gain N̄ = N_u + K N_x (α per rad of reference, about the operating point)
+    law : α request = law @ (F̂, θ̂, ω̂, d̂, θ_d, 1), i.e. α_s - K (x̂ - x_s)
+    feedforward : α_s = feedforward @ (F̂, θ̂, ω̂, d̂, θ_d, 1)
+    Pm : next prediction x̂(k+1|k) = Pm @ (F̂, θ̂, ω̂, d̂, α, 1)
+    """
 
     lin: LinearModel
     K: np.ndarray
     M: np.ndarray
-    target: np.ndarray
+    Nbar: float
+    law: np.ndarray
+    feedforward: np.ndarray
+    Pm: np.ndarray
 
 
 @dataclass(frozen=True)
 class PPState:
-    """The observer's prediction x̂(k|k-1), d̂."""
+    """The observer's prediction x̂(k|k-1) = (F, θ, ω, d) and the operating angle in use [rad]."""
 
-    estimate: EstimatorState
+    estimate: tuple[float, float, float, float]
+    theta_op: float
+
+
+@dataclass(frozen=True, eq=False)
+class PPBatchState:
+    """N :class:`PPState` as read-only arrays: estimate (N, 4), theta_op (N,)."""
+
+    estimate: np.ndarray
+    theta_op: np.ndarray
 
 
 @dataclass(frozen=True, eq=False)
 class PP:
-    """A pole-placement design (see the module docstring). Build it with :func:`design`."""
+    """A pole-placement design (see the module docstring). Build it with :func:`design` or :func:`design_classic`.
+
+    Attributes
+    ----------
+    name : ``"pp"`` or ``"pp-classic"``
+    model : the controller's model of the subject
+    config : the options
+    holdable : angles [rad] the quadriceps alone can hold; operating angles are clipped to it
+    cache : the pure cache of per-(angle, period) gains
+    """
 
     name: str
     model: Subject
-    poles: tuple
-    observer_poles: tuple
-    operating: float | None
-    period: float
-    frequency: float
-    sv: str
-    disturbance: bool
-    actuation: Actuation
+    config: PPConfig
     holdable: tuple[float, float]
-    _cache: dict = field(default_factory=dict, repr=False, compare=False)
+    cache: DesignCache = field(default_factory=DesignCache, repr=False, compare=False)
 
-    def gains(self, theta_op: float) -> PPGains:
-        """The memoised design at the operating angle ``theta_op`` [rad]."""
-        return memoised(self._cache, float(theta_op), self._build)
+    def gains(self, theta_op: float, period: float) -> PPGains:
+        """The memoised design at the operating angle ``theta_op`` [rad] and ``period`` [s]."""
+        return self.cache.get((float(theta_op), float(period)), self._build)
 
-    def _build(self, key: float) -> PPGains:
-        lin = linear_model(self.model, key, self.period, self.frequency, self.sv)
-        z = np.exp(np.asarray(self.poles, dtype=complex) * self.period)
+    def _build(self, key) -> PPGains:
+        theta_op, period = key
+        cfg = self.config
+        lin = linear_model(self.model, theta_op, period, cfg.actuation.frequency, cfg.sv)
+        z = np.exp(np.asarray(cfg.poles, dtype=complex) * period)
         K = np.asarray(control.place(lin.A, lin.B[:, None], z)).ravel()
-        M = observer_gain(lin, self.observer_poles, self.disturbance)
+        M = observer_gain(lin, cfg.observer_poles, cfg.disturbance)
         Mt = np.zeros((4, 4))
         Mt[:3, :3], Mt[:3, 3], Mt[3, :3] = lin.A - np.eye(3), lin.B, lin.C
-        return PPGains(lin, K, M, np.linalg.inv(Mt))
+        T = np.linalg.inv(Mt)
+        Nx, Nu = T[:3, 3], float(T[3, 3])  # steady state per rad of reference
+        dx_d, da_d = -T[:3, :3] @ lin.E, float(-T[3, :3] @ lin.E)  # ... per N m of disturbance
+        ff = np.zeros(6)  # α_s over p = (F, θ, ω, d, θ_d, 1)
+        ff[3], ff[4], ff[5] = da_d, Nu, lin.alpha_op - Nu * theta_op
+        xs = np.zeros((3, 6))  # x_s over p
+        xs[:, 3], xs[:, 4], xs[:, 5] = dx_d, Nx, lin.x_op - Nx * theta_op
+        law = ff.copy()
+        law[:3] -= K
+        law += K @ xs
+        Pm = np.zeros((3, 6))
+        Pm[:, :3], Pm[:, 3], Pm[:, 4] = lin.A, lin.E, lin.B
+        Pm[:, 5] = lin.x_op - lin.A @ lin.x_op - lin.B * lin.alpha_op
+        return PPGains(lin, _ro(K), _ro(M), Nu + float(K @ Nx), _ro(law), _ro(ff), _ro(Pm))
 
     def operating_point(self, theta_ref: float) -> float:
-        """The linearisation angle [rad] used for the reference ``theta_ref`` [rad]."""
-        return operating_angle(theta_ref if self.operating is None else self.operating, self.holdable)
+        """The linearisation angle [rad] for ``theta_ref`` [rad]: fixed, or the reference clipped to the holdable range."""
+        th = theta_ref if self.config.operating is None else self.config.operating
+        lo, hi = self.holdable
+        return hi if not math.isfinite(th) else lo if th < lo else hi if th > hi else th
 
     def reset(self, obs: Observation) -> PPState:
         """At rest at the measured angle, no disturbance."""
-        return PPState(initial_estimate(self.gains(self.operating_point(obs.theta_ref)).lin, obs.theta))
+        theta = float(obs.theta) if math.isfinite(obs.theta) else self.holdable[1]
+        return PPState((0.0, theta, 0.0, 0.0), self.operating_point(obs.theta_ref))
 
     def step(self, state: PPState, obs: Observation):
-        """One sample: correct the estimate, feedback + feedforward, predict."""
-        if not np.isfinite(obs.theta_ref):  # no reference: stimulate nothing
-            g = self.gains(self.operating_point(state.estimate.x[1]))
-            x, d, _ = correct(g.lin, g.M, state.estimate, obs.theta)
-            return (
-                (OFF, OFF),
-                PPState(predict(g.lin, x, d, 0.0)),
-                {
-                    "alpha": 0.0,
-                    "u": 0.0,
-                    "saturated": 0.0,
-                    "saturated_lower": 0.0,
-                    "solver_ok": 1.0,
-                    "solve_time_ms": 0.0,
-                    "disturbance_Nm": d,
-                    "feedforward": 0.0,
-                },
-            )
-        g = self.gains(self.operating_point(obs.theta_ref))
-        lin = g.lin
-        x, d, _ = correct(lin, g.M, state.estimate, obs.theta)
-        sol = g.target @ np.array([*(-lin.E * d), obs.theta_ref - lin.theta_op])
-        x_s, alpha_s = lin.x_op + sol[:3], lin.alpha_op + sol[3]
-        v = float(alpha_s - g.K @ (x - x_s))
-        alpha = float(np.clip(v, 0.0, 1.0)) if np.isfinite(v) else 0.0
+        """One sample: correct the estimate, feedback + pre-gain, predict."""
+        ref = float(obs.theta_ref)
+        has_ref = math.isfinite(ref)
+        theta_op = self.operating_point(ref) if has_ref else state.theta_op
+        g = self.gains(theta_op, obs.period)
+        x0, x1, x2, d = state.estimate
+        innov = obs.theta - x1 if math.isfinite(obs.theta) else 0.0
+        M0, M1, M2, M3 = g.M.tolist()
+        p = np.array([x0 + M0 * innov, x1 + M1 * innov, x2 + M2 * innov, d + M3 * innov, ref if has_ref else 0.0, 1.0])
+        v = float(g.law @ p) if has_ref else 0.0
+        alpha = 0.0 if not v > 0.0 else 1.0 if v > 1.0 else v
         applied = alpha if alpha >= MIN_ALPHA else 0.0
-        command = signed_to_command(applied, self.model, self.actuation)
-        new = PPState(predict(lin, x, d, applied))
+        command = signed_to_command(applied, self.model, self.config.actuation) if has_ref else (OFF, OFF)
+        q = p.copy()
+        q[4] = applied
+        x = (g.Pm @ q).tolist()
+        new = PPState((x[0], x[1], x[2], float(p[3])), theta_op)
         info = {
             "alpha": applied,
             "u": v,
-            "saturated": float(v > 1.0),
-            "saturated_lower": float(v < 0.0),
+            "saturated": 1.0 if v > 1.0 else 0.0,
+            "saturated_lower": 1.0 if has_ref and v < 0.0 else 0.0,
             "solver_ok": 1.0,
             "solve_time_ms": 0.0,
-            "disturbance_Nm": d,
-            "feedforward": float(alpha_s),
+            "disturbance_Nm": float(p[3]),
+            "feedforward": float(g.feedforward @ p) if has_ref else 0.0,
         }
         return command, new, info
 
+    def reset_batch(self, obs: ObservationBatch) -> PPBatchState:
+        """:meth:`reset` of N plants."""
+        theta = np.asarray(obs.theta, dtype=float)
+        est = np.zeros((theta.shape[0], 4))
+        est[:, 1] = np.where(np.isfinite(theta), theta, self.holdable[1])
+        ops = np.array([self.operating_point(float(r)) for r in np.asarray(obs.theta_ref, dtype=float)])
+        return PPBatchState(_ro(est), _ro(ops))
 
-def design(
-    model: Subject,
-    poles=(-4.5 + 4.6j, -4.5 - 4.6j, -20.0),
-    observer_poles=(-30.0, -35.0, -40.0, -12.0),
-    operating_deg: float | None = None,
-    period: float = 0.01,
-    frequency: float = 40.0,
-    sv: str = "resolved",
-    disturbance: bool = True,
-    actuation: Actuation = Actuation(mode="pulse_width", current=60.0),
-) -> PP:
-    """Design the pole-placement controller on the controller's ``model`` (see the module docstring).
+    def step_batch(self, state: PPBatchState, obs: ObservationBatch):
+        """:meth:`step` of N plants, vectorised (one group per operating angle)."""
+        ref = np.asarray(obs.theta_ref, dtype=float)
+        theta = np.asarray(obs.theta, dtype=float)
+        n = ref.shape[0]
+        has_ref = np.isfinite(ref)
+        if self.config.operating is None:
+            lo, hi = self.holdable
+            theta_op = np.where(has_ref, np.clip(np.where(has_ref, ref, hi), lo, hi), state.theta_op)
+        else:
+            theta_op = np.where(has_ref, self.operating_point(0.0), state.theta_op)
+        innov = np.where(np.isfinite(theta), theta - state.estimate[:, 1], 0.0)
+        P = np.empty((n, 6))
+        v, ff, est = np.zeros(n), np.zeros(n), np.empty((n, 4))
+        for op in np.unique(theta_op):
+            idx = np.flatnonzero(theta_op == op)
+            g = self.gains(float(op), obs.period)
+            P[idx, :4] = state.estimate[idx] + innov[idx, None] * g.M
+            P[idx, 4] = np.where(has_ref[idx], ref[idx], 0.0)
+            P[idx, 5] = 1.0
+            v[idx] = np.where(has_ref[idx], P[idx] @ g.law, 0.0)
+            ff[idx] = np.where(has_ref[idx], P[idx] @ g.feedforward, 0.0)
+            alpha = np.where(v[idx] > 0.0, np.minimum(v[idx], 1.0), 0.0)
+            Q = P[idx].copy()
+            Q[:, 4] = np.where(alpha >= MIN_ALPHA, alpha, 0.0)
+            est[idx, :3] = Q @ g.Pm.T
+            est[idx, 3] = P[idx, 3]
+        alpha = np.where(v > 0.0, np.minimum(v, 1.0), 0.0)
+        applied = np.where(alpha >= MIN_ALPHA, alpha, 0.0)
+        info = {
+            "alpha": applied,
+            "u": v,
+            "saturated": (v > 1.0).astype(float),
+            "saturated_lower": (has_ref & (v < 0.0)).astype(float),
+            "solver_ok": np.ones(n),
+            "solve_time_ms": np.zeros(n),
+            "disturbance_Nm": P[:, 3].copy(),
+            "feedforward": ff,
+        }
+        return signed_to_array(applied, self.model, self.config.actuation), PPBatchState(_ro(est), _ro(theta_op)), info
 
-    Parameters
-    ----------
-    model : the controller's model of the subject
-    poles : closed-loop poles of (F, θ, ω), continuous time [1/s]; z = exp(s Ts)
-    observer_poles : estimation-error poles of (F, θ, ω, d) [1/s] (three without ``disturbance``)
-    operating_deg : fixed linearisation angle [deg]; None re-linearises at each reference
-    period : sampling period Ts [s]
-    frequency : stimulation frequency the reduced model averages over [Hz]
-    sv : reduced model form, see :mod:`fesknee.model.reduced`
-    disturbance : estimate a disturbance torque (offset-free tracking)
-    actuation : how alpha becomes stimulation (default: pulse width at 60 mA, as the MPC)
-    """
-    poles = tuple(complex(p) if np.iscomplex(p) else float(np.real(p)) for p in np.atleast_1d(poles))
-    observer_poles = tuple(complex(p) if np.iscomplex(p) else float(np.real(p)) for p in np.atleast_1d(observer_poles))
-    if len(poles) != 3:
-        raise ValueError(f"poles needs 3 values (F, theta, omega), got {len(poles)}")
-    for p in poles + observer_poles:
-        if not np.real(p) < 0:
-            raise ValueError(f"poles must be stable (real part < 0), got {p}")
-    if not period > 0:
-        raise ValueError(f"period must be > 0 s, got {period}")
-    operating = None if operating_deg is None else float(np.radians(operating_deg))
-    c = PP(
-        "pp",
-        model,
-        poles,
-        observer_poles,
-        operating,
-        float(period),
-        float(frequency),
-        sv,
-        bool(disturbance),
-        actuation,
-        holdable_range(model, frequency),
-    )
-    c.gains(c.operating_point(np.radians(45.0)))  # fail early on a bad pole set
+
+def _ro(a: np.ndarray) -> np.ndarray:
+    a = np.ascontiguousarray(a, dtype=float)
+    a.flags.writeable = False
+    return a
+
+
+def _make(name: str, cls: type, model: Subject, options: dict) -> PP:
+    cfg = config_from_options(name, cls, options)
+    c = PP(name, model, cfg, holdable_range(model, cfg.actuation.frequency))
+    c.gains(c.operating_point(math.radians(45.0)), 0.01)  # fail early on a bad pole set
     return c
+
+
+def design(model: Subject, **options) -> PP:
+    """``pp`` on the controller's ``model``; ``options`` are the fields of :class:`PPConfig`."""
+    return _make("pp", PPConfig, model, options)
+
+
+def design_classic(model: Subject, **options) -> PP:
+    """``pp-classic`` on the controller's ``model``; ``options`` are the fields of :class:`PPClassicConfig`.
+
+    >>> import numpy as np
+    >>> from fesknee.model.params import load_subject
+    >>> c = design_classic(load_subject("healthy"))
+    >>> c.name, round(float(np.degrees(c.config.operating)), 1), c.config.disturbance
+    ('pp-classic', 45.0, False)
+    """
+    return _make("pp-classic", PPClassicConfig, model, options)

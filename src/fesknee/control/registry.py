@@ -38,6 +38,7 @@ _SHIPPED: dict[str, str] = {
     "mpc": "fesknee.control.mpc:design",
     "nmpc": "fesknee.control.nmpc:design",
     "pp": "fesknee.control.pp:design",
+    "pp-classic": "fesknee.control.pp:design_classic",
     "pid": "fesknee.control.pid:design",
 }
 """name -> ``module:function`` of the shipped controllers."""
