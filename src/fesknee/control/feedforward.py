@@ -10,8 +10,6 @@ True
 
 from __future__ import annotations
 
-import numpy as np
-
 from ..model.geometry import hamstrings_moment_arm
 from ..model.knee import force_length_factors, knee_torques, param_vector, unpack
 from ..model.params import Subject

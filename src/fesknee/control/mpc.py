@@ -248,9 +248,7 @@ class _Workspace:
         else:
             self.solver = osqp.OSQP()
             A = sp.csc_matrix(np.vstack([np.eye(nz), L.A_con]))
-            self.solver.setup(
-                P=sp.csc_matrix(np.triu(L.H)), q=self.f, A=A, l=self.bl, u=self.bu, **self.settings
-            )
+            self.solver.setup(P=sp.csc_matrix(np.triu(L.H)), q=self.f, A=A, l=self.bl, u=self.bu, **self.settings)
 
     def solve(self, warm):
         """Solve with the current buffers: (z, status, ok, iterations, first multiplier, next warm start)."""

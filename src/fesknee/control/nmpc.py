@@ -1,66 +1,34 @@
-"""Nonlinear MPC on the reduced model: multiple shooting, Gauss-Newton SQP with real-time iterations.
+"""Nonlinear MPC on the reduced model (Eq. 29): multiple shooting, Gauss-Newton SQP, real-time iterations.
 
-Problem (every sample, Ts = ``period``, horizon N = ``horizon``)::
+Problem every sample (Ts = the observation's period, horizon N, Nu free moves)::
 
     min   Σ_{k=1..N} q_θ,k (θ_k - θ_d)² + q_ω ω_k² + r_Δ Σ_{j<Nu} (α_j - α_{j-1})² + ρ₁ ε + ρ₂ ε²
-    s.t.  s_0 = x̂,  s_{k+1} = F(s_k, α_k, d̂)           (reduced model, Eq. 29, RK4 over Ts)
-          0 <= α_j <= 1,  α_k = α_{Nu-1} for k >= Nu     (input, move blocking after Nu)
-          θ_min - ε <= θ_k <= θ_max + ε,  ε >= 0          (soft output bounds, 0..90 deg)
+    s.t.  s_0 = x̂,  s_{k+1} = F(s_k, α_k, d̂)           (reduced model, RK4 over Ts: ``rk4_expr``)
+          0 <= α_j <= 1,  α_k = α_{Nu-1} for k >= Nu
+          θ_min - ε <= θ_k <= θ_max + ε,  ε >= 0
 
-with q_θ,N = ``terminal_factor`` q_θ, α_{-1} the recruitment applied last sample,
-and d̂ the estimated input-disturbance torque (see below), held over the
-horizon: at steady state Δα = 0 and θ = θ_d is reachable, so the tracking is
-offset-free without a target calculation.
+q_θ,N = ``terminal_factor`` q_θ; d̂ is the EKF's input-disturbance torque, held
+over the horizon (offset-free). One real-time iteration per sample (Diehl et
+al. 2005): linearise along the shifted guess (CasADi AD), condense to a dense
+QP in the Nu increments and ε, solve it (``qp_solver``, default DAQP), take the
+full step. The EKF estimates (K, F, θ, ω, d) from θ alone (current-estimator form).
 
-Solution (real-time iteration, Diehl et al. 2005). The shooting nodes s_k
-and the controls α_j are the unknowns; each sample takes one Gauss-Newton SQP
-step from the previous solution shifted by one sample: the dynamics are
-linearised along the guess (CasADi automatic differentiation), the state
-deviations are eliminated (condensing: a dense QP in the Nu control
-increments and ε only), the QP is solved (``qp_solver``, default DAQP, a dual
-active-set solver for small dense QPs) and the full step is taken on controls
-and nodes.
+The three parts of a step -- ``prepare`` (EKF correction, linearisation,
+condensing), the QP, ``update`` (step, shift, EKF prediction) -- are CasADi
+functions called through their buffer interface, generated C when a compiler
+is there (:mod:`fesknee._codegen`). The built functions are kept in a
+:class:`FunctionCache` (pure: keyed by the problem's structure); the buffers
+in the design's :class:`~fesknee.control.estimator.DesignCache` (scratch,
+overwritten every step). The state (:class:`NMPCState`) carries the estimate,
+the guess and the QP's multipliers; ``reset`` clears them. Weights and
+measured results: ``docs/control-mpc-pp.md``.
 
-State estimate. Only θ is measured. An extended Kalman filter on the same
-discrete reduced model, augmented with an input-disturbance state d [N m]
-entering as ``tau_ext`` and held constant (random walk), estimates
-(K, F, θ, ω, d) in the current-estimator form: correct with θ_k, solve, then
-predict with the applied α_k. Any model error (the plant is the full model,
-pulsed, with its own relaxation) is attributed to d.
-
-Speed. The three parts of a step -- EKF correction plus linearisation and
-condensing (``prepare``), the QP, and the update, shift and EKF prediction
-(``update``) -- are CasADi functions called through their buffer interface
-(no argument conversion); ``prepare`` and ``update`` are generated C when a
-compiler is available (:mod:`fesknee._codegen`; compiled once per machine and
-horizon). Model parameters and weights are inputs of those functions, so one
-compiled library serves every subject and tuning.
-
-Weights (:class:`NMPCWeights`, not given by the chapter): q_θ = 20, q_ω = 1,
-r_Δ = 60, terminal factor 10, chosen on ``mpc-steps`` (healthy, full-model
-plant) from a small grid (q_ω in 0.5..5, r_Δ in 5..150): no overshoot,
-settling in 0.9 s (90 -> 45 deg) and 0.55 s (45 -> 60 deg), RMSE 5.65 deg; a
-smaller r_Δ or q_ω overshoots 2-11 deg, a larger one settles in 1.6-2.5 s.
-
-Controller state. :class:`NMPCState` holds the EKF's estimate and covariance,
-the shifted shooting nodes and controls (the warm start) and the QP's
-multipliers; :meth:`NMPC.reset` builds it from the first measurement alone, so
-two runs with the same observations give the same commands. The design object
-holds only preallocated scratch buffers for the calls (overwritten at every
-step, never read across steps): step one controller from one thread at a time.
-Fallbacks: a failed QP applies the previous plan shifted by one sample
-(``solver_status`` 1); a prediction that left the physical range restarts the
-guess from the estimate (3); a non-finite recruitment sends nothing (2).
-
-Examples
---------
 >>> import numpy as np
 >>> from fesknee.model.params import load_subject
 >>> from fesknee.control.base import Observation
 >>> c = design(load_subject("healthy"), codegen=False)   # the default, codegen=True, compiles once per machine
->>> obs = Observation(t=0.0, theta=np.radians(90), theta_ref=np.radians(45))
->>> st = c.reset(obs)
->>> cmd, st, info = c.step(st, obs)
+>>> obs = Observation(t=0.0, theta=np.radians(90), theta_ref=np.radians(45), period=0.01)
+>>> cmd, st, info = c.step(c.reset(obs), obs)
 >>> cmd[0].on, bool(0 < info["alpha"] <= 1), info["solver_ok"]
 (True, True, 1.0)
 """
@@ -70,6 +38,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import casadi as ca
 import numpy as np
@@ -77,12 +46,24 @@ import numpy as np
 from .._codegen import fast_function
 from ..model.knee import N_PARAMS, param_vector
 from ..model.params import Subject
-from ..model.reduced import DEFAULT_FREQUENCY, REDUCED_RHS
-from ..model.stimulation import OFF, Stim
-from .actuation import MIN_ALPHA, Actuation, alpha_to_stim
-from .base import Observation
+from ..model.reduced import REDUCED_RHS, SV_MODES
+from ..simulation.integrate import rk4_expr
+from .actuation import Actuation, signed_to_array, signed_to_command
+from .base import Observation, ObservationBatch
+from .config import check_angle_bounds, check_int, check_nonnegative, config_from_options
+from .estimator import DesignCache
 
-__all__ = ["NMPC", "NMPCState", "NMPCWeights", "design", "QP_SOLVERS", "SOLVER_STATUS"]
+__all__ = [
+    "NMPC",
+    "NMPCConfig",
+    "NMPCState",
+    "NMPCWeights",
+    "FunctionCache",
+    "FUNCTIONS",
+    "discrete_model",
+    "design",
+    "QP_SOLVERS",
+]
 
 QP_SOLVERS = ("daqp", "qpoases", "qrqp", "osqp")
 """CasADi conic plugins accepted as ``qp_solver``. Measured on ``mpc-steps`` (``benchmarks/run.py``):
@@ -92,14 +73,9 @@ the condensed QP. DAQP is the default."""
 NZ = 5
 _QP_TOL = 1e-6
 """Largest bound violation [rad or -] of a QP solution taken as a success."""
-SOLVER_STATUS = {
-    0: "success",
-    1: "qp_failed (shifted plan applied)",
-    2: "non_finite (alpha = 0)",
-    3: "guess_restarted (the prediction diverged; restarted from the estimate)",
-}
-"""Codes of ``info["solver_status"]`` (a number, so that it logs like every other value)."""
-"""Estimated states: (K, F, θ, ω, d)."""
+STATUS_OK, STATUS_QP_FAILED, STATUS_NON_FINITE, STATUS_RESTARTED = 0, 1, 2, 3
+"""Internal step outcomes: success; QP failed (the shifted plan applied); non-finite α (nothing sent);
+the prediction diverged (guess restarted from the estimate). Only success gives ``solver_ok`` = 1."""
 
 
 @dataclass(frozen=True)
@@ -114,7 +90,7 @@ class NMPCWeights:
     terminal_factor : terminal angle weight as a multiple of ``q_theta``
     slack_linear, slack_quadratic : penalties of the soft-bound violation ε [1/rad, 1/rad²]
     ekf_sd : process noise per sample of (K [N/m], F [N], θ [rad], ω [rad/s], d [N m])
-    angle_sd_deg : measurement noise of the angle [deg]
+    angle_sd : measurement noise of the angle [rad] (0.1 deg)
     """
 
     q_theta: float = 20.0
@@ -124,7 +100,7 @@ class NMPCWeights:
     slack_linear: float = 1e3
     slack_quadratic: float = 1e5
     ekf_sd: tuple[float, float, float, float, float] = (20.0, 5.0, 1e-4, 0.02, 0.05)
-    angle_sd_deg: float = 0.1
+    angle_sd: float = math.radians(0.1)
 
     def vector(self) -> np.ndarray:
         """The weights as the numeric input of the generated functions."""
@@ -137,7 +113,7 @@ class NMPCWeights:
                 self.slack_linear,
                 self.slack_quadratic,
                 *self.ekf_sd,
-                self.angle_sd_deg,
+                self.angle_sd,
             ],
             dtype=float,
         )
@@ -146,22 +122,17 @@ class NMPCWeights:
 _NW = 12
 
 
-def _discrete_model(substeps: int, sv: str):
-    """SX function (x(4), alpha, d, p, f, Ts) -> x after Ts by ``substeps`` RK4 steps of the reduced model."""
+def discrete_model(substeps: int, sv: str) -> ca.Function:
+    """SX function (x(4), alpha, d, p, f, Ts) -> x after Ts: ``substeps`` RK4 steps of the reduced model.
+
+    The RK4 formula is :func:`fesknee.simulation.integrate.rk4_expr` (the one in fesknee).
+    """
     x = ca.SX.sym("x", 4)
     a, d, f, ts = ca.SX.sym("a"), ca.SX.sym("d"), ca.SX.sym("f"), ca.SX.sym("ts")
     p = ca.SX.sym("p", N_PARAMS)
     rhs = REDUCED_RHS[sv]
     u = ca.vertcat(a, d)
-    h = ts / substeps
-    xs = x
-    for _ in range(substeps):
-        k1 = rhs(xs, u, p, f)
-        k2 = rhs(xs + h / 2 * k1, u, p, f)
-        k3 = rhs(xs + h / 2 * k2, u, p, f)
-        k4 = rhs(xs + h * k3, u, p, f)
-        xs = xs + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return ca.Function("F", [x, a, d, p, f, ts], [xs])
+    return ca.Function("F", [x, a, d, p, f, ts], [rk4_expr(lambda xs: rhs(xs, u, p, f), x, ts, substeps)])
 
 
 def _build(N: int, Nu: int, substeps: int, sv: str):
@@ -172,9 +143,9 @@ def _build(N: int, Nu: int, substeps: int, sv: str):
     ``map``-ped over the nodes, so that generated code holds it once) and the
     condensing (SX); ``update`` is SX.
     """
-    F = _discrete_model(substeps, sv)
+    F = discrete_model(substeps, sv)
     p, w, f, ts = ca.SX.sym("p", N_PARAMS), ca.SX.sym("w", _NW), ca.SX.sym("f"), ca.SX.sym("ts")
-    sd, r_sd = w[6:11], w[11] * (np.pi / 180)
+    sd, r_sd = w[6:11], w[11]
 
     # EKF correction with the measured angle.
     xk, P, y = ca.SX.sym("xk", NZ), ca.SX.sym("P", NZ, NZ), ca.SX.sym("y")
@@ -320,22 +291,35 @@ def _build(N: int, Nu: int, substeps: int, sv: str):
     return prepare, update
 
 
-_CACHE: dict = {}
+class FunctionCache:
+    """The built ``prepare`` and ``update`` functions per problem structure: a pure cache.
+
+    Keyed by (N, Nu, substeps, sv, codegen); what it holds depends only on the
+    key (CasADi functions are immutable: parameters, weights and period are their
+    inputs), so one instance can serve every design. Building takes about 0.2 s;
+    compiled code is also kept on disk by :mod:`fesknee._codegen`.
+    """
+
+    def __init__(self):
+        self._entries: dict = {}
+
+    def get(self, N: int, Nu: int, substeps: int, sv: str, codegen: bool):
+        """``(prepare, update)``, dense, compiled if asked and possible."""
+        key = (N, Nu, substeps, sv, codegen)
+        if key not in self._entries:
+            prepare, update = _build(N, Nu, substeps, sv)
+            # Compiled: the MX form (the node linearisation generated once, in a loop: small C, quick to
+            # compile). Virtual machine: the SX form (everything inlined), several times faster to interpret.
+            flat = prepare.expand()
+            prepare = fast_function(prepare, fallback=flat) if codegen else flat
+            if codegen:
+                update = fast_function(update)
+            self._entries[key] = (_densify(prepare), _densify(update))
+        return self._entries[key]
 
 
-def _functions(N: int, Nu: int, substeps: int, sv: str, codegen: bool):
-    """``prepare`` and ``update`` (dense, compiled if asked and possible), built once per structure."""
-    key = (N, Nu, substeps, sv, codegen)
-    if key not in _CACHE:
-        prepare, update = _build(N, Nu, substeps, sv)
-        # Compiled: the MX form (the node linearisation generated once, in a loop: small C, quick to
-        # compile). Virtual machine: the SX form (everything inlined), several times faster to interpret.
-        flat = prepare.expand()
-        prepare = fast_function(prepare, fallback=flat) if codegen else flat
-        if codegen:
-            update = fast_function(update)
-        _CACHE[key] = (_densify(prepare), _densify(update))
-    return _CACHE[key]
+FUNCTIONS = FunctionCache()
+"""The default :class:`FunctionCache` of every :class:`NMPC` (pass your own as ``NMPC.functions``)."""
 
 
 class _Buffered:
@@ -397,46 +381,79 @@ def _frozen(a) -> np.ndarray:
     return a
 
 
-@dataclass(frozen=True, eq=False)
-class NMPC:
-    """The nonlinear MPC design (frozen); see the module docstring."""
+@dataclass(frozen=True)
+class NMPCConfig:
+    """Options of the nonlinear MPC (the defaults are written here only). Angles [rad].
 
-    name: str
-    model: Subject
-    horizon: int
-    control_horizon: int
-    period: float
-    theta_bounds_deg: tuple[float, float]
-    weights: NMPCWeights
-    qp_solver: str
-    substeps: int
-    sv: str
-    actuation: Actuation
-    codegen: bool
-    _fns: dict = field(init=False, repr=False, compare=False, default_factory=dict)
+    Attributes
+    ----------
+    horizon : prediction horizon N [samples]
+    control_horizon : Nu free recruitments (held after Nu), 1 <= Nu <= N; None: min(10, N), the
+        chapter's Hu. Nu = N (no move blocking) is the problem do-mpc solves: about 2x slower,
+        ``mpc-steps`` RMSE 0.1 deg better.
+    theta_bounds : soft bounds of the knee angle (θ_min, θ_max) [rad]
+    weights : cost weights, soft-bound penalties and EKF noise levels
+    qp_solver : CasADi conic plugin for the condensed QP, one of :data:`QP_SOLVERS`
+    substeps : RK4 steps per sample in the prediction model
+    sv : reduced-model form, one of :data:`fesknee.model.reduced.SV_MODES`
+    actuation : how α becomes stimulation; its frequency is the one the reduced model averages over
+    codegen : compile the generated functions to C when a compiler is available
+    """
+
+    horizon: int = 30
+    control_horizon: int | None = None
+    theta_bounds: tuple[float, float] = (0.0, math.pi / 2)
+    weights: NMPCWeights = NMPCWeights()
+    qp_solver: str = "daqp"
+    substeps: int = 2
+    sv: str = "resolved"
+    actuation: Actuation = Actuation(mode="pulse_width", current=60.0)
+    codegen: bool = True
 
     def __post_init__(self):
-        prepare, update = _functions(self.horizon, self.control_horizon, self.substeps, self.sv, self.codegen)
-        nz, na = self.control_horizon + 1, 2 * self.horizon
+        n = check_int("horizon", self.horizon, 1)
+        nu = min(10, n) if self.control_horizon is None else check_int("control_horizon", self.control_horizon, 1, n)
+        object.__setattr__(self, "horizon", n)
+        object.__setattr__(self, "control_horizon", nu)
+        object.__setattr__(self, "theta_bounds", check_angle_bounds("theta_bounds", self.theta_bounds))
+        if not isinstance(self.weights, NMPCWeights):
+            raise ValueError(f"weights must be an NMPCWeights, got {self.weights!r}")
+        for i, v in enumerate(self.weights.vector()):
+            check_nonnegative(f"weights[{i}]", v)
+        if self.qp_solver not in QP_SOLVERS:
+            raise ValueError(f"qp_solver must be one of {QP_SOLVERS}, got {self.qp_solver!r}")
+        object.__setattr__(self, "substeps", check_int("substeps", self.substeps, 1, 64))
+        if self.sv not in SV_MODES:
+            raise ValueError(f"sv must be one of {SV_MODES}, got {self.sv!r}")
+        if not isinstance(self.actuation, Actuation):
+            raise ValueError(f"actuation must be an Actuation, got {self.actuation!r}")
+        object.__setattr__(self, "codegen", bool(self.codegen))
+
+
+class _Workspace:
+    """The three functions on preallocated buffers, wired together in memory (scratch of one design)."""
+
+    def __init__(self, model: Subject, cfg: NMPCConfig, functions: FunctionCache):
+        prepare, update = functions.get(cfg.horizon, cfg.control_horizon, cfg.substeps, cfg.sv, cfg.codegen)
+        nz, na = cfg.control_horizon + 1, 2 * cfg.horizon
         opts = {"error_on_fail": False}
-        if self.qp_solver == "qpoases":
+        if cfg.qp_solver == "qpoases":
             opts.update(printLevel="none", sparse=False)
-        elif self.qp_solver == "osqp":
+        elif cfg.qp_solver == "osqp":
             opts.update(
                 osqp={"verbose": False, "eps_abs": 1e-7, "eps_rel": 1e-7, "max_iter": 4000},
                 warm_start_primal=True,
                 warm_start_dual=True,
             )
-        elif self.qp_solver == "qrqp":
+        elif cfg.qp_solver == "qrqp":
             opts.update(print_iter=False, print_header=False, print_info=False)
-        qp = ca.conic("nmpc_qp", self.qp_solver, {"h": ca.Sparsity.dense(nz, nz), "a": ca.Sparsity.dense(na, nz)}, opts)
+        qp = ca.conic("nmpc_qp", cfg.qp_solver, {"h": ca.Sparsity.dense(nz, nz), "a": ca.Sparsity.dense(na, nz)}, opts)
         pr, up, qb = _Buffered(prepare), _Buffered(update), _Buffered(qp)
-        # Constant inputs, set once: parameters, weights, frequency, period, bounds.
-        pr.args[7][:, 0] = param_vector(self.model)
-        pr.args[8][:, 0] = self.weights.vector()
-        pr.args[9][0, 0] = self.actuation.frequency
-        pr.args[10][0, 0] = self.period
-        pr.args[11][:, 0] = np.radians(np.asarray(self.theta_bounds_deg, float))
+        # Inputs that depend only on the design: parameters, weights, frequency, bounds.
+        pr.args[7][:, 0] = param_vector(model)
+        pr.args[8][:, 0] = cfg.weights.vector()
+        pr.args[9][0, 0] = cfg.actuation.frequency
+        pr.args[11][:, 0] = cfg.theta_bounds
         # Wire the three functions together in memory: QP data, solution and guess are never copied.
         for i in range(7):
             qb.bind(i, pr.res[i])  # H, g, A, lba, uba, lbx, ubx
@@ -449,76 +466,97 @@ class NMPC:
         up.bind(6, pr.res[8])  # P(k|k)
         for i in range(7, 11):
             up.bind(i, pr.args[i])  # p, w, f, Ts
-        for i, j in zip(range(11, 16), (2, 3, 4, 5, 6)):
+        for i, j in zip(range(11, 16), (2, 3, 4, 5, 6), strict=True):
             up.bind(i, pr.res[j])  # Acon, lba, uba, lbx, ubx (for the checks)
-        self._fns.update(prepare=pr, update=up, qp=qb, qp_raw=qp)
+        self.prepare, self.update, self.qp, self.qp_raw = pr, up, qb, qp
 
-    def _stim(self, alpha: float) -> Stim:
-        """:func:`~fesknee.control.actuation.alpha_to_stim`, scalar fast path for the pulse-width mode."""
-        act, m = self.actuation, self.model.quadriceps
-        if act.mode != "pulse_width":
-            return alpha_to_stim(alpha, m, act)
-        if alpha < MIN_ALPHA:
-            return OFF
-        charge = m.threshold_charge + alpha * (m.saturation_charge - m.threshold_charge)
-        return Stim(act.current, charge * 1e3 / act.current, act.frequency)
+
+@dataclass(frozen=True, eq=False)
+class NMPC:
+    """The nonlinear MPC design (frozen); see the module docstring. Build it with :func:`design`.
+
+    Attributes
+    ----------
+    model : the controller's model (the reduced model of this subject)
+    config : the options
+    functions : the pure cache of built CasADi functions (shared by default)
+    cache : the pure cache holding this design's buffers (rebuilt identically if dropped)
+    """
+
+    name: ClassVar[str] = "nmpc"
+    model: Subject
+    config: NMPCConfig
+    functions: FunctionCache = field(default=FUNCTIONS, repr=False, compare=False)
+    cache: DesignCache = field(default_factory=DesignCache, repr=False, compare=False)
+
+    def workspace(self) -> _Workspace:
+        """The buffers of the generated functions (built on first use)."""
+        return self.cache.get("workspace", lambda _: _Workspace(self.model, self.config, self.functions))
 
     # -- protocol -------------------------------------------------------------------------------
     def reset(self, obs: Observation) -> NMPCState:
         """EKF at rest at the measured angle (muscle relaxed, no disturbance); guess = that rest."""
-        sd = np.asarray(self.weights.ekf_sd)
+        cfg = self.config
+        sd = np.asarray(cfg.weights.ekf_sd)
         P0 = np.diag([100.0, 50.0, np.radians(1.0), 0.2, 2.0]) ** 2 + np.diag(sd**2)
-        x0 = np.array([0.0, 0.0, float(obs.theta), 0.0, 0.0])
-        S = np.tile(x0[:4, None], (1, self.horizon + 1))
-        nz, na = self.control_horizon + 1, 2 * self.horizon
+        theta = float(obs.theta) if math.isfinite(obs.theta) else float(cfg.theta_bounds[1])
+        x0 = np.array([0.0, 0.0, theta, 0.0, 0.0])
+        S = np.tile(x0[:4, None], (1, cfg.horizon + 1))
+        nz, na = cfg.control_horizon + 1, 2 * cfg.horizon
         return NMPCState(
             _frozen(x0),
             _frozen(P0),
             _frozen(S),
-            _frozen(np.zeros(self.control_horizon)),
+            _frozen(np.zeros(cfg.control_horizon)),
             0.0,
             _frozen(np.zeros(nz)),
             _frozen(np.zeros(na)),
         )
 
     def step(self, state: NMPCState, obs: Observation):
+        """One real-time iteration: EKF correction, linearise and condense, QP, step and shift, EKF prediction."""
         t_start = time.perf_counter()
-        fns = self._fns
-        pr, qp, up = fns["prepare"], fns["qp"], fns["update"]
+        has_ref = math.isfinite(obs.theta_ref)
+        ws = self.workspace()
+        pr, qp, up = ws.prepare, ws.qp, ws.update
         a = pr.args
         a[0][:, 0] = state.x
         a[1][:] = state.P
         a[2][0, 0] = obs.theta
         a[3][:] = state.S
-        a[4][:, 0] = state.A
+        a[4][:, 0] = state.A if has_ref else 0.0  # no reference: the plan is "nothing", no QP
         a[5][0, 0] = state.alpha
-        a[6][0, 0] = obs.theta_ref
+        a[6][0, 0] = obs.theta_ref if has_ref else (state.x[2] if math.isfinite(state.x[2]) else 0.0)
+        a[10][0, 0] = obs.period
         pr.ev()
-        qp.args[8][:, 0] = state.lam_x
-        qp.args[9][:, 0] = state.lam_a
-        qp.ev()
-        up.ev()
-        status = 0
-        viol, finite, theta_max = up.res[6][:, 0]
-        if not viol <= _QP_TOL:
-            status = 1  # QP failed: apply the shifted plan of the last sample
+        status = STATUS_OK
+        if has_ref:
+            qp.args[8][:, 0] = state.lam_x
+            qp.args[9][:, 0] = state.lam_a
+            qp.ev()
+            up.ev()
+            viol, finite, theta_max = up.res[6][:, 0]
+        if not has_ref or not viol <= _QP_TOL:
+            if has_ref:
+                status = STATUS_QP_FAILED  # apply the shifted plan of the last sample
             qp.res[0][:] = 0.0
             qp.res[2][:] = 0.0
             qp.res[3][:] = 0.0
             up.ev()
             viol, finite, theta_max = up.res[6][:, 0]
         alpha, A_next, S_next, x_next, P_next, _, _ = up.res
-        alpha = float(alpha[0, 0])
-        alpha = 0.0 if alpha < 0.0 else 1.0 if alpha > 1.0 else alpha
-        if not math.isfinite(alpha):
-            alpha, status = 0.0, 2
+        u = float(alpha[0, 0])
+        alpha = 0.0 if not u > 0.0 else 1.0 if u > 1.0 else u
+        if not math.isfinite(u):
+            alpha, status = 0.0, STATUS_NON_FINITE
         if not (math.isfinite(finite) and theta_max < 10.0):
             # The guess left the physical range (a diverged prediction): restart it from the estimate.
-            status = max(status, 3)
+            status = max(status, STATUS_RESTARTED)
             if not (np.all(np.isfinite(x_next)) and np.all(np.isfinite(P_next))):
-                x_next, P_next = self.reset(obs).x[:, None], self.reset(obs).P
-            S_next = np.tile(x_next[:4, :1], (1, self.horizon + 1))
-            A_next = np.full((self.control_horizon, 1), alpha)
+                fresh = self.reset(obs)
+                x_next, P_next = fresh.x[:, None], fresh.P
+            S_next = np.tile(x_next[:4, :1], (1, self.config.horizon + 1))
+            A_next = np.full((self.config.control_horizon, 1), alpha)
             qp.res[2][:] = 0.0
             qp.res[3][:] = 0.0
         new = NMPCState(
@@ -530,76 +568,46 @@ class NMPC:
             _frozen(qp.res[3][:, 0]),
             _frozen(qp.res[2][:, 0]),
         )
-        cmd = (self._stim(alpha), OFF)
+        cmd = signed_to_command(alpha, self.model, self.config.actuation)
         info = {
             "alpha": alpha,
-            "u": alpha,
-            "saturated": float(alpha >= 1.0 - 1e-9),
-            "solver_ok": float(status == 0),
+            "u": u if math.isfinite(u) else 0.0,
+            "saturated": 1.0 if alpha >= 1.0 - 1e-9 else 0.0,
+            "solver_ok": 1.0 if status == STATUS_OK else 0.0,
             "solve_time_ms": (time.perf_counter() - t_start) * 1e3,
         }
         return cmd, new, info
 
+    # -- batched protocol -----------------------------------------------------------------------
+    def reset_batch(self, obs: ObservationBatch) -> tuple:
+        """:meth:`reset` of N plants: a tuple of N :class:`NMPCState`."""
+        return tuple(self.reset(obs.item(i)) for i in range(obs.n))
 
-def design(
-    model: Subject,
-    horizon: int = 30,
-    period: float = 0.01,
-    control_horizon: int | None = None,
-    theta_bounds_deg: tuple[float, float] = (0.0, 90.0),
-    weights: NMPCWeights = NMPCWeights(),
-    qp_solver: str = "daqp",
-    substeps: int = 2,
-    sv: str = "resolved",
-    actuation: Actuation = Actuation(mode="pulse_width", current=60.0),
-    codegen: bool = True,
-) -> NMPC:
+    def step_batch(self, state: tuple, obs: ObservationBatch):
+        """:meth:`step` of N plants: the real-time iterations in a loop over the shared buffers.
+
+        A loop, not CasADi ``map``: measured faster here (``docs/control-mpc-pp.md``).
+        """
+        n = obs.n
+        alpha, u, sat, ok, ms = (np.zeros(n) for _ in range(5))
+        states = []
+        for i in range(n):
+            _, st, info = self.step(state[i], obs.item(i))
+            states.append(st)
+            alpha[i], u[i], sat[i], ok[i], ms[i] = (
+                info["alpha"],
+                info["u"],
+                info["saturated"],
+                info["solver_ok"],
+                info["solve_time_ms"],
+            )
+        cmds = signed_to_array(alpha, self.model, self.config.actuation)
+        return cmds, tuple(states), {"alpha": alpha, "u": u, "saturated": sat, "solver_ok": ok, "solve_time_ms": ms}
+
+
+def design(model: Subject, **options) -> NMPC:
     """A nonlinear MPC of the quadriceps on the controller's ``model``.
 
-    Parameters
-    ----------
-    model : the controller's internal model (reduced model of this subject)
-    horizon : prediction horizon N [samples]
-    period : sampling period Ts [s]
-    control_horizon : Nu, free recruitments (held after Nu samples), 1 <= Nu <= N; default N (no
-        move blocking: the problem do-mpc solves). Nu = 10 is about 20 % faster and tracks
-        ``mpc-steps`` 0.1 deg (RMSE) worse.
-    theta_bounds_deg : soft bounds of the knee angle [deg]
-    weights : cost weights, soft-bound penalties and EKF noise levels
-    qp_solver : CasADi conic plugin for the condensed QP, one of :data:`QP_SOLVERS`
-    substeps : RK4 steps per sample in the prediction model
-    sv : reduced-model form (``"resolved"`` or ``"chapter"``)
-    actuation : how alpha becomes stimulation (default: pulse width at 60 mA)
-    codegen : compile the generated functions to C when a compiler is available
+    ``options`` are the fields of :class:`NMPCConfig`.
     """
-    if not isinstance(horizon, (int, np.integer)) or horizon < 1:
-        raise ValueError(f"horizon must be a positive integer, got {horizon!r}")
-    if control_horizon is None:
-        control_horizon = horizon
-    if not isinstance(control_horizon, (int, np.integer)) or not 1 <= control_horizon <= horizon:
-        raise ValueError(f"control_horizon must be an integer in [1, horizon={horizon}], got {control_horizon!r}")
-    if not period > 0:
-        raise ValueError(f"period must be > 0 s, got {period}")
-    lo, hi = theta_bounds_deg
-    if not lo < hi:
-        raise ValueError(f"theta_bounds_deg must be (low, high) with low < high, got {theta_bounds_deg}")
-    if qp_solver not in QP_SOLVERS:
-        raise ValueError(f"qp_solver must be one of {QP_SOLVERS}, got {qp_solver!r}")
-    if not isinstance(substeps, (int, np.integer)) or substeps < 1:
-        raise ValueError(f"substeps must be a positive integer, got {substeps!r}")
-    if actuation.frequency != DEFAULT_FREQUENCY and actuation.frequency <= 0:
-        raise ValueError(f"actuation frequency must be > 0 Hz, got {actuation.frequency}")
-    return NMPC(
-        "nmpc",
-        model,
-        int(horizon),
-        int(control_horizon),
-        float(period),
-        (float(lo), float(hi)),
-        weights,
-        qp_solver,
-        int(substeps),
-        sv,
-        actuation,
-        bool(codegen),
-    )
+    return NMPC(model, config_from_options("nmpc", NMPCConfig, options))

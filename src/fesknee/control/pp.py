@@ -205,7 +205,10 @@ class PP:
         return PPGains(lin, _ro(K), _ro(M), Nu + float(K @ Nx), _ro(law), _ro(ff), _ro(Pm))
 
     def operating_point(self, theta_ref: float) -> float:
-        """The linearisation angle [rad] for ``theta_ref`` [rad]: fixed, or the reference clipped to the holdable range."""
+        """The linearisation angle [rad] for ``theta_ref`` [rad]: fixed, or the reference clipped to the holdable range.
+
+        No reference (NaN) gives the passive rest angle.
+        """
         th = theta_ref if self.config.operating is None else self.config.operating
         lo, hi = self.holdable
         return hi if not math.isfinite(th) else lo if th < lo else hi if th > hi else th
