@@ -61,10 +61,31 @@ def test_tracks_mpc_steps_on_full_plant(steps_run):
     assert np.all(steps_run.info["solver_ok"] == 1.0)
 
 
-def test_input_bounds_respected(steps_run):
-    a = steps_run.info["alpha"]
-    assert np.all((a >= 0.0) & (a <= 1.0))
-    assert np.all(steps_run.result.alpha[:, 1] == 0.0)  # never the hamstrings
+def test_raw_qp_solution_within_its_bounds_and_solved(healthy, nmpc):
+    """The QP's own increments (before the update's clip) keep alpha_j + dalpha_j in [0, 1], the soft angle rows
+    hold, and the solver reports success at every sample of a run that moves the knee."""
+    ws = nmpc.workspace()
+    obs = _observations(80)
+    state = nmpc.reset(obs[0])
+    for o in obs:
+        guess = state.A.copy()
+        _, state, info = nmpc.step(state, o)
+        assert info["solver_ok"] == 1.0
+        stats = ws.qp.buf.stats()
+        assert stats["success"] and stats["return_status"] == 1, stats
+        z = ws.qp.res[0][:, 0].copy()
+        lbx, ubx = ws.prepare.res[5][:, 0], ws.prepare.res[6][:, 0]
+        assert np.all(np.isfinite(z))
+        assert np.all(z >= lbx - 1e-7) and np.all(z <= ubx + 1e-7)
+        alphas = guess + z[:-1]  # the planned recruitments, as the QP returned them
+        assert np.all((alphas >= -1e-7) & (alphas <= 1 + 1e-7)) and z[-1] >= -1e-7
+        Az = ws.prepare.res[2] @ z
+        assert np.all(Az >= ws.prepare.res[3][:, 0] - 1e-6) and np.all(Az <= ws.prepare.res[4][:, 0] + 1e-6)
+
+
+def test_never_the_hamstrings(steps_run):
+    assert np.all(steps_run.result.alpha[:, 1] == 0.0)
+    assert np.all(steps_run.info["solver_ok"] == 1.0)
 
 
 def test_soft_angle_bound_holds_against_an_unreachable_reference(healthy, nmpc):
@@ -76,7 +97,7 @@ def test_soft_angle_bound_holds_against_an_unreachable_reference(healthy, nmpc):
     th = simulate_closed_loop(healthy, nmpc, ref, 3.0).result.theta_deg
     assert th[50:].min() > -1.0
     assert abs(th[-50:].mean()) < 1.0  # it still goes as far as allowed
-    unbounded = design(healthy, theta_bounds_deg=(-30.0, 90.0), codegen=False)
+    unbounded = design(healthy, theta_bounds=(np.radians(-30.0), np.radians(90.0)), codegen=False)
     th2 = simulate_closed_loop(healthy, unbounded, ref, 3.0).result.theta_deg
     assert th2[-50:].mean() < -5.0  # the bound is what stopped it
 
@@ -119,8 +140,11 @@ def test_compiled_and_virtual_machine_agree(healthy):
         dict(horizon=0),
         dict(control_horizon=40),
         dict(period=0.0),
-        dict(theta_bounds_deg=(90.0, 0.0)),
+        dict(theta_bounds=(np.pi / 2, 0.0)),
+        dict(theta_bounds=(0.0, 90.0)),  # degrees where radians are expected
         dict(qp_solver="nope"),
+        dict(substeps=0),
+        dict(weights=NMPCWeights(q_theta=-1.0)),
     ],
 )
 def test_bad_options_raise(healthy, bad):
@@ -129,8 +153,39 @@ def test_bad_options_raise(healthy, bad):
 
 
 def test_unknown_option_raises(healthy):
-    with pytest.raises(ValueError, match="no option"):
-        make_controller("nmpc", healthy, horizn=20)
+    for bad in ("horizn", "period", "theta_bounds_deg"):
+        with pytest.raises(ValueError, match="no option"):
+            make_controller("nmpc", healthy, **{bad: 1})
+
+
+def test_the_observation_period_is_the_prediction_step(healthy, nmpc):
+    obs = _observations(5)
+    s = nmpc.reset(obs[0])
+    a = nmpc.step(s, obs[0])[2]["u"]
+    o2 = Observation(obs[0].t, obs[0].theta, obs[0].theta_ref, 0.0, 0.02)
+    b = nmpc.step(s, o2)[2]["u"]
+    assert abs(a - b) > 1e-3
+    run = simulate_closed_loop(healthy, nmpc, lambda t: np.radians(90.0 if t < 0.5 else 50.0), 3.0, period=0.02)
+    m = tracking_metrics(run)
+    assert m["settling_time_s"][0] is not None and m["steady_state_error_deg"] < 0.5
+
+
+def test_no_reference_sends_nothing_and_keeps_estimating(healthy, nmpc):
+    """No reference while the relaxed shank swings (a real passive run): nothing sent, the EKF follows."""
+    run = simulate_closed_loop(healthy, nmpc, lambda t: float("nan"), 2.0, theta0_deg=60.0)
+    assert np.all(run.result.stim == 0.0)
+    assert np.all(run.info["alpha"] == 0.0) and np.all(run.info["solver_ok"] == 1.0)
+    obs = [Observation(0.01 * k, float(np.radians(th)), float("nan")) for k, th in enumerate(run.result.theta_deg)]
+    s = nmpc.reset(obs[0])
+    for o in obs:
+        _, s, _ = nmpc.step(s, o)
+    assert abs(np.degrees(s.x[2]) - run.result.theta_deg[-1]) < 1.0  # the EKF followed the angle
+    assert np.all(s.A == 0.0)
+
+
+def test_default_control_horizon_is_the_chapters(healthy):
+    assert design(healthy, codegen=False).config.control_horizon == 10
+    assert design(healthy, horizon=6, codegen=False).config.control_horizon == 6
 
 
 def test_weights_change_the_response(healthy):

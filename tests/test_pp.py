@@ -1,4 +1,4 @@
-"""Pole placement: the linear design has the requested poles; the loop converges on the full plant."""
+"""Pole placement (``pp``, ``pp-classic``): the requested poles, the static pre-gain, the loops on the full plant."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import pytest
 
 from fesknee.control.base import Observation
 from fesknee.control.estimator import estimator_poles
-from fesknee.control.pp import design
+from fesknee.control.pp import PPState, design, design_classic
 from fesknee.simulation.closed_loop import simulate_closed_loop
 from fesknee.simulation.metrics import tracking_metrics
 from fesknee.studies.scenarios import load_scenario
@@ -27,7 +27,7 @@ def _sorted(z):
 @pytest.mark.parametrize("deg", [30.0, 45.0, 60.0, 90.0])
 def test_closed_loop_eigenvalues_are_the_requested_poles(healthy, poles, observer_poles, deg):
     c = design(healthy, poles=poles, observer_poles=observer_poles)
-    g = c.gains(c.operating_point(np.radians(deg)))
+    g = c.gains(c.operating_point(np.radians(deg)), 0.01)
     Ts = g.lin.period
     z = np.linalg.eigvals(g.lin.A - np.outer(g.lin.B, g.K))
     assert np.allclose(_sorted(z), _sorted(np.exp(np.array(poles) * Ts)), atol=1e-8)
@@ -73,7 +73,7 @@ def test_converges_on_extension_45(extension_run):
 
 
 def test_fixed_linearisation_also_converges(healthy):
-    run = _run(healthy, "extension-45", controller=design(healthy, operating_deg=45.0))
+    run = _run(healthy, "extension-45", controller=design(healthy, operating=np.radians(45.0)))
     m = tracking_metrics(run)
     assert m["settling_time_s"][0] is not None and m["steady_state_error_deg"] < 0.5
 
@@ -111,9 +111,78 @@ def test_deterministic_and_reset(healthy):
         dict(poles=(-1.0, -2.0)),
         dict(poles=(1.0, -2.0, -3.0)),
         dict(observer_poles=(-30.0, -35.0, -40.0)),
-        dict(period=0.0),
+        dict(poles=(-1.0 + 1j, -1.0 + 1j, -3.0)),
+        dict(poles=(-1.0, float("nan"), -3.0)),
+        dict(operating=45.0),  # degrees where radians are expected
+        dict(sv="other"),
     ],
 )
 def test_bad_options_raise(healthy, bad):
     with pytest.raises(ValueError):
         design(healthy, **bad)
+
+
+def test_no_period_option(healthy):
+    with pytest.raises(ValueError, match="no option"):
+        design(healthy, period=0.01)
+    with pytest.raises(ValueError, match="no option"):
+        design_classic(healthy, operating_deg=45.0)
+    with pytest.raises(ValueError, match="fixed design"):
+        design_classic(healthy, operating=None)
+
+
+# -- pp-classic: the chapter's classical reference ----------------------------------------------------------
+@pytest.fixture(scope="module")
+def classic(healthy):
+    return design_classic(healthy)
+
+
+def test_classic_is_one_design_at_45_deg_with_the_requested_poles(healthy, classic):
+    assert classic.name == "pp-classic" and not classic.config.disturbance
+    for deg in (30.0, 60.0, 90.0, float("nan")):
+        assert classic.operating_point(np.radians(deg)) == pytest.approx(np.radians(45.0))
+    g = classic.gains(np.radians(45.0), 0.01)
+    Ts = g.lin.period
+    z = np.linalg.eigvals(g.lin.A - np.outer(g.lin.B, g.K))
+    assert np.allclose(_sorted(z), _sorted(np.exp(np.array(classic.config.poles) * Ts)), atol=1e-8)
+    zo = estimator_poles(g.lin, g.M)  # the three placed poles and the unobserved disturbance at z = 1
+    expected = np.append(np.exp(np.array(classic.config.observer_poles) * Ts), 1.0)
+    assert np.allclose(_sorted(zo), _sorted(expected), atol=1e-8)
+    assert g.M[3] == 0.0
+
+
+def test_classic_never_relinearises(healthy, classic):
+    sc = load_scenario("mpc-steps")
+    classic.cache.clear()
+    simulate_closed_loop(healthy, classic, lambda t: np.radians(sc.reference_deg(t)), 7.0)
+    assert len(classic.cache) == 1  # one (45 deg, 10 ms) design for 90, 45 and 60 deg references
+
+
+def test_static_pre_gain_gives_unit_dc_gain_on_its_linear_model(classic):
+    """Franklin-Powell N-bar: on the linear model at 45 deg, the loop with its observer settles at the reference."""
+    g = classic.gains(np.radians(45.0), 0.01)
+    lin = g.lin
+    for ref_deg in (40.0, 50.0):
+        x = lin.x_op.copy()
+        st = (0.0, float(lin.x_op[1]), 0.0, 0.0)
+        for _ in range(1500):
+            obs = Observation(0.0, float(x[1]), np.radians(ref_deg))
+            cmd, new, info = classic.step(PPState(st, np.radians(45.0)), obs)
+            alpha = info["alpha"]
+            st = new.estimate
+            x = lin.x_op + lin.A @ (x - lin.x_op) + lin.B * (alpha - lin.alpha_op)
+        assert np.degrees(x[1]) == pytest.approx(ref_deg, abs=1e-6)
+        # the law in Franklin-Powell form: alpha = alpha_op + N-bar (theta_d - theta_op) - K (x - x_op)
+        nbar = lin.alpha_op + g.Nbar * (np.radians(ref_deg) - lin.theta_op) - g.K @ (x - lin.x_op)
+        assert alpha == pytest.approx(nbar, abs=1e-6)
+
+
+def test_classic_on_the_full_plant_settles_with_the_offset_of_its_fixed_model(healthy, classic):
+    """extension-45 on the nominal plant: converges without saturating; without a disturbance state the
+    reduced model's error leaves a small offset that ``pp`` (disturbance state) does not have."""
+    run = _run(healthy, "extension-45", controller=classic)
+    m = tracking_metrics(run)
+    assert m["settling_time_s"][0] is not None
+    assert 0.05 < m["steady_state_error_deg"] < 2.0
+    assert m["steady_state_error_deg"] > 10 * tracking_metrics(_run(healthy, "extension-45"))["steady_state_error_deg"]
+    assert np.all(run.info["solver_ok"] == 1.0)
