@@ -72,6 +72,8 @@ banner), qrqp is about 4x slower, OSQP (first order) often stops at its iteratio
 the condensed QP. DAQP is the default."""
 NZ = 5
 _QP_TOL = 1e-6
+_MISSING_SD = 1e8
+"""Angle noise sd [rad] standing for a missing sample in the EKF correction (gain ~ 1e-16)."""
 """Largest bound violation [rad or -] of a QP solution taken as a success."""
 STATUS_OK, STATUS_QP_FAILED, STATUS_NON_FINITE, STATUS_RESTARTED = 0, 1, 2, 3
 """Internal step outcomes: success; QP failed (the shifted plan applied); non-finite α (nothing sent);
@@ -452,6 +454,7 @@ class _Workspace:
         # Inputs that depend only on the design: parameters, weights, frequency, bounds.
         pr.args[7][:, 0] = param_vector(model)
         pr.args[8][:, 0] = cfg.weights.vector()
+        self.angle_sd = float(cfg.weights.angle_sd)
         pr.args[9][0, 0] = cfg.actuation.frequency
         pr.args[11][:, 0] = cfg.theta_bounds
         # Wire the three functions together in memory: QP data, solution and guess are never copied.
@@ -522,7 +525,10 @@ class NMPC:
         a = pr.args
         a[0][:, 0] = state.x
         a[1][:] = state.P
-        a[2][0, 0] = obs.theta
+        measured = math.isfinite(obs.theta)
+        # a missing sample: no correction (the measurement's variance made huge for this sample only)
+        a[2][0, 0] = obs.theta if measured else (state.x[2] if math.isfinite(state.x[2]) else 0.0)
+        a[8][11, 0] = ws.angle_sd if measured else _MISSING_SD
         a[3][:] = state.S
         a[4][:, 0] = state.A if has_ref else 0.0  # no reference: the plan is "nothing", no QP
         a[5][0, 0] = state.alpha
