@@ -5,10 +5,11 @@ Needs the ``bench`` extra (do-mpc); without it the do-mpc rows are skipped.
 
 Sections written between markers in ``BENCHMARKS.md`` (other sections kept):
 
-- ``realtime-controllers``: per-step time (median, p99, max) of ``mpc``,
-  ``nmpc`` and do-mpc's NMPC on the same reduced model, horizon, weights and
-  bounds, closed loop on ``mpc-steps`` (full-model plant, healthy subject),
-  with the tracking of each; ratios to do-mpc;
+- ``realtime-controllers``: per-step time (median, p99, max) of ``mpc``
+  (DAQP and OSQP), ``pp``, ``pp-classic``, ``nmpc`` and do-mpc's NMPC on the same
+  reduced model, horizon, weights and bounds, closed loop on ``mpc-steps``
+  (full-model plant, healthy subject), with the tracking of each; ratios to do-mpc;
+- ``realtime-batched``: batched controller steps, time per plant against N;
 - ``realtime-simulation``: simulated seconds per wall second of one
   closed-loop full-model run (several controllers, and the plant alone), of
   the previous (committed) simulator, and of batches;
@@ -22,6 +23,7 @@ ratios (measured side by side) are the figures to compare, not lone times.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib.util
 import os
 import platform
@@ -39,8 +41,8 @@ sys.path.insert(0, str(ROOT / "src"))
 
 from fesknee.control.actuation import Actuation, alpha_to_stim  # noqa: E402
 from fesknee.control.base import Observation  # noqa: E402
-from fesknee.control.nmpc import NMPCWeights, _discrete_model  # noqa: E402
-from fesknee.control.nmpc import design as nmpc_design
+from fesknee.control.nmpc import NMPCWeights, discrete_model  # noqa: E402
+from fesknee.control.nmpc import design as nmpc_design  # noqa: E402
 from fesknee.control.registry import controller_names, make_controller  # noqa: E402
 from fesknee.model.knee import param_vector  # noqa: E402
 from fesknee.model.params import load_subject  # noqa: E402
@@ -52,7 +54,8 @@ from fesknee.simulation.metrics import tracking_metrics  # noqa: E402
 from fesknee.studies.scenarios import load_scenario  # noqa: E402
 
 OUT = ROOT / "BENCHMARKS.md"
-NMPC_DEFAULT = "`nmpc` (RTI, default: Nu = Hp = 30, the do-mpc problem)"
+NMPC_DEFAULT = "`nmpc` (RTI, default: Nu = 10, the chapter's Hu)"
+NMPC_FULL = "`nmpc` (RTI, Nu = Hp = 30: the problem do-mpc solves)"
 
 
 # -- helpers -------------------------------------------------------------------------------------
@@ -125,7 +128,8 @@ class Timed:
 
 def nmpc_breakdown(c, s, ref, duration) -> dict:
     """Median and p99 time [ms] of each part of an ``nmpc`` step: the three generated calls and the rest."""
-    fns = c._fns
+    ws = c.workspace()
+    fns = {"prepare": ws.prepare, "qp": ws.qp, "update": ws.update}
     acc = {k: [] for k in ("prepare", "qp", "update")}
     saved = {}
     for key in acc:
@@ -157,12 +161,12 @@ class EKF:
     """The EKF of :mod:`fesknee.control.nmpc` (same model, noise and form), in plain numpy + CasADi."""
 
     def __init__(self, subject, weights: NMPCWeights, period, frequency=40.0, substeps=2):
-        F = _discrete_model(substeps, "resolved")
+        F = discrete_model(substeps, "resolved")
         xa, a = ca.SX.sym("xa", 5), ca.SX.sym("a")
         fa = ca.vertcat(F(xa[:4], a, xa[4], param_vector(subject), frequency, period), xa[4])
         self.f = ca.Function("ekf_f", [xa, a], [fa, ca.jacobian(fa, xa)])
         self.Q = np.diag(np.asarray(weights.ekf_sd) ** 2)
-        self.R = np.radians(weights.angle_sd_deg) ** 2
+        self.R = weights.angle_sd**2
 
     def reset(self, theta, sd):
         P0 = np.diag([100.0, 50.0, np.radians(1.0), 0.2, 2.0]) ** 2 + np.diag(np.asarray(sd) ** 2)
@@ -192,12 +196,14 @@ class DoMPCController:
 
     name = "do-mpc"
 
-    def __init__(self, subject, horizon=30, period=0.01, weights=NMPCWeights(), bounds_deg=(0.0, 90.0)):
+    def __init__(self, subject, horizon=30, period=0.01, weights=None, bounds_deg=(0.0, 90.0)):
         import do_mpc
+
+        weights = weights or NMPCWeights()
 
         self.subject, self.weights, self.period = subject, weights, period
         self.ekf = EKF(subject, weights, period)
-        F = _discrete_model(2, "resolved")
+        F = discrete_model(2, "resolved")
         model = do_mpc.model.Model("discrete", "SX")
         x = model.set_variable("_x", "x", (4, 1))
         alpha = model.set_variable("_u", "alpha")
@@ -270,18 +276,17 @@ def bench_controllers(quick: bool) -> tuple[str, dict]:
     sc = load_scenario("mpc-steps")
     duration = 4.0 if quick else sc.duration
     ref = fast_reference(sc)
-    rows = []
     entries = []
-    if "mpc" in controller_names():
-        entries.append(("`mpc` (linear MPC, OSQP)", lambda: make_controller("mpc", s)))
+    entries.append(("`mpc` (linear MPC, condensed QP, DAQP: the default)", lambda: make_controller("mpc", s)))
+    entries.append(('`mpc`, qp_solver="osqp"', lambda: make_controller("mpc", s, qp_solver="osqp")))
+    entries.append(("`pp`", lambda: make_controller("pp", s)))
+    entries.append(("`pp-classic`", lambda: make_controller("pp-classic", s)))
     entries.append((NMPC_DEFAULT, lambda: nmpc_design(s)))
-    entries.append(("`nmpc` (RTI, Nu = 10: move blocking)", lambda: nmpc_design(s, control_horizon=10)))
+    entries.append((NMPC_FULL, lambda: nmpc_design(s, control_horizon=30)))
     have_dompc = importlib.util.find_spec("do_mpc") is not None
     if have_dompc:
-        try:
+        with contextlib.suppress(AttributeError):
             ca.GlobalOptions.setNumpyMode(-1)  # do-mpc calls numpy on CasADi values: keep legacy, quietly
-        except AttributeError:
-            pass
     if have_dompc:
         entries.append(("do-mpc NMPC (IPOPT, warm start)", lambda: DoMPCController(s)))
     results = {}
@@ -323,7 +328,8 @@ def bench_controllers(quick: bool) -> tuple[str, dict]:
         f"Closed loop on the full-model plant (healthy subject, {duration:g} s, Ts = 10 ms, Hp = 30, "
         "alpha in [0, 1], theta in [0, 90] deg soft). Step = the whole controller step (estimator + "
         "linearisation + QP/NLP), timed by the benchmark around `step`; solve = the controller's own "
-        "`solve_time_ms` (for `mpc` the OSQP call only, for `nmpc` the whole step, for do-mpc `make_step`). "
+        "`solve_time_ms` (for `mpc` the QP update and solve only, for `nmpc` the whole step, for do-mpc "
+        "`make_step`). "
         "`nmpc` and do-mpc share the model (reduced, RK4 2 substeps), weights (NMPCWeights defaults), "
         "bounds and EKF; do-mpc solves the NLP to convergence with IPOPT every sample, `nmpc` takes "
         "one Gauss-Newton SQP step (DAQP on the condensed QP).",
@@ -344,24 +350,30 @@ def bench_controllers(quick: bool) -> tuple[str, dict]:
         )
     if not have_dompc:
         lines += ["", "do-mpc is not installed (`pip install do-mpc`, the `bench` extra): its rows are skipped."]
+    tgt = []
+    lm = next((v for k, v in results.items() if k.startswith("`mpc` (")), None)
+    if lm:
+        tgt.append(
+            f"`mpc` median {1e3 * lm['step']['median']:.0f} us (target <= 50 us: "
+            f"{'met' if lm['step']['median'] <= 0.05 else 'MISSED'}), p99 {1e3 * lm['step']['p99']:.0f} us "
+            f"(target <= 200 us: {'met' if lm['step']['p99'] <= 0.2 else 'MISSED'})"
+        )
     nm = results.get(NMPC_DEFAULT)
     if nm:
-        tgt = [
-            f"median {nm['step']['median']:.3f} ms (target <= 2 ms: "
-            f"{'met' if nm['step']['median'] <= 2 else 'MISSED by %.2f ms' % (nm['step']['median'] - 2)})",
-            f"p99 {nm['step']['p99']:.3f} ms (target <= 5 ms: "
-            f"{'met' if nm['step']['p99'] <= 5 else 'MISSED by %.2f ms' % (nm['step']['p99'] - 5)})",
-        ]
+        tgt.append(
+            f"`nmpc` median {nm['step']['median']:.3f} ms (target <= 0.1 ms: "
+            f"{'met' if nm['step']['median'] <= 0.1 else 'MISSED by %.3f ms' % (nm['step']['median'] - 0.1)})"
+        )
         if dompc:
-            ratio = dompc["step"]["median"] / nm["step"]["median"]
+            full = results.get(NMPC_FULL, nm)
+            ratio = dompc["step"]["median"] / full["step"]["median"]
+            tgt.append(f"`nmpc` on do-mpc's problem (Nu = 30) {ratio:.0f}x faster than do-mpc's median")
             tgt.append(
-                f"{ratio:.0f}x faster than do-mpc's median (target >= 10x: {'met' if ratio >= 10 else 'MISSED'})"
+                f"its RMSE {full['rmse']:.3f} deg against do-mpc's {dompc['rmse']:.3f} deg "
+                f"({'equal or better' if full['rmse'] <= dompc['rmse'] + 1e-3 else 'worse'})"
             )
-            tgt.append(
-                f"RMSE {nm['rmse']:.3f} deg against do-mpc's {dompc['rmse']:.3f} deg "
-                f"({'equal or better' if nm['rmse'] <= dompc['rmse'] + 1e-3 else 'worse'})"
-            )
-        lines += ["", "Targets (`nmpc`, default): " + "; ".join(tgt) + "."]
+    if tgt:
+        lines += ["", "Targets: " + "; ".join(tgt) + "."]
     # QP solver of nmpc, by measurement
     from fesknee.control.nmpc import QP_SOLVERS
 
@@ -393,7 +405,7 @@ def bench_controllers(quick: bool) -> tuple[str, dict]:
     ]
     lines += [
         "",
-        f"Design (build + first compile or cache load) times [s]: "
+        "Design (build + first compile or cache load) times [s]: "
         + ", ".join(f"{k.split(' ')[0]} {v['design']:.1f}" for k, v in results.items())
         + ".",
     ]
@@ -471,7 +483,7 @@ def _profile_split(fn, top=8):
     fn()
     pr.disable()
     tot: dict[str, float] = {}
-    for (file, _, name), (_, _, tt, _, _) in pstats.Stats(pr).stats.items():
+    for (file, _, _name), (_, _, tt, _, _) in pstats.Stats(pr).stats.items():
         if "/src/fesknee/" in file:
             key = "`" + file.split("/src/fesknee/")[-1] + "`"
         elif file == "~":
@@ -535,7 +547,7 @@ def bench_simulation(quick: bool) -> tuple[str, dict]:
     cpu_batch1 = _CPU["last"]
     base = None
     for label, c in ctrls:
-        t = _best_of(lambda: simulate_closed_loop(s, c, ref, T, theta0_deg=90.0), 2)
+        t = _best_of(lambda c=c: simulate_closed_loop(s, c, ref, T, theta0_deg=90.0), 2)
         res[label] = T / t
         base = base or t
         rows.append((label, T / t, T / _CPU["last"], f"{base / t:.2f}x of the constant-controller loop"))
@@ -670,15 +682,69 @@ def bench_montecarlo(quick: bool) -> tuple[str, dict]:
     return "\n".join(lines), res
 
 
+def bench_batched(quick: bool) -> tuple[str, dict]:
+    """Batched controller steps: time per plant against N, beside the scalar step of the same controller."""
+    from fesknee.control.base import ObservationBatch, as_batch
+
+    s = load_subject("healthy")
+    Ns = [1, 10, 100] if quick else [1, 10, 100, 1000]
+    reps = 20 if quick else 50
+    names = [("mpc", {}), ("pp", {}), ("pp-classic", {}), ("nmpc", {})]
+    rng = np.random.default_rng(0)
+    lines = [
+        "## Batched controller steps: time per plant against N",
+        "",
+        "`step_batch` of N controllers in lockstep (explicit batched state), at samples of the 90 -> 45 deg "
+        "transient with a different measured angle per plant (best of 3 runs of "
+        f"{reps} consecutive samples), beside N scalar `step` calls. `mpc`: vectorised estimator, target "
+        "and QP data, the N QPs solved by DAQP in a loop (faster here than proxsuite's `solve_in_parallel`, "
+        "`benchmarks/qp_batch.py`); `pp`, `pp-classic`: numpy over N; `nmpc`: the real-time iterations "
+        "in a loop over the shared generated functions (faster than CasADi `map`, `docs/control-mpc-pp.md`).",
+        "",
+        "| controller | N | batched [us per plant per sample] | scalar steps [us per plant per sample] | ratio |",
+        "|---|---|---|---|---|",
+    ]
+    res: dict = {}
+    for name, opts in names:
+        c = make_controller(name, s, **opts)
+        batch = as_batch(c)
+        for n in Ns:
+            theta0 = np.radians(90.0 - 5.0 * rng.random(n))
+            seq = [
+                ObservationBatch(0.01 * k, theta0 - np.radians(0.3 * k), np.full(n, np.radians(45.0)), np.zeros(n))
+                for k in range(reps)
+            ]
+
+            def run_batch(seq=seq, batch=batch):
+                st = batch.reset_batch(seq[0])
+                for o in seq:
+                    _, st, _ = batch.step_batch(st, o)
+
+            def run_scalar(seq=seq, c=c, n=n):
+                sts = [c.reset(seq[0].item(i)) for i in range(n)]
+                for o in seq:
+                    for i in range(n):
+                        _, sts[i], _ = c.step(sts[i], o.item(i))
+
+            run_batch()  # warm-up (linearisations, solvers)
+            tb = _best_of(run_batch, 3) / (reps * n) * 1e6
+            ts = _best_of(run_scalar, 1 if n >= 1000 else 3) / (reps * n) * 1e6
+            res[(name, n)] = (tb, ts)
+            lines.append(f"| `{name}` | {n} | {tb:.1f} | {ts:.1f} | {ts / tb:.2f}x |")
+            print(f"  batched {name} N={n}: {tb:.1f} us/plant (scalar {ts:.1f})", flush=True)
+    return "\n".join(lines), res
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="short runs (smoke test), figures not representative")
-    ap.add_argument("--only", choices=["controllers", "simulation", "montecarlo"], action="append")
+    ap.add_argument("--only", choices=["controllers", "batched", "simulation", "montecarlo"], action="append")
     args = ap.parse_args(argv)
-    todo = args.only or ["controllers", "simulation", "montecarlo"]
+    todo = args.only or ["controllers", "batched", "simulation", "montecarlo"]
     stamp = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     for name, fn in [
         ("controllers", bench_controllers),
+        ("batched", bench_batched),
         ("simulation", bench_simulation),
         ("montecarlo", bench_montecarlo),
     ]:
