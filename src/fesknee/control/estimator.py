@@ -12,9 +12,8 @@ a placed observer gain (:func:`observer_gain`, pole placement)::
     x̂(k|k)   = x̂(k|k-1) + M (θ_k - C x̂(k|k-1))                (correct)
     x̂(k+1|k) = x_op + A (x̂(k|k) - x_op) + B (α_k - α_op) + E d̂  (predict)
 
-Estimates are absolute (N, rad, rad/s, N m), so a new linearisation needs no
-change of coordinates. :class:`DesignCache` is the controllers' explicit,
-bounded cache of per-(angle, period) designs. Why and how: ``docs/control-mpc-pp.md``.
+Estimates are absolute (N, rad, rad/s, N m): a new linearisation needs no change of coordinates.
+:class:`DesignCache` is the controllers' bounded cache of designs. See ``docs/control-mpc-pp.md``.
 
 Examples
 --------

@@ -10,15 +10,12 @@ Every sample, in U = (α_0 .. α_{Hu-1}) (held after Hu) and one slack s >= 0::
          + Σ_{i<Hu} r_Δ (α_i - α_{i-1})² + ρ₁ s + ρ₂ s²
     s.t. 0 <= α_i <= 1,   θ_min - s <= θ_i <= θ_max + s  (i = constraint_start .. Hp)
 
-Q = diag(0, q_θ, q_ω), P the discrete Riccati solution of (A, B, Q, r). The
-states are eliminated (condensed QP: Hu + 1 variables, simple bounds and
-2 (Hp - constraint_start + 1) rows) and the QP solved by DAQP (dual active set,
-cold start: the working set is rewritten before every solve) or OSQP
-(``qp_solver="osqp"``, warm start carried in the state). Per (operating angle,
-period), its matrices -- the estimator, the target map and the QP's linear
-term and bounds as fixed matrix products of (x̂, d̂, θ_d, α_prev, 1) -- and its
-solver workspace live in a :class:`~fesknee.control.estimator.DesignCache`.
-Weights, tuning and measured results: ``docs/control-mpc-pp.md``.
+Q = diag(0, q_θ, q_ω), P the discrete Riccati solution of (A, B, Q, r). The states are
+eliminated (condensed QP: Hu + 1 variables, 2 (Hp - constraint_start + 1) rows), solved by
+DAQP (cold start: the working set is rewritten before every solve) or OSQP (``qp_solver``;
+warm start in the state). Per (operating angle, period) the matrices -- estimator, target
+map, QP data as fixed products of (x̂, d̂, θ_d, α_prev, 1) -- and the solver workspace live
+in a :class:`~fesknee.control.estimator.DesignCache`. Tuning and results: ``docs/control-mpc-pp.md``.
 
 >>> import numpy as np
 >>> from fesknee.model.params import load_subject

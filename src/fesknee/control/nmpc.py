@@ -13,15 +13,12 @@ al. 2005): linearise along the shifted guess (CasADi AD), condense to a dense
 QP in the Nu increments and ε, solve it (``qp_solver``, default DAQP), take the
 full step. The EKF estimates (K, F, θ, ω, d) from θ alone (current-estimator form).
 
-The three parts of a step -- ``prepare`` (EKF correction, linearisation,
-condensing), the QP, ``update`` (step, shift, EKF prediction) -- are CasADi
-functions called through their buffer interface, generated C when a compiler
-is there (:mod:`fesknee._codegen`). The built functions are kept in a
-:class:`FunctionCache` (pure: keyed by the problem's structure); the buffers
-in the design's :class:`~fesknee.control.estimator.DesignCache` (scratch,
-overwritten every step). The state (:class:`NMPCState`) carries the estimate,
-the guess and the QP's multipliers; ``reset`` clears them. Weights and
-measured results: ``docs/control-mpc-pp.md``.
+A step's three parts -- ``prepare`` (EKF correction, linearisation, condensing), the QP,
+``update`` (step, shift, EKF prediction) -- are CasADi functions called through their buffer
+interface, generated C when a compiler is there (:mod:`fesknee._codegen`), kept in a pure
+:class:`FunctionCache` (keyed by structure); their buffers are scratch in the design's
+:class:`~fesknee.control.estimator.DesignCache`. :class:`NMPCState` carries the estimate, the
+guess and the QP's multipliers; ``reset`` clears them. Weights, results: ``docs/control-mpc-pp.md``.
 
 >>> import numpy as np
 >>> from fesknee.model.params import load_subject
