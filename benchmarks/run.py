@@ -732,6 +732,26 @@ def bench_batched(quick: bool) -> tuple[str, dict]:
             res[(name, n)] = (tb, ts)
             lines.append(f"| `{name}` | {n} | {tb:.1f} | {ts:.1f} | {ts / tb:.2f}x |")
             print(f"  batched {name} N={n}: {tb:.1f} us/plant (scalar {ts:.1f})", flush=True)
+    # nmpc: CasADi map over N of the linearisation/condensing (prepare) against a loop of buffered calls
+    ws = make_controller("nmpc", s).workspace()
+    n = Ns[-1] if quick else 100
+    fm = ws.prepare.f.map(n, "serial")
+    args = [np.tile(a, (1, n)) for a in ws.prepare.args]
+    fm(*args)
+    t_map = _best_of(lambda: fm(*args), 3) / n * 1e6
+
+    def loop(ev=ws.prepare.ev, n=n):
+        for _ in range(n):
+            ev()
+
+    t_loop = _best_of(loop, 3) / n * 1e6
+    res["nmpc prepare map"], res["nmpc prepare loop"] = t_map, t_loop
+    lines += [
+        "",
+        f"`nmpc`'s `prepare` (EKF correction, linearisation, condensing) for N = {n}: CasADi `map` "
+        f"{t_map:.1f} us per plant, a loop of buffered calls {t_loop:.1f} us per plant "
+        f"({'the loop is kept' if t_loop <= t_map else 'map is faster: revisit step_batch'}).",
+    ]
     return "\n".join(lines), res
 
 
