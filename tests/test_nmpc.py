@@ -8,9 +8,9 @@ import pytest
 from fesknee.control.base import Controller, Observation
 from fesknee.control.nmpc import NMPCWeights, design
 from fesknee.control.registry import make_controller
-from fesknee.simulation.closed_loop import simulate_closed_loop
 from fesknee.simulation.metrics import tracking_metrics
 from fesknee.studies.scenarios import load_scenario
+from fesknee.studies.simulate import simulate_closed_loop
 
 
 @pytest.fixture(scope="module")
@@ -24,7 +24,11 @@ def nmpc(healthy):
 def steps_run(healthy, nmpc):
     sc = load_scenario("mpc-steps")
     return simulate_closed_loop(
-        healthy, nmpc, lambda t: float(np.radians(sc.reference_deg(t))), sc.duration, theta0_deg=sc.theta0_deg
+        healthy,
+        nmpc,
+        lambda t: float(np.radians(sc.reference_deg(t))),
+        sc.duration,
+        theta0=float(np.radians(sc.theta0_deg)),
     )
 
 
@@ -172,7 +176,7 @@ def test_the_observation_period_is_the_prediction_step(healthy, nmpc):
 
 def test_no_reference_sends_nothing_and_keeps_estimating(healthy, nmpc):
     """No reference while the relaxed shank swings (a real passive run): nothing sent, the EKF follows."""
-    run = simulate_closed_loop(healthy, nmpc, lambda t: float("nan"), 2.0, theta0_deg=60.0)
+    run = simulate_closed_loop(healthy, nmpc, lambda t: float("nan"), 2.0, theta0=np.radians(60.0))
     assert np.all(run.result.stim == 0.0)
     assert np.all(run.info["alpha"] == 0.0) and np.all(run.info["solver_ok"] == 1.0)
     obs = [Observation(0.01 * k, float(np.radians(th)), float("nan")) for k, th in enumerate(run.result.theta_deg)]
