@@ -41,10 +41,10 @@ import casadi as ca
 import numpy as np
 
 from .._codegen import fast_function
+from ..model._math import rk4_expr
 from ..model.knee import N_PARAMS, param_vector
 from ..model.params import Subject
 from ..model.reduced import REDUCED_RHS, SV_MODES
-from ..simulation.integrate import rk4_expr
 from .actuation import Actuation, signed_to_array, signed_to_command
 from .base import Observation, ObservationBatch
 from .config import check_angle_bounds, check_int, check_nonnegative, config_from_options
@@ -124,7 +124,8 @@ _NW = 12
 def discrete_model(substeps: int, sv: str) -> ca.Function:
     """SX function (x(4), alpha, d, p, f, Ts) -> x after Ts: ``substeps`` RK4 steps of the reduced model.
 
-    The RK4 formula is :func:`fesknee.simulation.integrate.rk4_expr` (the one in fesknee).
+    The RK4 formula is :func:`fesknee.model._math.rk4_expr` (the one in fesknee, re-exported by
+    :mod:`fesknee.simulation.integrate`).
     """
     x = ca.SX.sym("x", 4)
     a, d, f, ts = ca.SX.sym("a"), ca.SX.sym("d"), ca.SX.sym("f"), ca.SX.sym("ts")
