@@ -155,7 +155,14 @@ def test_classic_never_relinearises(healthy, classic):
     sc = load_scenario("mpc-steps")
     classic.cache.clear()
     simulate_closed_loop(healthy, classic, lambda t: np.radians(sc.reference_deg(t)), 7.0)
-    assert len(classic.cache) == 1  # one (45 deg, 10 ms) design for 90, 45 and 60 deg references
+    # one (45 deg, 10 ms) design for the 90, 45 and 60 deg references ...
+    assert list(classic.cache._entries) == [(np.radians(45.0), 0.01)]
+    # ... also through the scalar step
+    classic.cache.clear()
+    state = classic.reset(Observation(0.0, np.radians(90.0), np.radians(90.0)))
+    for k, ref in enumerate((90.0, 45.0, 60.0, float("nan"), 30.0)):
+        _, state, _ = classic.step(state, Observation(0.01 * k, np.radians(80.0), np.radians(ref)))
+    assert list(classic.cache._entries) == [(np.radians(45.0), 0.01)]
 
 
 def test_static_pre_gain_gives_unit_dc_gain_on_its_linear_model(classic):
