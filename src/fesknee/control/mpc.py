@@ -409,7 +409,12 @@ class MPC:
         return MPCBatchState(_ro(est), _ro(np.zeros(n)), _ro(np.full(n, np.nan)), _ro(ops), None)
 
     def step_batch(self, state: MPCBatchState, obs: ObservationBatch):
-        """:meth:`step` of N plants: vectorised estimator and target, the N QPs in a loop."""
+        """:meth:`step` of N plants: vectorised estimator and target, the N QPs in a loop.
+
+        N = 1 (a single run through the batched loop) takes the scalar step: the same numbers, less overhead.
+        """
+        if obs.n == 1:
+            return self._step_one(state, obs)
         t0 = time.perf_counter()
         ref = np.asarray(obs.theta_ref, dtype=float)
         theta = np.asarray(obs.theta, dtype=float)
@@ -488,6 +493,26 @@ class MPC:
             "relinearized": relin.astype(float),
         }
         return commands, new, info
+
+    def _step_one(self, state: MPCBatchState, obs: ObservationBatch):
+        ref0 = float(state.theta_ref[0])
+        one = MPCState(
+            tuple(state.estimate[0].tolist()),
+            float(state.alpha_prev[0]),
+            None if math.isnan(ref0) else ref0,
+            float(state.theta_op[0]),
+            None if state.warm is None else state.warm[0],
+        )
+        (q, h), new, info = self.step(one, obs.item(0))
+        cmds = np.array([[[q.current, q.pulse_width, q.frequency], [h.current, h.pulse_width, h.frequency]]])
+        batch = MPCBatchState(
+            _ro(np.array([new.estimate])),
+            _ro(np.array([new.alpha_prev])),
+            _ro(np.array([math.nan if new.theta_ref is None else new.theta_ref])),
+            _ro(np.array([new.theta_op])),
+            None if new.warm is None else (new.warm,),
+        )
+        return cmds, batch, {k: np.array([v]) for k, v in info.items()}
 
 
 def _ro(a: np.ndarray) -> np.ndarray:

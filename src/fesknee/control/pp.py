@@ -257,7 +257,14 @@ class PP:
         return PPBatchState(_ro(est), _ro(ops))
 
     def step_batch(self, state: PPBatchState, obs: ObservationBatch):
-        """:meth:`step` of N plants, vectorised (one group per operating angle)."""
+        """:meth:`step` of N plants, vectorised (one group per operating angle); N = 1 takes the scalar step."""
+        if obs.n == 1:
+            (q, h), one, info = self.step(
+                PPState(tuple(state.estimate[0].tolist()), float(state.theta_op[0])), obs.item(0)
+            )
+            cmds = np.array([[[q.current, q.pulse_width, q.frequency], [h.current, h.pulse_width, h.frequency]]])
+            new = PPBatchState(_ro(np.array([one.estimate])), _ro(np.array([one.theta_op])))
+            return cmds, new, {k: np.array([v]) for k, v in info.items()}
         ref = np.asarray(obs.theta_ref, dtype=float)
         theta = np.asarray(obs.theta, dtype=float)
         n = ref.shape[0]
