@@ -11,8 +11,6 @@ from fesknee.safety.sensor import SensorConfig
 from fesknee.safety.supervisor import SupervisorConfig
 from fesknee.studies.simulate import simulate_batch, simulate_closed_loop
 
-REF = staticmethod(lambda t: np.radians(90.0 if t < 0.3 else 45.0 if t < 1.2 else 100.0))
-
 
 def ref(t):
     return np.radians(90.0 if t < 0.3 else 45.0 if t < 1.2 else 100.0)
@@ -25,13 +23,14 @@ def plants(healthy):
 
 
 def _same(batch, i, single):
-    np.testing.assert_array_equal(batch.stim[i], single.result.stim)
-    np.testing.assert_allclose(batch.states[i], single.result.states, rtol=1e-12, atol=1e-12)
+    """Equal to rounding (a vectorised controller sums in another order: 1e-9, the issue's bound)."""
+    np.testing.assert_allclose(batch.stim[i], single.result.stim, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(batch.states[i], single.result.states, rtol=1e-9, atol=1e-9)
     assert batch.run(i).events == single.events
     for k, v in single.info.items():
         if k.endswith("time_ms"):
             continue
-        np.testing.assert_array_equal(batch.info[k][i], v, err_msg=k)
+        np.testing.assert_allclose(batch.info[k][i], v, rtol=1e-9, atol=1e-9, err_msg=k)
 
 
 @pytest.mark.parametrize("fault", [None, *FAULT_KINDS])

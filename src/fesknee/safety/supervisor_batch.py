@@ -5,7 +5,7 @@ latch, no soft start), its sample passes every plausibility check, its controlle
 finite command with a successful solve in time, and the stateful envelope would not intervene (the
 command is inside the static envelope, rises within the slew limit, and the angle guard is not
 touching a channel that stimulates). A quiet run's new state is computed with numpy for all quiet
-runs at once; every other run goes through :meth:`Supervisor._step`, the scalar period, with its share
+runs at once; every other run goes through :meth:`~fesknee.safety.supervisor.Supervisor._step`, the scalar period, with its share
 of the controller's batched result. Run i's numbers are therefore :meth:`Supervisor.step`'s for run i
 alone (``tests/test_supervisor_batch.py``).
 
@@ -29,7 +29,6 @@ from ..control.base import ObservationBatch, as_batch, reset_where
 from ..model.stimulation import Stim
 from .envelope import EnvelopeState
 from .sensor import Measurement, SensorState, check_sample
-from .supervisor import Supervisor, SupervisorState
 
 __all__ = ["BatchSupervisorState", "reset_batch", "step_batch"]
 
@@ -57,6 +56,7 @@ class BatchSupervisorState:
     Floats that the scalar state holds as ``None`` are NaN here; commands are (N, 2, 3) arrays.
     """
 
+    template: object
     controller: object
     started: np.ndarray
     s_theta: np.ndarray
@@ -78,7 +78,7 @@ class BatchSupervisorState:
     resume: np.ndarray
     info_keys: tuple
 
-    def item(self, i: int) -> SupervisorState:
+    def item(self, i: int):
         """Run ``i``'s scalar state (its controller state stays in the batch: ``controller`` is None)."""
         jumped = self.s_jumped[i]
         sensor = SensorState(
@@ -89,7 +89,8 @@ class BatchSupervisorState:
             None if math.isnan(jumped[0]) else (float(jumped[0]), float(jumped[1])),
         )
         env = EnvelopeState(_pair(self.e_last[i]), self.e_counts[i], _opt(self.e_theta[i]))
-        return SupervisorState(
+        return replace(
+            self.template,
             controller=None,
             envelope=env,
             sensor=sensor,
@@ -106,12 +107,14 @@ class BatchSupervisorState:
         )
 
 
-def reset_batch(sup: Supervisor, obs: ObservationBatch) -> BatchSupervisorState:
+def reset_batch(sup, obs: ObservationBatch) -> BatchSupervisorState:
     """N supervisors before the first period (each one :meth:`Supervisor.reset`)."""
     n = obs.n
     nan = np.full(n, math.nan)
-    counts = sup.envelope.reset().counts
+    template = sup.reset(obs.item(0))
+    counts = template.envelope.counts
     return BatchSupervisorState(
+        template=template,
         controller=None,
         started=np.zeros(n, bool),
         s_theta=nan.copy(),
@@ -146,7 +149,7 @@ def _measurement(obs: ObservationBatch, ts: np.ndarray, i: int) -> Measurement:
     )
 
 
-def _quiet_samples(sup: Supervisor, st: BatchSupervisorState, theta: np.ndarray, ts: np.ndarray):
+def _quiet_samples(sup, st: BatchSupervisorState, theta: np.ndarray, ts: np.ndarray):
     """(plausible for sure, the new frozen counts): the fast form of :func:`check_sample`."""
     cfg = sup.config.sensor
     lo, hi = cfg.angle_range_deg
@@ -166,7 +169,7 @@ def _quiet_samples(sup: Supervisor, st: BatchSupervisorState, theta: np.ndarray,
     return ok, frozen
 
 
-def _quiet_envelope(sup: Supervisor, st: BatchSupervisorState, cmds: np.ndarray, theta: np.ndarray) -> np.ndarray:
+def _quiet_envelope(sup, st: BatchSupervisorState, cmds: np.ndarray, theta: np.ndarray) -> np.ndarray:
     """True where :meth:`Envelope.step` would pass ``cmds`` unchanged, without an event."""
     env = sup.envelope
     d = env.device
@@ -186,7 +189,7 @@ def _quiet_envelope(sup: Supervisor, st: BatchSupervisorState, cmds: np.ndarray,
     return inside & np.all(~on | (rise_ok & ~guarded), axis=1)
 
 
-def _quiet_controller(sup: Supervisor, cmds: np.ndarray, info: dict, elapsed: float, period: float) -> np.ndarray:
+def _quiet_controller(sup, cmds: np.ndarray, info: dict, elapsed: float, period: float) -> np.ndarray:
     """True where the controller's result is no fault (see :meth:`Supervisor._judge`)."""
     with np.errstate(invalid="ignore"):
         ok = np.all(np.isfinite(cmds), axis=(1, 2)) & np.all(cmds >= 0, axis=(1, 2))
@@ -199,7 +202,7 @@ def _quiet_controller(sup: Supervisor, cmds: np.ndarray, info: dict, elapsed: fl
     return ok & (elapsed <= deadline)
 
 
-def step_batch(sup: Supervisor, st: BatchSupervisorState, obs: ObservationBatch):
+def step_batch(sup, st: BatchSupervisorState, obs: ObservationBatch):
     """One period of N supervisors (see the module docstring)."""
     cfg = sup.config
     n = obs.n
@@ -300,6 +303,6 @@ def step_batch(sup: Supervisor, st: BatchSupervisorState, obs: ObservationBatch)
     values["fallback"] = fallback
     values["events"] = events
     state = BatchSupervisorState(
-        e_counts=tuple(e_counts), fault=tuple(fault), onsets=tuple(onsets), info_keys=keys, **new
+        template=st.template, e_counts=tuple(e_counts), fault=tuple(fault), onsets=tuple(onsets), info_keys=keys, **new
     )
     return out, state, values
