@@ -5,8 +5,8 @@ latch, no soft start), its sample passes every plausibility check, its controlle
 finite command with a successful solve in time, and the stateful envelope would not intervene (the
 command is inside the static envelope, rises within the slew limit, and the angle guard is not
 touching a channel that stimulates). A quiet run's new state is computed with numpy for all quiet
-runs at once; every other run goes through :meth:`~fesknee.safety.supervisor.Supervisor._step`, the scalar period, with its share
-of the controller's batched result. Run i's numbers are therefore :meth:`Supervisor.step`'s for run i
+runs at once; every other run goes through the scalar period
+(:meth:`~fesknee.safety.supervisor.Supervisor._step`) with its share of the controller's batched result. Run i's numbers are therefore :meth:`Supervisor.step`'s for run i
 alone (``tests/test_supervisor_batch.py``).
 
 The wrapped controller is stepped for all N runs at once. A run whose controller must start again
