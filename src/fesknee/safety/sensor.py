@@ -40,20 +40,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
-from ..control.base import Observation
+from ..control.base import Measurement, Observation
 
-
-@dataclass(frozen=True)
-class Measurement(Observation):
-    """An observation with the sensor's time stamp of the sample.
-
-    Attributes
-    ----------
-    sample_time : when the sensor took the sample [s]; ``None`` when no sample arrived
-        (dropout). A plain :class:`Observation` counts as sampled at ``t``.
-    """
-
-    sample_time: float | None = 0.0
+__all__ = ["Measurement", "SensorConfig", "SensorState", "check_sample", "sample_time"]
 
 
 @dataclass(frozen=True)

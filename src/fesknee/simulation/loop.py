@@ -26,12 +26,12 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from ..control.base import ObservationBatch, as_batch
+from ..control.base import Measurement, Observation, ObservationBatch, as_batch
 from ..model.params import Subject
 from ..model.stimulation import Stim
 from .closed_loop import ClosedLoopRun
 from .integrate import MAX_STEP
-from .plant import BatchState, PlantBatch, advance, advance_batch
+from .plant import BatchState, PlantBatch, advance, advance_batch, stim_alpha
 from .result import SimulationResult
 
 __all__ = [
@@ -246,71 +246,138 @@ def run_loop(
     if len(seeds) != N:
         raise ValueError(f"got {len(seeds)} seeds for {N} plants")
     sense = (sensor if sensor is not None else NoisySensor()).start(seeds)
-    deliver = (link if link is not None else PerfectLink()).start(N)
-    ctrl = as_batch(controller)
-    times = np.arange(n + 1) * period
-    xs = np.empty((n + 1, N, 6))
-    stim = np.zeros((n + 1, N, 2, 3))
-    meas_log = np.empty((n + 1, N))
-    ref, tau = np.empty(n + 1), np.zeros(n + 1)
-    info: dict[str, np.ndarray] = {}
-    events: list[list[tuple[float, str]]] = [[] for _ in range(N)]
+    deliver = link.start(N) if link is not None else None
+    rec = _Record(n, N, period)
     state = BatchState.initial(theta0, omega0)
+    scalar = N == 1 and hasattr(controller, "step")  # one plant: the scalar protocol, no array round trips
+    lane = _ScalarLane(controller, plants[0], batch) if scalar else _BatchLane(controller, batch, N)
     # A few plants go through the scalar transition (the same numbers, less numpy overhead per sample).
     singles = [state.item(i) for i in range(N)] if method == "reference" or N <= SCALAR_MAX_N else None
-    cstate = None
-    zeros = np.zeros(N)
-    alpha = np.zeros((n + 1, N, 2))
     for k in range(n + 1):
-        t = float(times[k])
+        t = rec.time[k]
         r = float(reference(t))
         rate = float(reference_rate(t)) if reference_rate is not None else 0.0
         tq = float(torque(t)) if torque is not None else 0.0
-        ref[k], tau[k] = r, tq
+        rec.ref[k], rec.tau[k] = r, tq
         x_now = state.x if singles is None else np.array([st.x for st in singles])
-        xs[k] = x_now
+        rec.xs[k] = x_now
         theta, stamp = sense.measure(t, x_now[:, 4])
-        meas_log[k] = theta
-        obs = ObservationBatch(t, theta, np.full(N, r), zeros + rate, period, stamp)
-        if cstate is None:
-            cstate = ctrl.reset_batch(obs)
-        cmds, cstate, values = ctrl.step_batch(cstate, obs)
-        evs = values.get("events")
-        if evs is not None:
-            for i, ev in enumerate(evs):
-                if ev:
-                    events[i].extend((t, str(e)) for e in ev)
-        for key, v in values.items():
-            if key == "events":
-                continue
-            if key not in info:
-                info[key] = np.full((n + 1, N), np.nan)
-            info[key][k] = v
-        cmds, link_events = deliver.deliver(t, np.asarray(cmds, dtype=float))
-        for i, e in link_events:
-            events[i].append((t, e))
-        stim[k] = cmds
-        alpha[k] = batch.alphas(cmds)
+        rec.meas[k] = theta
+        cmds, pairs = lane.step(rec, k, t, theta, stamp, r, rate)
+        if deliver is not None:
+            cmds, link_events = deliver.deliver(t, np.array(cmds, dtype=float))
+            for i, e in link_events:
+                rec.events[i].append((t, e))
+            pairs = None
+        rec.stim[k] = cmds
+        rec.alpha[k] = lane.alphas(cmds, pairs)
         if k < n:
-            t_next = float(times[k + 1])
+            t_next = rec.time[k + 1]
             if singles is None:
-                state = advance_batch(state, cmds, t_next, batch, tq, max_step, alpha=alpha[k])
+                state = advance_batch(state, cmds, t_next, batch, tq, max_step, alpha=rec.alpha[k])
             else:
+                pairs = pairs if pairs is not None else [_pair(c) for c in rec.stim[k]]
                 singles = [
-                    advance(st, _pair(cmds[i]), t_next, pl, tau_ext=tq, method=method, max_step=max_step, p=batch.p[i])
+                    advance(st, pairs[i], t_next, pl, tau_ext=tq, method=method, max_step=max_step, p=batch.p[i])
                     for i, (st, pl) in enumerate(zip(singles, plants, strict=True))
                 ]
-    return LoopResult(
-        times,
-        xs.transpose(1, 0, 2).copy(),
-        stim.transpose(1, 0, 2, 3).copy(),
-        alpha.transpose(1, 0, 2).copy(),
-        meas_log.T.copy(),
-        ref,
-        tau,
-        {k: v.T.copy() for k, v in info.items()},
-        events,
-    )
+    return rec.result()
+
+
+class _Record:
+    """What the loop records, sample by sample: (n + 1, N, ...) arrays, filled in place."""
+
+    def __init__(self, n: int, N: int, period: float):
+        self.n, self.N, self.period = n, N, period
+        self.time = [k * period for k in range(n + 1)]
+        self.xs = np.empty((n + 1, N, 6))
+        self.stim = np.zeros((n + 1, N, 2, 3))
+        self.alpha = np.zeros((n + 1, N, 2))
+        self.meas = np.empty((n + 1, N))
+        self.ref, self.tau = np.empty(n + 1), np.zeros(n + 1)
+        self.info: dict[str, np.ndarray] = {}
+        self.events: list[list[tuple[float, str]]] = [[] for _ in range(N)]
+
+    def values(self, k: int, t: float, values: dict) -> None:
+        """Store one sample's ``info`` (numbers, or (N,) arrays) and events."""
+        for key, v in values.items():
+            if key == "events":
+                evs = (v,) if self.N == 1 and (not v or isinstance(v[0], str)) else v
+                for i, ev in enumerate(evs):
+                    if ev:
+                        self.events[i].extend((t, str(e)) for e in ev)
+                continue
+            col = self.info.get(key)
+            if col is None:
+                col = self.info[key] = np.full((self.n + 1, self.N), np.nan)
+            try:
+                col[k] = v
+            except (TypeError, ValueError):  # not a number: recorded as missing
+                col[k] = np.nan
+
+    def result(self) -> LoopResult:
+        return LoopResult(
+            np.asarray(self.time),
+            self.xs.transpose(1, 0, 2).copy(),
+            self.stim.transpose(1, 0, 2, 3).copy(),
+            self.alpha.transpose(1, 0, 2).copy(),
+            self.meas.T.copy(),
+            self.ref,
+            self.tau,
+            {k: v.T.copy() for k, v in self.info.items()},
+            self.events,
+        )
+
+
+class _ScalarLane:
+    """One plant through the scalar protocol: ``Observation`` in, a ``(Stim, Stim)`` pair out."""
+
+    def __init__(self, controller, plant: Subject, batch: PlantBatch):
+        self.controller, self.muscles, self.state = controller, (plant.quadriceps, plant.hamstrings), None
+        self.batch = batch
+
+    def step(self, rec: _Record, k: int, t: float, theta, stamp, r: float, rate: float):
+        th = float(theta[0])
+        if stamp is None:
+            obs = Observation(t, th, r, rate, rec.period)
+        else:
+            ts = float(stamp[0])
+            obs = Measurement(t, th, r, rate, rec.period, ts if ts == ts else None)
+        if self.state is None:
+            self.state = self.controller.reset(obs)
+        cmd, self.state, values = self.controller.step(self.state, obs)
+        rec.values(k, t, values)
+        try:
+            q, h = cmd
+            row = ((q.current, q.pulse_width, q.frequency), (h.current, h.pulse_width, h.frequency))
+        except (TypeError, ValueError, AttributeError):  # malformed: NaN, which nothing downstream turns on
+            return np.full((1, 2, 3), np.nan), None
+        return np.array([row], dtype=float), [(q, h)]
+
+    def alphas(self, cmds: np.ndarray, pairs) -> np.ndarray:
+        if pairs is None or not all(isinstance(c, Stim) for c in pairs[0]):
+            return self.batch.alphas(cmds)
+        (q, h), (mq, mh) = pairs[0], self.muscles
+        return np.array([[stim_alpha(q, mq), stim_alpha(h, mh)]])
+
+
+class _BatchLane:
+    """N plants through the batched protocol: an ``ObservationBatch`` in, (N, 2, 3) commands out."""
+
+    def __init__(self, controller, batch: PlantBatch, N: int):
+        self.controller, self.batch, self.state = as_batch(controller), batch, None
+        self.zeros = np.zeros(N)
+
+    def step(self, rec: _Record, k: int, t: float, theta, stamp, r: float, rate: float):
+        obs = ObservationBatch(t, theta, self.zeros + r, self.zeros + rate, rec.period, stamp)
+        if self.state is None:
+            self.state = self.controller.reset_batch(obs)
+        cmds, self.state, values = self.controller.step_batch(self.state, obs)
+        rec.values(k, t, values)
+        return np.asarray(cmds, dtype=float), None
+
+    def alphas(self, cmds: np.ndarray, pairs) -> np.ndarray:
+        return self.batch.alphas(cmds)
 
 
 def _pair(row: np.ndarray) -> tuple[Stim, Stim]:
