@@ -9,17 +9,15 @@ from fesknee.control.registry import controller_names, make_controller
 from fesknee.model.params import load_subject
 from fesknee.safety.envelope import Envelope
 from fesknee.safety.faults import (
-    FAULT_KINDS,
     Fault,
     FaultyController,
     InjectedFault,
     SensorFaults,
-    fault_report,
-    matrix_markdown,
     parse_fault,
-    run_with_fault,
 )
 from fesknee.simulation.closed_loop import simulate_closed_loop
+from fesknee.studies.fault_matrix import SIMULATED_KINDS as FAULT_KINDS
+from fesknee.studies.fault_matrix import fault_report, matrix_markdown, run_with_fault
 
 S = load_subject("healthy")
 

@@ -12,11 +12,12 @@ import time
 import pytest
 
 from fesknee.control.registry import make_controller
+from fesknee.lab.realtime import StimulatorError, run_realtime
 from fesknee.model.params import load_subject
 from fesknee.model.stimulation import OFF
 from fesknee.safety.envelope import Envelope
-from fesknee.safety.realtime import StimulatorError, VirtualDevice, run_realtime
 from fesknee.safety.supervisor import Supervisor
+from fesknee.simulation.virtual import VirtualDevice
 
 S = load_subject("healthy")
 ENV = Envelope.from_subject(S)

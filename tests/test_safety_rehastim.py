@@ -15,13 +15,14 @@ pytest.importorskip("pysciencemode")
 from pysciencemode.utils import packet_construction  # noqa: E402
 
 from fesknee.control.registry import make_controller  # noqa: E402
+from fesknee.lab.emulator import RehaStim2Emulator, unstuff  # noqa: E402
+from fesknee.lab.realtime import StimulatorError, run_realtime  # noqa: E402
+from fesknee.lab.rehastim import RehaStim2Device  # noqa: E402
 from fesknee.model.params import load_subject  # noqa: E402
 from fesknee.model.stimulation import OFF, Stim  # noqa: E402
-from fesknee.safety.emulator import RehaStim2Emulator, unstuff  # noqa: E402
 from fesknee.safety.envelope import Envelope  # noqa: E402
-from fesknee.safety.realtime import StimulatorError, VirtualDevice, run_realtime  # noqa: E402
-from fesknee.safety.rehastim import RehaStim2Device  # noqa: E402
-from fesknee.safety.supervisor import Supervisor  # noqa: E402
+from fesknee.safety.supervisor import Supervisor
+from fesknee.simulation.virtual import VirtualDevice  # noqa: E402
 
 S = load_subject("healthy")
 ENV = Envelope.from_subject(S)

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
-from typing import Optional
 
 import typer
 
@@ -41,10 +40,11 @@ def run(
     the simulated knee (no goniometer driver yet): a rehearsal with the stimulator attached.
     """
     from ..control.registry import make_controller
+    from ..lab.realtime import run_realtime
     from ..model.params import load_subject
     from ..safety.envelope import Envelope
-    from ..safety.realtime import VirtualDevice, run_realtime
     from ..safety.supervisor import Supervisor
+    from ..simulation.virtual import VirtualDevice
 
     if device not in DEVICES:
         raise UserError(f"--device must be one of {', '.join(DEVICES)}, got '{device}'")
@@ -69,7 +69,7 @@ def run(
     if device == "virtual":
         stim, sensor = knee, None
     else:
-        from ..safety.rehastim import RehaStim2Device
+        from ..lab.rehastim import RehaStim2Device
 
         stim, sensor = RehaStim2Device(port, frequency=frequency, envelope=env, ack_timeout=ack_timeout / 1e3), knee
         stim.open()

@@ -28,6 +28,7 @@ from ..model.stimulation import Stim
 __all__ = [
     "Command",
     "Observation",
+    "Measurement",
     "ObservationBatch",
     "Controller",
     "BatchController",
@@ -83,6 +84,19 @@ class Observation:
     theta_ref: float
     theta_ref_rate: float = 0.0
     period: float = 0.01
+
+
+@dataclass(frozen=True)
+class Measurement(Observation):
+    """An observation with the sensor's time stamp of the sample.
+
+    Attributes
+    ----------
+    sample_time : when the sensor took the sample, on the loop's clock [s]; ``None`` when no
+        sample arrived (dropout). A plain :class:`Observation` counts as sampled at ``t``.
+    """
+
+    sample_time: float | None = 0.0
 
 
 @dataclass(frozen=True)

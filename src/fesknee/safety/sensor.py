@@ -1,7 +1,7 @@
 """Sensor plausibility: each check decides within the control period it sees the sample.
 
 A measurement is an :class:`~fesknee.control.base.Observation` -- or a
-:class:`Measurement`, which adds the sensor's own time stamp -- checked by
+:class:`~fesknee.control.base.Measurement`, which adds the sensor's own time stamp -- checked by
 :func:`check_sample` against the previous accepted sample:
 
 ``sensor:non_finite``
@@ -40,20 +40,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
-from ..control.base import Observation
+from ..control.base import Measurement, Observation
 
-
-@dataclass(frozen=True)
-class Measurement(Observation):
-    """An observation with the sensor's time stamp of the sample.
-
-    Attributes
-    ----------
-    sample_time : when the sensor took the sample [s]; ``None`` when no sample arrived
-        (dropout). A plain :class:`Observation` counts as sampled at ``t``.
-    """
-
-    sample_time: float | None = 0.0
+__all__ = ["Measurement", "SensorConfig", "SensorState", "sample_time", "check_sample"]
 
 
 @dataclass(frozen=True)

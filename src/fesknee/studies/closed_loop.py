@@ -87,7 +87,7 @@ def run_closed_loop(
         ]
     metrics["perturbation_input_deviation"] = input_deviation(main_run, scenario)
     if faults:
-        from ..safety.faults import fault_report
+        from .fault_matrix import fault_report
 
         metrics["faults"] = fault_report(
             main_run,

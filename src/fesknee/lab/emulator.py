@@ -23,12 +23,13 @@ data | 0x0F``, the checksum a CRC-8 of the (stuffed) payload, data bytes in
 :attr:`RehaStim2Emulator.frames`, every stimulation command in
 :attr:`RehaStim2Emulator.commands`.
 
-Run it alone with ``python -m fesknee.safety.emulator [--record FILE.jsonl]``: it
-prints the port to use with ``fesknee run --device rehastim2 --port PORT``.
+Run it alone with ``fesknee emulate rehastim2 [--record FILE.jsonl]``: it prints the port and
+the ``fesknee run`` line to use (see ``docs/lab.md``).
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import select
@@ -138,10 +139,8 @@ class RehaStim2Emulator:
         if self._thread.is_alive():
             self._thread.join(timeout=2.0)
         for fd in (self.master, self.slave):
-            try:
+            with contextlib.suppress(OSError):
                 os.close(fd)
-            except OSError:
-                pass
 
     def __enter__(self):
         return self.start()
@@ -276,23 +275,3 @@ class RehaStim2Emulator:
             self._send("StopChannelListModeAck", [0])
         else:
             self._send("UnknownCommand", [0])
-
-
-def main(argv=None) -> None:  # pragma: no cover - a manual tool
-    """Run an emulator until Ctrl-C; print its port."""
-    import argparse
-
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--record", help="append every stimulation command here (JSON lines)")
-    args = ap.parse_args(argv)
-    with RehaStim2Emulator(record=args.record) as emu:
-        print(emu.port, flush=True)
-        try:
-            while True:
-                time.sleep(0.5)
-        except KeyboardInterrupt:
-            pass
-
-
-if __name__ == "__main__":  # pragma: no cover
-    main()

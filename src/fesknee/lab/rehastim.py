@@ -1,6 +1,6 @@
 """The RehaStim2 through pysciencemode, with a bounded wait for every acknowledgement.
 
-:class:`RehaStim2Device` is a stimulator for :func:`~fesknee.safety.realtime.run_realtime`:
+:class:`RehaStim2Device` is a stimulator for :func:`~fesknee.lab.realtime.run_realtime`:
 ``open()`` connects (``pysciencemode.Rehastim2``), initialises the channels
 (``init_channel``: quadriceps on channel 1, hamstrings on channel 2, the main
 stimulation interval 1/``frequency``), ``send(command)`` updates them
@@ -10,7 +10,7 @@ stimulation interval 1/``frequency``), ``send(command)`` updates them
 pysciencemode waits for each acknowledgement without a time limit (it reads the
 port in a loop). Here each call has a deadline (``ack_timeout``): past it the
 port is closed under the waiting call, which then fails, and the device raises
-:class:`~fesknee.safety.realtime.StimulatorError` -- a disconnect, detected
+:class:`~fesknee.lab.realtime.StimulatorError` -- a disconnect, detected
 within ``ack_timeout`` of the command. The stimulator's own watchdog stops
 stimulation when the PC stops talking to it.
 
@@ -18,6 +18,11 @@ What is sent is the envelope's command with current and pulse width rounded
 *down* to whole mA and us (the protocol's units); every channel uses the one
 frequency set at ``open()`` (the RehaStim2 has no per-channel frequency), and a
 command is refused (``ValueError``) unless the ``envelope`` contains it.
+
+:meth:`RehaStim2Device.emergency_stop` (the loop's dead-man, from its own thread) writes a
+``StopChannelListMode`` frame under pysciencemode's port lock without waiting for the
+acknowledgement, and refuses every later command: the device leaves stimulation mode, and a
+channel update would need a new ``InitChannelListMode`` that this driver never sends again.
 """
 
 from __future__ import annotations
@@ -29,7 +34,7 @@ import threading
 import time
 
 from ..model.stimulation import Stim
-from .envelope import Command, Envelope
+from ..safety.envelope import Command, Envelope
 from .realtime import StimulatorError
 
 
@@ -62,6 +67,7 @@ class RehaStim2Device:
     Attributes
     ----------
     sent : every command acknowledged by the device, as (t, command), stops included
+    tripped_at : run time [s] of the emergency stop, or ``None``
     """
 
     name = "rehastim2"
@@ -85,6 +91,7 @@ class RehaStim2Device:
         self._dev = None
         self._holder: list = []
         self._broken = False
+        self.tripped_at: float | None = None
         self._deadline: float | None = None
         self._done = threading.Event()
         self._monitor = threading.Thread(target=self._watch, name="rehastim2-ack-deadline", daemon=True)
@@ -113,6 +120,8 @@ class RehaStim2Device:
                 port.close()
 
     def _call(self, what: str, fn, timeout: float) -> None:
+        if self.tripped_at is not None:
+            raise StimulatorError(f"RehaStim2 on {self.port}: stopped by the dead-man; no command is sent any more")
         if self._broken:
             raise StimulatorError(f"RehaStim2 on {self.port}: the link is down")
         self._deadline = time.monotonic() + timeout
@@ -137,7 +146,7 @@ class RehaStim2Device:
         from pysciencemode import Channel
 
         out = []
-        for ch, s in zip(self.channels, command):
+        for ch, s in zip(self.channels, command, strict=True):
             amp = int(math.floor(s.current)) if s.on else 0
             pw = int(math.floor(s.pulse_width)) if s.on else 0
             out.append(Channel(mode="Single", no_channel=ch, amplitude=amp, pulse_width=pw, device_type="Rehastim2"))
@@ -173,9 +182,24 @@ class RehaStim2Device:
         )
         self.sent.append((t, command))
 
+    def emergency_stop(self, t: float | None = None) -> None:
+        """Write StopChannelListMode now, without waiting for its acknowledgement, and refuse every
+        later command (safe to call from another thread, see the module docstring)."""
+        from pysciencemode.utils import packet_construction
+
+        if self.tripped_at is not None:
+            return
+        self.tripped_at = t if t is not None else math.nan
+        dev = self._dev
+        if dev is None or self._broken:
+            return
+        dev.send_generic_packet("StopChannelListMode", packet_construction(dev.packet_count, "StopChannelListMode"))
+        self.sent.append((t, (Stim(), Stim())))
+
     def stop(self) -> None:
-        """End stimulation (StopChannelListMode); best effort when the link is down."""
-        if self._dev is None or self._broken:
+        """End stimulation (StopChannelListMode); best effort when the link is down; nothing more
+        after an :meth:`emergency_stop` (the stop was sent)."""
+        if self._dev is None or self._broken or self.tripped_at is not None:
             return
         self._call("StopChannelListMode", self._dev.end_stimulation, max(self.ack_timeout, 0.5))
         self.sent.append((None, (Stim(), Stim())))
