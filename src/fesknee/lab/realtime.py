@@ -23,6 +23,7 @@ Examples
 >>> from fesknee.safety.envelope import Envelope
 >>> from fesknee.safety.supervisor import Supervisor
 >>> from fesknee.simulation.virtual import VirtualDevice
+>>> from fesknee.model.stimulation import OFF
 >>> s = load_subject("healthy")
 >>> dev = VirtualDevice(s)
 >>> sup = Supervisor(make_controller("pid", s), Envelope.from_subject(s))
