@@ -1,0 +1,205 @@
+"""The run's recording: every period written as it happens, readable after a crash.
+
+:class:`Recorder` is an observer of :func:`~fesknee.lab.realtime.run_realtime`: each period's row
+(sensor time and value, accepted angle, reference, the controller's ``info``, the command before
+and after the envelope, the acknowledgement time, events, active faults, timing) is appended to an
+Arrow IPC stream, ``recording.arrows``, as one record batch written straight to the file: a run
+killed at any moment (even by SIGKILL) leaves every period up to the last one readable
+(:func:`read_recording` stops at a torn last message). The batch is built once over a numpy row
+buffer (zero copy), so a period costs a few tens of microseconds. :meth:`Recorder.close` converts
+the stream to ``recording.parquet``. Text columns (``events``, ``faults``) are stored in
+:data:`TEXT_BYTES` bytes per period.
+
+:func:`export_csv` and :func:`export_c3d` write a recording for other tools (``fesknee export``):
+the C3D has the angles as ``POINT`` angles (measured, accepted, reference; flexion in the first
+component) and the stimulation as ``ANALOG`` channels, one frame per period (missed periods NaN).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["Recorder", "read_recording", "export_csv", "export_c3d", "TEXT_COLUMNS", "TEXT_BYTES", "STREAM", "PARQUET"]
+
+STREAM = "recording.arrows"
+"""File name of the crash-safe stream inside a run folder."""
+PARQUET = "recording.parquet"
+"""File name of the Parquet copy written at the end of a run."""
+TEXT_COLUMNS = ("events", "faults")
+"""Columns holding text (``;``-separated names)."""
+TEXT_BYTES = 512
+"""Bytes stored per period for a text column (longer text is cut, ending in ``...``)."""
+
+
+class Recorder:
+    """Writes rows to ``folder/recording.arrows`` (see the module docstring).
+
+    Parameters
+    ----------
+    folder : the run folder (must exist)
+    """
+
+    def __init__(self, folder: str | Path):
+        self.folder = Path(folder)
+        self.path = self.folder / STREAM
+        self.rows = 0
+        self._writer = None
+        self._sink = None
+
+    def _open(self, row: dict) -> None:
+        import pyarrow as pa
+
+        self._keys = list(row)
+        self._num = [k for k in self._keys if k not in TEXT_COLUMNS and k != "k"]
+        self._fbuf = np.zeros(len(self._num))
+        self._kbuf = np.zeros(1, dtype=np.int64)
+        self._tbuf = {k: np.zeros(1, dtype=f"S{TEXT_BYTES}") for k in self._keys if k in TEXT_COLUMNS}
+        arrays, names = [], []
+        for k in self._keys:
+            if k == "k":
+                arrays.append(pa.Array.from_buffers(pa.int64(), 1, [None, pa.py_buffer(self._kbuf)]))
+            elif k in TEXT_COLUMNS:
+                arrays.append(pa.Array.from_buffers(pa.binary(TEXT_BYTES), 1, [None, pa.py_buffer(self._tbuf[k])]))
+            else:
+                i = self._num.index(k)
+                arrays.append(pa.Array.from_buffers(pa.float64(), 1, [None, pa.py_buffer(self._fbuf[i : i + 1])]))
+            names.append(k)
+        self._batch = pa.RecordBatch.from_arrays(arrays, names=names)
+        self._sink = pa.OSFile(str(self.path), "wb")  # unbuffered: each batch reaches the file at once
+        self._writer = pa.ipc.new_stream(self._sink, self._batch.schema)
+        self._index = [(k, self._num.index(k)) for k in self._num]
+
+    def __call__(self, row: dict) -> None:
+        """Append one period."""
+        if self._writer is None:
+            self._open(row)
+        f = self._fbuf
+        for k, i in self._index:
+            v = row.get(k, math.nan)
+            f[i] = v if isinstance(v, (int, float)) else math.nan
+        self._kbuf[0] = row.get("k", self.rows)
+        for k, b in self._tbuf.items():
+            text = str(row.get(k, "")).encode()
+            b[0] = text if len(text) <= TEXT_BYTES else text[: TEXT_BYTES - 3] + b"..."
+        self._writer.write_batch(self._batch)
+        self.rows += 1
+
+    def close(self, parquet: bool = True) -> Path | None:
+        """End the stream; with ``parquet``, convert it to ``recording.parquet`` (returned)."""
+        if self._writer is not None:
+            self._writer.close()
+            self._sink.close()
+            self._writer = None
+        if not parquet or not self.path.exists():
+            return None
+        df = read_recording(self.path)
+        out = self.folder / PARQUET
+        tmp = out.with_name(f".{out.name}.tmp")
+        df.to_parquet(tmp, index=False)
+        tmp.replace(out)
+        return out
+
+
+def _read_stream(path: Path):
+    """The rows of an Arrow IPC stream up to its last complete batch (a torn tail is dropped)."""
+    import pyarrow as pa
+
+    batches = []
+    with pa.OSFile(str(path), "rb") as f:
+        try:
+            reader = pa.ipc.open_stream(f)
+        except (pa.ArrowInvalid, OSError) as exc:
+            raise ValueError(f"{path}: not a fesknee recording ({exc})") from None
+        while True:
+            try:
+                batches.append(reader.read_next_batch())
+            except StopIteration:
+                break
+            except (pa.ArrowInvalid, OSError):  # the run was killed while writing this batch
+                break
+        schema = reader.schema
+    return pa.Table.from_batches(batches, schema=schema)
+
+
+def read_recording(run: str | Path):
+    """A run's recording as a pandas DataFrame: ``run`` is a run folder, a ``.parquet`` or a
+    ``.arrows`` file; a folder without Parquet (a killed run) is read from its stream."""
+    import pandas as pd
+
+    path = Path(run)
+    if path.is_dir():
+        path = path / PARQUET if (path / PARQUET).exists() else path / STREAM
+    if not path.is_file():
+        raise ValueError(f"{run}: no recording ({PARQUET} or {STREAM}) there")
+    if path.suffix == ".parquet":
+        return pd.read_parquet(path)
+    df = _read_stream(path).to_pandas()
+    for k in TEXT_COLUMNS:
+        if k in df:
+            df[k] = [b.rstrip(b"\0").decode(errors="replace") if isinstance(b, bytes) else "" for b in df[k]]
+    return df
+
+
+def export_csv(df, path: str | Path) -> Path:
+    """The recording as CSV (one row per period, 6 significant digits)."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp")
+    df.to_csv(tmp, index=False, float_format="%.6g")
+    tmp.replace(path)
+    return path
+
+
+ANGLES = {"KneeFlexion": "theta_deg", "KneeFlexionAccepted": "theta_accepted_deg", "KneeFlexionRef": "theta_ref_deg"}
+"""C3D angle labels -> recording columns [deg]."""
+ANALOGS = {
+    "QuadCurrent": ("q_current_mA", "mA"),
+    "QuadPulseWidth": ("q_pulse_width_us", "us"),
+    "HamCurrent": ("h_current_mA", "mA"),
+    "HamPulseWidth": ("h_pulse_width_us", "us"),
+    "QuadCurrentRequested": ("req_q_current_mA", "mA"),
+    "HamCurrentRequested": ("req_h_current_mA", "mA"),
+    "Fallback": ("info_fallback", ""),
+}
+"""C3D analog labels -> (recording column, unit)."""
+
+
+def export_c3d(df, path: str | Path, period: float) -> Path:
+    """The recording as C3D at 1/``period`` Hz (see the module docstring)."""
+    import ezc3d
+
+    if not len(df):
+        raise ValueError("the recording has no period to export")
+    k = df["k"].to_numpy(int)
+    frames = int(k.max() - k.min() + 1)
+    idx = k - k.min()
+    c = ezc3d.c3d()
+    rate = 1.0 / period
+    c["parameters"]["POINT"]["RATE"]["value"] = [rate]
+    c["parameters"]["POINT"]["LABELS"]["value"] = tuple(ANGLES)
+    c.add_parameter("POINT", "UNITS", "deg")
+    c.add_parameter("POINT", "ANGLES", list(ANGLES))
+    c.add_parameter("POINT", "ANGLE_UNITS", "deg")
+    pts = np.full((4, len(ANGLES), frames), np.nan)
+    for j, col in enumerate(ANGLES.values()):
+        v = np.full(frames, np.nan)
+        v[idx] = df[col].to_numpy(float) if col in df else np.nan
+        pts[0, j] = v
+        pts[1:3, j] = np.where(np.isfinite(v), 0.0, np.nan)
+        pts[3, j] = 1.0
+    c["data"]["points"] = pts
+    labels = [lab for lab, (col, _) in ANALOGS.items() if col in df]
+    c["parameters"]["ANALOG"]["RATE"]["value"] = [rate]
+    c["parameters"]["ANALOG"]["LABELS"]["value"] = tuple(labels)
+    c["parameters"]["ANALOG"]["UNITS"]["value"] = tuple(ANALOGS[lab][1] for lab in labels)
+    an = np.full((1, len(labels), frames), np.nan)
+    for j, lab in enumerate(labels):
+        an[0, j, idx] = df[ANALOGS[lab][0]].to_numpy(float)
+    c["data"]["analogs"] = an
+    path = Path(path)
+    tmp = path.with_name(f".{path.stem}.tmp.c3d")
+    c.write(str(tmp))
+    tmp.replace(path)
+    return path

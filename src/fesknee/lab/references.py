@@ -1,0 +1,178 @@
+"""References for the real-time loop: a constant, a scenario's reference, or a file of (t, theta_ref).
+
+:func:`parse_reference` reads ``fesknee run --reference``: a number is a constant angle in degrees;
+a path (it contains ``/`` or ends in ``.csv``/``.txt``) is a CSV file with columns ``time`` [s] and
+``theta_ref_deg`` [deg], linearly interpolated and held after its end; any other word is a shipped
+closed-loop scenario (or ``scenario:FILE.toml``), whose steps are the reference. A reference knows
+its value and rate in degrees; :meth:`Reference.start` gives the loop's reference in radians, which
+first *ramps* from the measured angle into the reference's first value at ``ramp_rate_deg_s`` and
+then plays the reference from its own time 0.
+
+Examples
+--------
+>>> ref = parse_reference("45").start(math.radians(90.0), ramp_rate_deg_s=30.0)
+>>> ref.ramp_s, round(math.degrees(ref(0.75)), 3), round(math.degrees(ref.rate(0.75)), 3)
+(1.5, 67.5, -30.0)
+>>> round(math.degrees(ref(5.0)), 3), ref.rate(5.0)
+(45.0, 0.0)
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["Reference", "StartedReference", "parse_reference", "DEFAULT_RAMP_RATE_DEG_S", "ANGLE_RANGE_DEG"]
+
+DEFAULT_RAMP_RATE_DEG_S = 20.0
+"""Speed of the ramp from the measured angle into the reference's first value [deg/s]."""
+
+ANGLE_RANGE_DEG = (-10.0, 160.0)
+"""Allowed reference angles [deg] (the scenarios' range)."""
+
+
+@dataclass(frozen=True)
+class Reference:
+    """A reference in degrees: ``kind`` (``constant``, ``scenario``, ``file``), a description, the
+    sample times [s] and values [deg] (one value for a constant), and its duration [s] (``None``
+    for a constant)."""
+
+    kind: str
+    description: str
+    times: tuple[float, ...]
+    values_deg: tuple[float, ...]
+    duration: float | None = None
+    steps: bool = False
+
+    def value_deg(self, t: float) -> float:
+        """The reference at its own time ``t`` [deg]."""
+        if len(self.values_deg) == 1:
+            return self.values_deg[0]
+        if self.steps:  # piecewise constant: the value of the last knot at or before t
+            i = int(np.searchsorted(self.times, t, side="right")) - 1
+            return self.values_deg[max(i, 0)]
+        return float(np.interp(t, self.times, self.values_deg))
+
+    def rate_deg_s(self, t: float) -> float:
+        """Its rate at ``t`` [deg/s] (0 on a constant or a step)."""
+        if len(self.values_deg) == 1 or self.steps or t < self.times[0] or t >= self.times[-1]:
+            return 0.0
+        i = int(np.searchsorted(self.times, t, side="right")) - 1
+        return (self.values_deg[i + 1] - self.values_deg[i]) / (self.times[i + 1] - self.times[i])
+
+    def start(self, theta_rad: float, ramp_rate_deg_s: float = DEFAULT_RAMP_RATE_DEG_S) -> StartedReference:
+        """The loop's reference, ramping from the measured ``theta_rad`` into the first value."""
+        if not (isinstance(theta_rad, (int, float)) and math.isfinite(theta_rad)):
+            raise ValueError("the reference cannot start: the measured angle is not a finite number")
+        if not (math.isfinite(ramp_rate_deg_s) and ramp_rate_deg_s > 0):
+            raise ValueError(f"the ramp rate must be > 0 deg/s, got {ramp_rate_deg_s}")
+        theta0 = math.degrees(theta_rad)
+        delta = self.value_deg(0.0) - theta0
+        return StartedReference(self, theta0, abs(delta) / ramp_rate_deg_s, math.copysign(ramp_rate_deg_s, delta))
+
+
+@dataclass(frozen=True)
+class StartedReference:
+    """The reference as the loop reads it: run time [s] -> angle [rad], with :meth:`rate` [rad/s].
+
+    Attributes
+    ----------
+    reference : the reference played after the ramp
+    theta0_deg : the measured angle the ramp starts from [deg]
+    ramp_s : length of the ramp [s]
+    ramp_rate_deg_s : signed speed of the ramp [deg/s]
+    """
+
+    reference: Reference
+    theta0_deg: float
+    ramp_s: float
+    ramp_rate_deg_s: float
+
+    def __call__(self, t: float) -> float:
+        if t < self.ramp_s:
+            return math.radians(self.theta0_deg + self.ramp_rate_deg_s * t)
+        return math.radians(self.reference.value_deg(t - self.ramp_s))
+
+    def rate(self, t: float) -> float:
+        """The reference rate at run time ``t`` [rad/s]."""
+        if t < self.ramp_s:
+            return math.radians(self.ramp_rate_deg_s)
+        return math.radians(self.reference.rate_deg_s(t - self.ramp_s))
+
+    @property
+    def duration(self) -> float | None:
+        """Ramp plus the reference's own duration [s] (``None`` for a constant)."""
+        d = self.reference.duration
+        return None if d is None else self.ramp_s + d
+
+
+def _check_range(values, what: str) -> None:
+    lo, hi = ANGLE_RANGE_DEG
+    bad = [v for v in values if not (math.isfinite(v) and lo <= v <= hi)]
+    if bad:
+        raise ValueError(f"{what}: reference angles must be finite and within [{lo:g}, {hi:g}] deg, got {bad[0]:g}")
+
+
+def _from_file(path: Path) -> Reference:
+    import pandas as pd
+
+    if not path.is_file():
+        raise ValueError(f"--reference {path}: no such file")
+    if path.stat().st_size > 50_000_000:
+        raise ValueError(f"--reference {path}: larger than 50 MB")
+    try:
+        df = pd.read_csv(path)
+    except Exception as exc:  # noqa: BLE001 -- pandas' parser errors
+        raise ValueError(f"--reference {path}: not a readable CSV file ({exc})") from None
+    cols = {str(c).strip().lower(): c for c in df.columns}
+    col = cols.get("theta_ref_deg", cols.get("theta_deg"))
+    if "time" not in cols or col is None:
+        raise ValueError(f"--reference {path}: needs columns 'time' [s] and 'theta_ref_deg' [deg]")
+    try:
+        t = df[cols["time"]].to_numpy(float)
+        v = df[col].to_numpy(float)
+    except ValueError:
+        raise ValueError(f"--reference {path}: 'time' and '{col}' must be numbers") from None
+    if len(t) < 1 or not np.all(np.isfinite(t)) or (len(t) > 1 and not np.all(np.diff(t) > 0)):
+        raise ValueError(f"--reference {path}: 'time' must be finite and strictly increasing")
+    _check_range(v, f"--reference {path}")
+    t = t - t[0]
+    return Reference("file", str(path), tuple(map(float, t)), tuple(map(float, v)), float(t[-1]))
+
+
+def _from_scenario(name: str) -> Reference:
+    from ..studies.scenarios import list_scenarios, load_scenario
+
+    try:
+        sc = load_scenario(name)
+    except (ValueError, FileNotFoundError) as exc:
+        raise ValueError(
+            f"--reference '{name}': not a number, a CSV file or a scenario ({exc}); scenarios: {', '.join(list_scenarios())}"
+        ) from None
+    if sc.kind != "closed-loop":
+        raise ValueError(f"--reference '{name}': scenario '{sc.name}' is {sc.kind}, it has no reference")
+    knots = sorted({0.0, *(s.start for s in sc.steps), *(s.stop for s in sc.steps)})
+    knots = [k for k in knots if 0.0 <= k <= sc.duration]
+    values = [float(sc.reference_deg(k)) for k in knots]
+    _check_range(values, f"--reference {name}")
+    return Reference("scenario", sc.name, tuple(knots), tuple(values), float(sc.duration), steps=True)
+
+
+def parse_reference(text: str) -> Reference:
+    """``--reference``: a constant [deg], a CSV file of (time [s], theta_ref_deg [deg]), or a scenario."""
+    s = str(text).strip()
+    try:
+        value = float(s)
+    except ValueError:
+        value = None
+    if value is not None:
+        _check_range([value], f"--reference {s}")
+        return Reference("constant", f"{value:g} deg", (0.0,), (value,))
+    if s.startswith("scenario:"):
+        return _from_scenario(s[len("scenario:") :])
+    if "/" in s or s.lower().endswith((".csv", ".txt")):
+        return _from_file(Path(s))
+    return _from_scenario(s)

@@ -1,0 +1,143 @@
+"""Sensors by spec: ``make_sensor("lsl:knee?channel=0")``, and the ``fesknee.sensors`` entry points.
+
+A spec is ``SCHEME[:TARGET][?KEY=VALUE&...]``; the scheme names a factory
+``factory(target, **options) -> sensor`` (options are strings; unknown ones raise). Shipped:
+
+=============  =================================================================================
+``virtual``    the simulated knee (:class:`~fesknee.simulation.virtual.VirtualDevice`)
+``lsl``        ``lsl:NAME?type=..&channel=0`` -- :mod:`~fesknee.lab.sensors.lsl`
+``serial``     ``serial:PORT?baud=..&column=..&sep=..`` -- :mod:`~fesknee.lab.sensors.serial_line`
+``udp``        ``udp:[HOST:]PORT?column=..`` -- :mod:`~fesknee.lab.sensors.udp`
+``replay``     ``replay:FILE`` (.c3d, .csv, .xdf) -- :mod:`~fesknee.lab.sensors.replay`
+=============  =================================================================================
+
+A user's package adds a scheme with :func:`register_sensor` or the entry-point group
+``fesknee.sensors`` (``scheme = "package.module:factory"``), like controllers
+(:mod:`fesknee.control.registry`). The sensor interface is in :mod:`fesknee.lab.sensors.base`.
+
+Examples
+--------
+>>> parse_spec("serial:/dev/ttyUSB0?baud=9600&column=2")
+('serial', '/dev/ttyUSB0', {'baud': '9600', 'column': '2'})
+>>> make_sensor("lsl:knee?chanel=1")
+Traceback (most recent call last):
+...
+ValueError: sensor 'lsl' has no option(s) ['chanel']; options: ['channel', 'type', 'timeout', 'lost_after']
+"""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+from collections.abc import Callable
+from importlib.metadata import entry_points
+from typing import Any
+from urllib.parse import parse_qsl
+
+from .base import LineFormat, Sample, SensorError, StreamSensor
+
+__all__ = [
+    "ENTRY_POINT_GROUP",
+    "register_sensor",
+    "sensor_schemes",
+    "parse_spec",
+    "make_sensor",
+    "Sample",
+    "SensorError",
+    "StreamSensor",
+    "LineFormat",
+]
+
+ENTRY_POINT_GROUP = "fesknee.sensors"
+"""Entry-point group of users' sensors: ``scheme = "module:factory"``."""
+
+_SHIPPED: dict[str, str] = {
+    "virtual": "fesknee.lab.sensors:_virtual",
+    "lsl": "fesknee.lab.sensors.lsl:from_spec",
+    "serial": "fesknee.lab.sensors.serial_line:from_spec",
+    "udp": "fesknee.lab.sensors.udp:from_spec",
+    "replay": "fesknee.lab.sensors.replay:from_spec",
+}
+_REGISTERED: dict[str, Callable[..., Any] | str] = {}
+_ENTRY_POINTS_LOADED: list[bool] = []
+
+
+def _virtual(target: str = "", *, plant=None, theta0_deg: float = 90.0):
+    """The simulated knee (``virtual``); ``plant`` is the run's subject."""
+    from ...simulation.virtual import VirtualDevice
+
+    if target:
+        raise ValueError(f"sensor 'virtual' takes no target, got 'virtual:{target}'")
+    if plant is None:
+        raise ValueError("sensor 'virtual' needs the plant subject")
+    return VirtualDevice(plant, theta0_deg=theta0_deg)
+
+
+def register_sensor(scheme: str, factory: Callable[..., Any] | str, replace: bool = False) -> None:
+    """Make ``factory(target, **options)`` available as sensor scheme ``scheme`` to every command."""
+    if not isinstance(scheme, str) or not scheme.isidentifier():
+        raise ValueError(f"a sensor scheme must be a word (letters, digits, _), got {scheme!r}")
+    if scheme in _SHIPPED:
+        raise ValueError(f"'{scheme}' is a shipped sensor and cannot be replaced")
+    if scheme in _REGISTERED and not replace:
+        raise ValueError(f"sensor '{scheme}' is already registered (pass replace=True to replace it)")
+    if not (callable(factory) or (isinstance(factory, str) and ":" in factory)):
+        raise ValueError(f"factory must be a function or a 'module:function' string, got {factory!r}")
+    _REGISTERED[scheme] = factory
+
+
+def _load_entry_points() -> None:
+    if _ENTRY_POINTS_LOADED:
+        return
+    _ENTRY_POINTS_LOADED.append(True)
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        if ep.name not in _SHIPPED and ep.name not in _REGISTERED:
+            _REGISTERED[ep.name] = ep.value
+
+
+def sensor_schemes() -> list[str]:
+    """Every available scheme: the shipped ones, then users' (registered or entry points)."""
+    _load_entry_points()
+    return list(_SHIPPED) + sorted(_REGISTERED)
+
+
+def parse_spec(spec: str) -> tuple[str, str, dict[str, str]]:
+    """``SCHEME[:TARGET][?K=V&...]`` as (scheme, target, options)."""
+    if not isinstance(spec, str) or not spec.strip():
+        raise ValueError("a sensor spec is SCHEME[:TARGET][?KEY=VALUE&...], e.g. lsl:knee or virtual")
+    head, _, query = spec.strip().partition("?")
+    scheme, _, target = head.partition(":")
+    try:
+        options = dict(parse_qsl(query, keep_blank_values=True, strict_parsing=bool(query)))
+    except ValueError:
+        raise ValueError(f"sensor '{spec}': options must be written ?KEY=VALUE&KEY=VALUE") from None
+    return scheme.strip().lower(), target, options
+
+
+def _factory(scheme: str) -> Callable[..., Any]:
+    _load_entry_points()
+    target = _SHIPPED.get(scheme, _REGISTERED.get(scheme))
+    if target is None:
+        raise ValueError(f"unknown sensor '{scheme}': use one of {', '.join(sensor_schemes())}")
+    if callable(target):
+        return target
+    module, _, attr = target.partition(":")
+    try:
+        return getattr(importlib.import_module(module), attr)
+    except (ImportError, AttributeError) as exc:
+        raise ValueError(f"sensor '{scheme}' cannot be loaded from '{target}': {exc}") from None
+
+
+def make_sensor(spec: str, **context):
+    """The sensor of ``spec`` (not opened). ``context`` (e.g. ``plant``, ``theta0_deg``) is passed
+    to the factories that take it."""
+    scheme, target, options = parse_spec(spec)
+    factory = _factory(scheme)
+    params = inspect.signature(factory).parameters
+    takes_any = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
+    named = [n for n, p in params.items() if p.kind is not inspect.Parameter.KEYWORD_ONLY][1:]
+    unknown = [k for k in options if k not in named]
+    if unknown and not takes_any:
+        raise ValueError(f"sensor '{scheme}' has no option(s) {unknown}; options: {named}")
+    extra = {k: v for k, v in context.items() if k in params and params[k].kind is inspect.Parameter.KEYWORD_ONLY}
+    return factory(target, **options, **extra)

@@ -1,0 +1,110 @@
+"""Serial sensor: an electrogoniometer or IMU board sending lines of numbers (``serial:PORT?...``).
+
+:class:`SerialSensor` opens the port with pyserial (``serial_for_url``: a device path, a
+pseudo-terminal, or a pyserial URL), reads lines in a background thread and keeps each parsed
+sample with its time: the arrival time, or -- with a time column -- the board's own time stamp
+mapped to the loop's clock by the least-delayed sample (:class:`~fesknee.lab.sensors.base.ClockMap`).
+The line format is a :class:`~fesknee.lab.sensors.base.LineFormat` (``column``, ``sep``,
+``time_column``, ``time_scale``). A line that does not parse is skipped and noted
+(``sensor:bad_line``).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+
+from .base import ClockMap, LineFormat, Sample, SensorError, StreamSensor
+
+__all__ = ["SerialSensor", "from_spec"]
+
+
+class SerialSensor(StreamSensor):
+    """Lines of numbers on a serial port (see the module docstring).
+
+    Parameters
+    ----------
+    port : device path or pyserial URL
+    baud : baud rate [bit/s]
+    fmt : the line format
+    calibration, spec : see :class:`~fesknee.lab.sensors.base.StreamSensor`
+    """
+
+    name = "serial"
+
+    def __init__(self, port: str, baud: int = 115200, fmt: LineFormat | None = None, calibration=None, spec=""):
+        if not port:
+            raise ValueError("serial sensor: give the port (serial:/dev/ttyUSB0)")
+        if not (isinstance(baud, int) and baud > 0):
+            raise ValueError(f"serial sensor: baud must be an integer > 0, got {baud}")
+        super().__init__(calibration, spec or f"serial:{port}")
+        self.port, self.baud, self.fmt = port, baud, fmt or LineFormat()
+        self.bad_lines = 0
+        self._queue: deque[Sample] = deque(maxlen=10000)
+        self._serial = None
+        self._done = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._clock = ClockMap()
+
+    def open(self) -> None:
+        """Open the port and start reading."""
+        import serial
+
+        try:
+            self._serial = serial.serial_for_url(self.port, baudrate=self.baud, timeout=0.05)
+        except (serial.SerialException, ValueError, OSError) as exc:
+            raise SensorError(f"serial sensor: cannot open {self.port} ({exc})") from None
+        self._thread = threading.Thread(target=self._reader, name="fesknee-serial-sensor", daemon=True)
+        self._thread.start()
+
+    def _reader(self) -> None:
+        buf = b""
+        while not self._done.is_set():
+            try:
+                chunk = self._serial.read(self._serial.in_waiting or 1)
+            except Exception:  # noqa: BLE001 -- the port went away: the loop sees dropouts
+                self.event("sensor:serial_error")
+                return
+            if not chunk:
+                continue
+            arrival = time.monotonic()
+            buf += chunk
+            *lines, buf = buf.split(b"\n")
+            for line in lines:
+                if not line.strip():
+                    continue
+                try:
+                    stamp, value = self.fmt.parse(line)
+                except ValueError:
+                    self.bad_lines += 1
+                    self.event("sensor:bad_line")
+                    continue
+                self._queue.append(Sample(self._clock(stamp, arrival), value, float("nan") if stamp is None else stamp))
+
+    def poll(self) -> list[Sample]:
+        """The lines parsed since the last call."""
+        out = []
+        while self._queue:
+            out.append(self._queue.popleft())
+        return out
+
+    def close(self) -> None:
+        """Stop reading and close the port."""
+        self._done.set()
+        if self._thread is not None:
+            self._thread.join(timeout=1.0)
+        if self._serial is not None:
+            self._serial.close()
+
+
+def from_spec(target: str, baud: str = "115200", **fmt):
+    """``serial:PORT?baud=115200&column=0&sep=,&time_column=..&time_scale=..``."""
+    unknown = sorted(set(fmt) - set(LineFormat.OPTIONS))
+    if unknown:
+        raise ValueError(f"serial sensor: unknown option(s) {unknown}; options: baud, {', '.join(LineFormat.OPTIONS)}")
+    try:
+        b = int(baud)
+    except ValueError:
+        raise ValueError(f"serial sensor: baud must be an integer, got '{baud}'") from None
+    return SerialSensor(target, b, LineFormat.from_options(fmt), spec=f"serial:{target}")
