@@ -46,7 +46,10 @@ def guarded(fn):
 
 # Sub-command groups register themselves here, one line each.
 from . import (
+    calibrate,  # noqa: E402,F401
     commands,  # noqa: E402,F401  (registers the core commands)
+    emulate,  # noqa: E402,F401
+    export,  # noqa: E402,F401
     identify,  # noqa: E402,F401
     robustness,  # noqa: E402,F401
     run,  # noqa: E402,F401

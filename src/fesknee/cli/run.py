@@ -1,103 +1,129 @@
-"""``fesknee run``: the real-time loop on the virtual knee or a RehaStim2."""
+"""``fesknee run``: a lab session on the virtual knee or a RehaStim2 (parses, calls, prints)."""
 
 from __future__ import annotations
 
-import json
-import math
 from pathlib import Path
 
 import typer
 
-from . import UserError, app, guarded
-
-DEVICES = ("virtual", "rehastim2")
+from . import app, guarded
 
 
-@app.command("run")
+def _exit_table() -> str:
+    from ..lab.session import EXIT_CODES
+
+    return "\n\n".join(f"{code}: {text}" for code, text in EXIT_CODES.items())
+
+
+def _doc() -> str:
+    return (
+        "Run a controller at 100 Hz on the wall clock on a real or virtual leg, recording every period.\n\n"
+        "The knee angle comes from --sensor (virtual: the simulated knee; lsl:NAME, serial:PORT, "
+        "udp:PORT, replay:FILE, see docs/lab.md), calibrated by --calibration (from fesknee calibrate). "
+        "The supervisor, the envelope and a dead-man stand between the controller and the stimulator. "
+        "Ctrl-C, SIGTERM or the stop file end stimulation within one period; every exit leaves "
+        "stimulation stopped.\n\nExit status:\n\n" + _exit_table()
+    )
+
+
+@app.command("run", help=_doc())
 @guarded
 def run(
-    controller: str = typer.Option("pid", "--controller", help="controller name (see fesknee.control.registry)"),
+    controller: str = typer.Option("pid", "--controller", help="controller name (fesknee.control.registry)"),
     subject: str = typer.Option("healthy", "--subject", help="subject: name or TOML file (limits, model)"),
-    device: str = typer.Option("virtual", "--device", help="virtual (simulated knee in real time) or rehastim2"),
+    device: str = typer.Option("virtual", "--device", help="stimulator: virtual (simulated) or rehastim2"),
     port: str | None = typer.Option(None, "--port", help="serial port of the RehaStim2 (e.g. /dev/ttyUSB0)"),
-    duration: float = typer.Option(..., "--duration", help="run time [s]"),
-    reference: float = typer.Option(45.0, "--reference", help="reference knee angle [deg]"),
+    sensor: str = typer.Option(
+        "virtual",
+        "--sensor",
+        help="knee-angle sensor: virtual, lsl:NAME[?channel=N], serial:PORT, udp:PORT, replay:FILE",
+    ),
+    calibration: Path | None = typer.Option(None, "--calibration", help="calibration file from fesknee calibrate"),
+    duration: float | None = typer.Option(
+        None, "--duration", help="run time [s] (max 7200); default: the reference's own duration"
+    ),
+    reference: str = typer.Option(
+        "45",
+        "--reference",
+        help="a constant knee angle [deg], a closed-loop scenario, or a CSV of time [s], theta_ref_deg [deg]",
+    ),
+    ramp_rate: float = typer.Option(
+        20.0, "--ramp-rate", help="speed of the ramp from the measured angle into the reference [deg/s]"
+    ),
     theta0: float = typer.Option(90.0, "--theta0", help="initial angle of the virtual knee [deg]"),
     stop_file: Path | None = typer.Option(
         None, "--stop-file", help="emergency stop: the run ends when this file appears"
     ),
-    report: Path | None = typer.Option(None, "--report", help="write the run's summary (JSON) here"),
+    out: Path | None = typer.Option(None, "--out", help="run folder (new or empty): recording, run.json"),
+    report: Path | None = typer.Option(None, "--report", help="also write the run's summary (JSON) to this file"),
     frequency: float = typer.Option(40.0, "--frequency", help="RehaStim2 stimulation frequency [Hz]"),
     ack_timeout: float = typer.Option(
         50.0, "--ack-timeout", help="RehaStim2: longest wait for an acknowledgement [ms]"
     ),
-    priority: int = typer.Option(10, "--priority", help="SCHED_FIFO priority of the loop (1-99; 0: normal scheduling)"),
+    priority: int = typer.Option(10, "--priority", help="SCHED_FIFO priority of the loop (1-98; 0: normal scheduling)"),
+    deadman: float = typer.Option(
+        20.0, "--deadman", help="dead-man timeout: stimulation stops when the loop is silent this long [ms]"
+    ),
+    fault: list[str] = typer.Option(
+        [], "--fault", help="inject KIND@T[:DURATION] [s] (repeatable), e.g. controller-hang@2"
+    ),
+    live: bool = typer.Option(False, "--live", help="serve a live view on http://127.0.0.1:PORT (see --live-port)"),
+    live_port: int = typer.Option(8765, "--live-port", help="TCP port of the live view on 127.0.0.1 (0: any free one)"),
+    lsl_outlet: str | None = typer.Option(
+        None, "--lsl-outlet", help="publish each period as an LSL stream of this name"
+    ),
+    max_fallback: float = typer.Option(
+        0.1, "--max-fallback", help="fraction of periods under the fallback beyond which the run could not control [1]"
+    ),
+    sensor_timeout: float = typer.Option(
+        5.0, "--sensor-timeout", help="longest wait for the sensor's first sample [s]"
+    ),
 ) -> None:
-    """Run a controller at 100 Hz on the wall clock; report jitter and deadline misses.
+    from ..lab.session import RunOptions, run_session
 
-    Ctrl-C, SIGTERM or the stop file end stimulation within one period; every exit
-    leaves stimulation stopped. With ``--device rehastim2`` the knee angle comes from
-    the simulated knee (no goniometer driver yet): a rehearsal with the stimulator attached.
-    """
-    from ..control.registry import make_controller
-    from ..lab.realtime import run_realtime
-    from ..model.params import load_subject
-    from ..safety.envelope import Envelope
-    from ..safety.supervisor import Supervisor
-    from ..simulation.virtual import VirtualDevice
+    opts = RunOptions(
+        controller=controller,
+        subject=subject,
+        device=device,
+        port=port,
+        sensor=sensor,
+        calibration=str(calibration) if calibration else None,
+        duration_s=duration,
+        reference=reference,
+        ramp_rate_deg_s=ramp_rate,
+        theta0_deg=theta0,
+        stop_file=str(stop_file) if stop_file else None,
+        report=str(report) if report else None,
+        out=str(out) if out else None,
+        frequency_hz=frequency,
+        ack_timeout_ms=ack_timeout,
+        priority=priority,
+        deadman_ms=deadman,
+        faults=tuple(fault),
+        live_port=live_port if live else None,
+        lsl_outlet=lsl_outlet,
+        max_fallback=max_fallback,
+        sensor_timeout_s=sensor_timeout,
+    )
+    res = run_session(opts, echo=lambda m: typer.echo(m, err=True))
+    s = res.summary
+    j = s.get("jitter_ms", {})
+    lat = s.get("latency_ms", {})
 
-    if device not in DEVICES:
-        raise UserError(f"--device must be one of {', '.join(DEVICES)}, got '{device}'")
-    if not (math.isfinite(duration) and duration > 0):
-        raise UserError(f"--duration must be > 0 s, got {duration}")
-    if not -10 <= reference <= 160 or not -10 <= theta0 <= 160:
-        raise UserError("--reference and --theta0 must be within [-10, 160] deg")
-    if device == "rehastim2" and not port:
-        raise UserError("--device rehastim2 needs --port (the stimulator's serial port)")
-    if device == "virtual" and port:
-        raise UserError("--port is only for --device rehastim2")
-    if not 0 <= priority <= 99:
-        raise UserError(f"--priority must be within [0, 99], got {priority}")
-    if not (math.isfinite(ack_timeout) and ack_timeout > 0):
-        raise UserError(f"--ack-timeout must be > 0 ms, got {ack_timeout}")
-    if stop_file is not None and stop_file.exists():
-        raise UserError(f"the stop file {stop_file} exists already: remove it to start")
-    s = load_subject(subject)
-    env = Envelope.from_subject(s)
-    sup = Supervisor(make_controller(controller, s), env)
-    knee = VirtualDevice(s, theta0_deg=theta0)
-    if device == "virtual":
-        stim, sensor = knee, None
-    else:
-        from ..lab.rehastim import RehaStim2Device
+    def ms(v):
+        return "n/a" if v is None else f"{v:.3f} ms"
 
-        stim, sensor = RehaStim2Device(port, frequency=frequency, envelope=env, ack_timeout=ack_timeout / 1e3), knee
-        stim.open()
-    ref = math.radians(reference)
     typer.echo(
-        f"running {controller} on {device} for {duration:g} s (Ctrl-C or SIGTERM"
-        f"{' or ' + str(stop_file) if stop_file else ''} to stop)",
-        err=True,
+        f"{s.get('periods', 0)} periods, {s.get('deadline_misses', 0)} deadline misses, jitter p99 {ms(j.get('p99'))}, "
+        f"sensor-to-command latency p50 {ms(lat.get('p50'))} p99 {ms(lat.get('p99'))}; "
+        f"stopped: {s.get('stop_reason', '?')}"
     )
-    rep = run_realtime(
-        sup, stim, lambda t: ref, duration, sensor=sensor, stop_file=stop_file, priority=priority or None
-    )
-    summary = {"controller": controller, "subject": s.name, "device": device, **rep.summary()}
-    delivered = stim.commands if device == "virtual" else getattr(stim, "sent", [])
-    summary["commands_sent"] = len(delivered)
-    summary["commands_inside_envelope"] = all(env.contains(c) for _, c in delivered)
-    summary["last_command_off"] = bool(delivered) and not any(x.on for x in delivered[-1][1])
-    if report is not None:
-        report.parent.mkdir(parents=True, exist_ok=True)
-        report.write_text(json.dumps(summary, indent=2, default=float))
-    j = summary["jitter_ms"]
-    typer.echo(
-        f"{rep.periods} periods, {rep.deadline_misses} deadline misses ({100 * rep.miss_rate:.3f} %), "
-        f"jitter p99 {j['p99'] if j['p99'] is not None else float('nan'):.3f} ms; "
-        f"stopped: {rep.stop_reason}"
-    )
-    if rep.stop_reason.startswith("device_error"):
-        typer.echo(f"fesknee: error: {rep.stop_reason}", err=True)
-        raise typer.Exit(code=1)
-    if rep.stop_reason.startswith("signal:"):
-        raise typer.Exit(code=143 if rep.stop_reason.endswith("SIGTERM") else 130)
+    events = s.get("events_summary", {})
+    if events:
+        typer.echo(
+            "events: "
+            + ", ".join(f"{e} x{d['count']} (first at {d['first_s']:g} s)" for e, d in sorted(events.items()))
+        )
+    if res.exit_code != 0:
+        typer.echo(f"fesknee: run ended with exit status {res.exit_code}: {res.verdict}", err=True)
+        raise typer.Exit(code=res.exit_code)

@@ -267,7 +267,7 @@ def run_realtime(
         sensor kinds into the measurement, controller kinds (``controller-hang`` included) into the
         controller -- inside the supervisor when the controller is one
     observers : called with each period's row (a dict, after the command was sent); they must not
-        block (the recording, the live view)
+        block (the recording, the live view); one with ``sync(epoch)`` is told the clock of run time 0
 
     Returns
     -------
@@ -332,11 +332,16 @@ def run_realtime(
         warm = Measurement(t=0.0, theta=first.theta, theta_ref=r0, theta_ref_rate=rr0, period=period, sample_time=0.0)
         with contextlib.suppress(Exception):
             plain.step(plain.reset(warm), warm)
+        template = _row(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, math.nan, warm, sensor, None, r0, rr0, None, None, {}, [], ())
+        for x in observers:
+            if hasattr(x, "prepare"):
+                x.prepare(template)  # e.g. the recording's schema, before the clock starts
         gc.collect()
         gc.freeze()  # what exists now is never scanned again: shorter collections inside the loop
         t0 = clock()
-        if hasattr(sensor, "sync"):
-            sensor.sync(t0)
+        for x in (sensor, *observers):
+            if hasattr(x, "sync"):
+                x.sync(t0)
         if deadman is not None:
             main_ident = threading.main_thread().ident
 
@@ -365,7 +370,7 @@ def run_realtime(
             m = sensor.read(t)
             t_read = clock()
             if sensor_faults is not None and m.sample_time is not None:
-                m = sensor_faults.measure(m.sample_time, m.theta)
+                m = sensor_faults.measure(m.sample_time, m.theta, theta_ref=math.nan)
             ref, ref_rate = _reference_at(reference, t)
             obs = Measurement(
                 t=t, theta=m.theta, theta_ref=ref, theta_ref_rate=ref_rate, period=period, sample_time=m.sample_time
@@ -396,25 +401,26 @@ def run_realtime(
             fallback = info.get("fallback", 0.0) == 1.0
             report.fallback_periods += fallback
             if observers:
-                row = {
-                    "k": k,
-                    "t_s": t,
-                    "jitter_ms": jitter,
-                    "read_ms": (t_read - start) * 1e3,
-                    "step_ms": (t_step - t_read) * 1e3,
-                    "ack_ms": (t_sent - t_step) * 1e3,
-                    "latency_ms": latency,
-                    "sample_time_s": math.nan if m.sample_time is None else m.sample_time,
-                    "theta_deg": math.degrees(m.theta) if isinstance(m.theta, float) else math.nan,
-                    "theta_accepted_deg": _accepted_deg(state),
-                    "theta_ref_deg": math.degrees(ref),
-                    "theta_ref_rate_deg_s": math.degrees(ref_rate),
-                    **_stim_fields("req_", slot[0]),
-                    **_stim_fields("", cmd),
-                    **{f"info_{key}": _num(info.get(key)) for key in INFO_COLUMNS},
-                    "events": ";".join(e for _, e in events),
-                    "faults": ";".join(f.kind for f in faults if f.active(t)),
-                }
+                row = _row(
+                    k,
+                    t,
+                    jitter,
+                    start,
+                    t_read,
+                    t_step,
+                    t_sent,
+                    latency,
+                    m,
+                    sensor,
+                    state,
+                    ref,
+                    ref_rate,
+                    slot[0],
+                    cmd,
+                    info,
+                    events,
+                    faults,
+                )
                 for obs_fn in observers:
                     obs_fn(row)
             end = clock()
@@ -468,11 +474,63 @@ def run_realtime(
     return report
 
 
+def _row(
+    k,
+    t,
+    jitter,
+    start,
+    t_read,
+    t_step,
+    t_sent,
+    latency,
+    m,
+    sensor,
+    state,
+    ref,
+    ref_rate,
+    raw,
+    cmd,
+    info,
+    events,
+    faults,
+) -> dict:
+    """One period as the observers see it (units in the names)."""
+    return {
+        "k": k,
+        "t_s": t,
+        "jitter_ms": jitter,
+        "read_ms": (t_read - start) * 1e3,
+        "step_ms": (t_step - t_read) * 1e3,
+        "ack_ms": (t_sent - t_step) * 1e3,
+        "latency_ms": latency,
+        "sample_time_s": math.nan if m.sample_time is None else m.sample_time,
+        "sensor_raw": _raw(sensor, m),
+        "sensor_time_native_s": getattr(getattr(sensor, "last_sample", None), "sensor_time", math.nan),
+        "theta_deg": math.degrees(m.theta) if isinstance(m.theta, float) else math.nan,
+        "theta_accepted_deg": _accepted_deg(state),
+        "theta_ref_deg": math.degrees(ref),
+        "theta_ref_rate_deg_s": math.degrees(ref_rate),
+        **_stim_fields("req_", raw),
+        **_stim_fields("", cmd),
+        **{f"info_{key}": _num(info.get(key)) for key in INFO_COLUMNS},
+        "events": ";".join(e for _, e in events),
+        "faults": ";".join(f.kind for f in faults if f.active(t)),
+    }
+
+
 def _num(v) -> float:
     try:
         return float(v)
     except (TypeError, ValueError):
         return math.nan
+
+
+def _raw(sensor, m) -> float:
+    """The sensor's raw value of the period's sample (NaN for a dropout or a sensor without one)."""
+    last = getattr(sensor, "last_sample", None)
+    if m.sample_time is None or last is None:
+        return math.nan
+    return float(last.value)
 
 
 def _accepted_deg(state) -> float:

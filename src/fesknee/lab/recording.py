@@ -49,6 +49,11 @@ class Recorder:
         self._writer = None
         self._sink = None
 
+    def prepare(self, row: dict) -> None:
+        """Create the file and its schema from a row of the run's columns (before the clock starts)."""
+        if self._writer is None:
+            self._open(row)
+
     def _open(self, row: dict) -> None:
         import pyarrow as pa
 
@@ -100,6 +105,8 @@ class Recorder:
         tmp = out.with_name(f".{out.name}.tmp")
         df.to_parquet(tmp, index=False)
         tmp.replace(out)
+        if len(read_recording(out)) == len(df) == self.rows:  # the Parquet copy is whole: the stream can go
+            self.path.unlink()
         return out
 
 

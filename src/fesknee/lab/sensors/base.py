@@ -33,7 +33,7 @@ from ...control.base import Measurement
 __all__ = ["Sample", "SensorError", "StreamSensor", "LineFormat"]
 
 
-class SensorError(RuntimeError):
+class SensorError(ValueError):
     """A sensor cannot be opened or read (the message says which and why)."""
 
 
@@ -179,7 +179,9 @@ class LineFormat:
             time_column = None if tc in (None, "", "none") else int(tc)
             time_scale = float(options.get("time_scale", 1.0))
         except ValueError as exc:
-            raise ValueError(f"sensor format: column, time_column must be integers, time_scale a number ({exc})") from None
+            raise ValueError(
+                f"sensor format: column, time_column must be integers, time_scale a number ({exc})"
+            ) from None
         sep = options.get("sep")
         sep = {"tab": "\t", "space": " ", "comma": ",", "semicolon": ";", None: None, "": None}.get(sep, sep)
         if column < 0 or (time_column is not None and time_column < 0):

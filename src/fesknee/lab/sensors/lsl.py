@@ -97,9 +97,7 @@ class LSLSensor(StreamSensor):
 
     def open(self) -> None:
         """Resolve the stream, open an inlet and measure the time correction."""
-        what = " and ".join(
-            f"{k} '{v}'" for k, v in (("name", self.stream_name), ("type", self.stream_type)) if v
-        )
+        what = " and ".join(f"{k} '{v}'" for k, v in (("name", self.stream_name), ("type", self.stream_type)) if v)
         found = self._resolve(self.timeout)
         if not found:
             raise SensorError(f"no LSL stream with {what} found within {self.timeout:g} s")

@@ -72,7 +72,9 @@ def load_angle(path: str | Path, **options) -> tuple[np.ndarray, np.ndarray]:
         names = ", ".join(f"{field(s, 'name')} ({field(s, 'type')})" for s in streams) or "none"
         if len(match) != 1:
             how = "no" if not match else "more than one"
-            raise SensorError(f"replay: {path}: {how} stream matches stream={want_name} type={want_type} (streams: {names})")
+            raise SensorError(
+                f"replay: {path}: {how} stream matches stream={want_name} type={want_type} (streams: {names})"
+            )
         s = match[0]
         data = np.asarray(s["time_series"], dtype=float)
         ch = int(options.get("channel", 0))
@@ -82,7 +84,9 @@ def load_angle(path: str | Path, **options) -> tuple[np.ndarray, np.ndarray]:
     else:
         raise SensorError(f"replay: {path}: unknown file type '{suffix}' (give a .c3d, .csv or .xdf file)")
     if len(t) < 2 or not np.all(np.isfinite(t)) or not np.all(np.diff(t) > 0):
-        raise SensorError(f"replay: {path}: the time column must be finite and strictly increasing (2 samples at least)")
+        raise SensorError(
+            f"replay: {path}: the time column must be finite and strictly increasing (2 samples at least)"
+        )
     return t, v
 
 
@@ -119,7 +123,9 @@ class ReplaySensor(StreamSensor):
         end = int(np.searchsorted(self.time, now, side="right"))
         if end <= self._next:
             return []
-        out = [Sample(self.epoch + self.time[i], float(self.value[i]), float(self.time[i])) for i in range(self._next, end)]
+        out = [
+            Sample(self.epoch + self.time[i], float(self.value[i]), float(self.time[i])) for i in range(self._next, end)
+        ]
         self._next = end
         return out
 
