@@ -1,6 +1,8 @@
 """The loop's dead-man: a monitor thread that stops stimulation when the loop stops beating.
 
-The real-time loop calls :meth:`DeadMan.beat` after each command reached the stimulator. A thread
+The real-time loop calls :meth:`DeadMan.beat` when it has its command and after the stimulator
+acknowledged it (the wait for the acknowledgement has the driver's own deadline, which the first
+beat grants as grace). A thread
 of its own (not the loop's; under SCHED_FIFO one priority above the loop when the loop has one)
 waits for the next beat; when none came for ``timeout`` seconds it *trips*: it calls the
 stimulator's ``emergency_stop`` (stimulation off at once and for good, without waiting for the
@@ -88,9 +90,10 @@ class DeadMan:
         self._thread.start()
         return self
 
-    def beat(self) -> None:
-        """The loop is alive: a command has just reached the stimulator."""
-        self.last_beat = self.clock()
+    def beat(self, grace: float = 0.0) -> None:
+        """The loop is alive. ``grace`` [s] extends the next deadline: the loop is about to wait for
+        the stimulator's acknowledgement, which has its own deadline (the driver's)."""
+        self.last_beat = self.clock() + grace
 
     def close(self) -> None:
         """Stop watching."""

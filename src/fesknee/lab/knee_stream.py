@@ -9,12 +9,14 @@ channel, ``rate`` Hz, a ``source_id`` so that inlets recover it) until ``duratio
 * ``mode="sine"``: a known trajectory, 90 - 30 sin(2 pi 0.2 t) deg.
 
 ``stop_after`` ends the stream early (a lost sensor), ``pause=(t, d)`` stops sending for ``d`` s
-at ``t`` (a stalled one). ``fesknee emulate knee`` runs it from the command line.
+at ``t`` (a stalled one); ``priority`` runs it under SCHED_FIFO; ``log`` writes every sample sent as ``timestamp,value`` lines (to check
+what the loop recorded). ``fesknee emulate knee`` runs it from the command line.
 """
 
 from __future__ import annotations
 
 import math
+import os
 import signal
 import time
 
@@ -37,6 +39,8 @@ def stream_knee(
     stop_after: float | None = None,
     pause: tuple[float, float] | None = None,
     ready=None,
+    log: str | None = None,
+    priority: int | None = None,
 ) -> int:
     """Publish the knee (see the module docstring); returns the number of samples sent."""
     import pylsl
@@ -49,6 +53,11 @@ def stream_knee(
         raise ValueError(f"mode must be simulate or sine, got '{mode}'")
     if not (math.isfinite(rate) and 1 <= rate <= 5000):
         raise ValueError(f"rate must be within [1, 5000] Hz, got {rate}")
+    if priority:  # a sensor is hardware in the lab: do not let a loaded machine starve it
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
+        except (AttributeError, OSError):
+            pass
     info = pylsl.StreamInfo(name, "Angle", 1, rate, "double64", f"fesknee-knee-{name}")
     ch = info.desc().append_child("channels").append_child("channel")
     ch.append_child_value("label", "knee_flexion")
@@ -62,6 +71,7 @@ def stream_knee(
         ready()
     t0 = time.monotonic()
     n, dt = 0, 1.0 / rate
+    sent: list[tuple[float, float]] = []
     while not stop:
         now = time.monotonic() - t0
         if now >= duration or (stop_after is not None and now >= stop_after):
@@ -81,8 +91,14 @@ def stream_knee(
         else:
             theta = sine_deg(now)
         if pause is None or not (pause[0] <= now < pause[0] + pause[1]):
-            outlet.push_sample([theta], pylsl.local_clock())
+            stamp = pylsl.local_clock()
+            outlet.push_sample([theta], stamp)
             n += 1
+            if log is not None:
+                sent.append((stamp, theta))
         next_t = t0 + (math.floor(now / dt) + 1) * dt
         time.sleep(max(0.0, next_t - time.monotonic()))
+    if log is not None:
+        with open(log, "w") as f:
+            f.writelines(f"{a!r},{b!r}\n" for a, b in sent)
     return n

@@ -318,6 +318,7 @@ def run_realtime(
     old_policy = _set_fifo(priority, report)
     n = int(round(duration / period))
     monitor: DeadMan | None = None
+    ack_grace = float(getattr(stimulator, "ack_timeout", 0.0) or 0.0)
     state, k = None, 0
     t0 = clock()
     try:
@@ -384,6 +385,8 @@ def run_realtime(
             if hasattr(sensor, "drain_events"):
                 events += [(t, e) for e in sensor.drain_events()]
             report.events += events
+            if monitor is not None:
+                monitor.beat(ack_grace)  # a command is ready; its acknowledgement has the driver's deadline
             try:
                 stimulator.send(cmd, t)
             except StimulatorError as exc:

@@ -231,6 +231,7 @@ def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionRe
     opened: list = []
     observers: list = []
     recorder = None
+    old_policy = _fifo(o.priority)  # the sensor's and the stimulator's threads inherit the loop's priority
     try:
         if scheme != "virtual":
             sensor.open()
@@ -305,6 +306,8 @@ def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionRe
             parquet = recorder.close()
         for x in reversed(opened):
             x.close()
+        if old_policy is not None:
+            os.sched_setscheduler(0, *old_policy)
     code, verdict = outcome(rep, o.max_fallback)
     delivered = stim.commands if isinstance(stim, VirtualDevice) else getattr(stim, "sent", [])
     summary = {
@@ -334,6 +337,18 @@ def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionRe
     if p["report"] is not None:
         p["report"].write_text(text + "\n")
     return SessionResult(code, verdict, summary)
+
+
+def _fifo(priority: int):
+    """SCHED_FIFO for the calling thread (threads it starts inherit it); the old policy or ``None``."""
+    if not priority:
+        return None
+    try:
+        old = (os.sched_getscheduler(0), os.sched_getparam(0))
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
+        return old
+    except (AttributeError, OSError, ValueError):
+        return None
 
 
 def _json_ready(v):
