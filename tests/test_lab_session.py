@@ -1,0 +1,218 @@
+"""fesknee run as a session: exit status by outcome, the dead-man on both devices, the recording after SIGKILL."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from fesknee.cli import app
+from fesknee.control.registry import make_controller
+from fesknee.lab.realtime import run_realtime
+from fesknee.lab.recording import read_recording
+from fesknee.lab.references import parse_reference
+from fesknee.model.params import load_subject
+from fesknee.model.stimulation import OFF
+from fesknee.safety.envelope import Envelope
+from fesknee.safety.supervisor import Supervisor
+from fesknee.simulation.virtual import VirtualDevice
+
+S = load_subject("healthy")
+ENV = Envelope.from_subject(S)
+PERIOD = 0.01
+FESKNEE = os.path.join(os.path.dirname(sys.executable), "fesknee")
+SLACK = 0.005  # a loaded 2-core machine: the monitor may wait a few ms for a core
+
+
+def cli(*args):
+    res = CliRunner().invoke(app, ["run", *args])
+    assert res.exception is None or isinstance(res.exception, SystemExit), res.exception
+    return res
+
+
+@pytest.mark.parametrize(
+    "args, code, message",
+    [
+        (["--duration", "1"], 0, ""),
+        (["--duration", "1", "--fault", "sensor-nan@0.05"], 5, "could not control"),
+        (
+            ["--duration", "1.5", "--fault", "sensor-nan@0.1:0.05", "--fault", "sensor-nan@0.3:0.05", "--fault", "sensor-nan@0.5:0.05"],
+            4,
+            "latched",
+        ),
+        (["--duration", "1", "--fault", "controller-hang@0.3"], 6, "dead-man"),
+    ],
+)
+def test_exit_status_says_how_the_run_ended(args, code, message):
+    res = cli(*args)
+    assert res.exit_code == code, res.output
+    assert message in res.output
+    if code:
+        assert "events:" in res.output  # the events are summarised
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--duration", "1", "--report", "."], "is a folder"),
+        (["--duration", "1e9"], "--duration must be within"),
+        (["--duration", "nan"], "--duration must be within"),
+        (["--duration", "1", "--reference", "500"], "within [-10, 160] deg"),
+        (["--duration", "1", "--reference", "nope"], "not a number, a CSV file or a scenario"),
+        (["--reference", "45"], "--duration is needed"),
+        (["--duration", "1", "--sensor", "gonio:x"], "unknown sensor"),
+        (["--duration", "1", "--fault", "device-disconnect@0.5"], "pull the link"),
+        (["--duration", "1", "--deadman", "5"], "--deadman must be within"),
+        (["--duration", "1", "--device", "usb"], "--device must be one of"),
+        (["--duration", "1", "--calibration", "/nonexistent.json", "--sensor", "udp:0"], "no such file"),
+    ],
+)
+def test_bad_input_is_exit_2_before_anything_runs(tmp_path, args, message):
+    out = tmp_path / "run"
+    res = cli(*args, "--out", str(out))
+    assert res.exit_code == 2 and message in res.output, res.output
+    assert not out.exists()
+
+
+def test_out_is_never_a_previous_run(tmp_path):
+    (tmp_path / "old.txt").write_text("x")
+    res = cli("--duration", "1", "--out", str(tmp_path))
+    assert res.exit_code == 2 and "not empty" in res.output
+
+
+def test_reference_ramps_from_the_measured_angle_into_a_scenario():
+    ref = parse_reference("mpc-steps").start(math.radians(80.0), ramp_rate_deg_s=20.0)
+    assert math.isclose(math.degrees(ref(0.0)), 80.0) and math.isclose(ref.ramp_s, 0.5)
+    assert math.isclose(math.degrees(ref(0.5 + 2.5)), 45.0) and math.isclose(ref.duration, 10.5)
+    assert math.isclose(math.degrees(ref.rate(0.2)), 20.0)
+
+
+def test_reference_file(tmp_path):
+    f = tmp_path / "ref.csv"
+    f.write_text("time,theta_ref_deg\n0,90\n1,60\n2,60\n")
+    ref = parse_reference(str(f))
+    assert ref.value_deg(0.5) == 75.0 and ref.rate_deg_s(0.5) == -30.0 and ref.duration == 2.0
+    f.write_text("time,theta_ref_deg\n0,90\n1,nan\n")
+    with pytest.raises(ValueError, match="finite"):
+        parse_reference(str(f))
+
+
+class Hanging:
+    """PID that hangs (a blocking call that never returns by itself) from ``at`` s, noting when."""
+
+    name = "hanging"
+
+    def __init__(self, at):
+        self.pid, self.at, self.hung_at = make_controller("pid", S), at, None
+
+    def reset(self, obs):
+        return self.pid.reset(obs)
+
+    def step(self, state, obs):
+        if obs.t >= self.at:
+            self.hung_at = time.monotonic()
+            time.sleep(3600)
+        return self.pid.step(state, obs)
+
+
+def test_deadman_stops_the_virtual_device_within_one_period_of_the_missed_beat():
+    dev = VirtualDevice(S)
+    ctrl = Hanging(0.5)
+    rep = run_realtime(Supervisor(ctrl, ENV), dev, lambda t: 0.8, duration=5.0, deadman=2 * PERIOD, priority=10)
+    assert rep.stop_reason == "deadman" and rep.deadman["tripped"]
+    before = [c for t, c in dev.commands if t < 0.5]
+    assert before[-1][0].on  # it was stimulating when the step hung
+    # the beat missed is due one period after the last one; stimulation is off one period later
+    missed_by = rep.deadman["since_last_beat_ms"] / 1e3 - PERIOD
+    assert missed_by <= PERIOD + SLACK
+    assert dev.held == (OFF, OFF) and dev.tripped_at is not None
+    assert dev.tripped_at - 0.5 <= PERIOD + 2 * SLACK  # and from the step that hung: about one period
+
+
+def test_deadman_on_the_emulated_rehastim2():
+    pytest.importorskip("pysciencemode")
+    from fesknee.lab.emulator import RehaStim2Emulator
+    from fesknee.lab.rehastim import RehaStim2Device
+
+    old = sys.getswitchinterval()
+    try:
+        with RehaStim2Emulator() as emu:
+            dev = RehaStim2Device(emu.port, envelope=ENV, ack_timeout=1.0)
+            dev.open()
+            ctrl = Hanging(0.5)
+            rep = run_realtime(
+                Supervisor(ctrl, ENV), dev, lambda t: 0.8, duration=5.0, sensor=VirtualDevice(S), deadman=2 * PERIOD, priority=10
+            )
+            assert emu.wait_for(lambda e: e.commands and e.commands[-1].kind == "stop", timeout=2.0)
+            stop = emu.commands[-1]
+            starts = [c for c in emu.commands if c.kind == "start" and c.t < stop.t]
+    finally:
+        sys.setswitchinterval(old)
+    assert rep.stop_reason == "deadman"
+    assert starts and any(a > 0 for a, _, _ in starts[-1].channels.values())  # stimulating when it hung
+    # the monitor wrote the stop one period after the missed beat ...
+    assert rep.deadman["since_last_beat_ms"] / 1e3 - PERIOD <= PERIOD + SLACK and rep.deadman["stop_sent_ms"] < 5
+    # ... and the emulated device (a thread of this process, waiting for a core) heard it soon after
+    assert stop.t - ctrl.hung_at <= 5 * PERIOD, (stop.t - ctrl.hung_at, rep.deadman)
+    assert not emu.stimulating and dev.tripped_at is not None
+
+
+def test_fesknee_run_hang_on_the_emulated_rehastim2_exits_6(tmp_path):
+    pytest.importorskip("pysciencemode")
+    from fesknee.lab.emulator import RehaStim2Emulator
+
+    with RehaStim2Emulator() as emu:
+        p = subprocess.run(
+            [FESKNEE, "run", "--device", "rehastim2", "--port", emu.port, "--ack-timeout", "1000", "--duration", "5",
+             "--fault", "controller-hang@0.5", "--out", str(tmp_path / "run")],
+            capture_output=True, text=True, timeout=60,
+        )
+        assert emu.commands[-1].kind == "stop" and not emu.stimulating
+    assert p.returncode == 6, p.stderr
+    summary = json.loads((tmp_path / "run" / "run.json").read_text())
+    assert summary["deadman"]["tripped"] and summary["stop_reason"] == "deadman"
+    df = read_recording(tmp_path / "run")
+    assert 0.45 <= df.t_s.iloc[-1] < 0.5  # the recording ends with the last period before the hang
+
+
+def test_a_killed_run_leaves_a_readable_recording(tmp_path):
+    out = tmp_path / "run"
+    p = subprocess.Popen([FESKNEE, "run", "--duration", "60", "--out", str(out)], stderr=subprocess.PIPE, text=True)
+    try:
+        assert p.stderr.readline().startswith("running")
+        time.sleep(1.5)
+        p.send_signal(signal.SIGKILL)
+        p.wait(timeout=10)
+    finally:
+        p.kill()
+    assert not (out / "recording.parquet").exists()  # no clean-up ran
+    df = read_recording(out)
+    assert len(df) >= 50
+    assert np.array_equal(df.k.to_numpy(), np.arange(len(df)))  # every period up to the last, none torn
+    assert np.isfinite(df[["theta_deg", "q_current_mA", "t_s"]].to_numpy()).all()
+    res = CliRunner().invoke(app, ["export", str(out), "--csv", str(tmp_path / "r.csv"), "--c3d", str(tmp_path / "r.c3d")])
+    assert res.exit_code == 0, res.output
+    import ezc3d
+
+    c = ezc3d.c3d(str(tmp_path / "r.c3d"))
+    assert np.allclose(c["data"]["points"][0, 0], df.theta_deg.to_numpy())
+    assert "theta_deg" in (tmp_path / "r.csv").read_text().splitlines()[0]
+
+
+def test_emulate_rehastim2_prints_what_to_do_next():
+    p = subprocess.Popen([FESKNEE, "emulate", "rehastim2"], stdout=subprocess.PIPE, text=True)
+    try:
+        first, second, third = (p.stdout.readline() for _ in range(3))
+    finally:
+        p.send_signal(signal.SIGINT)
+        p.wait(timeout=10)
+    port = first.split(" on ")[1].split(" ")[0]
+    assert port.startswith("/dev/pts/") and "fesknee run --device rehastim2 --port " + port in third
