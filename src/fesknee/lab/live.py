@@ -128,7 +128,6 @@ def _serve(shm_name: str, port: int, title: str, conn) -> None:  # pragma: no co
 
     try:  # never compete with the loop: the normal scheduler, whatever the parent ran under
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-        os.nice(5)
     except (AttributeError, OSError):
         pass
     shm = shared_memory.SharedMemory(name=shm_name)
