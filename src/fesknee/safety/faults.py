@@ -18,8 +18,9 @@ lasts to the end of the run), for instance ``sensor-nan@2.0:0.3``. The kinds:
                        one for ``DEVICE_WATCHDOG_S`` and then stops by itself
 =====================  ==========================================================
 
-The fault report and the fault matrix (every kind against every controller) are
-in :mod:`fesknee.studies.fault_matrix`.
+:func:`fesknee.studies.fault_matrix.fault_report` gives per fault its detection latency and
+whether the envelope held; :func:`fesknee.studies.fault_matrix.fault_matrix` runs every kind against
+every controller.
 
 Examples
 --------
@@ -233,3 +234,72 @@ class SensorFaults:
 def device_connected(faults, t: float) -> bool:
     """False while a ``device-disconnect`` fault is active at ``t``."""
     return not _active(faults, "device-disconnect", t)
+
+
+@dataclass(frozen=True)
+class FaultySensor:
+    """A sensor hook of :func:`fesknee.simulation.loop.run_loop` with the sensor faults of ``faults``.
+
+    Each plant's measurement (``base``'s, default: the exact angle) is corrupted by its own
+    :class:`SensorFaults`, seeded by the plant's seed.
+    """
+
+    faults: tuple[Fault, ...]
+    base: Any = None
+
+    def start(self, seeds):
+        """The sensor of one run of ``len(seeds)`` plants."""
+        from ..simulation.loop import NoisySensor
+
+        base = (self.base if self.base is not None else NoisySensor()).start(seeds)
+        return _FaultySensorRun(base, [SensorFaults(self.faults, int(s)) for s in seeds])
+
+
+@dataclass
+class _FaultySensorRun:
+    base: Any
+    sensors: list
+
+    def measure(self, t: float, theta: np.ndarray):
+        meas, _ = self.base.measure(t, theta)
+        values, stamps = np.empty(len(self.sensors)), np.empty(len(self.sensors))
+        for i, sf in enumerate(self.sensors):
+            m = sf.measure(t, float(meas[i]), theta_ref=math.nan)
+            values[i] = m.theta
+            stamps[i] = math.nan if m.sample_time is None else m.sample_time
+        return values, stamps
+
+
+@dataclass(frozen=True)
+class DeviceLink:
+    """A link hook of :func:`fesknee.simulation.loop.run_loop` with the ``device-disconnect`` faults.
+
+    While the link is down the stimulator keeps its last command for :data:`DEVICE_WATCHDOG_S`, then
+    its own watchdog stops it; once it has stopped it stays off for the rest of the run.
+    """
+
+    faults: tuple[Fault, ...]
+
+    def start(self, n: int):
+        """The link of one run of ``n`` plants."""
+        return _DeviceLinkRun(self.faults, [None] * n, np.zeros((n, 2, 3)))
+
+
+@dataclass
+class _DeviceLinkRun:
+    faults: tuple
+    lost_at: list
+    delivered: np.ndarray
+
+    def deliver(self, t: float, commands: np.ndarray):
+        out, events = np.array(commands, dtype=float), []
+        connected = device_connected(self.faults, t)
+        for i in range(len(out)):
+            if self.lost_at[i] is None and not connected:
+                self.lost_at[i] = float(t)
+                events.append((i, "device:disconnect"))
+            if self.lost_at[i] is not None:  # the device holds, then its watchdog stops it
+                held = not connected and t - self.lost_at[i] < DEVICE_WATCHDOG_S - 1e-9
+                out[i] = self.delivered[i] if held else 0.0
+        self.delivered = out.copy()
+        return out, events

@@ -1,17 +1,9 @@
 """The fault matrix: every fault kind against every controller, and what each fault did.
 
-:func:`fault_report` judges one closed-loop run with injected faults (detection latency by the
-events of :data:`~fesknee.safety.faults.DETECTED_BY`, envelope held, stimulation pushed past a
-joint stop, stimulation off at the end); :func:`run_with_fault` runs one controller under the
-:class:`~fesknee.safety.supervisor.Supervisor` with one fault; :func:`fault_matrix` runs every
-simulated kind (:data:`SIMULATED_KINDS`) against every controller, and :func:`write_matrix` writes
-the tables into ``docs/safety.md`` (``python -m fesknee.studies.fault_matrix docs/safety.md``).
-
-Examples
---------
->>> run, row = run_with_fault("pid", "sensor-nan@0.5:0.1", duration=1.0)
->>> row["kind"], row["latency_s"], row["envelope_held"], row["ended_safe"]
-('sensor-nan', 0.0, True, True)
+:func:`fault_report` gives per injected fault (:mod:`fesknee.safety.faults`) its detection latency
+and whether the envelope held; :func:`fault_matrix` runs every kind against every controller under the
+supervisor; :func:`write_matrix` writes both tables into ``docs/safety.md``
+(``python -m fesknee.studies.fault_matrix docs/safety.md``).
 """
 
 from __future__ import annotations
@@ -21,21 +13,18 @@ from collections.abc import Iterable
 
 import numpy as np
 
+from ..control.registry import controller_names, make_controller
+from ..model.params import load_subject
 from ..model.stimulation import Stim
+from ..safety.envelope import Envelope
 from ..safety.faults import DETECTED_BY, FAULT_KINDS, REALTIME_ONLY, Fault, as_faults, parse_fault
+from ..safety.supervisor import Supervisor, SupervisorConfig
 
-__all__ = [
-    "SIMULATED_KINDS",
-    "MATRIX_REFERENCE_RAD",
-    "fault_report",
-    "run_with_fault",
-    "fault_matrix",
-    "matrix_markdown",
-    "write_matrix",
-]
+__all__ = ["fault_report", "run_with_fault", "fault_matrix", "matrix_markdown", "write_matrix"]
+
 
 SIMULATED_KINDS = tuple(k for k in FAULT_KINDS if k not in REALTIME_ONLY)
-"""The kinds a simulation can inject, in the order of the matrix."""
+"""The kinds a simulation can inject (``controller-hang`` needs the real-time loop's dead-man)."""
 
 
 def fault_report(run, faults: Iterable[Fault], envelope, joint_stops_deg: tuple[float, float]) -> list[dict]:
@@ -125,11 +114,7 @@ def run_with_fault(
 
     Returns ``(run, report)``: the closed-loop run and its :func:`fault_report` row.
     """
-    from ..control.registry import make_controller
-    from ..model.params import load_subject
-    from ..safety.envelope import Envelope
-    from ..safety.supervisor import Supervisor, SupervisorConfig
-    from ..simulation.closed_loop import simulate_closed_loop
+    from .simulate import simulate_closed_loop
 
     subject = subject or load_subject("healthy")
     fault = fault if isinstance(fault, Fault) else parse_fault(fault)
@@ -142,7 +127,7 @@ def run_with_fault(
 
 def fault_matrix(
     controllers: Iterable[str] | None = None,
-    kinds: Iterable[str] = SIMULATED_KINDS,
+    kinds: Iterable[str] | None = None,
     start: float = 1.5,
     duration: float = 0.3,
     run_duration: float = 4.0,
@@ -152,11 +137,9 @@ def fault_matrix(
     ``controllers`` defaults to every controller present
     (:func:`fesknee.control.registry.controller_names`).
     """
-    from ..control.registry import controller_names
-
     rows = []
     for name in controller_names() if controllers is None else controllers:
-        for kind in kinds:
+        for kind in SIMULATED_KINDS if kinds is None else kinds:
             _, row = run_with_fault(name, Fault(kind, start, duration), duration=run_duration)
             rows.append({"controller": name, **row})
     return rows
