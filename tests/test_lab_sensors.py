@@ -181,7 +181,9 @@ def test_calibration_maps_an_inverted_scaled_sensor():
         state["phase"] = text.split(":")[0]
 
     cal = calibrate(Noisy(), "noisy", confirm, seconds=0.3)
-    assert math.isclose(cal.to_deg(0.2), 90.0, abs_tol=0.1) and math.isclose(cal.to_deg(0.2 + math.pi / 2), 0.0, abs_tol=0.1)
+    assert math.isclose(cal.to_deg(0.2), 90.0, abs_tol=0.1) and math.isclose(
+        cal.to_deg(0.2 + math.pi / 2), 0.0, abs_tol=0.1
+    )
     assert math.isclose(cal.scale_deg_per_unit, -math.degrees(1.0), rel_tol=1e-2)
     state["phase"] = "rest"
     phases["extension"] = 0.2  # the knee did not move: refused
@@ -206,7 +208,10 @@ def test_fesknee_calibrate_on_a_serial_pty(tmp_path):
     out = tmp_path / "cal.json"
     p = subprocess.Popen(
         [FESKNEE, "calibrate", "--sensor", f"serial:{port}", "--out", str(out), "--seconds", "0.5"],
-        stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
     )
     value = {"v": 512.0}  # counts: rest 512, extension 312 (200 counts per 90 deg, counting against flexion)
     done = threading.Event()

@@ -19,6 +19,7 @@ from fesknee.control.registry import make_controller
 from fesknee.lab.realtime import run_realtime
 from fesknee.lab.recording import read_recording
 from fesknee.lab.references import parse_reference
+from fesknee.studies.scenarios import load_scenario
 from fesknee.model.params import load_subject
 from fesknee.model.stimulation import OFF
 from fesknee.safety.envelope import Envelope
@@ -44,7 +45,16 @@ def cli(*args):
         (["--duration", "1"], 0, ""),
         (["--duration", "1", "--fault", "sensor-nan@0.05"], 5, "could not control"),
         (
-            ["--duration", "1.5", "--fault", "sensor-nan@0.1:0.05", "--fault", "sensor-nan@0.3:0.05", "--fault", "sensor-nan@0.5:0.05"],
+            [
+                "--duration",
+                "1.5",
+                "--fault",
+                "sensor-nan@0.1:0.05",
+                "--fault",
+                "sensor-nan@0.3:0.05",
+                "--fault",
+                "sensor-nan@0.5:0.05",
+            ],
             4,
             "latched",
         ),
@@ -89,7 +99,7 @@ def test_out_is_never_a_previous_run(tmp_path):
 
 
 def test_reference_ramps_from_the_measured_angle_into_a_scenario():
-    ref = parse_reference("mpc-steps").start(math.radians(80.0), ramp_rate_deg_s=20.0)
+    ref = parse_reference("mpc-steps", load_scenario).start(math.radians(80.0), ramp_rate_deg_s=20.0)
     assert math.isclose(math.degrees(ref(0.0)), 80.0) and math.isclose(ref.ramp_s, 0.5)
     assert math.isclose(math.degrees(ref(0.5 + 2.5)), 45.0) and math.isclose(ref.duration, 10.5)
     assert math.isclose(math.degrees(ref.rate(0.2)), 20.0)
@@ -149,7 +159,13 @@ def test_deadman_on_the_emulated_rehastim2():
             dev.open()
             ctrl = Hanging(0.5)
             rep = run_realtime(
-                Supervisor(ctrl, ENV), dev, lambda t: 0.8, duration=5.0, sensor=VirtualDevice(S), deadman=2 * PERIOD, priority=10
+                Supervisor(ctrl, ENV),
+                dev,
+                lambda t: 0.8,
+                duration=5.0,
+                sensor=VirtualDevice(S),
+                deadman=2 * PERIOD,
+                priority=10,
             )
             assert emu.wait_for(lambda e: e.commands and e.commands[-1].kind == "stop", timeout=2.0)
             stop = emu.commands[-1]
@@ -173,9 +189,25 @@ def test_fesknee_run_hang_on_the_emulated_rehastim2_exits_6(tmp_path):
 
     with RehaStim2Emulator() as emu:
         p = subprocess.run(
-            [FESKNEE, "run", "--device", "rehastim2", "--port", emu.port, "--ack-timeout", "1000", "--duration", "5",
-             "--fault", "controller-hang@0.5", "--out", str(tmp_path / "run")],
-            capture_output=True, text=True, timeout=60,
+            [
+                FESKNEE,
+                "run",
+                "--device",
+                "rehastim2",
+                "--port",
+                emu.port,
+                "--ack-timeout",
+                "1000",
+                "--duration",
+                "5",
+                "--fault",
+                "controller-hang@0.5",
+                "--out",
+                str(tmp_path / "run"),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
         )
         assert emu.commands[-1].kind == "stop" and not emu.stimulating
     assert p.returncode == 6, p.stderr
@@ -200,7 +232,9 @@ def test_a_killed_run_leaves_a_readable_recording(tmp_path):
     assert len(df) >= 50
     assert np.array_equal(df.k.to_numpy(), np.arange(len(df)))  # every period up to the last, none torn
     assert np.isfinite(df[["theta_deg", "q_current_mA", "t_s"]].to_numpy()).all()
-    res = CliRunner().invoke(app, ["export", str(out), "--csv", str(tmp_path / "r.csv"), "--c3d", str(tmp_path / "r.c3d")])
+    res = CliRunner().invoke(
+        app, ["export", str(out), "--csv", str(tmp_path / "r.csv"), "--c3d", str(tmp_path / "r.c3d")]
+    )
     assert res.exit_code == 0, res.output
     import ezc3d
 

@@ -80,6 +80,7 @@ def run(
     ),
 ) -> None:
     from ..lab.session import RunOptions, run_session
+    from ..studies.scenarios import load_scenario
 
     opts = RunOptions(
         controller=controller,
@@ -90,6 +91,7 @@ def run(
         calibration=str(calibration) if calibration else None,
         duration_s=duration,
         reference=reference,
+        scenario_loader=load_scenario,
         ramp_rate_deg_s=ramp_rate,
         theta0_deg=theta0,
         stop_file=str(stop_file) if stop_file else None,

@@ -143,26 +143,21 @@ def _from_file(path: Path) -> Reference:
     return Reference("file", str(path), tuple(map(float, t)), tuple(map(float, v)), float(t[-1]))
 
 
-def _from_scenario(name: str) -> Reference:
-    from ..studies.scenarios import list_scenarios, load_scenario
-
-    try:
-        sc = load_scenario(name)
-    except (ValueError, FileNotFoundError) as exc:
-        raise ValueError(
-            f"--reference '{name}': not a number, a CSV file or a scenario ({exc}); scenarios: {', '.join(list_scenarios())}"
-        ) from None
+def from_scenario(sc) -> Reference:
+    """The reference of a closed-loop :class:`~fesknee.studies.scenarios.Scenario` (its steps)."""
     if sc.kind != "closed-loop":
-        raise ValueError(f"--reference '{name}': scenario '{sc.name}' is {sc.kind}, it has no reference")
+        raise ValueError(f"--reference '{sc.name}': scenario '{sc.name}' is {sc.kind}, it has no reference")
     knots = sorted({0.0, *(s.start for s in sc.steps), *(s.stop for s in sc.steps)})
     knots = [k for k in knots if 0.0 <= k <= sc.duration]
     values = [float(sc.reference_deg(k)) for k in knots]
-    _check_range(values, f"--reference {name}")
+    _check_range(values, f"--reference {sc.name}")
     return Reference("scenario", sc.name, tuple(knots), tuple(values), float(sc.duration), steps=True)
 
 
-def parse_reference(text: str) -> Reference:
-    """``--reference``: a constant [deg], a CSV file of (time [s], theta_ref_deg [deg]), or a scenario."""
+def parse_reference(text: str, load_scenario=None) -> Reference:
+    """``--reference``: a constant [deg], a CSV file of (time [s], theta_ref_deg [deg]), or a scenario
+    (``load_scenario(name)`` -- the caller's, :func:`fesknee.studies.scenarios.load_scenario`, since
+    the lab does not import the studies)."""
     s = str(text).strip()
     try:
         value = float(s)
@@ -171,8 +166,13 @@ def parse_reference(text: str) -> Reference:
     if value is not None:
         _check_range([value], f"--reference {s}")
         return Reference("constant", f"{value:g} deg", (0.0,), (value,))
-    if s.startswith("scenario:"):
-        return _from_scenario(s[len("scenario:") :])
     if "/" in s or s.lower().endswith((".csv", ".txt")):
         return _from_file(Path(s))
-    return _from_scenario(s)
+    name = s[len("scenario:") :] if s.startswith("scenario:") else s
+    if load_scenario is None:
+        raise ValueError(f"--reference '{s}': not a number or a CSV file (and no scenario loader given)")
+    try:
+        sc = load_scenario(name)
+    except (ValueError, FileNotFoundError) as exc:
+        raise ValueError(f"--reference '{s}': not a number, a CSV file or a scenario ({exc})") from None
+    return from_scenario(sc)

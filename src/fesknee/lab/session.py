@@ -62,6 +62,7 @@ class RunOptions:
     calibration: str | None = None
     duration_s: float | None = None
     reference: str = "45"
+    scenario_loader: object = None
     ramp_rate_deg_s: float = 20.0
     theta0_deg: float = 90.0
     stop_file: str | None = None
@@ -185,7 +186,7 @@ def check(o: RunOptions) -> dict:
         raise ValueError(f"--live port must be 0 (any free port) or within [1024, 65535], got {o.live_port}")
     if o.stop_file is not None and Path(o.stop_file).exists():
         raise ValueError(f"the stop file {o.stop_file} exists already: remove it to start")
-    reference = parse_reference(o.reference)
+    reference = parse_reference(o.reference, o.scenario_loader)
     if o.duration_s is None and reference.duration is None:
         raise ValueError("--duration is needed with a constant --reference (a scenario or a file gives its own)")
     faults = as_faults(o.faults, realtime=True)
@@ -328,7 +329,7 @@ def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionRe
         "last_command_off": bool(delivered) and not any(x.on for x in delivered[-1][1]),
         "recording": str(parquet) if parquet else (str(recorder.path) if recorder else None),
         "recorded_periods": recorder.rows if recorder else 0,
-        "options": asdict(o),
+        "options": {k: v for k, v in asdict(o).items() if k != "scenario_loader"},
         "command": sys.argv,
     }
     text = json.dumps(_json_ready(summary), indent=2)
