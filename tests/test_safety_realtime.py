@@ -163,7 +163,7 @@ def test_sigterm_to_fesknee_run(tmp_path):
     [
         (["--device", "usb"], "--device must be one of"),
         (["--device", "rehastim2"], "needs --port"),
-        (["--duration", "-1"], "--duration must be > 0"),
+        (["--duration", "-1"], "--duration must be within"),
         (["--controller", "nope"], "unknown controller"),
         (["--port", "/dev/null"], "only for --device rehastim2"),
     ],

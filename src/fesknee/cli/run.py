@@ -79,6 +79,7 @@ def run(
         5.0, "--sensor-timeout", help="longest wait for the sensor's first sample [s]"
     ),
 ) -> None:
+    """A lab session (the full help, with the exit codes, is built by ``_doc``)."""
     from ..lab.session import RunOptions, run_session
     from ..studies.scenarios import load_scenario
 
