@@ -6,11 +6,9 @@ peer 127.0.0.1, IPv6 off, servers listening on 127.0.0.1); see docs/lab.md for t
 
 from __future__ import annotations
 
-import math
 import os
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np

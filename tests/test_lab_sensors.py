@@ -17,7 +17,8 @@ import pytest
 from fesknee.lab.calibration import Calibration, load_calibration
 from fesknee.lab.sensors import LineFormat, make_sensor, parse_spec, register_sensor, sensor_schemes
 from fesknee.lab.sensors.base import Sample, SensorError, StreamSensor
-from fesknee.lab.sensors.replay import ReplaySensor, from_spec as replay_from_spec
+from fesknee.lab.sensors.replay import ReplaySensor
+from fesknee.lab.sensors.replay import from_spec as replay_from_spec
 
 
 def test_line_format_reads_columns_time_and_refuses_garbage():

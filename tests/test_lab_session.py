@@ -19,12 +19,12 @@ from fesknee.control.registry import make_controller
 from fesknee.lab.realtime import run_realtime
 from fesknee.lab.recording import read_recording
 from fesknee.lab.references import parse_reference
-from fesknee.studies.scenarios import load_scenario
 from fesknee.model.params import load_subject
 from fesknee.model.stimulation import OFF
 from fesknee.safety.envelope import Envelope
 from fesknee.safety.supervisor import Supervisor
 from fesknee.simulation.virtual import VirtualDevice
+from fesknee.studies.scenarios import load_scenario
 
 S = load_subject("healthy")
 ENV = Envelope.from_subject(S)

@@ -21,7 +21,7 @@ import math
 import statistics
 import time
 from collections.abc import Callable
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
@@ -157,7 +157,7 @@ def calibrate(
             rest_sd=r_sd,
             extension_sd=e_sd,
             samples=min(n1, n2),
-            created=datetime.now(timezone.utc).isoformat(timespec="seconds"),
+            created=datetime.now(UTC).isoformat(timespec="seconds"),
         )
     except ValidationError as exc:
         raise ValueError(f"calibration: {exc.errors()[0]['msg']}") from None
