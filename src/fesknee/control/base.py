@@ -98,8 +98,8 @@ class Measurement(Observation):
 
     Attributes
     ----------
-    sample_time : when the sensor took the sample [s]; ``None`` when no sample arrived
-        (dropout). A plain :class:`Observation` counts as sampled at ``t``.
+    sample_time : when the sensor took the sample, on the loop's clock [s]; ``None`` when no
+        sample arrived (dropout). A plain :class:`Observation` counts as sampled at ``t``.
     """
 
     sample_time: float | None = 0.0

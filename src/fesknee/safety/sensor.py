@@ -1,7 +1,7 @@
 """Sensor plausibility: each check decides within the control period it sees the sample.
 
 A measurement is an :class:`~fesknee.control.base.Observation` -- or a
-:class:`Measurement`, which adds the sensor's own time stamp -- checked by
+:class:`~fesknee.control.base.Measurement`, which adds the sensor's own time stamp -- checked by
 :func:`check_sample` against the previous accepted sample:
 
 ``sensor:non_finite``

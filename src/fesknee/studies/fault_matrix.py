@@ -17,10 +17,14 @@ from ..control.registry import controller_names, make_controller
 from ..model.params import load_subject
 from ..model.stimulation import Stim
 from ..safety.envelope import Envelope
-from ..safety.faults import DETECTED_BY, FAULT_KINDS, Fault, as_faults, parse_fault
+from ..safety.faults import DETECTED_BY, FAULT_KINDS, REALTIME_ONLY, Fault, as_faults, parse_fault
 from ..safety.supervisor import Supervisor, SupervisorConfig
 
 __all__ = ["fault_report", "run_with_fault", "fault_matrix", "matrix_markdown", "write_matrix"]
+
+
+SIMULATED_KINDS = tuple(k for k in FAULT_KINDS if k not in REALTIME_ONLY)
+"""The kinds a simulation can inject (``controller-hang`` needs the real-time loop's dead-man)."""
 
 
 def fault_report(run, faults: Iterable[Fault], envelope, joint_stops_deg: tuple[float, float]) -> list[dict]:
@@ -123,7 +127,7 @@ def run_with_fault(
 
 def fault_matrix(
     controllers: Iterable[str] | None = None,
-    kinds: Iterable[str] = FAULT_KINDS,
+    kinds: Iterable[str] | None = None,
     start: float = 1.5,
     duration: float = 0.3,
     run_duration: float = 4.0,
@@ -135,7 +139,7 @@ def fault_matrix(
     """
     rows = []
     for name in controller_names() if controllers is None else controllers:
-        for kind in kinds:
+        for kind in SIMULATED_KINDS if kinds is None else kinds:
             _, row = run_with_fault(name, Fault(kind, start, duration), duration=run_duration)
             rows.append({"controller": name, **row})
     return rows
@@ -177,7 +181,7 @@ def write_matrix(path, controllers: Iterable[str] | None = None) -> str:
 
     path = Path(path)
     transient = fault_matrix(controllers)
-    lasting = fault_matrix(controllers, kinds=[k for k in FAULT_KINDS if k != "overrun"], duration=math.inf)
+    lasting = fault_matrix(controllers, kinds=[k for k in SIMULATED_KINDS if k != "overrun"], duration=math.inf)
     lasting += fault_matrix(controllers, kinds=["overrun"], duration=math.inf, run_duration=2.5)
     block = (
         f"{MATRIX_START}\n\n**Transient faults** (0.3 s from t = 1.5 s; reference "
