@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from fesknee.control.registry import make_controller
-from fesknee.safety.faults import FAULT_KINDS
 from fesknee.safety.sensor import SensorConfig
 from fesknee.safety.supervisor import SupervisorConfig
+from fesknee.studies.fault_matrix import SIMULATED_KINDS
 from fesknee.studies.simulate import simulate_batch, simulate_closed_loop
 
 
@@ -33,7 +33,7 @@ def _same(batch, i, single):
         np.testing.assert_allclose(batch.info[k][i], v, rtol=1e-9, atol=1e-9, err_msg=k)
 
 
-@pytest.mark.parametrize("fault", [None, *FAULT_KINDS])
+@pytest.mark.parametrize("fault", [None, *SIMULATED_KINDS])
 def test_batched_supervisor_equals_scalar_under_every_fault(healthy, plants, fault):
     faults = [] if fault is None else [f"{fault}@0.5:0.3"]
     c = make_controller("pid", healthy)
