@@ -29,14 +29,8 @@ from typer.testing import CliRunner
 
 from fesknee.cli import app
 from fesknee.files import MARKER, InputFileError, OutputError, read_input_file, strict_json, write_output_dir
-from fesknee.model.params import (
-    INTEGRATOR_STEP_S,
-    RK4_STABLE_RADIUS,
-    ParameterError,
-    fastest_mode,
-    load_subject,
-    subject_path,
-)
+from fesknee.model.consistency import INTEGRATOR_STEP_S, RK4_STABLE_RADIUS, fastest_mode
+from fesknee.model.params import ParameterError, load_subject, subject_path
 from fesknee.simulation.metrics import NonFiniteRun, tracking_metrics
 from fesknee.studies.scenarios import load_scenario
 
@@ -101,7 +95,7 @@ def test_a_diverging_run_has_no_metrics(healthy):
 
 
 def test_a_diverging_run_on_the_command_line_exits_2_and_writes_nothing(tmp_path, monkeypatch, healthy):
-    import fesknee.studies.simulate as sim
+    import fesknee.studies.outputs as sim
 
     monkeypatch.setattr(sim, "load_subject", lambda name: unchecked(healthy, "segment", inertia=1e-5))
     out = tmp_path / "o"
@@ -111,7 +105,7 @@ def test_a_diverging_run_on_the_command_line_exits_2_and_writes_nothing(tmp_path
 
 def test_metrics_refuse_a_nan_state(healthy):
     from fesknee.control.registry import make_controller
-    from fesknee.simulation.closed_loop import simulate_closed_loop
+    from fesknee.studies.simulate import simulate_closed_loop
 
     run = simulate_closed_loop(healthy, make_controller("pid", healthy), lambda t: 0.8, 0.5)
     run.result.states[20, 4] = math.nan
@@ -130,23 +124,24 @@ def test_an_impossible_inertia_is_refused_naming_field_and_range(tmp_path, inert
 
 def test_the_rk4_check_alone_refuses_the_diverging_inertias(healthy):
     # without the consistency floor, the stiffness check still refuses I = 1e-5 and 1e-9
-    from fesknee.model.params import _check_integrable
+    from fesknee.model.consistency import check_integrable
 
     for inertia in (1e-5, 1e-9):
         with pytest.raises(Exception, match="too stiff for fesknee's fixed-step RK4"):
-            _check_integrable(unchecked(healthy, "segment", inertia=inertia))
+            check_integrable(unchecked(healthy, "segment", inertia=inertia))
     assert fastest_mode(healthy)[0] * INTEGRATOR_STEP_S < RK4_STABLE_RADIUS
 
 
 def test_the_stiffness_bound_is_where_rk4_really_diverges(healthy):
     """The refusal is not arbitrary: at the bound the knee integrates from every start; at 1.5 times
     the bound (schema bypassed) a release from 160 deg into the flexion stop diverges."""
-    from fesknee.model.params import PARAM_NAMES, _remedy
+    from fesknee.model.consistency import stiffness_bound
+    from fesknee.model.params import PARAM_NAMES
     from fesknee.simulation.open_loop import simulate_open_loop
 
     p = healthy.vector()
     p[PARAM_NAMES.index("passive.stop_damping")] = 1e5
-    bound = _remedy(p, "passive.stop_damping", -1, RK4_STABLE_RADIUS / INTEGRATOR_STEP_S)
+    bound = stiffness_bound(p, "passive.stop_damping", -1, RK4_STABLE_RADIUS / INTEGRATOR_STEP_S)
     assert 500 < bound < 5000
     for factor, finite in ((1.0, True), (1.5, False)):
         plant = unchecked(healthy, "passive", stop_damping=factor * bound)
@@ -251,7 +246,7 @@ def no_simulation(monkeypatch):
     def boom(*a, **k):
         raise AssertionError("the simulation started before the refusal")
 
-    monkeypatch.setattr("fesknee.studies.simulate.run_scenario", boom)
+    monkeypatch.setattr("fesknee.studies.outputs.run_scenario", boom)
     monkeypatch.setattr("fesknee.studies.compare.run_controllers", boom)
 
 
@@ -596,7 +591,7 @@ def test_any_subject_and_scenario_gives_a_finite_consistent_result_or_exit_2_man
 
 @pytest.mark.parametrize("name", ["pendulum", "reduced-vs-full", "hosm-steps", "perturbation", "robustness"])
 def test_every_metric_of_every_shipped_scenario_is_defined(tmp_path, name):
-    from fesknee.studies.simulate import simulate_to_folder
+    from fesknee.studies.outputs import simulate_to_folder
 
     kind = load_scenario(name).kind
     done = simulate_to_folder(

@@ -51,7 +51,10 @@ def guarded(fn):
 
 # Sub-command groups register themselves here, one line each.
 from . import (  # noqa: E402
+    calibrate,  # noqa: F401
     commands,  # noqa: F401  (registers the core commands)
+    emulate,  # noqa: F401
+    export,  # noqa: F401
     identify,  # noqa: F401
     robustness,  # noqa: F401
     run,  # noqa: F401

@@ -87,7 +87,7 @@ def simulate(
     ),
 ) -> None:
     """Simulate a scenario; write trajectory.csv, metrics.json and figure.png into OUT."""
-    from ..studies.simulate import simulate_to_folder
+    from ..studies.outputs import simulate_to_folder
 
     done = simulate_to_folder(
         out,

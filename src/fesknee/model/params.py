@@ -8,9 +8,8 @@ field's description; ``fesknee subjects show NAME`` prints them.
 Beyond each field's range, a subject must be physically consistent -- the inertia about
 the knee at least half that of its mass at the centre of mass (I >= 0.5 m l^2, see
 :data:`INERTIA_FLOOR`), a passive rest angle between the joint stops -- and integrable
-by the simulator's fixed-step RK4 (:data:`INTEGRATOR_STEP_S`): every mode of the full
-model's Jacobian, at states across the joint's range, has |lambda| h <= 2.5, inside
-RK4's stability region. A refusal names the field and its allowed range for that subject.
+by the simulator's fixed-step RK4 (:mod:`fesknee.model.consistency`). A refusal names
+the field and its allowed range for that subject.
 
 A bare name (``healthy``) is always a shipped subject; a user's file is given as a path
 (it contains ``/`` or ends in ``.toml``); files are read only if regular and small.
@@ -51,11 +50,9 @@ __all__ = [
     "subject_path",
     "PARAM_NAMES",
     "INERTIA_FLOOR",
-    "INTEGRATOR_STEP_S",
-    "RK4_STABLE_RADIUS",
-    "fastest_mode",
     "resolve_data_file",
-    "THETA_RANGE_DEG",
+    "register_physics_check",
+    "refuse",
 ]
 
 INERTIA_FLOOR = 0.5
@@ -64,13 +61,6 @@ The chapter's own values sit below that bound: Table 2 gives I = 0.91 m l^2 for 
 m and l come from separate regressions), and its Fig. 14 mismatch cases go down to 0.62 m l^2; a
 +-25 % sweep of m, l and I, to 0.35. fesknee refuses an inertia under half the bound -- a unit slip or a
 typo, not a shank -- and accepts the chapter's studies (the +-25 % sweep loses 3.5 % of its draws)."""
-
-INTEGRATOR_STEP_S = 2e-3
-"""The plant's fixed RK4 step [s] (``fesknee.simulation.integrate.MAX_STEP``; a test keeps them equal)."""
-
-RK4_STABLE_RADIUS = 2.5
-"""Largest |lambda h| accepted: the classical RK4 is stable on the whole left half-disc of radius 2.6
-(|R(z)| <= 0.98) and on none of radius 2.7; 2.5 keeps |R(z)| <= 0.88."""
 
 
 class ParameterError(ValueError):
@@ -232,7 +222,7 @@ class Subject(_Frozen):
         seg = self.segment
         floor = INERTIA_FLOOR * seg.mass * seg.com_distance**2
         if seg.inertia < floor:
-            _refuse(
+            refuse(
                 ("segment", "inertia"),
                 seg.inertia,
                 f"{seg.inertia:g} kg m^2 is less than the inertia of the mass at the centre of mass "
@@ -240,19 +230,8 @@ class Subject(_Frozen):
                 f"no rigid shank has that (allowed for this mass and com_distance: "
                 f"{floor:.4g} <= inertia <= 5 kg m^2, i.e. at least {INERTIA_FLOOR:g} m l^2)",
             )
-        lo, hi = self.passive.extension_stop_deg, self.passive.flexion_stop_deg
-        t_lo, t_hi = _passive_torque_deg(self, lo), _passive_torque_deg(self, hi)
-        if not (t_lo > 0 > t_hi):
-            which = "extension" if t_lo <= 0 else "flexion"
-            _refuse(
-                ("passive",),
-                None,
-                f"the passive knee has no rest angle between its stops ({lo:g} to {hi:g} deg): gravity, "
-                f"stiffness and baseline torque push it past the {which} stop (torque {t_lo:.3g} N m at "
-                f"{lo:g} deg, {t_hi:.3g} N m at {hi:g} deg; positive flexes): check passive.baseline_torque, "
-                "passive.stiffness, passive.rest_angle_deg and segment.thigh_inclination_deg",
-            )
-        _check_integrable(self)
+        for check in _PHYSICS_CHECKS:  # fesknee.model.consistency: rest angle, integrability
+            check(self)
         return self
 
     def vector(self) -> np.ndarray:
@@ -325,153 +304,24 @@ def _resolve(key: str) -> tuple[str, str]:
 _CUSTOM_ERRORS = ("inconsistent_subject",)
 
 
-def _refuse(loc: tuple, value, message: str):
-    """Raise a validation error located at ``loc`` (so the message names the field)."""
+def refuse(loc: tuple, value, message: str):
+    """Raise a validation error located at ``loc`` (so the message names the field, ``message`` says why
+    and gives the allowed range; the schema's static range is not appended)."""
     raise ValidationError.from_exception_data(
         "Subject",
         [InitErrorDetails(type=PydanticCustomError("inconsistent_subject", message), loc=loc, input=value)],
     )
 
 
-def _passive_torque_deg(subject: Subject, theta_deg: float) -> float:
-    """The passive knee torque [N m] at rest at ``theta_deg`` (the model's own function)."""
-    from .knee import knee_torques  # model/knee.py imports this module: imported when first needed
-
-    return float(knee_torques(np.radians(theta_deg), 0.0, 0.0, 0.0, 0.0, subject))
+_PHYSICS_CHECKS: list = []
 
 
-THETA_RANGE_DEG = (-10.0, 160.0)
-"""Knee angles a run may start from or be asked to reach (scenario files, the command line) [deg]."""
-
-PROBE_OMEGA = 10.0
-"""Largest knee speed of the probe states [rad/s] (a released pendulum reaches about 6 rad/s)."""
-
-
-def _probe_states(P) -> tuple[np.ndarray, np.ndarray]:
-    """States (6, k) and inputs (5, k) across the joint's range where the Jacobian is evaluated.
-
-    Angles span the stops, the range a run may start in (:data:`THETA_RANGE_DEG`), and go past each
-    stop by the depth where it balances the largest torque (gravity and both muscles at F0);
-    velocities -10, 0, 10 rad/s; muscles relaxed, or both at full stiffness, 90 % of F0, full
-    recruitment and contracting.
-    """
-    lo, hi = np.radians(P.passive.extension_stop_deg), np.radians(P.passive.flexion_stop_deg)
-    thetas = list(np.linspace(lo, hi, 9)) + list(np.radians(THETA_RANGE_DEG))
-    if P.passive.stop_stiffness > 0:
-        s, g = P.segment, P.geometry
-        tau = s.mass * s.gravity * s.com_distance + g.pulley_radius * P.quadriceps.max_force
-        tau += (g.thigh_length * g.ham_insertion / abs(g.thigh_length - g.ham_insertion)) * P.hamstrings.max_force
-        depth = min(float(np.sqrt(tau / P.passive.stop_stiffness)), np.radians(15.0))
-        thetas += [lo - depth, hi + depth]
-    q, h = P.quadriceps, P.hamstrings
-    xs, us = [], []
-    for th in thetas:
-        for om in (-PROBE_OMEGA, 0.0, PROBE_OMEGA):
-            xs.append([0.0, 0.0, 0.0, 0.0, th, om])
-            us.append([-q.relaxation_rate, 0.0, -h.relaxation_rate, 0.0, 0.0])
-            xs.append([q.max_stiffness, h.max_stiffness, 0.9 * q.max_force, 0.9 * h.max_force, th, om])
-            us.append([q.contraction_rate, 1.0, h.contraction_rate, 1.0, 0.0])
-    return np.array(xs).T, np.array(us).T
-
-
-def fastest_mode(subject_or_vector) -> tuple[float, np.ndarray]:
-    """(max |lambda| [1/s], the state where it occurs) over the full model's Jacobians at the probe states.
-
-    RK4 with step h integrates the model stably when ``max |lambda| * h <= RK4_STABLE_RADIUS``.
-
-    >>> rate, x = fastest_mode(load_subject("healthy"))
-    >>> bool(rate * INTEGRATOR_STEP_S < RK4_STABLE_RADIUS)
-    True
-    """
-    from .knee import FULL_JAC, unpack  # see _passive_torque_deg
-
-    p = subject_or_vector.vector() if isinstance(subject_or_vector, Subject) else np.asarray(subject_or_vector)
-    X, U = _probe_states(unpack(p))
-    k = X.shape[1]
-    A, _ = FULL_JAC.map(k)(X, U, np.repeat(p[:, None], k, axis=1))
-    A = np.asarray(A).reshape(6, k, 6).transpose(1, 0, 2)
-    ev = np.abs(np.linalg.eigvals(A))
-    ev[~np.isfinite(ev)] = np.inf
-    i = np.unravel_index(int(np.argmax(ev)), ev.shape)
-    return float(ev[i]), X[:, i[0]]
-
-
-_STIFFNESS_REMEDIES = (  # (field, direction): which single changes can make the model integrable
-    ("segment.inertia", +1),
-    ("passive.stop_damping", -1),
-    ("passive.viscosity", -1),
-)
-
-
-def _bounds(name: str) -> tuple[float | None, float | None]:
-    """(lower, upper) bound of field ``name`` in the schema."""
-    part, field = name.split(".")
-    lo = hi = None
-    for m in _MODELS[part].model_fields[field].metadata:
-        for attr in ("gt", "ge"):
-            if getattr(m, attr, None) is not None:
-                lo = getattr(m, attr)
-        for attr in ("lt", "le"):
-            if getattr(m, attr, None) is not None:
-                hi = getattr(m, attr)
-    return lo, hi
-
-
-def _remedy(p: np.ndarray, name: str, direction: int, limit: float) -> float | None:
-    """The bound on ``name`` (the others fixed), within its schema range, where the fastest mode is ``limit``;
-    None if not even the range's end makes the model integrable."""
-    i = PARAM_NAMES.index(name)
-    lo, hi = _bounds(name)
-    q = p.copy()
-    q[i] = float(hi if direction > 0 else (lo or 0.0))
-    if fastest_mode(q)[0] > limit:
-        return None
-    good, bad = q[i], float(p[i])
-    for _ in range(40):
-        mid = float(np.sqrt(good * bad)) if good > 0 and bad > 0 else 0.5 * (good + bad)
-        q[i] = mid
-        if fastest_mode(q)[0] <= limit:
-            good = mid
-        else:
-            bad = mid
-    return good
-
-
-def _check_integrable(subject: Subject) -> None:
-    limit = RK4_STABLE_RADIUS / INTEGRATOR_STEP_S
-    rate, x = fastest_mode(subject)
-    if rate <= limit:
-        return
-    p = subject.vector()
-    remedies = []
-    for name, direction in _STIFFNESS_REMEDIES:
-        bound = _remedy(p, name, direction, limit)
-        if bound is not None:
-            value = p[PARAM_NAMES.index(name)]
-            cost = abs(np.log(max(bound, 1e-300) / value)) if value > 0 else np.inf
-            remedies.append((cost, name, direction, bound))
-    remedies.sort()
-    where = f"at theta = {np.degrees(x[4]):.0f} deg, omega = {x[5]:g} rad/s" + (
-        ", muscles contracting" if x[2] > 0 else ", muscles relaxed"
-    )
-    head = (
-        f"too stiff for fesknee's fixed-step RK4 ({INTEGRATOR_STEP_S * 1e3:g} ms steps): the full model's "
-        f"fastest mode is {rate:.3g} 1/s ({where}); RK4 is stable up to {limit:.0f} 1/s"
-    )
-    if not remedies:
-        _refuse(("segment", "inertia"), subject.segment.inertia, head + "; no single field within its range fixes it")
-    unit = {
-        n: (_MODELS[n.split(".")[0]].model_fields[n.split(".")[1]].json_schema_extra or {}).get("unit", "")
-        for _, n, _, _ in remedies
-    }
-    text = [f"{n.split('.')[1]} {'>=' if d > 0 else '<='} {b:.3g} {unit[n]}" for _, n, d, b in remedies]
-    first = remedies[0][1]
-    others = "".join(f", or {n} {'>=' if d > 0 else '<='} {b:.3g} {unit[n]}" for _, n, d, b in remedies[1:])
-    _refuse(
-        tuple(first.split(".")),
-        subject.get(first),
-        f"{subject.get(first):g} {unit[first]} makes the subject {head} (allowed for this subject: {text[0]}{others})",
-    )
+def register_physics_check(check) -> None:
+    """Add ``check(subject)`` to what validates every :class:`Subject`; it raises a located error
+    (:func:`refuse`) when the subject is not physics. :mod:`fesknee.model.consistency` registers the
+    checks that need the model itself (this module sits below the model and cannot import it)."""
+    if check not in _PHYSICS_CHECKS:
+        _PHYSICS_CHECKS.append(check)
 
 
 def _allowed(model: type[BaseModel], loc: tuple) -> str:

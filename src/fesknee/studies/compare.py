@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from matplotlib.figure import Figure
 
+from .._figure import subplots
 from ..files import check_output_dir, write_output_dir
 from .closed_loop import run_closed_loop
 
@@ -100,8 +100,7 @@ def overlay_figures(outputs: dict, title: str = ""):
     }
     figs = {}
     for key, (label, get) in signals.items():
-        fig = Figure(figsize=(8, 3.2))  # no pyplot: importing this module switches no backend
-        ax = fig.subplots()
+        fig, ax = subplots(figsize=(8, 3.2))
         for i, (n, o) in enumerate(outputs.items()):
             ax.plot(o.result.time, get(o.result), color=f"C{i}", label=n, lw=1.2)
         if key == "theta":
@@ -119,7 +118,7 @@ def overlay_figures(outputs: dict, title: str = ""):
 
 def parse_controllers(text: str | list[str] | tuple[str, ...]) -> list[str]:
     """Controller names from ``"pp,mpc,hosm"`` (or a list), each checked; an empty list is refused."""
-    from .simulate import check_controller
+    from .outputs import check_controller
 
     names = [c.strip() for c in text.split(",")] if isinstance(text, str) else [str(c).strip() for c in text]
     names = [n for n in names if n]

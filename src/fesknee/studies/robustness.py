@@ -584,15 +584,14 @@ def _versions() -> dict:
 
 def plot_sweep(spec: SweepSpec, df, out: Path) -> list[Path]:
     """Write ``rmse_hist.png``, ``settling_hist.png`` and ``params_vs_rmse.png`` into ``out``."""
-    from matplotlib.figure import Figure  # no pyplot: no backend is switched
+    from .._figure import subplots
 
     out = Path(out)
     title = f"{spec.controller} on {Path(spec.scenario).stem}: {len(df)} runs, ±{spec.spread:g} {spec.distribution}"
     files = []
     ok = df["success"].to_numpy()
 
-    fig = Figure(figsize=(6, 4))
-    ax = fig.subplots()
+    fig, ax = subplots(figsize=(6, 4))
     r = df["rmse_deg"].to_numpy(dtype=float)
     r = r[np.isfinite(r)]
     ax.hist(r, bins=min(50, max(5, len(r) // 10)), color="tab:blue")
@@ -605,8 +604,7 @@ def plot_sweep(spec: SweepSpec, df, out: Path) -> list[Path]:
     files.append(out / "rmse_hist.png")
     fig.savefig(files[-1], dpi=120)
 
-    fig = Figure(figsize=(6, 4))
-    ax = fig.subplots()
+    fig, ax = subplots(figsize=(6, 4))
     s = df["settling_time_s"].to_numpy(dtype=float)
     never = int(np.sum(~np.isfinite(s)))
     s = s[np.isfinite(s)]
@@ -622,8 +620,7 @@ def plot_sweep(spec: SweepSpec, df, out: Path) -> list[Path]:
     k = len(spec.params)
     cols = min(k, 4)
     rows = math.ceil(k / cols)
-    fig = Figure(figsize=(3.2 * cols, 3.0 * rows))
-    axes = fig.subplots(rows, cols, squeeze=False, sharey=True)
+    fig, axes = subplots(rows, cols, figsize=(3.2 * cols, 3.0 * rows), squeeze=False, sharey=True)
     rm = df["rmse_deg"].to_numpy(dtype=float)
     for j, p in enumerate(spec.params):
         ax = axes[j // cols][j % cols]

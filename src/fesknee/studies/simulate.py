@@ -1,187 +1,171 @@
-"""One simulation as a command runs it: inputs checked, the scenario dispatched by kind, outputs written.
+"""Simulating a controller on a plant: the one loop behind the safety chain, with its faults.
 
-:func:`simulate_to_folder` is what ``fesknee simulate`` calls: every input is validated
-(subject and scenario files, run options against the schema's ranges, the controller's
-name, faults inside the run) and the output folder checked *before* the simulation;
-a run that goes non-finite is refused (:class:`~fesknee.simulation.metrics.NonFiniteRun`);
-the files -- ``trajectory.csv``, ``metrics.json`` (with a ``definitions`` block),
-``figure.png`` -- are written all or nothing by :func:`fesknee.files.write_output_dir`.
+:func:`simulate_closed_loop` (one plant) and :func:`simulate_batch` (N plants in lockstep) build the
+safety chain (:func:`fesknee.safety.chain.safety_chain`), plug the injected faults into the loop's
+sensor, controller and link, and run :func:`fesknee.simulation.loop.run_loop`. Every command passes
+the envelope; ``safety="supervised"`` adds the real-time loop's supervisor. Angles are radians.
 
 Examples
 --------
->>> import tempfile, pathlib
->>> out = pathlib.Path(tempfile.mkdtemp()) / "run"
->>> done = simulate_to_folder(out, scenario="pendulum", duration=1.0)
->>> sorted(p.name for p in done.files)
-['figure.png', 'metrics.json', 'trajectory.csv']
+>>> from fesknee.model.params import load_subject
+>>> from fesknee.control.registry import make_controller
+>>> s = load_subject("healthy")
+>>> run = simulate_closed_loop(s, make_controller("pid", s), lambda t: 1.2, duration=1.0)
+>>> len(run.result.time)
+101
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from pathlib import Path
+import dataclasses
+import math
+from collections.abc import Callable, Sequence
+from typing import Any
 
-from ..files import check_output_dir, strict_json, write_output_dir
-from ..model.params import Subject, load_subject
-from ..simulation.metrics import METRIC_DEFINITIONS, check_finite
-from .closed_loop import check_faults
-from .open_loop import StudyOutput
-from .scenarios import RunOptions, Scenario, load_scenario
+from ..model.params import Subject
+from ..safety.chain import SAFETY_MODES, safety_chain
+from ..safety.envelope import Envelope
+from ..safety.faults import DeviceLink, FaultyController, FaultySensor, as_faults
+from ..safety.supervisor import Supervisor, SupervisorConfig
+from ..simulation.closed_loop import ClosedLoopRun
+from ..simulation.loop import LoopResult, NoisySensor, run_loop
 
-__all__ = ["SimulationDone", "run_scenario", "simulate_to_folder", "check_controller", "definitions_of", "DEFINITIONS"]
+__all__ = ["simulate_closed_loop", "simulate_batch", "CONTROLLER_FAULTS"]
 
-DEFINITIONS: dict[str, str] = {
-    **METRIC_DEFINITIONS,
-    "controller": "the controller's name",
-    "plant": "the simulated subject (the plant)",
-    "model": "the subject the controller was designed on",
-    "mismatch": "the scenario's mismatch cases: each case's factors and metrics (plant = model x factors)",
-    "perturbation_input_deviation": "largest change of alpha_q - alpha_h from its mean over the 0.5 s before the "
-    "first perturbation, during it and 1 s after [1]; null without a perturbation",
-    "faults": "per injected fault: when it was detected, by which event, and whether the envelope held",
-    "theta0_deg": "initial knee angle [deg]",
-    "first_swing_deg": "the angle at the first extremum after release (an absolute angle) [deg]",
-    "first_swing_time_s": "time of that extremum [s]",
-    "final_deg": "the angle at the end of the run [deg]",
-    "rest_angle_deg": "the passive equilibrium: gravity balancing the passive torque [deg]",
-    "energy_lost_J": "mechanical energy at the start minus at the end [J]",
-    "max_energy_increase_J": "largest rise of mechanical energy between samples (0 for a passive knee) [J]",
-    "alpha": "recruitment of the constant quadriceps stimulation [1]",
-    "stimulation_frequency_hz": "its pulse frequency [Hz]",
-    "max_angle_difference_deg": "largest |theta_full - theta_reduced| [deg]",
-    "rms_angle_difference_deg": "root mean square of theta_full - theta_reduced [deg]",
-    "max_force_difference_percent": "largest |F_full - F_reduced| after 0.5 s, in % of the reduced model's mean",
-    "ripple_peak_hz": "dominant frequency of the full model's force ripple, last second [Hz]",
-    "ripple_amplitude_N": "peak-to-peak force ripple, last second [N]",
-    "ripple_percent_of_force": "that ripple in % of the mean force",
-}
-"""What every key of a ``metrics.json`` means; each file carries the definitions of its own keys
-(``_chapter_sv`` variants mean the same, computed with the chapter's s_v)."""
+CONTROLLER_FAULTS = ("controller-exception", "solver-failure", "overrun")
+"""Fault kinds injected into the controller (the others act on the sensor or the link)."""
 
 
-def definitions_of(metrics: dict) -> dict[str, str]:
-    """The definitions of the keys of ``metrics`` (a ``_chapter_sv`` key means its base key, computed with
-    the chapter's s_v). A key without a definition is left out here; the tests require every key that
-    the shipped scenarios produce to have one."""
-    out = {}
-    for key in metrics:
-        base = key.removesuffix("_chapter_sv")
-        if base in DEFINITIONS:
-            out[key] = DEFINITIONS[base] + (" (with the chapter's s_v)" if base != key else "")
-    return out
+def _chain(controller, subject, safety, envelope, supervisor, faults):
+    if safety not in SAFETY_MODES:
+        raise ValueError(f"unknown safety chain '{safety}': use one of {', '.join(SAFETY_MODES)}")
+    inject = any(f.kind in CONTROLLER_FAULTS for f in faults)
+    if isinstance(controller, Supervisor):  # already a chain: keep it (and its envelope)
+        if inject:
+            controller = dataclasses.replace(controller, controller=FaultyController(controller.controller, faults))
+        return controller
+    if inject:
+        controller = FaultyController(controller, faults)
+    if safety == "supervised" and supervisor is None and not any(f.kind == "overrun" for f in faults):
+        # a simulated run's numbers must not depend on how loaded the machine is: the controller's
+        # time is checked against its deadline only when an overrun is what the run is about
+        supervisor = SupervisorConfig(deadline=math.inf)
+    return safety_chain(controller, subject, safety, envelope, supervisor if safety == "supervised" else None)
 
 
-@dataclass(frozen=True)
-class SimulationDone:
-    """What :func:`simulate_to_folder` did: the scenario, the study's output and the files written."""
-
-    scenario: Scenario
-    output: StudyOutput
-    files: list[Path] = field(default_factory=list)
-
-
-def check_controller(name: str | None) -> None:
-    """Raise :class:`ValueError` unless ``name`` is None or a registered controller."""
-    from ..control.registry import controller_names
-
-    if name is not None and name not in controller_names():
-        raise ValueError(f"unknown controller '{name}': use one of {', '.join(controller_names())}")
+def _hooks(faults, noise_deg, quantization_deg, duration):
+    for f in faults:
+        if f.start > duration + 1e-9:
+            raise ValueError(f"fault '{f.spec}' starts after the end of the run ({duration:g} s)")
+    sensor = NoisySensor(math.radians(noise_deg), math.radians(quantization_deg))
+    if any(f.kind.startswith("sensor-") for f in faults):
+        sensor = FaultySensor(faults, sensor)
+    link = DeviceLink(faults) if any(f.kind == "device-disconnect" for f in faults) else None
+    return sensor, link
 
 
-def run_scenario(
-    scenario: Scenario,
-    subject: Subject,
-    options: RunOptions | None = None,
-    controller: str | None = None,
-    model: Subject | None = None,
-    faults=(),
-) -> StudyOutput:
-    """Run ``scenario`` on ``subject`` by its kind (open loop, reduced vs full, closed loop); the result
-    is checked finite (:class:`~fesknee.simulation.metrics.NonFiniteRun` otherwise)."""
-    from . import open_loop
-
-    options = options or RunOptions()
-    if scenario.kind != "closed-loop" and (controller or model is not None or faults):
-        raise ValueError(
-            f"scenario '{scenario.name}' is open loop: --controller, --model-subject and --fault do not apply"
-        )
-    T = options.duration or scenario.duration
-    if scenario.kind == "open-loop":
-        out = open_loop.run_pendulum(scenario, subject, options.theta0_deg, options.duration)
-    elif scenario.kind == "reduced-vs-full":
-        out = open_loop.run_reduced_vs_full(scenario, subject, options.theta0_deg, options.duration)
-    else:
-        from .closed_loop import run_closed_loop
-
-        check_controller(controller)
-        out = run_closed_loop(
-            scenario,
-            subject,
-            controller=controller,
-            model=model,
-            theta0_deg=options.theta0_deg,
-            duration=T,
-            seed=options.seed,
-            noise_deg=options.noise_deg,
-            faults=check_faults(faults, T),
-        )
-    check_finite(out.result)
-    for other in out.others.values():
-        check_finite(other)
-    return out
-
-
-def _write(tmp: Path, output: StudyOutput, title: str) -> None:
-    from .figures import plot_trajectory
-
-    result, others = output.result, output.others
-    extra = ("s",) if "s" in result.extra else ()
-    every = max(1, int(round(0.01 / (result.time[1] - result.time[0])))) if len(result.time) > 1 else 1
-    result.resample(every).write_csv(tmp / "trajectory.csv", extra)
-    metrics = {"definitions": definitions_of(output.metrics), **output.metrics}
-    (tmp / "metrics.json").write_text(strict_json(metrics) + "\n")
-    for name, other in others.items():
-        if len(other.time) > 1 and other.time[1] - other.time[0] >= 0.0099:
-            other.write_csv(tmp / f"trajectory_{name}.csv")
-    shown = {k: v for k, v in others.items() if not k.endswith("kHz")}
-    plot_trajectory(result, title, shown, tmp / "figure.png")
-
-
-def simulate_to_folder(
-    out: str | Path,
-    scenario: str | Path = "pendulum",
-    subject: str | Path = "healthy",
-    controller: str | None = None,
-    model_subject: str | Path | None = None,
-    theta0_deg: float | None = None,
-    duration: float | None = None,
-    seed: int = 0,
+def simulate_batch(
+    plants: Sequence[Subject],
+    controller: Any,
+    reference: Callable[[float], float],
+    duration: float,
+    *,
+    theta0: float | Sequence[float] = math.pi / 2,
+    period: float = 0.01,
+    torque: Callable[[float], float] | None = None,
+    reference_rate: Callable[[float], float] | None = None,
+    safety: str = "envelope",
+    envelope: Envelope | None = None,
+    supervisor: SupervisorConfig | None = None,
     noise_deg: float = 0.0,
-    faults=(),
-) -> SimulationDone:
-    """Check everything, simulate ``scenario`` on ``subject`` and write the outputs into ``out``.
+    quantization_deg: float = 0.0,
+    seeds: int | Sequence[int] = 0,
+    method: str = "rk4",
+    faults: Sequence = (),
+) -> LoopResult:
+    """Run ``controller`` behind the safety chain on N ``plants`` in lockstep.
 
     Parameters
     ----------
-    out : output folder (new, empty, or an earlier fesknee output, which is replaced)
-    scenario, subject, model_subject : shipped names or files given as paths
-    controller : closed loop: the controller's name (default: the scenario's)
-    theta0_deg, duration : override the scenario's initial angle [deg] and duration [s]
-    seed, noise_deg : seed and standard deviation [deg] of the measurement noise
-    faults : ``KIND@T[:DURATION]`` strings to inject (closed loop)
+    plants : N plant subjects (the controller was designed on its own model)
+    controller : a controller (:mod:`fesknee.control.base`), or a ready
+        :class:`~fesknee.safety.supervisor.Supervisor`
+    reference : t [s] -> reference angle [rad]
+    duration : simulated time [s]
+    theta0 : initial knee angle(s) [rad]
+    period : sampling period Ts [s]
+    torque : external torque t [s] -> N m (positive flexes)
+    reference_rate : t [s] -> reference rate [rad/s] (default 0)
+    safety : ``"envelope"`` (the stateless envelope: the chapter's studies) or ``"supervised"``
+    envelope : the envelope (default: the first plant subject's limits)
+    supervisor : the supervisor's configuration (``safety="supervised"``); by default the supervisor of
+        the real-time loop, except that the controller's deadline is not checked (simulated results
+        would depend on the machine's load) unless an ``overrun`` fault is injected
+    noise_deg, quantization_deg : measurement noise sd and quantisation step [deg]
+    seeds : measurement-noise seed per plant (one number: the same for all)
+    method : ``"rk4"`` or ``"reference"`` (see :func:`~fesknee.simulation.loop.run_loop`)
+    faults : :class:`~fesknee.safety.faults.Fault` objects or ``KIND@T[:DURATION]`` strings
+
+    Returns
+    -------
+    LoopResult
     """
-    options = RunOptions.checked(theta0_deg=theta0_deg, duration=duration, noise_deg=noise_deg, seed=seed)
-    plant = load_subject(subject)
-    model = load_subject(model_subject) if model_subject is not None else None
-    sc = load_scenario(scenario)
-    if sc.kind == "closed-loop":
-        check_controller(controller)
-        check_faults(faults, options.duration or sc.duration)
-    elif controller or model is not None or faults:
-        raise ValueError(f"scenario '{sc.name}' is open loop: --controller, --model-subject and --fault do not apply")
-    check_output_dir(out)
-    output = run_scenario(sc, plant, options, controller=controller, model=model, faults=faults)
-    who = output.metrics.get("controller")
-    title = f"{sc.name} — {plant.name}" + (f" — {who}" if who else "")
-    files = write_output_dir(out, lambda tmp: _write(tmp, output, title), command="simulate")
-    return SimulationDone(sc, output, files)
+    plants = list(plants)
+    if not plants:
+        raise ValueError("a batch needs at least one plant")
+    faults = as_faults(faults)
+    for name, v in (("noise_deg", noise_deg), ("quantization_deg", quantization_deg)):
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+            raise ValueError(f"{name} must be a finite number >= 0 deg, got {v!r}")
+    sensor, link = _hooks(faults, noise_deg, quantization_deg, duration)
+    chain = _chain(controller, plants[0], safety, envelope, supervisor, faults)
+    return run_loop(
+        plants,
+        chain,
+        reference,
+        duration,
+        theta0=theta0,
+        period=period,
+        torque=torque,
+        reference_rate=reference_rate,
+        sensor=sensor,
+        link=link,
+        seeds=seeds,
+        method=method,
+    )
+
+
+def simulate_closed_loop(
+    plant: Subject,
+    controller: Any,
+    reference: Callable[[float], float],
+    duration: float,
+    *,
+    theta0: float = math.pi / 2,
+    seed: int = 0,
+    **options,
+) -> ClosedLoopRun:
+    """Run ``controller`` behind the safety chain on one ``plant``: :func:`simulate_batch` with N = 1.
+
+    ``seed`` is the measurement noise's seed; every other option is :func:`simulate_batch`'s.
+    """
+    if "seeds" in options:
+        raise TypeError("simulate_closed_loop takes seed=, not seeds=")
+    unknown = set(options) - _OPTIONS
+    if unknown:
+        raise TypeError(f"simulate_closed_loop() got unexpected keyword argument(s) {sorted(unknown)}")
+    return simulate_batch([plant], controller, reference, duration, theta0=theta0, seeds=seed, **options).run(0)
+
+
+_OPTIONS = {
+    "period",
+    "torque",
+    "reference_rate",
+    "safety",
+    "envelope",
+    "supervisor",
+    "noise_deg",
+    "quantization_deg",
+    "method",
+    "faults",
+}
