@@ -23,7 +23,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import tomli_w
-from hypothesis import HealthCheck, example, given, settings
+from hypothesis import HealthCheck, event, example, given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
@@ -508,7 +508,7 @@ def subject_files(draw):
     data = healthy_data()
     for part, field in draw(st.lists(st.sampled_from(SUBJECT_FIELDS), max_size=3, unique=True)):
         if draw(st.booleans()):
-            data[part][field] = data[part][field] * draw(factor)
+            data[part][field] = data[part].get(field, 1.0) * draw(factor)  # baseline_torque: 1 N m x factor
         else:
             data[part][field] = draw(weird)
     return data
@@ -545,7 +545,9 @@ def _check_property(subject: dict, scenario: dict, controller: str) -> None:
         if res.exit_code == 2:
             refused(res)
             nothing_written(d, out)
+            event("refused (exit 2)")
             return
+        event(f"finite result ({scenario['kind']})")
         assert res.exit_code == 0, (res.exit_code, res.output, res.exception)
         m = json.loads((out / "metrics.json").read_text(), parse_constant=lambda c: pytest.fail(f"{c} in JSON"))
         df = pd.read_csv(out / "trajectory.csv")
@@ -561,8 +563,12 @@ def _check_property(subject: dict, scenario: dict, controller: str) -> None:
             changes = int(np.sum(np.abs(np.diff(ref)) > 1e-6))
             start = int(abs(df["theta_deg"].iloc[0] - ref[0]) > 2.0)
             assert len(m["steps"]) == changes + start
-            for key in ("rmse_deg", "max_abs_error_deg", "iae_deg_s", "overshoot_deg", "charge_uC"):
+            required = ["rmse_deg", "max_abs_error_deg", "iae_deg_s", "charge_uC"]
+            required += ["overshoot_deg", "steady_state_error_deg"] if m["steps"] else []  # null: no step
+            for key in required:
                 assert m[key] is not None and math.isfinite(m[key]), key
+            if not m["steps"]:
+                assert m["overshoot_deg"] is None and m["steady_state_error_deg"] is None
         else:
             assert m["final_deg"] == pytest.approx(df["theta_deg"].iloc[-1], abs=1e-3)
             assert np.min(np.abs(df["theta_deg"] - m["first_swing_deg"])) < 1e-3

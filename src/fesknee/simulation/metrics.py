@@ -35,9 +35,10 @@ METRIC_DEFINITIONS: dict[str, str] = {
     "of the reference up to the next step [s]; null if it never does",
     "rise_time_s": "per step, in order: time from 10 % to 90 % of the way from from_deg to to_deg [s]; null if "
     "90 % is never reached before the next step",
-    "overshoot_deg": "largest excursion past a step's new reference in the step's direction, over the steps [deg]",
+    "overshoot_deg": "largest excursion past a step's new reference in the step's direction, over the steps "
+    "[deg]; null without a step",
     "steady_state_error_deg": f"largest, over the steps, mean |theta - theta_ref| over the last "
-    f"{STEADY_STATE_WINDOW_S:g} s of the step [deg]",
+    f"{STEADY_STATE_WINDOW_S:g} s of the step [deg]; null without a step",
     "steps": "one entry per step: time_s, from_deg (the previous reference; theta0 for a step at the start), "
     "to_deg (the new reference) and that step's settling_time_s, rise_time_s, overshoot_deg, iae_deg_s, "
     "max_error_after_transient_deg, steady_state_error_deg",
@@ -164,8 +165,8 @@ def tracking_metrics(run, band_deg: float = SETTLING_BAND_DEG) -> dict:
         "iae_deg_s": float(sum(s["iae_deg_s"] for s in steps)),
         "settling_time_s": [s["settling_time_s"] for s in steps],
         "rise_time_s": [s["rise_time_s"] for s in steps],
-        "overshoot_deg": float(max((s["overshoot_deg"] for s in steps), default=0.0)),
-        "steady_state_error_deg": float(max((s["steady_state_error_deg"] for s in steps), default=0.0)),
+        "overshoot_deg": _max_or_none([s["overshoot_deg"] for s in steps]),
+        "steady_state_error_deg": _max_or_none([s["steady_state_error_deg"] for s in steps]),
         "steps": steps,
         "input_saturation_fraction": float(np.mean(np.nan_to_num(info.get("saturated", np.zeros(len(t)))))),
         "envelope_clamps": clamps,

@@ -318,8 +318,8 @@ def sweep_row(
             settling_time_s=float(max(st)) if st and len(settled) == len(st) else math.nan,
             settled_steps=len(settled),
             steps=len(st),
-            overshoot_deg=float(metrics["overshoot_deg"]),
-            steady_state_error_deg=float(metrics["steady_state_error_deg"]),
+            overshoot_deg=_nan(metrics["overshoot_deg"]),
+            steady_state_error_deg=_nan(metrics["steady_state_error_deg"]),
             input_saturation_fraction=float(metrics["input_saturation_fraction"]),
             charge_uC=float(metrics["charge_uC"]),
         )
@@ -334,6 +334,10 @@ def sweep_row(
     row["finished_at"] = time.time()
     row["worker"] = f"{socket.gethostname()}:{os.getpid()}"
     return row
+
+
+def _nan(v) -> float:
+    return math.nan if v is None else float(v)
 
 
 def run_one(spec: SweepSpec, i: int, scenario: Scenario | None = None, model: Subject | None = None) -> dict:
