@@ -10,7 +10,7 @@ import pytest
 from typer.testing import CliRunner
 
 from fesknee.cli import app
-from fesknee.cli.identify import identify_recording
+from fesknee.identification.workflow import identify_recording
 from fesknee.identification.io import Recording, write_c3d
 from fesknee.identification.kinematics import knee_angle, thigh_inclination
 from fesknee.identification.pendulum import STRUCTURES, fit_linear, refine

@@ -1,24 +1,22 @@
 """Identification commands: ``fesknee identify ...`` and ``fesknee synth ...``.
 
-``fesknee identify pendulum FILE`` fits the passive pendulum (Eq. 11) to a
-pendulum-test recording (C3D or CSV) and writes a JSON of the identified
-values and clinical metrics, a subject TOML ready for ``fesknee simulate`` and
-a figure of the measured against the re-simulated angle. ``fesknee synth
-pendulum`` writes realistic synthetic trials. Input is validated completely
-before anything is written; every file is written to a temporary name and
-renamed, so a rejected input leaves nothing behind.
+One sub-command per fit. Each parses its options, checks its outputs can be written
+(:func:`_planned`), calls one function of :mod:`fesknee.identification.workflow` (which refuses
+a fit that identified nothing), and hands everything it writes to :func:`_finish`: every file
+rendered first, then written all or nothing (:func:`fesknee.identification.io.write_outputs`).
+A rejected input, a refused fit or an output that cannot be written ends with exit code 2, one
+line on stderr, and no file left behind.
 """
 
 from __future__ import annotations
 
+import io
 import json
 import warnings
 from pathlib import Path
-from typing import Optional
 
 import typer
 
-from ..identification.workflow import identify_recording, subject_from_fit
 from . import UserError, app, guarded
 from .commands import json_ready
 
@@ -27,53 +25,33 @@ synth_app = typer.Typer(no_args_is_help=True, help="Write synthetic experiments 
 app.add_typer(identify_app, name="identify")
 app.add_typer(synth_app, name="synth")
 
-ISSUE4_KEYS = (
-    "F_v",
-    "K_e",
-    "F_v_sd_percent",
-    "K_e_sd_percent",
-    "fit_rmse_deg",
-    "first_swing_deg",
-    "plateau_deg",
-    "relaxation_index",
-    "n_oscillations",
-)
-"""The JSON keys of ``identify pendulum`` with the chapter's structure."""
+MAX_SUBJECT_BYTES = 1 * 2**20
+"""Largest subject TOML read [bytes]."""
 
 
-def _emit_json(payload: dict, out: Path | None) -> None:
-    """Print ``payload`` as JSON and, with ``out``, write it there atomically."""
-    from ..identification.io import atomic_write
-
-    text = json.dumps(json_ready(payload), indent=2, default=str)
-    typer.echo(text)
-    if out is not None:
-        atomic_write(out, lambda tmp: Path(tmp).write_text(text + "\n"))
+# --------------------------------------------------------------------------- shared by every sub-command
 
 
-def _segment(body_mass, height, sex, inertia, mass, com):
-    from ..identification.anthropometry import de_leva_shank_foot
+def _planned(**outputs: tuple[Path | None, str]) -> None:
+    """Check outputs (option -> (path, suffix)) before any work: suffix, not a folder, folder writable."""
+    from ..identification.io import check_outputs
 
-    anthro = body_mass is not None or height is not None
-    direct = inertia is not None or mass is not None or com is not None
-    if anthro and direct:
-        raise UserError("give either --body-mass and --height (de Leva) or --inertia, --mass and --com, not both")
-    if anthro:
-        if body_mass is None or height is None:
-            raise UserError("--body-mass and --height go together (de Leva 1996 needs both)")
-        sf = de_leva_shank_foot(body_mass, height, sex)
-        src = f"de Leva (1996) from body mass {body_mass:g} kg, height {height:g} m, {sex}"
-        return (sf.inertia, sf.mass, sf.com_distance), src
-    if direct:
-        if None in (inertia, mass, com):
-            raise UserError("--inertia, --mass and --com go together")
-        for name, v, lo, hi in (("--inertia", inertia, 0, 5), ("--mass", mass, 0, 50), ("--com", com, 0, 1)):
-            if not lo < v <= hi:
-                raise UserError(f"{name} must be in ({lo}, {hi}], got {v:g}")
-        return (inertia, mass, com), "given on the command line"
-    raise UserError(
-        "give the shank's inertial parameters: --body-mass KG --height M [--sex], or --inertia KG_M2 --mass KG --com M"
-    )
+    for option, (path, suffix) in outputs.items():
+        if path is not None and path.suffix.lower() not in suffix.split("|"):
+            raise UserError(f"--{option.replace('_', '-')} must be a {' or '.join(suffix.split('|'))} file, got {path}")
+    check_outputs({f"--{k.replace('_', '-')}": p for k, (p, _) in outputs.items()})
+
+
+def _json_text(payload: dict) -> str:
+    return json.dumps(json_ready(payload), indent=2, default=str)
+
+
+def _finish(payload: dict, files: dict[Path, bytes | str]) -> None:
+    """Write every file (all or nothing), then print the JSON payload."""
+    from ..identification.io import write_outputs
+
+    write_outputs({p: (d.encode() if isinstance(d, str) else d) for p, d in files.items()})
+    typer.echo(_json_text(payload))
 
 
 def _echo_warnings(caught) -> list[str]:
@@ -84,6 +62,78 @@ def _echo_warnings(caught) -> list[str]:
             out.append(msg)
             typer.echo(f"fesknee: warning: {msg}", err=True)
     return out
+
+
+def _subject(name: str):
+    """A subject by name or file, a user file read only if it is a regular file of sensible size."""
+    from ..identification.c3d import check_input_file
+    from ..model.params import load_subject, subject_path
+
+    path = subject_path(name)
+    check_input_file(path, MAX_SUBJECT_BYTES, "subject file")
+    return load_subject(path)
+
+
+def _segment(body_mass, height, sex, inertia, mass, com, required: bool = True):
+    """((I, m, l), source) from de Leva's anthropometry or given values, checked against the schema."""
+    from pydantic import ValidationError
+
+    from ..identification.anthropometry import de_leva_shank_foot
+    from ..model.params import Segment, validation_message
+
+    anthro = body_mass is not None or height is not None
+    direct = inertia is not None or mass is not None or com is not None
+    if anthro and direct:
+        raise UserError("give either --body-mass and --height (de Leva) or --inertia, --mass and --com, not both")
+    if anthro:
+        if body_mass is None or height is None:
+            raise UserError("--body-mass and --height go together (de Leva 1996 needs both)")
+        sf = de_leva_shank_foot(body_mass, height, sex)
+        values = (sf.inertia, sf.mass, sf.com_distance)
+        source = f"de Leva (1996) from body mass {body_mass:g} kg, height {height:g} m, {sex}"
+    elif direct:
+        if None in (inertia, mass, com):
+            raise UserError("--inertia, --mass and --com go together")
+        values, source = (inertia, mass, com), "given on the command line"
+    elif required:
+        raise UserError(
+            "give the shank's inertial parameters: --body-mass KG --height M [--sex], "
+            "or --inertia KG_M2 --mass KG --com M"
+        )
+    else:
+        return None, ""
+    try:
+        Segment(inertia=float(values[0]), mass=float(values[1]), com_distance=float(values[2]), gravity=9.81)
+    except ValidationError as exc:
+        raise UserError(validation_message("--inertia/--mass/--com", Segment, exc)) from None
+    return tuple(float(v) for v in values), source
+
+
+def _options(sex: str, markers: str) -> tuple[str, tuple[str, ...]]:
+    labels = tuple(m.strip() for m in markers.split(",") if m.strip())
+    if len(labels) != 3 or len({m.lower() for m in labels}) != 3:
+        raise UserError(f"--markers needs three distinct labels (hip, knee, ankle), got '{markers}'")
+    if sex.lower() not in ("male", "female"):
+        raise UserError(f"--sex must be male or female, got '{sex}'")
+    return sex.lower(), labels
+
+
+# --------------------------------------------------------------------------- identify pendulum
+
+
+def _subject_toml(subject, source: Path, notes: list[str]) -> str:
+    """The identified subject as TOML, the header's comments escaped, checked by reading it back."""
+    import tomllib
+
+    from ..identification.io import comment
+    from ..model.params import Subject, subject_to_toml
+
+    header = [comment(f"fesknee subject identified from {source.name} (fesknee identify pendulum)")]
+    header += [comment(f"warning: {n}") for n in notes]
+    text = "\n".join(header) + "\n" + subject_to_toml(subject)
+    if Subject.model_validate(tomllib.loads(text)) != subject:  # pragma: no cover - a writer bug, not user input
+        raise RuntimeError("the subject TOML does not read back as the identified subject")
+    return text
 
 
 @identify_app.command("pendulum")
@@ -109,7 +159,9 @@ def identify_pendulum(
     ),
     cutoff: float | None = typer.Option(None, "--cutoff", help="low-pass cutoff (Hz) (default 5)"),
     passive: str = typer.Option(
-        "chapter", "--passive", help="passive structure: chapter, rest-angle, baseline-torque, or auto (AIC/BIC)"
+        "auto",
+        "--passive",
+        help="passive structure: auto (every one, best BIC/AIC; the default), chapter, rest-angle, baseline-torque",
     ),
     refine: bool | None = typer.Option(
         None, "--refine/--no-refine", help="trajectory refinement (default: on unless --passive chapter)"
@@ -121,38 +173,25 @@ def identify_pendulum(
         help="thigh below horizontal (deg) (default: from the hip and knee markers; 0 for a time,theta_deg file)",
     ),
 ) -> None:
-    """Fit F_v and K_e (Eq. 11) to a pendulum test; print and write the JSON, TOML and figure."""
+    """Fit the passive pendulum (Eq. 11 or another structure) to a pendulum test; print and write the results."""
     from ..identification.io import read_recording
     from ..identification.kinematics import DEFAULT_CUTOFF_HZ
-    from ..identification.pendulum import STRUCTURES
-    from ..model.params import load_subject
+    from ..identification.workflow import identify_recording
+    from ..model.passive import STRUCTURES
 
-    labels = tuple(m.strip() for m in markers.split(",") if m.strip())
-    if len(labels) != 3:
-        raise UserError(f"--markers needs three labels (hip, knee, ankle), got '{markers}'")
+    sex, labels = _options(sex, markers)
     if units is not None and units.lower() not in ("mm", "m"):
         raise UserError(f"--units must be mm or m, got '{units}'")
-    if sex.lower() not in ("male", "female"):
-        raise UserError(f"--sex must be male or female, got '{sex}'")
     if passive != "auto" and passive not in STRUCTURES:
-        raise UserError(f"unknown --passive '{passive}': use {', '.join(STRUCTURES)} or auto")
+        raise UserError(f"unknown --passive '{passive}': use auto, {', '.join(STRUCTURES)}")
     if criterion.lower() not in ("aic", "bic"):
         raise UserError(f"--criterion must be aic or bic, got '{criterion}'")
-    for p in (out, subject_out, figure):
-        if p is not None and p.exists() and p.is_dir():
-            raise UserError(f"{p} is a directory; give a file name")
-    if out is not None and out.suffix.lower() != ".json":
-        raise UserError(f"--out must be a .json file, got {out}")
-    if subject_out is not None and subject_out.suffix.lower() != ".toml":
-        raise UserError(f"--subject-out must be a .toml file, got {subject_out}")
-    if figure is not None and figure.suffix.lower() != ".png":
-        raise UserError(f"--figure must be a .png file, got {figure}")
     if thigh_inclination is not None and not -45 <= thigh_inclination <= 45:
         raise UserError(f"--thigh-inclination must be within [-45, 45] deg, got {thigh_inclination:g}")
-    seg, seg_source = _segment(body_mass, height, sex.lower(), inertia, mass, com)
-    base = load_subject(base_subject)
-    fc = DEFAULT_CUTOFF_HZ if cutoff is None else cutoff
-
+    fig_path = figure if figure is not None else (out.with_suffix(".png") if out is not None else None)
+    _planned(out=(out, ".json"), subject_out=(subject_out, ".toml"), figure=(fig_path, ".png"))
+    seg, seg_source = _segment(body_mass, height, sex, inertia, mass, com)
+    base = _subject(base_subject)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         rec = read_recording(file, labels, units)
@@ -161,56 +200,31 @@ def identify_pendulum(
             seg,
             passive=passive,
             release_time=release_time,
-            cutoff=fc,
+            cutoff=DEFAULT_CUTOFF_HZ if cutoff is None else cutoff,
             refine=refine,
             criterion=criterion.lower(),
             inclination_deg=thigh_inclination,
+            base=base,
+            segment_source=seg_source,
+            inclination_source="given with --thigh-inclination" if thigh_inclination is not None else "",
         )
     notes = _echo_warnings(caught)
-    fit = result["fit"]
-    payload = result["json"]
-    if thigh_inclination is not None:
-        incl_source = "given with --thigh-inclination"
-    elif rec.inclination_deg is not None:
-        incl_source = f"median thigh inclination in {file.name} (hip and knee markers)"
-    else:
-        incl_source = "assumed horizontal (0): a knee-angle file gives no thigh inclination"
-    subject = subject_from_fit(base, fit, seg, seg_source, file, incl_source) if subject_out is not None else None
-    # all validated: write (each file atomically)
-    from ..identification.io import atomic_write
-
-    _emit_json(payload, out)
+    files: dict[Path, bytes | str] = {}
+    if out is not None:
+        files[out] = _json_text(result["json"]) + "\n"
     if subject_out is not None:
-        from ..model.params import subject_to_toml
-
-        header = f"# fesknee subject identified from {file.name} (fesknee identify pendulum)\n" + "".join(
-            f"# warning: {n}\n" for n in notes
-        )
-        toml_text = header + subject_to_toml(subject)
-        atomic_write(subject_out, lambda tmp: Path(tmp).write_text(toml_text))
-    fig_path = figure if figure is not None else (out.with_suffix(".png") if out is not None else None)
+        files[subject_out] = _subject_toml(result["subject"], file, notes)
     if fig_path is not None:
+        from ..identification.io import printable
         from ..identification.plots import plot_pendulum_fit
 
-        atomic_write(fig_path, lambda tmp: plot_pendulum_fit(result, tmp, title=file.name))
+        png = io.BytesIO()
+        plot_pendulum_fit(result, png, title=printable(file.name))
+        files[fig_path] = png.getvalue()
+    _finish(result["json"], files)
 
 
-def _read_table(path: Path, columns: tuple[str, ...]):
-    import pandas as pd
-
-    if not path.exists():
-        raise FileNotFoundError(f"{path}: no such file")
-    try:
-        df = pd.read_csv(path)
-    except Exception as exc:
-        raise UserError(f"{path}: not a readable CSV file ({exc})") from None
-    missing = [c for c in columns if c not in df.columns]
-    if missing:
-        raise UserError(f"{path}: missing column(s) {', '.join(missing)} (columns: {', '.join(map(str, df.columns))})")
-    try:
-        return [df[c].to_numpy(dtype=float) for c in columns]
-    except ValueError:
-        raise UserError(f"{path}: non-numeric values in {', '.join(columns)}") from None
+# --------------------------------------------------------------------------- identify geometry, force-length
 
 
 @identify_app.command("geometry")
@@ -221,14 +235,18 @@ def identify_geometry(
     folds: int = typer.Option(5, "--folds", help="cross-validation folds"),
 ) -> None:
     """Fit L_0, r, L_iq, L_ii (Table 1) to muscle lengths by Levenberg-Marquardt, cross-validated."""
-    from ..identification.geometry_fit import cross_validate_geometry, fit_geometry
+    from ..identification.io import read_table
+    from ..identification.workflow import identify_geometry as fit
 
-    th, lq, lh = _read_table(table, ("theta_deg", "L_q", "L_h"))
-    if not 2 <= folds <= len(th):
-        raise UserError(f"--folds must be between 2 and the number of rows ({len(th)}), got {folds}")
-    fit = fit_geometry(th, lq, lh)
-    payload = {**fit.as_dict(), "cross_validation": cross_validate_geometry(th, lq, lh, folds=folds)}
-    _emit_json(payload, out)
+    _planned(out=(out, ".json"))
+    cols = read_table(table, ("theta_deg", "L_q", "L_h"), gaps=("L_q", "L_h"))
+    if not 2 <= folds <= len(cols["theta_deg"]):
+        raise UserError(f"--folds must be between 2 and the number of rows ({len(cols['theta_deg'])}), got {folds}")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        payload = fit(cols["theta_deg"], cols["L_q"], cols["L_h"], folds=folds, source=str(table))
+    _echo_warnings(caught)
+    _finish(payload, {out: _json_text(payload) + "\n"} if out is not None else {})
 
 
 @identify_app.command("force-length")
@@ -240,23 +258,22 @@ def identify_force_length(
     out: Path | None = typer.Option(None, "--out", help="JSON of F_max and b_l"),
 ) -> None:
     """Fit b_l of Eq. 12 (and F_max) to isometric forces or torques at several knee angles."""
-    import pandas as pd
-
-    from ..identification.force_length import fit_force_length
-    from ..model.params import load_subject
+    from ..identification.io import read_table
+    from ..identification.workflow import identify_force_length as fit
 
     if muscle not in ("quadriceps", "hamstrings"):
         raise UserError(f"--muscle must be quadriceps or hamstrings, got '{muscle}'")
-    g = load_subject(subject).geometry
-    if not table.exists():
-        raise FileNotFoundError(f"{table}: no such file")
-    cols = list(pd.read_csv(table, nrows=0).columns)
-    kind = "force" if "force_N" in cols else "torque" if "torque_Nm" in cols else None
-    if kind is None:
-        raise UserError(f"{table}: needs theta_deg and force_N or torque_Nm columns (columns: {', '.join(cols)})")
-    th, y = _read_table(table, ("theta_deg", "force_N" if kind == "force" else "torque_Nm"))
-    payload = {"muscle": muscle, **fit_force_length(th, y, g, muscle, kind=kind)}
-    _emit_json(payload, out)
+    _planned(out=(out, ".json"))
+    base = _subject(subject)
+    cols = read_table(table, ("theta_deg",), choose=("force_N", "torque_Nm"))
+    kind = "force" if "force_N" in cols else "torque"
+    values = cols["force_N" if kind == "force" else "torque_Nm"]
+    result = fit(cols["theta_deg"], values, base.geometry, muscle, kind=kind, source=str(table), base=base)
+    payload = {"muscle": muscle, **result}
+    _finish(payload, {out: _json_text(payload) + "\n"} if out is not None else {})
+
+
+# --------------------------------------------------------------------------- synth pendulum
 
 
 @synth_app.command("pendulum")
@@ -278,48 +295,65 @@ def synth_pendulum_cmd(
     rest_angle: float | None = typer.Option(None, "--rest-angle", help="theta_r (deg) (rest-angle)"),
     baseline_torque: float | None = typer.Option(None, "--baseline-torque", help="tau_0 (N m) (baseline-torque)"),
     thigh_inclination: float = typer.Option(0.0, "--thigh-inclination", help="thigh below horizontal (deg)"),
+    body_mass: float | None = typer.Option(None, "--body-mass", help="shank from de Leva: body mass (kg)"),
+    height: float | None = typer.Option(None, "--height", help="shank from de Leva: stature (m)"),
+    sex: str = typer.Option("male", "--sex", help="male or female (de Leva 1996)"),
+    inertia: float | None = typer.Option(None, "--inertia", help="I about the knee (kg m^2) (default: subject's)"),
+    mass: float | None = typer.Option(None, "--mass", help="shank-and-foot mass (kg) (default: subject's)"),
+    com: float | None = typer.Option(None, "--com", help="knee to centre of mass (m) (default: subject's)"),
 ) -> None:
-    """Write a synthetic pendulum test (markers with noise, optional gaps) as C3D or CSV."""
-    import numpy as np
+    """Write a synthetic pendulum test (full model, markers with noise, optional gaps) as C3D or CSV.
+
+    It prints the segment (I, m, l) the shank had: identify the trial with the same values.
+    """
+    import math
 
     from ..identification.io import write_c3d, write_csv
     from ..identification.synth import synth_pendulum
-    from ..model.params import load_subject
+    from ..model.passive import STRUCTURES
 
     if out.suffix.lower() not in (".c3d", ".csv"):
         raise UserError(f"--out must end in .c3d or .csv, got {out}")
-    if not -10 <= theta0 <= 160:
-        raise UserError(f"--theta0 must be within [-10, 160] deg, got {theta0:g}")
-    if not 0 <= noise_mm <= 50:
-        raise UserError(f"--noise-mm must be within [0, 50] mm, got {noise_mm:g}")
-    if not 5 <= rate <= 2000:
-        raise UserError(f"--rate must be within [5, 2000] Hz, got {rate:g}")
+    for name, v, lo, hi, unit in (
+        ("--theta0", theta0, -10, 160, "deg"),
+        ("--noise-mm", noise_mm, 0, 50, "mm"),
+        ("--rate", rate, 5, 2000, "Hz"),
+        ("--thigh-inclination", thigh_inclination, -45, 45, "deg"),
+    ):
+        if not lo <= v <= hi:
+            raise UserError(f"{name} must be within [{lo}, {hi}] {unit}, got {v:g}")
     if not 0 < duration <= 600:
         raise UserError(f"--duration must be within (0, 600] s, got {duration:g}")
     if gaps < 0 or gap_frames < 1:
         raise UserError("--gaps must be >= 0 and --gap-frames >= 1")
-    if not -45 <= thigh_inclination <= 45:
-        raise UserError(f"--thigh-inclination must be within [-45, 45] deg, got {thigh_inclination:g}")
-    labels = tuple(m.strip() for m in markers.split(",") if m.strip())
-    if len(labels) != 3 or len(set(labels)) != 3:
-        raise UserError(f"--markers needs three distinct labels, got '{markers}'")
-    s = load_subject(subject)
-    Fv = s.passive.viscosity if viscosity is None else viscosity
-    Ke = s.passive.stiffness if stiffness is None else stiffness
-    if passive == "chapter":
-        params = (Fv, Ke)
-    elif passive == "rest-angle":
-        if rest_angle is None:
-            raise UserError("--passive rest-angle needs --rest-angle DEG")
-        params = (Fv, Ke, np.radians(rest_angle))
-    elif passive == "baseline-torque":
-        if baseline_torque is None:
-            raise UserError("--passive baseline-torque needs --baseline-torque NM")
-        params = (Fv, baseline_torque)
-    else:
-        raise UserError(f"unknown --passive '{passive}': use chapter, rest-angle or baseline-torque")
+    sex, labels = _options(sex, markers)
+    if passive not in STRUCTURES:
+        raise UserError(f"unknown --passive '{passive}': use {', '.join(STRUCTURES)}")
+    _planned(out=(out, ".c3d|.csv"))
+    s = _subject(subject)
+    seg, seg_source = _segment(body_mass, height, sex, inertia, mass, com, required=False)
+    if seg is not None:
+        s = s.replace(**{"segment.inertia": seg[0], "segment.mass": seg[1], "segment.com_distance": seg[2]})
+    given = {
+        "F_v": s.passive.viscosity if viscosity is None else viscosity,
+        "K_e": s.passive.stiffness if stiffness is None else stiffness,
+        "theta_r": None if rest_angle is None else math.radians(rest_angle),
+        "tau_0": baseline_torque,
+    }
+    option = {"theta_r": "--rest-angle DEG", "tau_0": "--baseline-torque NM"}
+    st = STRUCTURES[passive]
+    missing = [option[p] for p in st.params if given[p] is None]
+    if missing:
+        raise UserError(f"--passive {passive} needs {' and '.join(missing)}")
+    params = tuple(given[p] for p in st.params)
     trial = synth_pendulum(
         s, theta0, noise_mm, rate, duration, seed, gaps, gap_frames, passive, params, thigh_inclination, labels=labels
     )
     (write_c3d if out.suffix.lower() == ".c3d" else write_csv)(trial, out)
+    g = s.segment
     typer.echo(f"wrote {out} ({len(trial.time)} frames at {rate:g} Hz, release at {trial.truth['release_time']:g} s)")
+    typer.echo(
+        f"segment: I {g.inertia:g} kg m^2, m {g.mass:g} kg, l {g.com_distance:g} m ({seg_source or s.name}); "
+        f"identify with --inertia {g.inertia:g} --mass {g.mass:g} --com {g.com_distance:g}"
+        + (f" or --body-mass {body_mass:g} --height {height:g} --sex {sex}" if body_mass is not None else "")
+    )

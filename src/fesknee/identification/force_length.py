@@ -24,7 +24,7 @@ import numpy as np
 
 from ..model import geometry as geo
 
-__all__ = ["fit_force_length", "isometric_force"]
+__all__ = ["fit_force_length", "isometric_force", "muscle_forces"]
 
 
 def _lbar(theta_deg, geometry, muscle: str):
@@ -41,6 +41,14 @@ def isometric_force(theta_deg, geometry, muscle: str, F_max: float, b_l: float) 
     """Eq. 12 force [N] at knee angles ``theta_deg`` (for synthetic tables and checks)."""
     lbar, _ = _lbar(theta_deg, geometry, muscle)
     return F_max * np.exp(-(((lbar - 1.0) / b_l) ** 2))
+
+
+def muscle_forces(theta_deg, values, geometry, muscle: str, kind: str = "force") -> np.ndarray:
+    """The muscle's forces [N] from forces (``kind="force"``) or knee torques [N m] over its moment arm."""
+    if kind not in ("force", "torque"):
+        raise ValueError(f"kind must be 'force' or 'torque', got '{kind}'")
+    y = np.asarray(values, float)
+    return np.abs(y) / _lbar(theta_deg, geometry, muscle)[1] if kind == "torque" else y
 
 
 def fit_force_length(theta_deg, values, geometry, muscle: str, kind: str = "force") -> dict:
@@ -65,10 +73,8 @@ def fit_force_length(theta_deg, values, geometry, muscle: str, kind: str = "forc
         raise ValueError("need at least 3 (angle, force) pairs of equal length")
     if not np.all(np.isfinite(y)) or not np.all(np.isfinite(th)):
         raise ValueError("the force table has missing values")
-    if kind not in ("force", "torque"):
-        raise ValueError(f"kind must be 'force' or 'torque', got '{kind}'")
-    lbar, arm = _lbar(th, geometry, muscle)
-    F = np.abs(y) / arm if kind == "torque" else y
+    lbar, _ = _lbar(th, geometry, muscle)
+    F = muscle_forces(th, y, geometry, muscle, kind)
     spread = np.ptp(lbar)
     if spread < 1e-3:
         raise ValueError("the angles span too small a range of muscle lengths to identify b_l")

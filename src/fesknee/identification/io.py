@@ -30,13 +30,13 @@ Examples
 from __future__ import annotations
 
 import os
-import tempfile
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from .c3d import check_input_file
 from .kinematics import knee_angle, thigh_inclination
 
 __all__ = [
@@ -46,16 +46,26 @@ __all__ = [
     "Recording",
     "read_recording",
     "read_markers",
+    "read_table",
     "write_csv",
     "write_c3d",
     "write_angle_csv",
     "atomic_write",
+    "OutputError",
+    "check_outputs",
+    "write_outputs",
+    "printable",
+    "comment",
     "DEFAULT_MARKERS",
     "MAX_GAP_FRAMES",
+    "MAX_CSV_BYTES",
 ]
 
 DEFAULT_MARKERS = ("HIP", "KNEE", "ANKLE")
 """Default marker labels for hip, knee and ankle."""
+
+MAX_CSV_BYTES = 256 * 2**20
+"""Largest CSV file read [bytes] (regular files only, see :func:`~.c3d.check_input_file`)."""
 
 MAX_GAP_FRAMES = 10
 """Longest gap [frames] that is interpolated (0.2 s at 50 Hz); longer gaps are an error."""
@@ -125,33 +135,24 @@ class Recording:
 
 
 def _read_c3d(path: Path) -> MarkerTrial:
-    import ezc3d
+    from .c3d import read_c3d
 
-    try:
-        c = ezc3d.c3d(str(path))
-    except Exception as exc:  # ezc3d raises plain RuntimeError/IOError
-        raise InputError(f"{path}: not a readable C3D file ({exc})") from None
-    par = c["parameters"]["POINT"]
-    labels = [str(s).strip() for s in par["LABELS"]["value"]]
-    rate = float(np.atleast_1d(par["RATE"]["value"])[0])
-    units = str(np.atleast_1d(par["UNITS"]["value"])[0]).strip().lower() if "UNITS" in par else "mm"
-    pts = np.array(c["data"]["points"], dtype=float)  # (4, nlab, n)
-    res = c["data"]["meta_points"]["residuals"] if "meta_points" in c["data"] else None
-    n = pts.shape[2]
+    c = read_c3d(path)  # header checked, ezc3d run in a child process with limits
     points = {}
-    for j, lab in enumerate(labels):
-        p = pts[:3, j, :].T.copy()
+    for j, lab in enumerate(c.labels):
+        p = c.points[:3, j, :].T.copy()
         lost = np.all(p == 0.0, axis=1)
-        if res is not None:
-            lost |= np.asarray(res)[0, j, :] < 0
+        if c.residuals is not None:
+            lost |= c.residuals[0, j, :] < 0
         p[lost] = np.nan
         points[lab] = p
-    return MarkerTrial(time=np.arange(n) / rate, points=points, units=units, rate=rate)
+    return MarkerTrial(time=np.arange(c.points.shape[2]) / c.rate, points=points, units=c.units, rate=c.rate)
 
 
 def _read_csv(path: Path):
     import pandas as pd
 
+    check_input_file(path, MAX_CSV_BYTES, "recording")
     try:
         df = pd.read_csv(path)
     except Exception as exc:
@@ -342,22 +343,166 @@ def read_recording(
     return Recording(time, theta, float(rate), incl, str(path), kind, notes)
 
 
+def read_table(
+    path: str | Path, columns: tuple[str, ...], choose: tuple[str, ...] = (), gaps: tuple[str, ...] = ()
+) -> dict[str, np.ndarray]:
+    """Numeric columns of a CSV table: every one of ``columns`` and the first of ``choose`` present.
+
+    Empty cells (NaN) are allowed only in the columns named in ``gaps``.
+
+    Raises
+    ------
+    InputError
+        not a regular file or too large, not CSV, a column missing, non-numeric or non-finite values.
+    """
+    import pandas as pd
+
+    path = Path(path)
+    check_input_file(path, MAX_CSV_BYTES, "table")
+    try:
+        df = pd.read_csv(path)
+    except Exception as exc:  # pandas raises many types for a bad file; all mean "not a CSV table"
+        raise InputError(f"{path}: not a readable CSV file ({exc})") from None
+    have = [str(c) for c in df.columns]
+    missing = [c for c in columns if c not in have]
+    picked = next((c for c in choose if c in have), None)
+    if missing or (choose and picked is None):
+        need = ", ".join(missing + ([" or ".join(choose)] if choose and picked is None else []))
+        raise InputError(f"{path}: missing column(s) {need} (columns: {', '.join(have) or 'none'})")
+    out = {}
+    for c in [*columns, *([picked] if picked else [])]:
+        try:
+            out[c] = df[c].to_numpy(dtype=float)
+        except ValueError:
+            raise InputError(f"{path}: column '{c}' has non-numeric values") from None
+        bad = np.isinf(out[c]) | (np.isnan(out[c]) if c not in gaps else False)
+        if bad.any():
+            raise InputError(f"{path}: column '{c}' has missing or infinite values (row {int(np.argmax(bad)) + 2})")
+    return out
+
+
 # --------------------------------------------------------------------------- writers
 
 
 def atomic_write(path: str | Path, write) -> Path:
-    """Call ``write(tmp_path)`` then rename the temporary file to ``path`` (no partial files)."""
+    """Call ``write(tmp_path)`` then rename the temporary file to ``path`` (no partial files).
+
+    The temporary file is created with mode 0666 less the umask, so the result has the user's usual mode.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
+    tmp = _temp_file(path)
     try:
-        write(tmp)
+        write(str(tmp))
         os.replace(tmp, path)
     finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+        if tmp.exists():
+            tmp.unlink()
     return path
+
+
+class OutputError(ValueError):
+    """An output cannot be written; the message names the file (nothing was written)."""
+
+
+def _temp_file(path: Path) -> Path:
+    """A new empty file beside ``path`` (same folder: the rename is atomic), mode 0666 less the umask."""
+    for _ in range(100):
+        tmp = path.with_name(f".{path.name}.{os.urandom(4).hex()}{path.suffix}")  # writers go by the suffix
+        try:
+            os.close(os.open(tmp, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666))
+            return tmp
+        except FileExistsError:
+            continue
+    raise OutputError(f"{path}: cannot create a temporary file beside it")
+
+
+def check_outputs(paths: dict[str, Path | None]) -> None:
+    """Check, before any long work, that each output (by option name) can be written.
+
+    Refuses a path that is a folder, one whose folder is a file, or one in a folder that cannot be
+    written (the nearest existing folder, since missing ones are created when writing).
+    """
+    for option, p in paths.items():
+        if p is None:
+            continue
+        p = Path(p)
+        if p.is_dir():
+            raise OutputError(f"{option} {p}: is a folder; give a file name")
+        parent = p.parent if str(p.parent) else Path(".")
+        while not parent.exists() and parent != parent.parent:
+            parent = parent.parent
+        if not parent.is_dir():
+            raise OutputError(f"{option} {p}: {parent} is not a folder")
+        if not os.access(parent, os.W_OK | os.X_OK):
+            raise OutputError(f"{option} {p}: the folder {parent} cannot be written")
+
+
+def write_outputs(files: dict[Path, bytes]) -> list[Path]:
+    """Write several outputs all or nothing: every file staged beside its target, then all renamed.
+
+    If any file cannot be staged or renamed, the ones already renamed are rolled back (a previous
+    file restored), the temporary files and any folder created are removed, and an
+    :class:`OutputError` names the file. Files get mode 0666 less the user's umask.
+    """
+    created: list[Path] = []
+    staged: list[tuple[Path, Path]] = []
+    done: list[tuple[Path, Path | None]] = []
+    current = None
+    try:
+        for path, data in files.items():
+            current = path = Path(path)
+            missing = [d for d in [path.parent, *path.parent.parents] if not d.exists()]
+            for d in reversed(missing):
+                d.mkdir()
+                created.append(d)
+            tmp = _temp_file(path)
+            staged.append((tmp, path))
+            with open(tmp, "wb") as fh:
+                fh.write(data)
+        for tmp, path in staged:
+            current = path
+            backup = None
+            if path.exists():
+                backup = _temp_file(path)
+                os.replace(path, backup)
+            done.append((path, backup))
+            os.replace(tmp, path)
+    except OSError as exc:
+        for path, backup in reversed(done):
+            if backup is not None:
+                os.replace(backup, path)
+            elif path.exists():
+                path.unlink()
+        for tmp, _ in staged:
+            if tmp.exists():
+                tmp.unlink()
+        for d in reversed(created):
+            try:
+                d.rmdir()
+            except OSError:
+                pass
+        raise OutputError(f"{current}: cannot be written ({exc.strerror or exc}); nothing was written") from None
+    for _, backup in done:
+        if backup is not None and backup.exists():
+            backup.unlink()
+    return [p for _, p in staged]
+
+
+def printable(text) -> str:
+    """``text`` that encodes as UTF-8: undecodable bytes of file names (lone surrogates) become U+FFFD."""
+    return "".join("\ufffd" if 0xD800 <= ord(ch) <= 0xDFFF else ch for ch in str(text))
+
+
+def comment(text) -> str:
+    """``text`` as one line of a TOML comment: :func:`printable`, control characters escaped (``\\n``)."""
+    out = []
+    for ch in printable(text):
+        if ch == "\t" or (ord(ch) >= 0x20 and ord(ch) != 0x7F):
+            out.append(ch)
+        else:
+            out.append({"\n": "\\n", "\r": "\\r"}.get(ch, f"\\x{ord(ch):02x}"))
+    return "# " + "".join(out)
 
 
 def write_csv(trial: MarkerTrial, path: str | Path) -> Path:

@@ -6,7 +6,8 @@ seated subject)::
 
     I θ̈ = m g l cos(θ + α) + τ_p(θ, θ̇)
 
-with the passive torque ``τ_p`` of one of the :data:`STRUCTURES`:
+with the joint torque ``τ_p`` of one of the :data:`STRUCTURES` (defined, with the passive torque
+itself, once in :mod:`fesknee.model.passive`):
 
 ``chapter``          τ_p = − K_e θ − F_v θ̇              (Eq. 11; stiffness about full extension)
 ``rest-angle``       τ_p = − K_e (θ − θ_r) − F_v θ̇      (stiffness about a rest angle θ_r)
@@ -15,7 +16,8 @@ with the passive torque ``τ_p`` of one of the :data:`STRUCTURES`:
 Every structure is linear in its parameters once I, m, l are known, so a first
 estimate is linear least squares on the filtered angle and its derivatives
 (:func:`fit_linear`); :func:`refine` then fits the trajectory re-simulated from
-release (single shooting, ``scipy.optimize.least_squares``).
+release (single shooting, ``scipy.optimize.least_squares``) with the RK4 of
+:func:`fesknee.simulation.integrate.rk4_expr` and its exact sensitivities.
 
 Examples
 --------
@@ -34,155 +36,109 @@ Examples
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from types import SimpleNamespace
 
+import casadi as ca
 import numpy as np
 
+from ..model.passive import STRUCTURES, Structure, affine_terms, gravity_torque, passive_torque
+from ..model.passive import structure as get_structure
+from ..simulation.integrate import rk4_expr
 from .kinematics import DEFAULT_CUTOFF_HZ, derivatives, detect_release, lowpass
 
 __all__ = [
     "STRUCTURES",
     "Structure",
     "PendulumFit",
-    "passive_torque",
+    "PENDULUM_STEP",
     "simulate_pendulum",
     "fit_linear",
     "refine",
     "clinical_metrics",
     "fit_window",
     "MIN_FIT_SECONDS",
+    "SUBSTEPS",
 ]
 
 MIN_FIT_SECONDS = 2.0
 """Shortest swing after release that can be fitted [s] (about two pendulum periods)."""
 
-
-@dataclass(frozen=True)
-class Structure:
-    """A passive-torque structure: its parameter names, units and equation."""
-
-    name: str
-    params: tuple[str, ...]
-    units: tuple[str, ...]
-    equation: str
+SUBSTEPS = 4
+"""RK4 steps per sample interval of the pendulum model (at 50 Hz the error is below 1e-6 rad)."""
 
 
-STRUCTURES: dict[str, Structure] = {
-    "chapter": Structure(
-        "chapter", ("F_v", "K_e"), ("N m s/rad", "N m/rad"), "tau_p = -K_e theta - F_v omega  (Eq. 11)"
-    ),
-    "rest-angle": Structure(
-        "rest-angle",
-        ("F_v", "K_e", "theta_r"),
-        ("N m s/rad", "N m/rad", "rad"),
-        "tau_p = -K_e (theta - theta_r) - F_v omega",
-    ),
-    "baseline-torque": Structure(
-        "baseline-torque", ("F_v", "tau_0"), ("N m s/rad", "N m"), "tau_p = tau_0 - F_v omega"
-    ),
-}
-"""The passive-model structures, by name."""
+def _pendulum_rhs(z, a, s):
+    """d(θ, ω)/dt of the pendulum: the passive torque of :mod:`fesknee.model.passive` over I.
 
-
-def _structure(name: str) -> Structure:
-    if name not in STRUCTURES:
-        raise ValueError(f"unknown passive structure '{name}': use one of {', '.join(STRUCTURES)}")
-    return STRUCTURES[name]
-
-
-def passive_torque(structure: str, p, theta, omega):
-    """Passive joint torque τ_p [N m] of ``structure`` with parameters ``p`` (SI units, rad).
-
-    Examples
-    --------
-    >>> passive_torque("chapter", (0.1, 0.2), 1.0, 2.0)
-    -0.4
-    >>> passive_torque("rest-angle", (0.0, 1.0, 1.5), 1.0, 0.0)
-    0.5
+    ``a`` = (F_v, K_e, c) of the affine joint torque (every structure), ``s`` = (I, m, g, l, α [deg]).
     """
-    if structure == "chapter":
-        return -p[1] * theta - p[0] * omega
-    if structure == "rest-angle":
-        return -p[1] * (theta - p[2]) - p[0] * omega
-    if structure == "baseline-torque":
-        return p[1] - p[0] * omega
-    raise ValueError(f"unknown passive structure '{structure}': use one of {', '.join(STRUCTURES)}")
+    seg = SimpleNamespace(inertia=s[0], mass=s[1], gravity=s[2], com_distance=s[3], thigh_inclination_deg=s[4])
+    return ca.vertcat(z[1], passive_torque(z[0], z[1], seg, affine_terms(a[0], a[1], a[2])) / s[0])
 
 
-def _seg(segment):
-    """(I, m g l) from a Segment-like object or a tuple (I, m, l[, g])."""
+def _step_functions():
+    z, a, s, h = ca.SX.sym("z", 2), ca.SX.sym("a", 3), ca.SX.sym("s", 5), ca.SX.sym("h")
+    z1 = rk4_expr(lambda zz: _pendulum_rhs(zz, a, s), z, h, SUBSTEPS)
+    step = ca.Function("pendulum_step", [z, a, s, h], [z1], ["z", "a", "s", "h"], ["z_next"])
+    # the same step carrying the sensitivities S = d z / d (z0, a) (forward, exact): single shooting
+    S = ca.SX.sym("S", 2, 5)
+    S1 = ca.jacobian(z1, z) @ S + ca.horzcat(ca.SX.zeros(2, 2), ca.jacobian(z1, a))
+    zs = ca.vertcat(z, ca.vec(S))
+    sens = ca.Function("pendulum_step_sens", [zs, a, s, h], [ca.vertcat(z1, ca.vec(S1))])
+    return step, sens
+
+
+PENDULUM_STEP, _SENS_STEP = _step_functions()
+"""CasADi function (z, a, s, h) -> z after h seconds: z = (θ, ω), a = (F_v, K_e, c), s = (I, m, g, l, α_deg)."""
+
+
+def _segment_vector(segment, inclination: float) -> np.ndarray:
+    """(I, m, g, l, α [deg]) from a Segment-like object or a tuple (I, m, l[, g]); α given in rad."""
     if hasattr(segment, "inertia"):
-        return segment.inertia, segment.mass * segment.gravity * segment.com_distance
-    I, m, l, *g = segment
-    return I, m * (g[0] if g else 9.81) * l
+        I, m, l, g = segment.inertia, segment.mass, segment.com_distance, segment.gravity
+    else:
+        I, m, l, *rest = segment
+        g = rest[0] if rest else 9.81
+    return np.array([I, m, g, l, math.degrees(inclination)], dtype=float)
 
 
-def simulate_pendulum(
-    t, theta0: float, omega0: float, segment, structure: str, p, inclination: float = 0.0, substeps: int = 4
-) -> np.ndarray:
-    """Knee angle [rad] of the passive pendulum at times ``t`` (fixed-step RK4).
+def _steps(t) -> np.ndarray:
+    t = np.asarray(t, dtype=float)
+    if t.ndim != 1 or len(t) < 2 or not np.all(np.diff(t) > 0):
+        raise ValueError("t must be at least two increasing sample times")
+    return np.diff(t)
+
+
+def simulate_pendulum(t, theta0: float, omega0: float, segment, structure: str, p, inclination: float = 0.0):
+    """Knee angle [rad] of the passive pendulum at times ``t`` (RK4, :data:`SUBSTEPS` per interval).
 
     Parameters
     ----------
-    t : (n,) increasing, evenly spaced sample times [s]; the pendulum starts at ``t[0]``
+    t : (n,) increasing sample times [s]; the pendulum starts at ``t[0]``
     theta0, omega0 : initial angle [rad] and velocity [rad/s]
     segment : a :class:`~fesknee.model.params.Segment` or ``(I, m, l[, g])``
     structure, p : passive structure name and its parameters (see :data:`STRUCTURES`)
     inclination : thigh inclination below the horizontal [rad]
-    substeps : RK4 steps per sample interval (4 at 50 Hz: error < 1e-6 rad)
+
+    Returns
+    -------
+    (n,) angle [rad]; NaN from the first sample where the integration diverged.
 
     Examples
     --------
     >>> import numpy as np
     >>> th = simulate_pendulum(np.arange(0, 2, 0.02), np.pi / 2, 0.0, (0.17, 4.9, 0.19), "baseline-torque", (0.1, 0.0))
-    >>> float(np.ptp(th))       # hanging at rest, no baseline torque: stays put
-    0.0
+    >>> float(np.ptp(th)) < 1e-12       # hanging at rest, no baseline torque: stays put
+    True
     """
-    t = np.asarray(t, dtype=float)
-    I, mgl = _seg(segment)
-    p = tuple(float(v) for v in p)
-    a = float(inclination)
-    cos = math.cos
-
-    if structure == "chapter":
-        Fv, Ke = p
-
-        def acc(th, om):
-            return (mgl * cos(th + a) - Ke * th - Fv * om) / I
-    elif structure == "rest-angle":
-        Fv, Ke, thr = p
-
-        def acc(th, om):
-            return (mgl * cos(th + a) - Ke * (th - thr) - Fv * om) / I
-    elif structure == "baseline-torque":
-        Fv, tau0 = p
-
-        def acc(th, om):
-            return (mgl * cos(th + a) + tau0 - Fv * om) / I
-    elif structure == "_affine":  # tau_p = -K_e theta + c - F_v omega: every structure, linearly
-        Fv, Ke, c = p
-
-        def acc(th, om):
-            return (mgl * cos(th + a) - Ke * th + c - Fv * om) / I
-    else:
-        _structure(structure)
-
-    out = np.empty(len(t))
-    th, om = float(theta0), float(omega0)
-    out[0] = th
-    for k in range(1, len(t)):
-        h = (t[k] - t[k - 1]) / substeps
-        for _ in range(substeps):
-            k1t, k1o = om, acc(th, om)
-            k2t, k2o = om + 0.5 * h * k1o, acc(th + 0.5 * h * k1t, om + 0.5 * h * k1o)
-            k3t, k3o = om + 0.5 * h * k2o, acc(th + 0.5 * h * k2t, om + 0.5 * h * k2o)
-            k4t, k4o = om + h * k3o, acc(th + h * k3t, om + h * k3o)
-            th += h / 6 * (k1t + 2 * k2t + 2 * k3t + k4t)
-            om += h / 6 * (k1o + 2 * k2o + 2 * k3o + k4o)
-        if not (abs(th) < 1e3):
-            out[k:] = np.nan
-            break
-        out[k] = th
+    a = np.asarray(get_structure(structure).to_affine(tuple(float(v) for v in p)), dtype=float)
+    h = _steps(t).reshape(1, -1)
+    Z = np.asarray(PENDULUM_STEP.mapaccum(h.shape[1])([theta0, omega0], a, _segment_vector(segment, inclination), h))
+    out = np.concatenate([[float(theta0)], Z[0]])
+    bad = ~(np.abs(out) < 1e3)
+    if bad.any():
+        out[int(np.argmax(bad)) :] = np.nan
     return out
 
 
@@ -263,17 +219,6 @@ def _check_length(time, i0, i1):
         )
 
 
-def _regressors(structure: str, theta, omega):
-    one = np.ones_like(theta)
-    if structure == "chapter":
-        return np.column_stack([-omega, -theta])
-    if structure == "rest-angle":
-        return np.column_stack([-omega, -theta, one])
-    if structure == "baseline-torque":
-        return np.column_stack([-omega, one])
-    _structure(structure)
-
-
 def _rate(time) -> float:
     dt = np.diff(time)
     if len(dt) == 0 or not np.all(dt > 0):
@@ -327,7 +272,7 @@ def fit_linear(
     >>> round(f.params["K_e"], 2), round(float(np.degrees(f.params["theta_r"])))
     (0.5, 69)
     """
-    st = _structure(structure)
+    st = get_structure(structure)
     time = np.asarray(time, dtype=float)
     theta_deg = np.asarray(theta_deg, dtype=float)
     if time.shape != theta_deg.shape:
@@ -344,21 +289,25 @@ def fit_linear(
         release_time = detect_release(time, theta_deg, rate, cutoff)
     elif not time[0] <= release_time < time[-1]:
         raise ValueError(f"release time {release_time:g} s is outside the recording ({time[0]:g} to {time[-1]:g} s)")
-    I, mgl = _seg(segment)
+    I, m, g, l, _ = _segment_vector(segment, 0.0)
     alpha = np.radians(inclination_deg)
     th = np.radians(lowpass(theta_deg, rate, cutoff))
     om, ac = derivatives(th, rate)
     i0, i1 = fit_window(time, release_time, cutoff)
     _check_length(time, i0, i1)
     sl = slice(i0, i1)
-    y = I * ac[sl] - mgl * np.cos(th[sl] + alpha)
-    Phi = _regressors(structure, th[sl], om[sl])
+    gravity = SimpleNamespace(mass=m, gravity=g, com_distance=l, thigh_inclination_deg=inclination_deg)
+    y = I * ac[sl] - gravity_torque(th[sl], gravity)
+    Phi = st.regressors(th[sl], om[sl])
     beta, *_ = np.linalg.lstsq(Phi, y, rcond=None)
     resid = y - Phi @ beta
     n, k = Phi.shape
     sigma2 = float(resid @ resid) / (n - k)
-    cov = sigma2 * np.linalg.inv(Phi.T @ Phi)
-    params, sd = _from_beta(structure, beta, cov)
+    try:
+        cov = sigma2 * np.linalg.inv(Phi.T @ Phi)
+    except np.linalg.LinAlgError:  # regressors collinear (no motion): nothing identified, sd infinite
+        cov = np.full((k, k), np.inf)
+    params, sd = st.from_beta(beta, cov)
     fit = PendulumFit(
         structure=structure,
         params=params,
@@ -379,122 +328,49 @@ def fit_linear(
     return fit
 
 
-def _to_beta(structure, p):
-    """Structure parameters -> the linear parameters of its regressors (rest-angle: c = K_e theta_r)."""
-    if structure == "rest-angle":
-        return (p[0], p[1], p[1] * p[2])
-    return tuple(p)
-
-
-def _affine_matrix(structure) -> np.ndarray:
-    """A with (F_v, K_e, c) = A @ beta for the structure's linear parameters beta."""
-    return {
-        "chapter": np.array([[1.0, 0], [0, 1], [0, 0]]),
-        "rest-angle": np.eye(3),
-        "baseline-torque": np.array([[1.0, 0], [0, 0], [0, 1]]),
-    }[structure]
-
-
-class _Shooter:
-    """The pendulum re-simulated by RK4 as a CasADi function of (theta0, omega0) and (F_v, K_e, c),
-    with its exact Jacobian by automatic differentiation (fast single shooting)."""
-
-    def __init__(self, n: int, h: float, I: float, mgl: float, alpha: float, substeps: int = 2):
-        import casadi as ca
-
-        x = ca.SX.sym("x", 2)
-        p = ca.SX.sym("p", 3)
-
-        def f(z):
-            return ca.vertcat(z[1], (mgl * ca.cos(z[0] + alpha) - p[1] * z[0] + p[2] - p[0] * z[1]) / I)
-
-        z, dt = x, h / substeps
-        for _ in range(substeps):
-            k1 = f(z)
-            k2 = f(z + 0.5 * dt * k1)
-            k3 = f(z + 0.5 * dt * k2)
-            k4 = f(z + dt * k3)
-            z = z + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        step = ca.Function("step", [x, p], [z])
-        acc = step.mapaccum("acc", n - 1)
-        x0 = ca.MX.sym("x0", 2)
-        pp = ca.MX.sym("p", 3)
-        X = acc(x0, ca.repmat(pp, 1, n - 1))
-        th = ca.vertcat(x0[0], X[0, :].T)
-        self._traj = ca.Function("traj", [x0, pp], [th])
-        self._jac = ca.Function("traj_jacobian", [x0, pp], [ca.jacobian(th, x0), ca.jacobian(th, pp)])
-
-    def traj(self, x0, p) -> np.ndarray:
-        return np.asarray(self._traj(x0, p)).ravel()
-
-    def jac(self, x0, p):
-        Jx, Jp = self._jac(x0, p)
-        return np.asarray(Jx), np.asarray(Jp)
-
-
-def _shooter(n, h, I, mgl, alpha) -> _Shooter:
-    key = (n, round(h, 12), I, mgl, alpha)
-    if key not in _SHOOTERS:
-        if len(_SHOOTERS) > 16:
-            _SHOOTERS.clear()
-        _SHOOTERS[key] = _Shooter(n, h, I, mgl, alpha)
-    return _SHOOTERS[key]
-
-
-_SHOOTERS: dict = {}
-
-
-def _affine(structure, beta):
-    """Linear parameters -> (F_v, K_e, c) of tau_p = -K_e theta + c - F_v omega."""
-    if structure == "chapter":
-        return (beta[0], beta[1], 0.0)
-    if structure == "rest-angle":
-        return tuple(beta)
-    return (beta[0], 0.0, beta[1])
-
-
-def _from_beta(structure, beta, cov):
-    names = STRUCTURES[structure].params
-    sds = np.sqrt(np.clip(np.diag(cov), 0, None))
-    if structure == "rest-angle":
-        Fv, Ke, c = beta
-        thr = c / Ke if Ke != 0 else float("nan")
-        # delta method for theta_r = c / K_e
-        g = np.array([0.0, -c / Ke**2, 1.0 / Ke]) if Ke != 0 else np.zeros(3)
-        sd_thr = float(np.sqrt(max(g @ cov @ g, 0.0)))
-        values = (Fv, Ke, thr)
-        sds = (sds[0], sds[1], sd_thr)
-    else:
-        values = tuple(beta)
-    params = {n: float(v) for n, v in zip(names, values)}
-    sd = {n: _pct(s, v) for n, s, v in zip(names, sds, values)}
-    return params, sd
-
-
-def _pct(sd, value):
-    return float(100 * sd / abs(value)) if value != 0 and np.isfinite(value) else float("inf")
-
-
 def _resimulate(fit: PendulumFit, segment) -> None:
     th = simulate_pendulum(fit.time, fit.theta0, fit.omega0, segment, fit.structure, fit.vector(), fit.inclination)
     fit.theta_sim = np.degrees(th)
     err = fit.theta_sim - fit.theta_meas
-    fit.fit_rmse_deg = float(np.sqrt(np.mean(err**2))) if np.all(np.isfinite(err)) else float("inf")
+    finite = bool(np.all(np.isfinite(err)))
+    fit.fit_rmse_deg = float(np.sqrt(np.mean(err**2))) if finite else float("inf")
     n, k = len(err), len(fit.params) + 2
-    rss = float(err @ err) if np.all(np.isfinite(err)) else float("inf")
+    rss = float(err @ err) if finite else float("inf")
     fit.aic = n * math.log(max(rss, 1e-300) / n) + 2 * k
     fit.bic = n * math.log(max(rss, 1e-300) / n) + k * math.log(n)
 
 
+class _Shooter:
+    """The pendulum re-simulated from (θ0, ω0) with the affine parameters (F_v, K_e, c), and the exact
+    Jacobian of the whole trajectory from the sensitivity-carrying RK4 step, in one evaluation."""
+
+    def __init__(self, time, segment, inclination: float):
+        h = _steps(time).reshape(1, -1)
+        self._acc = _SENS_STEP.mapaccum(h.shape[1])
+        self._args = (_segment_vector(segment, inclination), h)
+        self._key, self._val = None, None
+
+    def __call__(self, x0, a):
+        """(θ (n,), dθ/d(θ0, ω0, F_v, K_e, c) (n, 5)), memoised on the last arguments."""
+        key = np.concatenate([x0, a]).tobytes()
+        if key != self._key:
+            z0 = np.concatenate([x0, np.eye(2, 5).ravel(order="F")])
+            Z = np.asarray(self._acc(z0, a, *self._args))
+            th = np.concatenate([[x0[0]], Z[0]])
+            J = np.vstack([np.eye(2, 5)[:1], Z[2::2].T])  # rows: dθ_k / d(θ0, ω0, a)
+            self._key, self._val = key, (th, J)
+        return self._val
+
+
 def refine(fit: PendulumFit, segment, max_nfev: int = 200) -> PendulumFit:
-    """Fit the trajectory: parameters and initial velocity so the re-simulation matches the angle.
+    """Fit the trajectory: parameters and initial state so the re-simulation matches the angle.
 
     Single shooting from the fit's start sample with ``scipy.optimize.least_squares``
-    (trust-region reflective, relative parameter scaling), starting from the
-    linear estimate, in the structure's linear parameters (for ``rest-angle``,
-    ``c = K_e θ_r`` rather than θ_r, which is ill-conditioned when K_e is small); the initial angle and velocity are estimated too. Standard deviations come from the Jacobian,
-    ``σ² (JᵀJ)⁻¹``; ``converged`` is False (with the reason in ``message``) when
-    the optimiser stopped on its evaluation limit or failed.
+    (trust-region reflective, Jacobian scaling), starting from the linear estimate, in the
+    structure's linear parameters (for ``rest-angle``, ``c = K_e θ_r`` rather than θ_r, which is
+    ill-conditioned when K_e is small); the initial angle and velocity are estimated too.
+    Standard deviations come from the Jacobian, ``σ² (JᵀJ)⁻¹``; ``converged`` is False (with the
+    reason in ``message``) when the optimiser stopped on its evaluation limit or failed.
 
     Examples
     --------
@@ -508,32 +384,33 @@ def refine(fit: PendulumFit, segment, max_nfev: int = 200) -> PendulumFit:
     """
     from scipy.optimize import least_squares
 
-    st = fit.structure
-    beta = _to_beta(st, fit.vector())
-    x0 = np.array(list(beta) + [fit.theta0, fit.omega0], dtype=float)
-    scale = np.array([max(abs(fit.params["F_v"]), 1e-2)] + [max(abs(b), 0.1) for b in beta[1:]] + [1.0, 1.0])
-    t, meas = fit.time, np.radians(fit.theta_meas)
+    st = get_structure(fit.structure)
+    A = st.affine_matrix  # (F_v, K_e, c) = A @ beta
+    beta = st.beta(fit.vector())
     nb = len(beta)
-
-    shoot = _shooter(len(t), float(np.mean(np.diff(t))), *_seg(segment), fit.inclination)
-    A = _affine_matrix(st)  # (F_v, K_e, c) = A @ beta
+    x0 = np.concatenate([beta, [fit.theta0, fit.omega0]])
+    scale = np.concatenate([[max(abs(beta[0]), 1e-2)], np.maximum(np.abs(beta[1:]), 0.1), [1.0, 1.0]])
+    meas = np.radians(fit.theta_meas)
+    shoot = _Shooter(fit.time, segment, fit.inclination)
+    order = np.r_[2 : 2 + 3, 0:2]  # Jacobian columns (θ0, ω0, a) -> (a, θ0, ω0)
 
     def resid(z):
         x = z * scale
-        th = shoot.traj(x[nb:], A @ x[:nb])
-        r = th - meas
+        r = shoot(x[nb:], A @ x[:nb])[0] - meas
         return np.where(np.isfinite(r), r, 10.0)
 
     def jac(z):
         x = z * scale
-        Jx, Jp = shoot.jac(x[nb:], A @ x[:nb])
-        return np.hstack([Jp @ A, Jx]) * scale
+        J = shoot(x[nb:], A @ x[:nb])[1][:, order]
+        J = np.hstack([J[:, :3] @ A, J[:, 3:]])
+        return np.where(np.isfinite(J), J, 0.0) * scale
 
+    out = _copy(fit)
+    out.method = "trajectory"
     try:
         sol = least_squares(resid, x0 / scale, jac=jac, method="trf", x_scale="jac", max_nfev=max_nfev)
-    except Exception as exc:  # pragma: no cover - numerical failure
-        out = _copy(fit)
-        out.converged, out.method, out.message = False, "trajectory", f"least_squares failed: {exc}"
+    except (ValueError, np.linalg.LinAlgError, RuntimeError) as exc:  # numerical failure on a hostile recording
+        out.converged, out.message = False, f"least_squares failed: {exc}"
         return out
     x = sol.x * scale
     n, k = len(meas), len(x)
@@ -543,10 +420,8 @@ def refine(fit: PendulumFit, segment, max_nfev: int = 200) -> PendulumFit:
         cov = rss / max(n - k, 1) * np.linalg.inv(J.T @ J)
     except np.linalg.LinAlgError:
         cov = np.full((k, k), np.inf)
-    out = _copy(fit)
-    out.params, out.sd_percent = _from_beta(st, x[:nb], cov[:nb, :nb])
+    out.params, out.sd_percent = st.from_beta(x[:nb], cov[:nb, :nb])
     out.theta0, out.omega0 = float(x[nb]), float(x[nb + 1])
-    out.method = "trajectory"
     out.converged = bool(sol.success and sol.status > 0)
     out.message = sol.message
     _resimulate(out, segment)
@@ -554,8 +429,6 @@ def refine(fit: PendulumFit, segment, max_nfev: int = 200) -> PendulumFit:
 
 
 def _copy(fit: PendulumFit) -> PendulumFit:
-    from dataclasses import replace
-
     return replace(fit, params=dict(fit.params), sd_percent=dict(fit.sd_percent), extra=dict(fit.extra))
 
 

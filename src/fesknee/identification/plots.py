@@ -10,16 +10,15 @@ __all__ = ["plot_pendulum_fit"]
 def plot_pendulum_fit(result: dict, path, title: str = "") -> None:
     """Measured knee angle against the re-simulated one for each fitted structure; error below.
 
-    ``result`` is the dict returned by ``fesknee.cli.identify.identify_recording``
-    (keys ``fit``, ``fits``, ``recording``). Writes a PNG to ``path``.
+    ``result`` is the dict returned by :func:`fesknee.identification.workflow.identify_recording`
+    (keys ``fit``, ``fits``, ``recording``). Writes a PNG to ``path`` (a file name or a binary
+    file object). A figure object of its own (no pyplot, no backend switched).
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
     rec, chosen, fits = result["recording"], result["fit"], result["fits"]
-    fig, (ax, axe) = plt.subplots(2, 1, figsize=(9, 6), sharex=True, gridspec_kw={"height_ratios": [3, 1]})
+    fig = Figure(figsize=(9, 6))
+    ax, axe = fig.subplots(2, 1, sharex=True, gridspec_kw={"height_ratios": [3, 1]})
     ax.plot(rec.time, rec.theta_deg, ".", ms=2.5, color="0.35", label="measured (markers)")
     for name, f in fits.items():
         lw = 1.8 if f is chosen else 1.0
@@ -38,4 +37,3 @@ def plot_pendulum_fit(result: dict, path, title: str = "") -> None:
     axe.set_xlabel("time [s]")
     fig.tight_layout()
     fig.savefig(path, dpi=110, format="png")
-    plt.close(fig)

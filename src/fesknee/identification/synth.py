@@ -7,8 +7,10 @@ the hip marker is behind it (and above it when the thigh is inclined by
 
 The trial: the shank hangs at rest, the operator lifts it to ``theta0`` in
 ``lift`` seconds (a smooth cosine profile), holds it ``hold`` seconds with a
-small tremor, and lets go; then the passive pendulum (Eq. 11 or another
-structure of :mod:`.pendulum`) swings for ``duration`` seconds.
+small tremor, and lets go; then the shank swings for ``duration`` seconds as the
+**full 6-state model** computes it (:func:`fesknee.simulation.open_loop.simulate_open_loop`,
+no stimulation, joint stops included) with the passive terms of one of the structures of
+:mod:`fesknee.model.passive` -- not the pendulum equation the identification fits.
 
 Examples
 --------
@@ -24,9 +26,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..model.knee import passive_equilibrium
+from ..model.passive import passive_equilibrium
+from ..model.passive import structure as get_structure
+from ..simulation.open_loop import simulate_open_loop
 from .io import MarkerTrial
-from .pendulum import STRUCTURES, simulate_pendulum
 
 __all__ = ["synth_pendulum", "KNEE_POSITION_MM", "shank_marker_length"]
 
@@ -45,19 +48,6 @@ def shank_marker_length(subject) -> float:
     0.436
     """
     return subject.segment.com_distance / SHANK_COM_RATIO
-
-
-def _rest_angle(subject, structure, p, inclination) -> float:
-    from scipy.optimize import brentq
-
-    from .pendulum import passive_torque
-
-    mgl = subject.segment.mass * subject.segment.gravity * subject.segment.com_distance
-    f = lambda th: mgl * np.cos(th + inclination) + passive_torque(structure, p, th, 0.0)  # noqa: E731
-    try:
-        return brentq(f, -0.5, np.pi)
-    except ValueError:
-        return passive_equilibrium(subject)
 
 
 def synth_pendulum(
@@ -98,21 +88,23 @@ def synth_pendulum(
 
     Returns
     -------
-    MarkerTrial, with the ground truth in ``truth`` (angle, structure, parameters)
+    MarkerTrial, with the ground truth in ``truth``: ``theta_deg``, ``structure``, ``params``,
+    ``inclination_deg``, ``release_time`` and ``subject`` (the plant that swung: the subject with
+    the structure's passive terms and the inclination)
     """
-    if structure not in STRUCTURES:
-        raise ValueError(f"unknown passive structure '{structure}': use one of {', '.join(STRUCTURES)}")
+    st = get_structure(structure)
     if passive is None:
         if structure != "chapter":
             raise ValueError(f"structure '{structure}' needs its parameters (passive=...)")
         passive = (subject.passive.viscosity, subject.passive.stiffness)
     if not rate > 0 or not duration > 0:
         raise ValueError("rate and duration must be > 0")
+    plant = subject.replace(**st.subject_values(passive), **{"segment.thigh_inclination_deg": float(inclination_deg)})
     rng = np.random.default_rng(seed)
     alpha = np.radians(inclination_deg)
     th0 = np.radians(theta0_deg)
     dt = 1.0 / rate
-    rest = _rest_angle(subject, structure, passive, alpha)
+    rest = passive_equilibrium(plant)
     n_pre = int(round((lift + hold) / dt))
     t_pre = np.arange(n_pre) * dt
     # lift from rest with a cosine profile, then hold with a small smooth tremor
@@ -125,8 +117,7 @@ def synth_pendulum(
         trem = np.radians(tremor_deg) * (np.sin(2 * np.pi * 0.7 * th_h + ph[0]) * np.sin(np.pi * th_h / hold) ** 2)
         pre[hold_mask] += trem
     n_post = int(round(duration / dt)) + 1
-    t_post = np.arange(n_post) * dt
-    post = simulate_pendulum(t_post, th0, 0.0, subject.segment, structure, passive, alpha)
+    post = simulate_open_loop(plant, duration=(n_post - 1) * dt, theta0_deg=theta0_deg, period=dt).states[:, 4]
     theta = np.concatenate([pre, post])
     time = np.arange(len(theta)) * dt
     release = n_pre * dt
@@ -148,8 +139,9 @@ def synth_pendulum(
     truth = {
         "theta_deg": np.degrees(theta),
         "structure": structure,
-        "params": dict(zip(STRUCTURES[structure].params, map(float, passive))),
+        "params": dict(zip(st.params, map(float, passive))),
         "inclination_deg": float(inclination_deg),
         "release_time": float(release),
+        "subject": plant,
     }
     return MarkerTrial(time=time, points=points, units="mm", rate=float(rate), truth=truth)

@@ -10,9 +10,9 @@ Equation of motion (Eq. 5, signs of SPEC-NOTES 1)::
 
     I dω/dt = - r F_q + OH(θ) F_h + m g l cos θ - K_e θ - F_v ω + τ_ext
 
-(with the optional passive structures of issue 8, ``m g l cos(θ + α) - K_e (θ - θ_r) + τ_0``;
-α = ``segment.thigh_inclination_deg``, θ_r = ``passive.rest_angle_deg``, τ_0 = ``passive.baseline_torque``,
-all 0 by default, which is the chapter's Eq. 5)
+(the passive terms, with the optional thigh inclination α, rest angle θ_r and baseline
+torque τ_0 -- all 0 by default, which is the chapter's Eq. 5 -- and the joint stops, are
+:func:`fesknee.model.passive.passive_torque`)
 
 The quadriceps extends (θ decreases), the hamstrings flex; gravity holds the
 shank hanging near 90°. Each muscle follows :mod:`fesknee.model.muscle` with
@@ -41,9 +41,9 @@ import casadi as ca
 import numpy as np
 
 from . import geometry as geo
-from ._math import ops
 from .muscle import contractile_rates, force_length
 from .params import PARAM_NAMES, Subject
+from .passive import joint_stop_torque, mechanical_energy, passive_equilibrium, passive_torque  # noqa: F401 (re-exports)
 
 STATE_NAMES = ("K_q", "K_h", "F_q", "F_h", "theta", "omega")
 INPUT_NAMES = ("u_q", "alpha_q", "u_h", "alpha_h", "tau_ext")
@@ -70,32 +70,18 @@ def _geometry(P):
 
 
 def knee_torques(theta, omega, F_q, F_h, tau_ext, P):
-    """Right-hand side of Eq. 5 times I: the net torque on the shank [N m]."""
-    m = ops(theta, omega, F_q, F_h, tau_ext, P.segment.mass)
+    """Right-hand side of Eq. 5 times I: the net torque on the shank [N m].
+
+    The muscles' torques through their moment arms, the passive torque
+    (:func:`fesknee.model.passive.passive_torque`: gravity, joint terms, stops) and ``tau_ext``.
+    """
     g = _geometry(P)
-    s = P.segment
     return (
         -geo.quadriceps_moment_arm(theta, g) * F_q
         + geo.hamstrings_moment_arm(theta, g) * F_h
-        + s.mass * s.gravity * s.com_distance * m.cos(theta + s.thigh_inclination_deg * (np.pi / 180))
-        - P.passive.stiffness * (theta - P.passive.rest_angle_deg * (np.pi / 180))
-        + P.passive.baseline_torque
-        - P.passive.viscosity * omega
-        + joint_stop_torque(theta, P.passive, omega)
+        + passive_torque(theta, omega, P.segment, P.passive)
         + tau_ext
     )
-
-
-def joint_stop_torque(theta, passive, omega=0.0):
-    """Soft end-of-range stops [N m], zero inside [extension_stop_deg, flexion_stop_deg] (Eq. 5 unchanged there).
-
-    Past a stop by δ [rad]: k_stop δ² pushing back, and Hunt-Crossley damping -c_stop δ ω, so an
-    impact dissipates energy and the restoring torque stays continuous at the stop.
-    """
-    m = ops(theta, omega, passive.stop_stiffness)
-    lo, hi = passive.extension_stop_deg * (np.pi / 180), passive.flexion_stop_deg * (np.pi / 180)
-    d_lo, d_hi = m.fmax(0.0, lo - theta), m.fmax(0.0, theta - hi)
-    return passive.stop_stiffness * (d_lo**2 - d_hi**2) - passive.stop_damping * (d_lo + d_hi) * omega
 
 
 def force_length_factors(theta, P):
@@ -150,37 +136,3 @@ def full_jacobians(x, u, params) -> tuple[np.ndarray, np.ndarray]:
     """(A, B) = (df/dx, df/du) of the full model at (x, u), by automatic differentiation."""
     A, B = FULL_JAC(np.asarray(x, float), np.asarray(u, float), param_vector(params))
     return np.asarray(A), np.asarray(B)
-
-
-def mechanical_energy(theta, omega, subject) -> np.ndarray:
-    """E = I ω²/2 - m g l sin(θ + α) + K_e (θ - θ_r)²/2 - τ_0 θ + stop energy [J].
-
-    Without muscles dE/dt = -F_v ω² - c_stop δ ω² <= 0 (δ the penetration past a stop).
-
-    α, θ_r, τ_0 (thigh inclination, rest angle, baseline torque) are 0 in the chapter.
-    """
-    s, k = subject.segment, subject.passive
-    theta, omega = np.asarray(theta), np.asarray(omega)
-    a, th_r = np.radians(s.thigh_inclination_deg), np.radians(k.rest_angle_deg)
-    lo, hi = np.radians(k.extension_stop_deg), np.radians(k.flexion_stop_deg)
-    stops = k.stop_stiffness / 3 * (np.fmax(0, lo - theta) ** 3 + np.fmax(0, theta - hi) ** 3)
-    return (
-        0.5 * s.inertia * omega**2
-        - s.mass * s.gravity * s.com_distance * np.sin(theta + a)
-        + 0.5 * k.stiffness * (theta - th_r) ** 2
-        - k.baseline_torque * theta
-        + stops
-    )
-
-
-def passive_equilibrium(subject) -> float:
-    """The rest angle [rad] where gravity balances the passive torque (a little under 90° in the chapter)."""
-    from scipy.optimize import brentq
-
-    s, k = subject.segment, subject.passive
-    a, th_r = np.radians(s.thigh_inclination_deg), np.radians(k.rest_angle_deg)
-    return brentq(
-        lambda th: s.mass * s.gravity * s.com_distance * np.cos(th + a) - k.stiffness * (th - th_r) + k.baseline_torque,
-        -np.pi / 4,
-        np.pi,
-    )
