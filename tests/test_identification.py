@@ -335,8 +335,9 @@ def _run_rejected(tmp_path, args, match):
     out, toml, png = tmp_path / "r.json", tmp_path / "s.toml", tmp_path / "f.png"
     res = runner.invoke(app, args + ["--out", str(out), "--subject-out", str(toml), "--figure", str(png)])
     assert res.exit_code == 2, res.output
+    assert isinstance(res.exception, SystemExit)  # a clean exit, not an exception escaping the command
     err = res.stderr.strip()
-    assert len(err.splitlines()) == 1 and "Traceback" not in res.output
+    assert len(err.splitlines()) == 1
     assert match in err, err
     assert not out.exists() and not toml.exists() and not png.exists()
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
@@ -460,7 +461,9 @@ def test_cli_synth_then_identify_writes_json_toml_figure(tmp_path, subjects):
     assert res.exit_code == 0, res.output
     out, toml = tmp_path / "id.json", tmp_path / "id.toml"
     res = runner.invoke(
-        app, ["identify", "pendulum", str(trial_path), *_seg_args(s), "--out", str(out), "--subject-out", str(toml)]
+        app,
+        ["identify", "pendulum", str(trial_path), *_seg_args(s), "--passive", "chapter"]
+        + ["--out", str(out), "--subject-out", str(toml)],
     )
     assert res.exit_code == 0, res.output
     assert "interpolated" in res.stderr
@@ -506,6 +509,7 @@ def test_cli_release_time_override(tmp_path, healthy):
     assert res.exit_code == 0, res.output
     res_bad = runner.invoke(app, ["identify", "pendulum", str(f), *_seg_args(healthy), "--release-time", "99"])
     assert res_bad.exit_code == 2 and "outside the recording" in res_bad.stderr
+    assert isinstance(res_bad.exception, SystemExit)
 
 
 def test_cli_de_leva_option(tmp_path, healthy):
@@ -526,6 +530,7 @@ def test_cli_synth_rejects_bad_values(tmp_path):
     ):
         res = runner.invoke(app, ["synth", "pendulum", *args])
         assert res.exit_code == 2 and match in res.stderr, res.output
+        assert isinstance(res.exception, SystemExit)
     assert list(tmp_path.iterdir()) == []
 
 

@@ -138,7 +138,7 @@ def study_identification(subject: Subject) -> Section:
             synth_pendulum(subject, theta0_deg=45.0, noise_mm=1.0, rate=50.0, seed=1), Path(d) / "trial.c3d"
         )
         rec = read_recording(c3d)
-    res = identify_recording(rec, subject.segment)
+    res = identify_recording(rec, subject.segment, passive="chapter")  # the chapter's method: linear, Eq. 11
     fit, js = res["fit"], res["json"]
     true_fv, true_ke = subject.passive.viscosity, subject.passive.stiffness
     err_fv, err_ke = 100 * (js["F_v"] / true_fv - 1), 100 * (js["K_e"] / true_ke - 1)
