@@ -269,7 +269,7 @@ def test_geometry_recovered_with_sd_below_4_percent_cross_validated(seed):
     fit = fit_geometry(th, lq, lh)
     assert fit.converged
     assert max(fit.sd_percent) < 4.0
-    for got, want in zip(fit.values, TABLE1):
+    for got, want in zip(fit.values, TABLE1, strict=True):
         assert got == pytest.approx(want, rel=0.05)
     cv = cross_validate_geometry(th, lq, lh, folds=5, seed=seed)
     assert cv["rmse_mm"] < 1.5 * fit.rmse_mm + 0.2  # no overfitting: held-out angles predicted as well
@@ -412,7 +412,9 @@ def test_missing_inertial_parameters(bad_files):
 def test_angle_csv_and_read_errors(tmp_path, healthy):
     tr = synth_pendulum(healthy, seed=1, duration=10.0)
     p = tmp_path / "angle.csv"
-    p.write_text("time,theta_deg\n" + "\n".join(f"{t:.3f},{a:.4f}" for t, a in zip(tr.time, tr.truth["theta_deg"])))
+    p.write_text(
+        "time,theta_deg\n" + "\n".join(f"{t:.3f},{a:.4f}" for t, a in zip(tr.time, tr.truth["theta_deg"], strict=True))
+    )
     rec = read_recording(p)
     assert rec.kind == "csv-angle" and rec.inclination_deg is None
     toml = tmp_path / "a.toml"
@@ -536,7 +538,9 @@ def test_cli_synth_rejects_bad_values(tmp_path):
 
 def test_cli_geometry_and_force_length_tables(tmp_path):
     th, lq, lh = _reference_lengths(1)
-    (tmp_path / "len.csv").write_text("theta_deg,L_q,L_h\n" + "\n".join(f"{a},{b},{c}" for a, b, c in zip(th, lq, lh)))
+    (tmp_path / "len.csv").write_text(
+        "theta_deg,L_q,L_h\n" + "\n".join(f"{a},{b},{c}" for a, b, c in zip(th, lq, lh, strict=True))
+    )
     res = runner.invoke(app, ["identify", "geometry", str(tmp_path / "len.csv"), "--out", str(tmp_path / "g.json")])
     assert res.exit_code == 0, res.output
     g = json.loads((tmp_path / "g.json").read_text())
@@ -545,7 +549,7 @@ def test_cli_geometry_and_force_length_tables(tmp_path):
     geo = load_subject("healthy").geometry
     a = np.arange(20.0, 121.0, 10.0)
     F = isometric_force(a, geo, "hamstrings", 600.0, 0.3)
-    (tmp_path / "f.csv").write_text("theta_deg,force_N\n" + "\n".join(f"{x},{y}" for x, y in zip(a, F)))
+    (tmp_path / "f.csv").write_text("theta_deg,force_N\n" + "\n".join(f"{x},{y}" for x, y in zip(a, F, strict=True)))
     res = runner.invoke(app, ["identify", "force-length", str(tmp_path / "f.csv"), "--muscle", "hamstrings"])
     assert res.exit_code == 0 and json.loads(res.stdout)["b_l"] == pytest.approx(0.3, rel=1e-3)
     (tmp_path / "bad.csv").write_text("angle,force\n1,2\n")

@@ -14,6 +14,7 @@ import math
 import os
 import re
 import resource
+import signal
 import time
 import tomllib
 import warnings
@@ -232,9 +233,23 @@ def test_inputs_must_be_regular_files_of_a_sensible_size(tmp_path, trial_c3d, he
     with open(big, "wb") as fh:
         fh.truncate(300 * 2**20)  # sparse: no disk used
     t0 = time.perf_counter()
-    for f, match in ((fifo, "not a regular file"), (folder, "not a regular file"), (big, "larger than the 256 MiB")):
-        with pytest.raises(InputError, match=match):
-            read_recording(f)
+
+    def blocked(*_):
+        raise TimeoutError("reading blocked on the pipe")
+
+    previous = signal.signal(signal.SIGALRM, blocked)
+    signal.alarm(10)  # opening the pipe would block forever: fail instead of hanging
+    try:
+        for f, match in (
+            (fifo, "not a regular file"),
+            (folder, "not a regular file"),
+            (big, "larger than the 256 MiB"),
+        ):
+            with pytest.raises(InputError, match=match):
+                read_recording(f)
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, previous)
     assert time.perf_counter() - t0 < 5  # nothing opened the pipe or read the 300 MiB
     for args in (
         ["identify", "pendulum", str(trial_c3d), *_seg(healthy), "--base-subject", "/dev/zero"],
@@ -486,7 +501,7 @@ def _fuzz(trial_c3d, tmp_path, n, seed):
     header = c3d_mod.read_header(trial_c3d)
     data = trial_c3d.read_bytes()
     rng = np.random.default_rng(seed)
-    outcomes = {"refused": 0, "identical": 0}
+    outcomes = {"refused": 0, "identical": 0, "crashed": 0, "memory": 0, "timeout": 0, "truncated": 0}
     before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     for i in range(n):
         b = bytearray(data)
@@ -502,9 +517,17 @@ def _fuzz(trial_c3d, tmp_path, n, seed):
         except InputError as exc:
             assert str(exc).startswith(str(f)), exc  # the file is named
             outcomes["refused"] += 1
+            for key, text in (
+                ("crashed", "crashed"),
+                ("memory", "needs more than"),
+                ("timeout", "took longer than"),
+                ("truncated", "truncated"),
+            ):
+                outcomes[key] += text in str(exc)
         else:  # a mutation read without complaint must not have changed what is read
             assert np.array_equal(rec.time, original.time) and np.array_equal(rec.theta_deg, original.theta_deg), i
             outcomes["identical"] += 1
+        outcomes["slowest_s"] = max(outcomes.get("slowest_s", 0.0), round(time.perf_counter() - t0, 2))
         assert time.perf_counter() - t0 < 40, f"mutation {i} took too long"
         f.unlink()
     children = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
@@ -519,5 +542,7 @@ def test_c3d_fuzz_header_mutations(tmp_path, trial_c3d):
 
 @pytest.mark.slow
 def test_c3d_fuzz_header_mutations_many(tmp_path, trial_c3d):
+    t0 = time.perf_counter()
     outcomes = _fuzz(trial_c3d, tmp_path, 300, seed=1)
-    assert outcomes["refused"] >= 50, outcomes
+    print(f"C3D fuzz, 300 mutations: {outcomes}, {time.perf_counter() - t0:.0f} s")  # docs/identification.md
+    assert outcomes["refused"] >= 50 and outcomes["crashed"] >= 1 and outcomes["memory"] >= 1, outcomes

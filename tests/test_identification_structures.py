@@ -10,11 +10,11 @@ import pytest
 from typer.testing import CliRunner
 
 from fesknee.cli import app
-from fesknee.identification.workflow import identify_recording
 from fesknee.identification.io import Recording, write_c3d
 from fesknee.identification.kinematics import knee_angle, thigh_inclination
 from fesknee.identification.pendulum import STRUCTURES, fit_linear, refine
 from fesknee.identification.synth import synth_pendulum
+from fesknee.identification.workflow import identify_recording
 from fesknee.model.knee import knee_torques, param_vector, passive_equilibrium, unpack
 from fesknee.model.params import load_subject
 from fesknee.simulation.open_loop import simulate_open_loop

@@ -89,12 +89,12 @@ def de_leva_shank_foot(body_mass: float, height: float, sex: str = "male", inclu
     L_sh = sh["length"] * height
     m_sh = sh["mass"] * body_mass
     d_sh = sh["com"] * L_sh
-    I = m_sh * ((sh["r_gyr"] * L_sh) ** 2 + d_sh**2)
+    inertia = m_sh * ((sh["r_gyr"] * L_sh) ** 2 + d_sh**2)
     m, moment = m_sh, m_sh * d_sh
     if include_foot:
         L_f = ft["length"] * height
         m_f = ft["mass"] * body_mass
-        I += m_f * ((ft["r_gyr"] * L_f) ** 2 + L_sh**2)
+        inertia += m_f * ((ft["r_gyr"] * L_f) ** 2 + L_sh**2)
         m += m_f
         moment += m_f * L_sh
-    return ShankFoot(inertia=float(I), mass=float(m), com_distance=float(moment / m), shank_length=float(L_sh))
+    return ShankFoot(inertia=float(inertia), mass=float(m), com_distance=float(moment / m), shank_length=float(L_sh))

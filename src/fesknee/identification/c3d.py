@@ -217,10 +217,11 @@ class C3DData:
 def _limits(size: int) -> tuple[int, float]:
     """(memory budget [bytes], time limit [s]) for reading a file of ``size`` bytes with ezc3d.
 
-    A valid 24 MB file takes about 310 MB and 1 s on this project's 2-core machine; the budget is
-    512 MiB plus 40 times the file size, the time 20 s plus 1 s per MB.
+    A valid 24 MB file takes about 310 MB and 1 s on this project's 2-core machine (a 50 KB one
+    0.15 s, mostly the child's start); the budget is 512 MiB plus 40 times the file size, the time
+    10 s plus 0.5 s per MB.
     """
-    return 512 * 2**20 + 40 * size, 20.0 + size / 1e6
+    return 512 * 2**20 + 40 * size, 10.0 + size / 2e6
 
 
 def read_c3d(path, timeout: float | None = None, memory: int | None = None) -> C3DData:
@@ -252,7 +253,7 @@ def read_c3d(path, timeout: float | None = None, memory: int | None = None) -> C
                 cmd, env=env, capture_output=True, text=True, timeout=timeout, stdin=subprocess.DEVNULL
             )
         except subprocess.TimeoutExpired:
-            raise InputError(f"{path}: not a readable C3D file: reading it took longer than {timeout:g} s") from None
+            raise InputError(f"{path}: not a readable C3D file: reading it took longer than {timeout:.3g} s") from None
         why = (proc.stderr.strip().splitlines() or [""])[-1].replace(_EZC3D_HINT, "").strip()
         if proc.returncode == 4:
             raise InputError(
@@ -354,7 +355,8 @@ try:
     residuals = np.asarray(meta["residuals"], dtype=float) if meta is not None else np.empty(0)
     par = c["parameters"]["POINT"]
     labels = [str(s) for s in par["LABELS"]["value"]] if "LABELS" in par else []
-    units = str(np.atleast_1d(par["UNITS"]["value"])[0]).strip().lower() if "UNITS" in par and len(np.atleast_1d(par["UNITS"]["value"])) else ""
+    units = np.atleast_1d(par["UNITS"]["value"]) if "UNITS" in par else []
+    units = str(units[0]).strip().lower() if len(units) else ""
     np.savez(
         out,
         points=points,

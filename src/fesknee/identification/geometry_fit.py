@@ -62,8 +62,8 @@ class GeometryFit:
 
     def as_dict(self) -> dict:
         """JSON-ready dict keyed by :data:`GEOMETRY_NAMES` (values, ``<name>_sd_percent``)."""
-        out = {k: v for k, v in zip(GEOMETRY_NAMES, self.values)}
-        out.update({f"{k}_sd_percent": s for k, s in zip(GEOMETRY_NAMES, self.sd_percent)})
+        out = {k: v for k, v in zip(GEOMETRY_NAMES, self.values, strict=True)}
+        out.update({f"{k}_sd_percent": s for k, s in zip(GEOMETRY_NAMES, self.sd_percent, strict=True)})
         out.update(rmse_mm=self.rmse_mm, converged=self.converged, n=self.n)
         return out
 
@@ -161,7 +161,8 @@ def cross_validate_geometry(theta_deg, L_q, L_h, folds: int = 5, seed: int = 0) 
     --------
     >>> import numpy as np
     >>> th = np.arange(0, 121, 5.0); true = (0.3726, 0.0397, 0.0401, 0.0648)
-    >>> cv = cross_validate_geometry(th, quadriceps_length(np.radians(th), true), hamstrings_length(np.radians(th), true))
+    >>> lq, lh = quadriceps_length(np.radians(th), true), hamstrings_length(np.radians(th), true)
+    >>> cv = cross_validate_geometry(th, lq, lh)
     >>> cv["rmse_mm"] < 1e-3
     True
     """

@@ -29,6 +29,7 @@ Examples
 
 from __future__ import annotations
 
+import contextlib
 import os
 import warnings
 from dataclasses import dataclass, field
@@ -199,7 +200,7 @@ def read_markers(path: str | Path) -> MarkerTrial | tuple[np.ndarray, np.ndarray
 def _nan_runs(mask: np.ndarray) -> list[tuple[int, int]]:
     """(start, stop) of each run of True in ``mask``."""
     d = np.diff(np.concatenate([[0], mask.astype(int), [0]]))
-    return list(zip(np.nonzero(d == 1)[0], np.nonzero(d == -1)[0]))
+    return list(zip(np.nonzero(d == 1)[0], np.nonzero(d == -1)[0], strict=True))
 
 
 def _fill(x: np.ndarray, name: str, path, max_gap: int, notes: list[str]) -> np.ndarray:
@@ -478,10 +479,8 @@ def write_outputs(files: dict[Path, bytes]) -> list[Path]:
             if tmp.exists():
                 tmp.unlink()
         for d in reversed(created):
-            try:
+            with contextlib.suppress(OSError):
                 d.rmdir()
-            except OSError:
-                pass
         raise OutputError(f"{current}: cannot be written ({exc.strerror or exc}); nothing was written") from None
     for _, backup in done:
         if backup is not None and backup.exists():

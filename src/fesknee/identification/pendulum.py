@@ -96,11 +96,11 @@ PENDULUM_STEP, _SENS_STEP = _step_functions()
 def _segment_vector(segment, inclination: float) -> np.ndarray:
     """(I, m, g, l, α [deg]) from a Segment-like object or a tuple (I, m, l[, g]); α given in rad."""
     if hasattr(segment, "inertia"):
-        I, m, l, g = segment.inertia, segment.mass, segment.com_distance, segment.gravity
+        values = (segment.inertia, segment.mass, segment.gravity, segment.com_distance)
     else:
-        I, m, l, *rest = segment
-        g = rest[0] if rest else 9.81
-    return np.array([I, m, g, l, math.degrees(inclination)], dtype=float)
+        inertia, mass, lever, *rest = segment
+        values = (inertia, mass, rest[0] if rest else 9.81, lever)
+    return np.array([*values, math.degrees(inclination)], dtype=float)
 
 
 def _steps(t) -> np.ndarray:
@@ -289,15 +289,15 @@ def fit_linear(
         release_time = detect_release(time, theta_deg, rate, cutoff)
     elif not time[0] <= release_time < time[-1]:
         raise ValueError(f"release time {release_time:g} s is outside the recording ({time[0]:g} to {time[-1]:g} s)")
-    I, m, g, l, _ = _segment_vector(segment, 0.0)
+    inertia, mass, g, lever, _ = _segment_vector(segment, 0.0)
     alpha = np.radians(inclination_deg)
     th = np.radians(lowpass(theta_deg, rate, cutoff))
     om, ac = derivatives(th, rate)
     i0, i1 = fit_window(time, release_time, cutoff)
     _check_length(time, i0, i1)
     sl = slice(i0, i1)
-    gravity = SimpleNamespace(mass=m, gravity=g, com_distance=l, thigh_inclination_deg=inclination_deg)
-    y = I * ac[sl] - gravity_torque(th[sl], gravity)
+    gravity = SimpleNamespace(mass=mass, gravity=g, com_distance=lever, thigh_inclination_deg=inclination_deg)
+    y = inertia * ac[sl] - gravity_torque(th[sl], gravity)
     Phi = st.regressors(th[sl], om[sl])
     beta, *_ = np.linalg.lstsq(Phi, y, rcond=None)
     resid = y - Phi @ beta
@@ -479,10 +479,7 @@ def clinical_metrics(
     rev = np.nonzero(np.diff(sign) != 0)[0] + 1
     # ignore reversals in the still phase right after the release index
     rev = rev[np.abs(seg[rev] - plateau) > threshold_deg] if len(rev) else rev
-    if len(rev) == 0:
-        first = float(np.max(np.abs(seg - theta_r)))
-    else:
-        first = float(abs(seg[rev[0]] - theta_r))
+    first = float(np.max(np.abs(seg - theta_r))) if len(rev) == 0 else float(abs(seg[rev[0]] - theta_r))
     a0 = abs(theta_r - plateau)
     ri = first / (1.6 * a0) if a0 > 0 else float("nan")
     return {

@@ -130,7 +130,7 @@ def synth_pendulum(
     ankle = knee + L_sh * np.column_stack([np.cos(phi), np.zeros_like(phi), np.sin(phi)])
     points = {
         lab: p + rng.normal(0.0, noise_mm, p.shape) if noise_mm > 0 else p.copy()
-        for lab, p in zip(labels, (hip, knee, ankle))
+        for lab, p in zip(labels, (hip, knee, ankle), strict=True)
     }
     for _ in range(gaps):
         lab = labels[int(rng.integers(0, 3))]
@@ -139,7 +139,7 @@ def synth_pendulum(
     truth = {
         "theta_deg": np.degrees(theta),
         "structure": structure,
-        "params": dict(zip(st.params, map(float, passive))),
+        "params": dict(zip(st.params, map(float, passive), strict=True)),
         "inclination_deg": float(inclination_deg),
         "release_time": float(release),
         "subject": plant,

@@ -64,7 +64,8 @@ def _pre_checks(rec, release: float, cutoff: float, incl: float, source: str) ->
             source,
             "passive pendulum",
             [f"no swing after the release at {release:g} s: the angle moves by only {swing:.1f} deg"],
-            f"a pendulum test swings by tens of degrees (at least {MIN_SWING_DEG:g}); check the file and --release-time",
+            f"a pendulum test swings by tens of degrees (at least {MIN_SWING_DEG:g}); "
+            "check the file and --release-time",
         )
     rest = float(np.mean(th[rec.time >= rec.time[-1] - 1.5]))
     if rest < -10.0 or rest > 180.0:
@@ -96,11 +97,11 @@ def _problems(fit, base, seg, source) -> list[str]:
 
 
 def _segment_values(seg, inclination: float) -> dict[str, float]:
-    I, m, l = seg
+    inertia, mass, lever = seg
     return {
-        "segment.inertia": I,
-        "segment.mass": m,
-        "segment.com_distance": l,
+        "segment.inertia": inertia,
+        "segment.mass": mass,
+        "segment.com_distance": lever,
         "segment.thigh_inclination_deg": round(math.degrees(inclination), 3),
     }
 
@@ -108,10 +109,7 @@ def _segment_values(seg, inclination: float) -> dict[str, float]:
 def _choose(fits, problems, criterion: str, passive: str, source: str) -> tuple[str, str]:
     ok = [n for n in fits if not problems[n]]
     if not ok:
-        if passive == "auto":
-            detail = [f"{n}: {', '.join(problems[n])}" for n in fits]
-        else:
-            detail = problems[passive]
+        detail = [f"{n}: {', '.join(problems[n])}" for n in fits] if passive == "auto" else problems[passive]
         refuse(source, "passive pendulum", detail, _PENDULUM_HINT)
     if passive != "auto":
         return passive, "given with --passive"
@@ -153,12 +151,12 @@ def _warnings(fit, rec, seg, seg_source, incl) -> list[str]:
             f"{100 * e:.0f} % of the motion's sd (warning above {100 * WARN_NRMSE:g} %); check the segment "
             f"({seg_source}) and the recording"
         )
-    I, m, l = seg
-    mgl = m * 9.81 * l
+    inertia, mass, lever = seg
+    mgl = mass * 9.81 * lever
     values = STRUCTURES[fit.structure].subject_values(fit.vector())
     K_e = values["passive.stiffness"]
     try:
-        segment = SimpleNamespace(mass=m, gravity=9.81, com_distance=l, thigh_inclination_deg=math.degrees(incl))
+        segment = SimpleNamespace(mass=mass, gravity=9.81, com_distance=lever, thigh_inclination_deg=math.degrees(incl))
         terms = PassiveTerms(
             values["passive.viscosity"], K_e, values["passive.rest_angle_deg"], values["passive.baseline_torque"]
         )
@@ -169,7 +167,8 @@ def _warnings(fit, rec, seg, seg_source, incl) -> list[str]:
     if k_grav > 0 and K_e > SEGMENT_STIFFNESS_WARN * k_grav:
         out.append(
             f"the identified stiffness K_e = {K_e:.3g} N m/rad is {100 * K_e / k_grav:.0f} % of gravity's stiffness "
-            f"at rest ({k_grav:.3g} N m/rad with I {I:.4g} kg m^2, m {m:.4g} kg, l {l:.4g} m: {seg_source}); a passive "
+            f"at rest ({k_grav:.3g} N m/rad with I {inertia:.4g} kg m^2, m {mass:.4g} kg, l {lever:.4g} m: "
+            f"{seg_source}); a passive "
             "knee is much softer than gravity, so the segment probably does not match this leg (the swing's period "
             "depends on (m g l + K_e) / I): give the leg's own --inertia, --mass and --com, or check its body mass "
             "and height"

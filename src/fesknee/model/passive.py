@@ -196,7 +196,7 @@ class Structure:
         """Parameters ``p`` (in :attr:`params` order) by name, the absent ones 0."""
         if len(p) != len(self.params):
             raise ValueError(f"structure '{self.name}' has {len(self.params)} parameters {self.params}, got {len(p)}")
-        return {"F_v": 0.0, "K_e": 0.0, "theta_r": 0.0, "tau_0": 0.0, **dict(zip(self.params, p))}
+        return {"F_v": 0.0, "K_e": 0.0, "theta_r": 0.0, "tau_0": 0.0, **dict(zip(self.params, p, strict=True))}
 
     def to_affine(self, p) -> tuple:
         """(F_v, K_e, c) of τ_joint = −K_e θ + c − F_v ω."""
@@ -220,8 +220,8 @@ class Structure:
             values[-1] = c / K_e if K_e != 0 else float("nan")
             G[-1] = [0.0, -c / K_e**2, 1.0 / K_e] if K_e != 0 else np.nan
         sds = np.sqrt(np.clip(np.diag(G @ np.asarray(cov, dtype=float) @ G.T), 0, None))
-        params = {n: float(v) for n, v in zip(self.params, values)}
-        sd = {n: _percent(s, v) for n, s, v in zip(self.params, sds, values)}
+        params = {n: float(v) for n, v in zip(self.params, values, strict=True)}
+        sd = {n: _percent(s, v) for n, s, v in zip(self.params, sds, values, strict=True)}
         return params, sd
 
     def regressors(self, theta, omega) -> np.ndarray:
