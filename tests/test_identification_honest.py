@@ -131,6 +131,7 @@ def test_force_length_on_constant_force_is_refused(tmp_path):
     res = runner.invoke(app, ["identify", "force-length", str(tmp_path / "f.csv"), "--out", str(tmp_path / "f.json")])
     assert res.exit_code == 2 and isinstance(res.exception, SystemExit), res.output
     assert "f.csv: force-length width b_l not identified" in res.stderr
+    assert "the force changes by only 0 % over 100 deg" in res.stderr
     assert not (tmp_path / "f.json").exists()
 
 
@@ -483,11 +484,19 @@ def test_c3d_reader_failures_become_input_errors(trial_c3d, monkeypatch):
 
 @pytest.mark.parametrize(
     "offset,value,match",
-    [(654, 137, "needs more than"), (1096, 237, "not a readable C3D file"), (1, 0x51, "not a C3D file")],
-    ids=["declares-gigabytes", "segfaults-ezc3d-1.7", "no-key"],
+    [
+        (654, 137, "needs more than"),
+        (1096, 237, "not a readable C3D file"),
+        (1, 0x51, "not a C3D file"),
+        (16, 3, "data start: header block 3, POINT:DATA_START 4"),
+        (8, 0x80, "701 frames read, 640 declared"),
+    ],
+    ids=["declares-gigabytes", "segfaults-ezc3d-1.7", "no-key", "data-start-moved", "frames-cut"],
 )
 def test_c3d_known_hostile_mutations_exit_2(tmp_path, trial_c3d, healthy, offset, value, match):
-    """Mutations that, read in-process by ezc3d 1.7, allocated 6 GB or crashed the process (SIGSEGV)."""
+    """Mutations that, read in-process by ezc3d 1.7, allocated 6 GB or crashed the process (SIGSEGV), or
+    that ezc3d reads without a word: the data start moved into the parameters (their bytes read as
+    coordinates), fewer frames in the header than in POINT:FRAMES (ezc3d reads POINT:FRAMES)."""
     b = bytearray(trial_c3d.read_bytes())
     b[offset] = value
     f = tmp_path / "bad.c3d"
