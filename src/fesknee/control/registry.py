@@ -11,10 +11,10 @@ Examples
 --------
 >>> "pid" in controller_names()
 True
->>> make_controller("pid", None, gain=1)
+>>> make_controller("pid", None, gain=1)  # doctest: +ELLIPSIS
 Traceback (most recent call last):
 ...
-ValueError: controller 'pid' has no option(s) ['gain']; options: ['kp', 'ki', 'kd', 'tau_d', 't_track', 'feedforward', 'actuation']
+ValueError: controller 'pid' has no option(s) ['gain']; options: ['kp', 'ki', ...]
 """
 
 from __future__ import annotations
@@ -38,6 +38,7 @@ _SHIPPED: dict[str, str] = {
     "mpc": "fesknee.control.mpc:design",
     "nmpc": "fesknee.control.nmpc:design",
     "pp": "fesknee.control.pp:design",
+    "pp-classic": "fesknee.control.pp:design_classic",
     "pid": "fesknee.control.pid:design",
 }
 """name -> ``module:function`` of the shipped controllers."""

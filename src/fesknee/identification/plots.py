@@ -14,11 +14,10 @@ def plot_pendulum_fit(result: dict, path, title: str = "") -> None:
     (keys ``fit``, ``fits``, ``recording``). Writes a PNG to ``path`` (a file name or a binary
     file object). A figure object of its own (no pyplot, no backend switched).
     """
-    from matplotlib.figure import Figure
+    from .._figure import subplots
 
     rec, chosen, fits = result["recording"], result["fit"], result["fits"]
-    fig = Figure(figsize=(9, 6))
-    ax, axe = fig.subplots(2, 1, sharex=True, gridspec_kw={"height_ratios": [3, 1]})
+    fig, (ax, axe) = subplots(2, 1, figsize=(9, 6), sharex=True, gridspec_kw={"height_ratios": [3, 1]})
     ax.plot(rec.time, rec.theta_deg, ".", ms=2.5, color="0.35", label="measured (markers)")
     for name, f in fits.items():
         lw = 1.8 if f is chosen else 1.0
