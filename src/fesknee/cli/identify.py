@@ -66,7 +66,7 @@ def _echo_warnings(caught) -> list[str]:
 
 def _subject(name: str):
     """A subject by name or file, a user file read only if it is a regular file of sensible size."""
-    from ..identification.c3d import check_input_file
+    from ..identification.inputs import check_input_file
     from ..model.params import load_subject, subject_path
 
     path = subject_path(name)

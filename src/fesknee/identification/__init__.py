@@ -2,6 +2,7 @@
 
 Modules
 -------
+inputs        the input error, the regular-file and size rule, printable text
 io            C3D and CSV recordings: read (regular files, size cap), check, fill short gaps, write;
               the all-or-nothing output writer
 c3d           C3D header checked, then ezc3d in a child process with memory, CPU and time limits

@@ -12,7 +12,7 @@ parameter section, on ezc3d 1.7, 2 crashed the reading process (segfault), 1 ran
    refuses a file too short for the frames it declares, saying how many it holds;
 3. reads the file with ezc3d in a child Python process with an address-space limit
    (``resource.setrlimit(RLIMIT_AS)``), a CPU limit and a wall-clock timeout: a crash, a
-   limit reached or an ezc3d error becomes an :class:`~fesknee.identification.io.InputError`
+   limit reached or an ezc3d error becomes an :class:`~fesknee.identification.inputs.InputError`
    naming the file;
 4. checks that the parameters agree with the header (frames, points, data start, scale, rate).
 
@@ -44,7 +44,9 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["C3DHeader", "C3DData", "read_header", "read_c3d", "MAX_C3D_BYTES", "check_input_file"]
+from .inputs import InputError, check_input_file, printable
+
+__all__ = ["C3DHeader", "C3DData", "read_header", "read_c3d", "MAX_C3D_BYTES"]
 
 MAX_C3D_BYTES = 256 * 2**20
 """Largest C3D file read [bytes] (256 MiB: hours of a full-body marker set at 100 Hz)."""
@@ -53,31 +55,6 @@ _EZC3D_HINT = "If you want to ignore this error, set ignoreBadFormatting to true
 _PROCESSORS = {84: "intel", 85: "dec", 86: "mips"}
 _KEY = 0x50
 _BLOCK = 512
-
-
-def check_input_file(path, max_bytes: int, what: str = "input") -> int:
-    """Size [bytes] of ``path`` if it is a regular file of at most ``max_bytes``; else an ``InputError``.
-
-    Devices, FIFOs and folders are refused before anything opens them (``/dev/zero`` never ends).
-    """
-    from .io import InputError
-
-    path = Path(path)
-    try:
-        st = os.stat(path)
-    except FileNotFoundError:
-        raise FileNotFoundError(f"{path}: no such file") from None
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read the {what} ({exc.strerror})") from None
-    import stat
-
-    if not stat.S_ISREG(st.st_mode):
-        raise InputError(f"{path}: not a regular file (the {what} must be a file, not a device, pipe or folder)")
-    if st.st_size > max_bytes:
-        raise InputError(
-            f"{path}: {st.st_size / 2**20:.1f} MiB is larger than the {max_bytes / 2**20:g} MiB an {what} may be"
-        )
-    return int(st.st_size)
 
 
 @dataclass(frozen=True)
@@ -141,8 +118,6 @@ def read_header(path) -> C3DHeader:
     InputError
         not a C3D file, an impossible header, or a file shorter than the frames it declares.
     """
-    from .io import InputError
-
     path = Path(path)
     size = check_input_file(path, MAX_C3D_BYTES, "C3D file")
     with open(path, "rb") as fh:
@@ -233,8 +208,6 @@ def read_c3d(path, timeout: float | None = None, memory: int | None = None) -> C
     timeout : wall-clock limit of the child process [s] (default: from the file size)
     memory : address space the child may add to what it uses after its imports [bytes]
     """
-    from .io import InputError
-
     path = Path(path)
     header = read_header(path)
     budget, limit = _limits(os.path.getsize(path))
@@ -277,11 +250,7 @@ def read_c3d(path, timeout: float | None = None, memory: int | None = None) -> C
 
 def _checked(path, h: C3DHeader, d: dict) -> C3DData:
     """The child's arrays as :class:`C3DData`, after checking them against the header."""
-    from .io import InputError
-
     pts = d["points"]
-    from .io import printable
-
     labels = tuple(printable(s).strip() for s in d["labels"])
 
     def one(key):

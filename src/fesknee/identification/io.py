@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .c3d import check_input_file
+from .inputs import InputError, check_input_file, printable
 from .kinematics import knee_angle, thigh_inclination
 
 __all__ = [
@@ -66,17 +66,13 @@ DEFAULT_MARKERS = ("HIP", "KNEE", "ANKLE")
 """Default marker labels for hip, knee and ankle."""
 
 MAX_CSV_BYTES = 256 * 2**20
-"""Largest CSV file read [bytes] (regular files only, see :func:`~.c3d.check_input_file`)."""
+"""Largest CSV file read [bytes] (regular files only, see :func:`~.inputs.check_input_file`)."""
 
 MAX_GAP_FRAMES = 10
 """Longest gap [frames] that is interpolated (0.2 s at 50 Hz); longer gaps are an error."""
 
 _SEGMENT_RANGE_M = (0.1, 1.0)
 _UNIT_SCALE = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}
-
-
-class InputError(ValueError):
-    """A recording cannot be used; the message says why and what to do."""
 
 
 class GapWarning(UserWarning):
@@ -486,11 +482,6 @@ def write_outputs(files: dict[Path, bytes]) -> list[Path]:
         if backup is not None and backup.exists():
             backup.unlink()
     return [p for _, p in staged]
-
-
-def printable(text) -> str:
-    """``text`` that encodes as UTF-8: undecodable bytes of file names (lone surrogates) become U+FFFD."""
-    return "".join("\ufffd" if 0xD800 <= ord(ch) <= 0xDFFF else ch for ch in str(text))
 
 
 def comment(text) -> str:

@@ -24,7 +24,7 @@ import numpy as np
 
 from ..model.passive import STRUCTURES, PassiveTerms, passive_equilibrium
 from .checks import MIN_SWING_DEG, REFUSE_NRMSE, WARN_NRMSE, nrmse, refuse, schema_problems, sd_problems
-from .io import printable
+from .inputs import printable
 from .kinematics import detect_release, lowpass
 from .pendulum import clinical_metrics, fit_linear
 from .pendulum import refine as refine_fit

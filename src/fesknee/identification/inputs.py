@@ -1,0 +1,49 @@
+"""What the identification reads, checked first: the input error, the regular-file rule, printable text.
+
+Every reader of :mod:`fesknee.identification` (recordings, tables, C3D, subject files) calls
+:func:`check_input_file` before it opens a file, so a device (``/dev/zero``), a pipe or a folder is
+refused at once instead of read forever, and a file larger than its cap is refused before it is read.
+
+Examples
+--------
+>>> printable("KNEE\\udca8")
+'KNEE\\ufffd'
+"""
+
+from __future__ import annotations
+
+import os
+import stat
+from pathlib import Path
+
+__all__ = ["InputError", "check_input_file", "printable"]
+
+
+class InputError(ValueError):
+    """A recording cannot be used; the message says why and what to do."""
+
+
+def check_input_file(path, max_bytes: int, what: str = "input") -> int:
+    """Size [bytes] of ``path`` if it is a regular file of at most ``max_bytes``; else an ``InputError``.
+
+    Devices, FIFOs and folders are refused before anything opens them (``/dev/zero`` never ends).
+    """
+    path = Path(path)
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{path}: no such file") from None
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read the {what} ({exc.strerror})") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise InputError(f"{path}: not a regular file (the {what} must be a file, not a device, pipe or folder)")
+    if st.st_size > max_bytes:
+        raise InputError(
+            f"{path}: {st.st_size / 2**20:.1f} MiB is larger than the {max_bytes / 2**20:g} MiB an {what} may be"
+        )
+    return int(st.st_size)
+
+
+def printable(text) -> str:
+    """``text`` that encodes as UTF-8: undecodable bytes of file names (lone surrogates) become U+FFFD."""
+    return "".join("\ufffd" if 0xD800 <= ord(ch) <= 0xDFFF else ch for ch in str(text))
