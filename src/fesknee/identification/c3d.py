@@ -1,9 +1,8 @@
 """C3D files read safely: the header checked first, then ezc3d in a child process with limits.
 
-ezc3d (C++) trusts what a file declares. Of 60 random mutations of a valid file's header and
-parameter section, on ezc3d 1.7, 2 crashed the reading process (segfault), 1 ran for more than
-25 s and 1 (35 KB) allocated over 4 GB; a file cut to half its bytes was read without a word
-(336 of 701 frames). So :func:`read_c3d`
+ezc3d (C++) trusts what a file declares: corrupt headers crash it, make it allocate gigabytes or
+loop, and a truncated file is read without a word (measured in ``docs/identification.md``). So
+:func:`read_c3d`
 
 1. reads only a regular file of at most :data:`MAX_C3D_BYTES`;
 2. parses the 512-byte header (C3D.org, *The C3D File Format User Guide*, ch. 3): the key byte

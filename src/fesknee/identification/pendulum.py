@@ -1,8 +1,7 @@
 """Pendulum test: F_v and K_e by linear least squares on Eq. 11, clinical metrics, re-simulation.
 
-The passive pendulum (Eq. 11 in the flexion convention of SPEC-NOTES 1, with the
-thigh inclined by ``alpha`` below the horizontal; ``alpha = 0`` is the chapter's
-seated subject)::
+The passive pendulum (Eq. 11 in the flexion convention of SPEC-NOTES 1; the thigh inclined by
+``alpha`` below the horizontal, 0 for the chapter's seated subject)::
 
     I θ̈ = m g l cos(θ + α) + τ_p(θ, θ̇)
 
@@ -13,11 +12,9 @@ itself, once in :mod:`fesknee.model.passive`):
 ``rest-angle``       τ_p = − K_e (θ − θ_r) − F_v θ̇      (stiffness about a rest angle θ_r)
 ``baseline-torque``  τ_p = τ_0 − F_v θ̇                  (a constant baseline torque)
 
-Every structure is linear in its parameters once I, m, l are known, so a first
-estimate is linear least squares on the filtered angle and its derivatives
-(:func:`fit_linear`); :func:`refine` then fits the trajectory re-simulated from
-release (single shooting, ``scipy.optimize.least_squares``) with the RK4 of
-:func:`fesknee.simulation.integrate.rk4_expr` and its exact sensitivities.
+Every structure is linear in its parameters once I, m, l are known: :func:`fit_linear` is linear
+least squares on the filtered angle and its derivatives; :func:`refine` fits the trajectory
+(single shooting, ``scipy.optimize.least_squares``; RK4 of ``rk4_expr``, exact sensitivities).
 
 Examples
 --------
