@@ -152,6 +152,15 @@ def test_truncated_c3d_is_refused_with_the_frames_it_holds(tmp_path, trial_c3d, 
     assert "half.c3d" in err and "holds 336 of the 701 frames" in err
 
 
+def test_segment_values_are_checked_against_the_schema_by_option(tmp_path, trial_c3d):
+    err = _refused(
+        tmp_path,
+        ["identify", "pendulum", str(trial_c3d), "--inertia", "0", "--mass", "4.9", "--com", "1.5"],
+        "--inertia: Input should be greater than 0 (allowed: 0 < value <= 5 kg m^2)",
+    )
+    assert "--com: Input should be less than or equal to 1 (allowed: 0 < value <= 1 m)" in err
+
+
 # --------------------------------------------------------------------------- outputs: all or nothing
 
 

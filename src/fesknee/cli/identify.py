@@ -105,7 +105,10 @@ def _segment(body_mass, height, sex, inertia, mass, com, required: bool = True):
     try:
         Segment(inertia=float(values[0]), mass=float(values[1]), com_distance=float(values[2]), gravity=9.81)
     except ValidationError as exc:
-        raise UserError(validation_message("--inertia/--mass/--com", Segment, exc)) from None
+        text = validation_message("segment", Segment, exc)
+        for field, option in (("inertia", "--inertia"), ("mass", "--mass"), ("com_distance", "--com")):
+            text = text.replace(f"segment: field '{field}'", option if direct else f"de Leva's {field}")
+        raise UserError(text) from None
     return tuple(float(v) for v in values), source
 
 
