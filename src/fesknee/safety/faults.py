@@ -1,4 +1,4 @@
-"""Fault injection for the closed-loop simulation, and what each fault did.
+"""Fault injection: fault specs and the wrappers that inject them (sensor, controller, link).
 
 A fault is written ``KIND@T[:DURATION]`` (seconds; without a duration the fault
 lasts to the end of the run), for instance ``sensor-nan@2.0:0.3``. The kinds:
@@ -12,6 +12,8 @@ lasts to the end of the run), for instance ``sensor-nan@2.0:0.3``. The kinds:
 ``controller-exception``  the controller's step raises
 ``solver-failure``     the controller reports a failed solve with a huge command
 ``overrun``            the controller's step takes ``OVERRUN_FACTOR`` periods
+``controller-hang``    the controller's step does not return until the fault ends
+                       (real-time loop only: its dead-man stops stimulation)
 ``device-disconnect``  commands no longer reach the stimulator; it keeps the last
                        one for ``DEVICE_WATCHDOG_S`` and then stops by itself
 =====================  ==========================================================
@@ -26,10 +28,10 @@ Examples
 Fault(kind='sensor-nan', start=2.0, duration=0.3)
 >>> parse_fault("overrun@1").duration
 inf
->>> parse_fault("sensor-fire@1")
+>>> parse_fault("sensor-fire@1")  # doctest: +ELLIPSIS
 Traceback (most recent call last):
 ...
-ValueError: unknown fault kind 'sensor-fire' in 'sensor-fire@1': use one of sensor-nan, sensor-stuck, sensor-spike, sensor-dropout, sensor-noise, controller-exception, solver-failure, overrun, device-disconnect
+ValueError: unknown fault kind 'sensor-fire' in 'sensor-fire@1': use one of sensor-nan, ..., controller-hang
 """
 
 from __future__ import annotations
@@ -55,8 +57,13 @@ FAULT_KINDS = (
     "solver-failure",
     "overrun",
     "device-disconnect",
+    "controller-hang",
 )
-"""Every fault kind, in the order of the fault matrix."""
+"""Every fault kind (the simulated ones in the order of the fault matrix, then the real-time ones)."""
+
+REALTIME_ONLY = ("controller-hang",)
+"""Kinds that only the real-time loop can inject: a simulation has no wall clock to hang on and no
+dead-man to catch it; :func:`as_faults` refuses them unless ``realtime=True``."""
 
 SPIKE_DEG = 40.0
 """Offset of a ``sensor-spike`` [deg]."""
@@ -77,6 +84,7 @@ DETECTED_BY = {
     "solver-failure": ("controller:solver_failure", "controller:non_finite"),
     "overrun": ("controller:overrun",),
     "device-disconnect": ("device:disconnect",),
+    "controller-hang": ("loop:deadman",),
 }
 """The events that count as detecting each fault kind."""
 
@@ -126,9 +134,18 @@ def parse_fault(spec: str) -> Fault:
     return Fault(kind, start, duration)
 
 
-def as_faults(faults: Iterable[Fault | str]) -> tuple[Fault, ...]:
-    """Faults from :class:`Fault` objects or spec strings."""
-    return tuple(f if isinstance(f, Fault) else parse_fault(f) for f in faults)
+def as_faults(faults: Iterable[Fault | str], realtime: bool = False) -> tuple[Fault, ...]:
+    """Faults from :class:`Fault` objects or spec strings; a kind of :data:`REALTIME_ONLY` raises
+    :class:`ValueError` unless ``realtime``."""
+    out = tuple(f if isinstance(f, Fault) else parse_fault(f) for f in faults)
+    if not realtime:
+        for f in out:
+            if f.kind in REALTIME_ONLY:
+                raise ValueError(
+                    f"fault '{f.spec}': {f.kind} is a fault of the real-time loop (fesknee run), "
+                    "whose dead-man catches it; a simulation cannot hang"
+                )
+    return out
 
 
 def _active(faults, kind, t) -> bool:
@@ -137,7 +154,11 @@ def _active(faults, kind, t) -> bool:
 
 @dataclass(frozen=True)
 class FaultyController:
-    """``controller`` with the controller faults of ``faults`` injected at their times (``obs.t``)."""
+    """``controller`` with the controller faults of ``faults`` injected at their times (``obs.t``).
+
+    A ``controller-hang`` blocks the step on the wall clock until the fault's end (for ever without
+    a duration): the real-time loop's schedule has moved on by then, so a single step hangs.
+    """
 
     controller: Any
     faults: tuple[Fault, ...]
@@ -155,6 +176,9 @@ class FaultyController:
         """The wrapped step, corrupted while a controller fault is active."""
         if _active(self.faults, "controller-exception", obs.t):
             raise InjectedFault(f"injected controller exception at t = {obs.t:.3f} s")
+        for f in self.faults:
+            if f.kind == "controller-hang" and f.active(obs.t):
+                _hang(f.start + f.duration - obs.t)
         cmd, new, info = self.controller.step(state, obs)
         if _active(self.faults, "solver-failure", obs.t):
             huge = Stim(1e6, 1e6, 1e6)
@@ -164,6 +188,17 @@ class FaultyController:
             while time.thread_time() < end:  # a real overrun: the step computes past its deadline
                 pass
         return cmd, new, info
+
+
+def _hang(seconds: float) -> None:
+    """Block the calling thread for ``seconds`` of wall time (for ever when infinite); signals
+    interrupt it (a signal handler that raises ends the hang)."""
+    end = time.monotonic() + seconds
+    while True:
+        left = end - time.monotonic()
+        if left <= 0:
+            return
+        time.sleep(min(left, 0.05))
 
 
 @dataclass
