@@ -21,7 +21,7 @@ import warnings
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
@@ -43,7 +43,7 @@ from fesknee.identification.pendulum import simulate_pendulum
 from fesknee.identification.synth import synth_pendulum
 from fesknee.identification.workflow import _choose, identify_recording
 from fesknee.model.knee import full_rhs
-from fesknee.model.params import load_subject
+from fesknee.model.params import ParameterError, load_subject
 from fesknee.model.passive import STRUCTURES, joint_torque, passive_equilibrium, passive_torque
 from fesknee.model.stimulation import OFF
 from fesknee.simulation.open_loop import simulate_open_loop
@@ -416,7 +416,10 @@ _passive_values = st.fixed_dictionaries(
 @settings(max_examples=40)
 def test_the_model_uses_the_passive_torque_as_written(healthy, values, theta, omega):
     """Inside the stops, the full model's acceleration is the literal passive equation over I."""
-    s = healthy.replace(**values)
+    try:
+        s = healthy.replace(**values)
+    except ParameterError:  # a passive knee the schema refuses (no rest angle between the stops)
+        assume(False)
     a = math.radians(values["segment.thigh_inclination_deg"])
     tau = (
         s.segment.mass * s.segment.gravity * s.segment.com_distance * math.cos(theta + a)
