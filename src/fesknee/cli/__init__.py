@@ -1,7 +1,9 @@
 """The ``fesknee`` command: a thin typer layer over the Python API.
 
-User errors (bad file, unknown name, value out of range) end with exit code 2
-and a one-line reason, no traceback, and nothing written.
+User errors (bad file, unknown name, value out of range, an output that cannot be
+written, a run whose result would be non-finite) end with exit code 2 and a
+one-line reason, no traceback, and nothing written. An operating-system failure
+during the work (a full disk) ends with exit code 1 and its reason.
 """
 
 from __future__ import annotations
@@ -40,17 +42,23 @@ def guarded(fn):
             return fn(*args, **kwargs)
         except (ParameterError, UserError, ValueError, FileNotFoundError) as exc:
             fail(str(exc).replace("\n", "; "))
+        except OSError as exc:  # not the user's input: the system failed under the work
+            typer.echo(f"fesknee: error: {exc}".replace("\n", "; "), err=True)
+            raise typer.Exit(code=1) from None
 
     return wrapper
 
 
 # Sub-command groups register themselves here, one line each.
-from . import (
-    commands,  # noqa: E402,F401  (registers the core commands)
-    identify,  # noqa: E402,F401
-    physiology,  # noqa: E402,F401
-    robustness,  # noqa: E402,F401
-    run,  # noqa: E402,F401
+from . import (  # noqa: E402
+    calibrate,  # noqa: F401
+    commands,  # noqa: F401  (registers the core commands)
+    emulate,  # noqa: F401
+    export,  # noqa: F401
+    identify,  # noqa: F401
+    physiology,  # noqa: F401
+    robustness,  # noqa: F401
+    run,  # noqa: F401
 )
 
 
