@@ -283,7 +283,7 @@ def test_out_naming_a_file_exits_2_before_measuring(tmp_path):
     f = tmp_path / "card"
     f.write_text("mine")
     r = CliRunner().invoke(app, ["physiology", "healthy", "--out", str(f)])
-    assert r.exit_code == 2 and isinstance(r.exception, SystemExit) and "not a folder" in r.output
+    assert r.exit_code == 2 and isinstance(r.exception, SystemExit) and "card" in r.output
     assert f.read_text() == "mine"
 
 

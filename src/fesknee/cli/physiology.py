@@ -30,7 +30,7 @@ def physiology(
     for col in ("property", "value", "unit", "band", "verdict", "source"):
         table.add_column(col, overflow="fold")
     for r in rows:
-        table.add_row(r.label, f"{r.value:.3g}", r.unit, f"[{r.low:g}, {r.high:g}]", r.verdict, r.source)
+        table.add_row(r.label, r.value_text, r.unit, f"[{r.low:g}, {r.high:g}]", r.verdict, r.source)
     Console(width=160).print(table)
     n_out = sum(not r.inside for r in rows)
     typer.echo(

@@ -48,6 +48,7 @@ __all__ = [
     "physiology_card",
     "CardRow",
     "card_rows",
+    "format_rows",
     "card_figures",
     "physiology_report",
     "write_card",
@@ -416,6 +417,11 @@ class CardRow:
         """``"in"`` or ``"OUT"``."""
         return "in" if self.inside else "OUT"
 
+    @property
+    def value_text(self) -> str:
+        """The value to print: 3 significant digits, or "not reached" (e.g. a recruitment level never met)."""
+        return f"{self.value:.3g}" if math.isfinite(self.value) else "not reached"
+
 
 def _lookup(m: Measurement, key: str) -> float:
     base, _, sub = key.partition(".")
@@ -440,7 +446,7 @@ def card_rows(m: Measurement, bands: Bands | None = None, population: str | None
 def format_rows(rows: list[CardRow]) -> str:
     """The table as plain text (one line per property)."""
     w = max(len(r.label) for r in rows)
-    lines = [f"{'property':<{w}}  {'value':>9}  {'band':>15}  verdict  source"]
+    lines = [f"{'property':<{w}}  {'value':>11}  {'band':>15}  verdict  source"]
     for r in rows:
         lines.append(f"{r.label:<{w}}  {r.value:>9.3g}  {f'[{r.low:g}, {r.high:g}]':>15}  {r.verdict:<7}  {r.source}")
     return "\n".join(lines)
@@ -524,21 +530,24 @@ def write_card(m: Measurement, rows: list[CardRow], out) -> list:
     The caller makes the folder (atomically, e.g. through a temporary folder). Returns the paths.
     """
     import csv
-    import json
     from pathlib import Path
+
+    from ..files import OutputError, strict_json
 
     out = Path(out)
     card = {k: m.card[k] for k in CARD_KEYS}
-    bad = [k for k, v in _flat(card) if not math.isfinite(v)]
-    if bad:
-        raise ValueError(f"the card of '{m.subject}' has non-finite values: {', '.join(bad)}")
+    try:
+        text = strict_json(card)
+    except OutputError as exc:
+        raise ValueError(f"the card of '{m.subject}' is not finite: {exc}") from None
     paths = [out / "physiology.json"]
-    paths[0].write_text(json.dumps(card, indent=2) + "\n")
+    paths[0].write_text(text + "\n")
     with open(out / "physiology_table.csv", "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["property", "label", "value", "unit", "band_low", "band_high", "population", "verdict", "source"])
         for r in rows:
-            w.writerow([r.key, r.label, f"{r.value:.6g}", r.unit, r.low, r.high, r.population, r.verdict, r.source])
+            value = f"{r.value:.6g}" if math.isfinite(r.value) else "not reached"
+            w.writerow([r.key, r.label, value, r.unit, r.low, r.high, r.population, r.verdict, r.source])
     paths.append(out / "physiology_table.csv")
     for name, fig in card_figures(m).items():
         p = out / f"{name}.png"
@@ -547,43 +556,24 @@ def write_card(m: Measurement, rows: list[CardRow], out) -> list:
     return paths
 
 
-def _flat(d, prefix=""):
-    for k, v in d.items():
-        if isinstance(v, dict):
-            yield from _flat(v, f"{prefix}{k}.")
-        else:
-            yield f"{prefix}{k}", float(v)
-
-
 def run_physiology(subject: Subject, out=None, population: str | None = None, protocol: Protocol = PROTOCOL):
     """The command's work: measure ``subject``, and write the card into the folder ``out`` if given.
 
-    ``out`` is checked before the simulations (an existing file is refused) and written all or
-    nothing (a staging folder beside it, then moved in). Returns (measurement, rows).
+    ``out`` is checked before the simulations (:func:`fesknee.files.check_output_dir`: an existing file,
+    a pseudo-filesystem, a non-empty folder that is not a fesknee output are refused) and written all or
+    nothing (:func:`fesknee.files.write_output_dir`). Returns (measurement, rows).
     """
-    import shutil
-    import tempfile
-    from pathlib import Path
+    from ..files import check_output_dir, write_output_dir
 
     if population is not None and population not in ("able_bodied", "sci"):
         raise ValueError(f"--population must be 'able_bodied' or 'sci', got {population!r}")
     bands = load_bands()
     if out is not None:
-        out = Path(out)
-        if out.exists() and not out.is_dir():
-            raise ValueError(f"{out}: exists and is not a folder")
+        out = check_output_dir(out)
     m = measure(subject, protocol)
     rows = card_rows(m, bands, population)
     if out is not None:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=".fesknee-physiology-", dir=out.parent))
-        try:
-            write_card(m, rows, tmp)
-            out.mkdir(exist_ok=True)
-            for f in tmp.iterdir():
-                f.replace(out / f.name)
-        finally:
-            shutil.rmtree(tmp, ignore_errors=True)
+        write_output_dir(out, lambda tmp: write_card(m, rows, tmp), command="physiology")
     return m, rows
 
 
