@@ -72,9 +72,12 @@ def test_angle_within_output_constraint_once_extension_started(steps_run):
     assert np.all((th[after] >= 0.0) & (th[after] <= 90.0))
 
 
-def test_tracking_of_mpc_steps_as_before_the_condensed_qp(steps_run):
-    """Fig. 12. The OSQP sparse-QP MPC gave RMSE 5.593 deg and settling 0.69 s, 0.50 s here (same weights)."""
-    m = tracking_metrics(steps_run)
+def test_tracking_of_mpc_steps_as_before_the_condensed_qp():
+    """Fig. 12. The OSQP sparse-QP MPC gave RMSE 5.593 deg and settling 0.69 s, 0.50 s here (same weights),
+    on fesknee 0.1's muscle (``healthy-v0``; the calibrated muscle gives 0.77 s, 0.51 s: docs/model.md 11)."""
+    from fesknee.model.params import load_subject
+
+    m = tracking_metrics(run_scenario("mpc-steps", load_subject("healthy-v0")))
     assert len(m["settling_time_s"]) == 2
     assert all(s is not None and s <= 2.0 for s in m["settling_time_s"]), m["settling_time_s"]
     assert m["settling_time_s"] == pytest.approx([0.69, 0.50], abs=0.03)

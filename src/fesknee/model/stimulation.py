@@ -152,23 +152,41 @@ def recruitment(current_mA, pulse_width_us, muscle):
     return float(a) if np.ndim(a) == 0 else a
 
 
+_NEWTON_STEPS = 40
+"""Iterations of the inverse's safeguarded Newton method (quadratic: machine precision long before)."""
+
+
 def _x_for(alpha, lam):
-    """Invert alpha = x - lam x (1 - x)(1 - 2x) on [0, 1] (a monotone cubic; closed form)."""
-    # x = 1/2 + y:  2 lam y^3 - (1 + lam/2) y + (alpha - 1/2) = 0, its root in [-1/2, 1/2] (trigonometric form)
+    """Invert alpha = x - lam x (1 - x)(1 - 2x) on [0, 1] (a monotone cubic).
+
+    Safeguarded Newton (bisection when a step leaves the bracket), a fixed number of steps and only
+    + - * /: floats and arrays give the same bits, so a batch of plants and one plant agree exactly.
+    """
     if type(alpha) is float and type(lam) is float:
         if lam < 1e-9:
             return alpha
-        p = -(1.0 + lam / 2.0) / (2.0 * lam)
-        r = 2.0 * math.sqrt(-p / 3.0)
-        arg = min(1.0, max(-1.0, 3.0 * (alpha - 0.5) / (2.0 * lam) / (p * r)))
-        return min(1.0, max(0.0, 0.5 + r * math.cos(math.acos(arg) / 3.0 - 2.0 * math.pi / 3.0)))
-    alpha, lam = np.asarray(alpha, dtype=float), np.asarray(lam, dtype=float)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        p = -(1.0 + lam / 2.0) / (2.0 * lam)
-        r = 2.0 * np.sqrt(-p / 3.0)
-        arg = np.clip(3.0 * (alpha - 0.5) / (2.0 * lam) / (p * r), -1.0, 1.0)
-        y = r * np.cos(np.arccos(arg) / 3.0 - 2.0 * np.pi / 3.0)
-    return np.where(lam < 1e-9, alpha, np.clip(0.5 + y, 0.0, 1.0))
+        x, lo, hi = alpha, 0.0, 1.0
+        for _ in range(_NEWTON_STEPS):
+            f = x - lam * x * (1.0 - x) * (1.0 - 2.0 * x) - alpha
+            if f > 0.0:
+                hi = x
+            else:
+                lo = x
+            df = 1.0 - lam * (1.0 - 6.0 * x * (1.0 - x))
+            nxt = x - f / df if df > 0.0 else -1.0
+            x = nxt if lo < nxt < hi else 0.5 * (lo + hi)
+        return x
+    alpha, lam = np.broadcast_arrays(np.asarray(alpha, dtype=float), np.asarray(lam, dtype=float))
+    x, lo, hi = alpha.copy(), np.zeros_like(alpha), np.ones_like(alpha)
+    for _ in range(_NEWTON_STEPS):
+        f = x - lam * x * (1.0 - x) * (1.0 - 2.0 * x) - alpha
+        hi = np.where(f > 0.0, x, hi)
+        lo = np.where(f > 0.0, lo, x)
+        df = 1.0 - lam * (1.0 - 6.0 * x * (1.0 - x))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            nxt = np.where(df > 0.0, x - f / np.where(df > 0.0, df, 1.0), -1.0)
+        x = np.where((lo < nxt) & (nxt < hi), nxt, 0.5 * (lo + hi))
+    return np.where(lam < 1e-9, alpha, x)
 
 
 def _strength_for(alpha, muscle):
