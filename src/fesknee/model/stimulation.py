@@ -174,7 +174,7 @@ def _x_for(alpha, lam):
                 lo = x
             df = 1.0 - lam * (1.0 - 6.0 * x * (1.0 - x))
             nxt = x - f / df if df > 0.0 else -1.0
-            x = nxt if lo < nxt < hi else 0.5 * (lo + hi)
+            x = nxt if lo <= nxt <= hi else 0.5 * (lo + hi)
         return x
     alpha, lam = np.broadcast_arrays(np.asarray(alpha, dtype=float), np.asarray(lam, dtype=float))
     x, lo, hi = alpha.copy(), np.zeros_like(alpha), np.ones_like(alpha)
@@ -185,7 +185,7 @@ def _x_for(alpha, lam):
         df = 1.0 - lam * (1.0 - 6.0 * x * (1.0 - x))
         with np.errstate(divide="ignore", invalid="ignore"):
             nxt = np.where(df > 0.0, x - f / np.where(df > 0.0, df, 1.0), -1.0)
-        x = np.where((lo < nxt) & (nxt < hi), nxt, 0.5 * (lo + hi))
+        x = np.where((lo <= nxt) & (nxt <= hi), nxt, 0.5 * (lo + hi))
     return np.where(lam < 1e-9, alpha, x)
 
 
