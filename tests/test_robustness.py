@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import signal
 import subprocess
@@ -157,7 +158,7 @@ def test_process_pool_gives_the_same_table(reference, tiny, tmp_path):
     res = run_sweep(_spec(tiny), tmp_path / "pool", workers=2)
     pd.testing.assert_frame_equal(_det(res.table), _det(ref.table))
     pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / "pool" / "runs.parquet"), res.table)
-    assert res.summary["backend"] == {"kind": "local", "workers": 2}
+    assert {k: res.summary["backend"][k] for k in ("kind", "workers")} == {"kind": "local", "workers": 2}
 
 
 def test_pid_same_table_in_process_and_in_a_pool(tiny, tmp_path):
@@ -251,7 +252,11 @@ def test_dask_cluster_gives_the_same_table(reference, tiny, tmp_path, dask_clust
     pids = {w.rsplit(":", 1)[1] for w in df["worker"]}
     assert str(os.getpid()) not in pids  # computed by the workers, not here
     s = json.loads((out / "summary.json").read_text())
-    assert s["backend"] == {"kind": "dask", "scheduler": dask_cluster, "workers": 2}
+    assert {k: s["backend"][k] for k in ("kind", "scheduler", "workers")} == {
+        "kind": "dask",
+        "scheduler": dask_cluster,
+        "workers": 2,
+    }
     assert s["success_rate"] == ref.summary["success_rate"]
 
 
@@ -273,7 +278,7 @@ def test_killed_sweep_resumes_without_recomputing(reference, tiny, tmp_path, mon
     out = tmp_path / "killed"
     journal = out / ".partial" / "journal.jsonl"
     proc = subprocess.Popen(
-        [sys.executable, "-c", LAUNCH, *_args(tiny, out, "--workers", "1")],
+        [sys.executable, "-c", LAUNCH, *_args(tiny, out, "--workers", "1", "--batch", "1")],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
         start_new_session=True,
@@ -341,7 +346,8 @@ def test_systematic_failure_stops_the_sweep_and_failed_runs_are_retried(referenc
     def broken(*args, **kwargs):
         raise AttributeError("'Segment' object has no attribute 'thigh_inclination'")
 
-    monkeypatch.setattr("fesknee.studies.closed_loop.run_closed_loop", broken)
+    monkeypatch.setattr("fesknee.studies.closed_loop.run_closed_loop", broken)  # runs alone
+    monkeypatch.setattr("fesknee.studies.simulate.simulate_batch", broken)  # runs in batches
     result = CliRunner().invoke(app, _args(tiny, out, "--workers", "1"))
     assert result.exit_code == 1
     assert "the first 5 runs all failed with: AttributeError" in result.output
@@ -639,3 +645,39 @@ def test_tls_scheduler_runs_the_sweep_and_refuses_a_client_it_does_not_know(refe
     assert refused.exit_code == 2 and isinstance(refused.exception, SystemExit), refused.output
     assert "cannot reach the Dask scheduler" in refused.output
     assert not (tmp_path / "never" / "runs.parquet").exists()
+
+
+# --------------------------------------------------------------------------- batches of the one loop (issue 16.4)
+
+
+@pytest.mark.parametrize("controller", ["pid", "mpc", "hosm"])
+def test_a_batch_gives_each_run_its_own_row(controller):
+    """Rows from a batch of the loop equal the rows of each run alone (run_one), to 1e-9."""
+    from fesknee.studies.robustness import run_batch, run_one
+
+    spec = SweepSpec(controller=controller, scenario="extension-45", n=6, spread=0.25, seed=3)
+    scenario, model = spec.validate()
+    together = run_batch(spec, range(6), scenario, model)
+    for row in together:
+        alone = run_one(spec, row["run"], scenario, model)
+        for col in (
+            "rmse_deg",
+            "max_abs_error_deg",
+            "settling_time_s",
+            "overshoot_deg",
+            "steady_state_error_deg",
+            "charge_uC",
+            "input_saturation_fraction",
+        ):
+            a, b = row[col], alone[col]
+            assert (math.isnan(a) and math.isnan(b)) or a == pytest.approx(b, rel=1e-9, abs=1e-9), (col, a, b)
+        assert (row["success"], row["failure"], row["steps"]) == (alone["success"], alone["failure"], alone["steps"])
+
+
+def test_sweep_tables_do_not_depend_on_the_batch_size(tmp_path):
+    spec = SweepSpec(controller="pid", scenario="extension-45", n=8, spread=0.3, seed=1)
+    one = run_sweep(spec, tmp_path / "one", workers=1, batch=1).table
+    many = run_sweep(spec, tmp_path / "many", workers=2, batch=3).table
+    cols = [c for c in one.columns if c not in TIMING_COLUMNS]
+    pd.testing.assert_frame_equal(one[cols], many[cols], rtol=1e-9, atol=1e-9)
+    assert many["worker"].nunique() >= 1

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from . import app, guarded
+from . import UserError, app, guarded
 
 
 @app.command("robustness")
@@ -31,6 +31,9 @@ def robustness(
     distribution: str = typer.Option("uniform", "--distribution", help="uniform or normal"),
     seed: int = typer.Option(0, "--seed", help="the sweep's seed: run i draws from child i of SeedSequence(seed)"),
     workers: int | None = typer.Option(None, "--workers", help="local worker processes (default: CPU count)"),
+    batch: int = typer.Option(
+        250, "--batch", help="runs simulated together in lockstep per task (the results do not depend on it)"
+    ),
     scheduler: str | None = typer.Option(
         None, "--scheduler", help="Dask scheduler: tls://HOST:PORT (with the --tls-* files) or tcp://HOST:PORT"
     ),
@@ -75,6 +78,8 @@ def robustness(
         seed=seed,
         subject=subject,
     )
+    if batch < 1:
+        raise UserError(f"--batch must be a positive number of runs, got {batch}")
     spec.validate()  # every argument checked before anything is written
     check_output_dir(out)
 
@@ -94,7 +99,9 @@ def robustness(
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", SchedulerSecurityWarning)  # already said
-                res = run_sweep(spec, out, workers=workers, scheduler=scheduler, progress=progress, security=security)
+                res = run_sweep(
+                    spec, out, workers=workers, scheduler=scheduler, progress=progress, security=security, batch=batch
+                )
         except SweepFailed as exc:
             bar.stop()
             typer.echo(f"fesknee: error: {exc}; the finished runs are kept in {out}/.partial", err=True)

@@ -18,6 +18,8 @@ True
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from .knee import FULL_JAC, knee_torques, unpack
@@ -80,6 +82,12 @@ def _probe_states(P) -> tuple[np.ndarray, np.ndarray]:
     return np.array(xs).T, np.array(us).T
 
 
+@functools.lru_cache(maxsize=8)
+def _jacobian_map(k: int):
+    """The full model's Jacobians at k states in one call (built once per k: building costs milliseconds)."""
+    return FULL_JAC.map(k)
+
+
 def fastest_mode(subject_or_vector) -> tuple[float, np.ndarray]:
     """(max |lambda| [1/s], the state where it occurs) over the full model's Jacobians at the probe states.
 
@@ -88,7 +96,7 @@ def fastest_mode(subject_or_vector) -> tuple[float, np.ndarray]:
     p = subject_or_vector.vector() if isinstance(subject_or_vector, Subject) else np.asarray(subject_or_vector)
     X, U = _probe_states(unpack(p))
     k = X.shape[1]
-    A, _ = FULL_JAC.map(k)(X, U, np.repeat(p[:, None], k, axis=1))
+    A, _ = _jacobian_map(k)(X, U, np.repeat(p[:, None], k, axis=1))
     A = np.asarray(A).reshape(6, k, 6).transpose(1, 0, 2)
     ev = np.abs(np.linalg.eigvals(A))
     ev[~np.isfinite(ev)] = np.inf

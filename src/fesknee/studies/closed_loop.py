@@ -40,6 +40,18 @@ def check_faults(faults, duration: float) -> tuple:
     return parsed
 
 
+def scenario_inputs(scenario: Scenario, theta0_deg: float | None = None, duration: float | None = None) -> dict:
+    """The loop's inputs a scenario defines: ``reference`` (t -> rad), ``duration`` [s], ``theta0``
+    [rad] and ``torque`` (t -> N m); the same for one run (:func:`run_closed_loop`) and a batch (sweeps)."""
+    th0 = scenario.theta0_deg if theta0_deg is None else theta0_deg
+    return {
+        "reference": lambda t: float(np.radians(scenario.reference_deg(t))),
+        "duration": duration or scenario.duration,
+        "theta0": float(np.radians(th0)),
+        "torque": scenario.torque,
+    }
+
+
 def run_closed_loop(
     scenario: Scenario,
     plant: Subject,
@@ -61,7 +73,8 @@ def run_closed_loop(
     """
     name = controller or scenario.controller or "pid"
     model = model or plant
-    T = duration or scenario.duration
+    inputs = scenario_inputs(scenario, theta0_deg, duration)
+    T = inputs["duration"]
     faults = check_faults(faults, T)
     ctrl = make_controller(name, model)
     if faults:
@@ -71,16 +84,15 @@ def run_closed_loop(
         envelope = Envelope.from_subject(plant)
         ctrl = Supervisor(ctrl, envelope)
         simulate_options = {**simulate_options, "faults": faults, "envelope": envelope}
-    th0 = scenario.theta0_deg if theta0_deg is None else theta0_deg
 
     def once(p: Subject):
         run = simulate_closed_loop(
             p,
             ctrl,
-            lambda t: float(np.radians(scenario.reference_deg(t))),
+            inputs["reference"],
             T,
-            theta0=float(np.radians(th0)),
-            torque=scenario.torque,
+            theta0=inputs["theta0"],
+            torque=inputs["torque"],
             noise_deg=noise_deg,
             seed=seed,
             **simulate_options,

@@ -370,14 +370,81 @@ def run_one(spec: SweepSpec, i: int, scenario: Scenario | None = None, model: Su
     return sweep_row(spec, i, m, error, cause, t0)
 
 
+DEFAULT_BATCH = 250
+"""Runs simulated together in one batch of the loop (one task of a worker process or a Dask worker)."""
+
+
+def run_batch(spec: SweepSpec, indices, scenario: Scenario | None = None, model: Subject | None = None) -> list[dict]:
+    """Runs ``indices`` of the sweep in lockstep, one batch of the one loop; row i is :func:`run_one`'s.
+
+    The plants the schema refuses get their row at once; the others run together
+    (:func:`fesknee.studies.simulate.simulate_batch`, each with its own seed). If the batch raises
+    (a controller failing on one plant), each of its runs is run alone, so that one run cannot take
+    the others with it.
+    """
+    from ..control.registry import make_controller
+    from ..simulation.metrics import NonFiniteRun, tracking_metrics
+    from .closed_loop import scenario_inputs
+    from .simulate import simulate_batch
+
+    t0 = time.perf_counter()
+    scenario = scenario if scenario is not None else load_scenario(spec.scenario)
+    model = model if model is not None else load_subject(spec.subject)
+    indices = [int(i) for i in indices]
+    rows: dict[int, dict] = {}
+    plants, idx = [], []
+    for i in indices:
+        try:
+            plants.append(model.with_scaled(draw_factors(spec, i)))
+            idx.append(i)
+        except ValueError as exc:  # ParameterError: physically inconsistent or not integrable
+            rows[i] = sweep_row(spec, i, None, _reason(exc), "invalid_plant", t0)
+    if plants:
+        inputs = scenario_inputs(scenario)
+        try:
+            ctrl = make_controller(spec.controller or scenario.controller or "pid", model)
+            b = simulate_batch(
+                plants,
+                ctrl,
+                inputs["reference"],
+                inputs["duration"],
+                theta0=inputs["theta0"],
+                torque=inputs["torque"],
+                seeds=[run_seed(spec, i) for i in idx],
+            )
+        except Exception:  # one run failing must not sink its batch: each alone, as run_one does
+            return [rows[i] if i in rows else run_one(spec, i, scenario, model) for i in indices]
+        share = (time.perf_counter() - t0) / len(indices)
+        for j, i in enumerate(idx):
+            error, cause, m = "", None, None
+            try:
+                m = tracking_metrics(b.run(j))
+            except NonFiniteRun as exc:
+                error, cause = _reason(exc), "non_finite"
+            rows[i] = sweep_row(spec, i, m, error, cause)
+            rows[i]["wall_time_s"] = share
+    return [rows[i] for i in indices]
+
+
+def _run_batch_dict(spec_dict: dict, indices: list[int], scenario: Scenario, model: Subject) -> list[dict]:
+    """Picklable entry point of :func:`run_batch` for worker processes and Dask workers."""
+    return run_batch(SweepSpec(**spec_dict), indices, scenario, model)
+
+
+def batches(todo: list[int], size: int, workers: int) -> list[list[int]]:
+    """``todo`` cut into batches of at most ``size`` runs, at least one per worker when there are enough.
+
+    >>> batches(list(range(10)), 4, 2)
+    [[0, 1, 2, 3], [4, 5, 6, 7], [8, 9]]
+    >>> batches(list(range(10)), 250, 2)
+    [[0, 1, 2, 3, 4], [5, 6, 7, 8, 9]]
+    """
+    size = max(1, min(int(size), math.ceil(len(todo) / max(1, workers))))
+    return [todo[k : k + size] for k in range(0, len(todo), size)]
+
+
 def _reason(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"[:300]
-
-
-def _run_one_dict(spec_dict: dict, i: int, scenario: Scenario, model: Subject) -> dict:
-    """Picklable entry point for worker processes. The sweep's scenario and model travel with each task,
-    so every run uses what the sweep validated and fingerprinted, whatever happens to the files."""
-    return run_one(SweepSpec(**spec_dict), i, scenario, model)
 
 
 # --------------------------------------------------------------------------- journal and outputs
@@ -654,6 +721,7 @@ def run_sweep(
     scheduler: str | None = None,
     progress: Callable[[int, int], None] | None = None,
     security: dict | None = None,
+    batch: int = DEFAULT_BATCH,
 ) -> SweepResult:
     """Run the sweep ``spec`` and write ``runs.parquet``, ``summary.json`` and figures into ``out``.
 
@@ -667,6 +735,7 @@ def run_sweep(
         ``workers``)
     progress : called as ``progress(done, total)`` after each finished run (and once at the start)
     security : for ``tls://``: ``{"ca_file", "cert", "key"}`` paths (see :func:`dask_security`)
+    batch : runs simulated together in one batch (:func:`run_batch`); the rows do not depend on it
 
     Returns
     -------
@@ -674,6 +743,8 @@ def run_sweep(
     runs were ``computed`` now and ``reused`` from the journal.
     """
     check_backend(workers, scheduler, security)
+    if isinstance(batch, bool) or not isinstance(batch, (int, np.integer)) or batch < 1:
+        raise ValueError(f"--batch must be a positive number of runs, got {batch!r}")
     scenario, model = spec.validate()
     fp = spec.fingerprint()
     out = check_output_dir(out)
@@ -702,9 +773,9 @@ def run_sweep(
 
             record = _stop_on_systematic_failure(record)
             if scheduler is not None:
-                backend = _run_dask(spec, scenario, model, todo, scheduler, record, security)
+                backend = _run_dask(spec, scenario, model, todo, scheduler, record, security, batch)
             else:
-                backend = _run_local(spec, scenario, model, todo, workers or os.cpu_count() or 1, record)
+                backend = _run_local(spec, scenario, model, todo, workers or os.cpu_count() or 1, record, batch)
     else:
         backend = {"kind": "none", "note": "every run was already finished"}
     elapsed = time.perf_counter() - t0
@@ -808,32 +879,44 @@ def _stop_on_systematic_failure(record, first: int = 5):
     return wrapped
 
 
-def _run_local(spec: SweepSpec, scenario: Scenario, model: Subject, todo: list[int], workers: int, record) -> dict:
+def _run_local(
+    spec: SweepSpec, scenario: Scenario, model: Subject, todo: list[int], workers: int, record, batch: int
+) -> dict:
+    chunks = batches(todo, batch, workers)
     if workers == 1:
-        for i in todo:
-            record(run_one(spec, i, scenario, model))
-        return {"kind": "local", "workers": 1}
+        for chunk in chunks:
+            for row in run_batch(spec, chunk, scenario, model):
+                record(row)
+        return {"kind": "local", "workers": 1, "batch": batch, "batches": len(chunks)}
     d = asdict(spec)
     pool = ProcessPoolExecutor(max_workers=workers)
-    pending, queue = set(), list(todo)
+    pending, queue = set(), list(chunks)
     try:
         while queue or pending:
             while queue and len(pending) < 2 * workers:
-                pending.add(pool.submit(_run_one_dict, d, queue.pop(0), scenario, model))
+                pending.add(pool.submit(_run_batch_dict, d, queue.pop(0), scenario, model))
             finished, pending = wait(pending, return_when=FIRST_COMPLETED)
             for f in finished:
-                record(f.result())
+                for row in f.result():
+                    record(row)
     except BaseException:  # Ctrl-C, a failed run: stop now, the journal keeps what finished
         for proc in list((getattr(pool, "_processes", None) or {}).values()):
             proc.terminate()
         pool.shutdown(wait=True, cancel_futures=True)
         raise
     pool.shutdown(wait=True)
-    return {"kind": "local", "workers": workers}
+    return {"kind": "local", "workers": workers, "batch": batch, "batches": len(chunks)}
 
 
 def _run_dask(
-    spec: SweepSpec, scenario: Scenario, model: Subject, todo: list[int], address: str, record, security=None
+    spec: SweepSpec,
+    scenario: Scenario,
+    model: Subject,
+    todo: list[int],
+    address: str,
+    record,
+    security=None,
+    batch: int = DEFAULT_BATCH,
 ) -> dict:
     try:
         from dask.distributed import Client, as_completed
@@ -856,19 +939,21 @@ def _run_dask(
                 "machine: install the same code on every worker"
             )
         tag = f"{os.getpid()}-{time.time_ns()}"
+        chunks = batches(todo, batch, max(1, nworkers))
         futures = [
-            client.submit(_run_one_dict, d, i, scenario, model, pure=False, key=f"fesknee-robustness-{tag}-{i}")
-            for i in todo
+            client.submit(_run_batch_dict, d, c, scenario, model, pure=False, key=f"fesknee-robustness-{tag}-{c[0]}")
+            for c in chunks
         ]
         try:
             for f in as_completed(futures):
-                record(f.result())
+                for row in f.result():
+                    record(row)
         except BaseException:
             client.cancel(futures)
             raise
     finally:
         client.close()
-    return {"kind": "dask", "scheduler": address, "workers": nworkers}
+    return {"kind": "dask", "scheduler": address, "workers": nworkers, "batch": batch, "batches": len(chunks)}
 
 
 def _write_outputs(spec: SweepSpec, df, summary: dict, out: Path) -> list[Path]:
