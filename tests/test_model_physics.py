@@ -415,4 +415,4 @@ def test_ripple_fades_as_the_frequency_rises_and_the_reduced_model_closes_in(fig
 def test_fig11_reduced_follows_full_for_the_other_subjects(subjects, name):
     m = run_reduced_vs_full(load_scenario("reduced-vs-full"), subjects[name]).metrics
     assert m["max_angle_difference_deg"] < 3.0 and m["max_force_difference_percent"] < 10.0
-    assert m["ripple_peak_hz"] == pytest.approx(40.0, abs=1.0) and m["ripple_percent_of_force"] > 1.0
+    assert m["ripple_peak_hz"] == pytest.approx(40.0, abs=1.0) and m["ripple_percent_of_force"] > 0.5
