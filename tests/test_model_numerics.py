@@ -440,7 +440,7 @@ def test_array_and_batch_forms_give_the_scalar_values(subjects):
     np.testing.assert_allclose(batch, scalar, rtol=0, atol=1e-15)
     np.testing.assert_allclose(
         recruitment(cur[:, 0], pw[:, 0], Q),
-        [recruitment(float(c), float(p), Q) for c, p in zip(cur[:, 0], pw[:, 0])],
+        [recruitment(float(c), float(p), Q) for c, p in zip(cur[:, 0], pw[:, 0], strict=True)],
         atol=1e-15,
     )
     assert np.isnan(recruitment(np.nan, 300.0, Q)) and np.isnan(recruitment(np.array([np.nan]), 300.0, Q)[0])

@@ -263,7 +263,9 @@ def schedule_segments(muscle, period, T, alpha, last=-np.inf):
     :func:`~fesknee.simulation.plant.step_schedule` gives the integrator, step by step.
     """
     sch = step_schedule(T, (last, -np.inf), (period, None), (muscle_timing(muscle),) * 2, 2e-3)
-    return [(h, u, alpha if src != 0 else 0.0) for h, u, src in zip(sch.h, sch.u_ch[:, 0], sch.source[:, 0])], sch
+    return [
+        (h, u, alpha if src != 0 else 0.0) for h, u, src in zip(sch.h, sch.u_ch[:, 0], sch.source[:, 0], strict=True)
+    ], sch
 
 
 @pytest.mark.parametrize("part", ["quadriceps", "hamstrings"])
