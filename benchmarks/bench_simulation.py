@@ -24,7 +24,7 @@ import platform
 import statistics
 import sys
 import time
-from datetime import UTC, datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import casadi

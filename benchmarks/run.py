@@ -10,11 +10,9 @@ Sections written between markers in ``BENCHMARKS.md`` (other sections kept):
   reduced model, horizon, weights and bounds, closed loop on ``mpc-steps``
   (full-model plant, healthy subject), with the tracking of each; ratios to do-mpc;
 - ``realtime-batched``: batched controller steps, time per plant against N;
-- ``realtime-simulation``: simulated seconds per wall second of one
-  closed-loop full-model run (several controllers, and the plant alone), of
-  the previous (committed) simulator, and of batches;
-- ``realtime-montecarlo``: Monte-Carlo sweep time against N (batch simulator),
-  with a linear fit.
+- ``scale-loop`` and ``scale-sweeps`` (``benchmarks/bench_scale.py``): one closed-loop run per
+  controller and 1,000-run Monte-Carlo sweeps (local processes and Dask), beside the previous path
+  (fesknee before the batched loop) measured in the same run; time against N.
 
 Every figure is from this run on this machine; the machine is shared, so the
 ratios (measured side by side) are the figures to compare, not lone times.
@@ -27,10 +25,8 @@ import contextlib
 import importlib.util
 import os
 import platform
-import subprocess
 import sys
 import time
-import types
 from pathlib import Path
 
 import casadi as ca
@@ -43,15 +39,14 @@ from fesknee.control.actuation import Actuation, alpha_to_stim  # noqa: E402
 from fesknee.control.base import Observation  # noqa: E402
 from fesknee.control.nmpc import NMPCWeights, discrete_model  # noqa: E402
 from fesknee.control.nmpc import design as nmpc_design  # noqa: E402
-from fesknee.control.registry import controller_names, make_controller  # noqa: E402
+from fesknee.control.registry import make_controller  # noqa: E402
 from fesknee.model.knee import param_vector  # noqa: E402
 from fesknee.model.params import load_subject  # noqa: E402
-from fesknee.model.stimulation import OFF, Stim  # noqa: E402
+from fesknee.model.stimulation import OFF  # noqa: E402
 from fesknee.simulation import integrate  # noqa: E402
 from fesknee.simulation.metrics import tracking_metrics  # noqa: E402
-from fesknee.simulation.open_loop import simulate_batch_open_loop  # noqa: E402
 from fesknee.studies.scenarios import load_scenario  # noqa: E402
-from fesknee.studies.simulate import simulate_batch, simulate_closed_loop  # noqa: E402
+from fesknee.studies.simulate import simulate_closed_loop  # noqa: E402
 
 OUT = ROOT / "BENCHMARKS.md"
 NMPC_DEFAULT = "`nmpc` (RTI, default: Nu = 10, the chapter's Hu)"
@@ -412,51 +407,6 @@ def bench_controllers(quick: bool) -> tuple[str, dict]:
     return "\n".join(lines), results
 
 
-def _old_simulator():
-    """The committed (HEAD) plant + integrator, loaded side by side for the speed ratio."""
-    try:
-        src_i = subprocess.run(
-            ["git", "show", "HEAD:src/fesknee/simulation/integrate.py"],
-            cwd=ROOT,
-            check=True,
-            capture_output=True,
-            text=True,
-        ).stdout
-        src_p = subprocess.run(
-            ["git", "show", "HEAD:src/fesknee/simulation/plant.py"],
-            cwd=ROOT,
-            check=True,
-            capture_output=True,
-            text=True,
-        ).stdout
-    except (OSError, subprocess.SubprocessError):
-        return None
-    mi = types.ModuleType("fesknee.simulation._old_integrate")
-    mi.__package__ = "fesknee.simulation"
-    exec(compile(src_i, "old_integrate.py", "exec"), mi.__dict__)
-    sys.modules["fesknee.simulation._old_integrate"] = mi
-    mp = types.ModuleType("fesknee.simulation._old_plant")
-    mp.__package__ = "fesknee.simulation"
-    sys.modules[mp.__name__] = mp
-    exec(
-        compile(src_p.replace("from .integrate import", "from ._old_integrate import"), "old_plant.py", "exec"),
-        mp.__dict__,
-    )
-    return mp
-
-
-class _Const:
-    """A controller that costs nothing: constant stimulation (isolates the simulator)."""
-
-    name = "constant"
-
-    def reset(self, obs):
-        return None
-
-    def step(self, state, obs):
-        return (Stim(60.0, 300.0, 40.0), OFF), None, {"saturated": 0.0}
-
-
 _CPU: dict = {}
 
 
@@ -472,214 +422,6 @@ def _best_of(fn, repeat):
             best, cpu = w, time.process_time() - c0
     _CPU["last"] = cpu
     return best
-
-
-def _profile_split(fn, top=8):
-    import cProfile
-    import pstats
-
-    pr = cProfile.Profile()
-    pr.enable()
-    fn()
-    pr.disable()
-    tot: dict[str, float] = {}
-    for (file, _, _name), (_, _, tt, _, _) in pstats.Stats(pr).stats.items():
-        if "/src/fesknee/" in file:
-            key = "`" + file.split("/src/fesknee/")[-1] + "`"
-        elif file == "~":
-            key = "C built-ins (incl. the compiled RK4 call, numpy, ctypes)"
-        elif "numpy" in file:
-            key = "numpy (Python side)"
-        else:
-            key = "other"
-        tot[key] = tot.get(key, 0.0) + tt
-    total = sum(tot.values())
-    return sorted(((k, 100 * v / total) for k, v in tot.items()), key=lambda kv: -kv[1])[:top]
-
-
-def bench_simulation(quick: bool) -> tuple[str, dict]:
-    s = load_subject("healthy")
-    sc = load_scenario("mpc-steps")
-    T = 2.0 if quick else 10.0
-    ref = fast_reference(sc)
-    p = s.vector()
-    rng = np.random.default_rng(0)
-    cmds = [
-        (Stim(60.0, float(150 + 300 * rng.random()), 40.0) if rng.random() < 0.8 else OFF, OFF)
-        for _ in range(int(round(T / 0.01)))
-    ]
-
-    def plant_loop(mod):
-        st = mod.initial_state(np.radians(90))
-        for k, c in enumerate(cmds):
-            st = mod.advance(st, c, 0.01 * (k + 1), s, p=p)
-
-    from fesknee.simulation import plant as new_plant
-
-    rows = []
-    res = {}
-    t_new = _best_of(lambda: plant_loop(new_plant), 3)
-    cpu_new = _CPU["last"]
-    res["plant"] = T / t_new
-    old = _old_simulator()
-    if old is not None:
-        t_old = _best_of(lambda: plant_loop(old), 1)
-        res["plant_old"] = T / t_old
-        cpu_old = _CPU["last"]
-        rows.append(
-            (
-                "plant alone (`advance` every 10 ms, random pulse widths), committed simulator",
-                T / t_old,
-                T / cpu_old,
-                "1.0x",
-            )
-        )
-        rows.append(("plant alone, this simulator", T / t_new, T / cpu_new, f"{t_old / t_new:.1f}x"))
-    else:
-        rows.append(("plant alone (`advance` every 10 ms)", T / t_new, T / cpu_new, "-"))
-    ctrls = [("closed loop, constant-stimulation controller (simulator + envelope + logging)", _Const())]
-    ctrls.append(("closed loop, `pid`", make_controller("pid", s)))
-    if "mpc" in controller_names():
-        ctrls.append(("closed loop, `mpc`", make_controller("mpc", s)))
-    ctrls.append(("closed loop, `nmpc`", nmpc_design(s)))
-    t = _best_of(lambda: simulate_batch([s], _Const(), ref, T), 2)
-    res["batch1"] = T / t
-    cpu_batch1 = _CPU["last"]
-    base = None
-    for label, c in ctrls:
-        t = _best_of(lambda c=c: simulate_closed_loop(s, c, ref, T, theta0=np.radians(90.0)), 2)
-        res[label] = T / t
-        base = base or t
-        rows.append((label, T / t, T / _CPU["last"], f"{base / t:.2f}x of the constant-controller loop"))
-        res[label + " cpu"] = T / _CPU["last"]
-        print(f"  {label}: {T / t:.0f}x real time", flush=True)
-    rows.append(
-        (
-            "the same constant-controller loop through `simulate_batch` with N = 1 (vectorised bookkeeping: "
-            "a fixed numpy cost per sample, paid back from N of about 10)",
-            res["batch1"],
-            T / cpu_batch1,
-            f"{res['batch1'] * base / T:.2f}x of the constant-controller loop",
-        )
-    )
-    # batches
-    N = 20 if quick else 100
-    plants = [s.replace(**{"segment.mass": s.segment.mass * f}) for f in np.linspace(0.8, 1.2, N)]
-    sched = lambda t: (Stim(60.0, 300.0, 40.0) if (t % 2.0) < 1.0 else OFF, OFF)  # noqa: E731
-    t = _best_of(lambda: simulate_batch_open_loop(plants, sched, T), 1)
-    res["batch_open"] = N * T / t
-    rows.append(
-        (
-            f"batch of {N} plants, open loop (shared schedule): plant-seconds per wall second",
-            N * T / t,
-            N * T / _CPU["last"],
-            f"{(N * T / t) / res['plant']:.1f}x of one plant alone",
-        )
-    )
-    Nc = 10 if quick else 20
-    pid = make_controller("pid", s)
-    t = _best_of(lambda: simulate_batch(plants[:Nc], pid, ref, T), 1)
-    res["batch_pid"] = Nc * T / t
-    single_pid = res["closed loop, `pid`"]
-    rows.append(
-        (
-            f"batch of {Nc} plants, closed loop `pid`",
-            Nc * T / t,
-            Nc * T / _CPU["last"],
-            f"{(Nc * T / t) / single_pid:.2f}x of one closed-loop `pid` run",
-        )
-    )
-    print(f"  batches: open {res['batch_open']:.0f}, pid {res['batch_pid']:.0f} plant-s per wall-s", flush=True)
-    lines = [
-        "## Simulation speed: simulated seconds per wall second",
-        "",
-        f"Full model (6 states, pulse-aligned RK4, steps <= 2 ms), {T:g} s runs, best of 2-3. The "
-        "closed-loop runs are `simulate_closed_loop` on `mpc-steps` (healthy).",
-        "",
-        "| what | simulated s per wall s | simulated s per CPU s | ratio (wall) |",
-        "|---|---|---|---|",
-    ]
-    lines += [f"| {a} | {b:,.0f} | {c:,.0f} | {d} |" for a, b, c, d in rows]
-    split = _profile_split(lambda: simulate_closed_loop(s, _Const(), ref, T, theta0=np.radians(90.0)))
-    lines += [
-        "",
-        "Where the time of the constant-controller closed loop goes (cProfile, own time by module; the "
-        "profiler inflates Python-heavy parts): " + ", ".join(f"{k} {v:.0f} %" for k, v in split) + ".",
-    ]
-    cl = res["closed loop, constant-stimulation controller (simulator + envelope + logging)"]
-    clc = res["closed loop, constant-stimulation controller (simulator + envelope + logging) cpu"]
-    lines += [
-        "",
-        f"CPU time is what the process got of a core; on a shared machine wall time is longer. "
-        f"Per CPU second the constant-controller loop runs at {clc:.0f}x real time.",
-    ]
-    lines += [
-        "",
-        f"Target: closed-loop full-model simulation >= 200x real time: {cl:.0f}x with a controller that "
-        f"costs nothing ({'met' if cl >= 200 else 'MISSED by %.0f%%' % (100 * (1 - cl / 200))}), "
-        f"{res['closed loop, `nmpc`']:.0f}x with `nmpc`, {res['closed loop, `pid`']:.0f}x with `pid`.",
-    ]
-    return "\n".join(lines), res
-
-
-def bench_montecarlo(quick: bool) -> tuple[str, dict]:
-    s = load_subject("healthy")
-    sc = load_scenario("mpc-steps")
-    T = 2.0 if quick else sc.duration
-    ref = fast_reference(sc)
-    rng = np.random.default_rng(1)
-
-    def draws(n):
-        out = []
-        for _ in range(n):
-            f = 1 + 0.25 * (2 * rng.random(4) - 1)
-            out.append(
-                s.replace(
-                    **{
-                        "segment.mass": s.segment.mass * f[0],
-                        "segment.com_distance": s.segment.com_distance * f[1],
-                        "segment.inertia": s.segment.inertia * f[2],
-                        "passive.viscosity": s.passive.viscosity * f[3],
-                    }
-                )
-            )
-        return out
-
-    Ns = [1, 4, 16] if quick else [1, 8, 24, 48]
-    ctrls = [("nmpc", nmpc_design(s))]
-    if "mpc" in controller_names():
-        ctrls.insert(0, ("mpc", make_controller("mpc", s)))
-    lines = [
-        "## Monte-Carlo sweep time against N (batch simulator)",
-        "",
-        f"Each run: `mpc-steps` ({T:g} s) on a plant drawn with mass, centre of mass, inertia and viscosity "
-        "uniform within +-25 % of the controller's model (healthy); `simulate_batch` integrates all plants "
-        "in one compiled call per sample, each plant with its own controller state.",
-        "",
-        "| controller | N | wall [s] | wall per run [s] | runs per wall s | in controller steps |",
-        "|---|---|---|---|---|---|",
-    ]
-    res = {}
-    for name, c in ctrls:
-        walls = []
-        for n in Ns:
-            plants = draws(n)
-            t0 = time.perf_counter()
-            b = simulate_batch(plants, Timed(c), ref, T)
-            w = time.perf_counter() - t0
-            walls.append(w)
-            share = float(np.nansum(b.info["bench_step_ms"])) * 1e-3 / w
-            lines.append(f"| `{name}` | {n} | {w:.2f} | {w / n:.3f} | {n / w:.2f} | {100 * share:.0f} % |")
-            print(f"  MC {name} N={n}: {w:.2f} s", flush=True)
-        slope, icpt = np.polyfit(Ns, walls, 1)
-        res[name] = dict(N=Ns, wall=walls, slope=slope, intercept=icpt)
-        t1000 = icpt + slope * 1000 * (10.0 / T)
-        lines.append(
-            f"| `{name}` linear fit | | {icpt:.2f} + {slope:.3f} N | | | extrapolated 1,000 x 10 s runs: "
-            f"{t1000:.0f} s (target <= 120 s: "
-            f"{'met' if t1000 <= 120 else 'MISSED by %.0fx' % (t1000 / 120)}) |"
-        )
-    return "\n".join(lines), res
 
 
 def bench_batched(quick: bool) -> tuple[str, dict]:
@@ -758,22 +500,25 @@ def bench_batched(quick: bool) -> tuple[str, dict]:
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="short runs (smoke test), figures not representative")
-    ap.add_argument("--only", choices=["controllers", "batched", "simulation", "montecarlo"], action="append")
+    ap.add_argument("--only", choices=["controllers", "batched", "loop", "sweeps"], action="append")
     args = ap.parse_args(argv)
-    todo = args.only or ["controllers", "batched", "simulation", "montecarlo"]
+    todo = args.only or ["controllers", "batched", "loop", "sweeps"]
     stamp = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
-    for name, fn in [
-        ("controllers", bench_controllers),
-        ("batched", bench_batched),
-        ("simulation", bench_simulation),
-        ("montecarlo", bench_montecarlo),
+    import bench_scale
+
+    old = bench_scale.previous_path(n=12 if args.quick else 48) if {"loop", "sweeps"} & set(todo) else None
+    for name, fn, section in [
+        ("controllers", bench_controllers, "realtime-controllers"),
+        ("batched", bench_batched, "realtime-batched"),
+        ("loop", lambda q: bench_scale.bench_loop(q, old), "scale-loop"),
+        ("sweeps", lambda q: bench_scale.bench_sweeps(q, old), "scale-sweeps"),
     ]:
         if name not in todo:
             continue
         print(f"[{name}]", flush=True)
         body, _ = fn(args.quick)
         body += f"\n\n_Measured {stamp}{' (--quick)' if args.quick else ''}: {machine_line()}._"
-        write_section(f"realtime-{name}", body)
+        write_section(section, body)
     print(f"wrote {OUT}")
 
 
