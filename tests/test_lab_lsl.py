@@ -9,21 +9,21 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 os.environ["LSLAPICFG"] = str(Path(__file__).with_name("lsl_api.cfg"))
-pytest.importorskip("pylsl")
 
 from fesknee.lab.recording import read_recording  # noqa: E402
 from fesknee.lab.session import RunOptions, run_session  # noqa: E402
+from fesknee.safety.supervisor import SupervisorConfig  # noqa: E402
 
 PERIOD = 0.01
 
 
-def outlet(name, log, mode="sine", duration=8.0, stop_after=None, commands=None, rate=500.0):
+def outlet(name, log, mode="sine", duration=60.0, stop_after=None, commands=None, rate=500.0):
     """Start the knee outlet in its own process; wait until it streams."""
     code = (
         "import sys; from fesknee.lab.knee_stream import stream_knee; "
@@ -68,11 +68,16 @@ def test_recorded_angles_equal_the_streamed_ones(tmp_path):
 
 def test_stream_loss_ramps_stimulation_to_zero_and_the_recording_shows_it(tmp_path):
     log = tmp_path / "sent.csv"
-    p = outlet("fesknee-test-loss", log, stop_after=2.0)
+    p = outlet("fesknee-test-loss", log)
+
+    def lose_the_stream_later(message):  # run_session says "running ..." as the loop starts
+        if message.startswith("running"):
+            threading.Timer(1.0, p.terminate).start()  # the outlet's process ends: the stream is gone
+
     try:
         res = run_session(
             RunOptions(sensor="lsl:fesknee-test-loss", duration_s=4.0, reference="60", out=str(tmp_path / "run")),
-            echo=lambda m: None,
+            echo=lose_the_stream_later,
         )
     finally:
         finish(p)
@@ -81,7 +86,8 @@ def test_stream_loss_ramps_stimulation_to_zero_and_the_recording_shows_it(tmp_pa
     k0 = int(np.nonzero(got)[0][-1]) + 1  # the stream's end: no sample from here on
     assert 0.3 < df.t_s.iloc[k0] < 3.0 and not got[k0:].any()
     assert df.q_current_mA.iloc[k0 - 1] > 0  # it was stimulating when the stream went
-    hold, ramp = 5, 20  # SupervisorConfig's hold_periods and ramp_periods
+    hold, ramp = 5, 20  # the supervisor's documented hold and ramp (docs/safety.md)
+    assert (SupervisorConfig().hold_periods, SupervisorConfig().ramp_periods) == (hold, ramp)
     assert (df.q_current_mA.iloc[k0 + hold + ramp :] == 0).all()
     assert (np.diff(df.q_current_mA.iloc[k0 : k0 + hold + ramp + 1]) <= 1e-9).all()  # never rises while lost
     assert any("sensor:dropout" in e for e in df.events.iloc[k0 - 3 : k0 + 1])
@@ -90,18 +96,15 @@ def test_stream_loss_ramps_stimulation_to_zero_and_the_recording_shows_it(tmp_pa
 
 
 def test_closed_loop_over_lsl_on_the_emulated_rehastim2(tmp_path):
-    pytest.importorskip("pysciencemode")
-    from fesknee.lab.emulator import RehaStim2Emulator
+    from fesknee.lab.emulator import EmulatorProcess
     from fesknee.model.params import load_subject
     from fesknee.safety.envelope import Envelope
 
     env = Envelope.from_subject(load_subject("healthy"))
     log = tmp_path / "sent.csv"
     p = outlet("fesknee-test-knee", log, mode="simulate", commands="fesknee-test-cmd")
-    old = sys.getswitchinterval()
-    sys.setswitchinterval(0.0005)
     try:
-        with RehaStim2Emulator() as emu:
+        with EmulatorProcess() as emu:  # the device in its own process, as hardware
             res = run_session(
                 RunOptions(
                     sensor="lsl:fesknee-test-knee",
@@ -118,8 +121,8 @@ def test_closed_loop_over_lsl_on_the_emulated_rehastim2(tmp_path):
             starts = [c for c in emu.commands if c.kind == "start" and c.accepted]
             assert emu.commands[-1].kind == "stop"
     finally:
-        sys.setswitchinterval(old)
         finish(p)
+    assert res.exit_code == 0, res.verdict
     df = read_recording(tmp_path / "run")
     streamed = sent(log)
     rows = df[np.isfinite(df.sensor_time_native_s)]

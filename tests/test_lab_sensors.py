@@ -59,6 +59,14 @@ def _pty():
     return master, os.ttyname(slave), slave
 
 
+def wait_until(predicate, timeout=10.0):
+    """Poll ``predicate`` until it holds (a loaded machine may take a while to run the reader thread)."""
+    end = time.monotonic() + timeout
+    while not predicate() and time.monotonic() < end:
+        time.sleep(0.005)
+    return predicate()
+
+
 def test_serial_sensor_on_a_pty_pair_reads_lines_and_skips_bad_ones():
     master, port, slave = _pty()
     s = make_sensor(f"serial:{port}?column=1&sep=,")
@@ -66,7 +74,7 @@ def test_serial_sensor_on_a_pty_pair_reads_lines_and_skips_bad_ones():
     try:
         before = time.monotonic()
         os.write(master, b"1,10.5\n2,oops\n3,11.25\n")
-        time.sleep(0.3)
+        assert wait_until(lambda: s.received + s.bad_lines == 3)
         got = s.poll()
         values = sorted({x.value for x in got})
         assert values == [10.5, 11.25]
@@ -83,14 +91,18 @@ def test_serial_time_column_is_mapped_to_the_loop_clock():
     s = make_sensor(f"serial:{port}?time_column=0&time_scale=1e-3&column=1&sep=,")
     s.open()
     try:
-        for k in range(5):
+        before = time.monotonic()
+        for k in range(5):  # the board stamps its samples 10 ms apart (its clock: ms since power-up)
             os.write(master, f"{1000 + 10 * k},{k}\n".encode())
-            time.sleep(0.01)
-        time.sleep(0.2)
+            time.sleep(0.01)  # never shorter than 10 ms: sample k is written at before + 0.01 k or later
+        assert wait_until(lambda: s.received == 5)
         got = s.poll()
-        assert len(got) == 5
-        gaps = np.diff([x.time for x in got])
-        assert np.allclose(gaps, 0.01, atol=1e-9)  # the board's clock, not the arrival jitter
+        polled = time.monotonic()
+        assert [x.value for x in got] == [0, 1, 2, 3, 4] and [x.sensor_time for x in got] == [1, 1.01, 1.02, 1.03, 1.04]
+        times = np.array([x.time for x in got])
+        assert np.allclose(np.diff(times), 0.01, rtol=0, atol=1e-9)  # the board's clock, not the arrival jitter
+        assert (times >= before + 0.01 * np.arange(5) - 1e-9).all()  # never before it was written ...
+        assert (times <= polled).all()  # ... nor after it arrived (the least-delayed sample sets the offset)
     finally:
         s.close()
         os.close(master)
@@ -106,7 +118,7 @@ def test_udp_sensor_on_loopback():
             tx.sendto(f"{v}".encode(), s.address)
         tx.sendto(b"nan-ish", s.address)
         tx.close()
-        time.sleep(0.2)
+        assert wait_until(lambda: s.received + s.bad_datagrams == 4)
         m = s.read(0.0)
         assert math.isclose(m.theta, math.radians(3.5)) and m.sample_time is not None
         assert s.read(0.01).sample_time is None  # nothing new: a dropout, not a repeat
@@ -121,10 +133,15 @@ def test_replay_csv_plays_at_its_own_rate(tmp_path):
     f.write_text("time,theta_deg\n" + "\n".join(f"{a:.2f},{90 - 10 * a:.4f}" for a in t))
     s = replay_from_spec(str(f))
     assert isinstance(s, ReplaySensor) and math.isclose(s.duration, 0.99)
-    s.sync(time.monotonic())
+    epoch = time.monotonic()
+    s.sync(epoch)
     time.sleep(0.3)
+    asked = time.monotonic() - epoch
     m = s.read(0.3)
-    assert 0.28 <= m.sample_time <= 0.32 and math.isclose(math.degrees(m.theta), 90 - 10 * m.sample_time, abs_tol=1e-3)
+    read = time.monotonic() - epoch
+    # the newest sample whose time had come: at most one sample interval (10 ms) older than the read
+    assert asked - 0.01 - 1e-9 <= m.sample_time <= read
+    assert math.isclose(math.degrees(m.theta), 90 - 10 * m.sample_time, abs_tol=1e-3)
 
 
 @pytest.mark.parametrize(

@@ -19,6 +19,7 @@ from fesknee.control.registry import make_controller
 from fesknee.lab.realtime import run_realtime
 from fesknee.lab.recording import read_recording
 from fesknee.lab.references import parse_reference
+from fesknee.lab.sched import fifo_available
 from fesknee.model.params import load_subject
 from fesknee.model.stimulation import OFF
 from fesknee.safety.envelope import Envelope
@@ -30,7 +31,8 @@ S = load_subject("healthy")
 ENV = Envelope.from_subject(S)
 PERIOD = 0.01
 FESKNEE = os.path.join(os.path.dirname(sys.executable), "fesknee")
-SLACK = 0.005  # a loaded 2-core machine: the monitor may wait a few ms for a core
+REALTIME = fifo_available()  # CI runs as root: the loop, its threads and the dead-man under SCHED_FIFO
+PRIORITY = 10 if REALTIME else None
 
 
 def cli(*args):
@@ -133,61 +135,69 @@ class Hanging:
         return self.pid.step(state, obs)
 
 
-def test_deadman_stops_the_virtual_device_within_one_period_of_the_missed_beat():
+def deadman_checks(rep, hung_at):
+    """What every dead-man trip must show: its deadline was the loop's last beat + the timeout, set
+    before the step hung; returns the deadline on the machine's monotonic clock [s]."""
+    assert rep.stop_reason == "deadman" and rep.deadman["tripped"], rep.stop_reason
+    d = rep.deadman
+    assert math.isclose(d["timeout_ms"], 2e3 * PERIOD)
+    deadline = rep.epoch + d["deadline_s"]
+    last_beat = deadline - d["timeout_ms"] / 1e3
+    assert last_beat <= hung_at  # the deadline enforced is the one of the beat before the hang
+    assert d["late_ms"] >= 0.0  # never before its deadline
+    if REALTIME:  # the monitor's own latency (a loaded machine cannot delay a SCHED_FIFO thread)
+        assert d["late_ms"] <= 1e3 * PERIOD, d
+    return deadline
+
+
+def test_deadman_stops_the_virtual_device_within_one_period_of_its_deadline():
     dev = VirtualDevice(S)
     ctrl = Hanging(0.5)
-    rep = run_realtime(Supervisor(ctrl, ENV), dev, lambda t: 0.8, duration=5.0, deadman=2 * PERIOD, priority=10)
-    assert rep.stop_reason == "deadman" and rep.deadman["tripped"]
+    rep = run_realtime(Supervisor(ctrl, ENV), dev, lambda t: 0.8, duration=5.0, deadman=2 * PERIOD, priority=PRIORITY)
+    deadline = deadman_checks(rep, ctrl.hung_at)
     before = [c for t, c in dev.commands if t < 0.5]
     assert before[-1][0].on  # it was stimulating when the step hung
-    # the beat missed is due one period after the last one; stimulation is off one period later
-    missed_by = rep.deadman["since_last_beat_ms"] / 1e3 - PERIOD
-    assert missed_by <= PERIOD + SLACK
     assert dev.held == (OFF, OFF) and dev.tripped_at is not None
-    assert dev.tripped_at - 0.5 <= PERIOD + 2 * SLACK  # and from the step that hung: about one period
+    off_at = rep.epoch + dev.tripped_at  # when the device switched off (run time it was given)
+    assert deadline <= off_at
+    if REALTIME:
+        assert off_at - deadline <= PERIOD  # stimulation off within one period of the dead-man's deadline
 
 
 def test_deadman_on_the_emulated_rehastim2():
-    pytest.importorskip("pysciencemode")
-    from fesknee.lab.emulator import RehaStim2Emulator
+    from fesknee.lab.emulator import EmulatorProcess
     from fesknee.lab.rehastim import RehaStim2Device
 
-    old = sys.getswitchinterval()
-    try:
-        with RehaStim2Emulator() as emu:
-            dev = RehaStim2Device(emu.port, envelope=ENV, ack_timeout=1.0)
-            dev.open()
-            ctrl = Hanging(0.5)
-            rep = run_realtime(
-                Supervisor(ctrl, ENV),
-                dev,
-                lambda t: 0.8,
-                duration=5.0,
-                sensor=VirtualDevice(S),
-                deadman=2 * PERIOD,
-                priority=10,
-            )
-            assert emu.wait_for(lambda e: e.commands and e.commands[-1].kind == "stop", timeout=2.0)
-            stop = emu.commands[-1]
-            starts = [c for c in emu.commands if c.kind == "start" and c.t < stop.t]
-    finally:
-        sys.setswitchinterval(old)
-    assert rep.stop_reason == "deadman"
+    with EmulatorProcess() as emu:  # the device in its own process, as hardware
+        dev = RehaStim2Device(emu.port, envelope=ENV, ack_timeout=1.0)
+        dev.open()
+        ctrl = Hanging(0.5)
+        rep = run_realtime(
+            Supervisor(ctrl, ENV),
+            dev,
+            lambda t: 0.8,
+            duration=5.0,
+            sensor=VirtualDevice(S),
+            deadman=2 * PERIOD,
+            priority=PRIORITY,
+        )
+        assert emu.wait_for(lambda e: e.commands and e.commands[-1].kind == "stop", timeout=2.0)
+        stop = emu.commands[-1]
+        starts = [c for c in emu.commands if c.kind == "start" and c.t < stop.t]
+    deadline = deadman_checks(rep, ctrl.hung_at)
     assert starts and any(a > 0 for a, _, _ in starts[-1].channels.values())  # stimulating when it hung
-    # the monitor wrote the stop one period after the missed beat ...
-    # (here the emulator's and pysciencemode's threads share the process and the GIL with the monitor:
-    # its wake-up was measured 0.1 ms late in most runs and 12 ms in one of several; the bound allows one period)
-    assert rep.deadman["since_last_beat_ms"] / 1e3 - PERIOD <= 2 * PERIOD + SLACK and rep.deadman["stop_sent_ms"] < 5
-    # ... and the emulated device (a thread of this process, waiting for a core) heard it soon after
-    assert stop.t - ctrl.hung_at <= 5 * PERIOD, (stop.t - ctrl.hung_at, rep.deadman)
+    assert starts[-1].t <= ctrl.hung_at  # no command after the hang: the stop is the dead-man's
     assert not emu.stimulating and dev.tripped_at is not None
+    # the device (its own process, same monotonic clock) received the stop after the deadline ...
+    assert deadline <= stop.t
+    if REALTIME:  # ... and within one period of it
+        assert stop.t - deadline <= PERIOD, (stop.t - deadline, rep.deadman)
 
 
 def test_fesknee_run_hang_on_the_emulated_rehastim2_exits_6(tmp_path):
-    pytest.importorskip("pysciencemode")
-    from fesknee.lab.emulator import RehaStim2Emulator
+    from fesknee.lab.emulator import EmulatorProcess
 
-    with RehaStim2Emulator() as emu:
+    with EmulatorProcess() as emu:
         p = subprocess.run(
             [
                 FESKNEE,
@@ -213,6 +223,9 @@ def test_fesknee_run_hang_on_the_emulated_rehastim2_exits_6(tmp_path):
     assert p.returncode == 6, p.stderr
     summary = json.loads((tmp_path / "run" / "run.json").read_text())
     assert summary["deadman"]["tripped"] and summary["stop_reason"] == "deadman"
+    assert summary["deadman"]["late_ms"] >= 0 and summary["realtime"] == REALTIME
+    if REALTIME:
+        assert summary["deadman"]["late_ms"] <= 1e3 * PERIOD
     df = read_recording(tmp_path / "run")
     assert 0.45 <= df.t_s.iloc[-1] < 0.5  # the recording ends with the last period before the hang
 

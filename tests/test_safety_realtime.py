@@ -75,9 +75,10 @@ def test_stop_file_stops_within_one_period(tmp_path):
 
 
 class Broken(VirtualDevice):
-    def __init__(self, *a, fail_at=0.2, error=StimulatorError("no acknowledgement"), **k):
+    def __init__(self, *a, fail_at=0.2, error=None, **k):
         super().__init__(*a, **k)
-        self.fail_at, self.error, self.stops = fail_at, error, 0
+        self.fail_at, self.stops = fail_at, 0
+        self.error = StimulatorError("no acknowledgement") if error is None else error
 
     def send(self, command, t=None):
         if t is not None and t >= self.fail_at:

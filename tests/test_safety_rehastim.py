@@ -1,7 +1,13 @@
-"""The RehaStim2 path through the real pysciencemode library, on an emulated device (a pseudo-terminal)."""
+"""The RehaStim2 path through the real pysciencemode library, on an emulated device (a pseudo-terminal).
+
+The emulated device runs in a process of its own (``EmulatorProcess``, under SCHED_FIFO when
+allowed), as hardware would: it never waits for the test's process. The loop runs under SCHED_FIFO
+when allowed (CI runs as root); the wall-clock bounds are then those of the property itself.
+"""
 
 import json
 import math
+import os
 import signal
 import subprocess
 import sys
@@ -9,44 +15,32 @@ import threading
 import time
 
 import pytest
+from pysciencemode.utils import packet_construction
 
-pytest.importorskip("pysciencemode")
-
-from pysciencemode.utils import packet_construction  # noqa: E402
-
-from fesknee.control.registry import make_controller  # noqa: E402
-from fesknee.lab.emulator import RehaStim2Emulator, unstuff  # noqa: E402
-from fesknee.lab.realtime import StimulatorError, run_realtime  # noqa: E402
-from fesknee.lab.rehastim import RehaStim2Device  # noqa: E402
-from fesknee.model.params import load_subject  # noqa: E402
-from fesknee.model.stimulation import OFF, Stim  # noqa: E402
-from fesknee.safety.envelope import Envelope  # noqa: E402
+from fesknee.control.registry import make_controller
+from fesknee.lab.emulator import EmulatorProcess, RehaStim2Emulator, unstuff
+from fesknee.lab.realtime import StimulatorError, run_realtime
+from fesknee.lab.rehastim import RehaStim2Device
+from fesknee.lab.sched import fifo_available
+from fesknee.model.params import load_subject
+from fesknee.model.stimulation import OFF, Stim
+from fesknee.safety.envelope import Envelope
 from fesknee.safety.supervisor import Supervisor
-from fesknee.simulation.virtual import VirtualDevice  # noqa: E402
+from fesknee.simulation.virtual import VirtualDevice
 
 S = load_subject("healthy")
 ENV = Envelope.from_subject(S)
 PERIOD = 0.01
-# The loop stops on its next period. Wall-clock latency also counts waiting for a core on a loaded
-# 2-core machine (CI runs tests two at a time), so it is bounded loosely here; the measured
-# latency and jitter on an idle machine are in docs/safety.md and BENCHMARKS.md.
+PRIORITY = 10 if fifo_available() else None
+# The loop stops on its next period: 5 periods leave room for the command in flight and its
+# acknowledgement; without real-time scheduling a loaded machine may take longer (not asserted then).
 STOP_BOUND = 5 * PERIOD
-ACK = 1.0  # a loaded 2-core test machine (another test on the other core) answers slower than a device;
-# the disconnect test uses the default deadline
-
-
-@pytest.fixture(autouse=True)
-def fast_thread_switching():
-    """The emulator thread shares the GIL with pysciencemode's busy wait for the acknowledgement."""
-    old = sys.getswitchinterval()
-    sys.setswitchinterval(0.0005)
-    yield
-    sys.setswitchinterval(old)
+ACK = 1.0  # the SIGTERM test's subprocess (a fresh interpreter) loads its modules while stimulating
 
 
 @pytest.fixture
 def emu():
-    with RehaStim2Emulator() as e:
+    with EmulatorProcess() as e:
         yield e
 
 
@@ -106,9 +100,12 @@ def test_supervised_loop_on_the_device_stays_inside_the_envelope_and_ends_stoppe
     dev = RehaStim2Device(emu.port, envelope=ENV, ack_timeout=ACK)
     dev.open()
     sup = Supervisor(make_controller("pid", S), ENV)
-    rep = run_realtime(sup, dev, lambda t: 0.8, duration=1.0, sensor=VirtualDevice(S), handle_signals=False)
+    rep = run_realtime(
+        sup, dev, lambda t: 0.8, duration=1.0, sensor=VirtualDevice(S), handle_signals=False, priority=PRIORITY
+    )
     cmds = device_commands(emu)
-    assert rep.stop_reason == "completed" and len(cmds) >= 50
+    assert rep.stop_reason == "completed", rep.stop_reason
+    assert len(cmds) == rep.periods >= 50  # every period's command reached the device, none twice
     assert any(c[0].on for c in cmds)
     assert all(ENV.contains(c) for c in cmds)
     assert emu.commands[-1].kind == "stop" and not emu.stimulating
@@ -139,10 +136,14 @@ def test_stimulation_stops_within_one_period_when_the_controller_dies(emu):
     dev.open()
     ctrl = Dying()
     with pytest.raises(RuntimeError, match="controller died"):
-        run_realtime(ctrl, dev, lambda t: 0.8, duration=2.0, sensor=VirtualDevice(S), handle_signals=False)
+        run_realtime(
+            ctrl, dev, lambda t: 0.8, duration=2.0, sensor=VirtualDevice(S), handle_signals=False, priority=PRIORITY
+        )
     assert any(c[0].on for c in device_commands(emu))
     last = emu.commands[-1]
-    assert last.kind == "stop" and last.t - ctrl.died_at <= STOP_BOUND
+    assert last.kind == "stop"
+    if PRIORITY is not None:
+        assert last.t - ctrl.died_at <= STOP_BOUND  # both clocks are the machine's monotonic clock
 
 
 def test_disconnect_is_detected_and_reported(emu):
@@ -157,16 +158,21 @@ def test_disconnect_is_detected_and_reported(emu):
 
     threading.Thread(target=pull).start()
     sup = Supervisor(make_controller("pid", S), ENV)
-    rep = run_realtime(sup, dev, lambda t: 0.8, duration=3.0, sensor=VirtualDevice(S), handle_signals=False)
+    rep = run_realtime(
+        sup, dev, lambda t: 0.8, duration=3.0, sensor=VirtualDevice(S), handle_signals=False, priority=PRIORITY
+    )
     assert rep.stop_reason.startswith("device_error") and "no acknowledgement" in rep.stop_reason
     assert any(e == "device:disconnect" for _, e in rep.events)
+    assert "at" in pulled, "the link failed before the cable was pulled"
+    assert rep.stop_requested_at > pulled["at"]
+    # the first command after the pull (within one period) times out after ack_timeout
     assert rep.stop_requested_at - pulled["at"] <= dev.ack_timeout + 2 * PERIOD
     with pytest.raises(StimulatorError):
         dev.send((OFF, OFF))
 
 
 def test_a_silent_port_fails_to_open_in_bounded_time():
-    with RehaStim2Emulator() as silent:
+    with EmulatorProcess() as silent:
         silent.disconnect()
         dev = RehaStim2Device(silent.port, connect_timeout=0.3)
         t = time.monotonic()
@@ -226,9 +232,12 @@ def test_sigterm_stops_the_device_within_one_period(emu, tmp_path):
     assert rep["stop_reason"] == "signal:SIGTERM" and rep["commands_inside_envelope"]
 
 
-def test_emulator_framing_stuffing_checksum_and_errors(emu):
-    import os
+def test_emulator_framing_stuffing_checksum_and_errors():
+    with RehaStim2Emulator() as emu:  # in this process: the test plays the PC on the pty's slave side
+        _framing(emu)
 
+
+def _framing(emu):
     # data bytes that must be stuffed (0x0F = 15 mA, 0xF0 = 240 us) arrive intact
     while not emu.connected:  # play the PC by hand: the emulator sends Init until it gets an InitAck
         os.write(emu.slave, packet_construction(0, "InitAck", [0]))
@@ -250,8 +259,6 @@ def test_emulator_framing_stuffing_checksum_and_errors(emu):
 
 
 def test_emulated_device_watchdog_stops_a_silent_pc():
-    import os
-
     with RehaStim2Emulator(watchdog_timeout=0.2) as emu:
         while not emu.connected:
             os.write(emu.slave, packet_construction(0, "InitAck", [0]))

@@ -145,7 +145,8 @@ def calibrate(
     if abs(e_mean - r_mean) < MIN_SEPARATION_SD * noise:
         raise ValueError(
             f"calibration: rest ({r_mean:.4g}) and extension ({e_mean:.4g}) differ by less than "
-            f"{MIN_SEPARATION_SD:g} noise sd ({noise:.3g}): did the knee move between the postures, and stay still in each?"
+            f"{MIN_SEPARATION_SD:g} noise sd ({noise:.3g}): "
+            "did the knee move between the postures, and stay still in each?"
         )
     try:
         return Calibration(

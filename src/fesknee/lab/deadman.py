@@ -30,12 +30,12 @@ Examples
 
 from __future__ import annotations
 
-import contextlib
 import math
-import os
 import threading
 import time
 from collections.abc import Callable
+
+from . import sched
 
 __all__ = ["DeadMan"]
 
@@ -55,6 +55,7 @@ class DeadMan:
     Attributes
     ----------
     tripped_at : clock time of the trip [s], or ``None``
+    deadline : clock time [s] of the deadline the trip enforced (last beat + timeout), or ``None``
     stop_sent_at : clock time when the emergency stop had been sent [s], or ``None``
     last_beat : clock time of the last beat [s]
     """
@@ -74,9 +75,11 @@ class DeadMan:
         self.on_trip, self.priority = on_trip, priority
         self.last_beat = clock()
         self.tripped_at: float | None = None
+        self.deadline: float | None = None
         self.stop_sent_at: float | None = None
         self.error: str | None = None
         self._done = threading.Event()
+        self._wake = threading.Event()  # the deadline moved earlier (or close): look again
         self._thread = threading.Thread(target=self._watch, name="fesknee-deadman", daemon=True)
 
     @property
@@ -93,31 +96,35 @@ class DeadMan:
     def beat(self, grace: float = 0.0) -> None:
         """The loop is alive. ``grace`` [s] extends the next deadline: the loop is about to wait for
         the stimulator's acknowledgement, which has its own deadline (the driver's)."""
-        self.last_beat = self.clock() + grace
+        new = self.clock() + grace
+        earlier = new < self.last_beat  # after a grace: the monitor sleeps towards a later deadline
+        self.last_beat = new
+        if earlier:
+            self._wake.set()
 
     def close(self) -> None:
         """Stop watching."""
         self._done.set()
+        self._wake.set()
         if self._thread.is_alive() and self._thread is not threading.current_thread():
             self._thread.join(timeout=1.0)
 
     def _watch(self) -> None:
-        if self.priority is not None:
-            with contextlib.suppress(AttributeError, OSError, ValueError):
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(self.priority)))
+        sched.set_fifo(self.priority)
         while not self._done.is_set():
+            self._wake.clear()  # before reading the beat: a beat after the read sets it again
             due = self.last_beat + self.timeout
             left = due - self.clock()
             if left > 0:
-                self._done.wait(min(left, 0.05))
+                self._wake.wait(left)
                 continue
-            self._trip()
+            self._trip(due)
             return
 
-    def _trip(self) -> None:
+    def _trip(self, due: float) -> None:
         now = self.clock()
         t_run = now - self.epoch
-        self.tripped_at = now
+        self.deadline, self.tripped_at = due, now
         try:
             stop = getattr(self.stimulator, "emergency_stop", None)
             if stop is not None:

@@ -23,6 +23,12 @@ data | 0x0F``, the checksum a CRC-8 of the (stuffed) payload, data bytes in
 :attr:`RehaStim2Emulator.frames`, every stimulation command in
 :attr:`RehaStim2Emulator.commands`.
 
+A device is hardware: it never waits for the PC's process. :class:`EmulatorProcess` runs the
+emulator in a process of its own (under ``SCHED_FIFO`` when allowed) with the same attributes, read
+from the child; that is how the tests and benchmarks drive it -- a thread beside the loop would
+share its GIL with pysciencemode's busy wait for each acknowledgement. Linux's monotonic clock is
+the machine's, so the device's time stamps compare with the loop's.
+
 Run it alone with ``fesknee emulate rehastim2 [--record FILE.jsonl]``: it prints the port and
 the ``fesknee run`` line to use (see ``docs/lab.md``).
 """
@@ -33,6 +39,8 @@ import contextlib
 import json
 import os
 import select
+import subprocess
+import sys
 import threading
 import time
 import tty
@@ -275,3 +283,184 @@ class RehaStim2Emulator:
             self._send("StopChannelListModeAck", [0])
         else:
             self._send("UnknownCommand", [0])
+
+
+class EmulatorProcess:
+    """A :class:`RehaStim2Emulator` in a process of its own (see the module docstring).
+
+    Parameters
+    ----------
+    init_interval, watchdog_timeout, record : as :class:`RehaStim2Emulator`
+    priority : ``SCHED_FIFO`` priority of the device process (``None``: the normal scheduler);
+        above the loop's by default: hardware does not wait for the PC
+
+    Attributes
+    ----------
+    port : the pseudo-terminal to open (after :meth:`start`)
+    realtime : the device process runs under ``SCHED_FIFO``
+
+    ``commands``, ``frames``, ``connected``, ``mode``, ``channels``, ``frequency`` and
+    ``stimulating`` are the child's, fetched on each access (what arrived since the last one).
+    """
+
+    def __init__(self, init_interval: float = 0.05, watchdog_timeout: float = 1.5, record=None, priority=20):
+        self._args = (init_interval, watchdog_timeout, None if record is None else str(record), priority)
+        self._proc: subprocess.Popen | None = None
+        self._commands: list[StimCommand] = []
+        self._frames: list[Frame] = []
+        self._state: dict = {}
+        self._lock = threading.Lock()
+        self.port: str | None = None
+        self.realtime = False
+
+    def start(self) -> EmulatorProcess:
+        """Start the device process; returns when its port is open."""
+        code = "from fesknee.lab.emulator import _device_main; _device_main()"
+        self._proc = subprocess.Popen(
+            [sys.executable, "-c", code, json.dumps(self._args)],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            text=True,
+            bufsize=1,
+        )
+        line = self._proc.stdout.readline()
+        if not line:
+            self.close()
+            raise RuntimeError("the RehaStim2 emulator process did not start")
+        msg = json.loads(line)
+        self.port, self.realtime = msg["port"], msg["realtime"]
+        return self
+
+    def _ask(self, *request):
+        with self._lock:
+            self._proc.stdin.write(json.dumps(request) + "\n")
+            self._proc.stdin.flush()
+            line = self._proc.stdout.readline()
+        if not line:
+            raise EOFError("the RehaStim2 emulator process has ended")
+        return json.loads(line)
+
+    def refresh(self) -> None:
+        """Fetch what the device received since the last call (nothing once closed)."""
+        if self._proc is None:
+            return
+        new = self._ask("since", len(self._commands), len(self._frames))
+        self._commands += [_command(c) for c in new["commands"]]
+        self._frames += [Frame(**f) for f in new["frames"]]
+        self._state = new["state"]
+
+    def _now(self, key: str):
+        self.refresh()
+        return self._state[key]
+
+    @property
+    def connected(self) -> bool:
+        """The PC answered the device's Init."""
+        return self._now("connected")
+
+    @property
+    def mode(self) -> str:
+        """``start``, ``initialized`` or ``stimulating``."""
+        return self._now("mode")
+
+    @property
+    def channels(self) -> list[int]:
+        """The channels of the last InitChannelListMode."""
+        return self._now("channels")
+
+    @property
+    def frequency(self) -> float | None:
+        """The main stimulation frequency of the last InitChannelListMode [Hz]."""
+        return self._now("frequency")
+
+    @property
+    def commands(self) -> list[StimCommand]:
+        """Every stimulation command the device understood."""
+        self.refresh()
+        return list(self._commands)
+
+    @property
+    def frames(self) -> list[Frame]:
+        """Every frame the device received."""
+        self.refresh()
+        return list(self._frames)
+
+    @property
+    def stimulating(self) -> bool:
+        """True when the last stimulation command delivers current and was not stopped since."""
+        cmds = self.commands
+        return bool(cmds) and cmds[-1].stimulating
+
+    def wait_for(self, predicate, timeout: float = 2.0) -> bool:
+        """Wait until ``predicate(self)`` holds (polling every ms); True if it did."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if predicate(self):
+                return True
+            time.sleep(0.001)
+        return bool(predicate(self))
+
+    def disconnect(self) -> None:
+        """Pull the cable (see :meth:`RehaStim2Emulator.disconnect`)."""
+        self._ask("disconnect")
+
+    def close(self) -> None:
+        """Stop the device process (what it received stays readable here)."""
+        if self._proc is None:
+            return
+        with contextlib.suppress(OSError, EOFError, ValueError):
+            self.refresh()
+            self._ask("close")
+        proc, self._proc = self._proc, None
+        try:
+            proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=5)
+        for f in (proc.stdin, proc.stdout):
+            with contextlib.suppress(OSError):
+                f.close()
+
+    def __enter__(self):
+        return self.start()
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def _command(d: dict) -> StimCommand:
+    """A :class:`StimCommand` from its JSON form (channel numbers were keys: strings)."""
+    chans = {int(k): tuple(v) for k, v in d["channels"].items()}
+    return StimCommand(d["t"], d["kind"], chans, d["frequency"], d["accepted"])
+
+
+def _device_main() -> None:  # pragma: no cover - the child of EmulatorProcess
+    """The device process: the emulator, and one JSON line of answer per request line on stdin."""
+    from .sched import set_fifo
+
+    init_interval, watchdog_timeout, record, priority = json.loads(sys.argv[1])
+    realtime = set_fifo(priority) is not None  # before the device thread starts: it inherits the policy
+    emu = RehaStim2Emulator(init_interval, watchdog_timeout, record).start()
+
+    def answer(obj) -> None:
+        sys.stdout.write(json.dumps(obj) + "\n")
+        sys.stdout.flush()
+
+    answer({"port": emu.port, "realtime": realtime})
+    try:
+        for line in sys.stdin:
+            op, *args = json.loads(line)
+            if op == "since":
+                with emu._lock:
+                    commands = [asdict(c) for c in emu.commands[args[0] :]]
+                frames = [asdict(f) for f in emu.frames[args[1] :]]
+                state = {k: getattr(emu, k) for k in ("connected", "mode", "channels", "frequency")}
+                answer({"commands": commands, "frames": frames, "state": state})
+            elif op == "disconnect":
+                emu.disconnect()
+                answer(True)
+            elif op == "close":
+                answer(True)
+                break
+    finally:
+        emu.close()

@@ -9,16 +9,17 @@ channel, ``rate`` Hz, a ``source_id`` so that inlets recover it) until ``duratio
 * ``mode="sine"``: a known trajectory, 90 - 30 sin(2 pi 0.2 t) deg.
 
 ``stop_after`` ends the stream early (a lost sensor), ``pause=(t, d)`` stops sending for ``d`` s
-at ``t`` (a stalled one); ``priority`` runs it under SCHED_FIFO; ``log`` writes every sample sent as ``timestamp,value`` lines (to check
-what the loop recorded). ``fesknee emulate knee`` runs it from the command line.
+at ``t`` (a stalled one); ``priority`` runs it under SCHED_FIFO; ``log`` writes every sample sent as
+``timestamp,value`` lines (to check what the loop recorded). ``fesknee emulate knee`` runs it from the command line.
 """
 
 from __future__ import annotations
 
 import math
-import os
 import signal
 import time
+
+from . import sched
 
 __all__ = ["stream_knee", "sine_deg"]
 
@@ -54,10 +55,7 @@ def stream_knee(
     if not (math.isfinite(rate) and 1 <= rate <= 5000):
         raise ValueError(f"rate must be within [1, 5000] Hz, got {rate}")
     if priority:  # a sensor is hardware in the lab: do not let a loaded machine starve it
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
-        except (AttributeError, OSError):
-            pass
+        sched.set_fifo(priority)
     info = pylsl.StreamInfo(name, "Angle", 1, rate, "double64", f"fesknee-knee-{name}")
     ch = info.desc().append_child("channels").append_child("channel")
     ch.append_child_value("label", "knee_flexion")

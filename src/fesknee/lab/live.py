@@ -21,6 +21,7 @@ Examples
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import multiprocessing as mp
@@ -111,10 +112,8 @@ class LiveView:
             self._proc.join(timeout=5)
         del self._ring
         self._shm.close()
-        try:
+        with contextlib.suppress(FileNotFoundError):
             self._shm.unlink()
-        except FileNotFoundError:
-            pass
 
 
 def _serve(shm_name: str, port: int, title: str, conn) -> None:  # pragma: no cover - runs in the child
@@ -126,10 +125,9 @@ def _serve(shm_name: str, port: int, title: str, conn) -> None:  # pragma: no co
 
     import plotly
 
-    try:  # never compete with the loop: the normal scheduler, whatever the parent ran under
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-    except (AttributeError, OSError):
-        pass
+    from .sched import set_normal
+
+    set_normal()  # never compete with the loop: the normal scheduler, whatever the parent ran under
     shm = shared_memory.SharedMemory(name=shm_name)
     n = len(COLUMNS)
     ring = np.ndarray((HISTORY, n), dtype=np.float64, buffer=shm.buf, offset=_HEAD + _STATUS)
@@ -211,7 +209,8 @@ const lay = (title, y) => ({title: {text: title, font: {size: 14}}, margin: {l: 
 Plotly.newPlot("angle", [{x: [], y: [], name: "measured knee flexion", line: {color: "#1f77b4"}},
   {x: [], y: [], name: "reference", line: {color: "#d62728", dash: "dash"}}],
   lay("knee angle (flexion; 0 = full extension, 90 = rest)", "angle [deg]"));
-Plotly.newPlot("stim", [{x: [], y: [], name: "quadriceps current [mA]"}, {x: [], y: [], name: "hamstrings current [mA]"},
+Plotly.newPlot("stim", [{x: [], y: [], name: "quadriceps current [mA]"},
+  {x: [], y: [], name: "hamstrings current [mA]"},
   {x: [], y: [], name: "quadriceps pulse width / 10 [us]", line: {dash: "dot"}},
   {x: [], y: [], name: "hamstrings pulse width / 10 [us]", line: {dash: "dot"}}],
   lay("stimulation delivered (after the envelope)", "mA, us/10"));
@@ -234,7 +233,10 @@ async function tick() {
       document.getElementById("loop").textContent = "loop: t = " + (last[ix.t_s] || 0).toFixed(2) + " s, latency " +
         (last[ix.latency_ms] === null ? "-" : last[ix.latency_ms].toFixed(2)) + " ms";
     }
-    if (d.status_seq !== lastSeq) { lastSeq = d.status_seq; if (d.status) document.getElementById("events").textContent = "last events: " + d.status; }
+    if (d.status_seq !== lastSeq) {
+      lastSeq = d.status_seq;
+      if (d.status) document.getElementById("events").textContent = "last events: " + d.status;
+    }
     const now = performance.now();
     updates.push(now); updates = updates.filter(u => now - u < 1000);
     document.getElementById("rate").textContent = "page updates: " + updates.length + " /s";

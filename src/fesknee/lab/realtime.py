@@ -10,7 +10,8 @@ view, an LSL outlet). It measures each period's jitter, work, and the sensor-to-
 
 Before the clock starts, one step is taken and discarded (the step is pure: it only loads what the
 controller lazily needs) and the garbage collector's objects are frozen. The loop can run under
-SCHED_FIFO (``priority``). SIGTERM, SIGINT and the appearance of ``stop_file`` end the run at the
+SCHED_FIFO (``priority``), and then so does every Python thread of its process
+(:mod:`fesknee.lab.sched`). SIGTERM, SIGINT and the appearance of ``stop_file`` end the run at the
 next period; every exit goes through ``finally: stimulator.stop(); stimulator.close()``. A loop
 that stops beating (a hung step) is stopped by the dead-man within one period of the missed beat;
 in the main thread its step is then interrupted (:class:`LoopHung`). A ``SIGKILL`` leaves only the
@@ -53,6 +54,7 @@ import numpy as np
 from ..control.base import INFO_KEYS, Measurement
 from ..safety.faults import FaultyController, SensorFaults, as_faults
 from ..safety.supervisor import Supervisor
+from . import sched
 from .deadman import DeadMan
 
 __all__ = [
@@ -95,8 +97,13 @@ class RealtimeReport:
         ``device_error: ...`` or ``exception: ...``
     stop_requested_at, stopped_at : clock times [s] of the stop request and of the stop sent to
         the stimulator (``None`` for a completed run's request)
-    deadman : the dead-man's trip: ``tripped``, ``at_s`` (run time), ``since_last_beat_ms``,
-        ``stop_sent_ms`` (trip to stop sent), ``timeout_ms``; empty without a dead-man
+    epoch : clock time [s] of run time 0 (to compare with the clock of another process: Linux's
+        monotonic clock is the machine's)
+    realtime : the loop ran under ``SCHED_FIFO`` (and so did every Python thread of its process)
+    deadman : the dead-man's trip: ``tripped``, ``timeout_ms``, and after a trip ``at_s`` (run
+        time), ``deadline_s`` (run time of the deadline it enforced: last beat + timeout),
+        ``late_ms`` (trip - deadline), ``since_last_beat_ms``, ``stop_sent_ms`` (trip to stop
+        sent); empty without a dead-man
     """
 
     periods: int = 0
@@ -110,6 +117,8 @@ class RealtimeReport:
     stop_reason: str = ""
     stop_requested_at: float | None = None
     stopped_at: float | None = None
+    epoch: float | None = None
+    realtime: bool = False
     deadman: dict = field(default_factory=dict)
 
     @property
@@ -157,21 +166,9 @@ class RealtimeReport:
             "events": dict(Counter(e for _, e in self.events)),
             "stop_reason": self.stop_reason,
             "stop_latency_s": self.stop_latency_s,
+            "realtime": self.realtime,
             "deadman": self.deadman,
         }
-
-
-def _set_fifo(priority, report):
-    """Switch the calling thread to SCHED_FIFO; the previous (policy, param) or ``None``."""
-    if priority is None:
-        return None
-    try:
-        old = (os.sched_getscheduler(0), os.sched_getparam(0))
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
-        return old
-    except (AttributeError, OSError, ValueError):
-        report.events.append((0.0, "loop:no_realtime_priority"))
-        return None
 
 
 @dataclass(frozen=True)
@@ -315,7 +312,13 @@ def run_realtime(
         previous[signal.SIGUSR1] = signal.signal(signal.SIGUSR1, on_hung)
     old_switch = sys.getswitchinterval()
     sys.setswitchinterval(min(old_switch, 0.0005))  # the dead-man and the devices' threads get the GIL quickly
-    old_policy = _set_fifo(priority, report)
+    old_policy = sched.set_fifo(priority)
+    if priority is not None and old_policy is None:
+        report.events.append((0.0, "loop:no_realtime_priority"))
+    # every Python thread of the process shares the GIL with the loop and the dead-man: none may
+    # hold it while the kernel runs another process (see fesknee.lab.sched)
+    raised = sched.raise_threads(priority) if old_policy is not None else []
+    report.realtime = old_policy is not None
     n = int(round(duration / period))
     monitor: DeadMan | None = None
     ack_grace = float(getattr(stimulator, "ack_timeout", 0.0) or 0.0)
@@ -340,6 +343,7 @@ def run_realtime(
         gc.collect()
         gc.freeze()  # what exists now is never scanned again: shorter collections inside the loop
         t0 = clock()
+        report.epoch = t0
         for x in (sensor, *observers):
             if hasattr(x, "sync"):
                 x.sync(t0)
@@ -458,8 +462,8 @@ def run_realtime(
             stimulator.close()
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
-            if old_policy is not None:
-                os.sched_setscheduler(0, *old_policy)
+            sched.restore(raised)
+            sched.restore(old_policy)
             sys.setswitchinterval(old_switch)
             gc.unfreeze()
             report.stop_reason = request.get("reason", "completed")
@@ -469,6 +473,8 @@ def run_realtime(
                 if monitor.tripped:
                     report.deadman.update(
                         at_s=monitor.tripped_at - t0,
+                        deadline_s=monitor.deadline - t0,
+                        late_ms=1e3 * (monitor.tripped_at - monitor.deadline),
                         since_last_beat_ms=1e3 * (monitor.tripped_at - monitor.last_beat),
                         stop_sent_ms=1e3 * ((monitor.stop_sent_at or monitor.tripped_at) - monitor.tripped_at),
                         error=monitor.error,

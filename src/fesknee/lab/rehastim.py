@@ -30,6 +30,7 @@ from __future__ import annotations
 import contextlib
 import io
 import math
+import select
 import threading
 import time
 
@@ -37,16 +38,36 @@ from ..model.stimulation import Stim
 from ..safety.envelope import Command, Envelope
 from .realtime import StimulatorError
 
+WAIT_SLICE = 0.002
+"""Longest block of one wait for the port [s] (then the port is checked again: it may have been
+closed under the wait by the acknowledgement deadline)."""
+
 
 def _rehastim2_class():
     from pysciencemode import Rehastim2
 
     class _Rehastim2(Rehastim2):
-        """pysciencemode's Rehastim2, telling ``holder`` about itself before it waits for the device."""
+        """pysciencemode's Rehastim2, telling ``holder`` about itself before it waits for the device,
+        and *blocking* until the device's bytes arrive instead of spinning.
+
+        pysciencemode reads a packet by polling ``port.inWaiting()`` in a loop that never sleeps. In a
+        real-time loop (SCHED_FIFO) that busy wait keeps a core from every normal process and shares
+        the GIL with the loop's other threads for as long as the device takes to answer. Here each
+        read first waits in ``select`` for the first byte (the kernel wakes the thread when it
+        arrives), then lets pysciencemode's own reader take the packet.
+        """
 
         def __init__(self, port, holder):
             holder.append(self)
             super().__init__(port, show_log=False)
+
+        def _read_packet(self):
+            port = self.port
+            while not port.in_waiting:
+                if not port.is_open:  # closed by the deadline: the waiting call fails
+                    raise OSError("the port was closed")
+                select.select([port.fileno()], [], [], WAIT_SLICE)
+            return super()._read_packet()
 
     return _Rehastim2
 
@@ -94,16 +115,24 @@ class RehaStim2Device:
         self.tripped_at: float | None = None
         self._deadline: float | None = None
         self._done = threading.Event()
+        self._cv = threading.Condition()
         self._monitor = threading.Thread(target=self._watch, name="rehastim2-ack-deadline", daemon=True)
 
     # -- the deadline on every call -------------------------------------------------------------
 
     def _watch(self) -> None:
-        while not self._done.is_set():
-            d = self._deadline
-            if d is not None and time.monotonic() > d:
+        """Sleeps until a call's deadline (woken when a call starts or ends); aborts a late call."""
+        with self._cv:
+            while not self._done.is_set():
+                d = self._deadline
+                if d is None:
+                    self._cv.wait()
+                    continue
+                left = d - time.monotonic()
+                if left > 0:
+                    self._cv.wait(left)
+                    continue
                 self._abort()
-            time.sleep(0.002)
 
     def _abort(self) -> None:
         """Make the waiting pysciencemode call fail: mark the link down, close the port under it."""
@@ -124,7 +153,9 @@ class RehaStim2Device:
             raise StimulatorError(f"RehaStim2 on {self.port}: stopped by the dead-man; no command is sent any more")
         if self._broken:
             raise StimulatorError(f"RehaStim2 on {self.port}: the link is down")
-        self._deadline = time.monotonic() + timeout
+        with self._cv:
+            self._deadline = time.monotonic() + timeout
+            self._cv.notify()
         try:
             fn()
         except Exception as exc:  # noqa: BLE001 -- a closed port, a serial error, pysciencemode's RuntimeError
@@ -134,7 +165,9 @@ class RehaStim2Device:
                 f"{1e3 * timeout:.0f} ms ({type(exc).__name__}: {exc})"
             ) from None
         finally:
-            self._deadline = None
+            with self._cv:
+                self._deadline = None
+                self._cv.notify()
         if self._broken:
             raise StimulatorError(
                 f"RehaStim2 on {self.port}: no acknowledgement of {what} within {1e3 * timeout:.0f} ms"
@@ -206,7 +239,9 @@ class RehaStim2Device:
 
     def close(self) -> None:
         """Stop pysciencemode's threads and close the port (after :meth:`stop`)."""
-        self._done.set()
+        with self._cv:
+            self._done.set()
+            self._cv.notify()
         dev = self._dev or (self._holder[0] if self._holder else None)
         if dev is None:
             return

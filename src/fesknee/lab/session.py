@@ -26,6 +26,7 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from . import sched
 from .realtime import RealtimeReport, StimulatorError, run_realtime
 
 __all__ = ["RunOptions", "SessionResult", "EXIT_CODES", "DEVICES", "MAX_DURATION_S", "outcome", "run_session"]
@@ -232,7 +233,7 @@ def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionRe
     opened: list = []
     observers: list = []
     recorder = None
-    old_policy = _fifo(o.priority)  # the sensor's and the stimulator's threads inherit the loop's priority
+    old_policy = sched.set_fifo(o.priority or None)  # the sensor's and the stimulator's threads inherit it
     try:
         if scheme != "virtual":
             sensor.open()
@@ -307,8 +308,7 @@ def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionRe
             parquet = recorder.close()
         for x in reversed(opened):
             x.close()
-        if old_policy is not None:
-            os.sched_setscheduler(0, *old_policy)
+        sched.restore(old_policy)
     code, verdict = outcome(rep, o.max_fallback)
     delivered = stim.commands if isinstance(stim, VirtualDevice) else getattr(stim, "sent", [])
     summary = {
@@ -338,18 +338,6 @@ def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionRe
     if p["report"] is not None:
         p["report"].write_text(text + "\n")
     return SessionResult(code, verdict, summary)
-
-
-def _fifo(priority: int):
-    """SCHED_FIFO for the calling thread (threads it starts inherit it); the old policy or ``None``."""
-    if not priority:
-        return None
-    try:
-        old = (os.sched_getscheduler(0), os.sched_getparam(0))
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
-        return old
-    except (AttributeError, OSError, ValueError):
-        return None
 
 
 def _json_ready(v):

@@ -205,16 +205,38 @@ class LineFormat:
 
 class ClockMap:
     """Maps a sensor's time stamps to the loop's clock: offset = the smallest (arrival - stamp)
-    seen, i.e. the least-delayed sample (drift between the clocks is not modelled)."""
+    seen, i.e. the least-delayed sample (drift between the clocks is not modelled).
+
+    :meth:`samples` first learns from every sample of a batch, then maps them all with the one
+    offset: the gaps between the samples of a batch are the sensor's own, whatever the delays of
+    their arrivals, and no sample is mapped later than it arrived.
+
+    Examples
+    --------
+    >>> cm = ClockMap()
+    >>> [round(s.time, 3) for s in cm.samples([(1.00, 10.05, 0.0), (1.01, 10.03, 0.0)])]
+    [10.02, 10.03]
+    """
 
     def __init__(self):
         self.offset: float | None = None
 
-    def __call__(self, stamp: float | None, arrival: float) -> float:
-        """The loop-clock time of a sample stamped ``stamp`` (sensor clock) arriving at ``arrival``."""
+    def learn(self, stamp: float | None, arrival: float) -> None:
+        """Take a sample stamped ``stamp`` (sensor clock) that arrived at ``arrival`` into account."""
         if stamp is None or not math.isfinite(stamp):
-            return arrival
+            return
         d = arrival - stamp
         if self.offset is None or d < self.offset:
             self.offset = d
+
+    def __call__(self, stamp: float | None, arrival: float) -> float:
+        """The loop-clock time of a sample (its arrival when it has no stamp or nothing is learnt)."""
+        if stamp is None or not math.isfinite(stamp) or self.offset is None:
+            return arrival
         return stamp + self.offset
+
+    def samples(self, raw) -> list[Sample]:
+        """(stamp or ``None``, arrival, value) triples as :class:`Sample` objects, oldest first."""
+        for stamp, arrival, _ in raw:
+            self.learn(stamp, arrival)
+        return [Sample(self(st, a), v, math.nan if st is None else st) for st, a, v in raw]

@@ -4,9 +4,10 @@
 ``channel`` of each sample, and maps the outlet's time stamps to the loop's clock with the inlet's
 ``time_correction`` (measured before the run, refreshed every ``correction_interval`` s by a
 background thread; LSL's ``local_clock`` is the monotonic clock the loop runs on). A stream that
-sends nothing for ``lost_after`` s is *lost* (event ``sensor:lsl_lost``; the supervisor already
-sees dropouts and falls back); the background thread resolves it again and opens a new inlet
-(``sensor:lsl_reconnected``). The stream must send at least one sample per control period.
+sends nothing for ``lost_after`` s (none pulled, none waiting in the inlet) is *lost* (event
+``sensor:lsl_lost``; the supervisor already sees dropouts and falls back); the background thread
+resolves it again and opens a new inlet (``sensor:lsl_reconnected``). The stream must send at
+least one sample per control period.
 
 Examples
 --------
@@ -18,6 +19,7 @@ ValueError: lsl sensor: give the stream's name (lsl:NAME) or its type (lsl:?type
 
 from __future__ import annotations
 
+import contextlib
 import math
 import threading
 import time
@@ -88,7 +90,8 @@ class LSLSensor(StreamSensor):
 
         if self.channel >= info.channel_count():
             raise SensorError(
-                f"lsl stream '{info.name()}' has {info.channel_count()} channel(s): channel {self.channel} does not exist"
+                f"lsl stream '{info.name()}' has {info.channel_count()} channel(s): "
+                f"channel {self.channel} does not exist"
             )
         inlet = pylsl.StreamInlet(info, max_buflen=1, recover=True)
         inlet.open_stream(timeout)
@@ -120,7 +123,7 @@ class LSLSensor(StreamSensor):
         next_correction = time.monotonic() + self.correction_interval
         while not self._done.wait(0.02):
             now = time.monotonic()
-            if not self.lost and now - self._last_arrival > self.lost_after:
+            if not self.lost and now - self._last_arrival > self.lost_after and not self._waiting():
                 self.lost = True
                 self.event("sensor:lsl_lost")
             if self.lost:
@@ -133,18 +136,23 @@ class LSLSensor(StreamSensor):
                         self.lost = False
                         self.event("sensor:lsl_reconnected")
                         if old is not None:
-                            try:
+                            with contextlib.suppress(Exception):  # the old link is gone anyway
                                 old.close_stream()
-                            except Exception:  # noqa: BLE001,S110 -- the old link is gone anyway
-                                pass
                 except Exception:  # noqa: BLE001,S112 -- keep trying while the run lasts
                     continue
             elif now >= next_correction and self._inlet is not None:
-                try:
+                with contextlib.suppress(Exception):  # keep the last correction
                     self.correction = self._inlet.time_correction(0.1)
-                except Exception:  # noqa: BLE001,S110 -- keep the last correction
-                    pass
                 next_correction = now + self.correction_interval
+
+    def _waiting(self) -> bool:
+        """Samples wait in the inlet: the stream is alive, the loop has not pulled them (a late
+        period is not a lost stream)."""
+        inlet = self._inlet
+        try:
+            return inlet is not None and inlet.samples_available() > 0
+        except Exception:  # noqa: BLE001 -- a lost inlet
+            return False
 
     def poll(self) -> list[Sample]:
         """The samples pulled since the last call (never blocks)."""
@@ -168,10 +176,8 @@ class LSLSensor(StreamSensor):
         if self._thread is not None:
             self._thread.join(timeout=2.0)
         if self._inlet is not None:
-            try:
+            with contextlib.suppress(Exception):
                 self._inlet.close_stream()
-            except Exception:  # noqa: BLE001,S110
-                pass
             self._inlet = None
 
 

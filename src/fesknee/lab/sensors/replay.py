@@ -7,11 +7,15 @@ run have passed, so a session can be rehearsed on recorded data. Files:
   (hip, knee and ankle labels with ``markers=HIP,KNEE,ANKLE``), in fesknee degrees;
 * ``.csv`` -- a ``time`` column [s] and ``theta_deg`` (or the column named by ``column=``);
 * ``.xdf`` -- the stream named ``stream=`` (or of type ``type=``), channel ``channel=``, read with
-  pyxdf; its values are the sensor's raw values (give a calibration unless they are degrees).
+  pyxdf (clocks synchronised, time stamps dejittered: its defaults); its values are the sensor's
+  raw values (give a calibration unless they are degrees). A file damaged inside a chunk, or whose
+  stream footer counts other samples than it holds, is refused; one cut between chunks (a recorder
+  that crashed) reads as the shorter recording it is.
 """
 
 from __future__ import annotations
 
+import logging
 import time
 from pathlib import Path
 
@@ -56,10 +60,17 @@ def load_angle(path: str | Path, **options) -> tuple[np.ndarray, np.ndarray]:
         import pyxdf
 
         want_name, want_type = options.get("stream"), options.get("type")
+        errors = _Errors()
+        log = logging.getLogger("pyxdf")
+        log.addHandler(errors)
         try:
             streams, _ = pyxdf.load_xdf(str(path))
         except Exception as exc:  # noqa: BLE001 -- pyxdf raises plain exceptions on bad files
             raise SensorError(f"replay: {path}: not a readable XDF file ({exc})") from None
+        finally:
+            log.removeHandler(errors)
+        if errors.messages:  # pyxdf skips a corrupt chunk (a file cut inside one) with an error
+            raise SensorError(f"replay: {path}: the XDF file is damaged ({errors.messages[0]})")
 
         def field(s, k):
             return (s["info"].get(k) or [""])[0]
@@ -81,6 +92,12 @@ def load_angle(path: str | Path, **options) -> tuple[np.ndarray, np.ndarray]:
         if data.ndim != 2 or not 0 <= ch < data.shape[1]:
             raise SensorError(f"replay: {path}: stream '{field(s, 'name')}' has no channel {ch}")
         t, v = np.asarray(s["time_stamps"], float), data[:, ch]
+        footer = s.get("footer") or {}
+        count = ((footer.get("info") or {}).get("sample_count") or [None])[0]
+        if count is not None and int(count) != len(t):
+            raise SensorError(
+                f"replay: {path}: stream '{field(s, 'name')}' has {len(t)} samples, its footer says {count}"
+            )
     else:
         raise SensorError(f"replay: {path}: unknown file type '{suffix}' (give a .c3d, .csv or .xdf file)")
     if len(t) < 2 or not np.all(np.isfinite(t)) or not np.all(np.diff(t) > 0):
@@ -88,6 +105,17 @@ def load_angle(path: str | Path, **options) -> tuple[np.ndarray, np.ndarray]:
             f"replay: {path}: the time column must be finite and strictly increasing (2 samples at least)"
         )
     return t, v
+
+
+class _Errors(logging.Handler):
+    """Collects the errors pyxdf logs while it reads a file."""
+
+    def __init__(self):
+        super().__init__(logging.ERROR)
+        self.messages: list[str] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.messages.append(record.getMessage())
 
 
 class ReplaySensor(StreamSensor):

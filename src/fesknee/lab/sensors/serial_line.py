@@ -29,6 +29,10 @@ class SerialSensor(StreamSensor):
     baud : baud rate [bit/s]
     fmt : the line format
     calibration, spec : see :class:`~fesknee.lab.sensors.base.StreamSensor`
+
+    Attributes
+    ----------
+    received, bad_lines : samples parsed, and lines refused, since :meth:`open`
     """
 
     name = "serial"
@@ -41,7 +45,8 @@ class SerialSensor(StreamSensor):
         super().__init__(calibration, spec or f"serial:{port}")
         self.port, self.baud, self.fmt = port, baud, fmt or LineFormat()
         self.bad_lines = 0
-        self._queue: deque[Sample] = deque(maxlen=10000)
+        self.received = 0
+        self._queue: deque[tuple[float | None, float, float]] = deque(maxlen=10000)  # (stamp, arrival, value)
         self._serial = None
         self._done = threading.Event()
         self._thread: threading.Thread | None = None
@@ -80,14 +85,15 @@ class SerialSensor(StreamSensor):
                     self.bad_lines += 1
                     self.event("sensor:bad_line")
                     continue
-                self._queue.append(Sample(self._clock(stamp, arrival), value, float("nan") if stamp is None else stamp))
+                self._queue.append((stamp, arrival, value))
+                self.received += 1
 
     def poll(self) -> list[Sample]:
         """The lines parsed since the last call."""
         out = []
         while self._queue:
             out.append(self._queue.popleft())
-        return out
+        return self._clock.samples(out)
 
     def close(self) -> None:
         """Stop reading and close the port."""

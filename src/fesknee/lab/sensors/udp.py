@@ -26,6 +26,10 @@ class UDPSensor(StreamSensor):
     host : address to bind
     fmt : the datagram format
     calibration, spec : see :class:`~fesknee.lab.sensors.base.StreamSensor`
+
+    Attributes
+    ----------
+    received, bad_datagrams : samples parsed, and datagrams refused, since :meth:`open`
     """
 
     name = "udp"
@@ -37,7 +41,8 @@ class UDPSensor(StreamSensor):
         self.host, self.port, self.fmt = host, port, fmt or LineFormat()
         self.address: tuple[str, int] | None = None
         self.bad_datagrams = 0
-        self._queue: deque[Sample] = deque(maxlen=10000)
+        self.received = 0
+        self._queue: deque[tuple[float | None, float, float]] = deque(maxlen=10000)  # (stamp, arrival, value)
         self._sock: socket.socket | None = None
         self._done = threading.Event()
         self._thread: threading.Thread | None = None
@@ -70,14 +75,15 @@ class UDPSensor(StreamSensor):
                 self.bad_datagrams += 1
                 self.event("sensor:bad_datagram")
                 continue
-            self._queue.append(Sample(self._clock(stamp, arrival), value, float("nan") if stamp is None else stamp))
+            self._queue.append((stamp, arrival, value))
+            self.received += 1
 
     def poll(self) -> list[Sample]:
         """The datagrams received since the last call."""
         out = []
         while self._queue:
             out.append(self._queue.popleft())
-        return out
+        return self._clock.samples(out)
 
     def close(self) -> None:
         """Stop receiving and close the socket."""
