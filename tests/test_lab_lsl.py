@@ -127,8 +127,9 @@ def test_closed_loop_over_lsl_on_the_emulated_rehastim2(tmp_path):
     streamed = sent(log)
     rows = df[np.isfinite(df.sensor_time_native_s)]
     assert max(abs(streamed[a] - b) for a, b in zip(rows.sensor_time_native_s, rows.theta_deg, strict=True)) < 1e-9
-    assert len(df) > 300, res.verdict
+    assert len(df) == res.summary["periods"] > 200  # (of 400: a period whose acknowledgement the kernel delays
+    # past the next period's start is a deadline miss, and the schedule re-anchors)
     assert df.theta_deg.iloc[0] > 85 and df.theta_deg.iloc[-50:].max() < 75  # the streamed knee followed the commands
-    assert len(starts) > 100 and any(c.channels[1][0] > 0 for c in starts)
+    assert len(starts) == len(df) and any(c.channels[1][0] > 0 for c in starts)  # each period's command arrived
     assert res.summary["commands_inside_envelope"] and res.summary["last_command_off"]
     assert all(c.channels[1][0] <= env.max_current[0] for c in starts)

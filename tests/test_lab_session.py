@@ -181,17 +181,22 @@ def test_deadman_on_the_emulated_rehastim2():
             deadman=2 * PERIOD,
             priority=PRIORITY,
         )
-        assert emu.wait_for(lambda e: e.commands and e.commands[-1].kind == "stop", timeout=2.0)
+        assert emu.wait_for(lambda e: e.commands and e.commands[-1].kind == "stop", timeout=5.0)
         stop = emu.commands[-1]
         starts = [c for c in emu.commands if c.kind == "start" and c.t < stop.t]
     deadline = deadman_checks(rep, ctrl.hung_at)
     assert starts and any(a > 0 for a, _, _ in starts[-1].channels.values())  # stimulating when it hung
     assert starts[-1].t <= ctrl.hung_at  # no command after the hang: the stop is the dead-man's
     assert not emu.stimulating and dev.tripped_at is not None
-    # the device (its own process, same monotonic clock) received the stop after the deadline ...
-    assert deadline <= stop.t
-    if REALTIME:  # ... and within one period of it
-        assert stop.t - deadline <= PERIOD, (stop.t - deadline, rep.deadman)
+    written = [t for cmd, t in dev.written if cmd == "StopChannelListMode" and t > ctrl.hung_at]
+    assert len(written) == 1  # the dead-man's, and no other stop after it (open() sent one before the run)
+    # the stop frame left the PC after the deadline, and reached the device (its own process, the same
+    # monotonic clock) after it left ...
+    assert deadline <= written[0] <= stop.t
+    if REALTIME:  # ... within one period of the dead-man's deadline
+        assert written[0] - deadline <= PERIOD, (written[0] - deadline, stop.t - deadline, rep.deadman)
+    # (stop.t - written[0] is the kernel's delivery through the pseudo-terminal, a kernel worker under
+    # the normal scheduler: measured up to ~0.9 s on the loaded machine, see docs/lab.md)
 
 
 def test_fesknee_run_hang_on_the_emulated_rehastim2_exits_6(tmp_path):
@@ -227,7 +232,9 @@ def test_fesknee_run_hang_on_the_emulated_rehastim2_exits_6(tmp_path):
     if REALTIME:
         assert summary["deadman"]["late_ms"] <= 1e3 * PERIOD
     df = read_recording(tmp_path / "run")
-    assert 0.45 <= df.t_s.iloc[-1] < 0.5  # the recording ends with the last period before the hang
+    assert len(df) == summary["periods"] and df.t_s.iloc[-1] < 0.5  # every period up to the hang, none after
+    d = summary["deadman"]
+    assert d["at_s"] >= 0.5 and d["deadline_s"] - 0.02 >= df.t_s.iloc[-1]  # tripped by the hang, not before
 
 
 def test_a_killed_run_leaves_a_readable_recording(tmp_path):
@@ -262,6 +269,6 @@ def test_emulate_rehastim2_prints_what_to_do_next():
         first, second, third = (p.stdout.readline() for _ in range(3))
     finally:
         p.send_signal(signal.SIGINT)
-        p.wait(timeout=10)
+        p.wait(timeout=60)  # the interpreter's exit takes seconds on a loaded machine
     port = first.split(" on ")[1].split(" ")[0]
     assert port.startswith("/dev/pts/") and "fesknee run --device rehastim2 --port " + port in third

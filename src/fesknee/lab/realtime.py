@@ -97,8 +97,9 @@ class RealtimeReport:
         ``device_error: ...`` or ``exception: ...``
     stop_requested_at, stopped_at : clock times [s] of the stop request and of the stop sent to
         the stimulator (``None`` for a completed run's request)
-    epoch : clock time [s] of run time 0 (to compare with the clock of another process: Linux's
-        monotonic clock is the machine's)
+    epoch : clock time [s] of run time 0 (``clock_epoch_s`` in the summary: to line the run up with
+        another process's time stamps -- a device's, LSL's ``local_clock`` -- on Linux's monotonic
+        clock, which is the machine's)
     realtime : the loop ran under ``SCHED_FIFO`` (and so did every Python thread of its process)
     deadman : the dead-man's trip: ``tripped``, ``timeout_ms``, and after a trip ``at_s`` (run
         time), ``deadline_s`` (run time of the deadline it enforced: last beat + timeout),
@@ -166,6 +167,7 @@ class RealtimeReport:
             "events": dict(Counter(e for _, e in self.events)),
             "stop_reason": self.stop_reason,
             "stop_latency_s": self.stop_latency_s,
+            "clock_epoch_s": self.epoch,
             "realtime": self.realtime,
             "deadman": self.deadman,
         }

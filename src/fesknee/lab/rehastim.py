@@ -27,6 +27,7 @@ channel update would need a new ``InitChannelListMode`` that this driver never s
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import io
 import math
@@ -38,6 +39,8 @@ from ..model.stimulation import Stim
 from ..safety.envelope import Command, Envelope
 from .realtime import StimulatorError
 
+WRITES_KEPT = 1000
+"""Frames whose write time is kept (:attr:`RehaStim2Device.written`)."""
 WAIT_SLICE = 0.002
 """Longest block of one wait for the port [s] (then the port is checked again: it may have been
 closed under the wait by the acknowledgement deadline)."""
@@ -58,8 +61,14 @@ def _rehastim2_class():
         """
 
         def __init__(self, port, holder):
+            self.writes = collections.deque(maxlen=WRITES_KEPT)
             holder.append(self)
             super().__init__(port, show_log=False)
+
+        def send_generic_packet(self, cmd, packet):
+            out = super().send_generic_packet(cmd, packet)
+            self.writes.append((cmd, time.monotonic()))  # the frame has left the PC (the port's write returned)
+            return out
 
         def _read_packet(self):
             port = self.port
@@ -88,6 +97,8 @@ class RehaStim2Device:
     Attributes
     ----------
     sent : every command acknowledged by the device, as (t, command), stops included
+    written : the last frames written to the port, as (command name, monotonic clock time [s] when
+        the write returned): what the PC did, to tell it from the port's delivery
     tripped_at : run time [s] of the emergency stop, or ``None``
     """
 
@@ -184,6 +195,12 @@ class RehaStim2Device:
             pw = int(math.floor(s.pulse_width)) if s.on else 0
             out.append(Channel(mode="Single", no_channel=ch, amplitude=amp, pulse_width=pw, device_type="Rehastim2"))
         return sorted(out, key=lambda c: c.get_no_channel())
+
+    @property
+    def written(self) -> list[tuple[str, float]]:
+        """See the class docstring."""
+        dev = self._dev or (self._holder[0] if self._holder else None)
+        return list(getattr(dev, "writes", ()))
 
     def open(self) -> None:
         """Connect and initialise the channels (raises :class:`StimulatorError` when the device is silent)."""
