@@ -110,7 +110,7 @@ def test_closed_loop_over_lsl_on_the_emulated_rehastim2(tmp_path):
                     sensor="lsl:fesknee-test-knee",
                     device="rehastim2",
                     port=emu.port,
-                    ack_timeout_ms=1000.0,
+                    ack_timeout_ms=5000.0,  # not a disconnect test: room for the pty (docs/lab.md)
                     lsl_outlet="fesknee-test-cmd",
                     duration_s=4.0,
                     reference="60",

@@ -169,7 +169,7 @@ def test_deadman_on_the_emulated_rehastim2():
     from fesknee.lab.rehastim import RehaStim2Device
 
     with EmulatorProcess() as emu:  # the device in its own process, as hardware
-        dev = RehaStim2Device(emu.port, envelope=ENV, ack_timeout=1.0)
+        dev = RehaStim2Device(emu.port, envelope=ENV, ack_timeout=5.0)  # room for the pty
         dev.open()
         ctrl = Hanging(0.5)
         rep = run_realtime(
@@ -212,7 +212,7 @@ def test_fesknee_run_hang_on_the_emulated_rehastim2_exits_6(tmp_path):
                 "--port",
                 emu.port,
                 "--ack-timeout",
-                "1000",
+                "5000",
                 "--duration",
                 "5",
                 "--fault",
@@ -268,7 +268,10 @@ def test_emulate_rehastim2_prints_what_to_do_next():
     try:
         first, second, third = (p.stdout.readline() for _ in range(3))
     finally:
-        p.send_signal(signal.SIGINT)
-        p.wait(timeout=60)  # the interpreter's exit takes seconds on a loaded machine
+        # SIGTERM, not SIGINT: a process started in the background by a non-interactive shell (as CI may
+        # start the tests) inherits SIGINT ignored, and so would the emulator
+        p.send_signal(signal.SIGTERM)
+        rest, _ = p.communicate(timeout=60)
     port = first.split(" on ")[1].split(" ")[0]
     assert port.startswith("/dev/pts/") and "fesknee run --device rehastim2 --port " + port in third
+    assert p.returncode == 0 and rest.startswith("stopped: 0 channel updates received")

@@ -35,8 +35,10 @@ PRIORITY = 10 if fifo_available() else None
 # The loop stops on its next period: 5 periods leave room for the command in flight and its
 # acknowledgement; without real-time scheduling a loaded machine may take longer (not asserted then).
 STOP_BOUND = 5 * PERIOD
-ACK = 1.0  # the acknowledgement deadline: the kernel's delivery through a pseudo-terminal (a kernel worker
-# under the normal scheduler) took up to ~0.9 s on the loaded test machine; a device answers in ms
+ACK = 5.0  # the acknowledgement deadline where a disconnect is not the test: the kernel's delivery through a
+# pseudo-terminal (a kernel worker under the normal scheduler) took over 1.5 s at worst on the loaded test
+# machine (docs/lab.md); a device answers in ms
+PULLED_ACK = 2.0  # the disconnect test's deadline (detection is bounded by it)
 
 
 @pytest.fixture
@@ -151,7 +153,7 @@ def test_stimulation_stops_within_one_period_when_the_controller_dies(emu):
 
 def test_disconnect_is_detected_and_reported(emu):
     # a generous deadline: the pseudo-terminal's delivery on a loaded machine must not pass for a disconnect
-    dev = RehaStim2Device(emu.port, envelope=ENV, ack_timeout=ACK)
+    dev = RehaStim2Device(emu.port, envelope=ENV, ack_timeout=PULLED_ACK)
     dev.open()
     pulled = {}
 
@@ -163,7 +165,7 @@ def test_disconnect_is_detected_and_reported(emu):
     threading.Thread(target=pull).start()
     sup = Supervisor(make_controller("pid", S), ENV)
     rep = run_realtime(
-        sup, dev, lambda t: 0.8, duration=3.0, sensor=VirtualDevice(S), handle_signals=False, priority=PRIORITY
+        sup, dev, lambda t: 0.8, duration=5.0, sensor=VirtualDevice(S), handle_signals=False, priority=PRIORITY
     )
     assert rep.stop_reason.startswith("device_error") and "no acknowledgement" in rep.stop_reason
     assert any(e == "device:disconnect" for _, e in rep.events)

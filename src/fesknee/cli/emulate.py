@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-import time
+import signal
+import threading
 from pathlib import Path
 
 import typer
@@ -23,7 +24,7 @@ def rehastim2(
         1.5, "--watchdog", help="the device stops stimulating after this long without a packet [s]"
     ),
 ) -> None:
-    """A RehaStim2 on a pseudo-terminal (ScienceMode2 as pysciencemode speaks it) until Ctrl-C.
+    """A RehaStim2 on a pseudo-terminal (ScienceMode2 as pysciencemode speaks it) until Ctrl-C or SIGTERM.
 
     It prints the port and the fesknee run line that drives it. See docs/lab.md.
     """
@@ -32,17 +33,20 @@ def rehastim2(
     if not 0.05 <= watchdog <= 60:
         raise ValueError(f"--watchdog must be within [0.05, 60] s, got {watchdog}")
     with RehaStim2Emulator(watchdog_timeout=watchdog, record=str(record) if record else None) as emu:
-        typer.echo(f"RehaStim2 emulator on {emu.port} (watchdog {watchdog:g} s); Ctrl-C to stop.")
+        typer.echo(f"RehaStim2 emulator on {emu.port} (watchdog {watchdog:g} s); Ctrl-C (or SIGTERM) to stop.")
         typer.echo("In another terminal:")
         typer.echo(f"  fesknee run --device rehastim2 --port {emu.port} --duration 30 --reference 45 --out run1")
         if record:
             typer.echo(f"every stimulation command is appended to {record}")
+        stop = threading.Event()
+        signal.signal(signal.SIGTERM, lambda *_: stop.set())
         try:
-            while True:
-                time.sleep(0.5)
+            while not stop.wait(0.5):
+                pass
         except KeyboardInterrupt:
-            starts = sum(1 for c in emu.commands if c.kind == "start")
-            typer.echo(f"stopped: {starts} channel updates received, {len(emu.frames)} frames")
+            pass
+        starts = sum(1 for c in emu.commands if c.kind == "start")
+        typer.echo(f"stopped: {starts} channel updates received, {len(emu.frames)} frames")
 
 
 @emulate_app.command("knee")
