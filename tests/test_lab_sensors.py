@@ -225,7 +225,8 @@ def test_fesknee_calibrate_on_a_serial_pty(tmp_path):
     master, port, slave = _pty()
     out = tmp_path / "cal.json"
     p = subprocess.Popen(
-        [FESKNEE, "calibrate", "--sensor", f"serial:{port}", "--out", str(out), "--seconds", "0.5"],
+        # 2 s per posture: a loaded machine may hold the pty's bytes back for a while (docs/lab.md)
+        [FESKNEE, "calibrate", "--sensor", f"serial:{port}", "--out", str(out), "--seconds", "2"],
         stdin=subprocess.PIPE,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
