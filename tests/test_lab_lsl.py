@@ -10,6 +10,7 @@ import os
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -64,6 +65,24 @@ def test_recorded_angles_equal_the_streamed_ones(tmp_path):
     assert (lat > 0).all()  # sample older than its command: the time mapping is causal
     assert res.exit_code == 0, res.verdict
     assert res.summary["latency_ms"]["p99"] is not None
+
+
+def test_a_late_loop_is_not_a_lost_stream(tmp_path):
+    from fesknee.lab.sensors import make_sensor
+
+    p = outlet("fesknee-test-late", tmp_path / "sent.csv")
+    s = make_sensor("lsl:fesknee-test-late?lost_after=0.1")
+    try:
+        s.open()
+        assert s.wait_for_sample(5.0)
+        s.read(0.0)
+        time.sleep(0.5)  # the loop does not read for five times lost_after: the samples wait in the inlet
+        events = s.drain_events()
+        m = s.read(0.5)
+    finally:
+        s.close()
+        finish(p)
+    assert "sensor:lsl_lost" not in events and m.sample_time is not None
 
 
 def test_stream_loss_ramps_stimulation_to_zero_and_the_recording_shows_it(tmp_path):
