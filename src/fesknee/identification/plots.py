@@ -10,8 +10,9 @@ __all__ = ["plot_pendulum_fit"]
 def plot_pendulum_fit(result: dict, path, title: str = "") -> None:
     """Measured knee angle against the re-simulated one for each fitted structure; error below.
 
-    ``result`` is the dict returned by ``fesknee.cli.identify.identify_recording``
-    (keys ``fit``, ``fits``, ``recording``). Writes a PNG to ``path``.
+    ``result`` is the dict returned by :func:`fesknee.identification.workflow.identify_recording`
+    (keys ``fit``, ``fits``, ``recording``). Writes a PNG to ``path`` (a file name or a binary
+    file object). A figure object of its own (no pyplot, no backend switched).
     """
     from .._figure import subplots
 
