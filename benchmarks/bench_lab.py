@@ -18,6 +18,8 @@ by ``fesknee.lab.emulator.EmulatorProcess``. LSL stays on loopback (``tests/lsl_
    the supervisor's documented hold and ramp; a figure (``docs/lab-stream-loss.png``).
 4. ``--fault controller-hang@1``: when the dead-man tripped after its deadline, and when the stop
    reached the device (virtual; emulated RehaStim2: the frame's arrival in the device's process).
+5. Round trips through a pseudo-terminal and through a pipe between two SCHED_FIFO processes: what
+   the emulated device's link itself adds.
 
 Writes ``BENCHMARKS.md`` and ``docs/lab.md`` between ``<!-- lab:start -->`` and ``<!-- lab:end -->``.
 Timings on a shared machine are rough: the load average is given with them.
@@ -55,6 +57,7 @@ FESKNEE = [sys.executable, "-c", "from fesknee.cli import main; main()"]
 FIGURE = ROOT / "docs" / "lab-stream-loss.png"
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 PERIOD = 0.01
+CMD = f"bench-cmd-{os.getpid()}"  # LSL names of this run: another on the machine uses others
 
 
 def load() -> str:
@@ -70,7 +73,8 @@ def pct(a, q) -> float:
 class Knee:
     """The knee outlet process (``stream_knee``), logging every sample it sent."""
 
-    def __init__(self, name: str, rate: float, log: Path, mode="simulate", commands="bench-cmd"):
+    def __init__(self, name: str, rate: float, log: Path, mode="simulate", commands=None):
+        commands = commands or CMD
         code = (
             "from fesknee.lab.knee_stream import stream_knee; "
             f"stream_knee({name!r}, {rate}, 600.0, {mode!r}, {commands!r}, log={str(log)!r}, priority=5, "
@@ -109,10 +113,10 @@ def fesknee_run(args, on_start=None, timeout=600):
 
 
 def latency(seconds: float, rate: float, device: str, tmp: Path) -> dict:
-    name = f"bench-knee-{int(rate)}-{device}"
+    name = f"bench-knee-{int(rate)}-{device}-{os.getpid()}"
     knee = Knee(name, rate, tmp / f"{name}.csv")
     out = tmp / f"lat-{int(rate)}-{device}"
-    args = ["--sensor", f"lsl:{name}", "--lsl-outlet", "bench-cmd", "--duration", str(seconds)]
+    args = ["--sensor", f"lsl:{name}", "--lsl-outlet", CMD, "--duration", str(seconds)]
     args += ["--reference", "60", "--out", str(out)]
     try:
         if device == "rehastim2":
@@ -229,7 +233,7 @@ def live_pair(seconds: float, live: bool, tmp: Path, tag: str) -> dict:
 
 
 def stream_loss(tmp: Path, lose_at: float = 2.0) -> dict:
-    knee = Knee("bench-loss", 1000.0, tmp / "loss.csv")
+    knee = Knee(f"bench-loss-{os.getpid()}", 1000.0, tmp / "loss.csv")
     out = tmp / "loss"
 
     def on_line(line):
@@ -238,7 +242,7 @@ def stream_loss(tmp: Path, lose_at: float = 2.0) -> dict:
 
     try:
         code, _, err = fesknee_run(
-            ["--sensor", "lsl:bench-loss", "--lsl-outlet", "bench-cmd", "--duration", "5", "--reference", "60"]
+            ["--sensor", f"lsl:bench-loss-{os.getpid()}", "--lsl-outlet", CMD, "--duration", "5", "--reference", "60"]
             + ["--out", str(out)],
             on_start=on_line,
         )
@@ -330,10 +334,50 @@ def hang(device: str, tmp: Path, i: int, at: float = 1.0) -> dict:
     return r
 
 
+# -- 5. the pseudo-terminal under the emulated device ------------------------------------------------
+
+ECHO = """
+import os, select, sys, time, tty
+kind, n = sys.argv[1], int(sys.argv[2])
+if kind == "pty":
+    m, s = os.openpty(); tty.setraw(s); a_r = a_w = m; b_r = b_w = s
+else:
+    r1, w1 = os.pipe(); r2, w2 = os.pipe(); a_w, b_r, b_w, a_r = w1, r1, w2, r2
+fifo = lambda p: os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(p))
+if os.fork() == 0:
+    fifo(20)
+    while True:
+        select.select([b_r], [], []); d = os.read(b_r, 64)
+        if d == b"q": os._exit(0)
+        os.write(b_w, d)
+fifo(10)
+for _ in range(n):
+    t = time.monotonic(); os.write(a_w, b"x"); select.select([a_r], [], []); os.read(a_r, 64)
+    print(1e3 * (time.monotonic() - t)); time.sleep(0.002)
+os.write(a_w, b"q"); os.wait()
+"""
+
+
+def echo(kind: str, n: int) -> dict:
+    """Round trips of one byte between two SCHED_FIFO processes, through a pseudo-terminal or a pipe."""
+    if not fifo_available():
+        return {}
+    p = subprocess.run([sys.executable, "-c", ECHO, kind, str(n)], capture_output=True, text=True, timeout=600)
+    a = np.array([float(x) for x in p.stdout.split()])
+    return {
+        "kind": kind,
+        "n": len(a),
+        **{q: pct(a, v) for q, v in (("p50", 50), ("p99", 99), ("p999", 99.9))},
+        "max": float(a.max()),
+        "over10": int((a > 10).sum()),
+        "load": load(),
+    }
+
+
 # -- report -----------------------------------------------------------------------------------------
 
 
-def section(lat, live, loss, hangs, seconds) -> str:
+def section(lat, live, loss, hangs, seconds, echoes) -> str:
     f = "{:.3f}".format
     lines = [
         "## Lab session (`fesknee run`): latency over LSL, the live view, stream loss, the dead-man",
@@ -429,6 +473,26 @@ def section(lat, live, loss, hangs, seconds) -> str:
             f"{np.median([r['hang_to_device_ms'] for r in rs]):.1f} / {max(r['hang_to_device_ms'] for r in rs):.1f} | "
             f"{sum(x <= 1e3 * PERIOD for x in dev_ms)} of {len(rs)} |"
         )
+    if echoes:
+        lines += [
+            "",
+            "### What the emulated device's link adds: the kernel's pseudo-terminal",
+            "",
+            "One byte there and back between two SCHED_FIFO processes (10 and 20), 2 ms apart, through a "
+            "pseudo-terminal (what the emulator and pysciencemode talk over) and through a pipe, back to back. "
+            "A pseudo-terminal hands its bytes over in a kernel worker that runs under the normal scheduler, so "
+            "on a loaded machine its delivery waits for a core even between real-time processes: the tests "
+            "therefore time the PC's side by the frame's write (`RehaStim2Device.written`) and give "
+            "acknowledgements a deadline of seconds where a disconnect is not what they test.",
+            "",
+            "| link | round trips | p50 [ms] | p99 [ms] | p99.9 [ms] | max [ms] | over 10 ms | load avg |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
+        lines += [
+            f"| {e['kind']} | {e['n']} | {e['p50']:.3f} | {e['p99']:.3f} | {e['p999']:.2f} | {e['max']:.2f} | "
+            f"{e['over10']} | {e['load']} |"
+            for e in echoes
+        ]
     lines += [
         "",
         f"_Measured {datetime.now(UTC):%Y-%m-%d %H:%M} UTC: {platform.machine()}, {os.cpu_count()} cores, "
@@ -452,6 +516,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=20.0, help="length of the latency and live runs [s]")
     ap.add_argument("--hangs", type=int, default=5, help="controller-hang runs per device")
+    ap.add_argument("--echoes", type=int, default=5000, help="round trips through the pty and the pipe (0: none)")
     ap.add_argument("--no-write", action="store_true", help="print only; leave BENCHMARKS.md and docs/lab.md")
     args = ap.parse_args(argv)
     if not (1.0 <= args.seconds <= 600.0) or not 1 <= args.hangs <= 50:
@@ -475,7 +540,8 @@ def main(argv=None) -> int:
         hangs = {dev: [hang(dev, tmp, i) for i in range(args.hangs)] for dev in ("virtual", "rehastim2")}
         for dev, rs in hangs.items():
             print(f"hang {dev}: device off after deadline {[round(r['device_ms'], 2) for r in rs]} ms", flush=True)
-    text = section(lat, live, loss, hangs, args.seconds)
+    echoes = [e for e in (echo(k, args.echoes) for k in ("pty", "pipe")) if e] if args.echoes else []
+    text = section(lat, live, loss, hangs, args.seconds, echoes)
     print(text)
     if not args.no_write:
         write_section(text, ROOT / "BENCHMARKS.md")

@@ -22,6 +22,7 @@ from fesknee.lab.session import RunOptions, run_session  # noqa: E402
 from fesknee.safety.supervisor import SupervisorConfig  # noqa: E402
 
 PERIOD = 0.01
+TAG = os.getpid()  # stream names of this test process: another run of these tests on the machine uses others
 
 
 def outlet(name, log, mode="sine", duration=60.0, stop_after=None, commands=None, rate=500.0):
@@ -47,10 +48,12 @@ def finish(p):
 
 def test_recorded_angles_equal_the_streamed_ones(tmp_path):
     log = tmp_path / "sent.csv"
-    p = outlet("fesknee-test-sine", log)
+    p = outlet(f"fesknee-test-sine-{TAG}", log)
     try:
         res = run_session(
-            RunOptions(sensor="lsl:fesknee-test-sine", duration_s=2.0, reference="60", out=str(tmp_path / "run")),
+            RunOptions(
+                sensor=f"lsl:fesknee-test-sine-{TAG}", duration_s=2.0, reference="60", out=str(tmp_path / "run")
+            ),
             echo=lambda m: None,
         )
     finally:
@@ -70,8 +73,8 @@ def test_recorded_angles_equal_the_streamed_ones(tmp_path):
 def test_a_late_loop_is_not_a_lost_stream(tmp_path):
     from fesknee.lab.sensors import make_sensor
 
-    p = outlet("fesknee-test-late", tmp_path / "sent.csv")
-    s = make_sensor("lsl:fesknee-test-late?lost_after=0.1")
+    p = outlet(f"fesknee-test-late-{TAG}", tmp_path / "sent.csv")
+    s = make_sensor(f"lsl:fesknee-test-late-{TAG}?lost_after=0.1")
     try:
         s.open()
         assert s.wait_for_sample(5.0)
@@ -87,7 +90,7 @@ def test_a_late_loop_is_not_a_lost_stream(tmp_path):
 
 def test_stream_loss_ramps_stimulation_to_zero_and_the_recording_shows_it(tmp_path):
     log = tmp_path / "sent.csv"
-    p = outlet("fesknee-test-loss", log)
+    p = outlet(f"fesknee-test-loss-{TAG}", log)
 
     def lose_the_stream_later(message):  # run_session says "running ..." as the loop starts
         if message.startswith("running"):
@@ -95,7 +98,9 @@ def test_stream_loss_ramps_stimulation_to_zero_and_the_recording_shows_it(tmp_pa
 
     try:
         res = run_session(
-            RunOptions(sensor="lsl:fesknee-test-loss", duration_s=4.0, reference="60", out=str(tmp_path / "run")),
+            RunOptions(
+                sensor=f"lsl:fesknee-test-loss-{TAG}", duration_s=4.0, reference="60", out=str(tmp_path / "run")
+            ),
             echo=lose_the_stream_later,
         )
     finally:
@@ -121,16 +126,16 @@ def test_closed_loop_over_lsl_on_the_emulated_rehastim2(tmp_path):
 
     env = Envelope.from_subject(load_subject("healthy"))
     log = tmp_path / "sent.csv"
-    p = outlet("fesknee-test-knee", log, mode="simulate", commands="fesknee-test-cmd")
+    p = outlet(f"fesknee-test-knee-{TAG}", log, mode="simulate", commands=f"fesknee-test-cmd-{TAG}")
     try:
         with EmulatorProcess() as emu:  # the device in its own process, as hardware
             res = run_session(
                 RunOptions(
-                    sensor="lsl:fesknee-test-knee",
+                    sensor=f"lsl:fesknee-test-knee-{TAG}",
                     device="rehastim2",
                     port=emu.port,
                     ack_timeout_ms=5000.0,  # not a disconnect test: room for the pty (docs/lab.md)
-                    lsl_outlet="fesknee-test-cmd",
+                    lsl_outlet=f"fesknee-test-cmd-{TAG}",
                     duration_s=4.0,
                     reference="60",
                     out=str(tmp_path / "run"),
