@@ -7,7 +7,7 @@ leaves the scheduling as it is and says so (``None`` / ``False``).
 
 The Python threads of one process also share the GIL: a normal thread that holds the GIL while the
 kernel runs another process keeps every real-time thread of its process waiting (a priority
-inversion through the GIL, measured as wake-ups 10-50 ms late on a loaded 2-core machine).
+inversion through the GIL).
 :func:`raise_threads` therefore puts every Python thread of the process under ``SCHED_FIFO`` for a
 run (pysciencemode's acknowledgement and watchdog threads, the sensors' readers) and
 :func:`restore` puts them back.
