@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import shutil
+import socket
+import struct
 import subprocess
 import threading
 import time
@@ -32,6 +35,21 @@ FLAGS = [
 ]
 
 
+def machine_addresses() -> list[str]:
+    """The IPv4 addresses of the machine's interfaces other than loopback (SIOCGIFADDR)."""
+    out = []
+    for _, name in socket.if_nameindex():
+        if name == "lo":
+            continue
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            try:
+                req = fcntl.ioctl(s.fileno(), 0x8915, struct.pack("256s", name.encode()[:15]))  # SIOCGIFADDR
+            except OSError:  # no IPv4 address
+                continue
+        out.append(socket.inet_ntoa(req[20:24]))
+    return out
+
+
 def get(url):
     with urllib.request.urlopen(url, timeout=5) as r:
         return r.read()
@@ -44,15 +62,12 @@ def test_served_on_loopback_only_with_the_packaged_plotly():
         live({"t_s": 0.5, "theta_deg": 80.0, "theta_ref_deg": 45.0, "q_current_mA": 30.0, "events": "sensor:jump"})
         d = json.loads(get(live.url + "data?since=0"))
         assert d["n"] == 1 and d["rows"][0][:3] == [0.5, 80.0, 45.0] and "sensor:jump" in d["status"]
-        import socket
-
-        s = socket.socket()
-        s.settimeout(1)
-        ip = socket.gethostbyname(socket.gethostname())
-        if not ip.startswith("127."):
-            with pytest.raises(OSError):  # nothing listens on the machine's other addresses
+        others = machine_addresses()
+        assert others, "no non-loopback IPv4 address to try on this machine"
+        for ip in others:  # nothing listens on the machine's other addresses (a local connection: no packet leaves)
+            with socket.socket() as s, pytest.raises(ConnectionRefusedError):
+                s.settimeout(2)
                 s.connect((ip, live.port))
-        s.close()
     finally:
         live.close()
 
