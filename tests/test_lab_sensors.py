@@ -103,6 +103,16 @@ def test_serial_time_column_is_mapped_to_the_loop_clock():
         assert np.allclose(np.diff(times), 0.01, rtol=0, atol=1e-9)  # the board's clock, not the arrival jitter
         assert (times >= before + 0.01 * np.arange(5) - 1e-9).all()  # never before it was written ...
         assert (times <= polled).all()  # ... nor after it arrived (the least-delayed sample sets the offset)
+        # a burst: five lines in one write (a USB adapter's latency timer batches lines): the later ones are the
+        # less delayed, and they set the offset of the whole batch
+        before = time.monotonic()
+        os.write(master, b"".join(f"{2000 + 10 * k},{5 + k}\n".encode() for k in range(5)))
+        assert wait_until(lambda: s.received == 10)
+        burst = s.poll()
+        polled = time.monotonic()
+        times = np.array([x.time for x in burst])
+        assert np.allclose(np.diff(times), 0.01, rtol=0, atol=1e-9)
+        assert before <= times[-1] <= polled  # the newest sample: between its write and the read
     finally:
         s.close()
         os.close(master)

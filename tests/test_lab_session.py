@@ -141,6 +141,9 @@ def deadman_checks(rep, hung_at):
     assert rep.stop_reason == "deadman" and rep.deadman["tripped"], rep.stop_reason
     d = rep.deadman
     assert math.isclose(d["timeout_ms"], 2e3 * PERIOD)
+    assert math.isclose(
+        d["since_last_beat_ms"] - d["late_ms"], d["timeout_ms"], abs_tol=1e-6
+    )  # deadline = beat + timeout
     deadline = rep.epoch + d["deadline_s"]
     last_beat = deadline - d["timeout_ms"] / 1e3
     assert last_beat <= hung_at  # the deadline enforced is the one of the beat before the hang
@@ -235,6 +238,7 @@ def test_fesknee_run_hang_on_the_emulated_rehastim2_exits_6(tmp_path):
     assert len(df) == summary["periods"] and df.t_s.iloc[-1] < 0.5  # every period up to the hang, none after
     d = summary["deadman"]
     assert d["at_s"] >= 0.5 and d["deadline_s"] - 0.02 >= df.t_s.iloc[-1]  # tripped by the hang, not before
+    assert math.isclose(d["since_last_beat_ms"] - d["late_ms"], d["timeout_ms"], abs_tol=1e-6)  # beat + timeout
 
 
 def test_a_killed_run_leaves_a_readable_recording(tmp_path):
