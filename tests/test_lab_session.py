@@ -105,6 +105,7 @@ def test_reference_ramps_from_the_measured_angle_into_a_scenario():
     assert math.isclose(math.degrees(ref(0.0)), 80.0) and math.isclose(ref.ramp_s, 0.5)
     assert math.isclose(math.degrees(ref(0.5 + 2.5)), 45.0) and math.isclose(ref.duration, 10.5)
     assert math.isclose(math.degrees(ref.rate(0.2)), 20.0)
+    assert math.isclose(math.degrees(ref(0.25)), 85.0)  # halfway up the ramp at 20 deg/s
 
 
 def test_reference_file(tmp_path):
