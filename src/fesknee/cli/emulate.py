@@ -29,9 +29,11 @@ def rehastim2(
     It prints the port and the fesknee run line that drives it. See docs/lab.md.
     """
     from ..lab.emulator import RehaStim2Emulator
+    from ..lab.sched import set_fifo
 
     if not 0.05 <= watchdog <= 60:
         raise ValueError(f"--watchdog must be within [0.05, 60] s, got {watchdog}")
+    set_fifo(20)  # where allowed: hardware does not wait for the PC (the device thread inherits it)
     with RehaStim2Emulator(watchdog_timeout=watchdog, record=str(record) if record else None) as emu:
         typer.echo(f"RehaStim2 emulator on {emu.port} (watchdog {watchdog:g} s); Ctrl-C (or SIGTERM) to stop.")
         typer.echo("In another terminal:")
