@@ -60,14 +60,24 @@ def test_stop_file_stops_within_one_period(tmp_path):
     dev = VirtualDevice(S)
     created = {}
 
+    started = threading.Event()
+
     def press():
+        assert started.wait(30)
         time.sleep(0.3)
         stop.touch()
         created["at"] = time.monotonic()
 
-    threading.Thread(target=press).start()
+    threading.Thread(target=press, daemon=True).start()
     rep = run_realtime(
-        supervised(), dev, lambda t: 0.8, duration=5.0, stop_file=stop, handle_signals=False, priority=PRIORITY
+        supervised(),
+        dev,
+        lambda t: 0.8,
+        duration=5.0,
+        stop_file=stop,
+        handle_signals=False,
+        priority=PRIORITY,
+        observers=[lambda row: started.set()],
     )
     assert rep.stop_reason == "stop_file" and dev.commands[-1][1] == (OFF, OFF)
     if PRIORITY is not None:
@@ -128,13 +138,18 @@ def test_signal_in_process_stops_within_one_period(sig):
     dev = VirtualDevice(S)
     sent = {}
 
+    started = threading.Event()
+
     def kill():
+        assert started.wait(30)  # the loop runs (its handlers are in place), whatever the machine's load
         time.sleep(0.3)
         sent["at"] = time.monotonic()
         os.kill(os.getpid(), sig)
 
-    threading.Thread(target=kill).start()
-    rep = run_realtime(supervised(), dev, lambda t: 0.8, duration=5.0, priority=PRIORITY)
+    threading.Thread(target=kill, daemon=True).start()
+    rep = run_realtime(
+        supervised(), dev, lambda t: 0.8, duration=5.0, priority=PRIORITY, observers=[lambda row: started.set()]
+    )
     assert rep.stop_reason == f"signal:{sig.name}" and dev.commands[-1][1] == (OFF, OFF)
     if PRIORITY is not None:
         assert rep.stopped_at - sent["at"] <= STOP_BOUND

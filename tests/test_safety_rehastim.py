@@ -162,11 +162,20 @@ def test_disconnect_is_detected_and_reported(emu):
         pulled["at"] = time.monotonic()
         emu.disconnect()
 
-    threading.Thread(target=pull).start()
+    threading.Thread(target=pull, daemon=True).start()
     sup = Supervisor(make_controller("pid", S), ENV)
-    rep = run_realtime(
-        sup, dev, lambda t: 0.8, duration=5.0, sensor=VirtualDevice(S), handle_signals=False, priority=PRIORITY
-    )
+    out = {}
+
+    def run():  # in a thread: a driver that waits for ever fails this test instead of hanging it
+        out["rep"] = run_realtime(
+            sup, dev, lambda t: 0.8, duration=5.0, sensor=VirtualDevice(S), handle_signals=False, priority=PRIORITY
+        )
+
+    th = threading.Thread(target=run, daemon=True)
+    th.start()
+    th.join(30.0)
+    assert not th.is_alive(), "the loop never noticed the pulled cable"
+    rep = out["rep"]
     assert rep.stop_reason.startswith("device_error") and "no acknowledgement" in rep.stop_reason
     assert any(e == "device:disconnect" for _, e in rep.events)
     assert "at" in pulled, "the link failed before the cable was pulled"
@@ -182,8 +191,19 @@ def test_a_silent_port_fails_to_open_in_bounded_time():
         silent.disconnect()
         dev = RehaStim2Device(silent.port, connect_timeout=0.3)
         t = time.monotonic()
-        with pytest.raises(StimulatorError, match="Init"):
-            dev.open()
+        raised = []
+
+        def open_it():  # in a thread: a driver that waits for ever fails this test instead of hanging it
+            try:
+                dev.open()
+            except StimulatorError as exc:
+                raised.append(exc)
+
+        th = threading.Thread(target=open_it, daemon=True)
+        th.start()
+        th.join(10.0)
+        assert not th.is_alive(), "open() of a silent port did not return"
+        assert raised and "Init" in str(raised[0])
         dev.close()
         assert time.monotonic() - t < 2.0
 
