@@ -112,10 +112,10 @@ def fesknee_run(args, on_start=None, timeout=600):
 # -- 1. latency over LSL ----------------------------------------------------------------------------
 
 
-def latency(seconds: float, rate: float, device: str, tmp: Path) -> dict:
-    name = f"bench-knee-{int(rate)}-{device}-{os.getpid()}"
-    knee = Knee(name, rate, tmp / f"{name}.csv")
-    out = tmp / f"lat-{int(rate)}-{device}"
+def latency(seconds: float, rate: float, device: str, tmp: Path, mode: str = "simulate") -> dict:
+    name = f"bench-knee-{int(rate)}-{device}-{mode}-{os.getpid()}"
+    knee = Knee(name, rate, tmp / f"{name}.csv", mode=mode)
+    out = tmp / f"lat-{int(rate)}-{device}-{mode}"
     args = ["--sensor", f"lsl:{name}", "--lsl-outlet", CMD, "--duration", str(seconds)]
     args += ["--reference", "60", "--out", str(out)]
     try:
@@ -133,8 +133,15 @@ def latency(seconds: float, rate: float, device: str, tmp: Path) -> dict:
     lat = df.latency_ms.to_numpy()
     processing = (df.step_ms + df.ack_ms).to_numpy()
     age = lat - processing
+    stamps = np.array(sorted(streamed))
+    if code:  # say what happened, for the person reading the benchmark's output
+        print(f"run ended with exit {code}: {summary['stop_reason']}; dead-man {summary['deadman']}", flush=True)
+        print(df[["k", "t_s", "jitter_ms", "read_ms", "step_ms", "ack_ms", "latency_ms"]].tail(4).to_string())
     return {
         "rate": rate,
+        "mode": mode,
+        "sent_hz": (len(stamps) - 1) / (stamps[-1] - stamps[0]),
+        "stop": summary["stop_reason"],
         "device": device,
         "exit": code,
         "periods": len(df),
@@ -395,26 +402,31 @@ def section(lat, live, loss, hangs, seconds, echoes) -> str:
         "(half a sample interval on average, plus transport) + processing (controller step, supervisor, "
         "envelope, send and acknowledgement).",
         "",
-        "| stream rate | device | periods | misses | latency p50 [ms] | latency p99 [ms] | max [ms] "
-        "| sample age p50 / p99 [ms] | processing p50 / p99 [ms] | recorded = streamed (max diff) | exit |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| knee outlet | rate asked / sent [Hz] | device | periods | misses | latency p50 [ms] | latency p99 [ms] "
+        "| max [ms] | sample age p50 / p99 [ms] | processing p50 / p99 [ms] | recorded = streamed (max diff) "
+        "| exit (how it ended) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
+    mode = {"simulate": "simulated knee following the commands", "sine": "known trajectory (sine)"}
     for r in lat:
         lines.append(
-            f"| {r['rate']:g} Hz | {r['device']} | {r['periods']} | {r['misses']} | {f(r['lat50'])} | "
-            f"**{f(r['lat99'])}** | {r['latmax']:.2f} | {f(r['age50'])} / {f(r['age99'])} | "
-            f"{f(r['proc50'])} / {f(r['proc99'])} | {r['max_diff_deg']:.1e} deg | {r['exit']} |"
+            f"| {mode[r['mode']]} | {r['rate']:g} / {r['sent_hz']:.0f} | {r['device']} | {r['periods']} | "
+            f"{r['misses']} | {f(r['lat50'])} | **{f(r['lat99'])}** | {r['latmax']:.2f} | "
+            f"{f(r['age50'])} / {f(r['age99'])} | {f(r['proc50'])} / {f(r['proc99'])} | "
+            f"{r['max_diff_deg']:.1e} deg | {r['exit']} ({r['stop']}) |"
         )
     best = [r for r in lat if r["device"] == "virtual"]
     lines += [
         "",
         "Target p99 <= 2 ms: "
         + "; ".join(
-            f"{r['rate']:g} Hz {r['device']}: {r['lat99']:.2f} ms ({'met' if r['lat99'] <= 2.0 else 'not met'})"
+            f"{r['rate']:g} Hz {r['mode']} on {r['device']}: {r['lat99']:.2f} ms "
+            f"({'met' if r['lat99'] <= 2.0 else 'not met'})"
             for r in lat
         )
-        + ". The sample's age is bounded below by the stream's own interval (2 ms at 500 Hz): a 2 ms p99 "
-        "needs a stream of 1 kHz or more."
+        + ". The latency counts the sample's age, at most one interval of the stream as it is sent (the "
+        "simulated knee integrates the model at every sample and sends fewer than asked at 1 kHz): a 2 ms p99 "
+        "needs a stream of about 1 kHz or more; fesknee's own part is the processing column."
         if best
         else "",
         "",
@@ -524,8 +536,14 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory(prefix="fesknee-bench-lab-") as d:
         tmp = Path(d)
         lat = [
-            latency(args.seconds, rate, dev, tmp)
-            for rate, dev in ((500.0, "virtual"), (1000.0, "virtual"), (1000.0, "rehastim2"))
+            latency(args.seconds, rate, dev, tmp, mode)
+            for rate, dev, mode in (
+                (500.0, "virtual", "simulate"),
+                (1000.0, "virtual", "simulate"),
+                (1000.0, "rehastim2", "simulate"),
+                (1000.0, "virtual", "sine"),
+                (1000.0, "rehastim2", "sine"),
+            )
         ]
         for r in lat:
             print(f"latency {r['rate']:g} Hz {r['device']}: p50 {r['lat50']:.3f} p99 {r['lat99']:.3f} ms", flush=True)
