@@ -102,10 +102,12 @@ class Broken(VirtualDevice):
 
 def test_device_error_ends_the_run_and_stops():
     dev = Broken(S)
-    rep = run_realtime(supervised(), dev, lambda t: 0.8, duration=2.0, handle_signals=False)
-    assert rep.stop_reason.startswith("device_error") and (0.2, "device:disconnect") in [
-        (round(t, 6), e) for t, e in rep.events
-    ]
+    rep = run_realtime(supervised(), dev, lambda t: 0.8, duration=2.0, handle_signals=False, priority=PRIORITY)
+    assert rep.stop_reason.startswith("device_error")
+    failed = [t for t, e in rep.events if e == "device:disconnect"]
+    sent = [t for t, _ in dev.commands[:-1]]  # the last one is the stop
+    # the run ended in the first period whose command failed (t >= 0.2: later after a deadline miss), at once
+    assert len(failed) == 1 and failed[0] >= 0.2 > max(sent)
     assert dev.stops == 1
 
 
