@@ -9,21 +9,23 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import threading
+import time
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 os.environ["LSLAPICFG"] = str(Path(__file__).with_name("lsl_api.cfg"))
-pytest.importorskip("pylsl")
 
 from fesknee.lab.recording import read_recording  # noqa: E402
 from fesknee.lab.session import RunOptions, run_session  # noqa: E402
+from fesknee.safety.supervisor import SupervisorConfig  # noqa: E402
 
 PERIOD = 0.01
+TAG = os.getpid()  # stream names of this test process: another run of these tests on the machine uses others
 
 
-def outlet(name, log, mode="sine", duration=8.0, stop_after=None, commands=None, rate=500.0):
+def outlet(name, log, mode="sine", duration=60.0, stop_after=None, commands=None, rate=500.0):
     """Start the knee outlet in its own process; wait until it streams."""
     code = (
         "import sys; from fesknee.lab.knee_stream import stream_knee; "
@@ -46,10 +48,12 @@ def finish(p):
 
 def test_recorded_angles_equal_the_streamed_ones(tmp_path):
     log = tmp_path / "sent.csv"
-    p = outlet("fesknee-test-sine", log)
+    p = outlet(f"fesknee-test-sine-{TAG}", log)
     try:
         res = run_session(
-            RunOptions(sensor="lsl:fesknee-test-sine", duration_s=2.0, reference="60", out=str(tmp_path / "run")),
+            RunOptions(
+                sensor=f"lsl:fesknee-test-sine-{TAG}", duration_s=2.0, reference="60", out=str(tmp_path / "run")
+            ),
             echo=lambda m: None,
         )
     finally:
@@ -66,13 +70,38 @@ def test_recorded_angles_equal_the_streamed_ones(tmp_path):
     assert res.summary["latency_ms"]["p99"] is not None
 
 
+def test_a_late_loop_is_not_a_lost_stream(tmp_path):
+    from fesknee.lab.sensors import make_sensor
+
+    p = outlet(f"fesknee-test-late-{TAG}", tmp_path / "sent.csv")
+    s = make_sensor(f"lsl:fesknee-test-late-{TAG}?lost_after=0.1")
+    try:
+        s.open()
+        assert s.wait_for_sample(5.0)
+        s.read(0.0)
+        time.sleep(0.5)  # the loop does not read for five times lost_after: the samples wait in the inlet
+        events = s.drain_events()
+        m = s.read(0.5)
+    finally:
+        s.close()
+        finish(p)
+    assert "sensor:lsl_lost" not in events and m.sample_time is not None
+
+
 def test_stream_loss_ramps_stimulation_to_zero_and_the_recording_shows_it(tmp_path):
     log = tmp_path / "sent.csv"
-    p = outlet("fesknee-test-loss", log, stop_after=2.0)
+    p = outlet(f"fesknee-test-loss-{TAG}", log)
+
+    def lose_the_stream_later(message):  # run_session says "running ..." as the loop starts
+        if message.startswith("running"):
+            threading.Timer(1.0, p.terminate).start()  # the outlet's process ends: the stream is gone
+
     try:
         res = run_session(
-            RunOptions(sensor="lsl:fesknee-test-loss", duration_s=4.0, reference="60", out=str(tmp_path / "run")),
-            echo=lambda m: None,
+            RunOptions(
+                sensor=f"lsl:fesknee-test-loss-{TAG}", duration_s=4.0, reference="60", out=str(tmp_path / "run")
+            ),
+            echo=lose_the_stream_later,
         )
     finally:
         finish(p)
@@ -81,7 +110,8 @@ def test_stream_loss_ramps_stimulation_to_zero_and_the_recording_shows_it(tmp_pa
     k0 = int(np.nonzero(got)[0][-1]) + 1  # the stream's end: no sample from here on
     assert 0.3 < df.t_s.iloc[k0] < 3.0 and not got[k0:].any()
     assert df.q_current_mA.iloc[k0 - 1] > 0  # it was stimulating when the stream went
-    hold, ramp = 5, 20  # SupervisorConfig's hold_periods and ramp_periods
+    hold, ramp = 5, 20  # the supervisor's documented hold and ramp (docs/safety.md)
+    assert (SupervisorConfig().hold_periods, SupervisorConfig().ramp_periods) == (hold, ramp)
     assert (df.q_current_mA.iloc[k0 + hold + ramp :] == 0).all()
     assert (np.diff(df.q_current_mA.iloc[k0 : k0 + hold + ramp + 1]) <= 1e-9).all()  # never rises while lost
     assert any("sensor:dropout" in e for e in df.events.iloc[k0 - 3 : k0 + 1])
@@ -90,25 +120,22 @@ def test_stream_loss_ramps_stimulation_to_zero_and_the_recording_shows_it(tmp_pa
 
 
 def test_closed_loop_over_lsl_on_the_emulated_rehastim2(tmp_path):
-    pytest.importorskip("pysciencemode")
-    from fesknee.lab.emulator import RehaStim2Emulator
+    from fesknee.lab.emulator import EmulatorProcess
     from fesknee.model.params import load_subject
     from fesknee.safety.envelope import Envelope
 
     env = Envelope.from_subject(load_subject("healthy"))
     log = tmp_path / "sent.csv"
-    p = outlet("fesknee-test-knee", log, mode="simulate", commands="fesknee-test-cmd")
-    old = sys.getswitchinterval()
-    sys.setswitchinterval(0.0005)
+    p = outlet(f"fesknee-test-knee-{TAG}", log, mode="simulate", commands=f"fesknee-test-cmd-{TAG}")
     try:
-        with RehaStim2Emulator() as emu:
+        with EmulatorProcess() as emu:  # the device in its own process, as hardware
             res = run_session(
                 RunOptions(
-                    sensor="lsl:fesknee-test-knee",
+                    sensor=f"lsl:fesknee-test-knee-{TAG}",
                     device="rehastim2",
                     port=emu.port,
-                    ack_timeout_ms=1000.0,
-                    lsl_outlet="fesknee-test-cmd",
+                    ack_timeout_ms=5000.0,  # not a disconnect test: room for the pty (docs/lab.md)
+                    lsl_outlet=f"fesknee-test-cmd-{TAG}",
                     duration_s=4.0,
                     reference="60",
                     out=str(tmp_path / "run"),
@@ -118,14 +145,15 @@ def test_closed_loop_over_lsl_on_the_emulated_rehastim2(tmp_path):
             starts = [c for c in emu.commands if c.kind == "start" and c.accepted]
             assert emu.commands[-1].kind == "stop"
     finally:
-        sys.setswitchinterval(old)
         finish(p)
+    assert res.exit_code == 0, res.verdict
     df = read_recording(tmp_path / "run")
     streamed = sent(log)
     rows = df[np.isfinite(df.sensor_time_native_s)]
     assert max(abs(streamed[a] - b) for a, b in zip(rows.sensor_time_native_s, rows.theta_deg, strict=True)) < 1e-9
-    assert len(df) > 300, res.verdict
+    assert len(df) == res.summary["periods"] > 200  # (of 400: a period whose acknowledgement the kernel delays
+    # past the next period's start is a deadline miss, and the schedule re-anchors)
     assert df.theta_deg.iloc[0] > 85 and df.theta_deg.iloc[-50:].max() < 75  # the streamed knee followed the commands
-    assert len(starts) > 100 and any(c.channels[1][0] > 0 for c in starts)
+    assert len(starts) == len(df) and any(c.channels[1][0] > 0 for c in starts)  # each period's command arrived
     assert res.summary["commands_inside_envelope"] and res.summary["last_command_off"]
     assert all(c.channels[1][0] <= env.max_current[0] for c in starts)

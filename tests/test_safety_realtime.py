@@ -60,14 +60,24 @@ def test_stop_file_stops_within_one_period(tmp_path):
     dev = VirtualDevice(S)
     created = {}
 
+    started = threading.Event()
+
     def press():
+        assert started.wait(30)
         time.sleep(0.3)
         stop.touch()
         created["at"] = time.monotonic()
 
-    threading.Thread(target=press).start()
+    threading.Thread(target=press, daemon=True).start()
     rep = run_realtime(
-        supervised(), dev, lambda t: 0.8, duration=5.0, stop_file=stop, handle_signals=False, priority=PRIORITY
+        supervised(),
+        dev,
+        lambda t: 0.8,
+        duration=5.0,
+        stop_file=stop,
+        handle_signals=False,
+        priority=PRIORITY,
+        observers=[lambda row: started.set()],
     )
     assert rep.stop_reason == "stop_file" and dev.commands[-1][1] == (OFF, OFF)
     if PRIORITY is not None:
@@ -75,9 +85,10 @@ def test_stop_file_stops_within_one_period(tmp_path):
 
 
 class Broken(VirtualDevice):
-    def __init__(self, *a, fail_at=0.2, error=StimulatorError("no acknowledgement"), **k):
+    def __init__(self, *a, fail_at=0.2, error=None, **k):
         super().__init__(*a, **k)
-        self.fail_at, self.error, self.stops = fail_at, error, 0
+        self.fail_at, self.stops = fail_at, 0
+        self.error = StimulatorError("no acknowledgement") if error is None else error
 
     def send(self, command, t=None):
         if t is not None and t >= self.fail_at:
@@ -91,10 +102,12 @@ class Broken(VirtualDevice):
 
 def test_device_error_ends_the_run_and_stops():
     dev = Broken(S)
-    rep = run_realtime(supervised(), dev, lambda t: 0.8, duration=2.0, handle_signals=False)
-    assert rep.stop_reason.startswith("device_error") and (0.2, "device:disconnect") in [
-        (round(t, 6), e) for t, e in rep.events
-    ]
+    rep = run_realtime(supervised(), dev, lambda t: 0.8, duration=2.0, handle_signals=False, priority=PRIORITY)
+    assert rep.stop_reason.startswith("device_error")
+    failed = [t for t, e in rep.events if e == "device:disconnect"]
+    sent = [t for t, _ in dev.commands[:-1]]  # the last one is the stop
+    # the run ended in the first period whose command failed (t >= 0.2: later after a deadline miss), at once
+    assert len(failed) == 1 and failed[0] >= 0.2 > max(sent)
     assert dev.stops == 1
 
 
@@ -127,13 +140,18 @@ def test_signal_in_process_stops_within_one_period(sig):
     dev = VirtualDevice(S)
     sent = {}
 
+    started = threading.Event()
+
     def kill():
+        assert started.wait(30)  # the loop runs (its handlers are in place), whatever the machine's load
         time.sleep(0.3)
         sent["at"] = time.monotonic()
         os.kill(os.getpid(), sig)
 
-    threading.Thread(target=kill).start()
-    rep = run_realtime(supervised(), dev, lambda t: 0.8, duration=5.0, priority=PRIORITY)
+    threading.Thread(target=kill, daemon=True).start()
+    rep = run_realtime(
+        supervised(), dev, lambda t: 0.8, duration=5.0, priority=PRIORITY, observers=[lambda row: started.set()]
+    )
     assert rep.stop_reason == f"signal:{sig.name}" and dev.commands[-1][1] == (OFF, OFF)
     if PRIORITY is not None:
         assert rep.stopped_at - sent["at"] <= STOP_BOUND
