@@ -4,6 +4,7 @@ physiology and pole-placement parts."""
 
 from __future__ import annotations
 
+import functools
 import html
 import inspect
 import json
@@ -60,6 +61,7 @@ def report(tmp_path_factory):
     real = simulate_module.simulate_batch
     signature = inspect.signature(real)
 
+    @functools.wraps(real)
     def spy(*args, **kwargs):
         bound = signature.bind(*args, **kwargs)
         bound.apply_defaults()

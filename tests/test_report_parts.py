@@ -226,3 +226,21 @@ def test_sweep_table_counts_success_over_valid_plants_and_each_cause(monkeypatch
     assert mpc["failed: invalid_plant"] == 1 and mpc["failed: not_settled"] == 1 and mpc["failed: non_finite"] == 0
     assert [r[0] for r in sec.tables[1].rows] == list(robustness.FAILURE_CAUSES)
     assert sec.safety == "envelope"
+
+
+def test_physiology_card_of_the_v0_muscle_says_out_where_the_value_leaves_its_band():
+    """healthy-v0 (fesknee 0.1's muscle) is outside several bands (docs/model.md: 7 of 16 in band)."""
+    sec = rp.study_physiology(load_subject("healthy-v0"))
+    (table,) = sec.tables
+    verdicts = []
+    for label, value, _unit, band, _pop, verdict, source in table.rows:
+        low, high = map(float, re.fullmatch(r"\[(.+), (.+)\]", band).groups())
+        if value != "not reached" and min(abs(float(value) - low), abs(float(value) - high)) > 0.005 * abs(
+            float(value)
+        ):
+            assert verdict == ("in" if low <= float(value) <= high else "OUT"), (label, value, band, verdict)
+        assert source
+        verdicts.append(verdict)
+    assert 0 < verdicts.count("in") < len(verdicts), verdicts
+    assert f"{verdicts.count('in')} of {len(verdicts)} properties inside their band" in table.caption
+    assert {f.key for f in sec.figures} >= {"physiology-twitch_tetanus", "physiology-torque_angle"}
