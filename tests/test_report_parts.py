@@ -100,24 +100,55 @@ def test_calibration_section_on_the_real_fig11_puts_each_subjects_figures_in_its
 
 
 def _fake_fatigue_module():
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(3, 2))
-    fig.subplots().plot([0, 1], [1, 0.5])
-    tables = {
-        "time_to_failure": [{"controller": "pid", "time_to_failure_s": 41.5, "charge_uC": 1.2e5}],
-        "ilc": [{"trial": 1, "ilc, no fatigue": 3.0}, {"trial": 2, "ilc, no fatigue": 1.4}],
+    """fatigue_section_data's layout (fesknee.studies.fatigue), with a few numbers."""
+    t = np.arange(0.0, 3.0)
+    sig = {
+        "time_s": t,
+        "theta_deg": 45 + t,
+        "theta_ref_deg": 45 + 0 * t,
+        "fitness_q": 1 - 0.1 * t,
+        "frequency_Hz": 40 + 0 * t,
+        "alpha_q": 0.2 + 0 * t,
     }
-    return types.SimpleNamespace(fatigue_report=lambda: {"figures": {"ilc_learning": fig}, "tables": tables})
+    data = {
+        "subject": "paraplegic1",
+        "calibration": {
+            "rows": [{"subject": "healthy", "property": "continuous 33 Hz: time to 50 % force", "model": 31.0}],
+            "curves": {
+                "continuous_33Hz": {
+                    "reference": {"time_s": t, "force_ratio": 1 - 0.2 * t},
+                    "healthy": {"time_s": t, "force_ratio": 1 - 0.25 * t},
+                }
+            },
+        },
+        "hold": {
+            "rows": [{"controller": "pid", "time_to_failure_s": 41.5, "charge_uC": 1.2e5}],
+            "signals": {"pid": sig, "fatigue-mpc": sig | {"fitness_estimate_q": 1 - 0.09 * t}},
+            "band_deg": 5.0,
+        },
+        "ilc": {
+            "rows": [{"trial": 1, "ilc, no fatigue": 3.0}, {"trial": 2, "ilc, no fatigue": 1.4}],
+            "trial": np.arange(1, 3),
+            "rmse_deg": {"ilc, no fatigue": np.array([3.0, 1.4])},
+            "half_of_first_deg": {"ilc, no fatigue": 1.5},
+            "first_under_half": {"ilc, no fatigue": 2},
+            "fitness_end": {"ilc, no fatigue": None},
+        },
+        "runtime_s": 0.1,
+    }
+    return types.SimpleNamespace(fatigue_section_data=lambda subject="paraplegic1": data)
 
 
 def test_fatigue_section_from_the_fatigue_study(monkeypatch):
     monkeypatch.setattr(rp, "_fatigue_module", _fake_fatigue_module)
     sec = rp.study_fatigue()
-    assert [f.key for f in sec.figures] == ["fatigue-ilc_learning"]
-    assert sec.figures[0].png[:4] == b"\x89PNG" and b"<svg" in sec.figures[0].svg
+    assert [f.key for f in sec.figures] == ["fatigue-continuous_33Hz", "fatigue-hold", "fatigue-ilc"]
+    hold = sec.figures[1]
+    assert [t.name for t in hold.panels[1].traces] == ["pid", "fatigue-mpc", "fatigue-mpc (estimate)"]
     ttf = next(t for t in sec.tables if t.columns[0] == "controller")
     assert ttf.rows == [["pid", "41.5", "1.2e+05"]]
+    ilc = sec.tables[2]
+    assert ilc.rows == [["ilc, no fatigue", "3", "1.4", "1.5", "2", "—"]]
     assert sec.safety == rp.default_safety() and rp.default_safety() in sec.note
 
 
@@ -152,8 +183,8 @@ def test_report_with_the_fatigue_section_and_a_subject_without_a_v0_pair(monkeyp
     )
     page = index.read_text()
     fatigue = re.search(r"<section id='fatigue'>(.*?)</section>", page, re.S).group(1)
-    assert "time_to_failure_s" in fatigue and "data-figure='fatigue-ilc_learning'" in fatigue
-    assert (tmp_path / "r" / "figures" / "fatigue-ilc_learning.png").read_bytes()[:4] == b"\x89PNG"
+    assert "time_to_failure_s" in fatigue and "data-figure='fatigue-ilc'" in fatigue
+    assert (tmp_path / "r" / "figures" / "fatigue-ilc.png").read_bytes()[:4] == b"\x89PNG"
     calibration = re.search(r"<section id='calibration'>(.*?)</section>", page, re.S).group(1)
     assert "Skipped" in calibration and "-v0" in calibration
 
@@ -193,7 +224,8 @@ def test_the_real_fatigue_study_gives_its_section():
     sec = rp.study_fatigue()
     assert sec.figures and sec.tables
     ttf = next(t for t in sec.tables if "time to failure" in t.caption)
-    assert {r[0] for r in ttf.rows} >= {"pp", "pid", "hosm", "mpc"}
+    assert {r[0] for r in ttf.rows} >= {"pp", "pid", "hosm", "mpc", "fatigue-mpc"}
+    assert {f.key for f in sec.figures} >= {"fatigue-continuous_33Hz", "fatigue-hold", "fatigue-ilc"}
 
 
 def test_sweep_table_counts_success_over_valid_plants_and_each_cause(monkeypatch, tmp_path):

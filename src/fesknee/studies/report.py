@@ -1173,38 +1173,130 @@ def _rows_table(caption: str, rows: list[dict]) -> Table:
     return Table(caption, cols, [[_fmt(r.get(c)) for c in cols] for r in rows])
 
 
-def study_fatigue() -> Section:
-    """The fatigue section (:func:`fesknee.studies.fatigue.fatigue_report`), or a note where there is none."""
+FATIGUE_PROTOCOLS = {
+    "continuous_33Hz": ("continuous 33 Hz, full recruitment", "time [s]"),
+    "intermittent_33Hz": ("1 s on / 1 s off, 33 Hz", "time [s]"),
+    "bickel": ("180 contractions (Bickel 2004)", "contraction"),
+    "matched_12Hz": ("matched initial torque, 12 Hz", "time [s]"),
+    "matched_50Hz": ("matched initial torque, 50 Hz", "time [s]"),
+}
+"""The calibration protocols of the fatigue study drawn in the report: title and x axis."""
+
+
+def _fatigue_figures(d: dict) -> list[FigureSpec]:
+    figs = []
+    for key, entry in d["calibration"]["curves"].items():
+        title, xlabel = FATIGUE_PROTOCOLS.get(key, (key.replace("_", " "), "time [s]"))
+        traces = [
+            Trace(f"{name}: force", c["time_s"], c["force_ratio"]) for name, c in entry.items() if name != "reference"
+        ]
+        if entry.get("reference") is not None:
+            ref = entry["reference"]
+            traces.append(Trace("source (Ding 2003's model)", ref["time_s"], ref["force_ratio"], dash="dash"))
+        figs.append(
+            FigureSpec(
+                f"fatigue-{key}",
+                f"Fatigue model beside its source — {title}",
+                [Panel("force / initial", traces)],
+                xlabel=xlabel,
+            )
+        )
+    hold = d["hold"]["signals"]
+    first = next(iter(hold.values()))
+    fitness = [Trace(n, g["time_s"], g["fitness_q"]) for n, g in hold.items()]
+    fitness += [
+        Trace(f"{n} (estimate)", g["time_s"], g["fitness_estimate_q"], dash="dot")
+        for n, g in hold.items()
+        if "fitness_estimate_q" in g
+    ]
+    figs.append(
+        FigureSpec(
+            "fatigue-hold",
+            f"hold-45-fatigue — {d['subject']}: angle, quadriceps fitness, stimulation frequency",
+            [
+                Panel(
+                    "knee flexion [deg]",
+                    [Trace(n, g["time_s"], g["theta_deg"]) for n, g in hold.items()]
+                    + [Trace("θ_d", first["time_s"], first["theta_ref_deg"], dash="dash")],
+                    invert=True,
+                ),
+                Panel("fitness μ_q", fitness),
+                Panel("frequency [Hz]", [Trace(n, g["time_s"], g["frequency_Hz"], step=True) for n, g in hold.items()]),
+            ],
+        )
+    )
+    ilc = d["ilc"]
+    figs.append(
+        FigureSpec(
+            "fatigue-ilc",
+            f"repeated-extension — {d['subject']}: RMSE per trial (ILC learning curve)",
+            [Panel("RMSE [deg]", [Trace(case, np.arange(1, len(v) + 1), v) for case, v in ilc["rmse_deg"].items()])],
+            xlabel="trial",
+        )
+    )
+    return figs
+
+
+def study_fatigue(subject: str = "paraplegic1") -> Section:
+    """The fatigue section, from :func:`fesknee.studies.fatigue.fatigue_section_data` on ``subject``, or a
+    note where this fesknee has no fatigue study."""
     mod = _fatigue_module()
     title = "Fatigue (beyond the chapter: its studies run without fatigue)"
     claim = "The chapter's conclusion: avoid hyperstimulation and defer muscular fatigue."
-    if mod is None or not hasattr(mod, "fatigue_report"):
+    if mod is None or not hasattr(mod, "fatigue_section_data"):
         return Section(
             "fatigue",
             title,
             claim,
             [],
             {"skipped": "fesknee.studies.fatigue is not part of this fesknee"},
-            note="Skipped: this fesknee has no fatigue study (fesknee.studies.fatigue is not installed).",
+            note="Skipped: this fesknee has no fatigue study (fesknee.studies.fatigue.fatigue_section_data).",
             safety="passive",
         )
-    rep = mod.fatigue_report()
-    captions = {
-        "calibration": "The fatigue model beside its published figures",
-        "time_to_failure": "hold-45-fatigue: time to failure (angle out of ±5° for more than 1 s), charge, fitness",
-        "ilc": "repeated-extension: RMSE per trial [deg]",
-    }
-    tables = [_rows_table(captions.get(k, k.replace("_", " ")), rows) for k, rows in rep["tables"].items()]
-    figs = [_render(f"fatigue-{k}", f"Fatigue — {k.replace('_', ' ')}", f) for k, f in rep["figures"].items()]
+    d = mod.fatigue_section_data(subject)
+    ilc = d["ilc"]
+    ilc_rows = [
+        [
+            case,
+            _fmt(float(v[0])) if len(v) else "—",
+            _fmt(float(v[-1])) if len(v) else "—",
+            _fmt(ilc["half_of_first_deg"].get(case)),
+            _fmt(ilc["first_under_half"].get(case)) if ilc["first_under_half"].get(case) else "never",
+            _fmt(ilc["fitness_end"].get(case)),
+        ]
+        for case, v in ilc["rmse_deg"].items()
+    ]
+    tables = [
+        _rows_table("The fatigue model beside its published figures", d["calibration"]["rows"]),
+        _rows_table(
+            f"hold-45-fatigue on {d['subject']}: time to failure (angle out of ±{d['hold']['band_deg']:g}° for more "
+            "than 1 s; — = held to the end), charge, fitness at the end",
+            d["hold"]["rows"],
+        ),
+        Table(
+            f"repeated-extension on {d['subject']}: ILC learning",
+            [
+                "case",
+                "RMSE trial 1 [deg]",
+                "RMSE last trial [deg]",
+                "half of trial 1",
+                "first trial under half",
+                "fitness at the end",
+            ],
+            ilc_rows,
+        ),
+    ]
+    chain = default_safety()
     return Section(
         "fatigue",
         title,
         claim,
-        figs,
-        {k: v for k, v in rep["tables"].items()},
-        note="Its subjects are the study's own (fesknee.studies.fatigue.fatigue_report), whatever --subject. "
-        f"Its closed loops run on the library's default chain: {default_safety()}.",
-        safety=default_safety(),
+        _fatigue_figures(d),
+        {"calibration": d["calibration"]["rows"], "hold": d["hold"]["rows"], "ilc": d["ilc"]["rows"]},
+        note=f"fesknee.studies.fatigue.fatigue_section_data('{d['subject']}') (its own subjects, whatever --subject; "
+        f"{d.get('runtime_s', float('nan')):.0f} s). Its closed loops run on the library's default chain: {chain}. "
+        "The model, its sources and the choices: docs/fatigue.md.",
+        safety=chain,
         tables=tables,
     )
 
