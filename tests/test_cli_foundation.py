@@ -185,7 +185,7 @@ BAD_ARGS = [
     (
         "negative-duration",
         lambda tmp: ["--scenario", "pendulum", "--duration", "-1"],
-        "--duration -1: outside the allowed range 0 < value <= 600.0 s",
+        "--duration -1: outside the allowed range 0 < value <= 3600.0 s",
     ),
     ("zero-duration", lambda tmp: ["--scenario", "pendulum", "--duration", "0"], "--duration 0: outside the allowed"),
     ("infinite-duration", lambda tmp: ["--scenario", "pendulum", "--duration", "inf"], "--duration inf: outside"),

@@ -14,6 +14,7 @@ import pytest
 import tomli_w
 
 from fesknee.model.params import (
+    FATIGUE_NAMES,
     PARAM_NAMES,
     Geometry,
     Muscle,
@@ -71,7 +72,7 @@ def test_every_parameter_has_a_source(subjects, name):
         for field in table
     }
     assert in_file <= set(s.sources), sorted(in_file - set(s.sources))  # every value written has its source
-    assert set(s.sources) <= set(PARAM_NAMES)
+    assert set(s.sources) <= set(PARAM_NAMES) | set(FATIGUE_NAMES)
     assert len(in_file) >= 37  # Tables 1-4 and every value the chapter lacks
     assert all(len(text.strip()) > 5 for text in s.sources.values())
     # what the chapter gives is attributed to its table; what it lacks says so

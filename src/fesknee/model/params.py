@@ -43,12 +43,14 @@ __all__ = [
     "Passive",
     "Geometry",
     "Muscle",
+    "Fatigue",
     "Subject",
     "ParameterError",
     "load_subject",
     "list_subjects",
     "subject_path",
     "PARAM_NAMES",
+    "FATIGUE_NAMES",
     "INERTIA_FLOOR",
     "resolve_data_file",
     "register_physics_check",
@@ -285,6 +287,45 @@ class Muscle(_Frozen):
         return 1.0 / (self.contractile_length * self.series_stiffness)
 
 
+class Fatigue(_Frozen):
+    """Muscle fatigue: a fitness state mu per muscle scaling the available force (``docs/fatigue.md``).
+
+    Riener-type (Riener & Veltink 1998; frequency factor of Riener, Quintern & Schmidt 1996), with the
+    activation a = alpha g(f) of the delivered train (recruitment times the fused force-frequency gain)::
+
+        dmu/dt = (mu_min - mu) a lambda(f) / T_fat + (1 - mu)(1 - a) / T_rec,
+        lambda(f) = 1 - beta + beta (f / f_ref)^2
+
+    The same parameters act on both muscle groups (each has its own state). ``relaxation_slowing``
+    adds Ding et al. (2003)-type fatigue of the force model: the relaxation rate u_r is divided by
+    1 + kappa (1 - mu)/(1 - mu_min), so a fatigued muscle relaxes more slowly (0: off).
+    The table is optional; a subject without it, or with ``enabled = false`` (the shipped files), has
+    the constant fitness of its muscles, as in the chapter's studies.
+    """
+
+    enabled: bool = Field(
+        default=False,
+        strict=True,
+        description="simulate the fitness state in every run of this subject (a scenario may switch it on or off)",
+    )
+    min_fitness: float = _f("mu_min, fitness reached under sustained full activation", "1", ge=0, lt=1)
+    fatigue_time: float = _f("T_fat, fatigue time constant at full activation and f = f_ref", "s", gt=0, le=1e4)
+    recovery_time: float = _f("T_rec, recovery time constant at rest", "s", gt=0, le=1e5)
+    frequency_weight: float = _f(
+        "beta, frequency dependence of the fatigue rate, lambda(f) = 1 - beta + beta (f/f_ref)^2", "1", ge=0, le=1
+    )
+    reference_frequency: float = _f(
+        "f_ref, stimulation frequency at which lambda = 1 (T_fat is given there)", "Hz", gt=0, le=200, default=33.0
+    )
+    relaxation_slowing: float = _f(
+        "kappa, Ding-type slower relaxation: u_r / (1 + kappa (1 - mu)/(1 - mu_min)); 0 = off",
+        "1",
+        ge=0,
+        le=20,
+        default=0.0,
+    )
+
+
 class Subject(_Frozen):
     """All parameters of one subject; see ``docs/model.md`` for the equations."""
 
@@ -295,16 +336,46 @@ class Subject(_Frozen):
     geometry: Geometry
     quadriceps: Muscle
     hamstrings: Muscle
+    fatigue: Fatigue | None = Field(default=None, description="muscle fatigue (optional; docs/fatigue.md)")
     sources: dict[str, str] = Field(default_factory=dict, description="'table.field' -> source or reason")
 
     @model_validator(mode="after")
     def _sources_name_fields(self) -> Subject:
         for key in self.sources:
             part, _, field = key.partition(".")
+            if part == "fatigue":
+                if field not in Fatigue.model_fields:
+                    raise ValueError(f"sources key '{key}' names no parameter of [fatigue]")
+                continue
             sub = getattr(self, part, None) if part in _PARTS else None
             if sub is None or field not in type(sub).model_fields:
                 raise ValueError(f"sources key '{key}' names no parameter (use 'table.field')")
         return self
+
+    @property
+    def fatigues(self) -> bool:
+        """True when the plant simulates the fitness state (a ``[fatigue]`` table with ``enabled = true``)."""
+        return self.fatigue is not None and self.fatigue.enabled
+
+    def with_fatigue(self, on: bool | None) -> Subject:
+        """A copy with fatigue switched on or off (``None``: unchanged).
+
+        Switching it on needs a ``[fatigue]`` table: a subject without one is refused.
+
+        >>> s = load_subject("paraplegic1")
+        >>> s.fatigues, s.with_fatigue(True).fatigues
+        (False, True)
+        """
+        if on is None or bool(on) == self.fatigues:
+            return self
+        if self.fatigue is None:
+            if not on:
+                return self
+            raise ParameterError(
+                f"subject '{self.name}' has no [fatigue] table: fatigue cannot be simulated "
+                "(add one, e.g. from the shipped healthy or paraplegic1 files; docs/fatigue.md)"
+            )
+        return self.model_copy(update={"fatigue": self.fatigue.model_copy(update={"enabled": bool(on)})})
 
     @model_validator(mode="after")
     def _physically_consistent(self) -> Subject:
@@ -336,6 +407,13 @@ class Subject(_Frozen):
         """
         data = self.model_dump()
         for key, value in changes.items():
+            if key.startswith("fatigue.") and key.partition(".")[2] in Fatigue.model_fields:
+                if data.get("fatigue") is None:
+                    raise ParameterError(f"subject '{self.name}' has no [fatigue] table: cannot set '{key}'")
+                field = key.partition(".")[2]
+                numeric = isinstance(value, (int, np.integer, np.floating)) and not isinstance(value, bool)
+                data["fatigue"][field] = float(value) if numeric and field != "enabled" else value
+                continue
             part, field = _resolve(key)
             data[part][field] = float(value) if isinstance(value, (int, np.integer, np.floating)) else value
         try:
@@ -349,6 +427,10 @@ class Subject(_Frozen):
 
     def get(self, key: str) -> float:
         """One parameter by ``'table.field'`` or alias (``m``, ``com``, ``I``, ``F_v``, ``K_e``)."""
+        if key in FATIGUE_NAMES:
+            if self.fatigue is None:
+                raise ParameterError(f"subject '{self.name}' has no [fatigue] table: no '{key}'")
+            return getattr(self.fatigue, key.partition(".")[2])
         part, field = _resolve(key)
         return getattr(getattr(self, part), field)
 
@@ -361,6 +443,10 @@ PARAM_NAMES: tuple[str, ...] = tuple(
     for field in cls.model_fields
 )
 """Names of the flat parameter vector, ``'table.field'``."""
+
+FATIGUE_NAMES: tuple[str, ...] = tuple(f"fatigue.{field}" for field in Fatigue.model_fields)
+"""Names of the ``[fatigue]`` fields, ``'fatigue.field'`` (not in the parameter vector: the fitness
+state they drive enters it through each muscle's ``fitness``)."""
 
 ALIASES = {
     "I": "segment.inertia",

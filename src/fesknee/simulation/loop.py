@@ -135,6 +135,9 @@ class LoopResult:
     tau_ext : (n,) external torque [N m]
     info : the controller's ``info`` values, each (N, n)
     events : per run, ``(t, 'source:reason')`` of the controller chain and the link
+    fitness : (N, n, 2) the muscles' fitness mu (quadriceps, hamstrings) at each sample, or None when no
+        plant fatigues (:mod:`fesknee.model.fatigue`)
+    fatigues : (N,) whether each plant simulated its fitness state
     """
 
     time: np.ndarray
@@ -146,6 +149,8 @@ class LoopResult:
     tau_ext: np.ndarray
     info: dict[str, np.ndarray] = field(default_factory=dict)
     events: list[list[tuple[float, str]]] = field(default_factory=list)
+    fitness: np.ndarray | None = None
+    fatigues: tuple[bool, ...] = ()
 
     @property
     def n_runs(self) -> int:
@@ -161,8 +166,9 @@ class LoopResult:
         """Run ``i`` as a :class:`~fesknee.simulation.closed_loop.ClosedLoopRun`."""
         info = {k: v[i] for k, v in self.info.items()}
         extra = {k: v for k, v in info.items() if k == "s"}
+        fit = self.fitness[i] if self.fitness is not None and self.fatigues and self.fatigues[i] else None
         res = SimulationResult(
-            self.time, self.states[i], self.stim[i], self.alpha[i], self.theta_ref, self.tau_ext, extra
+            self.time, self.states[i], self.stim[i], self.alpha[i], self.theta_ref, self.tau_ext, extra, fit
         )
         return ClosedLoopRun(res, info, list(self.events[i]) if self.events else [], self.theta_meas[i])
 
@@ -247,7 +253,7 @@ def run_loop(
         raise ValueError(f"got {len(seeds)} seeds for {N} plants")
     sense = (sensor if sensor is not None else NoisySensor()).start(seeds)
     deliver = link.start(N) if link is not None else None
-    rec = _Record(n, N, period)
+    rec = _Record(n, N, period, batch)
     state = BatchState.initial(theta0, omega0)
     scalar = N == 1 and hasattr(controller, "step")  # one plant: the scalar protocol, no array round trips
     lane = _ScalarLane(controller, plants[0], batch) if scalar else _BatchLane(controller, batch, N)
@@ -261,6 +267,8 @@ def run_loop(
         rec.ref[k], rec.tau[k] = r, tq
         x_now = state.x if singles is None else np.array([st.x for st in singles])
         rec.xs[k] = x_now
+        if rec.fit is not None:
+            rec.fit[k] = rec.fitness_now(state, singles)
         theta, stamp = sense.measure(t, x_now[:, 4])
         rec.meas[k] = theta
         cmds, pairs = lane.step(rec, k, t, theta, stamp, r, rate)
@@ -287,8 +295,11 @@ def run_loop(
 class _Record:
     """What the loop records, sample by sample: (n + 1, N, ...) arrays, filled in place."""
 
-    def __init__(self, n: int, N: int, period: float):
+    def __init__(self, n: int, N: int, period: float, batch: PlantBatch):
         self.n, self.N, self.period = n, N, period
+        self.fatigues = () if batch.fatigues is None else tuple(bool(f) for f in batch.fatigues)
+        self.fit = None if batch.fatigues is None else np.empty((n + 1, N, 2))
+        self.fit0 = batch.initial_fitness() if batch.fatigues is not None else None
         self.time = [k * period for k in range(n + 1)]
         self.xs = np.empty((n + 1, N, 6))
         self.stim = np.zeros((n + 1, N, 2, 3))
@@ -315,6 +326,12 @@ class _Record:
             except (TypeError, ValueError):  # not a number: recorded as missing
                 col[k] = np.nan
 
+    def fitness_now(self, state: BatchState, singles) -> np.ndarray:
+        """(N, 2) the plants' fitness now (their own values before the first interval)."""
+        if singles is None:
+            return self.fit0 if state.fitness is None else state.fitness
+        return np.array([self.fit0[i] if st.fitness is None else st.fitness for i, st in enumerate(singles)])
+
     def result(self) -> LoopResult:
         return LoopResult(
             np.asarray(self.time),
@@ -326,6 +343,8 @@ class _Record:
             self.tau,
             {k: v.T.copy() for k, v in self.info.items()},
             self.events,
+            None if self.fit is None else self.fit.transpose(1, 0, 2).copy(),
+            self.fatigues,
         )
 
 

@@ -51,6 +51,17 @@ METRIC_DEFINITIONS: dict[str, str] = {
     "solver_failures": "samples where the controller reported a failed optimisation (solver_ok = 0)",
     "sliding_time_s": "per step: time after which |s| stays within 10 % of its peak in that step [s]; null if never",
     "solve_time_ms": "median, p99 and max wall time of the controller's optimisation per step [ms]",
+    "time_to_failure_s": "first time [s from the start of the run] the angle leaves the +-5 deg band around the "
+    "reference for more than 1 s, counted in each reference segment from the angle's first entry into the band "
+    "(a segment of at least 1 s whose band is never entered fails at its start); null if it never fails "
+    "(fatigue scenarios)",
+    "fitness_end": "fitness mu of each muscle at the end of the run (1 rested; docs/fatigue.md); null without a "
+    "fatigue state",
+    "fitness_min": "lowest fitness mu of each muscle during the run; null without a fatigue state",
+    "trial_rmse_deg": "per trial, in order: root mean square of theta - theta_ref [deg]; a trial starts at each "
+    "step of the reference towards extension (and at t = 0 when the run starts more than 2 deg too flexed) and "
+    "lasts until the next (fatigue scenarios)",
+    "charge_per_trial_uC": "per trial (as for trial_rmse_deg): charge delivered, sum over channels of I PW f dt [uC]",
 }
 """What each key of :func:`tracking_metrics` means (written into ``metrics.json``)."""
 
@@ -221,3 +232,111 @@ def sliding_times(time, s, ref_deg, band: float = SLIDING_BAND, theta_deg=None) 
             else float(round(time[a + outside[-1] + 1] - time[a], 6))
         )
     return out
+
+
+# ---------------------------------------------------------------- fatigue scenarios
+
+FAILURE_BAND_DEG = 5.0
+"""Half-width of the band around a hold target the angle must stay in [deg] (time to failure)."""
+
+FAILURE_TIME_S = 1.0
+"""Longest excursion out of the band that is not yet a failure [s]."""
+
+
+def _excursion_failure(t, dt, err, a, b, band_deg, hold_s):
+    """Time of the first failure in the segment [a, b), or None (see ``time_to_failure_s``)."""
+    out = err[a:b] > band_deg
+    inside = np.flatnonzero(~out)
+    seg_end = t[b - 1] + dt[b - 1]
+    if len(inside) == 0:
+        return float(t[a]) if seg_end - t[a] > hold_s else None
+    k = inside[0]
+    while k < b - a:
+        nxt = np.flatnonzero(out[k:])
+        if len(nxt) == 0:
+            return None
+        start = k + nxt[0]
+        back = np.flatnonzero(~out[start:])
+        end_t = t[a + start + back[0]] if len(back) else seg_end
+        if end_t - t[a + start] > hold_s + 1e-9:
+            return float(t[a + start])
+        if not len(back):
+            return None
+        k = start + back[0]
+    return None
+
+
+def time_to_failure(time, theta_deg, ref_deg, band_deg: float = FAILURE_BAND_DEG, hold_s: float = FAILURE_TIME_S):
+    """The first time [s] the angle leaves ``band_deg`` around the reference for more than ``hold_s``
+    (``METRIC_DEFINITIONS['time_to_failure_s']``), or None if it never does.
+
+    >>> t = np.arange(0, 10, 0.01)
+    >>> th = np.where(t < 6.0, 45.0, 52.0)          # held, then 7 deg off from 6 s
+    >>> time_to_failure(t, th, np.full_like(t, 45.0))
+    6.0
+    >>> time_to_failure(t, np.where((t > 6) & (t < 6.5), 52.0, 45.0), np.full_like(t, 45.0)) is None
+    True
+    """
+    t = np.asarray(time, dtype=float)
+    th, ref = np.asarray(theta_deg, dtype=float), np.asarray(ref_deg, dtype=float)
+    if not (np.isfinite(th).all() and np.isfinite(ref).all()):
+        raise ValueError("time_to_failure needs a finite angle and reference at every sample")
+    if len(t) < 2:
+        return None
+    dt = np.diff(t, append=t[-1] + (t[-1] - t[-2]))
+    err = np.abs(th - ref)
+    bounds = list(np.flatnonzero(np.abs(np.diff(ref)) > 1e-9) + 1)
+    for a, b in zip([0, *bounds], [*bounds, len(t)], strict=True):
+        f = _excursion_failure(t, dt, err, a, b, band_deg, hold_s)
+        if f is not None:
+            return round(f, 6)
+    return None
+
+
+def trial_starts(time, theta_deg, ref_deg, band_deg: float = SETTLING_BAND_DEG) -> list[int]:
+    """Sample indices where a trial starts: each step of the reference towards extension (a decrease of
+    theta_ref), and 0 when the run starts more than ``band_deg`` flexed past the reference."""
+    th, ref = np.asarray(theta_deg, dtype=float), np.asarray(ref_deg, dtype=float)
+    starts = [int(i) + 1 for i in np.flatnonzero(np.diff(ref) < -1e-9)]
+    if len(th) and th[0] - ref[0] > band_deg and (not starts or starts[0] != 0):
+        starts.insert(0, 0)
+    return starts
+
+
+def trial_rmse(time, theta_deg, ref_deg) -> list[float]:
+    """RMSE of theta - theta_ref [deg] over each trial (:func:`trial_starts`), in order.
+
+    >>> t = np.arange(0, 12, 0.01)
+    >>> ref = np.where((t % 6) < 3, 30.0, 90.0)
+    >>> [round(e, 3) for e in trial_rmse(t, ref + np.where(t < 6, 3.0, 1.0), ref)]
+    [3.0, 1.0]
+    """
+    th, ref = np.asarray(theta_deg, dtype=float), np.asarray(ref_deg, dtype=float)
+    starts = trial_starts(time, th, ref)
+    ends = [*starts[1:], len(th)]
+    return [float(np.sqrt(np.mean((th[a:b] - ref[a:b]) ** 2))) for a, b in zip(starts, ends, strict=True)]
+
+
+def fatigue_metrics(run) -> dict:
+    """The fatigue scenarios' metrics of a closed-loop run: ``time_to_failure_s``, ``fitness_end``,
+    ``fitness_min``, ``trial_rmse_deg``, ``charge_per_trial_uC`` (:data:`METRIC_DEFINITIONS`).
+
+    Raises :class:`NonFiniteRun` when the run's state is not finite.
+    """
+    res = run.result
+    check_finite(res)
+    t, th, ref = res.time, res.theta_deg, np.degrees(res.theta_ref)
+    fit = getattr(res, "fitness", None)
+    if fit is not None and not np.isfinite(fit).all():
+        raise NonFiniteRun(t[int(np.argmax(~np.isfinite(fit).all(axis=1)))], "fitness")
+    starts = trial_starts(t, th, ref)
+    ends = [*starts[1:], len(t)]
+    dt = np.diff(t, append=t[-1])
+    q = res.stim[:, :, 0] * res.stim[:, :, 1] * 1e-3 * res.stim[:, :, 2] * dt[:, None]
+    return {
+        "time_to_failure_s": time_to_failure(t, th, ref),
+        "fitness_end": None if fit is None else dict(zip(CHANNELS, map(float, fit[-1]), strict=True)),
+        "fitness_min": None if fit is None else dict(zip(CHANNELS, map(float, fit.min(axis=0)), strict=True)),
+        "trial_rmse_deg": trial_rmse(t, th, ref),
+        "charge_per_trial_uC": [float(q[a:b].sum()) for a, b in zip(starts, ends, strict=True)],
+    }

@@ -40,6 +40,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from ..model.fatigue import FITNESS_INDEX, fatigue_activation, fitness_step, relaxation_factor
 from ..model.knee import param_vector
 from ..model.params import Muscle, Subject
 from ..model.stimulation import Stim, recruitment
@@ -77,12 +78,17 @@ class Channel:
 
 @dataclass(frozen=True)
 class PlantState:
-    """Time [s], the 6-state vector of the full model, and both channels' pulse trains."""
+    """Time [s], the 6-state vector of the full model, both channels' pulse trains, and the fitness.
+
+    ``fitness`` is (quadriceps, hamstrings) mu when the plant fatigues (``subject.fatigues``); ``None``
+    before the first interval, meaning the muscles' own ``fitness`` values (rested, or as the file says).
+    """
 
     t: float
     x: np.ndarray
     quad: Channel = field(default_factory=Channel)
     ham: Channel = field(default_factory=Channel)
+    fitness: tuple[float, float] | None = None
 
 
 def initial_state(theta, omega=0.0, t=0.0) -> PlantState:
@@ -291,12 +297,21 @@ def advance(
     a_h = stim_alpha(ch, mh) if on_h else 0.0
     quad, ham = state.quad, state.ham
     if t_end - t0 <= _EPS:
-        return PlantState(t=float(t_end), x=np.array(state.x, dtype=float), quad=quad, ham=ham)
+        return PlantState(t=float(t_end), x=np.array(state.x, dtype=float), quad=quad, ham=ham, fitness=state.fitness)
+    timing = (muscle_timing(mq), muscle_timing(mh))
+    fitness = state.fitness
+    if subject.fatigues:
+        mu0 = fitness if fitness is not None else (mq.fitness, mh.fitness)
+        fitness, mean = _fitness_interval(
+            mu0, (a_q, a_h), (cq.frequency if on_q else 0.0, ch.frequency if on_h else 0.0), t_end - t0, subject
+        )
+        p = _with_fitness(p, mean)
+        timing = _fatigued_timing(timing, mu0, subject.fatigue)
     sched = step_schedule(
         t_end - t0,
         (quad.last_pulse - t0, ham.last_pulse - t0),
         (1.0 / cq.frequency if on_q else None, 1.0 / ch.frequency if on_h else None),
-        (muscle_timing(mq), muscle_timing(mh)),
+        timing,
         max_step,
     )
     if method == "rk4":
@@ -319,7 +334,37 @@ def advance(
         quad = Channel(t0 + lq, a_q)
     if lh is not None:
         ham = Channel(t0 + lh, a_h)
-    return PlantState(t=float(t_end), x=x, quad=quad, ham=ham)
+    return PlantState(t=float(t_end), x=x, quad=quad, ham=ham, fitness=fitness)
+
+
+def _fitness_interval(mu0, alphas, freqs, T: float, subject: Subject) -> tuple[tuple, tuple]:
+    """((mu_q, mu_h) at the end of an interval of ``T`` s, their interval means): the exact update of
+    :mod:`fesknee.model.fatigue` under the held recruitments ``alphas`` at ``freqs`` (0: off)."""
+    fat = subject.fatigue
+    ends, means = [], []
+    for mu, alpha, f, m in zip(mu0, alphas, freqs, (subject.quadriceps, subject.hamstrings), strict=True):
+        end, mean = fitness_step(float(mu), fatigue_activation(alpha, f, m), f, T, fat)
+        ends.append(end)
+        means.append(mean)
+    return tuple(ends), tuple(means)
+
+
+def _with_fitness(p: np.ndarray, mean) -> np.ndarray:
+    """A copy of the parameter vector ``p`` with the muscles' fitness set to ``mean``."""
+    q = np.array(p, dtype=float)
+    q[FITNESS_INDEX[0]], q[FITNESS_INDEX[1]] = mean
+    return q
+
+
+def _fatigued_timing(timing: tuple, mu, fat) -> tuple:
+    """The channels' timing with the Ding-type slower relaxation at fitness ``mu`` (unchanged when off)."""
+    if not fat.relaxation_slowing > 0.0:
+        return timing
+    out = []
+    for tm, m in zip(timing, mu, strict=True):
+        w, uc, ur, td, k = tm
+        out.append((w, uc, ur * relaxation_factor(float(m), fat), td, k))
+    return tuple(out)
 
 
 # ----------------------------------------------------------------------------- N plants in lockstep
@@ -340,6 +385,8 @@ class PlantBatch:
     p: np.ndarray
     timing: tuple
     _groups: tuple = field(default=(), repr=False)
+    fatigues: np.ndarray | None = None
+    """(N,) True where the plant simulates its fitness state; None when no plant does"""
 
     @classmethod
     def of(cls, subjects) -> PlantBatch:
@@ -355,7 +402,19 @@ class PlantBatch:
         groups: dict = {}
         for i, s in enumerate(subjects):  # plants sharing a muscle share one vectorised recruitment call
             groups.setdefault((s.quadriceps, s.hamstrings), []).append(i)
-        return cls(subjects, p, timing, tuple((k, np.array(v)) for k, v in groups.items()))
+        fatigues = np.array([s.fatigues for s in subjects], dtype=bool)
+        fatigues.flags.writeable = False
+        return cls(
+            subjects,
+            p,
+            timing,
+            tuple((k, np.array(v)) for k, v in groups.items()),
+            fatigues if fatigues.any() else None,
+        )
+
+    def initial_fitness(self) -> np.ndarray:
+        """(N, 2) the muscles' own ``fitness`` values (where each plant's fitness state starts)."""
+        return np.array([[s.quadriceps.fitness, s.hamstrings.fitness] for s in self.subjects], dtype=float)
 
     @property
     def n(self) -> int:
@@ -379,12 +438,14 @@ class PlantBatch:
 
 @dataclass(frozen=True, eq=False)
 class BatchState:
-    """N plant states at one common time: states (N, 6), last pulse (N, 2) and its recruitment (N, 2)."""
+    """N plant states at one common time: states (N, 6), last pulse (N, 2) and its recruitment (N, 2),
+    and the fitness (N, 2) of plants that fatigue (None before the first interval, or when none does)."""
 
     t: float
     x: np.ndarray
     last_pulse: np.ndarray
     alpha: np.ndarray
+    fitness: np.ndarray | None = None
 
     @classmethod
     def of(cls, states) -> BatchState:
@@ -393,11 +454,17 @@ class BatchState:
         t = states[0].t
         if any(abs(s.t - t) > _EPS for s in states):
             raise ValueError("the plant states of a batch must all be at the same time")
+        fit = None
+        if any(s.fitness is not None for s in states):
+            if not all(s.fitness is not None for s in states):
+                raise ValueError("either every plant state of a batch has a fitness or none has")
+            fit = np.array([s.fitness for s in states], dtype=float).reshape(len(states), 2)
         return cls(
             float(t),
             np.array([s.x for s in states], dtype=float).reshape(len(states), 6),
             np.array([[s.quad.last_pulse, s.ham.last_pulse] for s in states], dtype=float),
             np.array([[s.quad.alpha, s.ham.alpha] for s in states], dtype=float),
+            fit,
         )
 
     @classmethod
@@ -421,6 +488,7 @@ class BatchState:
             self.x[i].copy(),
             Channel(float(self.last_pulse[i, 0]), float(self.alpha[i, 0])),
             Channel(float(self.last_pulse[i, 1]), float(self.alpha[i, 1])),
+            None if self.fitness is None else (float(self.fitness[i, 0]), float(self.fitness[i, 1])),
         )
 
 
@@ -453,15 +521,28 @@ def advance_batch(
     on = np.all(stim > 0, axis=2)
     alpha = plants.alphas(stim) if alpha is None else alpha
     if t_end - t0 <= _EPS:
-        return BatchState(float(t_end), state.x.copy(), state.last_pulse, state.alpha)
+        return BatchState(float(t_end), state.x.copy(), state.last_pulse, state.alpha, state.fitness)
     T = t_end - t0
     rel = (state.last_pulse - t0).tolist()
     freq = stim[:, :, 2].tolist()
     onl = on.tolist()
+    p, timings, fitness = plants.p, plants.timing, state.fitness
+    if plants.fatigues is not None:  # the fitness state: the same per-plant update as advance's
+        mu0 = plants.initial_fitness() if fitness is None else fitness
+        fitness, p, timings = mu0.copy(), np.array(plants.p), list(plants.timing)
+        al = alpha.tolist()
+        for i in np.flatnonzero(plants.fatigues):
+            s = plants.subjects[i]
+            fr = (freq[i][0] if onl[i][0] else 0.0, freq[i][1] if onl[i][1] else 0.0)
+            a = (al[i][0] if onl[i][0] else 0.0, al[i][1] if onl[i][1] else 0.0)
+            end, mean = _fitness_interval((mu0[i, 0], mu0[i, 1]), a, fr, T, s)
+            fitness[i] = end
+            p[i, FITNESS_INDEX[0]], p[i, FITNESS_INDEX[1]] = mean
+            timings[i] = _fatigued_timing(timings[i], (mu0[i, 0], mu0[i, 1]), s.fatigue)
     groups: dict = {}
     for i in range(n):
         per = (1.0 / freq[i][0] if onl[i][0] else None, 1.0 / freq[i][1] if onl[i][1] else None)
-        sched = step_schedule(T, (rel[i][0], rel[i][1]), per, plants.timing[i], max_step)
+        sched = step_schedule(T, (rel[i][0], rel[i][1]), per, timings[i], max_step)
         groups.setdefault(id(sched), (sched, []))[1].append(i)
     A = np.zeros((n, 6))
     A[:, 1], A[:, 2], A[:, 4], A[:, 5] = state.alpha[:, 0], alpha[:, 0], state.alpha[:, 1], alpha[:, 1]
@@ -469,7 +550,7 @@ def advance_batch(
     x = np.array(state.x, dtype=float, order="C")
     if len(groups) == 1:
         ((sched, _),) = groups.values()
-        run_schedule(x, plants.p, sched.h, sched.u_ch, sched.source, A, tau, shared_schedule=True)
+        run_schedule(x, p, sched.h, sched.u_ch, sched.source, A, tau, shared_schedule=True)
     else:
         s_max = max(len(g[0].h) for g in groups.values())
         h = np.zeros((n, s_max))
@@ -478,14 +559,14 @@ def advance_batch(
         for sched, idx in groups.values():
             m = len(sched.h)
             h[idx, :m], u_ch[idx, :m], src[idx, :m] = sched.h, sched.u_ch, sched.source
-        run_schedule(x, plants.p, h, u_ch, src, A, tau)
+        run_schedule(x, p, h, u_ch, src, A, tau)
     last, ch_alpha = state.last_pulse.copy(), state.alpha.copy()
     for sched, idx in groups.values():
         for c in range(2):
             if sched.last_pulse[c] is not None:
                 last[idx, c] = t0 + sched.last_pulse[c]
                 ch_alpha[idx, c] = alpha[idx, c]
-    return BatchState(float(t_end), x, last, ch_alpha)
+    return BatchState(float(t_end), x, last, ch_alpha, fitness)
 
 
 # ----------------------------------------------------------------------------- the dynamometer

@@ -23,6 +23,10 @@ TRAJECTORY_COLUMNS = (
 )
 """Columns of ``trajectory.csv``, in order."""
 
+FITNESS_COLUMNS = ("fitness_q", "fitness_h")
+"""Columns added to ``trajectory.csv`` after :data:`TRAJECTORY_COLUMNS` when the plant fatigued: the
+muscles' fitness mu [1] (``docs/fatigue.md``)."""
+
 
 @dataclass(frozen=True)
 class SimulationResult:
@@ -37,6 +41,7 @@ class SimulationResult:
     theta_ref : (n,) reference [rad], NaN where there is none
     tau_ext : (n,) external torque [N m]
     extra : further named (n,) signals (for instance ``s``, the sliding variable)
+    fitness : (n, 2) fitness mu of (quadriceps, hamstrings) when the plant fatigued, else None
     """
 
     time: np.ndarray
@@ -46,6 +51,7 @@ class SimulationResult:
     theta_ref: np.ndarray
     tau_ext: np.ndarray
     extra: dict[str, np.ndarray] = field(default_factory=dict)
+    fitness: np.ndarray | None = None
 
     @property
     def theta_deg(self) -> np.ndarray:
@@ -68,8 +74,9 @@ class SimulationResult:
         return self.states[:, 3]
 
     def trajectory_frame(self) -> pd.DataFrame:
-        """The columns of :data:`TRAJECTORY_COLUMNS` (``theta_ref_deg`` NaN where none)."""
-        return pd.DataFrame(
+        """The columns of :data:`TRAJECTORY_COLUMNS` (``theta_ref_deg`` NaN where none), then
+        :data:`FITNESS_COLUMNS` when the plant fatigued."""
+        df = pd.DataFrame(
             {
                 "t_s": self.time,
                 "theta_deg": self.theta_deg,
@@ -86,6 +93,9 @@ class SimulationResult:
             },
             columns=list(TRAJECTORY_COLUMNS),
         )
+        if self.fitness is not None:
+            df["fitness_q"], df["fitness_h"] = self.fitness[:, 0], self.fitness[:, 1]
+        return df
 
     def to_pandas(self) -> pd.DataFrame:
         """All signals: the trajectory columns, K_c, frequencies, tau_ext and the extras."""
@@ -117,4 +127,5 @@ class SimulationResult:
             self.theta_ref[sl],
             self.tau_ext[sl],
             {k: v[sl] for k, v in self.extra.items()},
+            None if self.fitness is None else self.fitness[sl],
         )

@@ -20,7 +20,7 @@ import numpy as np
 
 from ..control.registry import make_controller
 from ..model.params import Subject
-from ..simulation.metrics import tracking_metrics
+from ..simulation.metrics import fatigue_metrics, tracking_metrics
 from .open_loop import StudyOutput
 from .scenarios import Scenario
 from .simulate import simulate_closed_loop
@@ -73,6 +73,7 @@ def run_closed_loop(
     """
     name = controller or scenario.controller or "pid"
     model = model or plant
+    plant = scenario.plant(plant)  # fatigue on or off as the scenario says
     inputs = scenario_inputs(scenario, theta0_deg, duration)
     T = inputs["duration"]
     faults = check_faults(faults, T)
@@ -97,12 +98,15 @@ def run_closed_loop(
             seed=seed,
             **simulate_options,
         )
-        return run, tracking_metrics(run)
+        metrics = tracking_metrics(run)
+        if scenario.fatigue is not None:
+            metrics.update(fatigue_metrics(run))
+        return run, metrics
 
     plants = {"nominal": plant}
     cases = range(len(scenario.mismatch)) if mismatch_case is None else [mismatch_case]
     for i in cases:
-        plants[f"case{i}"] = model.with_scaled(scenario.mismatch[i].factors)
+        plants[f"case{i}"] = scenario.plant(model.with_scaled(scenario.mismatch[i].factors))
     runs = {k: once(p) for k, p in plants.items()}
     main_run, metrics = runs["nominal"]
     metrics = {"controller": name, "plant": plant.name, "model": model.name, **metrics}

@@ -395,7 +395,7 @@ def run_batch(spec: SweepSpec, indices, scenario: Scenario | None = None, model:
     plants, idx = [], []
     for i in indices:
         try:
-            plants.append(model.with_scaled(draw_factors(spec, i)))
+            plants.append(scenario.plant(model.with_scaled(draw_factors(spec, i))))
             idx.append(i)
         except ValueError as exc:  # ParameterError: physically inconsistent or not integrable
             rows[i] = sweep_row(spec, i, None, _reason(exc), "invalid_plant", t0)

@@ -30,8 +30,9 @@ from ..model.stimulation import OFF, Stim
 
 __all__ = ["Scenario", "RunOptions", "load_scenario", "list_scenarios", "scenario_path", "MAX_DURATION_S"]
 
-MAX_DURATION_S = 600.0
-"""Longest simulated time, in a scenario file or on the command line [s]."""
+MAX_DURATION_S = 3600.0
+"""Longest simulated time, in a scenario file or on the command line [s] (an hour: the 30-minute
+``session`` and its like)."""
 
 
 class StimSpec(_Frozen):
@@ -85,6 +86,12 @@ class Scenario(_Frozen):
     perturbations: tuple[TorquePulse, ...] = Field(default=(), description="external torque pulses")
     mismatch: tuple[Mismatch, ...] = Field(default=(), description="plant/model mismatch cases (robustness)")
     controller: str | None = Field(default=None, description="default controller for closed-loop runs")
+    fatigue: bool | None = Field(
+        default=None,
+        strict=True,
+        description="simulate the subject's [fatigue] table (true), or not (false); unset: as the subject says. "
+        "A scenario that sets it gets the fatigue metrics (time to failure, fitness at the end, error per trial)",
+    )
 
     @model_validator(mode="after")
     def _consistent(self) -> Scenario:
@@ -93,6 +100,10 @@ class Scenario(_Frozen):
         if self.kind == "reduced-vs-full" and self.quadriceps is None:
             raise ValueError("a reduced-vs-full scenario needs [quadriceps] stimulation")
         return self
+
+    def plant(self, subject):
+        """``subject`` as this scenario simulates it: fatigue switched on or off by :attr:`fatigue`."""
+        return subject.with_fatigue(self.fatigue)
 
     def reference_deg(self, t):
         """The reference angle [deg] at time(s) ``t``; NaN without a reference."""
@@ -153,7 +164,7 @@ class RunOptions(_Frozen):
         >>> RunOptions.checked(duration=1e9)
         Traceback (most recent call last):
         ...
-        fesknee.model.params.ParameterError: --duration 1e+09: outside the allowed range 0 < value <= 600.0 s
+        fesknee.model.params.ParameterError: --duration 1e+09: outside the allowed range 0 < value <= 3600.0 s
         """
         from pydantic import ValidationError
 
