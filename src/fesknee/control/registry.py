@@ -40,6 +40,8 @@ _SHIPPED: dict[str, str] = {
     "pp": "fesknee.control.pp:design",
     "pp-classic": "fesknee.control.pp:design_classic",
     "pid": "fesknee.control.pid:design",
+    "ilc": "fesknee.control.ilc:design",
+    "fatigue-mpc": "fesknee.control.fatigue_mpc:design",
 }
 """name -> ``module:function`` of the shipped controllers."""
 

@@ -52,14 +52,15 @@ METRIC_DEFINITIONS: dict[str, str] = {
     "sliding_time_s": "per step: time after which |s| stays within 10 % of its peak in that step [s]; null if never",
     "solve_time_ms": "median, p99 and max wall time of the controller's optimisation per step [ms]",
     "time_to_failure_s": "first time [s from the start of the run] the angle leaves the +-5 deg band around the "
-    "reference for more than 1 s, counted in each reference segment from the angle's first entry into the band "
+    "reference for more than 1 s, counted in each reference segment (between jumps of the reference; a smooth "
+    "move is one segment with its hold) from the angle's first entry into the band "
     "(a segment of at least 1 s whose band is never entered fails at its start); null if it never fails "
     "(fatigue scenarios)",
     "fitness_end": "fitness mu of each muscle at the end of the run (1 rested; docs/fatigue.md); null without a "
     "fatigue state",
     "fitness_min": "lowest fitness mu of each muscle during the run; null without a fatigue state",
-    "trial_rmse_deg": "per trial, in order: root mean square of theta - theta_ref [deg]; a trial starts at each "
-    "step of the reference towards extension (and at t = 0 when the run starts more than 2 deg too flexed) and "
+    "trial_rmse_deg": "per trial, in order: root mean square of theta - theta_ref [deg]; a trial starts where the "
+    "reference starts moving towards extension (a step down or the start of a move; and at t = 0 when the run starts more than 2 deg too flexed) and "
     "lasts until the next (fatigue scenarios)",
     "charge_per_trial_uC": "per trial (as for trial_rmse_deg): charge delivered, sum over channels of I PW f dt [uC]",
 }
@@ -266,6 +267,16 @@ def _excursion_failure(t, dt, err, a, b, band_deg, hold_s):
     return None
 
 
+def _jumps(ref_deg) -> list[int]:
+    """Indices where the sampled reference jumps (a step): it changes, by more than twice as much as
+    between the samples on either side (a smooth move changes by similar amounts: no segment boundary)."""
+    d = np.abs(np.diff(np.asarray(ref_deg, dtype=float)))
+    if not len(d):
+        return []
+    near = np.maximum(np.concatenate(([0.0], d[:-1])), np.concatenate((d[1:], [0.0])))
+    return [int(i) + 1 for i in np.flatnonzero((d > 1e-9) & (d > 2.0 * near))]
+
+
 def time_to_failure(time, theta_deg, ref_deg, band_deg: float = FAILURE_BAND_DEG, hold_s: float = FAILURE_TIME_S):
     """The first time [s] the angle leaves ``band_deg`` around the reference for more than ``hold_s``
     (``METRIC_DEFINITIONS['time_to_failure_s']``), or None if it never does.
@@ -285,7 +296,7 @@ def time_to_failure(time, theta_deg, ref_deg, band_deg: float = FAILURE_BAND_DEG
         return None
     dt = np.diff(t, append=t[-1] + (t[-1] - t[-2]))
     err = np.abs(th - ref)
-    bounds = list(np.flatnonzero(np.abs(np.diff(ref)) > 1e-9) + 1)
+    bounds = _jumps(ref)
     for a, b in zip([0, *bounds], [*bounds, len(t)], strict=True):
         f = _excursion_failure(t, dt, err, a, b, band_deg, hold_s)
         if f is not None:
@@ -294,10 +305,12 @@ def time_to_failure(time, theta_deg, ref_deg, band_deg: float = FAILURE_BAND_DEG
 
 
 def trial_starts(time, theta_deg, ref_deg, band_deg: float = SETTLING_BAND_DEG) -> list[int]:
-    """Sample indices where a trial starts: each step of the reference towards extension (a decrease of
-    theta_ref), and 0 when the run starts more than ``band_deg`` flexed past the reference."""
+    """Sample indices where a trial starts: where the reference starts moving towards extension (theta_ref
+    decreasing after a sample where it was not: a step down, or the start of a move), and 0 when the run
+    starts more than ``band_deg`` flexed past the reference."""
     th, ref = np.asarray(theta_deg, dtype=float), np.asarray(ref_deg, dtype=float)
-    starts = [int(i) + 1 for i in np.flatnonzero(np.diff(ref) < -1e-9)]
+    drop = np.diff(ref) < -1e-9  # the reference moving towards extension; a trial starts where that begins
+    starts = [int(i) + 1 for i in np.flatnonzero(drop & ~np.concatenate([[False], drop[:-1]]))]
     if len(th) and th[0] - ref[0] > band_deg and (not starts or starts[0] != 0):
         starts.insert(0, 0)
     return starts

@@ -53,6 +53,31 @@ class Step(_Frozen):
     value_deg: float = _f("reference knee angle", "deg", ge=-10, le=160)
 
 
+class MinJerk(_Frozen):
+    """A minimum-jerk move (Flash & Hogan 1985), s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5: from ``from_deg`` at
+    ``start`` to ``to_deg`` at ``start + duration``, then ``to_deg`` until ``stop``."""
+
+    start: float = _f("the move starts at", "s", ge=0)
+    duration: float = _f("time the move takes", "s", gt=0, le=MAX_DURATION_S)
+    to_deg: float = _f("reference at the end of the move", "deg", ge=-10, le=160)
+    from_deg: float | None = _f(
+        "reference at the start of the move; default: reference_default_deg", "deg", ge=-10, le=160, default=None
+    )
+    stop: float = _f("until, then reference_default_deg", "s", gt=0, default=math.inf)
+
+    @model_validator(mode="after")
+    def _fits(self) -> MinJerk:
+        if self.start + self.duration > self.stop:
+            raise ValueError(f"the move ends at {self.start + self.duration:g} s, after its stop {self.stop:g} s")
+        return self
+
+    def value(self, t, default: float):
+        """The reference [deg] at times ``t`` inside the window."""
+        a = self.from_deg if self.from_deg is not None else default
+        x = np.clip((np.asarray(t, dtype=float) - self.start) / self.duration, 0.0, 1.0)
+        return a + (self.to_deg - a) * (10 * x**3 - 15 * x**4 + 6 * x**5)
+
+
 class TorquePulse(_Frozen):
     """An external torque on the shank, positive flexes."""
 
@@ -83,6 +108,7 @@ class Scenario(_Frozen):
         "reference outside the steps (closed loop)", "deg", ge=-10, le=160, default=None
     )
     steps: tuple[Step, ...] = Field(default=(), description="reference steps")
+    min_jerk: tuple[MinJerk, ...] = Field(default=(), description="minimum-jerk reference moves")
     perturbations: tuple[TorquePulse, ...] = Field(default=(), description="external torque pulses")
     mismatch: tuple[Mismatch, ...] = Field(default=(), description="plant/model mismatch cases (robustness)")
     controller: str | None = Field(default=None, description="default controller for closed-loop runs")
@@ -113,6 +139,8 @@ class Scenario(_Frozen):
         ref = np.full(t.shape, self.reference_default_deg)
         for s in self.steps:
             ref = np.where((t >= s.start) & (t < s.stop), s.value_deg, ref)
+        for m in self.min_jerk:
+            ref = np.where((t >= m.start) & (t < m.stop), m.value(t, self.reference_default_deg), ref)
         return ref
 
     def step_times(self, theta0_deg: float | None = None, band_deg: float = 2.0) -> list[float]:
