@@ -60,8 +60,8 @@ METRIC_DEFINITIONS: dict[str, str] = {
     "fatigue state",
     "fitness_min": "lowest fitness mu of each muscle during the run; null without a fatigue state",
     "trial_rmse_deg": "per trial, in order: root mean square of theta - theta_ref [deg]; a trial starts where the "
-    "reference starts moving towards extension (a step down or the start of a move; and at t = 0 when the run starts more than 2 deg too flexed) and "
-    "lasts until the next (fatigue scenarios)",
+    "reference starts moving towards extension (a step down or the start of a move; and at t = 0 when the run "
+    "starts more than 2 deg too flexed) and lasts until the next (fatigue scenarios)",
     "charge_per_trial_uC": "per trial (as for trial_rmse_deg): charge delivered, sum over channels of I PW f dt [uC]",
 }
 """What each key of :func:`tracking_metrics` means (written into ``metrics.json``)."""
