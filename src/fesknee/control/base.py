@@ -64,6 +64,7 @@ INFO_KEYS: dict[str, str] = {
     "qp_iterations": "iterations of the QP solver",
     "relinearized": "1 at a sample where the controller linearised its model again",
     "fallback": "1 while the supervisor replaces the controller's command by its fallback",
+    "fitness_estimate": "the controller's estimate of the quadriceps' fitness mu [1] (fatigue-aware controllers)",
     "events": "tuple of 'source:reason' strings (supervisor, envelope); not a number",
 }
 """The only ``info`` keys a controller may return, each with one meaning."""
