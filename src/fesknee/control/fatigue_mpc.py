@@ -11,10 +11,10 @@ input-disturbance torque d^ [N m, positive flexes] of a model at mu^ means a for
 moves it into the fitness (the predicted torque is unchanged); (2) predicted with the fatigue model
 under the command applied (the plant's own exact update).
 
-**Frequency and charge** (target calculation, each sample). For each candidate frequency f the
-recruitment that holds the reference on the model at mu^ with the disturbance d^ is alpha_s(f); its
-steady cost (every ``decide_every_s``) is ``w_fatigue`` x (fatigue rate -dmu/dt at a = alpha_s g(f)) + ``w_charge`` x (charge rate
-I PW(alpha_s) f [uC/s]). Frequencies whose alpha_s exceeds ``headroom`` x the largest recruitment at the
+**Frequency and charge** (target calculation, every ``decide_every_s``). For each candidate frequency
+f the recruitment that holds the reference on the model at mu^ with the disturbance d^ is alpha_s(f);
+its steady cost is ``w_fatigue`` x (fatigue rate -dmu/dt at a = alpha_s g(f)) + ``w_charge`` x (charge
+rate I PW(alpha_s) f [uC/s]). Frequencies whose alpha_s exceeds ``headroom`` x the largest recruitment at the
 current and 500 us are not used; if none is left, the frequency with the most force. The choice moves
 only for a gain of ``switch_margin`` (hysteresis). Lower frequencies fatigue less per unit force
 (lambda(f)) but need more recruitment (g(f) smaller): the classic trade-off. The charge is delivered at
