@@ -234,6 +234,7 @@ def test_physiology_json_has_exactly_the_issues_keys(tmp_path):
     table = (out / "physiology_table.csv").read_text().splitlines()
     assert len(table) == 17 and all(",in," in line for line in table[1:])
     assert {p.name for p in out.glob("*.png")} == {
+        "fatigue.png",
         "twitch_tetanus.png",
         "force_frequency.png",
         "torque_angle.png",

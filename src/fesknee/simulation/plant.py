@@ -583,6 +583,7 @@ class ClampedResponse:
     force : (n, 2) contractile forces F_q, F_h [N]
     torque : (n, 2) their knee torques [N m]: extension r F_q and flexion OH(theta) F_h, both >= 0
     alpha : (quadriceps, hamstrings) recruitment of the command
+    fitness : (n, 2) the muscles' fitness when the subject fatigues (``subject.fatigues``), else None
     """
 
     time: np.ndarray
@@ -590,6 +591,7 @@ class ClampedResponse:
     force: np.ndarray
     torque: np.ndarray
     alpha: tuple[float, float]
+    fitness: np.ndarray | None = None
 
 
 def simulate_clamped(
@@ -602,11 +604,13 @@ def simulate_clamped(
     move_start: float = 0.0,
     sample: float = 1e-3,
     max_step: float = MAX_STEP,
+    on=None,
 ) -> ClampedResponse:
     """The full model's muscles with the knee held by a dynamometer: theta = theta0 + omega (t - move_start)+.
 
     ``command`` is held from t = 0 (its first pulses at once) until ``stim_end`` [s], then both
-    channels are off; ``omega`` [rad/s] is 0 for an isometric clamp, < 0 for an isokinetic extension
+    channels are off; ``on(t)`` (optional) switches the command off where it returns False, for
+    intermittent protocols (evaluated at each sample); ``omega`` [rad/s] is 0 for an isometric clamp, < 0 for an isokinetic extension
     (quadriceps shortening), imposed from ``move_start`` [s] on (a whole number of samples).
     The muscles follow Eq. 10's rows with the same pulse-aligned schedule as
     :func:`advance`; the equation of motion is replaced by the imposed motion (what the dynamometer's
@@ -640,10 +644,25 @@ def simulate_clamped(
     out = np.empty((n + 1, 5))
     last, prev = [-math.inf, -math.inf], [0.0, 0.0]
     out[0] = z
+    fat = subject.fatigue if subject.fatigues else None
+    fit = np.empty((n + 1, 2)) if fat is not None else None
+    mu = (muscles[0].fitness, muscles[1].fitness)
+    if fit is not None:
+        fit[0] = mu
     for k in range(n):
         t0 = times[k]
-        on = tuple(per if t0 < stim_end - _EPS else None for per in periods)
-        sched = step_schedule(sample, (last[0] - t0, last[1] - t0), on, timing, max_step)
+        live = t0 < stim_end - _EPS and (on is None or bool(on(t0)))
+        active = tuple(per if live else None for per in periods)
+        tm = timing
+        if fat is not None:
+            freqs = tuple(c.frequency if per is not None else 0.0 for c, per in zip(command, active, strict=True))
+            alive = tuple(a if per is not None else 0.0 for a, per in zip(alphas, active, strict=True))
+            mu_next, mean = _fitness_interval(mu, alive, freqs, sample, subject)
+            pin[FITNESS_INDEX[0]], pin[FITNESS_INDEX[1]] = mean
+            tm = _fatigued_timing(timing, mu, fat)
+            mu = mu_next
+            fit[k + 1] = mu
+        sched = step_schedule(sample, (last[0] - t0, last[1] - t0), active, tm, max_step)
         choice = ((0.0, prev[0], alphas[0]), (0.0, prev[1], alphas[1]))
         v[4] = float(omega) if k >= k_move else 0.0
         for j in range(len(sched.h)):
@@ -661,4 +680,4 @@ def simulate_clamped(
     torque = np.column_stack(
         [geo.quadriceps_moment_arm(theta, g) * out[:, 2], geo.hamstrings_moment_arm(theta, g) * out[:, 3]]
     )
-    return ClampedResponse(times, theta, out[:, 2:4].copy(), torque, alphas)
+    return ClampedResponse(times, theta, out[:, 2:4].copy(), torque, alphas, fit)

@@ -128,6 +128,10 @@ class Protocol:
     """current of the pulse-width sweep [mA]"""
     recruitment_frequency_hz: float = 40.0
     """frequency of the recruitment tests [Hz]"""
+    fatigue_frequency_hz: float = 33.0
+    """fatigue curve (subjects with a ``[fatigue]`` table): frequency of the continuous maximal train [Hz]"""
+    fatigue_s: float = 130.0
+    """fatigue curve: length of the train [s]"""
 
 
 PROTOCOL = Protocol()
@@ -339,6 +343,34 @@ def _recruitment(subject: Subject, protocol: Protocol) -> dict:
     }
 
 
+def _fatigue(subject: Subject, protocol: Protocol) -> dict | None:
+    """The fatigue curve: peak quadriceps force per second of a continuous maximal train, relative to the
+    first seconds', with the fitness state on (``docs/fatigue.md``); None without a ``[fatigue]`` table."""
+    if subject.fatigue is None:
+        return None
+    stim = _max_stim(subject.quadriceps, protocol.fatigue_frequency_hz, protocol)
+    r = simulate_clamped(
+        subject.with_fatigue(True),
+        (stim, Stim()),
+        protocol.fatigue_s,
+        math.radians(protocol.timing_angle_deg),
+        sample=0.01,
+    )
+    starts = np.arange(0.0, math.floor(protocol.fatigue_s) - 1.0 + 1e-9, 1.0)
+    f = r.force[:, 0]
+    peaks = np.array([f[(r.time >= a) & (r.time < a + 1.0)].max() for a in starts])
+    ratio = peaks / peaks[: min(5, len(peaks))].max()
+    below = np.flatnonzero(ratio < 0.5)
+    return {
+        "time": starts,
+        "ratio": ratio,
+        "fitness": (r.time, r.fitness[:, 0]),
+        "frequency_hz": protocol.fatigue_frequency_hz,
+        "half_time_s": float(starts[below[0]]) if len(below) else math.inf,
+        "at_120_s": float(ratio[120]) if len(ratio) > 120 else math.nan,
+    }
+
+
 def measure(subject: Subject, protocol: Protocol = PROTOCOL) -> Measurement:
     """Run every test of the card on ``subject`` (a few seconds)."""
     (twitch, tw_curve), twitch_peak = _twitch(subject, protocol)
@@ -351,6 +383,7 @@ def measure(subject: Subject, protocol: Protocol = PROTOCOL) -> Measurement:
     max_q, max_h = max(max_q, float(ta[0].max())), max(max_h, float(ta[1].max()))
     tv = _torque_velocity(subject, protocol, peak_q_deg)
     rec = _recruitment(subject, protocol)
+    fatigue = _fatigue(subject, protocol)
     card = {
         **twitch,
         "tetanic_rise_ms": tet["tetanic_rise_ms"],
@@ -374,6 +407,9 @@ def measure(subject: Subject, protocol: Protocol = PROTOCOL) -> Measurement:
         "recruitment_saturation_mA": rec["recruitment_saturation_mA"],
         "peak_torque_angle_h_deg": _peak(angles, ta[1])[0],
     }
+    if fatigue is not None:
+        extra["fatigue_half_time_s"] = fatigue["half_time_s"]
+        extra["fatigue_force_120s"] = fatigue["at_120_s"]
     curves = {
         **tw_curve,
         **tet_curve,
@@ -382,6 +418,8 @@ def measure(subject: Subject, protocol: Protocol = PROTOCOL) -> Measurement:
         "torque_velocity": tv,
         "recruitment": rec,
     }
+    if fatigue is not None:
+        curves["fatigue"] = fatigue
     return Measurement(subject.name, card, extra, curves)
 
 
@@ -515,7 +553,30 @@ def card_figures(m: Measurement) -> dict:
     ax2.set(xlabel="pulse width [us] at 60 mA", ylabel="torque / maximal", title="recruitment vs pulse width")
     fig.tight_layout()
     figs["recruitment"] = fig
+    if "fatigue" in c:
+        figs["fatigue"] = _fatigue_figure(m)
     return figs
+
+
+def _fatigue_figure(m: Measurement):
+    """The fatigue curve (``fesknee.studies.fatigue`` sets it beside Ding et al. 2003's model)."""
+    from matplotlib.figure import Figure
+
+    c = m.curves["fatigue"]
+    fig = Figure(figsize=(6, 3.6))
+    ax = fig.subplots()
+    ax.plot(c["time"], c["ratio"], label="peak force / initial")
+    ax.plot(*c["fitness"], ls=":", label="fitness μ")
+    ax.axhline(0.5, color="0.7", lw=0.6)
+    ax.set(
+        xlabel="time [s]",
+        ylabel="force / initial",
+        title=f"{m.subject}: continuous maximal {c['frequency_hz']:g} Hz train, 50 % at {c['half_time_s']:.0f} s",
+        ylim=(0, 1.05),
+    )
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
 
 
 def physiology_report(subject: Subject, protocol: Protocol = PROTOCOL, population: str | None = None):
