@@ -83,15 +83,18 @@ class Target:
     population: str
 
 
+_C33, _I33, _B = "continuous 33 Hz", "1 s on / 1 s off 33 Hz", "180 contractions (Bickel)"
 TARGETS = (
-    Target("continuous_half_time_s", "continuous 33 Hz: time to 50 % force", "s", 29.0, 25.0, 35.0, "ding2003", "able_bodied"),
-    Target("continuous_120s", "continuous 33 Hz: force at 120 s / initial", "1", 0.196, 0.15, 0.25, "ding2003", "able_bodied"),
-    Target("intermittent_half_time_s", "1 s on / 1 s off 33 Hz: time to 50 % force", "s", 68.0, 60.0, 80.0, "ding2003", "able_bodied"),
-    Target("intermittent_180s", "1 s on / 1 s off 33 Hz: force at 180 s / initial", "1", 0.354, 0.30, 0.42, "ding2003", "able_bodied"),
-    Target("bickel_loss", "180 contractions (Bickel): peak torque loss", "1", 0.44, 0.38, 0.50, "bickel2004", "able_bodied"),
-    Target("bickel_loss", "180 contractions (Bickel): peak torque loss", "1", 0.67, 0.60, 0.74, "bickel2004", "sci"),
-    Target("frequency_loss_ratio", "matched torque: loss at 12 Hz / loss at 50 Hz", "1", 0.50, 0.35, 0.65, "bickel2012", "able_bodied"),
-)  # fmt: skip
+    Target("continuous_half_time_s", f"{_C33}: time to 50 % force", "s", 29.0, 25.0, 35.0, "ding2003", "able_bodied"),
+    Target("continuous_120s", f"{_C33}: force at 120 s / initial", "1", 0.196, 0.15, 0.25, "ding2003", "able_bodied"),
+    Target("intermittent_half_time_s", f"{_I33}: time to 50 % force", "s", 68.0, 60.0, 80.0, "ding2003", "able_bodied"),
+    Target("intermittent_180s", f"{_I33}: force at 180 s / initial", "1", 0.354, 0.30, 0.42, "ding2003", "able_bodied"),
+    Target("bickel_loss", f"{_B}: peak torque loss", "1", 0.44, 0.38, 0.50, "bickel2004", "able_bodied"),
+    Target("bickel_loss", f"{_B}: peak torque loss", "1", 0.67, 0.60, 0.74, "bickel2004", "sci"),
+    Target(
+        "frequency_loss_ratio", "matched torque: loss 12 Hz / 50 Hz", "1", 0.50, 0.35, 0.65, "bickel2012", "able_bodied"
+    ),
+)
 """The figures of the calibration, with the band a model value must fall in."""
 
 
