@@ -2,8 +2,9 @@
 
 A *trial* starts where the reference starts moving towards extension (theta_ref decreasing after a sample
 where it was not: a step down or the start of a move), and at the first
-sample when the knee starts more than 2 deg flexed past its reference; it lasts until the next start,
-at most ``trial_s``. During trial k the signed recruitment request (> 0 quadriceps) is
+sample when the knee starts more than 2 deg flexed past its reference; it lasts until the next start
+(one less than 1 s after it belongs to the same trial), at most ``trial_s``. During trial k the signed
+recruitment request (> 0 quadriceps) is
 
     v_k(j) = v_PD(j) + u_k(j),     u_{k+1}(j) = Q[ u_k(j) + gamma e_k(j + delta) ],   e = theta - theta_d
 
@@ -40,10 +41,14 @@ from .estimator import DesignCache
 from .pid import PID, PIDState
 from .pid import design as pid_design
 
-__all__ = ["ILC", "ILCConfig", "ILCState", "design", "START_BAND_RAD"]
+__all__ = ["ILC", "ILCConfig", "ILCState", "design", "START_BAND_RAD", "MIN_TRIAL_S"]
 
 START_BAND_RAD = math.radians(2.0)
 """A run starting this far flexed past its first reference starts a trial at once [rad]."""
+
+MIN_TRIAL_S = 1.0
+"""Shortest trial [s]: a start less than this after the current trial's is part of it (the same rule as
+:func:`fesknee.simulation.metrics.trial_starts`, which scores the trials)."""
 
 
 @dataclass(frozen=True)
@@ -156,7 +161,8 @@ class ILC:
         if math.isfinite(ref):
             towards_extension = dropping and not state.dropping
             first = trial == 0 and not math.isfinite(start) and obs.theta - ref > START_BAND_RAD
-            if towards_extension or first:
+            young = math.isfinite(start) and t - start < MIN_TRIAL_S - 1e-9  # the same trial
+            if (towards_extension or first) and not young:
                 if math.isfinite(start):
                     learned = self.learn(learned, errors, obs.period)
                 errors = np.full(n, np.nan)

@@ -267,6 +267,10 @@ def _excursion_failure(t, dt, err, a, b, band_deg, hold_s):
     return None
 
 
+MIN_TRIAL_S = 1.0
+"""Shortest trial [s]: a start closer than this to the previous one belongs to the same trial."""
+
+
 def _jumps(ref_deg) -> list[int]:
     """Indices where the sampled reference jumps (a step): it changes, by more than twice as much as
     between the samples on either side (a smooth move changes by similar amounts: no segment boundary)."""
@@ -307,12 +311,18 @@ def time_to_failure(time, theta_deg, ref_deg, band_deg: float = FAILURE_BAND_DEG
 def trial_starts(time, theta_deg, ref_deg, band_deg: float = SETTLING_BAND_DEG) -> list[int]:
     """Sample indices where a trial starts: where the reference starts moving towards extension (theta_ref
     decreasing after a sample where it was not: a step down, or the start of a move), and 0 when the run
-    starts more than ``band_deg`` flexed past the reference."""
+    starts more than ``band_deg`` flexed past the reference; a start less than :data:`MIN_TRIAL_S` after the
+    previous one is part of its trial."""
     th, ref = np.asarray(theta_deg, dtype=float), np.asarray(ref_deg, dtype=float)
+    t = np.asarray(time, dtype=float)
     drop = np.diff(ref) < -1e-9  # the reference moving towards extension; a trial starts where that begins
-    starts = [int(i) + 1 for i in np.flatnonzero(drop & ~np.concatenate([[False], drop[:-1]]))]
-    if len(th) and th[0] - ref[0] > band_deg and (not starts or starts[0] != 0):
-        starts.insert(0, 0)
+    found = [int(i) + 1 for i in np.flatnonzero(drop & ~np.concatenate([[False], drop[:-1]]))]
+    if len(th) and th[0] - ref[0] > band_deg:
+        found.insert(0, 0)
+    starts: list[int] = []
+    for i in found:  # a start within MIN_TRIAL_S of the previous one belongs to the same trial
+        if not starts or t[i] - t[starts[-1]] >= MIN_TRIAL_S - 1e-9:
+            starts.append(i)
     return starts
 
 

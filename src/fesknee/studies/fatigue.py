@@ -341,15 +341,22 @@ HOLD_CONTROLLERS = ("pp", "pid", "hosm", "mpc", "fatigue-mpc")
 """The controllers compared on ``hold-45-fatigue``."""
 
 
-def hold_study(subject: str | Subject = "paraplegic1", controllers=HOLD_CONTROLLERS, duration: float | None = None):
+def hold_study(
+    subject: str | Subject = "paraplegic1",
+    controllers=HOLD_CONTROLLERS,
+    duration: float | None = None,
+    target_deg: float | None = None,
+):
     """(rows, outputs): ``hold-45-fatigue`` with each controller on ``subject`` (plant = model), one row each:
-    time to failure, charge, fitness at the end and the tracking before failure. ``duration`` overrides the
-    scenario's (an extended hold)."""
+    time to failure, charge, fitness at the end and the tracking before failure. ``duration`` [s] and
+    ``target_deg`` [deg] override the scenario's (an extended hold, another angle)."""
     from .closed_loop import run_closed_loop
     from .scenarios import load_scenario
 
     subject = load_subject(subject) if isinstance(subject, str) else subject
     sc = load_scenario("hold-45-fatigue")
+    if target_deg is not None:
+        sc = sc.model_copy(update={"reference_default_deg": float(target_deg), "name": f"hold-{target_deg:g}-fatigue"})
     rows, outputs = [], {}
     for name in controllers:
         out = run_closed_loop(sc, subject, controller=name, duration=duration)
@@ -371,10 +378,16 @@ def hold_study(subject: str | Subject = "paraplegic1", controllers=HOLD_CONTROLL
                 "mean_abs_error_before_failure_deg": float(err.mean()) if len(err) else math.nan,
                 "alpha_end_q": float(res.alpha[-1, 0]),
                 "mean_frequency_Hz": float(f[f > 0].mean()) if np.any(f > 0) else 0.0,
+                "time_to_fitness_0.2_s": _first_time(res.time, res.fitness[:, 0] < 0.2),
             }
         )
         outputs[name] = out
     return rows, outputs
+
+
+def _first_time(t, mask) -> float | None:
+    i = np.flatnonzero(mask)
+    return float(t[i[0]]) if len(i) else None
 
 
 def hold_figures(outputs: dict, title: str = "hold-45-fatigue") -> dict:
