@@ -145,7 +145,15 @@ class ILC:
         if lead < len(e):
             shifted[: len(e) - lead] = np.where(reached[lead:], e[lead:], 0.0)
             ok[: len(e) - lead] = reached[lead:]
-        raw = learned + np.where(ok, self.config.gain * shifted, 0.0)
+        if not ok.any():
+            return learned
+        # for the filter only, the led error is held past the samples the trial reached (no artificial
+        # edge for the zero-phase filter to smear back); those samples then keep u_k
+        idx = np.where(ok, np.arange(len(e)), 0)
+        np.maximum.accumulate(idx, out=idx)
+        held = np.where(ok, shifted, shifted[idx])
+        held[: np.argmax(ok)] = shifted[np.argmax(ok)]
+        raw = learned + self.config.gain * held
         b, a = self._q(period)
         filtered = filtfilt(b, a, raw) if len(raw) > 3 * max(len(a), len(b)) else raw
         out = np.clip(np.where(ok, filtered, learned), -1.0, 1.0)
