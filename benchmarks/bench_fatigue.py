@@ -9,9 +9,10 @@ Each controller runs the shipped ``session`` scenario (6 sets of 10 knee extensi
 1800 s, Ts = 10 ms, the subject's ``[fatigue]`` table switched on) through
 :func:`fesknee.studies.closed_loop.run_closed_loop` -- the path of ``fesknee simulate`` without the files
 -- after one untimed 5 s warm-up (CasADi functions, compiled plant, controller designs). BLAS is held to
-one thread (``threadpoolctl``). It prints a Markdown table (median wall time, simulated seconds per wall
-second, time to failure, fitness at the end, charge) and writes it into ``BENCHMARKS.md`` between
-``<!-- bench_fatigue:start -->`` and ``<!-- bench_fatigue:end -->`` (other sections kept).
+one thread (``threadpoolctl``). It prints a Markdown table (median wall time, this process's CPU time,
+simulated seconds per wall second, time to failure, fitness at the end, charge) and writes it into
+``BENCHMARKS.md`` between ``<!-- bench_fatigue:start -->`` and ``<!-- bench_fatigue:end -->`` (other
+sections kept).
 """
 
 from __future__ import annotations
@@ -37,17 +38,18 @@ CONTROLLERS = ("pid", "pp", "hosm", "mpc", "ilc", "fatigue-mpc")
 BENCHMARKS_MD = Path(__file__).resolve().parent.parent / "BENCHMARKS.md"
 
 
-def timed(controller: str, subject, repeats: int) -> tuple[list[float], dict]:
-    """Wall times of ``repeats`` sessions with ``controller``, and the last run's metrics."""
+def timed(controller: str, subject, repeats: int) -> tuple[list[float], list[float], dict]:
+    """Wall and CPU times of ``repeats`` sessions with ``controller``, and the last run's metrics."""
     sc = load_scenario("session")
     run_closed_loop(sc, subject, controller=controller, duration=5.0)  # warm-up
-    times, metrics = [], {}
+    times, cpu, metrics = [], [], {}
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = run_closed_loop(sc, subject, controller=controller)
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
         metrics = out.metrics
-    return times, metrics
+    return times, cpu, metrics
 
 
 def section(subject: str, results: dict, duration: float) -> str:
@@ -59,19 +61,19 @@ def section(subject: str, results: dict, duration: float) -> str:
         f"subject `{subject}` with its fatigue simulated, Ts = 10 ms, full-model plant, `run_closed_loop` "
         "(no files written), one BLAS thread, after a 5 s warm-up.",
         "",
-        "| controller | repeats | median wall time [s] | simulated s per wall s | time to failure [s] "
-        "| fitness at the end | charge [uC] |",
-        "|---|---|---|---|---|---|---|",
+        "| controller | repeats | median wall time [s] | CPU time [s] | simulated s per wall s "
+        "| time to failure [s] | fitness at the end | charge [uC] |",
+        "|---|---|---|---|---|---|---|---|",
     ]
-    for name, (times, m) in results.items():
+    for name, (times, cpu, m) in results.items():
         med = statistics.median(times)
         ttf = m.get("time_to_failure_s")
         fit = (m.get("fitness_end") or {}).get("quadriceps")
         lines.append(
-            f"| {name} | {len(times)} | {med:.1f} | {duration / med:.0f} | {'held' if ttf is None else f'{ttf:.1f}'} "
-            f"| {fit:.3f} | {m['charge_uC']:.3g} |"
+            f"| {name} | {len(times)} | {med:.1f} | {statistics.median(cpu):.1f} | {duration / med:.0f} "
+            f"| {'held' if ttf is None else f'{ttf:.1f}'} | {fit:.3f} | {m['charge_uC']:.3g} |"
         )
-    worst = max(statistics.median(t) for t, _ in results.values())
+    worst = max(statistics.median(t) for t, _, _ in results.values())
     lines += [
         "",
         f"Slowest: {worst:.1f} s for {duration / 60:g} simulated minutes (the target: well under a minute with "
@@ -79,7 +81,7 @@ def section(subject: str, results: dict, duration: float) -> str:
         "",
         f"_Measured {datetime.now(UTC):%Y-%m-%d %H:%M} UTC: {platform.machine()}, {os.cpu_count()} cores, "
         f"Python {platform.python_version()}; load average at the end {load} (1 / 5 / 15 min): a shared "
-        "machine, so the times are rough._",
+        "machine, so the times are rough; the CPU time is this process's own._",
     ]
     return "\n".join(lines)
 
