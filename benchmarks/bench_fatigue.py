@@ -38,26 +38,30 @@ CONTROLLERS = ("pid", "pp", "hosm", "mpc", "ilc", "fatigue-mpc")
 BENCHMARKS_MD = Path(__file__).resolve().parent.parent / "BENCHMARKS.md"
 
 
-def timed(controller: str, subject, repeats: int) -> tuple[list[float], list[float], dict]:
-    """Wall and CPU times of ``repeats`` sessions with ``controller``, and the last run's metrics."""
+def timed(
+    controller: str, subject, repeats: int, duration: float | None = None
+) -> tuple[list[float], list[float], dict]:
+    """Wall and CPU times of ``repeats`` sessions with ``controller`` (the first ``duration`` s of it when
+    given), and the last run's metrics."""
     sc = load_scenario("session")
     run_closed_loop(sc, subject, controller=controller, duration=5.0)  # warm-up
     times, cpu, metrics = [], [], {}
     for _ in range(repeats):
         t0, c0 = time.perf_counter(), time.process_time()
-        out = run_closed_loop(sc, subject, controller=controller)
+        out = run_closed_loop(sc, subject, controller=controller, duration=duration)
         times.append(time.perf_counter() - t0)
         cpu.append(time.process_time() - c0)
         metrics = out.metrics
     return times, cpu, metrics
 
 
-def section(subject: str, results: dict, duration: float) -> str:
+def section(subject: str, results: dict, duration: float, stamp: bool = True) -> str:
     load = " / ".join(f"{v:.1f}" for v in os.getloadavg()) if hasattr(os, "getloadavg") else "n/a"
     lines = [
         "## Fatigue: the 30-minute session per controller",
         "",
-        f"Command: `{COMMAND}`. `session` scenario ({duration:g} s: 6 sets of 10 extensions to 30 deg, 200 s rests), "
+        f"Command: `{COMMAND}`. `session` scenario ({duration:g} s"
+        f"{'' if duration >= 1800 else ' of its 1800'}: 6 sets of 10 extensions to 30 deg, 200 s rests), "
         f"subject `{subject}` with its fatigue simulated, Ts = 10 ms, full-model plant, `run_closed_loop` "
         "(no files written), one BLAS thread, after a 5 s warm-up.",
         "",
@@ -78,12 +82,30 @@ def section(subject: str, results: dict, duration: float) -> str:
         "",
         f"Slowest: {worst:.1f} s for {duration / 60:g} simulated minutes (the target: well under a minute with "
         "the cheap controllers).",
+    ]
+    if not stamp:
+        return "\n".join(lines)
+    lines += [
         "",
         f"_Measured {datetime.now(UTC):%Y-%m-%d %H:%M} UTC: {platform.machine()}, {os.cpu_count()} cores, "
         f"Python {platform.python_version()}; load average at the end {load} (1 / 5 / 15 min): a shared "
         "machine, so the times are rough; the CPU time is this process's own._",
     ]
     return "\n".join(lines)
+
+
+def bench(quick: bool = False, subject: str = "paraplegic1", controllers=CONTROLLERS) -> tuple[str, dict]:
+    """(Markdown section without its machine line, results): ``benchmarks/run.py --only fatigue``'s entry.
+    ``quick``: the first 120 s of the session with ``pid`` and ``pp`` only (a smoke run)."""
+    subj = load_subject(subject)
+    duration = 120.0 if quick else load_scenario("session").duration
+    names = ("pid", "pp") if quick else tuple(controllers)
+    results = {}
+    with threadpool_limits(limits=1):
+        for name in names:
+            results[name] = timed(name, subj, 1, duration if quick else None)
+            print(f"  fatigue {name}: {statistics.median(results[name][0]):.1f} s", flush=True)
+    return section(subj.name, results, duration, stamp=False), results
 
 
 def write_section(text: str, path: Path = BENCHMARKS_MD) -> None:

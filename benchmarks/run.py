@@ -12,7 +12,9 @@ Sections written between markers in ``BENCHMARKS.md`` (other sections kept):
 - ``realtime-batched``: batched controller steps, time per plant against N;
 - ``scale-loop`` and ``scale-sweeps`` (``benchmarks/bench_scale.py``): one closed-loop run per
   controller and 1,000-run Monte-Carlo sweeps (local processes and Dask), beside the previous path
-  (fesknee before the batched loop) measured in the same run; time against N.
+  (fesknee before the batched loop) measured in the same run; time against N;
+- ``bench_fatigue`` (``benchmarks/bench_fatigue.py``, ``--only fatigue``): the 30-minute ``session``
+  (fatigue simulated, paraplegic1) per controller: wall and CPU time, simulated s per wall s.
 
 Every figure is from this run on this machine; the machine is shared, so the
 ratios (measured side by side) are the figures to compare, not lone times.
@@ -500,10 +502,11 @@ def bench_batched(quick: bool) -> tuple[str, dict]:
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="short runs (smoke test), figures not representative")
-    ap.add_argument("--only", choices=["controllers", "batched", "loop", "sweeps"], action="append")
+    ap.add_argument("--only", choices=["controllers", "batched", "loop", "sweeps", "fatigue"], action="append")
     args = ap.parse_args(argv)
-    todo = args.only or ["controllers", "batched", "loop", "sweeps"]
+    todo = args.only or ["controllers", "batched", "loop", "sweeps", "fatigue"]
     stamp = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+    import bench_fatigue
     import bench_scale
 
     old = bench_scale.previous_path(n=12 if args.quick else 48) if {"loop", "sweeps"} & set(todo) else None
@@ -512,6 +515,7 @@ def main(argv=None):
         ("batched", bench_batched, "realtime-batched"),
         ("loop", lambda q: bench_scale.bench_loop(q, old), "scale-loop"),
         ("sweeps", lambda q: bench_scale.bench_sweeps(q, old), "scale-sweeps"),
+        ("fatigue", bench_fatigue.bench, "bench_fatigue"),
     ]:
         if name not in todo:
             continue

@@ -327,3 +327,63 @@ def test_fatigue_scenario_on_a_subject_without_fatigue_table_exits_2_and_writes_
     assert r.exit_code == 2
     assert "no [fatigue] table" in r.output and "Traceback" not in r.output
     assert not out.exists()
+
+
+def _short(name: str, duration: float):
+    """A shipped long scenario cut to its first ``duration`` s (the same file otherwise)."""
+    sc = load_scenario(name)
+    return sc.model_copy(update={"duration": duration})
+
+
+def test_compare_reports_the_fatigue_metrics_of_a_long_scenario(tmp_path):
+    from fesknee.studies.compare import compare_controllers
+
+    para = load_subject("paraplegic1")
+    compare_controllers(_short("hold-45-fatigue", 20.0), para, ["pid"], tmp_path / "f")
+    row = pd.read_csv(tmp_path / "f" / "metrics.csv").iloc[0]
+    assert math.isnan(row["time_to_failure_s"])  # held for 20 s: never failed
+    # 20 s of holding 45 deg fatigues the quadriceps (T_fat 15.6 s at 33 Hz), not the silent hamstrings
+    assert para.fatigue.min_fitness < row["fitness_end_q"] < 0.97
+    assert row["fitness_end_h"] == pytest.approx(1.0, abs=1e-3)
+    assert row["trials"] >= 1 and row["trial_rmse_first_deg"] > 0
+    compare_controllers("extension-45", "healthy", ["pid"], tmp_path / "c")  # the chapter's: no fatigue columns
+    assert "time_to_failure_s" not in pd.read_csv(tmp_path / "c" / "metrics.csv").columns
+
+
+def test_robustness_sweeps_a_long_scenario_with_its_fatigue_metrics_batched_as_alone():
+    from fesknee.studies.robustness import SweepSpec, run_batch, run_one
+
+    spec = SweepSpec(controller="pid", scenario="hold-45-fatigue", n=2, subject="paraplegic1", spread=0.2, seed=3)
+    scenario, model = spec.validate()  # the shipped 180 s scenario is accepted
+    assert scenario.duration == 180.0
+    short = scenario.model_copy(update={"duration": 12.0})
+    batch = run_batch(spec, [0, 1], short, model)
+    alone = run_one(spec, 1, short, model)
+    for row in batch:
+        assert model.fatigue.min_fitness < row["fitness_end_q"] < 0.99
+    assert batch[0]["fitness_end_q"] != batch[1]["fitness_end_q"]  # each plant its own fitness
+    assert batch[1]["fitness_end_q"] == pytest.approx(alone["fitness_end_q"], abs=1e-9)
+    assert batch[1]["time_to_failure_s"] == pytest.approx(alone["time_to_failure_s"], nan_ok=True)
+    assert [math.isnan(r["time_to_failure_s"]) for r in batch] == [True, False]  # run 1 overshoots the band > 1 s
+    assert batch[1]["rmse_deg"] == pytest.approx(alone["rmse_deg"], abs=1e-9)
+
+
+@pytest.mark.slow
+def test_fatigue_section_data_shows_what_the_issue_asks():
+    """The report's data (about 1 min of CPU): the fatigue-aware MPC holds at least as long as every other
+    controller on hold-45-fatigue with less charge than PID, and ILC halves trial 1's RMSE within 10 trials."""
+    from fesknee.studies.fatigue import HOLD_CONTROLLERS, fatigue_section_data
+
+    d = fatigue_section_data("paraplegic1")
+    rows = {r["controller"]: r for r in d["hold"]["rows"]}
+    assert list(rows) == list(HOLD_CONTROLLERS)
+    assert rows["fatigue-mpc"]["held_s"] >= max(r["held_s"] for r in rows.values())
+    assert rows["fatigue-mpc"]["charge_uC"] < rows["pid"]["charge_uC"]
+    for sig in d["hold"]["signals"].values():
+        n = len(sig["time_s"])
+        assert n > 1000 and all(len(v) == n and np.isfinite(v).all() for v in sig.values())
+    assert d["ilc"]["first_under_half"]["ilc, no fatigue"] <= 10
+    curve = d["ilc"]["rmse_deg"]["ilc, no fatigue"]
+    assert curve[9] < 0.5 * curve[0]
+    assert all(r["verdict"] == "in" for r in d["calibration"]["rows"])
+    assert {"healthy", "paraplegic1"} <= set(d["calibration"]["curves"]["continuous_33Hz"])

@@ -74,6 +74,15 @@ def metrics_table(outputs: dict) -> pd.DataFrame:
             row[c] = _rounded(c, m.get(c))
         row["envelope_clamps"] = int(sum(m.get("envelope_clamps", {}).values()))
         row["events"] = int(sum(m.get("events", {}).values()))
+        if "time_to_failure_s" in m:  # a fatigue scenario (docs/fatigue.md): empty = never failed
+            fe = m.get("fitness_end") or {}
+            trials = m.get("trial_rmse_deg") or []
+            row["time_to_failure_s"] = _rounded("_s", m["time_to_failure_s"])
+            row["fitness_end_q"] = _rounded("_fraction", fe.get("quadriceps"))
+            row["fitness_end_h"] = _rounded("_fraction", fe.get("hamstrings"))
+            row["trials"] = len(trials)
+            row["trial_rmse_first_deg"] = _rounded("_deg", trials[0] if trials else None)
+            row["trial_rmse_last_deg"] = _rounded("_deg", trials[-1] if trials else None)
         if "solve_time_ms" in m:
             row["solve_time_median_ms"] = _rounded("_ms", m["solve_time_ms"]["median"])
         rows.append(row)

@@ -11,7 +11,8 @@
   subject: time to failure, charge, fitness at the end (:func:`hold_figures`: angle and fitness).
 - :func:`ilc_study`: ``repeated-extension`` with ILC with and without fatigue, and PID: RMSE per trial
   (:func:`ilc_figure`).
-- :func:`fatigue_report` gathers figures and tables for the report; ``python -m fesknee.studies.fatigue
+- :func:`fatigue_section_data` gives the report's fatigue section its figure-ready arrays and tables (no
+  matplotlib); :func:`fatigue_report` gathers figures and tables; ``python -m fesknee.studies.fatigue
   OUT`` writes them (CSV, Markdown, PNG) into the folder OUT.
 
 Examples
@@ -48,6 +49,7 @@ __all__ = [
     "hold_figures",
     "ilc_study",
     "ilc_figure",
+    "fatigue_section_data",
     "fatigue_report",
     "write_fatigue_study",
 ]
@@ -461,6 +463,121 @@ def ilc_figure(curves: dict, title: str = "repeated-extension") -> dict:
     ax.legend(fontsize=8)
     fig.tight_layout()
     return {"ilc_learning": fig}
+
+
+def _decimated(out, step_s: float) -> dict:
+    """The run's signals every ``step_s`` s (figure-ready, a few thousand points)."""
+    r = out.result
+    k = max(1, round(step_s / float(np.median(np.diff(r.time)))))
+    sig = {
+        "time_s": r.time[::k],
+        "theta_deg": r.theta_deg[::k],
+        "theta_ref_deg": np.degrees(r.theta_ref)[::k],
+        "fitness_q": r.fitness[::k, 0],
+        "frequency_Hz": r.stim[::k, 0, 2],
+        "alpha_q": r.alpha[::k, 0],
+    }
+    if out.run is not None and "fitness_estimate" in out.run.info:
+        sig["fitness_estimate_q"] = np.asarray(out.run.info["fitness_estimate"], float)[::k]
+    return sig
+
+
+def fatigue_section_data(
+    subject: str | Subject = "paraplegic1",
+    calibration_subjects=("healthy",),
+    step_s: float = 0.1,
+    hard_hold_deg: float | None = None,
+    hard_hold_s: float = 300.0,
+) -> dict:
+    """The report's fatigue section as plain arrays and table rows (numpy and Python types, no figures).
+
+    Runs the calibration protocols on ``calibration_subjects`` and ``subject``, ``hold-45-fatigue`` with
+    :data:`HOLD_CONTROLLERS` and ``repeated-extension`` (ILC with and without fatigue, PID) on ``subject``:
+    about 1 min of CPU (6 min of wall time on the shared 2-core machine at load 10).
+
+    Returns
+    -------
+    dict
+        ``subject``; ``calibration``: {``rows``: :func:`calibration_rows` of each subject, ``curves``:
+        {protocol: {``time_s``, ``reference`` (the source's curve or None), ``<subject>``: {``time_s``,
+        ``force_ratio``}}}}; ``hold``: {``rows``: :func:`hold_study`'s (time to failure, charge, fitness at
+        the end per controller), ``signals``: {controller: {``time_s``, ``theta_deg``, ``theta_ref_deg``,
+        ``fitness_q``, ``frequency_Hz``, ``alpha_q`` [, ``fitness_estimate_q``]} every ``step_s`` s},
+        ``band_deg``: 5.0}; ``ilc``: {``rows`` (one per trial), ``trial``, ``rmse_deg``: {case: array},
+        ``half_of_first_deg``, ``first_under_half``: {case: trial or None}, ``fitness_end``: {case: mu}};
+        with ``hard_hold_deg``, ``hard_hold``: the same as ``hold`` for a hold at that angle lasting
+        ``hard_hold_s`` s (30 deg: beyond the force the fatigued muscle has at its floor); ``runtime_s``.
+
+    Examples
+    --------
+    >>> d = fatigue_section_data()  # doctest: +SKIP
+    >>> [r["controller"] for r in d["hold"]["rows"]]  # doctest: +SKIP
+    ['pp', 'pid', 'hosm', 'mpc', 'fatigue-mpc']
+    """
+    import time as _time
+
+    from ..simulation.metrics import FAILURE_BAND_DEG
+
+    t0 = _time.perf_counter()
+    subject = load_subject(subject) if isinstance(subject, str) else subject
+    subjects = [load_subject(n) if isinstance(n, str) else n for n in calibration_subjects]
+    if subject.name not in [s.name for s in subjects]:
+        subjects.append(subject)
+    measured = {s.name: protocol_values(s) for s in subjects}
+    ding = ding_reference()
+    curves: dict = {}
+    for key in ("continuous_33Hz", "intermittent_33Hz", "bickel", "matched_12Hz", "matched_50Hz"):
+        entry: dict = {"reference": None}
+        if key in ding:
+            entry["reference"] = {
+                "time_s": np.asarray(ding[key]["time"]),
+                "force_ratio": np.asarray(ding[key]["ratio"]),
+            }
+        for name, m in measured.items():
+            t, ratio, tt, mu = m["curves"][key]
+            entry[name] = {
+                "time_s": np.asarray(t),
+                "force_ratio": np.asarray(ratio),
+                "fitness_time_s": tt[::10],
+                "fitness_q": mu[::10],
+            }
+        curves[key] = entry
+    calib = [row for s in subjects for row in calibration_rows(s, measured[s.name])]
+    hold_rows, outputs = hold_study(subject)
+    extra = {}
+    if hard_hold_deg is not None:
+        rows, outs = hold_study(subject, duration=hard_hold_s, target_deg=hard_hold_deg)
+        extra["hard_hold"] = {
+            "rows": rows,
+            "signals": {name: _decimated(out, step_s) for name, out in outs.items()},
+            "band_deg": float(FAILURE_BAND_DEG),
+        }
+    ilc_rows, ilc = ilc_study(subject)
+    rmse = {case: np.asarray(v, float) for case, v in ilc["rmse"].items()}
+    half = {case: 0.5 * float(v[0]) for case, v in rmse.items() if len(v)}
+    under = {}
+    for case, v in rmse.items():
+        idx = np.flatnonzero(v < half[case]) if len(v) else []
+        under[case] = int(idx[0]) + 1 if len(idx) else None
+    return {
+        "subject": subject.name,
+        "calibration": {"rows": calib, "curves": curves},
+        "hold": {
+            "rows": hold_rows,
+            "signals": {name: _decimated(out, step_s) for name, out in outputs.items()},
+            "band_deg": float(FAILURE_BAND_DEG),
+        },
+        "ilc": {
+            "rows": ilc_rows,
+            "trial": np.arange(1, max(len(v) for v in rmse.values()) + 1),
+            "rmse_deg": rmse,
+            "half_of_first_deg": half,
+            "first_under_half": under,
+            "fitness_end": ilc["fitness_end"],
+        },
+        **extra,
+        "runtime_s": _time.perf_counter() - t0,
+    }
 
 
 def fatigue_report(subjects=("healthy", "paraplegic1"), hold_subject: str = "paraplegic1") -> dict:

@@ -323,6 +323,9 @@ def sweep_row(
             input_saturation_fraction=float(metrics["input_saturation_fraction"]),
             charge_uC=float(metrics["charge_uC"]),
         )
+        if "time_to_failure_s" in metrics:  # a fatigue scenario (docs/fatigue.md): NaN = never failed
+            row["time_to_failure_s"] = _nan(metrics["time_to_failure_s"])
+            row["fitness_end_q"] = _nan((metrics["fitness_end"] or {}).get("quadriceps"))
     else:
         row.update({c: math.nan for c in METRIC_COLUMNS})
         row.update(settled_steps=0, steps=0)
@@ -383,7 +386,7 @@ def run_batch(spec: SweepSpec, indices, scenario: Scenario | None = None, model:
     the others with it.
     """
     from ..control.registry import make_controller
-    from ..simulation.metrics import NonFiniteRun, tracking_metrics
+    from ..simulation.metrics import NonFiniteRun, fatigue_metrics, tracking_metrics
     from .closed_loop import scenario_inputs
     from .simulate import simulate_batch
 
@@ -419,6 +422,8 @@ def run_batch(spec: SweepSpec, indices, scenario: Scenario | None = None, model:
             error, cause, m = "", None, None
             try:
                 m = tracking_metrics(b.run(j))
+                if scenario.fatigue is not None:  # as run_closed_loop: the fatigue scenarios' metrics
+                    m.update(fatigue_metrics(b.run(j)))
             except NonFiniteRun as exc:
                 error, cause = _reason(exc), "non_finite"
             rows[i] = sweep_row(spec, i, m, error, cause)
