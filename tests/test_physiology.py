@@ -252,7 +252,8 @@ def test_physiology_card_function_gives_the_same_dictionary(cards):
 
 def test_report_function_returns_figures_and_rows():
     figs, rows = physiology_report(load_subject("paraplegic2"), population="able_bodied")
-    assert len(figs) == 5 and all(hasattr(f, "savefig") for f in figs.values())
+    assert len(figs) == 6 and all(hasattr(f, "savefig") for f in figs.values())
+    assert "fatigue" in figs  # the fatigue curve: paraplegic2 has a [fatigue] table (docs/fatigue.md)
     assert len(rows) == 16 and {r.population for r in rows} == {"able_bodied"}
     # SCI muscle judged against able-bodied bands: its faster twitch is out of band
     assert not next(r for r in rows if r.key == "twitch_time_to_peak_ms").inside
