@@ -611,7 +611,8 @@ def simulate_clamped(
     ``command`` is held from t = 0 (its first pulses at once) until ``stim_end`` [s], then both
     channels are off; ``on(t)`` (optional) switches the command off where it returns False, for
     intermittent protocols (evaluated at each sample); ``omega`` [rad/s] is 0 for an isometric clamp,
-    < 0 for an isokinetic extension (quadriceps shortening), imposed from ``move_start`` [s] on (a whole number of samples).
+    < 0 for an isokinetic extension (quadriceps shortening), imposed from ``move_start`` [s] on (a whole
+    number of samples).
     The muscles follow Eq. 10's rows with the same pulse-aligned schedule as
     :func:`advance`; the equation of motion is replaced by the imposed motion (what the dynamometer's
     motor does). A single pulse: ``stim_end`` shorter than the period.
