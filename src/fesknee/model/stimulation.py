@@ -86,7 +86,9 @@ class RecruitmentCurve:
     """The recruitment parameters of many muscles as arrays (any common shape), for batches.
 
     ``RecruitmentCurve.of([[q1, h1], [q2, h2]])`` has fields of shape (2, 2); pass it to
-    :func:`recruitment` in place of a muscle, with currents and pulse widths of that shape.
+    :func:`recruitment` in place of a muscle, with currents and pulse widths of that shape. Its fields
+    may also be CasADi symbols (``RecruitmentCurve(thr, sat, k, lam)``): :func:`recruitment` is then
+    a CasADi expression.
     """
 
     threshold_charge: np.ndarray
@@ -128,7 +130,9 @@ def recruitment(current_mA, pulse_width_us, muscle):
 
     ``muscle`` is a :class:`~fesknee.model.params.Muscle` or a :class:`RecruitmentCurve`; floats give a
     float (fast path, for the per-sample loop), arrays an array (broadcast with the curve's fields).
-    A current or pulse width <= 0 recruits nothing; NaN gives NaN.
+    A current or pulse width <= 0 recruits nothing; NaN gives NaN. A :class:`RecruitmentCurve` whose
+    fields are CasADi symbols gives the same curve as a CasADi expression (muscle identification
+    differentiates it with respect to the curve's parameters).
 
     >>> from fesknee.model.params import load_subject
     >>> q = load_subject("healthy").quadriceps
@@ -145,11 +149,16 @@ def recruitment(current_mA, pulse_width_us, muscle):
         and not isinstance(muscle, RecruitmentCurve)
     ):
         return _scalar_recruitment(float(current_mA), float(pulse_width_us), muscle)
-    i, pw = np.asarray(current_mA, dtype=float), np.asarray(pulse_width_us, dtype=float)
+    symbolic = ops(current_mA, pulse_width_us, *(getattr(muscle, f) for f in _CURVE_FIELDS)) is ca
+    if symbolic:
+        i, pw = current_mA, pulse_width_us
+    else:
+        i, pw = np.asarray(current_mA, dtype=float), np.asarray(pulse_width_us, dtype=float)
     s = i * pw * 1e-3 / (1.0 + muscle.inverse_chronaxie * pw * 1e-3)
-    x = np.clip((s - muscle.threshold_charge) / (muscle.saturation_charge - muscle.threshold_charge), 0.0, 1.0)
+    x = (s - muscle.threshold_charge) / (muscle.saturation_charge - muscle.threshold_charge)
+    x = ca.fmin(ca.fmax(x, 0.0), 1.0) if symbolic else np.clip(x, 0.0, 1.0)
     a = x - muscle.recruitment_smoothness * x * (1.0 - x) * (1.0 - 2.0 * x)
-    return float(a) if np.ndim(a) == 0 else a
+    return a if symbolic or np.ndim(a) != 0 else float(a)
 
 
 _NEWTON_STEPS = 40

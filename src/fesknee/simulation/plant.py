@@ -501,19 +501,20 @@ class ClampedResponse:
     theta : (n,) knee angle [rad]
     force : (n, 2) contractile forces F_q, F_h [N]
     torque : (n, 2) their knee torques [N m]: extension r F_q and flexion OH(theta) F_h, both >= 0
-    alpha : (quadriceps, hamstrings) recruitment of the command
+    alpha : (quadriceps, hamstrings) recruitment of the command; for a schedule, (n, 2): the command's
+        recruitment on each sample interval (0 where a channel is off), the last row repeated
     """
 
     time: np.ndarray
     theta: np.ndarray
     force: np.ndarray
     torque: np.ndarray
-    alpha: tuple[float, float]
+    alpha: tuple[float, float] | np.ndarray
 
 
 def simulate_clamped(
     subject: Subject,
-    command: tuple[Stim, Stim],
+    command,
     duration: float,
     theta0: float,
     omega: float = 0.0,
@@ -524,9 +525,12 @@ def simulate_clamped(
 ) -> ClampedResponse:
     """The full model's muscles with the knee held by a dynamometer: theta = theta0 + omega (t - move_start)+.
 
-    ``command`` is held from t = 0 (its first pulses at once) until ``stim_end`` [s], then both
-    channels are off; ``omega`` [rad/s] is 0 for an isometric clamp, < 0 for an isokinetic extension
-    (quadriceps shortening), imposed from ``move_start`` [s] on (a whole number of samples).
+    ``command`` (quadriceps, hamstrings) is held from t = 0 (its first pulses at once) until ``stim_end``
+    [s], then both channels are off; or it is a schedule, t -> (quadriceps, hamstrings), read at the
+    start of each sample and held over it (a protocol of trains, twitches and ramps; the pulse trains
+    continue across samples as in :func:`advance`). ``omega`` [rad/s] is 0 for an isometric clamp,
+    < 0 for an isokinetic extension (quadriceps shortening), imposed from ``move_start`` [s] on (a
+    whole number of samples).
     The muscles follow Eq. 10's rows with the same pulse-aligned schedule as
     :func:`advance`; the equation of motion is replaced by the imposed motion (what the dynamometer's
     motor does). A single pulse: ``stim_end`` shorter than the period.
@@ -545,8 +549,14 @@ def simulate_clamped(
     p = param_vector(subject)
     muscles = (subject.quadriceps, subject.hamstrings)
     timing = tuple(muscle_timing(m) for m in muscles)
-    alphas = tuple(stim_alpha(c, m) for c, m in zip(command, muscles, strict=True))
-    periods = tuple(1.0 / c.frequency if c.on else None for c in command)
+    schedule = command if callable(command) else None
+
+    def held(cmd):
+        alphas = tuple(stim_alpha(c, m) for c, m in zip(cmd, muscles, strict=True))
+        return alphas, tuple(1.0 / c.frequency if c.on else None for c in cmd)
+
+    if schedule is None:
+        alphas, periods = held(command)
     buf, ev = CLAMPED_RK4_STEP.buffer()
     z, v, pin, hin, zout = np.zeros(5), np.zeros(5), np.array(p, dtype=float), np.zeros(1), np.zeros(5)
     for i, arr in enumerate((z, v, pin, hin)):
@@ -559,9 +569,13 @@ def simulate_clamped(
     out = np.empty((n + 1, 5))
     last, prev = [-math.inf, -math.inf], [0.0, 0.0]
     out[0] = z
+    used = np.zeros((n + 1, 2))
     for k in range(n):
         t0 = times[k]
+        if schedule is not None:
+            alphas, periods = held(schedule(float(t0)))
         on = tuple(per if t0 < stim_end - _EPS else None for per in periods)
+        used[k] = [a if per is not None else 0.0 for a, per in zip(alphas, on, strict=True)]
         sched = step_schedule(sample, (last[0] - t0, last[1] - t0), on, timing, max_step)
         choice = ((0.0, prev[0], alphas[0]), (0.0, prev[1], alphas[1]))
         v[4] = float(omega) if k >= k_move else 0.0
@@ -580,4 +594,7 @@ def simulate_clamped(
     torque = np.column_stack(
         [geo.quadriceps_moment_arm(theta, g) * out[:, 2], geo.hamstrings_moment_arm(theta, g) * out[:, 3]]
     )
-    return ClampedResponse(times, theta, out[:, 2:4].copy(), torque, alphas)
+    if schedule is None:
+        return ClampedResponse(times, theta, out[:, 2:4].copy(), torque, alphas)
+    used[n] = used[n - 1]
+    return ClampedResponse(times, theta, out[:, 2:4].copy(), torque, used)
