@@ -124,14 +124,14 @@ def _options(sex: str, markers: str) -> tuple[str, tuple[str, ...]]:
 # --------------------------------------------------------------------------- identify pendulum
 
 
-def _subject_toml(subject, source: Path, notes: list[str]) -> str:
+def _subject_toml(subject, source: Path, notes: list[str], command: str = "pendulum") -> str:
     """The identified subject as TOML, the header's comments escaped, checked by reading it back."""
     import tomllib
 
     from ..identification.io import comment
     from ..model.params import Subject, subject_to_toml
 
-    header = [comment(f"fesknee subject identified from {source.name} (fesknee identify pendulum)")]
+    header = [comment(f"fesknee subject identified from {source.name} (fesknee identify {command})")]
     header += [comment(f"warning: {n}") for n in notes]
     text = "\n".join(header) + "\n" + subject_to_toml(subject)
     if Subject.model_validate(tomllib.loads(text)) != subject:  # pragma: no cover - a writer bug, not user input
@@ -360,3 +360,123 @@ def synth_pendulum_cmd(
         f"identify with --inertia {g.inertia:g} --mass {g.mass:g} --com {g.com_distance:g}"
         + (f" or --body-mass {body_mass:g} --height {height:g} --sex {sex}" if body_mass is not None else "")
     )
+
+
+# --------------------------------------------------------------------------- identify muscle, synth muscle
+
+
+@identify_app.command("muscle")
+@guarded
+def identify_muscle_cmd(
+    file: Path = typer.Argument(
+        ..., help="stimulated-muscle recording (.csv: time, stimulation, theta_deg[, torque_Nm])"
+    ),
+    muscle: str = typer.Option("auto", "--muscle", help="quadriceps, hamstrings, or auto (the stimulated channel)"),
+    base_subject: str = typer.Option(
+        "healthy", "--base-subject", help="subject whose other values the model keeps and where the fit starts"
+    ),
+    fit: str | None = typer.Option(
+        None, "--fit", help="comma-separated muscle fields to fit (default: recruitment, F0, u_c, u_r, tau_d)"
+    ),
+    out: Path | None = typer.Option(None, "--out", help="JSON of identified values (default: print only)"),
+    subject_out: Path | None = typer.Option(None, "--subject-out", help="subject TOML for fesknee simulate"),
+    figure: Path | None = typer.Option(
+        None, "--figure", help="PNG of measured vs re-simulated (default: next to --out)"
+    ),
+) -> None:
+    """Fit the recruitment curve, F0 and the chemical input to isometric torque or a free shank's angle."""
+    from ..identification.muscle import FITTABLE, identify_muscle
+    from ..identification.muscle_io import read_muscle_recording
+
+    if muscle not in ("auto", "quadriceps", "hamstrings"):
+        raise UserError(f"--muscle must be quadriceps, hamstrings or auto, got '{muscle}'")
+    free = None
+    if fit is not None:
+        free = tuple(f.strip() for f in fit.split(",") if f.strip())
+        unknown = [f for f in free if f not in FITTABLE]
+        if unknown or not free:
+            raise UserError(
+                f"--fit: unknown field(s) {', '.join(unknown) or '(none given)'}; choose among {', '.join(FITTABLE)}"
+            )
+    fig_path = figure if figure is not None else (out.with_suffix(".png") if out is not None else None)
+    _planned(out=(out, ".json"), subject_out=(subject_out, ".toml"), figure=(fig_path, ".png"))
+    base = _subject(base_subject)
+    rec = read_muscle_recording(file)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        result = identify_muscle(rec, base, None if muscle == "auto" else muscle, free)
+    notes = _echo_warnings(caught)
+    files: dict[Path, bytes | str] = {}
+    if out is not None:
+        files[out] = _json_text(result["json"]) + "\n"
+    if subject_out is not None:
+        files[subject_out] = _subject_toml(result["subject"], file, notes, command="muscle")
+    if fig_path is not None:
+        from ..identification.io import printable
+        from ..identification.muscle_plot import plot_muscle_fit
+
+        png = io.BytesIO()
+        plot_muscle_fit(rec, result["fit"], png, title=printable(file.name))
+        files[fig_path] = png.getvalue()
+    _finish(result["json"], files)
+
+
+@synth_app.command("muscle")
+@guarded
+def synth_muscle_cmd(
+    subject: str = typer.Option("healthy", "--subject", help="subject name or TOML file (its muscle is the truth)"),
+    protocol: str = typer.Option("isometric", "--protocol", help="isometric (dynamometer) or free-shank"),
+    out: Path = typer.Option(..., "--out", help="output CSV"),
+    muscle: str = typer.Option("quadriceps", "--muscle", help="the stimulated muscle: quadriceps or hamstrings"),
+    duration: float = typer.Option(30.0, "--duration", help="recording length (s); the protocol scales with it"),
+    rate: float | None = typer.Option(
+        None, "--rate", help="sampling rate (Hz) (default 500 isometric, 100 free-shank)"
+    ),
+    noise_percent: float = typer.Option(2.0, "--noise-percent", help="torque noise sd (% of the largest torque)"),
+    noise_deg: float = typer.Option(0.5, "--noise-deg", help="angle noise sd (deg) (free-shank)"),
+    angle: float = typer.Option(60.0, "--angle", help="the dynamometer's knee angle (deg) (isometric)"),
+    seed: int = typer.Option(0, "--seed", help="random seed of the noise"),
+) -> None:
+    """Write a synthetic stimulated-muscle recording (CSV) from any subject, with seeded noise."""
+    from ..identification.muscle_io import muscle_csv
+    from ..identification.muscle_synth import DEFAULT_RATE_HZ, PROTOCOLS, synth_muscle
+
+    if protocol not in PROTOCOLS:
+        raise UserError(f"--protocol must be {' or '.join(PROTOCOLS)}, got '{protocol}'")
+    if muscle not in ("quadriceps", "hamstrings"):
+        raise UserError(f"--muscle must be quadriceps or hamstrings, got '{muscle}'")
+    rate = DEFAULT_RATE_HZ[protocol] if rate is None else rate
+    for name, v, lo, hi, unit in (
+        ("--duration", duration, 1, 600, "s"),
+        ("--rate", rate, 50, 5000, "Hz"),
+        ("--noise-percent", noise_percent, 0, 50, "%"),
+        ("--noise-deg", noise_deg, 0, 20, "deg"),
+        ("--angle", angle, 0, 140, "deg"),
+    ):
+        if not lo <= v <= hi:
+            raise UserError(f"{name} must be within [{lo}, {hi}] {unit}, got {v:g}")
+    _planned(out=(out, ".csv"))
+    s = _subject(subject)
+    rec = synth_muscle(s, protocol, duration, rate, noise_percent, noise_deg, seed, angle, muscle)
+    _finish_quiet({out: muscle_csv(rec)})
+    m = getattr(s, muscle)
+    truth = ", ".join(
+        f"{f} {getattr(m, f):g}"
+        for f in (
+            "threshold_charge",
+            "saturation_charge",
+            "inverse_chronaxie",
+            "max_force",
+            "contraction_rate",
+            "relaxation_rate",
+            "activation_decay",
+        )
+    )
+    typer.echo(f"wrote {out} ({len(rec.time)} samples at {rate:g} Hz, {protocol}, {muscle} of {s.name}): {truth}")
+
+
+def _finish_quiet(files: dict[Path, bytes | str]) -> None:
+    """Write every file, all or nothing, without printing a payload."""
+    from ..identification.io import write_outputs
+
+    write_outputs({p: (d.encode() if isinstance(d, str) else d) for p, d in files.items()})
