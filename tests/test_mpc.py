@@ -61,8 +61,10 @@ def test_pulse_width_at_fixed_current(steps_run, healthy):
     q = steps_run.result.stim[:, 0, :]
     on = q[:, 0] > 0
     assert on.any()
-    assert np.all(q[on, 0] == 60.0) and np.all(q[on, 2] == 40.0)
-    pw_threshold = pulse_width_for(0.0, 60.0, healthy.quadriceps)  # the recruitment threshold at 60 mA
+    # the subject's full-recruitment current at the device's 500 us (85 mA on the calibrated quadriceps)
+    assert np.all(q[on, 0] == 85.0) and np.all(q[on, 2] == 40.0)
+    assert pulse_width_for(1.0, 85.0, healthy.quadriceps) <= 500.0 < pulse_width_for(1.0, 84.0, healthy.quadriceps)
+    pw_threshold = pulse_width_for(0.0, 85.0, healthy.quadriceps)  # the recruitment threshold at 85 mA
     assert np.all((q[on, 1] >= pw_threshold) & (q[on, 1] <= 500.0))
 
 

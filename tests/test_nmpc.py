@@ -65,21 +65,7 @@ def test_tracks_mpc_steps_on_full_plant(steps_run):
     assert np.all(steps_run.info["solver_ok"] == 1.0)
 
 
-@pytest.mark.parametrize(
-    "name",
-    [
-        "healthy-v0",
-        pytest.param(
-            "healthy",
-            marks=pytest.mark.xfail(
-                strict=True,
-                reason="calibrated muscle (issue 12): at sample 12 of this sequence the real-time iteration's "
-                "shifted guess leaves the physical range and is restarted (solver_ok 0); without the "
-                "force-velocity term it does not. For the NMPC's owners: docs/model.md 11.",
-            ),
-        ),
-    ],
-)
+@pytest.mark.parametrize("name", ["healthy-v0", "healthy"])
 def test_raw_qp_solution_within_its_bounds_and_solved(name):
     """The QP's own increments (before the update's clip) keep alpha_j + dalpha_j in [0, 1], the soft angle rows
     hold, and the solver reports success at every sample of a run that moves the knee."""
@@ -103,6 +89,58 @@ def test_raw_qp_solution_within_its_bounds_and_solved(name):
         assert np.all((alphas >= -1e-7) & (alphas <= 1 + 1e-7)) and z[-1] >= -1e-7
         Az = ws.prepare.res[2] @ z
         assert np.all(Az >= ws.prepare.res[3][:, 0] - 1e-6) and np.all(Az <= ws.prepare.res[4][:, 0] + 1e-6)
+
+
+def test_with_the_joint_stops_in_its_model_the_guess_diverges_and_is_restarted(monkeypatch):
+    """Why the prediction model has no joint stops: on the calibrated muscle the lifting sequence's
+    shifted guess reaches 20-30 deg past the extension stop at sample 12, where the stop's RK4 diverges
+    (θ of 10^4 rad), and the guess is restarted (solver_ok 0). Without the stops: solved at every sample."""
+    from fesknee.control import nmpc as nmpc_mod
+    from fesknee.model.params import load_subject
+
+    def run():
+        c = make_controller("nmpc", load_subject("healthy"), codegen=False)
+        state = c.reset(_observations(80)[0])
+        bad = []
+        for k, o in enumerate(_observations(80)):
+            _, state, info = c.step(state, o)
+            if info["solver_ok"] != 1.0:
+                bad.append(k)
+        return bad
+
+    assert run() == []
+    monkeypatch.setattr(nmpc_mod, "prediction_model", lambda model: model)  # the stops kept
+    assert run() == [12]
+
+
+def test_the_stops_are_what_the_prediction_rk4_cannot_integrate(healthy):
+    """From a node 30 deg past the extension stop the prediction's RK4 (2 steps of 5 ms) diverges with
+    the stops, and agrees with an implicit reference integrator without them."""
+    import math
+
+    from scipy.integrate import solve_ivp
+
+    from fesknee.control.nmpc import discrete_model, prediction_model
+    from fesknee.model.knee import param_vector
+    from fesknee.model.reduced import reduced_rhs
+
+    F = discrete_model(2, "resolved")
+    x0 = np.array([200.0, 200.0, math.radians(-30.0), -5.0])
+    for subject, diverges in ((healthy, True), (prediction_model(healthy), False)):
+        x1 = np.asarray(F(x0, 1.0, 0.0, param_vector(subject), 40.0, 0.01)).ravel()
+        ref = solve_ivp(
+            lambda t, y, s=subject: reduced_rhs(t, y, [1.0, 0.0], s),
+            (0, 0.01),
+            x0,
+            method="Radau",
+            rtol=1e-10,
+            atol=1e-10,
+        ).y[:, -1]
+        assert abs(np.degrees(ref[2])) < 40.0  # the true motion stays near the stop (or passes it without one)
+        err = abs(np.degrees(x1[2] - ref[2]))
+        assert (err > 1e3) if diverges else (err < 1e-3), err
+    assert prediction_model(healthy).passive.stop_damping == 0.0
+    assert healthy.passive.stop_stiffness > 0  # the plant keeps its stops
 
 
 def test_never_the_hamstrings(steps_run):

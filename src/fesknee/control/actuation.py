@@ -6,24 +6,52 @@ choice of muscle by the sign of u). Alpha becomes a current at fixed pulse width
 (``mode="current"``, the HOSM study) or a pulse width at fixed current
 (``mode="pulse_width"``, the MPC study) by the inverse recruitment.
 
+The fixed current of the pulse-width mode may be left to the subject (``current=None``, the default
+of ``mpc``, ``pp``, ``pp-classic`` and ``nmpc``): :func:`for_subject` sets it to
+:func:`full_recruitment_current`, the current at which the device's longest pulse width
+(:data:`MAX_PULSE_WIDTH_US`) recruits both muscles fully, rounded up to a whole mA, within the
+subject's clinical limit (``max_current``), so that the whole alpha range [0, 1] the controllers
+plan with is deliverable (with Weiss's strength-duration law a fixed current recruits at most
+``max_recruitment``: 60 mA reaches alpha 0.75 at 500 us on the calibrated quadriceps).
+
 Examples
 --------
 >>> from fesknee.model.params import load_subject
->>> q, h = signed_to_command(0.5, load_subject("healthy"))
+>>> s = load_subject("healthy")
+>>> q, h = signed_to_command(0.5, s)
 >>> round(q.current, 1), q.pulse_width, h.on
 (60.0, 300.0, False)
+>>> act = for_subject(Actuation(mode="pulse_width", current=None), s)
+>>> act.current, round(signed_to_command(1.0, s, act)[0].pulse_width, 1)
+(85.0, 496.5)
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+import warnings
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from ..model.params import Subject
-from ..model.stimulation import OFF, Stim, current_for, pulse_width_for
+from ..model.stimulation import OFF, Stim, current_for, max_recruitment, pulse_width_for
 
-__all__ = ["MIN_ALPHA", "MODES", "Actuation", "alpha_to_stim", "signed_to_command", "signed_to_array"]
+__all__ = [
+    "MIN_ALPHA",
+    "MODES",
+    "MAX_PULSE_WIDTH_US",
+    "Actuation",
+    "full_recruitment_current",
+    "for_subject",
+    "alpha_to_stim",
+    "signed_to_command",
+    "signed_to_array",
+]
+
+MAX_PULSE_WIDTH_US = 500.0
+"""The stimulator's longest pulse width [us]: RehaStim2's, as in the safety envelope's
+``fesknee.safety.envelope.DeviceLimits`` (a test keeps the two equal; control cannot import safety)."""
 
 MIN_ALPHA = 1e-3
 """Requests below this recruitment switch the channel off."""
@@ -34,11 +62,15 @@ MODES = ("current", "pulse_width")
 
 @dataclass(frozen=True)
 class Actuation:
-    """How alpha becomes stimulation: fixed pulse width [us] or fixed current [mA], frequency [Hz]."""
+    """How alpha becomes stimulation: fixed pulse width [us] or fixed current [mA], frequency [Hz].
+
+    ``current=None`` (pulse-width mode): the subject's :func:`full_recruitment_current`, set by
+    :func:`for_subject` when a controller is designed.
+    """
 
     mode: str = "current"
     pulse_width: float = 300.0
-    current: float = 60.0
+    current: float | None = 60.0
     frequency: float = 40.0
 
     def __post_init__(self):
@@ -46,8 +78,47 @@ class Actuation:
             raise ValueError(f"unknown actuation mode '{self.mode}': use 'current' or 'pulse_width'")
         for name in ("pulse_width", "current", "frequency"):
             v = getattr(self, name)
+            if v is None and name == "current":
+                continue
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
                 raise ValueError(f"actuation {name} must be a finite number > 0, got {v!r}")
+
+
+def full_recruitment_current(model: Subject, max_pulse_width: float = MAX_PULSE_WIDTH_US) -> float:
+    """The current [mA] at which ``max_pulse_width`` recruits both of ``model``'s muscles fully.
+
+    Rounded up to a whole mA (a stimulator's resolution), and at most the smaller clinical limit
+    ``max_current`` of the two muscles; when that limit is lower, the largest reachable alpha is
+    below 1 (:func:`for_subject` warns).
+
+    >>> from fesknee.model.params import load_subject
+    >>> full_recruitment_current(load_subject("healthy")), full_recruitment_current(load_subject("healthy-v0"))
+    (85.0, 60.0)
+    """
+    need = max(float(current_for(1.0, max_pulse_width, m)) for m in (model.quadriceps, model.hamstrings))
+    limit = min(model.quadriceps.max_current, model.hamstrings.max_current)
+    return float(min(math.ceil(need - 1e-9), limit))
+
+
+def for_subject(act: Actuation, model: Subject, max_pulse_width: float = MAX_PULSE_WIDTH_US) -> Actuation:
+    """``act`` with its current set from ``model`` when it is None (:func:`full_recruitment_current`).
+
+    A current that cannot recruit fully at ``max_pulse_width`` (given, or capped by the clinical
+    limit) is kept, with a ``UserWarning`` naming the largest alpha it reaches.
+    """
+    if act.mode != "pulse_width":
+        return act
+    if act.current is None:
+        act = replace(act, current=full_recruitment_current(model, max_pulse_width))
+    reach = min(max_recruitment(act.current, m, max_pulse_width) for m in (model.quadriceps, model.hamstrings))
+    if reach < 1.0 - 1e-9:
+        warnings.warn(
+            f"at {act.current:g} mA the longest pulse width ({max_pulse_width:g} us) recruits at most alpha = "
+            f"{reach:.3g} of {model.name}'s muscles: requests above it are delivered as {reach:.3g}",
+            UserWarning,
+            stacklevel=3,
+        )
+    return act
 
 
 def alpha_to_stim(alpha: float, muscle, act: Actuation) -> Stim:
@@ -59,6 +130,8 @@ def alpha_to_stim(alpha: float, muscle, act: Actuation) -> Stim:
     if act.mode == "current":
         return Stim(float(current_for(alpha, act.pulse_width, muscle)), act.pulse_width, act.frequency)
     if act.mode == "pulse_width":
+        if act.current is None:
+            raise ValueError("the actuation's current is not set: design the controller (or call for_subject)")
         return Stim(act.current, float(pulse_width_for(alpha, act.current, muscle)), act.frequency)
     raise ValueError(f"unknown actuation mode '{act.mode}': use 'current' or 'pulse_width'")
 
@@ -89,6 +162,8 @@ def signed_to_array(v: np.ndarray, model: Subject, act: Actuation = Actuation())
             out[on, ch, 0] = current_for(a_on, act.pulse_width, muscle)
             out[on, ch, 1] = act.pulse_width
         else:
+            if act.current is None:
+                raise ValueError("the actuation's current is not set: design the controller (or call for_subject)")
             out[on, ch, 0] = act.current
             out[on, ch, 1] = pulse_width_for(a_on, act.current, muscle)
         out[on, ch, 2] = act.frequency

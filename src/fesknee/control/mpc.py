@@ -25,15 +25,15 @@ in a :class:`~fesknee.control.estimator.DesignCache`. Tuning and results: ``docs
 (30, 10)
 >>> obs = Observation(t=0.0, theta=np.radians(90), theta_ref=np.radians(45), period=0.01)
 >>> (q, h), state, info = c.step(c.reset(obs), obs)
->>> q.current, 0 < info["alpha"] <= 1, h.on, info["solver_ok"]
-(60.0, True, False, 1.0)
+>>> q.current, 0 < info["alpha"] <= 1, h.on, info["solver_ok"]   # 85 mA: full recruitment at 500 us
+(85.0, True, False, 1.0)
 """
 
 from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from types import MappingProxyType
 from typing import Any, ClassVar
 
@@ -46,7 +46,7 @@ import scipy.sparse as sp
 from ..model.params import Subject
 from ..model.reduced import SV_MODES
 from ..model.stimulation import OFF
-from .actuation import MIN_ALPHA, Actuation, signed_to_array, signed_to_command
+from .actuation import MIN_ALPHA, Actuation, for_subject, signed_to_array, signed_to_command
 from .base import Observation, ObservationBatch
 from .config import check_angle_bounds, check_int, check_nonnegative, check_positive, config_from_options
 from .estimator import DesignCache, KalmanNoise, LinearModel, holdable_range, kalman_gain, linear_model
@@ -97,7 +97,9 @@ class MPCConfig:
     kalman : noise levels of the Kalman filter
     qp_solver : one of :data:`QP_SOLVERS`
     solver_settings : settings of the QP solver, merged over :data:`DAQP_SETTINGS` / :data:`OSQP_SETTINGS`
-    actuation : how α becomes stimulation; its frequency is the one the reduced model averages over
+    actuation : how α becomes stimulation; its frequency is the one the reduced model averages over;
+        the fixed current None (default): the subject's full-recruitment current at 500 us
+        (:func:`~fesknee.control.actuation.for_subject`, set at design)
     """
 
     horizon: int = 30
@@ -114,7 +116,7 @@ class MPCConfig:
     kalman: KalmanNoise = KalmanNoise(disturbance_sd=0.1)
     qp_solver: str = "daqp"
     solver_settings: Any = field(default_factory=dict)
-    actuation: Actuation = Actuation(mode="pulse_width", current=60.0)
+    actuation: Actuation = Actuation(mode="pulse_width", current=None)
 
     def __post_init__(self):
         hp = check_int("horizon", self.horizon, 1)
@@ -606,4 +608,5 @@ def design(model: Subject, **options) -> MPC:
     20
     """
     cfg = config_from_options("mpc", MPCConfig, options)
+    cfg = replace(cfg, actuation=for_subject(cfg.actuation, model))
     return MPC(model, cfg, holdable_range(model, cfg.actuation.frequency))

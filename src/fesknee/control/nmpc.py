@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import ClassVar
 
 import casadi as ca
@@ -45,7 +45,7 @@ from ..model._math import rk4_expr
 from ..model.knee import N_PARAMS, param_vector
 from ..model.params import Subject
 from ..model.reduced import REDUCED_RHS, SV_MODES
-from .actuation import Actuation, signed_to_array, signed_to_command
+from .actuation import Actuation, for_subject, signed_to_array, signed_to_command
 from .base import Observation, ObservationBatch
 from .config import check_angle_bounds, check_int, check_nonnegative, config_from_options
 from .estimator import DesignCache
@@ -58,6 +58,7 @@ __all__ = [
     "FunctionCache",
     "FUNCTIONS",
     "discrete_model",
+    "prediction_model",
     "design",
     "QP_SOLVERS",
 ]
@@ -133,6 +134,24 @@ def discrete_model(substeps: int, sv: str) -> ca.Function:
     rhs = REDUCED_RHS[sv]
     u = ca.vertcat(a, d)
     return ca.Function("F", [x, a, d, p, f, ts], [rk4_expr(lambda xs: rhs(xs, u, p, f), x, ts, substeps)])
+
+
+def prediction_model(model: Subject) -> Subject:
+    """The controller's model as the NMPC predicts with it: the reduced model without the joint stops.
+
+    The stops (at -5 and 150 deg for the shipped subjects) lie outside the soft angle bounds, so a
+    feasible plan never reaches them, but a real-time iteration's guess does during a fast
+    extension, and there they are a stiff impact: the quadratic spring k_stop δ² and the
+    Hunt-Crossley damping c_stop δ ω give rates up to c_stop δ / I ≈ 900 1/s at 0.3 rad of
+    penetration, beyond what the prediction's RK4 (``substeps`` steps of Ts, 5 ms: stable up to
+    about 560 1/s) integrates. Such a guess diverged (θ of 10⁴ rad) and was restarted;
+    ``docs/control-mpc-pp.md`` 3b has the figures. The plant keeps its stops.
+
+    >>> from fesknee.model.params import load_subject
+    >>> prediction_model(load_subject("healthy")).passive.stop_stiffness
+    0.0
+    """
+    return model.replace(**{"passive.stop_stiffness": 0.0, "passive.stop_damping": 0.0})
 
 
 def _build(N: int, Nu: int, substeps: int, sv: str):
@@ -396,7 +415,9 @@ class NMPCConfig:
     qp_solver : CasADi conic plugin for the condensed QP, one of :data:`QP_SOLVERS`
     substeps : RK4 steps per sample in the prediction model
     sv : reduced-model form, one of :data:`fesknee.model.reduced.SV_MODES`
-    actuation : how α becomes stimulation; its frequency is the one the reduced model averages over
+    actuation : how α becomes stimulation; its frequency is the one the reduced model averages over;
+        the fixed current None (default): the subject's full-recruitment current at 500 us
+        (:func:`~fesknee.control.actuation.for_subject`, set at design)
     codegen : compile the generated functions to C when a compiler is available
     """
 
@@ -407,7 +428,7 @@ class NMPCConfig:
     qp_solver: str = "daqp"
     substeps: int = 2
     sv: str = "resolved"
-    actuation: Actuation = Actuation(mode="pulse_width", current=60.0)
+    actuation: Actuation = Actuation(mode="pulse_width", current=None)
     codegen: bool = True
 
     def __post_init__(self):
@@ -450,7 +471,7 @@ class _Workspace:
         qp = ca.conic("nmpc_qp", cfg.qp_solver, {"h": ca.Sparsity.dense(nz, nz), "a": ca.Sparsity.dense(na, nz)}, opts)
         pr, up, qb = _Buffered(prepare), _Buffered(update), _Buffered(qp)
         # Inputs that depend only on the design: parameters, weights, frequency, bounds.
-        pr.args[7][:, 0] = param_vector(model)
+        pr.args[7][:, 0] = param_vector(prediction_model(model))
         pr.args[8][:, 0] = cfg.weights.vector()
         self.angle_sd = float(cfg.weights.angle_sd)
         pr.args[9][0, 0] = cfg.actuation.frequency
@@ -614,4 +635,5 @@ def design(model: Subject, **options) -> NMPC:
 
     ``options`` are the fields of :class:`NMPCConfig`.
     """
-    return NMPC(model, config_from_options("nmpc", NMPCConfig, options))
+    cfg = config_from_options("nmpc", NMPCConfig, options)
+    return NMPC(model, replace(cfg, actuation=for_subject(cfg.actuation, model)))

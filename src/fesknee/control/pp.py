@@ -33,7 +33,7 @@ True
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import control
 import numpy as np
@@ -41,7 +41,7 @@ import numpy as np
 from ..model.params import Subject
 from ..model.reduced import SV_MODES
 from ..model.stimulation import OFF
-from .actuation import MIN_ALPHA, Actuation, signed_to_array, signed_to_command
+from .actuation import MIN_ALPHA, Actuation, for_subject, signed_to_array, signed_to_command
 from .base import Observation, ObservationBatch
 from .config import config_from_options
 from .estimator import DesignCache, LinearModel, holdable_range, linear_model, observer_gain
@@ -76,7 +76,9 @@ class PPConfig:
     operating : fixed linearisation angle [rad]; None re-linearises at each reference
     disturbance : estimate a disturbance torque (offset-free tracking)
     sv : reduced model form, one of :data:`fesknee.model.reduced.SV_MODES`
-    actuation : how α becomes stimulation; its frequency is the one the reduced model averages over
+    actuation : how α becomes stimulation; its frequency is the one the reduced model averages over;
+        the fixed current None (default): the subject's full-recruitment current at 500 us
+        (:func:`~fesknee.control.actuation.for_subject`, set at design)
     """
 
     poles: tuple = (-4.5 + 4.6j, -4.5 - 4.6j, -20.0)
@@ -84,7 +86,7 @@ class PPConfig:
     operating: float | None = None
     disturbance: bool = True
     sv: str = "resolved"
-    actuation: Actuation = Actuation(mode="pulse_width", current=60.0)
+    actuation: Actuation = Actuation(mode="pulse_width", current=None)
 
     def __post_init__(self):
         object.__setattr__(self, "disturbance", bool(self.disturbance))
@@ -313,6 +315,7 @@ def _ro(a: np.ndarray) -> np.ndarray:
 
 def _make(name: str, cls: type, model: Subject, options: dict) -> PP:
     cfg = config_from_options(name, cls, options)
+    cfg = replace(cfg, actuation=for_subject(cfg.actuation, model))
     c = PP(name, model, cfg, holdable_range(model, cfg.actuation.frequency))
     c.gains(c.operating_point(math.radians(45.0)), 0.01)  # fail early on a bad pole set
     return c
