@@ -29,6 +29,7 @@ from fesknee.identification.muscle import (
     _covariance,
     fit_muscle,
     identify_muscle,
+    noise_sd,
 )
 from fesknee.identification.muscle_io import InputError, MuscleRecording, muscle_csv, read_muscle_recording
 from fesknee.identification.muscle_recovery import PERTURBATION, hidden_subject
@@ -132,6 +133,7 @@ def test_recovers_a_hidden_muscle_from_30_s_isometric_torque_with_2_percent_nois
     assert np.std(noise) == pytest.approx(0.02 * np.max(np.abs(rec.truth["torque_Nm"])), rel=0.05)
     out = _quiet(identify_muscle, rec, healthy)
     fit = out["fit"]
+    assert out["warnings"] == [] and out["json"]["residual_to_noise"] < 1.1
     assert set(fit.values) == set(DEFAULT_FREE)  # the pulse width varies: the chronaxie is fitted
     _check_recovery(fit, hidden)
     assert fit.rmse == pytest.approx(np.std(noise), rel=0.05)  # the residual is the noise
@@ -142,8 +144,10 @@ def test_recovers_a_hidden_muscle_from_30_s_isometric_torque_with_2_percent_nois
 def test_recovers_a_hidden_muscle_from_a_free_shank_trial(healthy):
     hidden = hidden_subject(healthy, seed=12)
     rec = synth_muscle(hidden, "free-shank", duration=30.0, noise_deg=0.5, seed=12)
-    fit = _quiet(identify_muscle, rec, healthy)["fit"]
+    out = _quiet(identify_muscle, rec, healthy)
+    fit = out["fit"]
     _check_recovery(fit, hidden)
+    assert out["warnings"] == [] and out["json"]["residual_to_noise"] < 1.1
     assert fit.rmse == pytest.approx(0.5, rel=0.08)
     assert abs(fit.nuisance["theta0_deg"] - rec.truth["theta0_deg"]) < 0.2
 
@@ -168,6 +172,26 @@ def test_recovers_the_hamstrings(healthy):
     m = hidden.hamstrings
     for f, v in fit.values.items():
         assert abs(v / getattr(m, f) - 1.0) < 0.10, f
+
+
+@pytest.mark.filterwarnings("ignore:quadriceps.max_force is weakly identified")
+def test_a_wrong_kept_value_is_warned_about(healthy):
+    """The force-length optimum is kept from the base subject; 5 deg off, the free shank's residual is twice
+    its noise (the fit still looks good by NRMSE): warned, with the likely causes."""
+    hidden = healthy.replace(**{"quadriceps.optimal_angle_deg": 60.0})
+    rec = synth_muscle(hidden, "free-shank", duration=12.0, noise_deg=0.5, seed=4)
+    with pytest.warns(
+        UserWarning, match=r"is 2\.\d+ times the recording's sample-to-sample noise .* kept from the base"
+    ):
+        out = identify_muscle(rec, healthy)
+    assert out["fit"].nrmse < 0.1  # the usual residual check would not have said anything
+    assert any("sample-to-sample noise" in w for w in out["json"]["warnings"])
+
+
+def test_noise_estimate(healthy):
+    rec = synth_muscle(healthy, "isometric", duration=10.0, noise_percent=2.0, seed=9)
+    assert noise_sd(rec.torque_Nm) == pytest.approx(rec.truth["noise_sd_Nm"], rel=0.05)
+    assert noise_sd(rec.truth["torque_Nm"]) < 0.01 * rec.truth["noise_sd_Nm"]
 
 
 def test_one_pulse_width_keeps_the_chronaxie(healthy):
@@ -217,19 +241,24 @@ def test_the_asked_muscle_must_be_stimulated(healthy):
         identify_muscle(rec, healthy, muscle="hamstrings")
 
 
-def test_saturating_trains_do_not_identify_the_recruitment_curve(healthy):
-    """Only maximal stimulation: F0 and the time constants are seen, threshold and saturation are not."""
+def _saturating_recording(subject):
+    """The isometric protocol's first 3 s alone: twitches and trains at maximal stimulation, no ramp."""
     time = np.arange(0, 4.0 + 1e-9, 0.002)
-    stim = protocol_commands("isometric", healthy, np.arange(0, 30.0 + 1e-9, 0.002))[: len(time)]
+    stim = protocol_commands("isometric", subject, np.arange(0, 30.0 + 1e-9, 0.002))[: len(time)]
     stim[time > 3.0] = 0.0
 
     def schedule(t):
         q = stim[min(int(round(t / 0.002)), len(time) - 1), 0]
         return (Stim(*q) if q[0] > 0 else OFF), OFF
 
-    r = simulate_clamped(healthy, schedule, 4.0, math.radians(60), sample=0.002)
+    r = simulate_clamped(subject, schedule, 4.0, math.radians(60), sample=0.002)
     torque = r.torque[:, 0] + np.random.default_rng(1).normal(0, 0.5, len(time))
-    rec = MuscleRecording(time, stim, np.full(len(time), 60.0), torque, "saturated.csv")
+    return MuscleRecording(time, stim, np.full(len(time), 60.0), torque, "saturated.csv")
+
+
+def test_saturating_trains_do_not_identify_the_recruitment_curve(healthy):
+    """Only maximal stimulation: F0 and the time constants are seen, threshold and saturation are not."""
+    rec = _saturating_recording(healthy)
     with pytest.raises(IdentificationError) as e:
         identify_muscle(rec, healthy)
     msg = str(e.value)
@@ -385,7 +414,7 @@ def iso_csv(tmp_path_factory):
     toml.write_text(subject_to_toml(hidden))
     out = d / "iso.csv"
     r = runner.invoke(
-        app, ["synth", "muscle", "--subject", str(toml), "--out", str(out), "--seed", "3", "--duration", "12"]
+        app, ["synth", "muscle", "--subject", str(toml), "--out", str(out), "--seed", "3", "--duration-s", "12"]
     )
     assert r.exit_code == 0, r.output
     assert "wrote" in r.output and "6001 samples at 500 Hz" in r.output
@@ -435,6 +464,21 @@ def test_cli_refuses_a_flat_recording(tmp_path, healthy):
     _refused_cli(tmp_path, ["identify", "muscle", str(p)], "flat.csv: quadriceps not identified: flat torque")
 
 
+def test_cli_refuses_protocols_that_do_not_identify_the_muscle(tmp_path, healthy):
+    """Exit 2, the undetermined fields named, nothing written: no stimulation, or maximal stimulation only."""
+    sat = _saturating_recording(healthy)
+    p = tmp_path / "saturated.csv"
+    p.write_text(muscle_csv(sat))
+    _refused_cli(
+        tmp_path,
+        ["identify", "muscle", str(p)],
+        "saturated.csv: quadriceps (isometric) not identified: sd of threshold_charge is not finite",
+    )
+    off = tmp_path / "off.csv"
+    off.write_text(muscle_csv(MuscleRecording(sat.time, np.zeros_like(sat.stim), sat.theta_deg, sat.torque_Nm)))
+    _refused_cli(tmp_path, ["identify", "muscle", str(off)], "no stimulation: every channel is off")
+
+
 def test_cli_refuses_bad_input_and_options(tmp_path, iso_csv):
     csv, _ = iso_csv
     bad = _csv(tmp_path, ["0,50,300,40,60,0", "0.01,250,300,40,60,1"])
@@ -446,7 +490,7 @@ def test_cli_refuses_bad_input_and_options(tmp_path, iso_csv):
     )
     _refused_cli(tmp_path, ["identify", "muscle", str(csv), "--muscle", "biceps"], "--muscle must be")
     _refused_cli(tmp_path, ["identify", "muscle", str(tmp_path / "none.csv")], "none.csv: no such file")
-    _refused_cli(tmp_path, ["identify", "muscle", str(csv), "--base-subject", "nobody"], "unknown subject 'nobody'")
+    _refused_cli(tmp_path, ["identify", "muscle", str(csv), "--subject", "nobody"], "unknown subject 'nobody'")
     (tmp_path / "afile").write_text("")
     r = runner.invoke(app, ["identify", "muscle", str(csv), "--out", str(tmp_path / "afile" / "x.json")])
     assert r.exit_code == 2 and "afile is not a folder" in r.output
@@ -457,7 +501,7 @@ def test_synth_refuses_out_of_range_options(tmp_path):
         (["--protocol", "treadmill"], "--protocol must be isometric or free-shank"),
         (["--noise-percent", "80"], "--noise-percent must be within [0, 50] %"),
         (["--rate", "10"], "--rate must be within [50, 5000] Hz"),
-        (["--angle", "170"], "--angle must be within [0, 140] deg"),
+        (["--theta-deg", "170"], "--theta-deg must be within [0, 140] deg"),
         (["--muscle", "calf"], "--muscle must be quadriceps or hamstrings"),
     ):
         out = tmp_path / "s.csv"

@@ -373,7 +373,9 @@ def identify_muscle_cmd(
     ),
     muscle: str = typer.Option("auto", "--muscle", help="quadriceps, hamstrings, or auto (the stimulated channel)"),
     base_subject: str = typer.Option(
-        "healthy", "--base-subject", help="subject whose other values the model keeps and where the fit starts"
+        "healthy",
+        "--subject",
+        help="the subject the fit starts from: name or TOML path; the model and --subject-out keep its other values",
     ),
     fit: str | None = typer.Option(
         None, "--fit", help="comma-separated muscle fields to fit (default: recruitment, F0, u_c, u_r, tau_d)"
@@ -428,13 +430,15 @@ def synth_muscle_cmd(
     protocol: str = typer.Option("isometric", "--protocol", help="isometric (dynamometer) or free-shank"),
     out: Path = typer.Option(..., "--out", help="output CSV"),
     muscle: str = typer.Option("quadriceps", "--muscle", help="the stimulated muscle: quadriceps or hamstrings"),
-    duration: float = typer.Option(30.0, "--duration", help="recording length (s); the protocol scales with it"),
+    duration: float = typer.Option(30.0, "--duration-s", help="recording length [s]; the protocol scales with it"),
     rate: float | None = typer.Option(
-        None, "--rate", help="sampling rate (Hz) (default 500 isometric, 100 free-shank)"
+        None, "--rate", help="sampling rate [Hz] (default 500 isometric, 100 free-shank)"
     ),
-    noise_percent: float = typer.Option(2.0, "--noise-percent", help="torque noise sd (% of the largest torque)"),
-    noise_deg: float = typer.Option(0.5, "--noise-deg", help="angle noise sd (deg) (free-shank)"),
-    angle: float = typer.Option(60.0, "--angle", help="the dynamometer's knee angle (deg) (isometric)"),
+    noise_percent: float = typer.Option(
+        2.0, "--noise-percent", help="torque noise sd [%] of the largest torque (isometric)"
+    ),
+    noise_deg: float = typer.Option(0.5, "--noise-deg", help="angle noise sd [deg] (free-shank)"),
+    angle: float = typer.Option(60.0, "--theta-deg", help="the dynamometer's knee angle [deg] (isometric)"),
     seed: int = typer.Option(0, "--seed", help="random seed of the noise"),
 ) -> None:
     """Write a synthetic stimulated-muscle recording (CSV) from any subject, with seeded noise."""
@@ -447,11 +451,11 @@ def synth_muscle_cmd(
         raise UserError(f"--muscle must be quadriceps or hamstrings, got '{muscle}'")
     rate = DEFAULT_RATE_HZ[protocol] if rate is None else rate
     for name, v, lo, hi, unit in (
-        ("--duration", duration, 1, 600, "s"),
+        ("--duration-s", duration, 1, 600, "s"),
         ("--rate", rate, 50, 5000, "Hz"),
         ("--noise-percent", noise_percent, 0, 50, "%"),
         ("--noise-deg", noise_deg, 0, 20, "deg"),
-        ("--angle", angle, 0, 140, "deg"),
+        ("--theta-deg", angle, 0, 140, "deg"),
     ):
         if not lo <= v <= hi:
             raise UserError(f"{name} must be within [{lo}, {hi}] {unit}, got {v:g}")

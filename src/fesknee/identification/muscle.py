@@ -62,6 +62,8 @@ __all__ = [
     "fit_muscle",
     "identify_muscle",
     "subject_from_muscle_fit",
+    "noise_sd",
+    "RESIDUAL_NOISE_WARN",
 ]
 
 FITTABLE = (
@@ -105,6 +107,10 @@ MIN_TORQUE_NM = 0.5
 
 MIN_MOTION_DEG = 2.0
 """Smallest angle change that is a response to stimulation of a free shank [deg]."""
+
+RESIDUAL_NOISE_WARN = 1.3
+"""Warn when the fit's RMS residual exceeds this multiple of the recording's sample-to-sample noise
+(:func:`noise_sd`): the model misses structure the noise does not explain (a kept value may be wrong)."""
 
 MIN_PULSE_WIDTH_SPREAD = 1.5
 """Largest / smallest pulse width of the recording's pulses from which Weiss's 1/T_ch is fitted."""
@@ -522,6 +528,21 @@ def fit_muscle(
 # --------------------------------------------------------------------------- checked workflow
 
 
+def noise_sd(y) -> float:
+    """The white-noise sd of a sampled signal from its second differences, robustly (MAD).
+
+    For white noise of sd σ the second difference has sd σ√6; a smooth signal adds little at a
+    dynamometer's or a goniometer's rate, and the median ignores the few samples of fast change.
+    A low-pass filtered recording gives less than its noise (the residual then looks large).
+
+    >>> y = np.random.default_rng(0).normal(0, 0.3, 20000) + np.sin(np.linspace(0, 20, 20000))
+    >>> round(noise_sd(y), 2)
+    0.3
+    """
+    d = np.diff(np.asarray(y, dtype=float), 2)
+    return float(1.4826 * np.median(np.abs(d - np.median(d))) / math.sqrt(6.0)) if d.size else math.nan
+
+
 def _stimulated(rec: MuscleRecording, source: str) -> str:
     chans = rec.stimulated_channels()
     if not chans:
@@ -620,6 +641,15 @@ def identify_muscle(
             notes.append(f"{muscle}.{f} is weakly identified: sd {v:.3g} % (warning above {WEAK_SD_PERCENT:g} %)")
     for f in fit.at_bound:
         notes.append(f"{muscle}.{f} ended on its schema bound ({fit.values[f]:.4g}); its sd is not meaningful")
+    noise = noise_sd(fit.measured)
+    ratio = fit.rmse / noise if noise > 0 else math.inf
+    if ratio > RESIDUAL_NOISE_WARN:
+        notes.append(
+            f"the residual ({fit.rmse:.3g} {fit.unit} RMS) is {ratio:.2f} times the recording's sample-to-sample "
+            f"noise ({noise:.3g} {fit.unit}; warning above {RESIDUAL_NOISE_WARN:g}): the model misses structure "
+            "the noise does not explain -- a value kept from the base subject may be wrong (the force-length "
+            "curve, the activation's shape), or the recording is low-pass filtered"
+        )
     if fit.nrmse > WARN_NRMSE:
         notes.append(
             f"the model describes the recording only roughly: {fit.rmse:.3g} {fit.unit} RMS, "
@@ -643,6 +673,8 @@ def identify_muscle(
         "rmse": fit.rmse,
         "rmse_unit": fit.unit,
         "nrmse": fit.nrmse,
+        "noise_estimate": noise,
+        "residual_to_noise": ratio,
         "n_samples": len(fit.measured),
         "rate_hz": rec.rate,
         "angle_deg": float(np.mean(rec.theta_deg)) if fit.protocol == "isometric" else None,
