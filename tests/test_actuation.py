@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from fesknee.control.actuation import (
+    FULL_ALPHA,
     MAX_PULSE_WIDTH_US,
     Actuation,
     alpha_to_stim,
@@ -96,3 +97,24 @@ def test_an_unset_current_is_refused_before_it_reaches_a_muscle(healthy):
         signed_to_array(np.array([0.5]), healthy, act)
     with pytest.raises(ValueError, match="current must be a finite number > 0"):
         Actuation(mode="pulse_width", current=-5.0)
+
+
+@pytest.mark.parametrize("mode", ["pulse_width", "current"])
+def test_requests_a_rounding_below_full_recruitment_are_full_recruitment(healthy, mode):
+    """The recruitment is flat at saturation: without the snap one ulp of alpha below 1 moved the pulse
+    width by 6e-5 us (a batched and a single MPC run parted by 1e-5 us, tests/test_supervisor_batch.py)."""
+    act = for_subject(Actuation(mode=mode, current=None), healthy)
+    field = "pulse_width" if mode == "pulse_width" else "current"
+    k = 1 if mode == "pulse_width" else 0
+    full = alpha_to_stim(1.0, healthy.quadriceps, act)
+    for a in (1.0 - 1e-16, 1.0 - 1e-12, FULL_ALPHA, 1.5):
+        assert alpha_to_stim(a, healthy.quadriceps, act) == full, a
+    batch = signed_to_array(np.array([1.0 - 1e-16, 1.0 - 1e-9, 1.0, 0.9]), healthy, act)
+    assert np.all(batch[:3, 0, k] == getattr(full, field))
+    below = alpha_to_stim(0.9, healthy.quadriceps, act)
+    assert batch[3, 0, k] == getattr(below, field) < getattr(full, field)  # below the snap the inverse is the inverse
+    assert recruitment(below.current, below.pulse_width, healthy.quadriceps) == pytest.approx(0.9, abs=1e-9)
+    edge = alpha_to_stim(np.nextafter(FULL_ALPHA, 0.0), healthy.quadriceps, act)
+    assert (
+        0.0 < getattr(full, field) - getattr(edge, field) < (1.0 if mode == "pulse_width" else 0.1)
+    )  # the jump is below 1 us (0.1 mA)

@@ -39,6 +39,7 @@ from ..model.stimulation import OFF, Stim, current_for, max_recruitment, pulse_w
 
 __all__ = [
     "MIN_ALPHA",
+    "FULL_ALPHA",
     "MODES",
     "MAX_PULSE_WIDTH_US",
     "Actuation",
@@ -55,6 +56,15 @@ MAX_PULSE_WIDTH_US = 500.0
 
 MIN_ALPHA = 1e-3
 """Requests below this recruitment switch the channel off."""
+
+FULL_ALPHA = 1.0 - 1e-6
+"""Requests above this recruitment are full recruitment (alpha = 1).
+
+The calibrated recruitment is flat at saturation, so its inverse has a square-root singularity at
+alpha = 1: one rounding of alpha (1e-16) moves the pulse width by 1e-5 us at 85 mA, and a batched
+and a single run of the same controller would part by more than rounding. Above this the pulse
+width (or current) is the full-recruitment one; the jump at the edge is 1e-6 in alpha (0.6 us of
+pulse width on the calibrated quadriceps at 85 mA, below the stimulator's 1 us resolution)."""
 
 MODES = ("current", "pulse_width")
 """How alpha is delivered: by the current at a fixed pulse width, or by the pulse width at a fixed current."""
@@ -126,7 +136,7 @@ def alpha_to_stim(alpha: float, muscle, act: Actuation) -> Stim:
     alpha = float(alpha)
     if not alpha >= MIN_ALPHA:  # below the threshold, or NaN
         return OFF
-    alpha = min(alpha, 1.0)
+    alpha = 1.0 if alpha >= FULL_ALPHA else alpha
     if act.mode == "current":
         return Stim(float(current_for(alpha, act.pulse_width, muscle)), act.pulse_width, act.frequency)
     if act.mode == "pulse_width":
@@ -153,7 +163,7 @@ def signed_to_array(v: np.ndarray, model: Subject, act: Actuation = Actuation())
     v = np.asarray(v, dtype=float)
     out = np.zeros((v.shape[0], 2, 3))
     for ch, muscle, a in ((0, model.quadriceps, v), (1, model.hamstrings, -v)):
-        a = np.where(np.isfinite(a), np.clip(a, 0.0, 1.0), 0.0)
+        a = np.where(np.isfinite(a), np.where(a >= FULL_ALPHA, 1.0, np.maximum(a, 0.0)), 0.0)
         on = a >= MIN_ALPHA
         if not on.any():
             continue
