@@ -582,7 +582,8 @@ class ClampedResponse:
     theta : (n,) knee angle [rad]
     force : (n, 2) contractile forces F_q, F_h [N]
     torque : (n, 2) their knee torques [N m]: extension r F_q and flexion OH(theta) F_h, both >= 0
-    alpha : (quadriceps, hamstrings) recruitment of the command
+    alpha : (quadriceps, hamstrings) recruitment of the command; for a schedule, (n, 2): the command's
+        recruitment on each sample interval (0 where a channel is off), the last row repeated
     fitness : (n, 2) the muscles' fitness when the subject fatigues (``subject.fatigues``), else None
     """
 
@@ -590,13 +591,13 @@ class ClampedResponse:
     theta: np.ndarray
     force: np.ndarray
     torque: np.ndarray
-    alpha: tuple[float, float]
+    alpha: tuple[float, float] | np.ndarray
     fitness: np.ndarray | None = None
 
 
 def simulate_clamped(
     subject: Subject,
-    command: tuple[Stim, Stim],
+    command,
     duration: float,
     theta0: float,
     omega: float = 0.0,
@@ -608,11 +609,13 @@ def simulate_clamped(
 ) -> ClampedResponse:
     """The full model's muscles with the knee held by a dynamometer: theta = theta0 + omega (t - move_start)+.
 
-    ``command`` is held from t = 0 (its first pulses at once) until ``stim_end`` [s], then both
-    channels are off; ``on(t)`` (optional) switches the command off where it returns False, for
-    intermittent protocols (evaluated at each sample); ``omega`` [rad/s] is 0 for an isometric clamp,
-    < 0 for an isokinetic extension (quadriceps shortening), imposed from ``move_start`` [s] on (a whole
-    number of samples).
+    ``command`` (quadriceps, hamstrings) is held from t = 0 (its first pulses at once) until ``stim_end``
+    [s], then both channels are off; or it is a schedule, t -> (quadriceps, hamstrings), read at the
+    start of each sample and held over it (a protocol of trains, twitches and ramps; the pulse trains
+    continue across samples as in :func:`advance`). ``on(t)`` (optional) switches the command off where
+    it returns False, for intermittent protocols (evaluated at each sample). ``omega`` [rad/s] is 0 for
+    an isometric clamp, < 0 for an isokinetic extension (quadriceps shortening), imposed from
+    ``move_start`` [s] on (a whole number of samples).
     The muscles follow Eq. 10's rows with the same pulse-aligned schedule as
     :func:`advance`; the equation of motion is replaced by the imposed motion (what the dynamometer's
     motor does). A single pulse: ``stim_end`` shorter than the period.
@@ -631,8 +634,14 @@ def simulate_clamped(
     p = param_vector(subject)
     muscles = (subject.quadriceps, subject.hamstrings)
     timing = tuple(muscle_timing(m) for m in muscles)
-    alphas = tuple(stim_alpha(c, m) for c, m in zip(command, muscles, strict=True))
-    periods = tuple(1.0 / c.frequency if c.on else None for c in command)
+    schedule = command if callable(command) else None
+
+    def held(cmd):
+        alphas = tuple(stim_alpha(c, m) for c, m in zip(cmd, muscles, strict=True))
+        return alphas, tuple(1.0 / c.frequency if c.on else None for c in cmd)
+
+    if schedule is None:
+        alphas, periods = held(command)
     buf, ev = CLAMPED_RK4_STEP.buffer()
     z, v, pin, hin, zout = np.zeros(5), np.zeros(5), np.array(p, dtype=float), np.zeros(1), np.zeros(5)
     for i, arr in enumerate((z, v, pin, hin)):
@@ -650,15 +659,20 @@ def simulate_clamped(
     mu = (muscles[0].fitness, muscles[1].fitness)
     if fit is not None:
         fit[0] = mu
+    used = np.zeros((n + 1, 2))
     for k in range(n):
         t0 = times[k]
+        cmd = command
+        if schedule is not None:
+            cmd = schedule(float(t0))
+            alphas, periods = held(cmd)
         live = t0 < stim_end - _EPS and (on is None or bool(on(t0)))
         active = tuple(per if live else None for per in periods)
+        used[k] = [a if per is not None else 0.0 for a, per in zip(alphas, active, strict=True)]
         tm = timing
         if fat is not None:
-            freqs = tuple(c.frequency if per is not None else 0.0 for c, per in zip(command, active, strict=True))
-            alive = tuple(a if per is not None else 0.0 for a, per in zip(alphas, active, strict=True))
-            mu_next, mean = _fitness_interval(mu, alive, freqs, sample, subject)
+            freqs = tuple(c.frequency if per is not None else 0.0 for c, per in zip(cmd, active, strict=True))
+            mu_next, mean = _fitness_interval(mu, tuple(used[k]), freqs, sample, subject)
             pin[FITNESS_INDEX[0]], pin[FITNESS_INDEX[1]] = mean
             tm = _fatigued_timing(timing, mu, fat)
             mu = mu_next
@@ -681,4 +695,7 @@ def simulate_clamped(
     torque = np.column_stack(
         [geo.quadriceps_moment_arm(theta, g) * out[:, 2], geo.hamstrings_moment_arm(theta, g) * out[:, 3]]
     )
-    return ClampedResponse(times, theta, out[:, 2:4].copy(), torque, alphas, fit)
+    if schedule is None:
+        return ClampedResponse(times, theta, out[:, 2:4].copy(), torque, alphas, fit)
+    used[n] = used[n - 1]
+    return ClampedResponse(times, theta, out[:, 2:4].copy(), torque, used, fit)
