@@ -41,6 +41,7 @@ import shutil
 import stat
 import subprocess
 import tempfile
+from importlib.metadata import version as _dist_version
 from pathlib import Path
 
 import casadi as ca
@@ -49,6 +50,7 @@ __all__ = ["codegen_enabled", "compile_library", "fast_function", "cache_dir", "
 
 _CFLAGS = ("-O2", "-shared", "-fPIC")
 _LIBS: dict[str, ctypes.CDLL | None] = {}
+_CASADI_VERSION = _dist_version("casadi")  # in the cache key: a new CasADi writes different C
 
 
 def codegen_enabled() -> bool:
@@ -161,7 +163,7 @@ def library_path(functions: list[ca.Function], name: str, extra_c: str = "") -> 
 
 
 def _key(src: str) -> str:
-    return hashlib.sha256((src + " ".join(_CFLAGS) + ca.__version__).encode()).hexdigest()[:16]
+    return hashlib.sha256((src + " ".join(_CFLAGS) + _CASADI_VERSION).encode()).hexdigest()[:16]
 
 
 def _source(functions: list[ca.Function], extra_c: str) -> str:
@@ -182,7 +184,8 @@ def compile_library(functions: list[ca.Function], name: str, extra_c: str = "") 
     name : prefix of the cached library's file name
     extra_c : C source appended after the generated code (wrappers calling it)
     """
-    if not codegen_enabled():
+    cc = _compiler() if codegen_enabled() else None
+    if cc is None:
         return None
     src = _source(functions, extra_c)
     key = _key(src)
@@ -197,7 +200,7 @@ def compile_library(functions: list[ca.Function], name: str, extra_c: str = "") 
                 c_file.write_text(src)
                 out = Path(tmp) / lib_path.name
                 subprocess.run(
-                    [_compiler(), *_CFLAGS, str(c_file), "-o", str(out), "-lm"],
+                    [cc, *_CFLAGS, str(c_file), "-o", str(out), "-lm"],
                     check=True,
                     capture_output=True,
                     timeout=300,

@@ -142,8 +142,8 @@ def fit_geometry(theta_deg, L_q, L_h, start=_START) -> GeometryFit:
     except np.linalg.LinAlgError:
         sd = np.full(4, np.inf)
     return GeometryFit(
-        values=tuple(float(v) for v in values),
-        sd_percent=tuple(float(s) for s in sd),
+        values=_four(values),
+        sd_percent=_four(sd),
         rmse_mm=float(1000 * np.sqrt(rss / n)),
         converged=bool(sol.success),
         n=int(n),
@@ -180,14 +180,19 @@ def cross_validate_geometry(theta_deg, L_q, L_h, folds: int = 5, seed: int = 0) 
         errs.append(np.concatenate([a - lq[test], b - lh[test]]))
     e = np.concatenate(errs)
     e = e[np.isfinite(e)]
-    vals = np.array(vals)
+    spread = np.array(vals)
     full = fit_geometry(th, lq, lh)
     return {
         "rmse_mm": float(1000 * np.sqrt(np.mean(e**2))),
         "fit_rmse_mm": full.rmse_mm,
-        "param_spread_percent": [float(v) for v in 100 * np.ptp(vals, axis=0) / np.abs(np.mean(vals, axis=0))],
+        "param_spread_percent": [float(v) for v in 100 * np.ptp(spread, axis=0) / np.abs(np.mean(spread, axis=0))],
         "folds": folds,
     }
+
+
+def _four(x) -> tuple[float, float, float, float]:
+    a, b, c, d = (float(v) for v in x)  # exactly four (L_0, r, L_iq, L_ii)
+    return a, b, c, d
 
 
 def regression_lengths(theta_knee_deg, thigh_length: float, coefficients: dict, hip_deg: float = 90.0) -> dict:

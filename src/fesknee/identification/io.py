@@ -292,9 +292,9 @@ def read_recording(
         raise InputError(f"give three marker labels (hip, knee, ankle), got {len(markers)}: {','.join(markers)}")
     by_lower = {lab.lower(): lab for lab in trial.points}
     # Vicon Nexus prefixes labels with the subject's name ("Subject01:RKNE"): match the part after ':'
-    by_short = {}
-    for lab in trial.points:
-        by_short.setdefault(lab.rsplit(":", 1)[-1].strip().lower(), []).append(lab)
+    by_short: dict[str, list[str]] = {}
+    for label in trial.points:
+        by_short.setdefault(label.rsplit(":", 1)[-1].strip().lower(), []).append(label)
     chosen = []
     for want in markers:
         key = str(want).strip().lower()

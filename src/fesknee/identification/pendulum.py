@@ -345,7 +345,8 @@ class _Shooter:
         h = _steps(time).reshape(1, -1)
         self._acc = _SENS_STEP.mapaccum(h.shape[1])
         self._args = (_segment_vector(segment, inclination), h)
-        self._key, self._val = None, None
+        self._key: bytes | None = None
+        self._val: tuple[np.ndarray, np.ndarray] | None = None
 
     def __call__(self, x0, a):
         """(θ (n,), dθ/d(θ0, ω0, F_v, K_e, c) (n, 5)), memoised on the last arguments."""

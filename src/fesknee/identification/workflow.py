@@ -19,6 +19,7 @@ import math
 import warnings
 from pathlib import Path
 from types import SimpleNamespace
+from typing import Any
 
 import numpy as np
 
@@ -51,7 +52,8 @@ segment (I, m, l) that does not match the leg (the period depends on (m g l + K_
 def _segment_tuple(segment) -> tuple[float, float, float]:
     if hasattr(segment, "inertia"):
         return float(segment.inertia), float(segment.mass), float(segment.com_distance)
-    return tuple(float(v) for v in segment[:3])
+    inertia, mass, com = (float(v) for v in segment[:3])
+    return inertia, mass, com
 
 
 def _pre_checks(rec, release: float, cutoff: float, incl: float, source: str) -> None:
@@ -269,7 +271,7 @@ def identify_recording(
         warnings.warn(w, UserWarning, stacklevel=2)
     metrics = clinical_metrics(rec.time, rec.theta_deg, release_time, cutoff)
     p, sd = fit.params, fit.sd_percent
-    payload = {
+    payload: dict[str, Any] = {
         "F_v": p["F_v"],
         "K_e": p.get("K_e", 0.0),
         "F_v_sd_percent": sd["F_v"],

@@ -323,6 +323,7 @@ class EmulatorProcess:
             text=True,
             bufsize=1,
         )
+        assert self._proc.stdout is not None  # stdout=PIPE
         line = self._proc.stdout.readline()
         if not line:
             self.close()
@@ -333,9 +334,12 @@ class EmulatorProcess:
 
     def _ask(self, *request):
         with self._lock:
-            self._proc.stdin.write(json.dumps(request) + "\n")
-            self._proc.stdin.flush()
-            line = self._proc.stdout.readline()
+            proc = self._proc
+            if proc is None or proc.stdin is None or proc.stdout is None:
+                raise EOFError("the RehaStim2 emulator process is not running (closed, or never started)")
+            proc.stdin.write(json.dumps(request) + "\n")
+            proc.stdin.flush()
+            line = proc.stdout.readline()
         if not line:
             raise EOFError("the RehaStim2 emulator process has ended")
         return json.loads(line)
@@ -419,7 +423,8 @@ class EmulatorProcess:
             proc.wait(timeout=5)
         for f in (proc.stdin, proc.stdout):
             with contextlib.suppress(OSError):
-                f.close()
+                if f is not None:
+                    f.close()
 
     def __enter__(self):
         return self.start()

@@ -51,6 +51,13 @@ _STATUS = 1024
 _HEAD = 16  # counter (int64), status sequence (int64)
 
 
+def _buf(shm: shared_memory.SharedMemory) -> memoryview:
+    """The segment's bytes (``None`` only once closed: a use after close is a bug, said here)."""
+    if shm.buf is None:
+        raise RuntimeError(f"shared memory {shm.name} used after close")
+    return shm.buf
+
+
 class LiveView:
     """A shared-memory ring and the server process (see the module docstring).
 
@@ -65,9 +72,9 @@ class LiveView:
             raise ValueError(f"--live port must be within [0, 65535], got {port}")
         n = len(COLUMNS)
         self._shm = shared_memory.SharedMemory(create=True, size=_HEAD + _STATUS + 8 * n * HISTORY)
-        self._ring = np.ndarray((HISTORY, n), dtype=np.float64, buffer=self._shm.buf, offset=_HEAD + _STATUS)
+        self._ring = np.ndarray((HISTORY, n), dtype=np.float64, buffer=_buf(self._shm), offset=_HEAD + _STATUS)
         self._ring[:] = np.nan
-        struct.pack_into("qq", self._shm.buf, 0, 0, 0)
+        struct.pack_into("qq", _buf(self._shm), 0, 0, 0)
         self.rows = 0
         self._status_seq = 0
         self._cols = list(enumerate(COLUMNS))
@@ -99,11 +106,11 @@ class LiveView:
             if row.get("faults"):
                 text += f" (injected: {row['faults']})"
             data = text.encode()[:_STATUS]
-            self._shm.buf[_HEAD : _HEAD + _STATUS] = data.ljust(_STATUS, b"\0")
+            _buf(self._shm)[_HEAD : _HEAD + _STATUS] = data.ljust(_STATUS, b"\0")
             self._status_seq += 1
-            struct.pack_into("q", self._shm.buf, 8, self._status_seq)
+            struct.pack_into("q", _buf(self._shm), 8, self._status_seq)
         self.rows += 1
-        struct.pack_into("q", self._shm.buf, 0, self.rows)  # after the row: the reader sees whole rows
+        struct.pack_into("q", _buf(self._shm), 0, self.rows)  # after the row: the reader sees whole rows
 
     def close(self) -> None:
         """Stop the server and free the shared memory."""
@@ -130,7 +137,7 @@ def _serve(shm_name: str, port: int, title: str, conn) -> None:  # pragma: no co
     set_normal()  # never compete with the loop: the normal scheduler, whatever the parent ran under
     shm = shared_memory.SharedMemory(name=shm_name)
     n = len(COLUMNS)
-    ring = np.ndarray((HISTORY, n), dtype=np.float64, buffer=shm.buf, offset=_HEAD + _STATUS)
+    ring = np.ndarray((HISTORY, n), dtype=np.float64, buffer=_buf(shm), offset=_HEAD + _STATUS)
     js_path = os.path.join(os.path.dirname(plotly.__file__), "package_data", "plotly.min.js")
     with open(js_path, "rb") as f:
         plotly_js = f.read()
@@ -157,12 +164,12 @@ def _serve(shm_name: str, port: int, title: str, conn) -> None:  # pragma: no co
             if url.path == "/plotly.min.js":
                 return self._send(plotly_js, "application/javascript", cache=True)
             if url.path == "/data":
-                count, seq = struct.unpack_from("qq", shm.buf, 0)
+                count, seq = struct.unpack_from("qq", _buf(shm), 0)
                 since = int(q.get("since", ["0"])[0])
                 since = max(since, count - min(HISTORY - 1, 1000))
                 rows = [ring[i % HISTORY].tolist() for i in range(since, count)]
                 rows = [[None if not math.isfinite(v) else round(v, 4) for v in r] for r in rows]
-                status = bytes(shm.buf[_HEAD : _HEAD + _STATUS]).rstrip(b"\0").decode(errors="replace")
+                status = bytes(_buf(shm)[_HEAD : _HEAD + _STATUS]).rstrip(b"\0").decode(errors="replace")
                 body = json.dumps({"n": count, "rows": rows, "status": status, "status_seq": seq})
                 return self._send(body.encode(), "application/json")
             if url.path == "/ack":

@@ -350,7 +350,7 @@ def run_realtime(
             if hasattr(x, "sync"):
                 x.sync(t0)
         if deadman is not None:
-            main_ident = threading.main_thread().ident
+            main_ident = threading.get_ident()  # in_main: this thread is the main thread
 
             def tripped():
                 request.setdefault("reason", "deadman")
@@ -359,7 +359,7 @@ def run_realtime(
                 if in_main:
                     signal.pthread_kill(main_ident, signal.SIGUSR1)
 
-            fifo = None if old_policy is None else min(int(priority) + 1, 99)
+            fifo = None if old_policy is None or priority is None else min(int(priority) + 1, 99)
             monitor = DeadMan(stimulator, deadman, t0, clock=clock, on_trip=tripped, priority=fifo).start()
         while k < n:
             scheduled = t0 + k * period
@@ -472,7 +472,7 @@ def run_realtime(
             report.stop_requested_at = request.get("at")
             if monitor is not None:
                 report.deadman = {"tripped": monitor.tripped, "timeout_ms": 1e3 * monitor.timeout}
-                if monitor.tripped:
+                if monitor.tripped_at is not None and monitor.deadline is not None:
                     report.deadman.update(
                         at_s=monitor.tripped_at - t0,
                         deadline_s=monitor.deadline - t0,

@@ -89,6 +89,7 @@ class Recorder:
         for k, b in self._tbuf.items():
             text = str(row.get(k, "")).encode()
             b[0] = text if len(text) <= TEXT_BYTES else text[: TEXT_BYTES - 3] + b"..."
+        assert self._writer is not None  # opened above
         self._writer.write_batch(self._batch)
         self.rows += 1
 

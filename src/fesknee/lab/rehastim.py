@@ -34,6 +34,7 @@ import math
 import select
 import threading
 import time
+from typing import Any
 
 from ..model.stimulation import Stim
 from ..safety.envelope import Command, Envelope
@@ -61,7 +62,7 @@ def _rehastim2_class():
         """
 
         def __init__(self, port, holder):
-            self.writes = collections.deque(maxlen=WRITES_KEPT)
+            self.writes: collections.deque[tuple[Any, float]] = collections.deque(maxlen=WRITES_KEPT)
             holder.append(self)
             super().__init__(port, show_log=False)
 
@@ -120,7 +121,7 @@ class RehaStim2Device:
         self.interval_ms = int(round(interval))
         self.channels, self.ack_timeout, self.connect_timeout = channels, ack_timeout, connect_timeout
         self.sent: list[tuple[float | None, Command]] = []
-        self._dev = None
+        self._dev: Any = None  # a pysciencemode device (untyped)
         self._holder: list = []
         self._broken = False
         self.tripped_at: float | None = None

@@ -254,6 +254,7 @@ def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionRe
         else:
             from .rehastim import RehaStim2Device
 
+            assert o.port is not None  # check_options refuses rehastim2 without a port
             stim = RehaStim2Device(o.port, frequency=o.frequency_hz, envelope=env, ack_timeout=o.ack_timeout_ms / 1e3)
             try:
                 stim.open()

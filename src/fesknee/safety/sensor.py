@@ -105,7 +105,7 @@ def check_sample(cfg: SensorConfig, prev: SensorState, obs: Observation) -> tupl
         j_theta, j_ts = prev.jumped
         if abs(math.degrees(theta - j_theta)) <= cfg.max_rate_deg_s * (ts - j_ts) + cfg.jump_margin_deg:
             return False, replace(prev, jumped=(float(theta), float(ts))), "sensor:jump"
-    if prev.theta is not None:
+    if prev.theta is not None and prev.sample_time is not None:  # set together (accepted sample)
         allowed = cfg.max_rate_deg_s * (ts - prev.sample_time) + cfg.jump_margin_deg
         if abs(math.degrees(theta - prev.theta)) > allowed:
             return False, replace(prev, jumped=(float(theta), float(ts))), "sensor:jump"

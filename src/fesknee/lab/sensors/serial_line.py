@@ -67,7 +67,9 @@ class SerialSensor(StreamSensor):
         buf = b""
         while not self._done.is_set():
             try:
-                chunk = self._serial.read(self._serial.in_waiting or 1)
+                port = self._serial
+                assert port is not None  # opened before the thread starts
+                chunk = port.read(port.in_waiting or 1)
             except Exception:  # noqa: BLE001 -- the port went away: the loop sees dropouts
                 self.event("sensor:serial_error")
                 return

@@ -63,7 +63,9 @@ class UDPSensor(StreamSensor):
     def _reader(self) -> None:
         while not self._done.is_set():
             try:
-                data = self._sock.recv(65536)
+                sock = self._sock
+                assert sock is not None  # bound before the thread starts
+                data = sock.recv(65536)
             except TimeoutError:
                 continue
             except OSError:
