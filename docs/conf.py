@@ -25,6 +25,8 @@ autodoc_default_options = {"members": True, "show-inheritance": True}
 autodoc_typehints = "none"  # numpydoc writes the types from the docstrings
 numpydoc_show_class_members = False
 numpydoc_validation_checks = {"GL08"}  # every public object has a docstring
+# numpydoc cannot find the definition line of a package whose __init__ has no def or class (StopIteration)
+numpydoc_validation_exclude = {r"^fesknee(\.(control|identification|lab|model|safety|simulation|studies))?$"}
 
 myst_enable_extensions = ["dollarmath", "colon_fence"]
 myst_heading_anchors = 3
@@ -36,3 +38,20 @@ html_theme = "pydata_sphinx_theme" if __import__("importlib").util.find_spec("py
 html_title = f"fesknee {release}"
 html_static_path: list[str] = []
 suppress_warnings = ["myst.header"]
+
+# Docstrings write absolute values as in the chapter, |u|, |ω|, |R(z)|: for reStructuredText those are
+# substitution references. Escape such bars in running text (not in table rows) before numpydoc and
+# docutils read the docstring, so the terminal's help and the site show the same text.
+_ABS = __import__("re").compile(r"(?<![\\|`\w])\|(?=[^\s|])([^|`\n]*?[^\s|\\])\|(?![|\w`])")
+
+
+def _escape_abs(app, what, name, obj, options, lines):
+    for i, line in enumerate(lines):
+        s = line.strip()
+        if s.startswith(("| ", "+-", "+=")) or (s.startswith("|") and s.endswith("|") and " | " in s):
+            continue  # a grid table's row or a line block
+        lines[i] = _ABS.sub(r"\\|\1\\|", line)
+
+
+def setup(app):
+    app.connect("autodoc-process-docstring", _escape_abs, priority=100)  # before numpydoc (500)

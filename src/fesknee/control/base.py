@@ -20,8 +20,9 @@ from __future__ import annotations
 
 import dataclasses
 import inspect
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, Protocol, TypeAlias, runtime_checkable
 
 import numpy as np
 
@@ -45,7 +46,7 @@ __all__ = [
     "array_to_commands",
 ]
 
-Command = tuple[Stim, Stim]
+Command: TypeAlias = "tuple[Stim, Stim]"  # a string: autosummary cannot document a runtime generic alias
 """Stimulation of (quadriceps, hamstrings)."""
 
 INFO_KEYS: dict[str, str] = {
@@ -146,7 +147,7 @@ class Controller(Protocol):
     def reset(self, obs: Observation) -> Any:
         """The controller's state before the first sample."""
 
-    def step(self, state: Any, obs: Observation) -> tuple[Command, Any, dict]:
+    def step(self, state: Any, obs: Observation) -> tuple[Command, Any, dict[str, Any]]:
         """One sample: the command, the next state and the values of :data:`INFO_KEYS`."""
 
 
@@ -158,16 +159,18 @@ class BatchController(Protocol):
     arrays), so that :func:`reset_where` can start some runs again and keep the others.
     """
 
-    name: str
+    @property
+    def name(self) -> str:
+        """The controller's name (a field or a property)."""
 
     def reset_batch(self, obs: ObservationBatch) -> Any:
         """The state of N controllers before the first sample."""
 
-    def step_batch(self, state: Any, obs: ObservationBatch) -> tuple[np.ndarray, Any, dict]:
+    def step_batch(self, state: Any, obs: ObservationBatch) -> tuple[np.ndarray, Any, dict[str, Any]]:
         """One sample of N controllers: commands (N, 2, 3), next state, info of (N,) arrays."""
 
 
-def commands_to_array(commands) -> np.ndarray:
+def commands_to_array(commands: Sequence[Command]) -> np.ndarray:
     """A sequence of N :data:`Command` as an (N, 2, 3) float array (mA, us, Hz)."""
     out = np.zeros((len(commands), 2, 3))
     for i, (q, h) in enumerate(commands):
@@ -191,15 +194,21 @@ class _Looped:
     def name(self) -> str:
         return getattr(self.controller, "name", "controller")
 
-    def reset_batch(self, obs: ObservationBatch, state: tuple | None = None, where=None) -> tuple:
+    def reset_batch(
+        self, obs: ObservationBatch, state: tuple[Any, ...] | None = None, where: np.ndarray | None = None
+    ) -> tuple[Any, ...]:
         if state is None or where is None:
             return tuple(self.controller.reset(obs.item(i)) for i in range(obs.n))
         return tuple(
             self.controller.reset(obs.item(i)) if w else st for i, (st, w) in enumerate(zip(state, where, strict=True))
         )
 
-    def step_batch(self, state: tuple, obs: ObservationBatch):
-        cmds, states, infos = [], [], []
+    def step_batch(
+        self, state: tuple[Any, ...], obs: ObservationBatch
+    ) -> tuple[np.ndarray, tuple[Any, ...], dict[str, Any]]:
+        cmds: list[Command] = []
+        states: list[Any] = []
+        infos: list[dict[str, Any]] = []
         for i in range(obs.n):
             cmd, st, info = self.controller.step(state[i], obs.item(i))
             cmds.append(cmd)
@@ -208,7 +217,7 @@ class _Looped:
         return stack_commands(cmds), tuple(states), stack_info(infos)
 
 
-def stack_commands(cmds) -> np.ndarray:
+def stack_commands(cmds: Sequence[Any]) -> np.ndarray:
     """N commands as an (N, 2, 3) array; a malformed command becomes NaN (which every envelope turns off)."""
     out = np.zeros((len(cmds), 2, 3))
     for i, cmd in enumerate(cmds):
@@ -221,10 +230,10 @@ def stack_commands(cmds) -> np.ndarray:
     return out
 
 
-def stack_info(infos: list[dict]) -> dict:
+def stack_info(infos: list[dict[str, Any]]) -> dict[str, Any]:
     """N ``info`` dicts as one dict of (N,) arrays (NaN where a run lacks a key); ``events`` as N tuples."""
     keys = list(dict.fromkeys(k for info in infos for k in info))
-    out: dict = {}
+    out: dict[str, Any] = {}
     for k in keys:
         if k == "events":
             out[k] = [tuple(info.get(k, ())) for info in infos]
@@ -233,7 +242,7 @@ def stack_info(infos: list[dict]) -> dict:
     return out
 
 
-def _number(v) -> float:
+def _number(v: Any) -> float:
     try:
         return float(v)
     except (TypeError, ValueError):
@@ -264,23 +273,24 @@ def merge_states(where: np.ndarray, new: Any, old: Any) -> Any:
     return old
 
 
-def reset_where(controller, obs: ObservationBatch, state: Any, where: np.ndarray) -> Any:
+def reset_where(controller: BatchController, obs: ObservationBatch, state: Any, where: np.ndarray) -> Any:
     """``state`` with the runs ``where`` started again from ``obs`` (the others unchanged).
 
     Uses the controller's ``reset_batch(obs, state=..., where=...)`` when it has one, else
     :func:`merge_states` of a fresh ``reset_batch(obs)`` into ``state``.
     """
     try:
-        params = inspect.signature(controller.reset_batch).parameters
+        params: Mapping[str, inspect.Parameter] = inspect.signature(controller.reset_batch).parameters
     except (TypeError, ValueError):
         params = {}
     if "where" in params:
-        return controller.reset_batch(obs, state=state, where=where)
+        return controller.reset_batch(obs, state=state, where=where)  # type: ignore[call-arg]  # checked above
     return merge_states(where, controller.reset_batch(obs), state)
 
 
-def as_batch(controller) -> BatchController:
+def as_batch(controller: Any) -> BatchController:
     """``controller`` itself when it steps batches, else a loop over its scalar step."""
     if hasattr(controller, "step_batch") and hasattr(controller, "reset_batch"):
-        return controller
+        batch: BatchController = controller
+        return batch
     return _Looped(controller)

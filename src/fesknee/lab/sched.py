@@ -24,13 +24,14 @@ from __future__ import annotations
 import contextlib
 import os
 import threading
+from typing import TypeAlias
 
 __all__ = ["fifo_available", "set_fifo", "restore", "raise_threads", "FIFO_MAX"]
 
 FIFO_MAX = 98
 """Highest priority used (99 is left to the kernel's own threads)."""
 
-Saved = tuple[int, int, os.sched_param]
+Saved: TypeAlias = "tuple[int, int, os.sched_param]"  # a string: autosummary cannot document a runtime generic alias
 """(thread id, policy, parameters) as they were before."""
 
 

@@ -29,7 +29,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from ..control.base import Observation, ObservationBatch, as_batch
+import numpy as np
+
+from ..control.base import Command, Observation, ObservationBatch, as_batch
 from ..model.params import Subject
 from .envelope import Envelope
 from .supervisor import Supervisor, SupervisorConfig
@@ -55,21 +57,21 @@ class Enveloped:
         """The wrapped controller's name."""
         return getattr(self.controller, "name", "controller")
 
-    def reset(self, obs: Observation):
+    def reset(self, obs: Observation) -> Any:
         """The wrapped controller's state."""
         return self.controller.reset(obs)
 
-    def step(self, state, obs: Observation):
+    def step(self, state: Any, obs: Observation) -> tuple[Command, Any, dict[str, Any]]:
         """The wrapped step, its command made safe."""
         cmd, state, info = self.controller.step(state, obs)
         safe, events = self.envelope.apply(cmd)
         return safe, state, {**info, "events": events}
 
-    def reset_batch(self, obs: ObservationBatch):
+    def reset_batch(self, obs: ObservationBatch) -> Any:
         """The wrapped controller's batched state."""
         return as_batch(self.controller).reset_batch(obs)
 
-    def step_batch(self, state, obs: ObservationBatch):
+    def step_batch(self, state: Any, obs: ObservationBatch) -> tuple[np.ndarray, Any, dict[str, Any]]:
         """The wrapped batched step, every command made safe."""
         cmds, state, info = as_batch(self.controller).step_batch(state, obs)
         safe, events = self.envelope.apply_batch(cmds)
@@ -82,7 +84,7 @@ def safety_chain(
     mode: str = "supervised",
     envelope: Envelope | None = None,
     config: SupervisorConfig | None = None,
-):
+) -> Supervisor | Enveloped:
     """``controller`` behind the safety chain ``mode`` (one of :data:`SAFETY_MODES`).
 
     Parameters

@@ -44,11 +44,13 @@ The stateful envelope ramps a step up (here 20 mA per period):
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
+from typing import Any, TypeGuard
 
 import numpy as np
+import numpy.typing as npt
 
 from ..model.params import Subject
 from ..model.stimulation import OFF, Stim
@@ -105,7 +107,7 @@ class EnvelopeState:
         return int(sum(self.counts.values()))
 
 
-def _is_number(v) -> bool:
+def _is_number(v: object) -> TypeGuard[float]:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
@@ -138,7 +140,7 @@ class Envelope:
     guard_ramp: float = 20.0
     guard_lookahead: float = 10.0
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for name in ("max_current", "max_charge"):
             v = getattr(self, name)
             if len(v) != 2 or not all(_is_number(x) and math.isfinite(x) and x > 0 for x in v):
@@ -155,7 +157,7 @@ class Envelope:
 
     @classmethod
     def from_subject(
-        cls, subject: Subject, device: DeviceLimits = REHASTIM2, co_contraction: bool = False, **options
+        cls, subject: Subject, device: DeviceLimits = REHASTIM2, co_contraction: bool = False, **options: Any
     ) -> Envelope:
         """Current limit = min(subject's clinical limit, device limit) per muscle.
 
@@ -186,7 +188,7 @@ class Envelope:
             return OFF, [f"{name}:negative"]
         if not stim.on:
             return OFF, []
-        d, events = self.device, []
+        d, events = self.device, list[str]()
         current, pw, f = float(stim.current), float(stim.pulse_width), float(stim.frequency)
         if current > i_max:
             current, events = i_max, events + [f"{name}:current_limit"]
@@ -201,14 +203,17 @@ class Envelope:
         return Stim(float(current), float(pw), float(f)), events
 
     @staticmethod
-    def _pair(command) -> tuple[Stim, Stim] | None:
+    def _pair(command: object) -> tuple[Stim, Stim] | None:
+        if not isinstance(command, Iterable):
+            return None
         try:
             pair = tuple(command)
         except TypeError:
             return None
-        if len(pair) != 2 or not all(isinstance(c, Stim) for c in pair):
+        if len(pair) != 2:
             return None
-        return pair[0], pair[1]
+        a, b = pair
+        return (a, b) if isinstance(a, Stim) and isinstance(b, Stim) else None
 
     def _exclusive(self, out: list[Stim], events: list[str]) -> None:
         if out[0].on and out[1].on and not self.co_contraction:
@@ -217,7 +222,7 @@ class Envelope:
             out[weaker] = OFF
             events.append(f"{CHANNELS[weaker]}:co_contraction")
 
-    def _inside(self, stim, i_max: float, q_max: float) -> bool:
+    def _inside(self, stim: Stim, i_max: float, q_max: float) -> bool:
         """True when ``stim`` is off (all zeros) or a float command strictly inside every limit.
 
         Comparisons with NaN are false and infinities fail the upper bounds, so a non-finite value
@@ -236,7 +241,7 @@ class Envelope:
             and c * pw * 1e-3 <= q_max
         )
 
-    def apply(self, command) -> tuple[Command, tuple[str, ...]]:
+    def apply(self, command: object) -> tuple[Command, tuple[str, ...]]:
         """The command made safe, and the names of the interventions (empty when none)."""
         if (
             type(command) is tuple
@@ -259,7 +264,7 @@ class Envelope:
         self._exclusive(out, events)
         return (out[0], out[1]), tuple(events)
 
-    def inside_batch(self, commands) -> np.ndarray:
+    def inside_batch(self, commands: npt.ArrayLike) -> npt.NDArray[np.bool_]:
         """(N,) True where the command (N, 2, 3) is one :meth:`apply` passes unchanged (its fast path)."""
         c = np.asarray(commands, dtype=float)
         d = self.device
@@ -280,9 +285,9 @@ class Envelope:
         inside = np.all(off | ok, axis=1)
         if not self.co_contraction:
             inside &= (cur[:, 0] == 0.0) | (cur[:, 1] == 0.0)
-        return inside
+        return np.asarray(inside, dtype=bool)
 
-    def apply_batch(self, commands) -> tuple[np.ndarray, list[tuple[str, ...]]]:
+    def apply_batch(self, commands: npt.ArrayLike) -> tuple[npt.NDArray[np.float64], list[tuple[str, ...]]]:
         """:meth:`apply` for N commands (N, 2, 3) = (mA, us, Hz): the safe commands and each one's events.
 
         Row i is exactly ``apply`` of command i (commands already inside pass unchanged, the others
@@ -309,7 +314,7 @@ class Envelope:
         """The state before the first period: nothing delivered, nothing counted."""
         return EnvelopeState()
 
-    def _guarded(self, theta, previous) -> tuple[bool, bool, str]:
+    def _guarded(self, theta: object, previous: float | None) -> tuple[bool, bool, str]:
         """(quadriceps guarded, hamstrings guarded, reason) for the knee angle ``theta`` [rad]."""
         if theta is None:
             return False, False, ""
@@ -344,7 +349,9 @@ class Envelope:
             return OFF
         return Stim(float(min(s.current, ceiling)), s.pulse_width, s.frequency)
 
-    def step(self, state: EnvelopeState, command, theta=None) -> tuple[Command, EnvelopeState, tuple[str, ...]]:
+    def step(
+        self, state: EnvelopeState, command: object, theta: float | None = None
+    ) -> tuple[Command, EnvelopeState, tuple[str, ...]]:
         """One control period of the stateful envelope.
 
         Parameters
@@ -375,13 +382,13 @@ class Envelope:
         for e in events:
             counts[e] = counts.get(e, 0) + 1
         safe = (out[0], out[1])
-        finite = _is_number(theta) and math.isfinite(theta)
-        new = EnvelopeState(safe, _freeze(counts) if events else state.counts, float(theta) if finite else state.theta)
+        kept = float(theta) if _is_number(theta) and math.isfinite(theta) else state.theta
+        new = EnvelopeState(safe, _freeze(counts) if events else state.counts, kept)
         return safe, new, tuple(events)
 
     # -- verification ------------------------------------------------------------------------
 
-    def contains(self, command) -> bool:
+    def contains(self, command: object) -> bool:
         """True when ``command`` is inside the static envelope (what :meth:`apply` leaves unchanged)."""
         pair = self._pair(command)
         if pair is None:

@@ -3,20 +3,20 @@
 A fault is written ``KIND@T[:DURATION]`` (seconds; without a duration the fault
 lasts to the end of the run), for instance ``sensor-nan@2.0:0.3``. The kinds:
 
-=====================  ==========================================================
-``sensor-nan``         the angle reads NaN
-``sensor-stuck``       the sensor repeats its last sample (value and time stamp)
-``sensor-spike``       the angle reads ``SPIKE_DEG`` too high
-``sensor-dropout``     no sample arrives
-``sensor-noise``       Gaussian noise of ``NOISE_DEG`` sd on the angle
-``controller-exception``  the controller's step raises
-``solver-failure``     the controller reports a failed solve with a huge command
-``overrun``            the controller's step takes ``OVERRUN_FACTOR`` periods
-``controller-hang``    the controller's step does not return until the fault ends
-                       (real-time loop only: its dead-man stops stimulation)
-``device-disconnect``  commands no longer reach the stimulator; it keeps the last
-                       one for ``DEVICE_WATCHDOG_S`` and then stops by itself
-=====================  ==========================================================
+==========================  ==========================================================
+``sensor-nan``              the angle reads NaN
+``sensor-stuck``            the sensor repeats its last sample (value and time stamp)
+``sensor-spike``            the angle reads ``SPIKE_DEG`` too high
+``sensor-dropout``          no sample arrives
+``sensor-noise``            Gaussian noise of ``NOISE_DEG`` sd on the angle
+``controller-exception``    the controller's step raises
+``solver-failure``          the controller reports a failed solve with a huge command
+``overrun``                 the controller's step takes ``OVERRUN_FACTOR`` periods
+``controller-hang``         the controller's step does not return until the fault ends
+                            (real-time loop only: its dead-man stops stimulation)
+``device-disconnect``       commands no longer reach the stimulator; it keeps the last
+                            one for ``DEVICE_WATCHDOG_S`` and then stops by itself
+==========================  ==========================================================
 
 :func:`fesknee.studies.fault_matrix.fault_report` gives per fault its detection latency and
 whether the envelope held; :func:`fesknee.studies.fault_matrix.fault_matrix` runs every kind against
