@@ -257,7 +257,7 @@ class Envelope:
         if pair is None:
             return (OFF, OFF), ("command:malformed",)
         out, events = [], []
-        for name, stim, i_max, q_max in zip(CHANNELS, pair, self.max_current, self.max_charge):
+        for name, stim, i_max, q_max in zip(CHANNELS, pair, self.max_current, self.max_charge, strict=True):
             s, ev = self._channel(name, stim, i_max, q_max)
             out.append(s)
             events += ev
@@ -370,7 +370,7 @@ class Envelope:
         events = list(ev)
         guard_q, guard_h, reason = self._guarded(theta, state.theta)
         out = []
-        for name, s, last, guarded in zip(CHANNELS, cmd, state.last, (guard_q, guard_h)):
+        for name, s, last, guarded in zip(CHANNELS, cmd, state.last, (guard_q, guard_h), strict=True):
             if guarded:
                 s = self._ramp_off(name, s, last, reason, events)
             s = self._limit_rise(name, s, last, events)
@@ -394,7 +394,7 @@ class Envelope:
         if pair is None:
             return False
         d = self.device
-        for s, i_max, q_max in zip(pair, self.max_current, self.max_charge):
+        for s, i_max, q_max in zip(pair, self.max_current, self.max_charge, strict=True):
             values = (s.current, s.pulse_width, s.frequency)
             if not all(_is_number(v) and math.isfinite(v) and v >= 0 for v in values):
                 return False
