@@ -38,12 +38,13 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from ..control.base import Observation
 from ..model.stimulation import Stim
 from .sensor import Measurement
 
@@ -148,7 +149,7 @@ def as_faults(faults: Iterable[Fault | str], realtime: bool = False) -> tuple[Fa
     return out
 
 
-def _active(faults, kind, t) -> bool:
+def _active(faults: Iterable[Fault], kind: str, t: float) -> bool:
     return any(f.kind == kind and f.active(t) for f in faults)
 
 
@@ -168,11 +169,11 @@ class FaultyController:
         """The wrapped controller's name."""
         return getattr(self.controller, "name", "controller")
 
-    def reset(self, obs):
+    def reset(self, obs: Observation) -> Any:
         """The wrapped controller's reset."""
         return self.controller.reset(obs)
 
-    def step(self, state, obs):
+    def step(self, state: Any, obs: Observation) -> tuple[Any, Any, dict[str, Any]]:
         """The wrapped step, corrupted while a controller fault is active."""
         if _active(self.faults, "controller-exception", obs.t):
             raise InjectedFault(f"injected controller exception at t = {obs.t:.3f} s")
@@ -210,10 +211,10 @@ class SensorFaults:
     _rng: Any = field(default=None, repr=False)
     _last: tuple[float, float] | None = field(default=None, repr=False)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         self._rng = np.random.default_rng(self.seed + 7919)
 
-    def measure(self, t: float, theta: float, **obs) -> Measurement:
+    def measure(self, t: float, theta: float, **obs: Any) -> Measurement:
         """The measurement of ``theta`` [rad] taken at ``t`` [s] as the faulty sensor reports it."""
         f = self.faults
         if _active(f, "sensor-stuck", t) and self._last is not None:
@@ -231,7 +232,7 @@ class SensorFaults:
         return Measurement(t=t, theta=float(theta), sample_time=t, **obs)
 
 
-def device_connected(faults, t: float) -> bool:
+def device_connected(faults: Iterable[Fault], t: float) -> bool:
     """False while a ``device-disconnect`` fault is active at ``t``."""
     return not _active(faults, "device-disconnect", t)
 
@@ -247,7 +248,7 @@ class FaultySensor:
     faults: tuple[Fault, ...]
     base: Any = None
 
-    def start(self, seeds):
+    def start(self, seeds: Sequence[int]) -> _FaultySensorRun:
         """The sensor of one run of ``len(seeds)`` plants."""
         from ..simulation.loop import NoisySensor
 
@@ -258,9 +259,9 @@ class FaultySensor:
 @dataclass
 class _FaultySensorRun:
     base: Any
-    sensors: list
+    sensors: list[SensorFaults]
 
-    def measure(self, t: float, theta: np.ndarray):
+    def measure(self, t: float, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         meas, _ = self.base.measure(t, theta)
         values, stamps = np.empty(len(self.sensors)), np.empty(len(self.sensors))
         for i, sf in enumerate(self.sensors):
@@ -280,26 +281,28 @@ class DeviceLink:
 
     faults: tuple[Fault, ...]
 
-    def start(self, n: int):
+    def start(self, n: int) -> _DeviceLinkRun:
         """The link of one run of ``n`` plants."""
         return _DeviceLinkRun(self.faults, [None] * n, np.zeros((n, 2, 3)))
 
 
 @dataclass
 class _DeviceLinkRun:
-    faults: tuple
-    lost_at: list
+    faults: tuple[Fault, ...]
+    lost_at: list[float | None]
     delivered: np.ndarray
 
-    def deliver(self, t: float, commands: np.ndarray):
-        out, events = np.array(commands, dtype=float), []
+    def deliver(self, t: float, commands: np.ndarray) -> tuple[np.ndarray, list[tuple[int, str]]]:
+        out = np.array(commands, dtype=float)
+        events: list[tuple[int, str]] = []
         connected = device_connected(self.faults, t)
         for i in range(len(out)):
             if self.lost_at[i] is None and not connected:
                 self.lost_at[i] = float(t)
                 events.append((i, "device:disconnect"))
-            if self.lost_at[i] is not None:  # the device holds, then its watchdog stops it
-                held = not connected and t - self.lost_at[i] < DEVICE_WATCHDOG_S - 1e-9
+            lost = self.lost_at[i]
+            if lost is not None:  # the device holds, then its watchdog stops it
+                held = not connected and t - lost < DEVICE_WATCHDOG_S - 1e-9
                 out[i] = self.delivered[i] if held else 0.0
         self.delivered = out.copy()
         return out, events

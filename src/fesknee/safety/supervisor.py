@@ -56,12 +56,19 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypeGuard
+
+import numpy as np
 
 from ..control.base import Observation, ObservationBatch
 from ..model.stimulation import OFF, Stim
 from .envelope import Command, Envelope, EnvelopeState
 from .sensor import SensorConfig, SensorState, check_sample
+
+if TYPE_CHECKING:  # the batch module imports this one
+    from .supervisor_batch import BatchSupervisorState
+
+_CallController = Callable[["SupervisorState", Observation], tuple[Any, Any, dict[str, Any], str]]
 
 _COMMAND_FAULTS = ("non_finite", "malformed", "negative")
 
@@ -97,7 +104,7 @@ class SupervisorConfig:
     fault_window: float = 1.0
     resume_periods: int = 50
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for name in ("hold_periods", "controller_hold_periods", "recovery_periods", "resume_periods"):
             if not (isinstance(getattr(self, name), int) and getattr(self, name) >= 0):
                 raise ValueError(f"{name} must be an integer >= 0, got {getattr(self, name)}")
@@ -157,11 +164,11 @@ def decay(command: Command, periods: int, hold: int, ramp: int) -> Command:
     return out[0], out[1]
 
 
-def _number(v) -> bool:
+def _number(v: object) -> TypeGuard[float]:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
-def _solver_failed(info: dict) -> bool:
+def _solver_failed(info: dict[str, Any]) -> bool:
     """A failed solve: ``solver_ok`` present and not 1, or a non-finite ``u`` / ``alpha``."""
     if "solver_ok" in info and not (_number(info["solver_ok"]) and info["solver_ok"] == 1):
         return True
@@ -196,7 +203,7 @@ class Supervisor:
         """Start again: the controller is reset on the first plausible sample."""
         return SupervisorState(controller=None, envelope=self.envelope.reset(), needs_reset=True)
 
-    def _call(self, state: SupervisorState, obs: Observation):
+    def _call(self, state: SupervisorState, obs: Observation) -> tuple[Command | None, Any, dict[str, Any], str]:
         """The controller's step: (command, new controller state, info, fault reason or '')."""
         ctrl_state = state.controller
         try:
@@ -211,7 +218,7 @@ class Supervisor:
         cmd, reason = self._judge(cmd, info, elapsed, obs.period)
         return cmd, new_state, info, reason
 
-    def _judge(self, cmd, info: dict, elapsed: float, period: float):
+    def _judge(self, cmd: Any, info: dict[str, Any], elapsed: float, period: float) -> tuple[Command | None, str]:
         """(the command, or None, and the fault reason or '') of a controller step that returned."""
         _, ev = self.envelope.apply(cmd)
         if any(e.split(":")[1] in _COMMAND_FAULTS for e in ev):
@@ -223,7 +230,7 @@ class Supervisor:
             return None, "controller:overrun"
         return cmd, ""
 
-    def _soft_start(self, command, last: Command) -> Command:
+    def _soft_start(self, command: Command, last: Command) -> Command:
         """``command`` with each channel's charge per phase at most last's + max_charge / resume_periods."""
         safe, _ = self.envelope.apply(command)
         out = []
@@ -238,17 +245,21 @@ class Supervisor:
             out.append(s)
         return out[0], out[1]
 
-    def step(self, state: SupervisorState, obs: Observation) -> tuple[Command, SupervisorState, dict]:
+    def step(self, state: SupervisorState, obs: Observation) -> tuple[Command, SupervisorState, dict[str, Any]]:
         """One period (see the module docstring)."""
         return self._step(state, obs, self._call)
 
-    def _step(self, state: SupervisorState, obs: Observation, call_controller) -> tuple[Command, SupervisorState, dict]:
+    def _step(
+        self, state: SupervisorState, obs: Observation, call_controller: _CallController
+    ) -> tuple[Command, SupervisorState, dict[str, Any]]:
         """:meth:`step`, the controller called as ``call_controller(state, obs)`` (see :meth:`_call`)."""
         cfg = self.config
         ok, sensor, sensor_reason = check_sample(cfg.sensor, state.sensor, obs)
         events: list[str] = []
         good = state.good + 1 if ok else 0
-        cmd, info, reason = None, {}, sensor_reason
+        cmd: Command | None = None
+        info: dict[str, Any] = {}
+        reason = sensor_reason
         ctrl_state, needs_reset = state.controller, state.needs_reset or bool(sensor_reason)
         in_fault = bool(state.fault) or state.latched
         call = (
@@ -262,7 +273,7 @@ class Supervisor:
             # that kept integrating, a warm start) no longer matches what reached the muscle
             ctrl_state, needs_reset = new_ctrl, bool(reason)
         keys = tuple(dict.fromkeys(state.info_keys + tuple(k for k in info if k != "events")))
-        values = {}
+        values: dict[str, Any] = {}
         for k in keys:
             v = info.get(k, math.nan)
             values[k] = float(v) if _number(v) else math.nan
@@ -314,13 +325,15 @@ class Supervisor:
 
     # -- N plants in lockstep ---------------------------------------------------------------------
 
-    def reset_batch(self, obs: ObservationBatch):
+    def reset_batch(self, obs: ObservationBatch) -> BatchSupervisorState:
         """N supervisors' states (see :meth:`reset` and :mod:`fesknee.safety.supervisor_batch`)."""
         from .supervisor_batch import reset_batch
 
         return reset_batch(self, obs)
 
-    def step_batch(self, state, obs: ObservationBatch):
+    def step_batch(
+        self, state: BatchSupervisorState, obs: ObservationBatch
+    ) -> tuple[np.ndarray, BatchSupervisorState, dict[str, Any]]:
         """One period for N plants: run i's numbers are :meth:`step`'s for run i alone."""
         from .supervisor_batch import step_batch
 

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
@@ -31,10 +32,15 @@ from ..model.stimulation import Stim
 from .envelope import EnvelopeState
 from .sensor import Measurement, SensorState, check_sample
 
+# ``sup`` is a :class:`~fesknee.safety.supervisor.Supervisor` and ``template`` its state: typed Any, since
+# importing them here, even for the type checker, would be an import cycle (supervisor imports this module)
+Supervisor = Any
+SupervisorState = Any
+
 __all__ = ["BatchSupervisorState", "reset_batch", "step_batch"]
 
 
-def _nan(v) -> float:
+def _nan(v: float | None) -> float:
     return math.nan if v is None else float(v)
 
 
@@ -46,7 +52,7 @@ def _pair(row: np.ndarray) -> tuple[Stim, Stim]:
     return Stim(*map(float, row[0])), Stim(*map(float, row[1]))
 
 
-def _row(cmd) -> list:
+def _row(cmd: tuple[Stim, Stim]) -> list[list[float]]:
     return [[c.current, c.pulse_width, c.frequency] for c in cmd]
 
 
@@ -57,7 +63,7 @@ class BatchSupervisorState:
     Floats that the scalar state holds as ``None`` are NaN here; commands are (N, 2, 3) arrays.
     """
 
-    template: object
+    template: SupervisorState
     controller: object
     started: np.ndarray
     s_theta: np.ndarray
@@ -67,19 +73,19 @@ class BatchSupervisorState:
     s_jumped: np.ndarray
     e_last: np.ndarray
     e_theta: np.ndarray
-    e_counts: tuple
+    e_counts: tuple[Any, ...]
     last_safe: np.ndarray
-    fault: tuple
+    fault: tuple[str, ...]
     fault_periods: np.ndarray
     good: np.ndarray
     latched: np.ndarray
     needs_reset: np.ndarray
     hold: np.ndarray
-    onsets: tuple
+    onsets: tuple[Any, ...]
     resume: np.ndarray
-    info_keys: tuple
+    info_keys: tuple[str, ...]
 
-    def item(self, i: int):
+    def item(self, i: int) -> SupervisorState:
         """Run ``i``'s scalar state (its controller state stays in the batch: ``controller`` is None)."""
         jumped = self.s_jumped[i]
         sensor = SensorState(
@@ -108,7 +114,7 @@ class BatchSupervisorState:
         )
 
 
-def reset_batch(sup, obs: ObservationBatch) -> BatchSupervisorState:
+def reset_batch(sup: Supervisor, obs: ObservationBatch) -> BatchSupervisorState:
     """N supervisors before the first period (each one :meth:`Supervisor.reset`)."""
     n = obs.n
     nan = np.full(n, math.nan)
@@ -150,7 +156,9 @@ def _measurement(obs: ObservationBatch, ts: np.ndarray, i: int) -> Measurement:
     )
 
 
-def _quiet_samples(sup, st: BatchSupervisorState, theta: np.ndarray, ts: np.ndarray):
+def _quiet_samples(
+    sup: Supervisor, st: BatchSupervisorState, theta: np.ndarray, ts: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """(plausible for sure, the new frozen counts): the fast form of :func:`check_sample`."""
     cfg = sup.config.sensor
     lo, hi = cfg.angle_range_deg
@@ -170,7 +178,7 @@ def _quiet_samples(sup, st: BatchSupervisorState, theta: np.ndarray, ts: np.ndar
     return ok, frozen
 
 
-def _quiet_envelope(sup, st: BatchSupervisorState, cmds: np.ndarray, theta: np.ndarray) -> np.ndarray:
+def _quiet_envelope(sup: Supervisor, st: BatchSupervisorState, cmds: np.ndarray, theta: np.ndarray) -> np.ndarray:
     """True where :meth:`Envelope.step` would pass ``cmds`` unchanged, without an event."""
     env = sup.envelope
     d = env.device
@@ -187,10 +195,12 @@ def _quiet_envelope(sup, st: BatchSupervisorState, cmds: np.ndarray, theta: np.n
     guard_q = np.minimum(deg, ahead) < lo
     guard_h = np.maximum(deg, ahead) > hi
     guarded = np.stack([guard_q, guard_h], axis=1)
-    return inside & np.all(~on | (rise_ok & ~guarded), axis=1)
+    return np.asarray(inside & np.all(~on | (rise_ok & ~guarded), axis=1), dtype=bool)
 
 
-def _quiet_controller(sup, cmds: np.ndarray, info: dict, elapsed: float, period: float) -> np.ndarray:
+def _quiet_controller(
+    sup: Supervisor, cmds: np.ndarray, info: dict[str, Any], elapsed: float, period: float
+) -> np.ndarray:
     """True where the controller's result is no fault (see :meth:`Supervisor._judge`)."""
     with np.errstate(invalid="ignore"):
         ok = np.all(np.isfinite(cmds), axis=(1, 2)) & np.all(cmds >= 0, axis=(1, 2))
@@ -200,10 +210,12 @@ def _quiet_controller(sup, cmds: np.ndarray, info: dict, elapsed: float, period:
             if k in info:
                 ok &= np.isfinite(np.asarray(info[k], dtype=float))
     deadline = sup.config.deadline if sup.config.deadline is not None else period
-    return ok & (elapsed <= deadline)
+    return np.asarray(ok & (elapsed <= deadline), dtype=bool)
 
 
-def step_batch(sup, st: BatchSupervisorState, obs: ObservationBatch):
+def step_batch(
+    sup: Supervisor, st: BatchSupervisorState, obs: ObservationBatch
+) -> tuple[np.ndarray, BatchSupervisorState, dict[str, Any]]:
     """One period of N supervisors (see the module docstring)."""
     cfg = sup.config
     n = obs.n
@@ -217,7 +229,7 @@ def step_batch(sup, st: BatchSupervisorState, obs: ObservationBatch):
     # who calls the controller: exactly the scalar rule, with the scalar check where the fast one is unsure
     ok = sample_quiet.copy()
     for i in np.flatnonzero(~sample_quiet):
-        ok[i] = check_sample(cfg.sensor, st.item(i).sensor, _measurement(obs, ts, i))[0]
+        ok[i] = check_sample(cfg.sensor, st.item(int(i)).sensor, _measurement(obs, ts, int(i)))[0]
     good = np.where(ok, st.good + 1, 0)
     call = ok & ~st.latched & (~in_fault | (good >= cfg.recovery_periods) | ctrl_fault)
     fallback_theta = np.where(np.isfinite(st.s_theta), st.s_theta, np.where(np.isfinite(theta), theta, math.pi / 2))
@@ -233,7 +245,7 @@ def step_batch(sup, st: BatchSupervisorState, obs: ObservationBatch):
     started = st.started | need
     raised = False
     cmds = np.zeros((n, 2, 3))
-    info: dict = {}
+    info: dict[str, Any] = {}
     start = sup.clock()
     try:
         cmds, new_ctrl, info = inner.step_batch(ctrl, inner_obs)
@@ -250,7 +262,7 @@ def step_batch(sup, st: BatchSupervisorState, obs: ObservationBatch):
     q = quiet
     # quiet runs, all at once
     out = np.where(q[:, None, None], cmds, 0.0)
-    values = {}
+    values: dict[str, Any] = {}
     for k in keys:
         v = np.asarray(info[k], dtype=float) if k in info else np.full(n, math.nan)
         values[k] = np.where(call, v, math.nan) if not raised else np.full(n, math.nan)
@@ -274,9 +286,10 @@ def step_batch(sup, st: BatchSupervisorState, obs: ObservationBatch):
     )
     e_counts, fault, onsets = list(st.e_counts), list(st.fault), list(st.onsets)
     fallback = np.zeros(n)
-    events: list[tuple] = [()] * n
+    events: list[tuple[str, ...]] = [()] * n
     # every other run: the scalar period with its share of the batched result
     for i in np.flatnonzero(~q):
+        result: tuple[Any, Any, dict[str, Any], str]
         if raised:
             result = (None, None, {}, "controller:exception")
         else:
@@ -285,7 +298,7 @@ def step_batch(sup, st: BatchSupervisorState, obs: ObservationBatch):
             safe_cmd, reason = sup._judge(cmd_i, info_i, elapsed, obs.period)
             result = (safe_cmd, None, info_i, reason)
         safe, s_new, vals = sup._step(
-            replace(st.item(i), info_keys=keys), _measurement(obs, ts, i), lambda *_, r=result: r
+            replace(st.item(int(i)), info_keys=keys), _measurement(obs, ts, int(i)), lambda *_, r=result: r
         )
         out[i] = _row(safe)
         sen, env = s_new.sensor, s_new.envelope

@@ -16,9 +16,11 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any, TypeAlias
 
 import numpy as np
 
+from ..control.base import Observation, ObservationBatch
 from ..model.params import Subject
 from ..model.stimulation import OFF, Stim
 from .integrate import MAX_STEP
@@ -35,7 +37,7 @@ __all__ = [
     "whole_periods",
 ]
 
-Schedule = Callable[[float], tuple[Stim, Stim]]
+Schedule: TypeAlias = "Callable[[float], tuple[Stim, Stim]]"  # a string: autosummary cannot document the alias
 """Stimulation as a function of time: t -> (quadriceps, hamstrings)."""
 
 
@@ -60,20 +62,20 @@ class ScheduleController:
     schedule: Schedule
     name: str = "open-loop"
 
-    def reset(self, obs):
+    def reset(self, obs: Observation) -> None:
         """No state."""
         return None
 
-    def step(self, state, obs):
+    def step(self, state: None, obs: Observation) -> tuple[tuple[Stim, Stim], None, dict[str, Any]]:
         """The scheduled command."""
         q, h = self.schedule(obs.t)
         return (q, h), None, {}
 
-    def reset_batch(self, obs):
+    def reset_batch(self, obs: ObservationBatch) -> None:
         """No state."""
         return None
 
-    def step_batch(self, state, obs):
+    def step_batch(self, state: None, obs: ObservationBatch) -> tuple[np.ndarray, None, dict[str, Any]]:
         """The scheduled command, for every plant."""
         q, h = self.schedule(obs.t)
         row = np.array([[q.current, q.pulse_width, q.frequency], [h.current, h.pulse_width, h.frequency]], float)
