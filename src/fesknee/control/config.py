@@ -22,21 +22,23 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any
+from typing import Any, TypeVar
+
+_C = TypeVar("_C")
 
 __all__ = ["config_from_options", "check_positive", "check_nonnegative", "check_int", "check_angle_bounds"]
 
 
-def config_from_options(name: str, cls: type, options: dict[str, Any]):
+def config_from_options(name: str, cls: type[_C], options: dict[str, Any]) -> _C:
     """``cls(**options)`` after refusing options that are not fields of ``cls`` (ValueError)."""
-    fields = [f.name for f in dataclasses.fields(cls) if f.init]
+    fields = [f.name for f in dataclasses.fields(cls) if f.init]  # type: ignore[arg-type]  # a dataclass
     unknown = [k for k in options if k not in fields]
     if unknown:
         raise ValueError(f"controller '{name}' has no option(s) {unknown}; options: {fields}")
     return cls(**options)
 
 
-def _number(name: str, v) -> float:
+def _number(name: str, v: Any) -> float:
     try:
         x = float(v)
     except (TypeError, ValueError):
@@ -46,7 +48,7 @@ def _number(name: str, v) -> float:
     return x
 
 
-def check_positive(name: str, v) -> float:
+def check_positive(name: str, v: Any) -> float:
     """``v`` as a float if finite and > 0, else ValueError naming ``name``."""
     x = _number(name, v)
     if not x > 0:
@@ -54,7 +56,7 @@ def check_positive(name: str, v) -> float:
     return x
 
 
-def check_nonnegative(name: str, v) -> float:
+def check_nonnegative(name: str, v: Any) -> float:
     """``v`` as a float if finite and >= 0, else ValueError naming ``name``."""
     x = _number(name, v)
     if not x >= 0:
@@ -62,17 +64,17 @@ def check_nonnegative(name: str, v) -> float:
     return x
 
 
-def check_int(name: str, v, lo: int, hi: int | None = None) -> int:
+def check_int(name: str, v: Any, lo: int, hi: int | None = None) -> int:
     """``v`` if it is an integer in [lo, hi], else ValueError naming ``name`` and the range."""
     if isinstance(v, bool) or not isinstance(v, int) and not (hasattr(v, "__index__") and not isinstance(v, float)):
         raise ValueError(f"{name} must be an integer, got {v!r}")
-    v = int(v)
-    if v < lo or (hi is not None and v > hi):
-        raise ValueError(f"{name} must be an integer in [{lo}, {'inf' if hi is None else hi}], got {v}")
-    return v
+    n = int(v)
+    if n < lo or (hi is not None and n > hi):
+        raise ValueError(f"{name} must be an integer in [{lo}, {'inf' if hi is None else hi}], got {n}")
+    return n
 
 
-def check_angle_bounds(name: str, bounds) -> tuple[float, float]:
+def check_angle_bounds(name: str, bounds: Any) -> tuple[float, float]:
     """``(low, high)`` [rad], finite with low < high, else ValueError naming ``name``."""
     try:
         lo, hi = bounds

@@ -33,7 +33,9 @@ True
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Hashable, Sequence
 from dataclasses import dataclass
+from typing import Any, TypeVar
 
 import control
 import numpy as np
@@ -42,6 +44,8 @@ from scipy.optimize import brentq
 
 from ..model.params import Subject
 from ..model.reduced import DEFAULT_FREQUENCY, reduced_equilibrium, reduced_jacobians
+
+_T = TypeVar("_T")
 
 __all__ = [
     "STATES",
@@ -138,8 +142,8 @@ def holdable_range(model: Subject, frequency: float = DEFAULT_FREQUENCY) -> tupl
     lower end the angle needing full recruitment, or -10 deg if none within range.
     """
 
-    def a(th):
-        return reduced_equilibrium(th, model, frequency)[1]
+    def a(th: float) -> float:
+        return float(reduced_equilibrium(th, model, frequency)[1])
 
     hi = brentq(a, np.radians(-10), np.radians(150))
     lo = brentq(lambda th: a(th) - 1.0, np.radians(-10), hi) if a(np.radians(-10)) > 1.0 else np.radians(-10)
@@ -186,7 +190,7 @@ class KalmanNoise:
     disturbance_sd: float = 0.05
     angle_sd: float = float(np.radians(0.1))
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for name in ("force_sd", "omega_sd", "disturbance_sd", "angle_sd"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -204,10 +208,10 @@ def kalman_gain(lin: LinearModel, noise: KalmanNoise = KalmanNoise()) -> np.ndar
     Q = np.diag([noise.force_sd**2, 1e-10, noise.omega_sd**2, noise.disturbance_sd**2])
     R = np.array([[noise.angle_sd**2]])
     P = sla.solve_discrete_are(Aa.T, Ca[:, None], Q, R)
-    return (P @ Ca) / (Ca @ P @ Ca + R[0, 0])
+    return np.asarray((P @ Ca) / (Ca @ P @ Ca + R[0, 0]), dtype=float)
 
 
-def observer_gain(lin: LinearModel, poles, disturbance: bool = True) -> np.ndarray:
+def observer_gain(lin: LinearModel, poles: Sequence[complex] | np.ndarray, disturbance: bool = True) -> np.ndarray:
     """Current-estimator gain M placing the estimation-error poles (continuous, 1/s) by pole placement.
 
     The discrete poles are z = exp(s Ts). The predictor gain L = A M is placed on
@@ -262,7 +266,8 @@ def correct(lin: LinearModel, M: np.ndarray, st: EstimatorState, theta: float) -
 def predict(lin: LinearModel, x: np.ndarray, d: float, alpha: float) -> EstimatorState:
     """Time update with the applied recruitment ``alpha``: x̂(k+1|k)."""
     xn = lin.x_op + lin.A @ (np.asarray(x) - lin.x_op) + lin.B * (alpha - lin.alpha_op) + lin.E * d
-    return EstimatorState(tuple(float(v) for v in xn), float(d))
+    x1, x2, x3 = (float(v) for v in xn)
+    return EstimatorState((x1, x2, x3), float(d))
 
 
 MEMO_SIZE = 256
@@ -287,10 +292,10 @@ class DesignCache:
     __slots__ = ("_entries", "size")
 
     def __init__(self, size: int = MEMO_SIZE):
-        self._entries: dict = {}
+        self._entries: dict[Any, Any] = {}
         self.size = int(size)
 
-    def get(self, key, build):
+    def get(self, key: Hashable, build: Callable[[Any], _T]) -> _T:
         """``build(key)`` on first use of ``key``, the stored entry afterwards."""
         entries = self._entries
         entry = entries.get(key)
