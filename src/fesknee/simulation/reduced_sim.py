@@ -12,11 +12,12 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from ..model.knee import param_vector
+from ..model.params import Subject
 from ..model.reduced import DEFAULT_FREQUENCY, REDUCED_RHS
 
 
 def simulate_reduced(
-    subject,
+    subject: Subject,
     alpha: Callable[[float], float],
     duration: float,
     theta0_deg: float = 90.0,
