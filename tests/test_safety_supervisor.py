@@ -43,7 +43,7 @@ def run(sup, thetas, times=None):
     times = times or [0.01 * k for k in range(len(thetas))]
     obs0 = Observation(0.0, 1.0, 0.8)
     state, out = sup.reset(obs0), []
-    for k, (th, ts) in enumerate(zip(thetas, times)):
+    for k, (th, ts) in enumerate(zip(thetas, times, strict=True)):
         cmd, state, info = sup.step(state, Measurement(t=0.01 * k, theta=th, theta_ref=0.8, sample_time=ts))
         out.append((cmd, info))
     return out, state
