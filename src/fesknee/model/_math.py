@@ -2,21 +2,30 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from types import ModuleType
+from typing import Any, TypeAlias
+
 import casadi as ca
 import numpy as np
 
+Expr: TypeAlias = Any
+"""A float, a NumPy array or a CasADi ``SX``/``MX`` expression: the model's functions are written once
+and evaluate on all three (numbers for the plant, symbols for the controllers' models and Jacobians),
+so their arguments and results are typed by this alias rather than by a union no operator accepts."""
 
-def ops(*values):
+
+def ops(*values: Expr) -> ModuleType:
     """The math module that fits ``values``: :mod:`casadi` if any is symbolic, else :mod:`numpy`."""
     return ca if any(isinstance(v, (ca.SX, ca.MX)) for v in values) else np
 
 
-def sign(v):
+def sign(v: Expr) -> Expr:
     """sign(v) with sign(0) = 0 for numpy arrays and CasADi symbols alike."""
     return ops(v).sign(v)
 
 
-def rk4_expr(f, x, h, substeps: int = 1):
+def rk4_expr(f: Callable[[Expr], Expr], x: Expr, h: Expr, substeps: int = 1) -> Expr:
     """The classical Runge-Kutta step: ``x`` advanced by ``h`` in ``substeps`` equal steps of dx/dt = f(x).
 
     ``f`` maps a state to its rate (numbers, numpy arrays or CasADi expressions alike): the one RK4

@@ -37,40 +37,47 @@ True
 from __future__ import annotations
 
 from types import SimpleNamespace
+from typing import Any, TypeAlias
 
 import casadi as ca
 import numpy as np
+import numpy.typing as npt
 
 from . import geometry as geo
+from ._math import Expr
 from .muscle import contractile_rates, force_length, force_velocity
 from .params import PARAM_NAMES, Subject
 from .passive import joint_stop_torque, mechanical_energy, passive_equilibrium, passive_torque  # noqa: F401 (re-exports)
+
+Params: TypeAlias = Any
+"""A :class:`~fesknee.model.params.Subject`, or :func:`unpack` of its parameter vector (numbers or CasADi
+symbols): the same attribute paths, ``P.segment.mass``."""
 
 STATE_NAMES = ("K_q", "K_h", "F_q", "F_h", "theta", "omega")
 INPUT_NAMES = ("u_q", "alpha_q", "u_h", "alpha_h", "tau_ext")
 N_PARAMS = len(PARAM_NAMES)
 
 
-def unpack(p) -> SimpleNamespace:
+def unpack(p: Expr) -> SimpleNamespace:
     """A parameter vector (numpy or CasADi) as ``P.segment.mass`` etc., like a :class:`Subject`."""
-    parts: dict[str, dict] = {}
+    parts: dict[str, dict[str, Expr]] = {}
     for i, name in enumerate(PARAM_NAMES):
         part, field = name.split(".")
         parts.setdefault(part, {})[field] = p[i]
     return SimpleNamespace(**{k: SimpleNamespace(**v) for k, v in parts.items()})
 
 
-def param_vector(params) -> np.ndarray:
+def param_vector(params: Subject | npt.ArrayLike) -> np.ndarray:
     """A :class:`Subject` or an existing vector, as the flat parameter vector."""
     return params.vector() if isinstance(params, Subject) else np.asarray(params, dtype=float)
 
 
-def _geometry(P):
+def _geometry(P: Params) -> tuple[Expr, Expr, Expr, Expr]:
     g = P.geometry
     return g.thigh_length, g.pulley_radius, g.quad_insertion, g.ham_insertion
 
 
-def knee_torques(theta, omega, F_q, F_h, tau_ext, P):
+def knee_torques(theta: Expr, omega: Expr, F_q: Expr, F_h: Expr, tau_ext: Expr, P: Params) -> Expr:
     """Right-hand side of Eq. 5 times I: the net torque on the shank [N m].
 
     The muscles' torques through their moment arms, the passive torque
@@ -85,7 +92,7 @@ def knee_torques(theta, omega, F_q, F_h, tau_ext, P):
     )
 
 
-def force_length_factors(theta, P):
+def force_length_factors(theta: Expr, P: Params) -> tuple[Expr, Expr]:
     """(f_l quadriceps, f_l hamstrings) of Eq. 12 at knee angle ``theta``.
 
     l_bar = L(theta) / L(theta_opt) with each muscle's ``optimal_angle_deg`` (90 deg: the rest length).
@@ -100,7 +107,7 @@ def force_length_factors(theta, P):
     )
 
 
-def effective_recruitments(theta, omega, a_q, a_h, P):
+def effective_recruitments(theta: Expr, omega: Expr, a_q: Expr, a_h: Expr, P: Params) -> tuple[Expr, Expr]:
     """(alpha~_q, alpha~_h) = alpha f_l(theta) f_v(de/dt) mu: what Eq. 6 receives as alpha."""
     eps_q, eps_h = geo.strain_rates(theta, omega, _geometry(P))
     fl_q, fl_h = force_length_factors(theta, P)
@@ -111,7 +118,7 @@ def effective_recruitments(theta, omega, a_q, a_h, P):
     )
 
 
-def full_rhs_expr(x, u, P):
+def full_rhs_expr(x: Expr, u: Expr, P: Params) -> list[Expr]:
     """dx/dt of the 6-state model as a list of expressions (Eq. 10)."""
     K_q, K_h, F_q, F_h, theta, omega = (x[i] for i in range(6))
     u_q, a_q, u_h, a_h, tau = (u[i] for i in range(5))
@@ -140,7 +147,7 @@ FULL_JAC = ca.Function(
 """CasADi function (x, u, p) -> (df/dx, df/du) by automatic differentiation."""
 
 
-def full_rhs(t, x, u, params) -> np.ndarray:
+def full_rhs(t: float, x: npt.ArrayLike, u: npt.ArrayLike, params: Subject | npt.ArrayLike) -> np.ndarray:
     """dx/dt of the full model, python-control style ``f(t, x, u, params)``.
 
     ``params`` is a :class:`Subject` or its :meth:`~Subject.vector`; ``t`` is unused
@@ -149,7 +156,9 @@ def full_rhs(t, x, u, params) -> np.ndarray:
     return np.asarray(FULL_RHS(np.asarray(x, float), np.asarray(u, float), param_vector(params))).ravel()
 
 
-def full_jacobians(x, u, params) -> tuple[np.ndarray, np.ndarray]:
+def full_jacobians(
+    x: npt.ArrayLike, u: npt.ArrayLike, params: Subject | npt.ArrayLike
+) -> tuple[np.ndarray, np.ndarray]:
     """(A, B) = (df/dx, df/du) of the full model at (x, u), by automatic differentiation."""
     A, B = FULL_JAC(np.asarray(x, float), np.asarray(u, float), param_vector(params))
     return np.asarray(A), np.asarray(B)

@@ -31,15 +31,17 @@ Examples
 
 from __future__ import annotations
 
-from ._math import ops
+from typing import Any
+
+from ._math import Expr, ops
 
 
-def force_length(l_bar, width):
+def force_length(l_bar: Expr, width: Expr) -> Expr:
     """Eq. 12: f_l = exp(-((l_bar - 1) / b_l)^2), l_bar = L / L_opt [1]."""
     return ops(l_bar, width).exp(-(((l_bar - 1.0) / width) ** 2))
 
 
-def force_velocity(eps_dot, muscle):
+def force_velocity(eps_dot: Expr, muscle: Any) -> Expr:
     """Hill's force-velocity factor f_v of the muscle's strain rate ``eps_dot`` [1/s] (< 0 shortening).
 
     With z = c_v eps_dot (``force_velocity_slope``), K = ``force_velocity_curvature`` and
@@ -67,7 +69,7 @@ def force_velocity(eps_dot, muscle):
     return shortening + lengthening - 1.0
 
 
-def contractile_strain_rate(K, F, u_ch, alpha, eps_dot, muscle):
+def contractile_strain_rate(K: Expr, F: Expr, u_ch: Expr, alpha: Expr, eps_dot: Expr, muscle: Any) -> Expr:
     """de_c/dt of the contractile element [1/s] (closed form above)."""
     m = ops(K, F, u_ch, alpha, eps_dot, muscle.max_force)
     Lc0, ks = muscle.contractile_length, muscle.series_stiffness
@@ -79,7 +81,7 @@ def contractile_strain_rate(K, F, u_ch, alpha, eps_dot, muscle):
     return w / (1.0 + p * K - m.sign(w) * q * F)
 
 
-def contractile_rates(K, F, u_ch, alpha, eps_dot, muscle):
+def contractile_rates(K: Expr, F: Expr, u_ch: Expr, alpha: Expr, eps_dot: Expr, muscle: Any) -> tuple[Expr, Expr]:
     """(dK_c/dt [N/m/s], dF_c/dt [N/s]) of Eq. 6.
 
     Parameters
@@ -99,7 +101,9 @@ def contractile_rates(K, F, u_ch, alpha, eps_dot, muscle):
     return dK, dF
 
 
-def contractile_rates_eq6(K, F, u_ch, alpha, eps_dot, muscle, s_v):
+def contractile_rates_eq6(
+    K: Expr, F: Expr, u_ch: Expr, alpha: Expr, eps_dot: Expr, muscle: Any, s_v: Expr
+) -> tuple[Expr, Expr]:
     """The chapter's Eq. 6 as printed, for a given s_v (used to check :func:`contractile_rates`)."""
     m = ops(K, F, u_ch, alpha, eps_dot)
     Lc0, ks = muscle.contractile_length, muscle.series_stiffness

@@ -31,12 +31,14 @@ True
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
-from ._math import ops
+from ._math import Expr, ops
 
 __all__ = [
     "DEG",
@@ -74,13 +76,13 @@ class PassiveTerms:
     stop_damping: float = 0.0
 
 
-def gravity_torque(theta, segment):
+def gravity_torque(theta: Expr, segment: Any) -> Expr:
     """m g l cos(θ + α) [N m]: gravity on the shank, α the thigh's inclination below the horizontal."""
     m = ops(theta, segment.mass, segment.thigh_inclination_deg)
     return segment.mass * segment.gravity * segment.com_distance * m.cos(theta + segment.thigh_inclination_deg * DEG)
 
 
-def joint_torque(theta, omega, passive):
+def joint_torque(theta: Expr, omega: Expr, passive: Any) -> Expr:
     """−K_e (θ − θ_r) + τ_0 − F_v ω [N m]: the joint's elasticity, baseline torque and viscosity."""
     return (
         -passive.stiffness * (theta - passive.rest_angle_deg * DEG)
@@ -89,7 +91,7 @@ def joint_torque(theta, omega, passive):
     )
 
 
-def joint_stop_torque(theta, passive, omega=0.0):
+def joint_stop_torque(theta: Expr, passive: Any, omega: Expr = 0.0) -> Expr:
     """Soft end-of-range stops [N m], zero inside [extension_stop_deg, flexion_stop_deg] (Eq. 5 unchanged there).
 
     Past a stop by δ [rad]: k_stop δ² pushing back, and Hunt-Crossley damping -c_stop δ ω, so an
@@ -101,7 +103,7 @@ def joint_stop_torque(theta, passive, omega=0.0):
     return passive.stop_stiffness * (d_lo**2 - d_hi**2) - passive.stop_damping * (d_lo + d_hi) * omega
 
 
-def passive_torque(theta, omega, segment, passive):
+def passive_torque(theta: Expr, omega: Expr, segment: Any, passive: Any) -> Expr:
     """τ_p(θ, ω) [N m] of the module docstring: gravity + joint terms + stops (positive flexes).
 
     ``segment`` and ``passive`` are a subject's parts (or anything with their fields:
@@ -112,7 +114,7 @@ def passive_torque(theta, omega, segment, passive):
     )
 
 
-def mechanical_energy(theta, omega, subject) -> np.ndarray:
+def mechanical_energy(theta: Expr, omega: Expr, subject: Any) -> np.ndarray:
     """E = I ω²/2 − m g l sin(θ + α) + K_e (θ − θ_r)²/2 − τ_0 θ + stop energy [J].
 
     The potential is minus the integral of the conservative part of :func:`passive_torque`, so without
@@ -122,16 +124,17 @@ def mechanical_energy(theta, omega, subject) -> np.ndarray:
     theta, omega = np.asarray(theta), np.asarray(omega)
     lo, hi = k.extension_stop_deg * DEG, k.flexion_stop_deg * DEG
     stops = k.stop_stiffness / 3 * (np.fmax(0, lo - theta) ** 3 + np.fmax(0, theta - hi) ** 3)
-    return (
+    energy: np.ndarray = (
         0.5 * s.inertia * omega**2
         - s.mass * s.gravity * s.com_distance * np.sin(theta + s.thigh_inclination_deg * DEG)
         + 0.5 * k.stiffness * (theta - k.rest_angle_deg * DEG) ** 2
         - k.baseline_torque * theta
         + stops
     )
+    return energy
 
 
-def passive_equilibrium(subject, segment=None, passive=None) -> float:
+def passive_equilibrium(subject: Any, segment: Any = None, passive: Any = None) -> float:
     """The angle [rad] where the shank rests without muscles: :func:`passive_torque` (θ, 0) = 0.
 
     A little under 90° in the chapter (K_e θ shifts it by 1.6° for the healthy subject). ``segment``
@@ -143,7 +146,7 @@ def passive_equilibrium(subject, segment=None, passive=None) -> float:
     seg = subject.segment if segment is None else segment
     pas = subject.passive if passive is None else passive
 
-    def f(th):
+    def f(th: float) -> float:
         return float(passive_torque(th, 0.0, seg, pas))
 
     lo, hi = -math.pi / 4, math.pi
@@ -192,22 +195,22 @@ class Structure:
         """The parameter carrying the affine offset c: ``"theta_r"``, ``"tau_0"`` or None."""
         return next((p for p in ("theta_r", "tau_0") if p in self.params), None)
 
-    def named(self, p) -> dict[str, Any]:
+    def named(self, p: Sequence[float] | np.ndarray) -> dict[str, Any]:
         """Parameters ``p`` (in :attr:`params` order) by name, the absent ones 0."""
         if len(p) != len(self.params):
             raise ValueError(f"structure '{self.name}' has {len(self.params)} parameters {self.params}, got {len(p)}")
         return {"F_v": 0.0, "K_e": 0.0, "theta_r": 0.0, "tau_0": 0.0, **dict(zip(self.params, p, strict=True))}
 
-    def to_affine(self, p) -> tuple:
+    def to_affine(self, p: Sequence[float] | np.ndarray) -> tuple[Any, ...]:
         """(F_v, K_e, c) of τ_joint = −K_e θ + c − F_v ω."""
         v = self.named(p)
         return (v["F_v"], v["K_e"], v["K_e"] * v["theta_r"] + v["tau_0"])
 
-    def beta(self, p) -> np.ndarray:
+    def beta(self, p: Sequence[float] | np.ndarray) -> np.ndarray:
         """The linear parameters (the affine components this structure has)."""
-        return self.affine_matrix.T @ np.asarray(self.to_affine(p), dtype=float)
+        return np.asarray(self.affine_matrix.T @ np.asarray(self.to_affine(p), dtype=float), dtype=float)
 
-    def from_beta(self, beta, cov) -> tuple[dict[str, float], dict[str, float]]:
+    def from_beta(self, beta: npt.ArrayLike, cov: npt.ArrayLike) -> tuple[dict[str, float], dict[str, float]]:
         """Parameters and their sd [% of the value] from the linear ones and their covariance.
 
         θ_r = c / K_e and its sd by the delta method; the others are linear parameters themselves.
@@ -224,23 +227,24 @@ class Structure:
         sd = {n: _percent(s, v) for n, s, v in zip(self.params, sds, values, strict=True)}
         return params, sd
 
-    def regressors(self, theta, omega) -> np.ndarray:
+    def regressors(self, theta: npt.ArrayLike, omega: npt.ArrayLike) -> np.ndarray:
         """Φ with τ_joint = Φ @ beta: columns of [−ω, −θ, 1] that the structure has."""
-        return np.column_stack([-np.asarray(omega), -np.asarray(theta), np.ones_like(theta)]) @ self.affine_matrix
+        phi = np.column_stack([-np.asarray(omega), -np.asarray(theta), np.ones_like(theta)])
+        return np.asarray(phi @ self.affine_matrix, dtype=float)
 
-    def terms(self, p) -> PassiveTerms:
+    def terms(self, p: Sequence[float] | np.ndarray) -> PassiveTerms:
         """The joint terms of parameters ``p`` (no stops)."""
         v = self.named(p)
         return PassiveTerms(v["F_v"], v["K_e"], v["theta_r"] / DEG, v["tau_0"])
 
-    def subject_values(self, p) -> dict[str, float]:
+    def subject_values(self, p: Sequence[float] | np.ndarray) -> dict[str, float]:
         """The subject fields ``passive.*`` that parameters ``p`` set (the absent ones 0)."""
         t = self.terms(p)
         names = ("viscosity", "stiffness", "rest_angle_deg", "baseline_torque")
         return {f"passive.{n}": float(getattr(t, n)) for n in names}
 
 
-def _percent(sd, value) -> float:
+def _percent(sd: float, value: float) -> float:
     return float(100 * sd / abs(value)) if value != 0 and np.isfinite(value) and np.isfinite(sd) else float("inf")
 
 
@@ -267,6 +271,6 @@ def structure(name: str) -> Structure:
     return STRUCTURES[name]
 
 
-def affine_terms(F_v, K_e, c) -> PassiveTerms:
+def affine_terms(F_v: float, K_e: float, c: float) -> PassiveTerms:
     """Joint terms of the affine form −K_e θ + c − F_v ω (every structure, linearly; CasADi-friendly)."""
     return PassiveTerms(viscosity=F_v, stiffness=K_e, baseline_torque=c)

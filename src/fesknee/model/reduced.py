@@ -48,11 +48,15 @@ from __future__ import annotations
 import casadi as ca
 import control
 import numpy as np
+import numpy.typing as npt
 
 from . import geometry as geo
-from ._math import ops
-from .knee import N_PARAMS, _geometry, effective_recruitments, knee_torques, param_vector, unpack
+from ._math import Expr, ops
+from .knee import N_PARAMS, Params, _geometry, effective_recruitments, knee_torques, param_vector, unpack
+from .params import Subject
 from .stimulation import fused_input
+
+ParamsLike = Subject | npt.ArrayLike
 
 STATE_NAMES = ("K", "F", "theta", "omega")
 INPUT_NAMES = ("alpha", "tau_ext")
@@ -63,7 +67,9 @@ DEFAULT_FREQUENCY = 40.0
 SV_MODES = ("resolved", "chapter")
 
 
-def reduced_rhs_expr(x, u, P, frequency=DEFAULT_FREQUENCY, sv="resolved"):
+def reduced_rhs_expr(
+    x: Expr, u: Expr, P: Params, frequency: Expr = DEFAULT_FREQUENCY, sv: str = "resolved"
+) -> list[Expr]:
     """dx/dt of the reduced model as a list of expressions (numpy or CasADi)."""
     if sv not in SV_MODES:
         raise ValueError(f"sv must be one of {SV_MODES}, got {sv!r}")
@@ -101,20 +107,31 @@ REDUCED_JAC = {
 """CasADi functions (x, u, p, frequency) -> (df/dx, df/du), by automatic differentiation."""
 
 
-def reduced_rhs(t, x, u, params, frequency=DEFAULT_FREQUENCY, sv="resolved") -> np.ndarray:
+def reduced_rhs(
+    t: float,
+    x: npt.ArrayLike,
+    u: npt.ArrayLike,
+    params: ParamsLike,
+    frequency: float = DEFAULT_FREQUENCY,
+    sv: str = "resolved",
+) -> np.ndarray:
     """dx/dt of the reduced model, ``f(t, x, u, params)``; u = (alpha, tau_ext)."""
     return np.asarray(
         REDUCED_RHS[sv](np.asarray(x, float), np.asarray(u, float), param_vector(params), frequency)
     ).ravel()
 
 
-def reduced_jacobians(x, u, params, frequency=DEFAULT_FREQUENCY, sv="resolved") -> tuple[np.ndarray, np.ndarray]:
+def reduced_jacobians(
+    x: npt.ArrayLike, u: npt.ArrayLike, params: ParamsLike, frequency: float = DEFAULT_FREQUENCY, sv: str = "resolved"
+) -> tuple[np.ndarray, np.ndarray]:
     """(A, B) of Eq. 30 at the operating point (x, u); B has a column for alpha and for tau_ext."""
     A, B = REDUCED_JAC[sv](np.asarray(x, float), np.asarray(u, float), param_vector(params), frequency)
     return np.asarray(A), np.asarray(B)
 
 
-def linearize_reduced(x, u, params, frequency=DEFAULT_FREQUENCY, sv="resolved") -> control.StateSpace:
+def linearize_reduced(
+    x: npt.ArrayLike, u: npt.ArrayLike, params: ParamsLike, frequency: float = DEFAULT_FREQUENCY, sv: str = "resolved"
+) -> control.StateSpace:
     """Eq. 30 as a python-control :class:`~control.StateSpace`, output θ (C = [0 0 1 0], D = 0).
 
     The state space is in deviations from the operating point (x, u).
@@ -124,7 +141,9 @@ def linearize_reduced(x, u, params, frequency=DEFAULT_FREQUENCY, sv="resolved") 
     return control.ss(A, B, C, np.zeros((1, 2)), states=list(STATE_NAMES), inputs=list(INPUT_NAMES), outputs=["theta"])
 
 
-def reduced_equilibrium(theta, params, frequency=DEFAULT_FREQUENCY, tau_ext=0.0) -> tuple[np.ndarray, float]:
+def reduced_equilibrium(
+    theta: float, params: ParamsLike, frequency: float = DEFAULT_FREQUENCY, tau_ext: float = 0.0
+) -> tuple[np.ndarray, float]:
     """The state at rest at angle ``theta`` [rad] and the recruitment alpha that holds it.
 
     alpha may fall outside [0, 1] when the angle cannot be held by the quadriceps
