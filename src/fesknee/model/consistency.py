@@ -20,9 +20,10 @@ from __future__ import annotations
 
 import functools
 
+import casadi as ca
 import numpy as np
 
-from .knee import FULL_JAC, knee_torques, unpack
+from .knee import FULL_JAC, Params, knee_torques, unpack
 from .params import _MODELS, PARAM_NAMES, Subject, refuse, register_physics_check
 
 __all__ = [
@@ -55,7 +56,7 @@ PROBE_OMEGA = 10.0
 """Largest knee speed of the probe states [rad/s] (a released pendulum reaches about 6 rad/s)."""
 
 
-def _probe_states(P) -> tuple[np.ndarray, np.ndarray]:
+def _probe_states(P: Params) -> tuple[np.ndarray, np.ndarray]:
     """States (6, k) and inputs (5, k) across the joint's range where the Jacobian is evaluated.
 
     Angles span the stops, the range a run may start in (:data:`THETA_RANGE_DEG`), and go past each
@@ -83,12 +84,12 @@ def _probe_states(P) -> tuple[np.ndarray, np.ndarray]:
 
 
 @functools.lru_cache(maxsize=8)
-def _jacobian_map(k: int):
+def _jacobian_map(k: int) -> ca.Function:
     """The full model's Jacobians at k states in one call (built once per k: building costs milliseconds)."""
     return FULL_JAC.map(k)
 
 
-def fastest_mode(subject_or_vector) -> tuple[float, np.ndarray]:
+def fastest_mode(subject_or_vector: Subject | np.ndarray) -> tuple[float, np.ndarray]:
     """(max |lambda| [1/s], the state where it occurs) over the full model's Jacobians at the probe states.
 
     RK4 with step h integrates the model stably when ``max |lambda| * h <= RK4_STABLE_RADIUS``.
@@ -125,6 +126,13 @@ def _bounds(name: str) -> tuple[float | None, float | None]:
     return lo, hi
 
 
+def _unit(name: str) -> str:
+    """The unit of field ``name`` ("part.field") in the schema, or ""."""
+    part, field = name.split(".")
+    extra = _MODELS[part].model_fields[field].json_schema_extra
+    return str(extra.get("unit", "")) if isinstance(extra, dict) else ""
+
+
 def stiffness_bound(p: np.ndarray, name: str, direction: int, limit: float) -> float | None:
     """The bound on field ``name`` of parameter vector ``p`` (the others fixed), within its schema range,
     where the fastest mode is ``limit`` [1/s], moving it up (``direction`` +1) or down (-1) from its
@@ -132,10 +140,13 @@ def stiffness_bound(p: np.ndarray, name: str, direction: int, limit: float) -> f
     i = PARAM_NAMES.index(name)
     lo, hi = _bounds(name)
     q = p.copy()
-    q[i] = float(hi if direction > 0 else (lo or 0.0))
+    end = hi if direction > 0 else (lo or 0.0)
+    if end is None:  # no upper bound in the schema: no end of the range to try
+        raise ValueError(f"{name} has no upper bound in the schema: a stiffness remedy needs one")
+    q[i] = float(end)
     if fastest_mode(q)[0] > limit:
         return None
-    good, bad = q[i], float(p[i])
+    good, bad = float(q[i]), float(p[i])
     for _ in range(40):
         mid = float(np.sqrt(good * bad)) if good > 0 and bad > 0 else 0.5 * (good + bad)
         q[i] = mid
@@ -170,10 +181,7 @@ def check_integrable(subject: Subject) -> None:
     )
     if not remedies:
         refuse(("segment", "inertia"), subject.segment.inertia, head + "; no single field within its range fixes it")
-    unit = {
-        n: (_MODELS[n.split(".")[0]].model_fields[n.split(".")[1]].json_schema_extra or {}).get("unit", "")
-        for _, n, _, _ in remedies
-    }
+    unit = {n: _unit(n) for _, n, _, _ in remedies}
     text = [f"{n.split('.')[1]} {'>=' if d > 0 else '<='} {b:.3g} {unit[n]}" for _, n, d, b in remedies]
     first = remedies[0][1]
     others = "".join(f", or {n} {'>=' if d > 0 else '<='} {b:.3g} {unit[n]}" for _, n, d, b in remedies[1:])
