@@ -34,6 +34,7 @@ from __future__ import annotations
 import ctypes
 import math
 import threading
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -82,7 +83,7 @@ def _clamped_step() -> ca.Function:
     p = ca.SX.sym("p", N_PARAMS)
     h = ca.SX.sym("h")
 
-    def rhs(zs):
+    def rhs(zs: ca.SX) -> ca.SX:
         xdot = FULL_RHS(ca.vertcat(zs[0:4], zs[4], v[4]), ca.vertcat(v[0:4], 0.0), p)
         return ca.vertcat(xdot[0:4], v[4])
 
@@ -127,10 +128,10 @@ int fesknee_plant_steps(int n, int s, casadi_real* x, const casadi_real* p, int 
 }
 """
 
-_BACKEND: dict = {}
+_BACKEND: dict[str, Any] = {}
 
 
-def _load():
+def _load() -> dict[str, Any]:
     if _BACKEND:
         return _BACKEND
     f = RK4_STEP
@@ -160,28 +161,29 @@ def _load():
         buf, ev = RK4_STEP.buffer()
         xin, uin, pin, hin, xout = np.zeros(NX), np.zeros(NU), np.zeros(N_PARAMS), np.zeros(1), np.zeros(NX)
         for i, a in enumerate((xin, uin, pin, hin)):
-            buf.set_arg(i, memoryview(a))
-        buf.set_res(0, memoryview(xout))
+            # CasADi's stub has the C++ signature (buffer, size); its Python wrapper takes the buffer alone
+            buf.set_arg(i, memoryview(a))  # type: ignore[call-arg, arg-type]
+        buf.set_res(0, memoryview(xout))  # type: ignore[call-arg, arg-type]
         _BACKEND.update(kind="casadi-vm", buf=buf, ev=ev, io=(xin, uin, pin, hin, xout))
     return _BACKEND
 
 
 def backend() -> str:
     """``"compiled"`` (generated C) or ``"casadi-vm"`` (no compiler): what :func:`run_schedule` uses."""
-    return _load()["kind"]
+    return str(_load()["kind"])
 
 
 def _addr(a: np.ndarray) -> int:
-    return a.__array_interface__["data"][0]
+    return int(a.__array_interface__["data"][0])
 
 
 class _Scratch(threading.local):
     """Per-thread buffers with known addresses, for the one-plant path (no ctypes conversion per call)."""
 
-    def __init__(self):
+    def __init__(self) -> None:
         self.x, self.a, self.tau, self.p = np.zeros(NX), np.zeros(6), np.zeros(1), np.zeros(N_PARAMS)
         self.addr = tuple(_addr(v) for v in (self.x, self.a, self.tau, self.p))
-        self.p_key = None
+        self.p_key: np.ndarray | None = None
 
 
 _SCRATCH = _Scratch()
@@ -255,7 +257,15 @@ def run_schedule(
     return x
 
 
-def run_one(x, p, sched_ptrs, s: int, alphas, tau: float, sched_arrays=None) -> np.ndarray:
+def run_one(
+    x: np.ndarray,
+    p: np.ndarray,
+    sched_ptrs: tuple[int, int, int],
+    s: int,
+    alphas: np.ndarray,
+    tau: float,
+    sched_arrays: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+) -> np.ndarray:
     """One plant over one cached schedule: the fast path of :func:`~fesknee.simulation.plant.advance`.
 
     ``sched_ptrs`` are the addresses of the schedule's (h, u_ch, source) arrays
@@ -275,9 +285,12 @@ def run_one(x, p, sched_ptrs, s: int, alphas, tau: float, sched_arrays=None) -> 
         if be["fn"](1, s, ax, ap, 0, sched_ptrs[0], sched_ptrs[1], sched_ptrs[2], 0, aa, at):
             raise RuntimeError("the generated RK4 step failed")
         return sc.x.copy()
+    if sched_arrays is None:
+        raise ValueError("run_one: without the compiled backend the schedule's arrays are needed (sched_arrays)")
     h, u_ch, source = sched_arrays
     out = sc.x.copy().reshape(1, NX)
-    return run_schedule(out, sc.p, h, u_ch, source, sc.a.reshape(1, 6), sc.tau, True, True)[0]
+    new: np.ndarray = run_schedule(out, sc.p, h, u_ch, source, sc.a.reshape(1, 6), sc.tau, True, True)[0]
+    return new
 
 
 def n_steps(h: float, max_step: float) -> int:
@@ -285,7 +298,16 @@ def n_steps(h: float, max_step: float) -> int:
     return max(1, math.ceil(h / max_step - 1e-9))
 
 
-def integrate_segment(x, u, p, h, method="rk4", max_step=MAX_STEP, rk4=FULL_RK4, rhs=FULL_RHS):
+def integrate_segment(
+    x: Any,
+    u: Any,
+    p: Any,
+    h: float,
+    method: str = "rk4",
+    max_step: float = MAX_STEP,
+    rk4: ca.Function = FULL_RK4,
+    rhs: ca.Function = FULL_RHS,
+) -> np.ndarray:
     """State after ``h`` seconds at constant input ``u`` (``p`` the parameter vector).
 
     ``method="rk4"`` takes ``ceil(h / max_step)`` equal RK4 steps (with the default
@@ -300,7 +322,7 @@ def integrate_segment(x, u, p, h, method="rk4", max_step=MAX_STEP, rk4=FULL_RK4,
             u = np.asarray(u, float)
             xs = np.array(x, dtype=float).reshape(1, NX)
             alphas = np.array([[0.0, 0.0, u[1], 0.0, 0.0, u[3]]])
-            return run_schedule(
+            end: np.ndarray = run_schedule(
                 xs,
                 np.asarray(p, float),
                 np.full(n, h / n),
@@ -311,11 +333,12 @@ def integrate_segment(x, u, p, h, method="rk4", max_step=MAX_STEP, rk4=FULL_RK4,
                 True,
                 True,
             )[0]
+            return end
         n = max(1, math.ceil(h / (_SUB * max_step) - 1e-9))
-        xs = ca.DM(x)
+        xd = ca.DM(x)
         for _ in range(n):
-            xs = rk4(xs, u, p, h / n)
-        return np.asarray(xs).ravel()
+            xd = rk4(xd, u, p, h / n)
+        return np.asarray(xd).ravel()
     if method == "reference":
         sol = solve_ivp(
             lambda t, y: np.asarray(rhs(y, u, p)).ravel(),
@@ -325,5 +348,6 @@ def integrate_segment(x, u, p, h, method="rk4", max_step=MAX_STEP, rk4=FULL_RK4,
             rtol=1e-10,
             atol=1e-10,
         )
-        return sol.y[:, -1]
+        last: np.ndarray = sol.y[:, -1]
+        return last
     raise ValueError(f"unknown integration method '{method}': use 'rk4' or 'reference'")
