@@ -33,12 +33,18 @@ Examples
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, overload
 
 import casadi as ca
 import numpy as np
+import numpy.typing as npt
 
-from ._math import ops
+from ._math import Expr, ops
+
+if TYPE_CHECKING:
+    from .params import Muscle
 
 __all__ = [
     "Stim",
@@ -73,9 +79,12 @@ class Stim:
 OFF = Stim()
 
 
-def charge_uC(current_mA, pulse_width_us):
+def charge_uC(current_mA: npt.ArrayLike, pulse_width_us: npt.ArrayLike) -> npt.NDArray[np.float64]:
     """Charge per pulse [uC] = I [mA] * PW [us] / 1000 (the envelope's charge limit uses it too)."""
-    return np.asarray(current_mA) * np.asarray(pulse_width_us) * 1e-3
+    charge: npt.NDArray[np.float64] = (
+        np.asarray(current_mA, dtype=float) * np.asarray(pulse_width_us, dtype=float) * 1e-3
+    )
+    return charge
 
 
 # ---------------------------------------------------------------- recruitment
@@ -91,16 +100,16 @@ class RecruitmentCurve:
     a CasADi expression.
     """
 
-    threshold_charge: np.ndarray
-    saturation_charge: np.ndarray
-    inverse_chronaxie: np.ndarray
-    recruitment_smoothness: np.ndarray
+    threshold_charge: Expr
+    saturation_charge: Expr
+    inverse_chronaxie: Expr
+    recruitment_smoothness: Expr
 
     @classmethod
-    def of(cls, muscles) -> RecruitmentCurve:
+    def of(cls, muscles: Sequence[Any]) -> RecruitmentCurve:
         """Stack the recruitment parameters of a (nested) sequence of muscles."""
 
-        def field(obj, name):
+        def field(obj: Any, name: str) -> float | list[Any]:
             if isinstance(obj, (list, tuple)):
                 return [field(o, name) for o in obj]
             return float(getattr(obj, name))
@@ -111,7 +120,7 @@ class RecruitmentCurve:
 _CURVE_FIELDS = ("threshold_charge", "saturation_charge", "inverse_chronaxie", "recruitment_smoothness")
 
 
-def _scalar_recruitment(i: float, pw: float, m) -> float:
+def _scalar_recruitment(i: float, pw: float, m: Muscle) -> float:
     s = i * pw * 1e-3
     k = m.inverse_chronaxie
     if k:
@@ -125,7 +134,11 @@ def _scalar_recruitment(i: float, pw: float, m) -> float:
     return x - lam * x * (1.0 - x) * (1.0 - 2.0 * x) if lam else x
 
 
-def recruitment(current_mA, pulse_width_us, muscle):
+@overload
+def recruitment(current_mA: float, pulse_width_us: float, muscle: Muscle) -> float: ...
+@overload
+def recruitment(current_mA: Expr, pulse_width_us: Expr, muscle: Muscle | RecruitmentCurve) -> Expr: ...
+def recruitment(current_mA: Expr, pulse_width_us: Expr, muscle: Muscle | RecruitmentCurve) -> Expr:
     """alpha(I, PW) in [0, 1]: 0 up to the threshold, 1 from the saturation on (module docstring).
 
     ``muscle`` is a :class:`~fesknee.model.params.Muscle` or a :class:`RecruitmentCurve`; floats give a
@@ -165,40 +178,45 @@ _NEWTON_STEPS = 40
 """Iterations of the inverse's safeguarded Newton method (quadratic: machine precision long before)."""
 
 
-def _x_for(alpha, lam):
+def _x_for_float(alpha: float, lam: float) -> float:
+    """:func:`_x_for` for two floats."""
+    if lam < 1e-9:
+        return alpha
+    x, lo, hi = alpha, 0.0, 1.0
+    for _ in range(_NEWTON_STEPS):
+        f = x - lam * x * (1.0 - x) * (1.0 - 2.0 * x) - alpha
+        if f > 0.0:
+            hi = x
+        else:
+            lo = x
+        df = 1.0 - lam * (1.0 - 6.0 * x * (1.0 - x))
+        nxt = x - f / df if df > 0.0 else -1.0
+        x = nxt if lo <= nxt <= hi else 0.5 * (lo + hi)
+    return x
+
+
+def _x_for(alpha: float | npt.ArrayLike, lam: float | npt.ArrayLike) -> float | npt.NDArray[np.float64]:
     """Invert alpha = x - lam x (1 - x)(1 - 2x) on [0, 1] (a monotone cubic).
 
     Safeguarded Newton (bisection when a step leaves the bracket), a fixed number of steps and only
     + - * /: floats and arrays give the same bits, so a batch of plants and one plant agree exactly.
     """
     if type(alpha) is float and type(lam) is float:
-        if lam < 1e-9:
-            return alpha
-        x, lo, hi = alpha, 0.0, 1.0
-        for _ in range(_NEWTON_STEPS):
-            f = x - lam * x * (1.0 - x) * (1.0 - 2.0 * x) - alpha
-            if f > 0.0:
-                hi = x
-            else:
-                lo = x
-            df = 1.0 - lam * (1.0 - 6.0 * x * (1.0 - x))
-            nxt = x - f / df if df > 0.0 else -1.0
-            x = nxt if lo <= nxt <= hi else 0.5 * (lo + hi)
-        return x
-    alpha, lam = np.broadcast_arrays(np.asarray(alpha, dtype=float), np.asarray(lam, dtype=float))
-    x, lo, hi = alpha.copy(), np.zeros_like(alpha), np.ones_like(alpha)
+        return _x_for_float(alpha, lam)
+    a, lm = np.broadcast_arrays(np.asarray(alpha, dtype=float), np.asarray(lam, dtype=float))
+    x, lo, hi = a.copy(), np.zeros_like(a), np.ones_like(a)
     for _ in range(_NEWTON_STEPS):
-        f = x - lam * x * (1.0 - x) * (1.0 - 2.0 * x) - alpha
+        f = x - lm * x * (1.0 - x) * (1.0 - 2.0 * x) - a
         hi = np.where(f > 0.0, x, hi)
         lo = np.where(f > 0.0, lo, x)
-        df = 1.0 - lam * (1.0 - 6.0 * x * (1.0 - x))
+        df = 1.0 - lm * (1.0 - 6.0 * x * (1.0 - x))
         with np.errstate(divide="ignore", invalid="ignore"):
             nxt = np.where(df > 0.0, x - f / np.where(df > 0.0, df, 1.0), -1.0)
         x = np.where((lo <= nxt) & (nxt <= hi), nxt, 0.5 * (lo + hi))
-    return np.where(lam < 1e-9, alpha, x)
+    return np.where(lm < 1e-9, a, x)
 
 
-def _strength_for(alpha, muscle):
+def _strength_for(alpha: float | npt.ArrayLike, muscle: Muscle) -> float | npt.NDArray[np.float64]:
     """The recruiting strength S [uC] that recruits ``alpha`` (alpha checked to be in [0, 1])."""
     if type(alpha) is float:
         if not 0.0 <= alpha <= 1.0:
@@ -211,7 +229,11 @@ def _strength_for(alpha, muscle):
     return muscle.threshold_charge + x * (muscle.saturation_charge - muscle.threshold_charge)
 
 
-def pulse_width_for(alpha, current_mA, muscle):
+@overload
+def pulse_width_for(alpha: float, current_mA: float, muscle: Muscle) -> float: ...
+@overload
+def pulse_width_for(alpha: npt.ArrayLike, current_mA: float, muscle: Muscle) -> float | npt.NDArray[np.float64]: ...
+def pulse_width_for(alpha: float | npt.ArrayLike, current_mA: float, muscle: Muscle) -> float | npt.NDArray[np.float64]:
     """Inverse recruitment at fixed current: the pulse width [us] that recruits ``alpha``.
 
     alpha = 0 maps to the threshold pulse width (no fibres recruited yet). With a strength-duration
@@ -235,7 +257,11 @@ def pulse_width_for(alpha, current_mA, muscle):
     return float(pw) if np.ndim(pw) == 0 else pw
 
 
-def current_for(alpha, pulse_width_us, muscle):
+@overload
+def current_for(alpha: float, pulse_width_us: float, muscle: Muscle) -> float: ...
+@overload
+def current_for(alpha: npt.ArrayLike, pulse_width_us: float, muscle: Muscle) -> float | npt.NDArray[np.float64]: ...
+def current_for(alpha: float | npt.ArrayLike, pulse_width_us: float, muscle: Muscle) -> float | npt.NDArray[np.float64]:
     """Inverse recruitment at fixed pulse width: the current [mA] that recruits ``alpha``.
 
     >>> from fesknee.model.params import load_subject
@@ -250,7 +276,7 @@ def current_for(alpha, pulse_width_us, muscle):
     return s * 1e3 * (1.0 + k * pulse_width_us * 1e-3) / pulse_width_us if k else s * 1e3 / pulse_width_us
 
 
-def max_recruitment(current_mA, muscle, max_pulse_width_us=math.inf) -> float:
+def max_recruitment(current_mA: float, muscle: Muscle, max_pulse_width_us: float = math.inf) -> float:
     """The largest alpha that ``current_mA`` recruits with pulse widths up to ``max_pulse_width_us``.
 
     Without a strength-duration term (1/T_ch = 0) any current saturates with a long enough pulse; with
@@ -270,7 +296,7 @@ def max_recruitment(current_mA, muscle, max_pulse_width_us=math.inf) -> float:
 # ---------------------------------------------------------------- chemical input
 
 
-def _tail_integral(s, muscle):
+def _tail_integral(s: Expr, muscle: Any) -> Expr:
     """Integral of the activation after the plateau, over [T_w, s] (0 for s <= T_w or tau_d = 0)."""
     tw, td, k = muscle.contraction_window, muscle.activation_decay, muscle.activation_saturation
     m = ops(s, td, tw, k)
@@ -283,7 +309,7 @@ def _tail_integral(s, muscle):
     return td * (1.0 + k) * m.log((1.0 + k) / (k + m.exp(-r / td)))
 
 
-def activation_integral(s, muscle):
+def activation_integral(s: Expr, muscle: Any) -> Expr:
     """Integral of the activation x over [0, s] after a pulse [s] (numbers, arrays or CasADi).
 
     x = 1 on the plateau s < T_w, then e^(-r/tau_d)(1 + K)/(K + e^(-r/tau_d)) with r = s - T_w,
@@ -297,7 +323,7 @@ def activation_integral(s, muscle):
     return ops(s, muscle.contraction_window).fmin(s, muscle.contraction_window) + _tail_integral(s, muscle)
 
 
-def activation(s, muscle):
+def activation(s: npt.ArrayLike, muscle: Muscle) -> npt.NDArray[np.float64]:
     """The activation x(s) in [0, 1] at time s [s] after a pulse (derivative of :func:`activation_integral`)."""
     tw, td, k = muscle.contraction_window, muscle.activation_decay, muscle.activation_saturation
     s = np.asarray(s, dtype=float)
@@ -307,12 +333,12 @@ def activation(s, muscle):
     return np.where(s < tw, 1.0, e * (1.0 + k) / (k + e))
 
 
-def drive_rates(x_mean, muscle):
+def drive_rates(x_mean: Expr, muscle: Any) -> tuple[Expr, Expr]:
     """(u+, u-) [1/s]: contraction and relaxation rates for a mean activation ``x_mean`` in [0, 1]."""
     return muscle.contraction_rate * x_mean, muscle.relaxation_rate * (1.0 - x_mean)
 
 
-def fused_input(muscle, frequency_hz):
+def fused_input(muscle: Any, frequency_hz: Expr) -> tuple[Expr, Expr]:
     """Pulse-period average of the muscle's drive at ``frequency_hz``: (u_ch, gain).
 
     Over one period of a regular train the mean activation X = f * activation_integral(1/f) gives
