@@ -28,13 +28,15 @@ from __future__ import annotations
 
 import os
 import tomllib
+from collections.abc import Callable, Iterable
 from importlib import resources
+from importlib.resources.abc import Traversable
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn, TypeVar
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
-from pydantic_core import InitErrorDetails, PydanticCustomError
+from pydantic_core import InitErrorDetails, PydanticCustomError, PydanticUndefined
 
 from ..files import InputFileError, read_input_file
 
@@ -65,18 +67,34 @@ m and l come from separate regressions), and its Fig. 14 mismatch cases go down 
 typo, not a shank -- and accepts the chapter's studies (the +-25 % sweep loses 3.5 % of its draws)."""
 
 
+_M = TypeVar("_M", bound=BaseModel)
+
+
 class ParameterError(ValueError):
     """A parameter or scenario file is invalid; the message names file, field and range."""
 
 
-def _f(description: str, unit: str, **bounds: float) -> Any:
+def _f(
+    description: str,
+    unit: str,
+    *,
+    default: Any = PydanticUndefined,
+    gt: float | None = None,
+    ge: float | None = None,
+    lt: float | None = None,
+    le: float | None = None,
+) -> Any:
     """A numeric field: finite, strictly a number (no booleans or strings), with its unit and range."""
     return Field(
+        default,
         description=f"{description} [{unit}]",
         json_schema_extra={"unit": unit},
         strict=True,
         allow_inf_nan=False,
-        **bounds,
+        gt=gt,
+        ge=ge,
+        lt=lt,
+        le=le,
     )
 
 
@@ -430,17 +448,18 @@ class Subject(_Frozen):
         if key in FATIGUE_NAMES:
             if self.fatigue is None:
                 raise ParameterError(f"subject '{self.name}' has no [fatigue] table: no '{key}'")
-            return getattr(self.fatigue, key.partition(".")[2])
+            fatigue_value: float = getattr(self.fatigue, key.partition(".")[2])  # a number or ``enabled``
+            return fatigue_value
         part, field = _resolve(key)
-        return getattr(getattr(self, part), field)
+        value: float = getattr(getattr(self, part), field)  # every field of the parameter vector is a float
+        return value
 
 
 _PARTS = ("segment", "passive", "geometry", "quadriceps", "hamstrings")
+_PART_MODELS: tuple[type[_Frozen], ...] = (Segment, Passive, Geometry, Muscle, Muscle)
 
 PARAM_NAMES: tuple[str, ...] = tuple(
-    f"{part}.{field}"
-    for part, cls in zip(_PARTS, (Segment, Passive, Geometry, Muscle, Muscle), strict=True)
-    for field in cls.model_fields
+    f"{part}.{field}" for part, cls in zip(_PARTS, _PART_MODELS, strict=True) for field in cls.model_fields
 )
 """Names of the flat parameter vector, ``'table.field'``."""
 
@@ -462,7 +481,7 @@ ALIASES = {
 _MODELS: dict[str, type[BaseModel]] = dict(zip(_PARTS, (Segment, Passive, Geometry, Muscle, Muscle), strict=True))
 
 
-def _split(names):
+def _split(names: Iterable[str]) -> list[list[str]]:
     return [n.split(".") for n in names]
 
 
@@ -479,7 +498,7 @@ def _resolve(key: str) -> tuple[str, str]:
 _CUSTOM_ERRORS = ("inconsistent_subject",)
 
 
-def refuse(loc: tuple, value, message: str):
+def refuse(loc: tuple[str | int, ...], value: Any, message: str) -> NoReturn:
     """Raise a validation error located at ``loc`` (so the message names the field, ``message`` says why
     and gives the allowed range; the schema's static range is not appended)."""
     raise ValidationError.from_exception_data(
@@ -488,10 +507,10 @@ def refuse(loc: tuple, value, message: str):
     )
 
 
-_PHYSICS_CHECKS: list = []
+_PHYSICS_CHECKS: list[Callable[[Subject], None]] = []
 
 
-def register_physics_check(check) -> None:
+def register_physics_check(check: Callable[[Subject], None]) -> None:
     """Add ``check(subject)`` to what validates every :class:`Subject`; it raises a located error
     (:func:`refuse`) when the subject is not physics. :mod:`fesknee.model.consistency` registers the
     checks that need the model itself (this module sits below the model and cannot import it)."""
@@ -499,7 +518,7 @@ def register_physics_check(check) -> None:
         _PHYSICS_CHECKS.append(check)
 
 
-def _allowed(model: type[BaseModel], loc: tuple) -> str:
+def _allowed(model: type[BaseModel], loc: tuple[str | int, ...]) -> str:
     """Human-readable allowed range of the field at ``loc``."""
     cls: Any = model
     field = None
@@ -547,7 +566,7 @@ def validation_message(path: str | Path, model: type[BaseModel], err: Validation
     return "\n".join(lines)
 
 
-def load_toml_model(path: str | Path, model: type[BaseModel]) -> Any:
+def load_toml_model(path: str | Path, model: type[_M]) -> _M:
     """Load and validate a TOML file against ``model``; raise :class:`ParameterError`."""
     path = Path(path)
     what = "subject" if model is Subject else "scenario" if model.__name__ == "Scenario" else "parameter"
@@ -563,7 +582,7 @@ def load_toml_model(path: str | Path, model: type[BaseModel]) -> Any:
         raise ParameterError(validation_message(path, model, exc)) from None
 
 
-def _subjects_dir():
+def _subjects_dir() -> Traversable:
     return resources.files("fesknee") / "data" / "subjects"
 
 
@@ -576,7 +595,7 @@ def list_subjects() -> list[str]:
     return sorted(p.name[:-5] for p in _subjects_dir().iterdir() if p.name.endswith(".toml"))
 
 
-def resolve_data_file(name_or_file: str | Path, shipped: list[str], folder, what: str) -> Path:
+def resolve_data_file(name_or_file: str | Path, shipped: list[str], folder: Traversable, what: str) -> Path:
     """The file a ``--subject``/``--scenario`` argument names.
 
     A :class:`~pathlib.Path`, or text containing ``/`` or ending in ``.toml``, is a user's file.
