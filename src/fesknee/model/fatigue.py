@@ -34,10 +34,12 @@ Examples
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
+import numpy.typing as npt
 
 from .params import PARAM_NAMES, Fatigue, Muscle
 from .stimulation import fused_input
@@ -69,7 +71,7 @@ def frequency_factor(frequency_hz: float, fat: Fatigue) -> float:
 
 
 @lru_cache(maxsize=4096)
-def _gain(timing: tuple, frequency_hz: float) -> float:
+def _gain(timing: tuple[float, float, float, float, float], frequency_hz: float) -> float:
     window, rate_c, rate_r, decay, sat = timing
     m = _TimingMuscle(window, rate_c, rate_r, decay, sat)
     return float(fused_input(m, frequency_hz)[1])
@@ -155,7 +157,13 @@ def relaxation_factor(mu: float, fat: Fatigue) -> float:
 
 
 def fitness_curve(
-    on, duration: float, alpha: float, frequency_hz: float, muscle: Muscle, fat: Fatigue, dt: float = 0.01
+    on: Callable[[float], bool],
+    duration: float,
+    alpha: float,
+    frequency_hz: float,
+    muscle: Muscle,
+    fat: Fatigue,
+    dt: float = 0.01,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(time [s], mu) of one muscle under a protocol: ``on(t)`` (bool) says when the train at
     ``frequency_hz`` with recruitment ``alpha`` is on, for ``duration`` s in held steps of ``dt`` s.
@@ -206,7 +214,7 @@ DING2003 = Ding2003()
 """The published parameter set (Ding et al. 2003, J Electromyogr Kinesiol 13:575; cocofest)."""
 
 
-def _ding_rhs(t, y, p: Ding2003):
+def _ding_rhs(t: float, y: npt.NDArray[np.float64], p: Ding2003) -> list[float]:
     s, cn, f, a, tau1, km = y
     r = cn / (km + cn)
     return [
@@ -219,7 +227,9 @@ def _ding_rhs(t, y, p: Ding2003):
     ]
 
 
-def ding2003_force(pulses, duration: float, params: Ding2003 = DING2003, sample: float = 0.002):
+def ding2003_force(
+    pulses: Iterable[float], duration: float, params: Ding2003 = DING2003, sample: float = 0.002
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """(time [s], force [N], (A, tau_1, K_m) at each sample) of Ding 2003 under pulses at ``pulses`` [s].
 
     The pulse sum is carried as a state S (dS/dt = -S/tau_c, S += R_i at a pulse), so each interval

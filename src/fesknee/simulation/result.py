@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -56,12 +57,14 @@ class SimulationResult:
     @property
     def theta_deg(self) -> np.ndarray:
         """Knee flexion angle [deg]."""
-        return np.degrees(self.states[:, 4])
+        theta: np.ndarray = np.degrees(self.states[:, 4])
+        return theta
 
     @property
     def omega_deg_s(self) -> np.ndarray:
         """Knee angular velocity [deg/s]."""
-        return np.degrees(self.states[:, 5])
+        omega: np.ndarray = np.degrees(self.states[:, 5])
+        return omega
 
     @property
     def force_q(self) -> np.ndarray:
@@ -109,7 +112,7 @@ class SimulationResult:
             df[k] = v
         return df
 
-    def write_csv(self, path, extra_columns: tuple[str, ...] = ()) -> None:
+    def write_csv(self, path: str | Path, extra_columns: tuple[str, ...] = ()) -> None:
         """Write the trajectory columns (plus named extras) sampled as stored."""
         df = self.trajectory_frame()
         for k in extra_columns:
