@@ -34,6 +34,7 @@ from __future__ import annotations
 import ctypes
 import math
 import threading
+from collections.abc import Sequence
 from typing import Any
 
 import casadi as ca
@@ -262,7 +263,7 @@ def run_one(
     p: np.ndarray,
     sched_ptrs: tuple[int, int, int],
     s: int,
-    alphas: np.ndarray,
+    alphas: Sequence[float] | np.ndarray,
     tau: float,
     sched_arrays: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:

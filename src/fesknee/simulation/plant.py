@@ -35,14 +35,17 @@ Examples
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
+from typing import TypeAlias
 
 import numpy as np
+import numpy.typing as npt
 
 from ..model.fatigue import FITNESS_INDEX, fatigue_activation, fitness_step, relaxation_factor
 from ..model.knee import param_vector
-from ..model.params import Muscle, Subject
+from ..model.params import Fatigue, Muscle, Subject
 from ..model.stimulation import Stim, recruitment
 from .integrate import CLAMPED_RK4_STEP, MAX_STEP, _addr, integrate_segment, n_steps, run_one, run_schedule
 
@@ -66,6 +69,9 @@ __all__ = [
 _EPS = 1e-12
 ZERO, PREVIOUS, NEW = 0, 1, 2
 """Where a step's recruitment comes from: none, the channel's last pulse, the new command."""
+
+Timing: TypeAlias = tuple[float, float, float, float, float]
+"""One muscle's chemical-input timing constants (:func:`muscle_timing`)."""
 
 
 @dataclass(frozen=True)
@@ -91,7 +97,7 @@ class PlantState:
     fitness: tuple[float, float] | None = None
 
 
-def initial_state(theta, omega=0.0, t=0.0) -> PlantState:
+def initial_state(theta: float, omega: float = 0.0, t: float = 0.0) -> PlantState:
     """Muscles relaxed (K_c = F_c = 0), knee at ``theta`` [rad] moving at ``omega`` [rad/s]."""
     return PlantState(t=float(t), x=np.array([0.0, 0.0, 0.0, 0.0, float(theta), float(omega)]))
 
@@ -121,10 +127,10 @@ class Schedule:
     h: np.ndarray
     u_ch: np.ndarray
     source: np.ndarray
-    last_pulse: tuple
-    segments: tuple
-    seg_steps: tuple
-    ptrs: tuple = ()
+    last_pulse: tuple[float | None, ...]
+    segments: tuple[float, ...]
+    seg_steps: tuple[int, ...]
+    ptrs: tuple[int, int, int]
 
 
 def _train(last: float, period: float | None, T: float) -> list[float]:
@@ -135,7 +141,7 @@ def _train(last: float, period: float | None, T: float) -> list[float]:
     return [first + k * period for k in range(n) if first + k * period < T - _EPS]
 
 
-def muscle_timing(m: Muscle) -> tuple[float, float, float, float, float]:
+def muscle_timing(m: Muscle) -> Timing:
     """The timing constants of ``m``'s chemical input, as :func:`step_schedule` takes them (hashable).
 
     (contraction_window, contraction_rate, relaxation_rate, activation_decay, activation_saturation).
@@ -155,7 +161,7 @@ def _tail(s: float, window: float, decay: float, sat: float) -> float:
     return decay * (1.0 + sat) * math.log((1.0 + sat) / (sat + math.exp(-r / decay)))
 
 
-def _channel_step(t0: float, t1: float, lst: float, s: int, timing) -> tuple:
+def _channel_step(t0: float, t1: float, lst: float, s: int, timing: Timing) -> tuple[str, float, int, float]:
     """One channel on the step [t0, t1] after its last pulse ``lst``: (kind, rate, source, contraction fraction).
 
     kind "c": u_ch = +rate (contraction, the pulse's alpha); "r": u_ch = -rate (relaxation); "m": both at
@@ -189,7 +195,13 @@ def _channel_step(t0: float, t1: float, lst: float, s: int, timing) -> tuple:
 
 
 @lru_cache(maxsize=8192)
-def step_schedule(T: float, last: tuple, period: tuple, timing: tuple, max_step: float) -> Schedule:
+def step_schedule(
+    T: float,
+    last: tuple[float, ...],
+    period: tuple[float | None, ...],
+    timing: tuple[Timing, ...],
+    max_step: float,
+) -> Schedule:
     """The :class:`Schedule` of an interval of length ``T`` (cached).
 
     Parameters
@@ -212,10 +224,13 @@ def step_schedule(T: float, last: tuple, period: tuple, timing: tuple, max_step:
                 if _EPS < e < T - _EPS:
                     edges.add(e)
     grid = sorted(edges)
-    hs, uch, src, starts = [], [], [], []
+    hs: list[float] = []
+    uch: list[list[float]] = []
+    src: list[list[int]] = []
+    starts: list[float] = []
     for a, b in zip(grid[:-1], grid[1:], strict=True):
         mid = 0.5 * (a + b)
-        pulses = []
+        pulses: list[tuple[float, int]] = []
         for lp, train in zip(last, trains, strict=True):
             lst, s = lp, PREVIOUS
             for pt in train:
@@ -253,7 +268,7 @@ def step_schedule(T: float, last: tuple, period: tuple, timing: tuple, max_step:
         tuple(t[-1] if t else None for t in trains),
         tuple(segments),
         tuple(seg_steps),
-        tuple(_addr(arr) for arr in arrays),
+        (_addr(arrays[0]), _addr(arrays[1]), _addr(arrays[2])),
     )
 
 
@@ -298,7 +313,7 @@ def advance(
     quad, ham = state.quad, state.ham
     if t_end - t0 <= _EPS:
         return PlantState(t=float(t_end), x=np.array(state.x, dtype=float), quad=quad, ham=ham, fitness=state.fitness)
-    timing = (muscle_timing(mq), muscle_timing(mh))
+    timing: tuple[Timing, ...] = (muscle_timing(mq), muscle_timing(mh))
     fitness = state.fitness
     if subject.fatigues:
         mu0 = fitness if fitness is not None else (mq.fitness, mh.fitness)
@@ -327,7 +342,7 @@ def advance(
     else:
         u = step_inputs(sched, state, (a_q, a_h), tau_ext)
         x = np.asarray(state.x, float)
-        for a, b, j in zip(sched.segments[:-1], sched.segments[1:], sched.seg_steps):
+        for a, b, j in zip(sched.segments[:-1], sched.segments[1:], sched.seg_steps, strict=True):
             x = integrate_segment(x, u[j], p, b - a, method="reference")
     lq, lh = sched.last_pulse
     if lq is not None:
@@ -337,27 +352,37 @@ def advance(
     return PlantState(t=float(t_end), x=x, quad=quad, ham=ham, fitness=fitness)
 
 
-def _fitness_interval(mu0, alphas, freqs, T: float, subject: Subject) -> tuple[tuple, tuple]:
+def _fitness_interval(
+    mu0: Sequence[float], alphas: Sequence[float], freqs: Sequence[float], T: float, subject: Subject
+) -> tuple[tuple[float, float], tuple[float, float]]:
     """((mu_q, mu_h) at the end of an interval of ``T`` s, their interval means): the exact update of
     :mod:`fesknee.model.fatigue` under the held recruitments ``alphas`` at ``freqs`` (0: off)."""
-    fat = subject.fatigue
+    fat = _fatigue_of(subject.fatigue)
     ends, means = [], []
     for mu, alpha, f, m in zip(mu0, alphas, freqs, (subject.quadriceps, subject.hamstrings), strict=True):
         end, mean = fitness_step(float(mu), fatigue_activation(alpha, f, m), f, T, fat)
         ends.append(end)
         means.append(mean)
-    return tuple(ends), tuple(means)
+    return (ends[0], ends[1]), (means[0], means[1])
 
 
-def _with_fitness(p: np.ndarray, mean) -> np.ndarray:
+def _fatigue_of(fat: Fatigue | None) -> Fatigue:
+    """The subject's ``[fatigue]`` table, which a fatiguing plant has (refused by name otherwise)."""
+    if fat is None:
+        raise ValueError("the plant's fitness state needs the subject's [fatigue] table, and it has none")
+    return fat
+
+
+def _with_fitness(p: np.ndarray, mean: tuple[float, float]) -> np.ndarray:
     """A copy of the parameter vector ``p`` with the muscles' fitness set to ``mean``."""
     q = np.array(p, dtype=float)
     q[FITNESS_INDEX[0]], q[FITNESS_INDEX[1]] = mean
     return q
 
 
-def _fatigued_timing(timing: tuple, mu, fat) -> tuple:
+def _fatigued_timing(timing: tuple[Timing, ...], mu: Sequence[float], fatigue: Fatigue | None) -> tuple[Timing, ...]:
     """The channels' timing with the Ding-type slower relaxation at fitness ``mu`` (unchanged when off)."""
+    fat = _fatigue_of(fatigue)
     if not fat.relaxation_slowing > 0.0:
         return timing
     out = []
@@ -383,29 +408,29 @@ class PlantBatch:
 
     subjects: tuple[Subject, ...]
     p: np.ndarray
-    timing: tuple
-    _groups: tuple = field(default=(), repr=False)
+    timing: tuple[tuple[Timing, ...], ...]
+    _groups: tuple[tuple[tuple[Muscle, Muscle], np.ndarray], ...] = field(default=(), repr=False)
     fatigues: np.ndarray | None = None
     """(N,) True where the plant simulates its fitness state; None when no plant does"""
 
     @classmethod
-    def of(cls, subjects) -> PlantBatch:
+    def of(cls, subjects: Iterable[Subject]) -> PlantBatch:
         """The batch of ``subjects`` (a sequence of :class:`~fesknee.model.params.Subject`)."""
-        subjects = tuple(subjects)
-        if not subjects:
+        plants = tuple(subjects)
+        if not plants:
             raise ValueError("a batch needs at least one plant")
-        if not all(isinstance(s, Subject) for s in subjects):
+        if not all(isinstance(s, Subject) for s in plants):
             raise ValueError("plants must be Subject objects (use Subject.replace for Monte-Carlo draws)")
-        p = np.ascontiguousarray([s.vector() for s in subjects], dtype=float)
+        p = np.ascontiguousarray([s.vector() for s in plants], dtype=float)
         p.flags.writeable = False
-        timing = tuple((muscle_timing(s.quadriceps), muscle_timing(s.hamstrings)) for s in subjects)
-        groups: dict = {}
-        for i, s in enumerate(subjects):  # plants sharing a muscle share one vectorised recruitment call
+        timing = tuple((muscle_timing(s.quadriceps), muscle_timing(s.hamstrings)) for s in plants)
+        groups: dict[tuple[Muscle, Muscle], list[int]] = {}
+        for i, s in enumerate(plants):  # plants sharing a muscle share one vectorised recruitment call
             groups.setdefault((s.quadriceps, s.hamstrings), []).append(i)
-        fatigues = np.array([s.fatigues for s in subjects], dtype=bool)
+        fatigues = np.array([s.fatigues for s in plants], dtype=bool)
         fatigues.flags.writeable = False
         return cls(
-            subjects,
+            plants,
             p,
             timing,
             tuple((k, np.array(v)) for k, v in groups.items()),
@@ -448,9 +473,9 @@ class BatchState:
     fitness: np.ndarray | None = None
 
     @classmethod
-    def of(cls, states) -> BatchState:
+    def of(cls, plant_states: Iterable[PlantState]) -> BatchState:
         """The batch of N :class:`PlantState` (all at the same time)."""
-        states = list(states)
+        states = list(plant_states)
         t = states[0].t
         if any(abs(s.t - t) > _EPS for s in states):
             raise ValueError("the plant states of a batch must all be at the same time")
@@ -468,18 +493,18 @@ class BatchState:
         )
 
     @classmethod
-    def initial(cls, theta, omega=0.0, t: float = 0.0) -> BatchState:
+    def initial(cls, theta: npt.ArrayLike, omega: npt.ArrayLike = 0.0, t: float = 0.0) -> BatchState:
         """Muscles relaxed, knees at ``theta`` (N,) [rad] moving at ``omega`` [rad/s]."""
-        theta = np.atleast_1d(np.asarray(theta, dtype=float))
-        n = len(theta)
+        th = np.atleast_1d(np.asarray(theta, dtype=float))
+        n = len(th)
         x = np.zeros((n, 6))
-        x[:, 4], x[:, 5] = theta, np.broadcast_to(np.asarray(omega, dtype=float), (n,))
+        x[:, 4], x[:, 5] = th, np.broadcast_to(np.asarray(omega, dtype=float), (n,))
         return cls(float(t), x, np.full((n, 2), -math.inf), np.zeros((n, 2)))
 
     @property
     def n(self) -> int:
         """Number of plants N."""
-        return self.x.shape[0]
+        return int(self.x.shape[0])
 
     def item(self, i: int) -> PlantState:
         """Plant ``i``'s :class:`PlantState`."""
@@ -497,7 +522,7 @@ def advance_batch(
     stim: np.ndarray,
     t_end: float,
     plants: PlantBatch,
-    tau_ext=0.0,
+    tau_ext: npt.ArrayLike = 0.0,
     max_step: float = MAX_STEP,
     alpha: np.ndarray | None = None,
 ) -> BatchState:
@@ -526,20 +551,22 @@ def advance_batch(
     rel = (state.last_pulse - t0).tolist()
     freq = stim[:, :, 2].tolist()
     onl = on.tolist()
-    p, timings, fitness = plants.p, plants.timing, state.fitness
+    p, fitness = plants.p, state.fitness
+    timings: Sequence[tuple[Timing, ...]] = plants.timing
     if plants.fatigues is not None:  # the fitness state: the same per-plant update as advance's
         mu0 = plants.initial_fitness() if fitness is None else fitness
-        fitness, p, timings = mu0.copy(), np.array(plants.p), list(plants.timing)
+        fitness, p, fatigued = mu0.copy(), np.array(plants.p), list(plants.timing)
         al = alpha.tolist()
-        for i in np.flatnonzero(plants.fatigues):
-            s = plants.subjects[i]
-            fr = (freq[i][0] if onl[i][0] else 0.0, freq[i][1] if onl[i][1] else 0.0)
-            a = (al[i][0] if onl[i][0] else 0.0, al[i][1] if onl[i][1] else 0.0)
-            end, mean = _fitness_interval((mu0[i, 0], mu0[i, 1]), a, fr, T, s)
-            fitness[i] = end
-            p[i, FITNESS_INDEX[0]], p[i, FITNESS_INDEX[1]] = mean
-            timings[i] = _fatigued_timing(timings[i], (mu0[i, 0], mu0[i, 1]), s.fatigue)
-    groups: dict = {}
+        for j in np.flatnonzero(plants.fatigues):
+            s = plants.subjects[j]
+            fr = (freq[j][0] if onl[j][0] else 0.0, freq[j][1] if onl[j][1] else 0.0)
+            a = (al[j][0] if onl[j][0] else 0.0, al[j][1] if onl[j][1] else 0.0)
+            end, mean = _fitness_interval((mu0[j, 0], mu0[j, 1]), a, fr, T, s)
+            fitness[j] = end
+            p[j, FITNESS_INDEX[0]], p[j, FITNESS_INDEX[1]] = mean
+            fatigued[j] = _fatigued_timing(fatigued[j], (mu0[j, 0], mu0[j, 1]), s.fatigue)
+        timings = fatigued
+    groups: dict[int, tuple[Schedule, list[int]]] = {}
     for i in range(n):
         per = (1.0 / freq[i][0] if onl[i][0] else None, 1.0 / freq[i][1] if onl[i][1] else None)
         sched = step_schedule(T, (rel[i][0], rel[i][1]), per, timings[i], max_step)
@@ -563,8 +590,9 @@ def advance_batch(
     last, ch_alpha = state.last_pulse.copy(), state.alpha.copy()
     for sched, idx in groups.values():
         for c in range(2):
-            if sched.last_pulse[c] is not None:
-                last[idx, c] = t0 + sched.last_pulse[c]
+            lp = sched.last_pulse[c]
+            if lp is not None:
+                last[idx, c] = t0 + lp
                 ch_alpha[idx, c] = alpha[idx, c]
     return BatchState(float(t_end), x, last, ch_alpha, fitness)
 
@@ -597,7 +625,7 @@ class ClampedResponse:
 
 def simulate_clamped(
     subject: Subject,
-    command,
+    command: tuple[Stim, Stim] | Callable[[float], tuple[Stim, Stim]],
     duration: float,
     theta0: float,
     omega: float = 0.0,
@@ -605,7 +633,7 @@ def simulate_clamped(
     move_start: float = 0.0,
     sample: float = 1e-3,
     max_step: float = MAX_STEP,
-    on=None,
+    on: Callable[[float], bool] | None = None,
 ) -> ClampedResponse:
     """The full model's muscles with the knee held by a dynamometer: theta = theta0 + omega (t - move_start)+.
 
@@ -634,19 +662,24 @@ def simulate_clamped(
     p = param_vector(subject)
     muscles = (subject.quadriceps, subject.hamstrings)
     timing = tuple(muscle_timing(m) for m in muscles)
-    schedule = command if callable(command) else None
 
-    def held(cmd):
-        alphas = tuple(stim_alpha(c, m) for c, m in zip(cmd, muscles, strict=True))
-        return alphas, tuple(1.0 / c.frequency if c.on else None for c in cmd)
+    def held(cmd: Sequence[Stim]) -> tuple[tuple[float, float], tuple[float | None, ...]]:
+        a_q, a_h = (stim_alpha(c, m) for c, m in zip(cmd, muscles, strict=True))
+        return (a_q, a_h), tuple(1.0 / c.frequency if c.on else None for c in cmd)
 
-    if schedule is None:
-        alphas, periods = held(command)
+    schedule: Callable[[float], tuple[Stim, Stim]] | None
+    fixed: Sequence[Stim]
+    if callable(command):
+        schedule, fixed = command, ()  # read at each sample
+    else:
+        schedule, fixed = None, command
+        alphas, periods = held(fixed)
     buf, ev = CLAMPED_RK4_STEP.buffer()
     z, v, pin, hin, zout = np.zeros(5), np.zeros(5), np.array(p, dtype=float), np.zeros(1), np.zeros(5)
     for i, arr in enumerate((z, v, pin, hin)):
-        buf.set_arg(i, memoryview(arr))
-    buf.set_res(0, memoryview(zout))
+        # CasADi's stub has the C++ signature (buffer, size); its Python wrapper takes the buffer alone
+        buf.set_arg(i, memoryview(arr))  # type: ignore[call-arg, arg-type]
+    buf.set_res(0, memoryview(zout))  # type: ignore[call-arg, arg-type]
     z[4] = float(theta0)
     n = int(round(duration / sample))
     k_move = int(round(move_start / sample))
@@ -662,7 +695,7 @@ def simulate_clamped(
     used = np.zeros((n + 1, 2))
     for k in range(n):
         t0 = times[k]
-        cmd = command
+        cmd = fixed
         if schedule is not None:
             cmd = schedule(float(t0))
             alphas, periods = held(cmd)
@@ -670,7 +703,7 @@ def simulate_clamped(
         active = tuple(per if live else None for per in periods)
         used[k] = [a if per is not None else 0.0 for a, per in zip(alphas, active, strict=True)]
         tm = timing
-        if fat is not None:
+        if fat is not None and fit is not None:  # (fit is kept exactly when fat is)
             freqs = tuple(c.frequency if per is not None else 0.0 for c, per in zip(cmd, active, strict=True))
             mu_next, mean = _fitness_interval(mu, tuple(used[k]), freqs, sample, subject)
             pin[FITNESS_INDEX[0]], pin[FITNESS_INDEX[1]] = mean
@@ -687,8 +720,9 @@ def simulate_clamped(
             ev()
             z[:] = zout
         for c in range(2):
-            if sched.last_pulse[c] is not None:
-                last[c], prev[c] = t0 + sched.last_pulse[c], alphas[c]
+            lp = sched.last_pulse[c]
+            if lp is not None:
+                last[c], prev[c] = t0 + lp, alphas[c]
         out[k + 1] = z
     theta = out[:, 4]
     g = subject.geometry
