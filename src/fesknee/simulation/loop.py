@@ -31,7 +31,7 @@ from ..model.params import Subject
 from ..model.stimulation import Stim
 from .closed_loop import ClosedLoopRun
 from .integrate import MAX_STEP
-from .plant import BatchState, PlantBatch, advance, advance_batch, stim_alpha
+from .plant import BatchState, PlantBatch, PlantState, advance, advance_batch, stim_alpha
 from .result import SimulationResult
 
 __all__ = [
@@ -80,7 +80,7 @@ class NoisySensor:
     noise_sd: float = 0.0
     quantization: float = 0.0
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for name in ("noise_sd", "quantization"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
@@ -94,7 +94,7 @@ class NoisySensor:
 @dataclass
 class _NoisyRun:
     spec: NoisySensor
-    rngs: list
+    rngs: list[np.random.Generator]
 
     def measure(self, t: float, theta: np.ndarray) -> tuple[np.ndarray, None]:
         meas = np.array(theta, dtype=float)
@@ -116,7 +116,7 @@ class PerfectLink:
 
 
 class _Perfect:
-    def deliver(self, t: float, commands: np.ndarray) -> tuple[np.ndarray, list]:
+    def deliver(self, t: float, commands: np.ndarray) -> tuple[np.ndarray, list[tuple[int, str]]]:
         return commands, []
 
 
@@ -155,12 +155,13 @@ class LoopResult:
     @property
     def n_runs(self) -> int:
         """Number of runs N."""
-        return self.states.shape[0]
+        return int(self.states.shape[0])
 
     @property
     def theta_deg(self) -> np.ndarray:
         """(N, n) knee flexion angle [deg]."""
-        return np.degrees(self.states[:, :, 4])
+        theta: np.ndarray = np.degrees(self.states[:, :, 4])
+        return theta
 
     def run(self, i: int) -> ClosedLoopRun:
         """Run ``i`` as a :class:`~fesknee.simulation.closed_loop.ClosedLoopRun`."""
@@ -184,7 +185,7 @@ def whole_periods(duration: float, period: float) -> int:
     return int(round(n))
 
 
-def _broadcast(value, n: int, name: str) -> np.ndarray:
+def _broadcast(value: float | Sequence[float], n: int, name: str) -> np.ndarray:
     a = np.asarray(value, dtype=float)
     if a.ndim == 0:
         a = np.full(n, float(a))
@@ -236,8 +237,8 @@ def run_loop(
     -------
     LoopResult
     """
-    plants = [plants] if isinstance(plants, Subject) else list(plants)
-    batch = PlantBatch.of(plants)
+    subjects = [plants] if isinstance(plants, Subject) else list(plants)
+    batch = PlantBatch.of(subjects)
     N = batch.n
     if not (isinstance(period, (int, float)) and math.isfinite(period) and period > 0):
         raise ValueError(f"period must be a finite number > 0 s, got {period!r}")
@@ -246,17 +247,20 @@ def run_loop(
     if method not in ("rk4", "reference"):
         raise ValueError(f"unknown integration method '{method}': use 'rk4' or 'reference'")
     n = whole_periods(duration, period)
-    theta0 = _broadcast(theta0, N, "theta0")
-    omega0 = _broadcast(omega0, N, "omega0")
-    seeds = [int(seeds)] * N if np.ndim(seeds) == 0 else [int(s) for s in seeds]
-    if len(seeds) != N:
-        raise ValueError(f"got {len(seeds)} seeds for {N} plants")
-    sense = (sensor if sensor is not None else NoisySensor()).start(seeds)
+    theta0s = _broadcast(theta0, N, "theta0")
+    omega0s = _broadcast(omega0, N, "omega0")
+    seed_arr = np.asarray(seeds)
+    seed_list = [int(seed_arr)] * N if seed_arr.ndim == 0 else [int(s) for s in seed_arr]
+    if len(seed_list) != N:
+        raise ValueError(f"got {len(seed_list)} seeds for {N} plants")
+    sense = (sensor if sensor is not None else NoisySensor()).start(seed_list)
     deliver = link.start(N) if link is not None else None
     rec = _Record(n, N, period, batch)
-    state = BatchState.initial(theta0, omega0)
+    state = BatchState.initial(theta0s, omega0s)
     scalar = N == 1 and hasattr(controller, "step")  # one plant: the scalar protocol, no array round trips
-    lane = _ScalarLane(controller, plants[0], batch) if scalar else _BatchLane(controller, batch, N)
+    lane: _ScalarLane | _BatchLane = (
+        _ScalarLane(controller, subjects[0], batch) if scalar else _BatchLane(controller, batch, N)
+    )
     # A few plants go through the scalar transition (the same numbers, less numpy overhead per sample).
     singles = [state.item(i) for i in range(N)] if method == "reference" or N <= SCALAR_MAX_N else None
     for k in range(n + 1):
@@ -287,7 +291,7 @@ def run_loop(
                 pairs = pairs if pairs is not None else [_pair(c) for c in rec.stim[k]]
                 singles = [
                     advance(st, pairs[i], t_next, pl, tau_ext=tq, method=method, max_step=max_step, p=batch.p[i])
-                    for i, (st, pl) in enumerate(zip(singles, plants, strict=True))
+                    for i, (st, pl) in enumerate(zip(singles, subjects, strict=True))
                 ]
     return rec.result()
 
@@ -309,7 +313,7 @@ class _Record:
         self.info: dict[str, np.ndarray] = {}
         self.events: list[list[tuple[float, str]]] = [[] for _ in range(N)]
 
-    def values(self, k: int, t: float, values: dict) -> None:
+    def values(self, k: int, t: float, values: dict[str, Any]) -> None:
         """Store one sample's ``info`` (numbers, or (N,) arrays) and events."""
         for key, v in values.items():
             if key == "events":
@@ -326,11 +330,14 @@ class _Record:
             except (TypeError, ValueError):  # not a number: recorded as missing
                 col[k] = np.nan
 
-    def fitness_now(self, state: BatchState, singles) -> np.ndarray:
+    def fitness_now(self, state: BatchState, singles: list[PlantState] | None) -> np.ndarray:
         """(N, 2) the plants' fitness now (their own values before the first interval)."""
+        fit0 = self.fit0
+        if fit0 is None:
+            raise ValueError("no plant of this run simulates its fitness state")
         if singles is None:
-            return self.fit0 if state.fitness is None else state.fitness
-        return np.array([self.fit0[i] if st.fitness is None else st.fitness for i, st in enumerate(singles)])
+            return fit0 if state.fitness is None else state.fitness
+        return np.array([fit0[i] if st.fitness is None else st.fitness for i, st in enumerate(singles)])
 
     def result(self) -> LoopResult:
         return LoopResult(
@@ -351,11 +358,14 @@ class _Record:
 class _ScalarLane:
     """One plant through the scalar protocol: ``Observation`` in, a ``(Stim, Stim)`` pair out."""
 
-    def __init__(self, controller, plant: Subject, batch: PlantBatch):
-        self.controller, self.muscles, self.state = controller, (plant.quadriceps, plant.hamstrings), None
+    def __init__(self, controller: Any, plant: Subject, batch: PlantBatch) -> None:
+        self.controller, self.muscles = controller, (plant.quadriceps, plant.hamstrings)
+        self.state: Any = None
         self.batch = batch
 
-    def step(self, rec: _Record, k: int, t: float, theta, stamp, r: float, rate: float):
+    def step(
+        self, rec: _Record, k: int, t: float, theta: np.ndarray, stamp: np.ndarray | None, r: float, rate: float
+    ) -> tuple[np.ndarray, list[tuple[Stim, Stim]] | None]:
         th = float(theta[0])
         if stamp is None:
             obs = Observation(t, th, r, rate, rec.period)
@@ -373,7 +383,7 @@ class _ScalarLane:
             return np.full((1, 2, 3), np.nan), None
         return np.array([row], dtype=float), [(q, h)]
 
-    def alphas(self, cmds: np.ndarray, pairs) -> np.ndarray:
+    def alphas(self, cmds: np.ndarray, pairs: list[tuple[Stim, Stim]] | None) -> np.ndarray:
         if pairs is None or not all(isinstance(c, Stim) for c in pairs[0]):
             return self.batch.alphas(cmds)
         (q, h), (mq, mh) = pairs[0], self.muscles
@@ -383,11 +393,14 @@ class _ScalarLane:
 class _BatchLane:
     """N plants through the batched protocol: an ``ObservationBatch`` in, (N, 2, 3) commands out."""
 
-    def __init__(self, controller, batch: PlantBatch, N: int):
-        self.controller, self.batch, self.state = as_batch(controller), batch, None
+    def __init__(self, controller: Any, batch: PlantBatch, N: int) -> None:
+        self.controller, self.batch = as_batch(controller), batch
+        self.state: Any = None
         self.zeros = np.zeros(N)
 
-    def step(self, rec: _Record, k: int, t: float, theta, stamp, r: float, rate: float):
+    def step(
+        self, rec: _Record, k: int, t: float, theta: np.ndarray, stamp: np.ndarray | None, r: float, rate: float
+    ) -> tuple[np.ndarray, list[tuple[Stim, Stim]] | None]:
         obs = ObservationBatch(t, theta, self.zeros + r, self.zeros + rate, rec.period, stamp)
         if self.state is None:
             self.state = self.controller.reset_batch(obs)
@@ -395,7 +408,7 @@ class _BatchLane:
         rec.values(k, t, values)
         return np.asarray(cmds, dtype=float), None
 
-    def alphas(self, cmds: np.ndarray, pairs) -> np.ndarray:
+    def alphas(self, cmds: np.ndarray, pairs: list[tuple[Stim, Stim]] | None) -> np.ndarray:
         return self.batch.alphas(cmds)
 
 
