@@ -35,16 +35,18 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field, replace
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import casadi as ca
 import numpy as np
+import numpy.typing as npt
 
 from .._codegen import fast_function
 from ..model._math import rk4_expr
 from ..model.knee import N_PARAMS, param_vector
 from ..model.params import Subject
 from ..model.reduced import REDUCED_RHS, SV_MODES
+from ..model.stimulation import Stim
 from .actuation import Actuation, for_subject, signed_to_array, signed_to_command
 from .base import Observation, ObservationBatch
 from .config import check_angle_bounds, check_int, check_nonnegative, config_from_options
@@ -154,7 +156,7 @@ def prediction_model(model: Subject) -> Subject:
     return model.replace(**{"passive.stop_stiffness": 0.0, "passive.stop_damping": 0.0})
 
 
-def _build(N: int, Nu: int, substeps: int, sv: str):
+def _build(N: int, Nu: int, substeps: int, sv: str) -> tuple[ca.Function, ca.Function]:
     """The functions ``prepare`` and ``update`` of one real-time iteration (see module docstring).
 
     ``prepare`` is an MX function of three parts: the EKF correction (SX), the
@@ -253,24 +255,24 @@ def _build(N: int, Nu: int, substeps: int, sv: str):
     Jm, r0m = qp_data[0], qp_data[1]
     H_m = ca.blockcat([[ca.mtimes(Jm.T, Jm), ca.MX.zeros(Nu, 1)], [ca.MX.zeros(1, Nu), mx["w"][5]]])
     g_m = ca.vertcat(ca.mtimes(Jm.T, r0m), mx["w"][4])
-    qp_data = [H_m, g_m, *qp_data[2:]]
+    qp_out = [H_m, g_m, *qp_data[2:]]
     names = ["xk", "P", "y", "S", "A", "a_prev", "ref", "p", "w", "f", "ts", "bounds"]
     prepare = ca.Function(
         f"nmpc_prepare_{N}_{Nu}_{substeps}_{sv}",
         [mx[n] for n in names],
-        [*qp_data[:7], xc_m, Pc_m, *qp_data[7:]],
+        [*qp_out[:7], xc_m, Pc_m, *qp_out[7:]],
         names,
         ["H", "g", "Acon", "lba", "uba", "lbx", "ubx", "xc", "Pc", "G", "h"],
     )
 
     # Update: full step, shift by one sample, EKF prediction with the applied alpha.
-    S, A = ca.SX.sym("S", 4, N + 1), ca.SX.sym("A", Nu)
+    S_u, A_u = ca.SX.sym("S", 4, N + 1), ca.SX.sym("A", Nu)
     z = ca.SX.sym("z", Nu + 1)
     xc_, Pc_ = ca.SX.sym("xc", NZ), ca.SX.sym("Pc", NZ, NZ)
     Gs, hs = ca.SX.sym("G", 4 * (N + 1), Nu), ca.SX.sym("h", 4 * (N + 1))
     dz = z[:Nu]
-    A_new = ca.fmin(ca.fmax(A + dz, 0), 1)
-    S_new = ca.reshape(ca.vec(S) + Gs @ dz + hs, 4, N + 1)
+    A_new = ca.fmin(ca.fmax(A_u + dz, 0), 1)
+    S_new = ca.reshape(ca.vec(S_u) + Gs @ dz + hs, 4, N + 1)
     alpha0 = A_new[0]
     d_ = xc_[4]
     S_shift = ca.horzcat(S_new[:, 1:], F(S_new[:, N], A_new[Nu - 1], d_, p, f, ts))
@@ -294,7 +296,7 @@ def _build(N: int, Nu: int, substeps: int, sv: str):
     finite = ca.sum1(ca.vec(S_shift)) + ca.sum1(x_next) + ca.sum1(ca.vec(P_next)) + ca.sum1(A_shift)
     update = ca.Function(
         f"nmpc_update_{N}_{Nu}_{substeps}_{sv}",
-        [z, Gs, hs, S, A, xc_, Pc_, p, w, f, ts, Acon_, lba_, uba_, lbx_, ubx_],
+        [z, Gs, hs, S_u, A_u, xc_, Pc_, p, w, f, ts, Acon_, lba_, uba_, lbx_, ubx_],
         [
             alpha0,
             A_shift,
@@ -319,10 +321,10 @@ class FunctionCache:
     compiled code is also kept on disk by :mod:`fesknee._codegen`.
     """
 
-    def __init__(self):
-        self._entries: dict = {}
+    def __init__(self) -> None:
+        self._entries: dict[tuple[int, int, int, str, bool], tuple[ca.Function, ca.Function]] = {}
 
-    def get(self, N: int, Nu: int, substeps: int, sv: str, codegen: bool):
+    def get(self, N: int, Nu: int, substeps: int, sv: str, codegen: bool) -> tuple[ca.Function, ca.Function]:
         """``(prepare, update)``, dense, compiled if asked and possible."""
         key = (N, Nu, substeps, sv, codegen)
         if key not in self._entries:
@@ -344,7 +346,7 @@ FUNCTIONS = FunctionCache()
 class _Buffered:
     """A CasADi function evaluated through its buffer interface on preallocated numpy arrays."""
 
-    def __init__(self, f: ca.Function):
+    def __init__(self, f: ca.Function) -> None:
         self.f = f
         self.buf, self.ev = f.buffer()
         self.args = [np.zeros(f.sparsity_in(i).shape, order="F") for i in range(f.n_in())]
@@ -352,16 +354,18 @@ class _Buffered:
         for i, a in enumerate(self.args):
             if not f.sparsity_in(i).is_dense():
                 raise ValueError(f"{f.name()}: input {i} is not dense")
-            self.buf.set_arg(i, memoryview(a.reshape(-1, order="F")))
+            # CasADi's stub has the C++ signature (buffer, size); its Python wrapper takes the buffer alone
+            self.buf.set_arg(i, memoryview(a.reshape(-1, order="F")))  # type: ignore[call-arg, arg-type]
         for i, r in enumerate(self.res):
-            self.buf.set_res(i, memoryview(r.reshape(-1, order="F")))
+            self.buf.set_res(i, memoryview(r.reshape(-1, order="F")))  # type: ignore[call-arg, arg-type]
 
-    def bind(self, i: int, array: np.ndarray):
+    def bind(self, i: int, array: np.ndarray) -> None:
         """Read input ``i`` straight from ``array`` (another function's output or input): no copy."""
         if array.shape != self.args[i].shape:
             raise ValueError(f"{self.f.name()}: input {i} has shape {self.args[i].shape}, got {array.shape}")
         self.args[i] = array
-        self.buf.set_arg(i, memoryview(array.reshape(-1, order="F")))
+        # (CasADi's stub: see __init__)
+        self.buf.set_arg(i, memoryview(array.reshape(-1, order="F")))  # type: ignore[call-arg, arg-type]
 
 
 def _densify(f: ca.Function) -> ca.Function:
@@ -394,10 +398,10 @@ class NMPCState:
     lam_a: np.ndarray
 
 
-def _frozen(a) -> np.ndarray:
-    a = np.array(a, dtype=float)
-    a.flags.writeable = False
-    return a
+def _frozen(a: npt.ArrayLike) -> np.ndarray:
+    out: np.ndarray = np.array(a, dtype=float)
+    out.flags.writeable = False
+    return out
 
 
 @dataclass(frozen=True)
@@ -431,7 +435,7 @@ class NMPCConfig:
     actuation: Actuation = Actuation(mode="pulse_width", current=None)
     codegen: bool = True
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         n = check_int("horizon", self.horizon, 1)
         nu = min(10, n) if self.control_horizon is None else check_int("control_horizon", self.control_horizon, 1, n)
         object.__setattr__(self, "horizon", n)
@@ -451,13 +455,21 @@ class NMPCConfig:
         object.__setattr__(self, "codegen", bool(self.codegen))
 
 
+def _control_horizon(cfg: NMPCConfig) -> int:
+    """Nu of ``cfg`` (``NMPCConfig.__post_init__`` has resolved None to min(10, N))."""
+    if cfg.control_horizon is None:
+        raise ValueError("NMPCConfig.control_horizon is unresolved: build the config with NMPCConfig(...)")
+    return cfg.control_horizon
+
+
 class _Workspace:
     """The three functions on preallocated buffers, wired together in memory (scratch of one design)."""
 
-    def __init__(self, model: Subject, cfg: NMPCConfig, functions: FunctionCache):
-        prepare, update = functions.get(cfg.horizon, cfg.control_horizon, cfg.substeps, cfg.sv, cfg.codegen)
-        nz, na = cfg.control_horizon + 1, 2 * cfg.horizon
-        opts = {"error_on_fail": False}
+    def __init__(self, model: Subject, cfg: NMPCConfig, functions: FunctionCache) -> None:
+        nu = _control_horizon(cfg)
+        prepare, update = functions.get(cfg.horizon, nu, cfg.substeps, cfg.sv, cfg.codegen)
+        nz, na = nu + 1, 2 * cfg.horizon
+        opts: dict[str, Any] = {"error_on_fail": False}
         if cfg.qp_solver == "qpoases":
             opts.update(printLevel="none", sparse=False)
         elif cfg.qp_solver == "osqp":
@@ -524,18 +536,19 @@ class NMPC:
         theta = float(obs.theta) if math.isfinite(obs.theta) else float(cfg.theta_bounds[1])
         x0 = np.array([0.0, 0.0, theta, 0.0, 0.0])
         S = np.tile(x0[:4, None], (1, cfg.horizon + 1))
-        nz, na = cfg.control_horizon + 1, 2 * cfg.horizon
+        nu = _control_horizon(cfg)
+        nz, na = nu + 1, 2 * cfg.horizon
         return NMPCState(
             _frozen(x0),
             _frozen(P0),
             _frozen(S),
-            _frozen(np.zeros(cfg.control_horizon)),
+            _frozen(np.zeros(nu)),
             0.0,
             _frozen(np.zeros(nz)),
             _frozen(np.zeros(na)),
         )
 
-    def step(self, state: NMPCState, obs: Observation):
+    def step(self, state: NMPCState, obs: Observation) -> tuple[tuple[Stim, Stim], NMPCState, dict[str, float]]:
         """One real-time iteration: EKF correction, linearise and condense, QP, step and shift, EKF prediction."""
         t_start = time.perf_counter()
         has_ref = math.isfinite(obs.theta_ref)
@@ -569,8 +582,8 @@ class NMPC:
             qp.res[3][:] = 0.0
             up.ev()
             viol, finite, theta_max = up.res[6][:, 0]
-        alpha, A_next, S_next, x_next, P_next, _, _ = up.res
-        u = float(alpha[0, 0])
+        alpha_res, A_next, S_next, x_next, P_next, _, _ = up.res
+        u = float(alpha_res[0, 0])
         alpha = 0.0 if not u > 0.0 else 1.0 if u > 1.0 else u
         if not math.isfinite(u):
             alpha, status = 0.0, STATUS_NON_FINITE
@@ -581,7 +594,7 @@ class NMPC:
                 fresh = self.reset(obs)
                 x_next, P_next = fresh.x[:, None], fresh.P
             S_next = np.tile(x_next[:4, :1], (1, self.config.horizon + 1))
-            A_next = np.full((self.config.control_horizon, 1), alpha)
+            A_next = np.full((_control_horizon(self.config), 1), alpha)
             qp.res[2][:] = 0.0
             qp.res[3][:] = 0.0
         new = NMPCState(
@@ -604,11 +617,13 @@ class NMPC:
         return cmd, new, info
 
     # -- batched protocol -----------------------------------------------------------------------
-    def reset_batch(self, obs: ObservationBatch) -> tuple:
+    def reset_batch(self, obs: ObservationBatch) -> tuple[NMPCState, ...]:
         """:meth:`reset` of N plants: a tuple of N :class:`NMPCState`."""
         return tuple(self.reset(obs.item(i)) for i in range(obs.n))
 
-    def step_batch(self, state: tuple, obs: ObservationBatch):
+    def step_batch(
+        self, state: tuple[NMPCState, ...], obs: ObservationBatch
+    ) -> tuple[np.ndarray, tuple[NMPCState, ...], dict[str, np.ndarray]]:
         """:meth:`step` of N plants: the real-time iterations in a loop over the shared buffers.
 
         A loop, not CasADi ``map``: measured faster here (``docs/control-mpc-pp.md``).
@@ -630,7 +645,7 @@ class NMPC:
         return cmds, tuple(states), {"alpha": alpha, "u": u, "saturated": sat, "solver_ok": ok, "solve_time_ms": ms}
 
 
-def design(model: Subject, **options) -> NMPC:
+def design(model: Subject, **options: Any) -> NMPC:
     """A nonlinear MPC of the quadriceps on the controller's ``model``.
 
     ``options`` are the fields of :class:`NMPCConfig`.
