@@ -35,7 +35,7 @@ import math
 import time
 from dataclasses import dataclass, field, replace
 from types import MappingProxyType
-from typing import Any, ClassVar
+from typing import Any, ClassVar, TypeAlias
 
 import daqp
 import numpy as np
@@ -45,7 +45,7 @@ import scipy.sparse as sp
 
 from ..model.params import Subject
 from ..model.reduced import SV_MODES
-from ..model.stimulation import OFF
+from ..model.stimulation import OFF, Stim
 from .actuation import MIN_ALPHA, Actuation, for_subject, signed_to_array, signed_to_command
 from .base import Observation, ObservationBatch
 from .config import check_angle_bounds, check_int, check_nonnegative, check_positive, config_from_options
@@ -118,7 +118,7 @@ class MPCConfig:
     solver_settings: Any = field(default_factory=dict)
     actuation: Actuation = Actuation(mode="pulse_width", current=None)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         hp = check_int("horizon", self.horizon, 1)
         check_int("control_horizon", self.control_horizon, 1, hp)
         check_int("constraint_start", self.constraint_start, 1, hp)
@@ -141,6 +141,10 @@ class MPCConfig:
         object.__setattr__(self, "solver_settings", MappingProxyType({**defaults, **dict(self.solver_settings)}))
 
 
+_Warm: TypeAlias = "tuple[np.ndarray, np.ndarray]"
+"""OSQP's warm start of the next solve: (primal, dual)."""
+
+
 @dataclass(frozen=True)
 class MPCState:
     """The MPC's state (immutable).
@@ -158,7 +162,7 @@ class MPCState:
     alpha_prev: float
     theta_ref: float | None
     theta_op: float
-    warm: tuple | None = None
+    warm: _Warm | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -173,7 +177,7 @@ class MPCBatchState:
     alpha_prev: np.ndarray
     theta_ref: np.ndarray
     theta_op: np.ndarray
-    warm: tuple | None = None
+    warm: tuple[_Warm | None, ...] | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -212,13 +216,13 @@ class MPCPlan:
     rows, row_lower, row_upper : the output-constraint rows and their bounds (±1e30: inactive)
     """
 
-    alphas: tuple
+    alphas: tuple[float, ...]
     slack: float
     ok: bool
     status: int
     iterations: int
-    lower: tuple
-    upper: tuple
+    lower: tuple[float, ...]
+    upper: tuple[float, ...]
     rows: np.ndarray
     row_lower: np.ndarray
     row_upper: np.ndarray
@@ -227,7 +231,7 @@ class MPCPlan:
 class _Workspace:
     """A solver and its buffers for one linearisation (a cache entry; overwritten before every solve)."""
 
-    def __init__(self, L: MPCLinearization, cfg: MPCConfig):
+    def __init__(self, L: MPCLinearization, cfg: MPCConfig) -> None:
         nz, nr = L.H.shape[0], L.A_con.shape[0]
         self.p = np.zeros(len(_P_NAMES))
         self.q = np.zeros(6)
@@ -238,6 +242,7 @@ class _Workspace:
         self.sense = np.zeros(nz + nr, dtype=np.intc)
         self.kind = cfg.qp_solver
         self.settings = dict(cfg.solver_settings)
+        self.solver: Any  # daqp.Model or osqp.OSQP (neither package ships type information)
         if self.kind == "daqp":
             self.solver = daqp.Model()
             self.solver.settings = self.settings
@@ -249,13 +254,13 @@ class _Workspace:
             A = sp.csc_matrix(np.vstack([np.eye(nz), L.A_con]))
             self.solver.setup(P=sp.csc_matrix(np.triu(L.H)), q=self.f, A=A, l=self.bl, u=self.bu, **self.settings)
 
-    def solve(self, warm):
+    def solve(self, warm: _Warm | None) -> tuple[np.ndarray, int, bool, int, float, _Warm | None]:
         """Solve with the current buffers: (z, status, ok, iterations, first multiplier, next warm start)."""
         if self.kind == "daqp":
             self.solver.update(f=self.f, bupper=self.bu, blower=self.bl, sense=self.sense)
             z, _, flag, info = self.solver.solve()
-            ok = flag == 1 and math.isfinite(z.sum())
-            return z, int(flag), ok, int(info["iterations"]), float(info["lam"][0]), None
+            ok = bool(flag == 1 and math.isfinite(z.sum()))
+            return np.asarray(z, dtype=float), int(flag), ok, int(info["iterations"]), float(info["lam"][0]), None
         S = self.solver
         S.update(q=self.f, l=self.bl, u=self.bu)
         S.update_settings(rho=self.settings["rho"])
@@ -292,10 +297,10 @@ class MPC:
         """The memoised design at the operating angle ``theta_op`` [rad] and sampling ``period`` [s]."""
         return self._entry(float(theta_op), float(period))[0]
 
-    def _entry(self, theta_op: float, period: float):
+    def _entry(self, theta_op: float, period: float) -> tuple[MPCLinearization, _Workspace]:
         return self.cache.get((theta_op, period), self._build)
 
-    def _build(self, key):
+    def _build(self, key: tuple[float, float]) -> tuple[MPCLinearization, _Workspace]:
         theta_op, period = key
         cfg = self.config
         lin = linear_model(self.model, theta_op, period, cfg.actuation.frequency, cfg.sv)
@@ -334,7 +339,9 @@ class MPC:
             W.bu[nz:].copy(),
         )
 
-    def _parameters(self, L, W, state, theta, ref) -> tuple[float, float, float, float]:
+    def _parameters(
+        self, L: MPCLinearization, W: _Workspace, state: MPCState, theta: float, ref: float
+    ) -> tuple[float, float, float, float]:
         x0, x1, x2, d = state.estimate
         innov = theta - x1 if math.isfinite(theta) else 0.0
         M0, M1, M2, M3 = L.M.tolist()
@@ -345,14 +352,16 @@ class MPC:
         p[0], p[1], p[2], p[3], p[4], p[5], p[6] = (*xc, target, state.alpha_prev, 1.0)
         return xc
 
-    def _solve(self, L, W, ref, warm):
+    def _solve(
+        self, L: MPCLinearization, W: _Workspace, ref: float, warm: _Warm | None
+    ) -> tuple[np.ndarray, int, bool, int, float, _Warm | None]:
         """The linear term and the output bounds from ``W.p``, then the solve."""
         np.dot(L.Gf, W.p, out=W.f)
         np.dot(L.Gc, W.p, out=W.c)
         self._bounds(W, ref)
         return W.solve(warm)
 
-    def _bounds(self, W, ref):
+    def _bounds(self, W: _Workspace, ref: float) -> None:
         """Output-constraint bounds from the free response ``W.c``, while the quadriceps can hold ``ref``."""
         nz, nr = W.f.shape[0], W.c.shape[0]
         lo, hi = self.holdable
@@ -364,7 +373,7 @@ class MPC:
             W.bu[nz : nz + nr] = INF
             W.bl[nz + nr :] = -INF
 
-    def step(self, state: MPCState, obs: Observation):
+    def step(self, state: MPCState, obs: Observation) -> tuple[tuple[Stim, Stim], MPCState, dict[str, float]]:
         """One sample: correct the estimate, (re-linearise), solve the QP, apply the first move, predict."""
         t0 = time.perf_counter()
         ref = float(obs.theta_ref)
@@ -394,7 +403,9 @@ class MPC:
         return command, new, _info(applied, u, upper, lower, ok, solve_ms, t0, iters, max(s, 0.0), xc[3], relin)
 
     @staticmethod
-    def _predict(L, W, xc, alpha) -> tuple[float, float, float, float]:
+    def _predict(
+        L: MPCLinearization, W: _Workspace, xc: tuple[float, float, float, float], alpha: float
+    ) -> tuple[float, float, float, float]:
         q = W.q
         q[0], q[1], q[2], q[3], q[4], q[5] = (*xc, alpha, 1.0)
         x = (L.Pm @ q).tolist()
@@ -410,7 +421,9 @@ class MPC:
         ops = np.array([self.operating_angle(float(r)) for r in np.asarray(obs.theta_ref, dtype=float)])
         return MPCBatchState(_ro(est), _ro(np.zeros(n)), _ro(np.full(n, np.nan)), _ro(ops), None)
 
-    def step_batch(self, state: MPCBatchState, obs: ObservationBatch):
+    def step_batch(
+        self, state: MPCBatchState, obs: ObservationBatch
+    ) -> tuple[np.ndarray, MPCBatchState, dict[str, np.ndarray]]:
         """:meth:`step` of N plants: vectorised estimator and target, the N QPs in a loop.
 
         N = 1 (a single run through the batched loop) takes the scalar step: the same numbers, less overhead.
@@ -437,7 +450,7 @@ class MPC:
         lam0 = np.zeros(n)
         solve_ms = np.zeros(n)
         warm_in = state.warm
-        warm_out = [None] * n
+        warm_out: list[_Warm | None] = [None] * n
         for op in np.unique(theta_op):
             idx = np.flatnonzero(theta_op == op)
             L, W = self._entry(float(op), period)
@@ -496,7 +509,9 @@ class MPC:
         }
         return commands, new, info
 
-    def _step_one(self, state: MPCBatchState, obs: ObservationBatch):
+    def _step_one(
+        self, state: MPCBatchState, obs: ObservationBatch
+    ) -> tuple[np.ndarray, MPCBatchState, dict[str, np.ndarray]]:
         ref0 = float(state.theta_ref[0])
         one = MPCState(
             tuple(state.estimate[0].tolist()),
@@ -522,7 +537,19 @@ def _ro(a: np.ndarray) -> np.ndarray:
     return a
 
 
-def _info(alpha, u, upper, lower, ok, solve_ms, t0, iters, slack, d, relin) -> dict:
+def _info(
+    alpha: float,
+    u: float,
+    upper: bool,
+    lower: bool,
+    ok: bool,
+    solve_ms: float,
+    t0: float,
+    iters: int,
+    slack: float,
+    d: float,
+    relin: bool,
+) -> dict[str, float]:
     return {
         "alpha": alpha,
         "u": u,
@@ -600,7 +627,7 @@ def _condense(lin: LinearModel, cfg: MPCConfig) -> MPCLinearization:
     return MPCLinearization(lin, *(_ro(np.ascontiguousarray(a)) for a in (M, H, Gf, Gc, A_con, Pm, a_s)))
 
 
-def design(model: Subject, **options) -> MPC:
+def design(model: Subject, **options: Any) -> MPC:
     """Design the linear MPC on the controller's ``model``; ``options`` are the fields of :class:`MPCConfig`.
 
     >>> from fesknee.model.params import load_subject
