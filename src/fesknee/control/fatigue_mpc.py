@@ -34,13 +34,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from types import MappingProxyType
+from types import MappingProxyType, SimpleNamespace
 from typing import Any, ClassVar
 
 from ..model.fatigue import fatigue_activation, fitness_rate, fitness_step, force_frequency_gain
 from ..model.knee import force_length_factors, knee_torques, param_vector, unpack
-from ..model.params import Subject
-from ..model.stimulation import OFF, charge_uC, pulse_width_for, recruitment
+from ..model.params import Fatigue, Subject
+from ..model.stimulation import OFF, Stim, charge_uC, pulse_width_for, recruitment
 from .actuation import Actuation
 from .base import Observation
 from .config import check_nonnegative, check_positive, config_from_options
@@ -86,7 +86,7 @@ class FatigueMPCConfig:
     decide_every_s: float = 0.25
     mpc: Any = field(default_factory=dict)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         try:
             freqs = tuple(sorted(float(f) for f in self.frequencies))
         except (TypeError, ValueError):
@@ -123,7 +123,7 @@ class FatigueMPCState:
     """
 
     mpc: MPCState
-    key: tuple | None
+    key: tuple[float, int] | None
     fitness: float
     frequency: float
     decided: float = -math.inf
@@ -144,9 +144,15 @@ class FatigueMPC:
         """The linear MPC designed on the model at fitness ``fitness_bin x fitness_step`` and ``frequency``."""
         return self.cache.get(("mpc", float(frequency), int(fitness_bin)), self._build)
 
-    def _build(self, key):
+    def _fatigue(self) -> Fatigue:
+        """The model's ``[fatigue]`` table (:func:`design` refuses a model without one)."""
+        if self.model.fatigue is None:
+            raise ValueError(f"fatigue-mpc needs a model with a [fatigue] table; '{self.model.name}' has none")
+        return self.model.fatigue
+
+    def _build(self, key: tuple[str, float, int]) -> MPC:
         _, f, b = key
-        mu = min(1.0, max(self.model.fatigue.min_fitness, b * self.config.fitness_step, 1e-3))
+        mu = min(1.0, max(self._fatigue().min_fitness, b * self.config.fitness_step, 1e-3))
         m = self.model.replace(**{"quadriceps.fitness": mu})
         act = Actuation(mode="pulse_width", current=self.current, frequency=f)
         return mpc_design(m, actuation=act, **dict(self.config.mpc))
@@ -155,13 +161,13 @@ class FatigueMPC:
         """(force the quadriceps must give to hold ``theta`` at rest without disturbance [N], f_l(theta))."""
         return self.cache.get(("hold", float(theta)), self._build_holding)
 
-    def _build_holding(self, key):
+    def _build_holding(self, key: tuple[str, float]) -> tuple[float, float]:
         theta = key[1]
         P = self._params()
         r = self.model.geometry.pulley_radius
         return float(knee_torques(theta, 0.0, 0.0, 0.0, 0.0, P)) / r, float(force_length_factors(theta, P)[0])
 
-    def _params(self):
+    def _params(self) -> SimpleNamespace:
         """The model's parameters as :func:`~fesknee.model.knee.unpack` gives them (cached)."""
         return self.cache.get(("params",), lambda _: unpack(param_vector(self.model)))
 
@@ -178,7 +184,7 @@ class FatigueMPC:
 
     def steady_cost(self, alpha: float, frequency: float, fitness: float) -> float:
         """w_fatigue (-dmu/dt) + w_charge (charge rate [uC/s]) of holding ``alpha`` at ``frequency``."""
-        q, fat = self.model.quadriceps, self.model.fatigue
+        q, fat = self.model.quadriceps, self._fatigue()
         if alpha <= 0.0:
             return 0.0
         a = fatigue_activation(alpha, frequency, q)
@@ -190,7 +196,7 @@ class FatigueMPC:
     def choose_frequency(self, theta_ref: float, fitness: float, disturbance: float, current_f: float) -> float:
         """The frequency of the target calculation (module docstring)."""
         limit = self.config.headroom * self.alpha_max()
-        costs = {}
+        costs: dict[float, float] = {}
         for f in self.config.frequencies:
             a = self.holding_alpha(theta_ref, fitness, disturbance, f)
             costs[f] = self.steady_cost(a, f, fitness) if a <= limit else math.inf
@@ -213,9 +219,11 @@ class FatigueMPC:
     def _bin(self, mu: float) -> int:
         return int(round(mu / self.config.fitness_step))
 
-    def step(self, state: FatigueMPCState, obs: Observation):
+    def step(
+        self, state: FatigueMPCState, obs: Observation
+    ) -> tuple[tuple[Stim, Stim], FatigueMPCState, dict[str, float]]:
         """One sample: correct mu^ from the disturbance, choose the frequency, the MPC's step, predict mu^."""
-        fat, q = self.model.fatigue, self.model.quadriceps
+        fat, q = self._fatigue(), self.model.quadriceps
         ref = float(obs.theta_ref)
         est = state.mpc.estimate
         mu, d = state.fitness, est[3]
@@ -251,7 +259,7 @@ class FatigueMPC:
         return command, FatigueMPCState(new_inner, key, mu_next, f, decided), info
 
 
-def design(model: Subject, **options) -> FatigueMPC:
+def design(model: Subject, **options: Any) -> FatigueMPC:
     """Design the fatigue-aware MPC on the controller's ``model`` (it needs a ``[fatigue]`` table);
     ``options`` are the fields of :class:`FatigueMPCConfig`."""
     cfg = config_from_options("fatigue-mpc", FatigueMPCConfig, options)
