@@ -34,7 +34,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ..model.params import Subject
+from ..model.params import Muscle, Subject
 from ..model.stimulation import OFF, Stim, current_for, max_recruitment, pulse_width_for
 
 __all__ = [
@@ -83,7 +83,7 @@ class Actuation:
     current: float | None = 60.0
     frequency: float = 40.0
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise ValueError(f"unknown actuation mode '{self.mode}': use 'current' or 'pulse_width'")
         for name in ("pulse_width", "current", "frequency"):
@@ -118,12 +118,14 @@ def for_subject(act: Actuation, model: Subject, max_pulse_width: float = MAX_PUL
     """
     if act.mode != "pulse_width":
         return act
-    if act.current is None:
-        act = replace(act, current=full_recruitment_current(model, max_pulse_width))
-    reach = min(max_recruitment(act.current, m, max_pulse_width) for m in (model.quadriceps, model.hamstrings))
+    current = act.current
+    if current is None:
+        current = full_recruitment_current(model, max_pulse_width)
+        act = replace(act, current=current)
+    reach = min(max_recruitment(current, m, max_pulse_width) for m in (model.quadriceps, model.hamstrings))
     if reach < 1.0 - 1e-9:
         warnings.warn(
-            f"at {act.current:g} mA the longest pulse width ({max_pulse_width:g} us) recruits at most alpha = "
+            f"at {current:g} mA the longest pulse width ({max_pulse_width:g} us) recruits at most alpha = "
             f"{reach:.3g} of {model.name}'s muscles: requests above it are delivered as {reach:.3g}",
             UserWarning,
             stacklevel=3,
@@ -131,7 +133,7 @@ def for_subject(act: Actuation, model: Subject, max_pulse_width: float = MAX_PUL
     return act
 
 
-def alpha_to_stim(alpha: float, muscle, act: Actuation) -> Stim:
+def alpha_to_stim(alpha: float, muscle: Muscle, act: Actuation) -> Stim:
     """Stimulation recruiting ``alpha`` of ``muscle`` (off below :data:`MIN_ALPHA`)."""
     alpha = float(alpha)
     if not alpha >= MIN_ALPHA:  # below the threshold, or NaN

@@ -34,13 +34,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import control
 import numpy as np
 
 from ..model.params import Subject
 from ..model.reduced import SV_MODES
-from ..model.stimulation import OFF
+from ..model.stimulation import OFF, Stim
 from .actuation import MIN_ALPHA, Actuation, for_subject, signed_to_array, signed_to_command
 from .base import Observation, ObservationBatch
 from .config import config_from_options
@@ -49,7 +50,7 @@ from .estimator import DesignCache, LinearModel, holdable_range, linear_model, o
 __all__ = ["PP", "PPConfig", "PPClassicConfig", "PPGains", "PPState", "PPBatchState", "design", "design_classic"]
 
 
-def _poles(name: str, values, n: int | None) -> tuple:
+def _poles(name: str, values: Any, n: int | None) -> tuple[complex | float, ...]:
     try:
         arr = np.atleast_1d(np.asarray(values, dtype=complex))
     except (TypeError, ValueError):
@@ -81,14 +82,14 @@ class PPConfig:
         (:func:`~fesknee.control.actuation.for_subject`, set at design)
     """
 
-    poles: tuple = (-4.5 + 4.6j, -4.5 - 4.6j, -20.0)
-    observer_poles: tuple = (-30.0, -35.0, -40.0, -12.0)
+    poles: tuple[complex | float, ...] = (-4.5 + 4.6j, -4.5 - 4.6j, -20.0)
+    observer_poles: tuple[complex | float, ...] = (-30.0, -35.0, -40.0, -12.0)
     operating: float | None = None
     disturbance: bool = True
     sv: str = "resolved"
     actuation: Actuation = Actuation(mode="pulse_width", current=None)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         object.__setattr__(self, "disturbance", bool(self.disturbance))
         object.__setattr__(self, "poles", _poles("poles", self.poles, 3))
         object.__setattr__(
@@ -109,11 +110,11 @@ class PPConfig:
 class PPClassicConfig(PPConfig):
     """Options of ``pp-classic``: :class:`PPConfig` with one fixed design at 45 deg and no disturbance state."""
 
-    observer_poles: tuple = (-30.0, -35.0, -40.0)
+    observer_poles: tuple[complex | float, ...] = (-30.0, -35.0, -40.0)
     operating: float | None = math.radians(45.0)
     disturbance: bool = False
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         super().__post_init__()
         if self.operating is None:
             raise ValueError("pp-classic is one fixed design: operating must be an angle [rad], not None")
@@ -182,7 +183,7 @@ class PP:
         """The memoised design at the operating angle ``theta_op`` [rad] and ``period`` [s]."""
         return self.cache.get((float(theta_op), float(period)), self._build)
 
-    def _build(self, key) -> PPGains:
+    def _build(self, key: tuple[float, float]) -> PPGains:
         theta_op, period = key
         cfg = self.config
         lin = linear_model(self.model, theta_op, period, cfg.actuation.frequency, cfg.sv)
@@ -220,7 +221,7 @@ class PP:
         theta = float(obs.theta) if math.isfinite(obs.theta) else self.holdable[1]
         return PPState((0.0, theta, 0.0, 0.0), self.operating_point(obs.theta_ref))
 
-    def step(self, state: PPState, obs: Observation):
+    def step(self, state: PPState, obs: Observation) -> tuple[tuple[Stim, Stim], PPState, dict[str, float]]:
         """One sample: correct the estimate, feedback + pre-gain, predict."""
         ref = float(obs.theta_ref)
         has_ref = math.isfinite(ref)
@@ -258,15 +259,17 @@ class PP:
         ops = np.array([self.operating_point(float(r)) for r in np.asarray(obs.theta_ref, dtype=float)])
         return PPBatchState(_ro(est), _ro(ops))
 
-    def step_batch(self, state: PPBatchState, obs: ObservationBatch):
+    def step_batch(
+        self, state: PPBatchState, obs: ObservationBatch
+    ) -> tuple[np.ndarray, PPBatchState, dict[str, np.ndarray]]:
         """:meth:`step` of N plants, vectorised (one group per operating angle); N = 1 takes the scalar step."""
         if obs.n == 1:
-            (q, h), one, info = self.step(
+            (q, h), one, one_info = self.step(
                 PPState(tuple(state.estimate[0].tolist()), float(state.theta_op[0])), obs.item(0)
             )
             cmds = np.array([[[q.current, q.pulse_width, q.frequency], [h.current, h.pulse_width, h.frequency]]])
             new = PPBatchState(_ro(np.array([one.estimate])), _ro(np.array([one.theta_op])))
-            return cmds, new, {k: np.array([v]) for k, v in info.items()}
+            return cmds, new, {k: np.array([v]) for k, v in one_info.items()}
         ref = np.asarray(obs.theta_ref, dtype=float)
         theta = np.asarray(obs.theta, dtype=float)
         n = ref.shape[0]
@@ -313,7 +316,7 @@ def _ro(a: np.ndarray) -> np.ndarray:
     return a
 
 
-def _make(name: str, cls: type, model: Subject, options: dict) -> PP:
+def _make(name: str, cls: type[PPConfig], model: Subject, options: dict[str, Any]) -> PP:
     cfg = config_from_options(name, cls, options)
     cfg = replace(cfg, actuation=for_subject(cfg.actuation, model))
     c = PP(name, model, cfg, holdable_range(model, cfg.actuation.frequency))
@@ -321,12 +324,12 @@ def _make(name: str, cls: type, model: Subject, options: dict) -> PP:
     return c
 
 
-def design(model: Subject, **options) -> PP:
+def design(model: Subject, **options: Any) -> PP:
     """``pp`` on the controller's ``model``; ``options`` are the fields of :class:`PPConfig`."""
     return _make("pp", PPConfig, model, options)
 
 
-def design_classic(model: Subject, **options) -> PP:
+def design_classic(model: Subject, **options: Any) -> PP:
     """``pp-classic`` on the controller's ``model``; ``options`` are the fields of :class:`PPClassicConfig`.
 
     >>> import numpy as np
