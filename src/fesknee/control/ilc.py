@@ -28,12 +28,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 from scipy.signal import butter, filtfilt
 
 from ..model.params import Subject
+from ..model.stimulation import Stim
 from .actuation import Actuation, signed_to_command
 from .base import Observation
 from .config import check_int, check_nonnegative, check_positive, config_from_options
@@ -75,7 +76,7 @@ class ILCConfig:
     kd: float = 0.05
     actuation: Actuation = Actuation()
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for name in ("trial_s", "q_cutoff_hz"):
             object.__setattr__(self, name, check_positive(name, getattr(self, name)))
         for name in ("gain", "lead_s", "kp", "ki", "kd"):
@@ -129,11 +130,13 @@ class ILC:
         zeros.flags.writeable = nans.flags.writeable = False
         return ILCState(self.feedback.reset(obs), math.nan, 0, zeros, nans, math.nan)
 
-    def _q(self, period: float):
+    def _q(self, period: float) -> tuple[np.ndarray, np.ndarray]:
         """(b, a) of the Q-filter at this sampling period (cached: a pure function of the period)."""
-        return self.cache.get(
-            float(period), lambda p: butter(self.config.q_order, min(0.99, self.config.q_cutoff_hz * 2.0 * p))
-        )
+        return self.cache.get(float(period), self._build_q)
+
+    def _build_q(self, period: float) -> tuple[np.ndarray, np.ndarray]:
+        b, a = butter(self.config.q_order, min(0.99, self.config.q_cutoff_hz * 2.0 * period))
+        return np.asarray(b, dtype=float), np.asarray(a, dtype=float)
 
     def learn(self, learned: np.ndarray, errors: np.ndarray, period: float) -> np.ndarray:
         """u_{k+1} = Q[u_k + gamma e_k(j + delta)], clipped to [-1, 1]; samples the trial did not reach keep u_k."""
@@ -160,7 +163,7 @@ class ILC:
         out.flags.writeable = False
         return out
 
-    def step(self, state: ILCState, obs: Observation):
+    def step(self, state: ILCState, obs: Observation) -> tuple[tuple[Stim, Stim], ILCState, dict[str, float]]:
         """One sample: detect a trial start (learning from the one that ended), PD + learned feedforward."""
         ref, t = float(obs.theta_ref), float(obs.t)
         n = self._n(obs.period)
@@ -203,7 +206,7 @@ class ILC:
         return command, new, info
 
 
-def design(model: Subject, **options) -> ILC:
+def design(model: Subject, **options: Any) -> ILC:
     """Design the ILC on the controller's ``model``; ``options`` are the fields of :class:`ILCConfig`.
 
     >>> from fesknee.model.params import load_subject
