@@ -115,7 +115,16 @@ RESIDUAL_NOISE_WARN = 1.3
 MIN_PULSE_WIDTH_SPREAD = 1.5
 """Largest / smallest pulse width of the recording's pulses from which Weiss's 1/T_ch is fitted."""
 
-_FIELD_UNITS = {f: Muscle.model_fields[f].json_schema_extra["unit"] for f in FITTABLE}
+
+def _unit(field: str) -> str:
+    """The unit a :class:`~fesknee.model.params.Muscle` field's schema names."""
+    extra = Muscle.model_fields[field].json_schema_extra
+    if not isinstance(extra, dict):
+        raise TypeError(f"Muscle.{field} has no unit in its schema")
+    return str(extra["unit"])
+
+
+_FIELD_UNITS = {f: _unit(f) for f in FITTABLE}
 
 
 # --------------------------------------------------------------------------- the plant's steps over a recording
@@ -267,7 +276,8 @@ class MuscleModel:
         self.step, self.sens = _functions(self.protocol, channel, self.free)
         self._acc = self.sens.mapaccum(self.grid.data.shape[1])
         self._plain = self.step.mapaccum(self.grid.data.shape[1])
-        self._key, self._val = None, None
+        self._key: bytes | None = None
+        self._val: tuple[np.ndarray, np.ndarray] | None = None
         g = base.geometry
         th = self.theta_clamp
         self.arm = float(geo.quadriceps_moment_arm(th, g)) if channel == 0 else -float(geo.hamstrings_moment_arm(th, g))
@@ -293,7 +303,7 @@ class MuscleModel:
         """(output (n,), Jacobian (n, k + nuisances)), memoised on the last arguments."""
         values, nuisance = np.asarray(values, float), np.asarray(nuisance, float)
         key = np.concatenate([values, nuisance]).tobytes()
-        if key == self._key:
+        if key == self._key and self._val is not None:
             return self._val
         nz = 5 if self.protocol == "isometric" else 6
         k = len(self.free) + (0 if self.protocol == "isometric" else 2)

@@ -33,10 +33,12 @@ True
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from typing import TypeAlias
 
 import numpy as np
 
-from ..model.params import Subject
+from ..model.params import Muscle, Subject
 from ..model.stimulation import OFF, Stim, current_for
 from .muscle_io import CHANNELS, MuscleRecording
 
@@ -62,12 +64,18 @@ _FREE_SHANK_ALPHA = (0.6, 0.35, 0.2, 0.25)
 of the pulse-width ramp's current (at 300 us): the knee moves over about 0-140 deg without the stops."""
 
 
-def _blocks(kind: str, muscle, duration: float) -> list[tuple]:
+_Level: TypeAlias = float | Callable[[np.ndarray], np.ndarray]
+"""A block's current [mA] or pulse width [us]: constant, or a function of u in [0, 1] along the block."""
+_Block: TypeAlias = tuple[float, float | None, _Level, _Level, float]
+"""(start [s], stop [s] or None for a single pulse, current, pulse width, frequency [Hz])."""
+
+
+def _blocks(kind: str, muscle: Muscle, duration: float) -> list[_Block]:
     """(start, stop, current(u), pulse_width(u), frequency) blocks, u in [0, 1] along the block, times in s."""
     imax, pwmax = float(muscle.max_current), MAX_PULSE_WIDTH_US
     c = duration / 30.0
     if kind == "isometric":
-        out = [(c * t, None, imax, pwmax, 40.0) for t in (0.5, 1.5, 2.5)]  # single pulses
+        out: list[_Block] = [(c * t, None, imax, pwmax, 40.0) for t in (0.5, 1.5, 2.5)]  # single pulses
         out += [(c * t, c * (t + 1.0), imax, pwmax, f) for t, f in ((3.5, 10.0), (5.5, 20.0), (7.5, 40.0))]
         out += [
             (c * 9.5, c * 15.5, lambda u: imax * u, 300.0, 40.0),
@@ -79,8 +87,8 @@ def _blocks(kind: str, muscle, duration: float) -> list[tuple]:
     tw, lift, train, pw_cur = (
         min(imax, float(current_for(a, w, muscle))) for a, w in zip(_FREE_SHANK_ALPHA, widths, strict=True)
     )
-    out = [(c * t, None, tw, pwmax, 40.0) for t in (1.0, 4.0)]
-    out += [
+    free: list[_Block] = [(c * t, None, tw, pwmax, 40.0) for t in (1.0, 4.0)]
+    free += [
         (c * 7.0, c * 10.0, lambda u: lift * u, 300.0, 40.0),
         (c * 10.0, c * 12.0, lambda u: lift * (1.0 - u), 300.0, 40.0),
         (c * 14.0, c * 15.0, train, 300.0, 20.0),
@@ -88,7 +96,7 @@ def _blocks(kind: str, muscle, duration: float) -> list[tuple]:
         (c * 20.0, c * 23.0, pw_cur, lambda u: 100.0 + (pwmax - 100.0) * u, 40.0),
         (c * 23.0, c * 25.0, pw_cur, lambda u: pwmax - (pwmax - 100.0) * u, 40.0),
     ]
-    return out
+    return free
 
 
 def protocol_commands(kind: str, subject: Subject, time, muscle: str = "quadriceps") -> np.ndarray:
@@ -111,6 +119,8 @@ def protocol_commands(kind: str, subject: Subject, time, muscle: str = "quadrice
     t = time - time[0]
     for start, stop, cur, pw, f in _blocks(kind, m, duration):
         if stop is None:  # one sample: a single pulse
+            if callable(cur) or callable(pw):
+                raise ValueError("a single pulse has a constant current and pulse width")
             k = int(np.searchsorted(t, start - 1e-12))
             if k < len(t) - 1:
                 out[k, c] = (cur, pw, f)
