@@ -29,8 +29,8 @@ def _commands(n, seed=3):
     return out
 
 
-def _run(subject, commands, method, theta0=np.radians(90)):
-    st = initial_state(theta0)
+def _run(subject, commands, method, theta0=None):
+    st = initial_state(np.radians(90) if theta0 is None else theta0)
     p = subject.vector()
     xs = [st.x]
     for k, c in enumerate(commands):

@@ -102,7 +102,7 @@ REDUCED_SCALES = ([1e3, 1e3, 1.0, 1.0], [1.0, 1.0])
 
 
 def fd_steps(x, u, scales):
-    return [REL_STEP * max(abs(v), sc) for v, sc in zip([*x, *u], [*scales[0], *scales[1]])]
+    return [REL_STEP * max(abs(v), sc) for v, sc in zip([*x, *u], [*scales[0], *scales[1]], strict=True)]
 
 
 def central_differences(f, x, u, scales):
@@ -126,7 +126,7 @@ def relative_error(exact, approx, x, u, scales):
     (an exact zero, say) is compared with 1e-10 of that largest entry instead, which is still far below
     any physical effect yet above the finite differences' round-off (~1e-16 |f| / step).
     """
-    col = np.array([max(abs(v), sc) for v, sc in zip([*x, *u], [*scales[0], *scales[1]])])
+    col = np.array([max(abs(v), sc) for v, sc in zip([*x, *u], [*scales[0], *scales[1]], strict=True)])
     exact, approx = np.hstack(exact) * col, np.hstack(approx) * col
     floor = np.maximum(1e-4 * np.abs(exact).max(axis=1, keepdims=True), 1e-300)
     return float(np.max(np.abs(exact - approx) / np.maximum(np.abs(exact), floor)))

@@ -233,7 +233,7 @@ def integrate_muscle(muscle, segments, eps_dot=0.0, x0=(0.0, 0.0)):
     out = [x]
     for dur, u, a in segments:
         sol = solve_ivp(
-            lambda t, y: np.array(contractile_rates(y[0], y[1], u, a, eps_dot, muscle), float),
+            lambda t, y, u=u, a=a: np.array(contractile_rates(y[0], y[1], u, a, eps_dot, muscle), float),
             (0.0, dur),
             x,
             method="DOP853",
@@ -252,8 +252,8 @@ def integrate_muscle(muscle, segments, eps_dot=0.0, x0=(0.0, 0.0)):
 def test_isometric_tetanus_converges_to_alpha_k0_and_alpha_F0(healthy, part, alpha, u_ch):
     m = getattr(healthy, part)
     K, F = integrate_muscle(m, [(30.0 / u_ch, u_ch, alpha)])[-1]
-    assert K == pytest.approx(alpha * m.max_stiffness, rel=1e-6)
-    assert F == pytest.approx(alpha * m.max_force, rel=1e-6)
+    assert pytest.approx(alpha * m.max_stiffness, rel=1e-6) == K
+    assert pytest.approx(alpha * m.max_force, rel=1e-6) == F
 
 
 def schedule_segments(muscle, period, T, alpha, last=-np.inf):
