@@ -56,3 +56,26 @@ def signed_to_command(v: float, model: Subject, act: Actuation = Actuation()) ->
     if v >= 0:
         return alpha_to_stim(v, model.quadriceps, act), OFF
     return OFF, alpha_to_stim(-v, model.hamstrings, act)
+
+
+def signed_to_array(v, model: Subject, act: Actuation = Actuation()) -> np.ndarray:
+    """:func:`signed_to_command` for N requests at once: an (N, 2, 3) array (mA, us, Hz).
+
+    Row i equals ``signed_to_command(v[i], model, act)``; NaN requests give both channels off.
+    """
+    v = np.atleast_1d(np.asarray(v, dtype=float))
+    out = np.zeros((v.shape[0], 2, 3))
+    for c, (muscle, sign) in enumerate(((model.quadriceps, 1.0), (model.hamstrings, -1.0))):
+        a = np.where(np.isfinite(v), np.clip(sign * v, 0.0, 1.0), 0.0)
+        on = a >= MIN_ALPHA
+        if not on.any():
+            continue
+        if act.mode == "current":
+            level = current_for(np.where(on, a, 0.0), act.pulse_width, muscle)
+            out[on, c] = np.stack([level[on], np.full(on.sum(), act.pulse_width), np.full(on.sum(), act.frequency)], 1)
+        elif act.mode == "pulse_width":
+            level = pulse_width_for(np.where(on, a, 0.0), act.current, muscle)
+            out[on, c] = np.stack([np.full(on.sum(), act.current), level[on], np.full(on.sum(), act.frequency)], 1)
+        else:
+            raise ValueError(f"unknown actuation mode '{act.mode}': use 'current' or 'pulse_width'")
+    return out

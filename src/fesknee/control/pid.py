@@ -1,21 +1,19 @@
 """PID with gravity feedforward and back-calculation anti-windup: the practical baseline.
 
 Error e = θ - θ_d (positive: too flexed, extend). The signed request
-v = v_ff + Kp e + Ki ∫e + Kd de/dt, saturated to [-1, 1], selects the muscle by
-its sign (:mod:`fesknee.control.actuation`). Default gains were chosen on
-``extension-45`` (healthy) from a grid over kp in {0.05, 0.1, 0.2},
-kd in {0.03, 0.05, 0.08}, ki in {0.3, 0.6}: larger kp destabilises the lightly
-damped knee behind the muscle's force lag. The feedforward v_ff is the
-recruitment that holds θ_d at rest on the controller's model (reduced model
-equilibrium; hamstrings when the model needs a flexing torque). The derivative
-acts on the measurement through a first-order filter (time constant ``tau_d``);
-the integrator is unwound at rate 1/``t_track`` while saturated.
+v = v_ff + Kp e + Ki ∫e + Kd de/dt, saturated to [-1, 1], selects the muscle by its sign
+(:mod:`fesknee.control.actuation`). v_ff is the recruitment that holds θ_d at rest on the
+controller's model (:func:`~fesknee.control.feedforward.holding_request`; hamstrings when the
+model needs a flexing torque). The derivative acts on the measurement through a first-order
+filter (time constant ``tau_d``); the integrator is unwound at rate 1/``t_track`` while saturated.
+The options and their defaults are :class:`PIDConfig` (chosen in ``docs/control-hosm.md``); the
+scalar step is the batched step with N = 1.
 
 Examples
 --------
 >>> from fesknee.model.params import load_subject
 >>> c = design(load_subject("healthy"))
->>> c.kp, c.ki, c.kd
+>>> c.config.kp, c.config.ki, c.config.kd
 (0.1, 0.3, 0.05)
 """
 
@@ -26,69 +24,118 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..model.params import Subject
-from .actuation import Actuation, signed_to_command
-from .base import Observation
-from .feedforward import holding_request
+from ._batch import holding_requests, single
+from ._options import check_range, config_from_options
+from .actuation import Actuation, signed_to_array
+from .base import Observation, ObservationBatch, array_to_commands
+
+__all__ = ["PIDConfig", "PIDState", "PID", "design"]
+
+
+@dataclass(frozen=True)
+class PIDConfig:
+    """Options of ``pid``.
+
+    Attributes
+    ----------
+    kp, ki, kd : gains, in recruitment per rad, per rad s and per rad/s
+    tau_d : time constant of the derivative's filter [s]
+    t_track : back-calculation time constant of the anti-windup [s]
+    feedforward : add the model's static holding request
+    actuation : how alpha becomes stimulation
+    """
+
+    kp: float = 0.1
+    ki: float = 0.3
+    kd: float = 0.05
+    tau_d: float = 0.03
+    t_track: float = 0.2
+    feedforward: bool = True
+    actuation: Actuation = Actuation()
+
+    def __post_init__(self):
+        for name in ("kp", "ki", "kd", "tau_d"):
+            check_range(name, getattr(self, name), 0.0, 1e6)
+        check_range("t_track", self.t_track, 0.0, 1e6, open_lo=True)
+        if not isinstance(self.actuation, Actuation):
+            raise ValueError(f"option actuation must be an Actuation, got {self.actuation!r}")
 
 
 @dataclass(frozen=True)
 class PIDState:
-    """Integral [rad s], filtered derivative [rad/s], last measurement [rad]."""
+    """The state of N controllers, arrays of shape (N,) (N = 1 for the scalar step).
 
-    integral: float
-    derivative: float
-    last_theta: float
+    Attributes
+    ----------
+    integral : ∫e [rad s]
+    derivative : the filtered de/dt [rad/s]
+    last_theta : previous measurement [rad]
+    last_ref : previous reference [rad] (NaN at reset)
+    holding : the model's holding request for ``last_ref`` [1]
+    """
+
+    integral: np.ndarray
+    derivative: np.ndarray
+    last_theta: np.ndarray
+    last_ref: np.ndarray
+    holding: np.ndarray
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class PID:
     """A designed PID controller (frozen); see the module docstring."""
 
     name: str
     model: Subject
-    kp: float
-    ki: float
-    kd: float
-    tau_d: float
-    t_track: float
-    feedforward: bool
-    actuation: Actuation
+    config: PIDConfig
 
     def reset(self, obs: Observation) -> PIDState:
-        return PIDState(0.0, 0.0, obs.theta)
+        """State before the first sample."""
+        return self.reset_batch(single(obs))
 
     def step(self, state: PIDState, obs: Observation):
-        e = obs.theta - obs.theta_ref
-        a = obs.period / (self.tau_d + obs.period)
-        d = (1 - a) * state.derivative + a * (obs.theta - state.last_theta) / obs.period
-        v_ff = holding_request(obs.theta_ref, self.model, self.actuation.frequency) if self.feedforward else 0.0
-        v = v_ff + self.kp * e + self.ki * state.integral + self.kd * d
-        v_sat = float(np.clip(v, -1.0, 1.0)) if np.isfinite(v) else 0.0
-        integral = state.integral + obs.period * (e + (v_sat - v) / (self.ki * self.t_track) if self.ki > 0 else e)
-        cmd = signed_to_command(v_sat, self.model, self.actuation)
-        return (
-            cmd,
-            PIDState(integral, d, obs.theta),
-            {
-                "u": float(v),
-                "alpha": v_sat,
-                "saturated": float(abs(v) >= 1.0),
-                "solver_ok": 1.0,
-                "solve_time_ms": 0.0,
-                "feedforward": v_ff,
-            },
-        )
+        """One sample: :meth:`step_batch` with N = 1."""
+        cmds, state, info = self.step_batch(state, single(obs))
+        return array_to_commands(cmds)[0], state, {k: float(v[0]) for k, v in info.items()}
+
+    def reset_batch(self, obs: ObservationBatch) -> PIDState:
+        """State of N controllers before the first sample."""
+        th = np.asarray(obs.theta, dtype=float)
+        z, nan = np.zeros_like(th), np.full_like(th, np.nan)
+        return PIDState(z, z, th.copy(), nan, nan)
+
+    def step_batch(self, state: PIDState, obs: ObservationBatch):
+        """One sample of N controllers: commands (N, 2, 3), next state, info of (N,) arrays."""
+        cfg = self.config
+        ts = float(obs.period)
+        th = np.asarray(obs.theta, dtype=float)
+        ref = np.asarray(obs.theta_ref, dtype=float)
+        e = th - ref
+        a = ts / (cfg.tau_d + ts)
+        d = (1 - a) * state.derivative + a * (th - state.last_theta) / ts
+        if cfg.feedforward:
+            holding = holding_requests(ref, self.model, cfg.actuation.frequency, state.last_ref, state.holding)
+            v_ff = holding
+        else:
+            holding, v_ff = state.holding, np.zeros_like(th)
+        v = v_ff + cfg.kp * e + cfg.ki * state.integral + cfg.kd * d
+        v_sat = np.where(np.isfinite(v), np.clip(v, -1.0, 1.0), 0.0)
+        if cfg.ki > 0:
+            integral = state.integral + ts * (e + (v_sat - v) / (cfg.ki * cfg.t_track))
+        else:
+            integral = state.integral + ts * e
+        info = {
+            "u": v,
+            "alpha": v_sat,
+            "saturated": (np.abs(v) >= 1.0).astype(float),
+            "solver_ok": np.ones_like(th),
+            "solve_time_ms": np.zeros_like(th),
+            "feedforward": v_ff,
+        }
+        cmds = signed_to_array(v_sat, self.model, cfg.actuation)
+        return cmds, PIDState(integral, d, th.copy(), ref.copy(), holding), info
 
 
-def design(
-    model: Subject,
-    kp: float = 0.1,
-    ki: float = 0.3,
-    kd: float = 0.05,
-    tau_d: float = 0.03,
-    t_track: float = 0.2,
-    feedforward: bool = True,
-    actuation: Actuation = Actuation(),
-) -> PID:
-    """A PID on the controller's ``model``; gains in recruitment per rad, rad s, rad/s."""
-    return PID("pid", model, kp, ki, kd, tau_d, t_track, feedforward, actuation)
+def design(model: Subject, **options) -> PID:
+    """A PID on the controller's ``model``; ``options`` are the fields of :class:`PIDConfig`."""
+    return PID("pid", model, config_from_options("pid", PIDConfig, options))
