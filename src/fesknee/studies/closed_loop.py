@@ -15,7 +15,7 @@ import numpy as np
 
 from ..control.registry import make_controller
 from ..model.params import Subject
-from ..simulation.metrics import tracking_metrics
+from ..simulation.metrics import muscle_metrics, tracking_metrics
 from .open_loop import StudyOutput
 from .scenarios import Scenario
 from .simulate import simulate_closed_loop
@@ -55,14 +55,14 @@ def run_closed_loop(
     th0 = scenario.theta0_deg if theta0_deg is None else theta0_deg
     T = duration or scenario.duration
 
-    def once(p: Subject):
+    def once(p: Subject, torque=scenario.torque):
         run = simulate_closed_loop(
             p,
             ctrl,
             lambda t: float(np.radians(scenario.reference_deg(t))),
             T,
             theta0=float(np.radians(th0)),
-            torque=scenario.torque,
+            torque=torque,
             noise_deg=noise_deg,
             seed=seed,
             **simulate_options,
@@ -86,6 +86,8 @@ def run_closed_loop(
             if k != "nominal"
         ]
     metrics["perturbation_input_deviation"] = input_deviation(main_run, scenario)
+    quiet = once(plant, torque=None)[0] if scenario.perturbations else None  # the same controller, unperturbed
+    metrics["muscle"] = muscle_metrics(main_run, plant, quiet)
     if faults:
         from .fault_matrix import fault_report
 
