@@ -1,4 +1,4 @@
-"""Closed-loop simulator, protocol, envelope counting, metrics and the HOSM / PID claims."""
+"""Closed-loop simulator, protocol, envelope counting, metrics and the PID claims (HOSM: test_hosm.py)."""
 
 from __future__ import annotations
 
@@ -23,11 +23,6 @@ HEALTHY = load_subject("healthy")
 
 def _run(name, scenario, plant=HEALTHY, model=None, **kw):
     return run_closed_loop(load_scenario(scenario), plant, controller=name, model=model, **kw)
-
-
-@pytest.fixture(scope="module")
-def hosm_steps():
-    return _run("hosm", "hosm-steps")
 
 
 def test_every_controller_follows_the_protocol():
@@ -99,46 +94,6 @@ def test_determinism_and_reset(name):
     obs = Observation(0.0, np.pi / 2, np.radians(45))
     s0 = ctrl.reset(obs)
     assert ctrl.step(s0, obs)[0] == ctrl.step(ctrl.reset(obs), obs)[0]
-
-
-def test_hosm_sliding_variable_reaches_zero_after_each_step(hosm_steps):
-    """Chapter: s converges in finite time, about 1 s after each step (10 % band of its peak)."""
-    times = hosm_steps.metrics["sliding_time_s"]
-    assert len(times) == 4
-    assert all(t is not None and t <= 1.5 for t in times), times
-    r = hosm_steps.result
-    s = r.extra["s"]
-    for t_step in (1.0, 4.0, 6.0):
-        peak = np.max(np.abs(s[(r.time >= t_step) & (r.time < t_step + 1.0)]))
-        later = (r.time >= t_step + 1.5) & (r.time < t_step + 2.0)
-        assert np.sqrt(np.mean(s[later] ** 2)) < 0.1 * peak
-
-
-def test_hosm_settles_within_1_5_s_of_each_step(hosm_steps):
-    settling = hosm_steps.metrics["settling_time_s"]
-    assert len(settling) == 4
-    assert all(t is not None and t <= 1.5 for t in settling), settling
-
-
-def test_hosm_never_stimulates_both_muscles(hosm_steps):
-    assert hosm_steps.metrics["co_activation_samples"] == 0
-    r = hosm_steps.result
-    assert not np.any((r.stim[:, 0, 0] > 0) & (r.stim[:, 1, 0] > 0))
-
-
-def test_hosm_uses_hamstrings_for_flexion_and_quadriceps_for_extension(hosm_steps):
-    r = hosm_steps.result
-    flex = (r.time > 2.0) & (r.time < 4.0)
-    ext = (r.time > 7.0) & (r.time < 9.0)
-    assert r.alpha[flex, 1].mean() > r.alpha[flex, 0].mean()
-    assert r.alpha[ext, 0].mean() > r.alpha[ext, 1].mean()
-
-
-def test_hosm_chapter_does_not_converge_on_our_model():
-    """Documented disagreement: the chapter's gains and current mapping give a limit cycle."""
-    out = _run("hosm-chapter", "hosm-steps")
-    assert out.metrics["rmse_deg"] > 20
-    assert any(t is None for t in out.metrics["settling_time_s"])
 
 
 def test_pid_settles_extension_45():
