@@ -240,6 +240,14 @@ class SuperTwistingHOSM:
     config: HOSMConfig
     gains: HOSMGains
 
+    def __post_init__(self):
+        # constants of the model, computed once (data of the design, not state)
+        m, f = self.model, self.config.actuation.frequency
+        object.__setattr__(self, "_params", unpack(param_vector(m)))
+        object.__setattr__(self, "_lags", tuple(fused_input(mu, f) for mu in (m.quadriceps, m.hamstrings)))
+        stops = (m.passive.extension_stop_deg - 20, m.passive.flexion_stop_deg + 20)
+        object.__setattr__(self, "_range", tuple(math.radians(d) for d in stops))
+
     def reset(self, obs: Observation) -> HOSMState:
         """State before the first sample: the observer at the measured angle and at rest, muscles relaxed."""
         return self.reset_batch(single(obs))
@@ -261,7 +269,6 @@ class SuperTwistingHOSM:
     def step_batch(self, state: HOSMState, obs: ObservationBatch):
         """One sample of N controllers: commands (N, 2, 3), next state, info of (N,) arrays."""
         cfg, g, m = self.config, self.gains, self.model
-        P = unpack(param_vector(m))
         ts = float(obs.period)
         th = np.asarray(obs.theta, dtype=float)
         measured = np.isfinite(th)
@@ -269,7 +276,7 @@ class SuperTwistingHOSM:
             measured &= np.isfinite(np.asarray(obs.sample_time, dtype=float))
         ref = np.asarray(obs.theta_ref, dtype=float)
         active = measured & np.isfinite(ref)
-        lo, hi = (math.radians(d) for d in (m.passive.extension_stop_deg - 20, m.passive.flexion_stop_deg + 20))
+        lo, hi = self._range
         th = np.clip(np.where(measured, th, state.z0), lo, hi)  # no sample: the prediction; beyond the stops: there
         ref = np.where(active, ref, th)
         rr = np.where(active, np.asarray(obs.theta_ref_rate, dtype=float), 0.0)
@@ -282,17 +289,17 @@ class SuperTwistingHOSM:
         z2 = np.clip(state.z2 - ts * l0 * g.L * e0 / ae, -g.disturbance_limit, g.disturbance_limit)
 
         # the model at the measured angle and the estimated rate (passive torque and its derivatives)
-        inertia, zero = m.segment.inertia, np.zeros_like(th)
-        tau_p = knee_torques(th, z1, zero, zero, zero, P)
-        dtp_dth = (knee_torques(th + _H, z1, zero, zero, zero, P) - knee_torques(th - _H, z1, zero, zero, zero, P)) / (
-            2 * _H
-        )
-        dtp_dw = (knee_torques(th, z1 + _H, zero, zero, zero, P) - knee_torques(th, z1 - _H, zero, zero, zero, P)) / (
-            2 * _H
-        )
+        # the model at the measured angle and the estimated rate, with central differences (one call each)
+        inertia, n = m.segment.inertia, len(th)
+        ths = np.concatenate([th, th + _H, th - _H, th, th])
+        ws = np.concatenate([z1, z1, z1, z1 + _H, z1 - _H])
+        zero5 = np.zeros(5 * n)
+        tp = knee_torques(ths, ws, zero5, zero5, zero5, self._params).reshape(5, n)
+        tau_p, dtp_dth, dtp_dw = tp[0], (tp[1] - tp[2]) / (2 * _H), (tp[3] - tp[4]) / (2 * _H)
+        arms = hamstrings_moment_arm(ths[: 3 * n], m.geometry).reshape(3, n)
         r = quadriceps_moment_arm(th, m.geometry)
-        oh = np.maximum(hamstrings_moment_arm(th, m.geometry), _ARM_MIN)  # OH -> 0 at full extension
-        doh = (hamstrings_moment_arm(th + _H, m.geometry) - hamstrings_moment_arm(th - _H, m.geometry)) / (2 * _H)
+        oh = np.maximum(arms[0], _ARM_MIN)  # OH -> 0 at full extension
+        doh = (arms[1] - arms[2]) / (2 * _H)
         acc = (-r * state.f_q + oh * state.f_h + tau_p) / inertia + z2
 
         # sliding variables and the STA, linear inside its boundary layer ε
@@ -308,9 +315,9 @@ class SuperTwistingHOSM:
         jerk = -w - (g.lam + g.lam_sigma) * acc + g.lam * g.lam_sigma * (rr - z1)
         jerk = np.clip(jerk, -g.jerk_limit, g.jerk_limit)
         torque_rate = inertia * jerk - (dtp_dth * z1 + dtp_dw * acc)
-        (uq, gq), (uh, gh) = (fused_input(mu, cfg.actuation.frequency) for mu in (m.quadriceps, m.hamstrings))
+        (uq, gq), (uh, gh) = self._lags
         rq, rh = m.quadriceps.relaxation_rate, m.hamstrings.relaxation_rate
-        flq, flh = force_length_factors(th, P)
+        flq, flh = force_length_factors(th, self._params)
         fq_max = np.maximum(gq * m.quadriceps.max_force * flq, 1e-9 * m.quadriceps.max_force)
         fh_max = np.maximum(gh * m.hamstrings.max_force * flh, 1e-9 * m.hamstrings.max_force)
         dfq = -(torque_rate + oh * rh * state.f_h - doh * z1 * state.f_h) / r  # hamstrings relaxing
