@@ -10,13 +10,18 @@ from .feedforward import holding_request
 
 
 def single(obs: Observation) -> ObservationBatch:
-    """``obs`` as a batch of one plant (the scalar step is the batched step with N = 1)."""
+    """``obs`` as a batch of one plant (the scalar step is the batched step with N = 1).
+
+    A :class:`~fesknee.control.base.Measurement` keeps its time stamp (None, a dropout, becomes NaN).
+    """
+    stamp = getattr(obs, "sample_time", 0.0)
     return ObservationBatch(
         obs.t,
         np.array([obs.theta], dtype=float),
         np.array([obs.theta_ref], dtype=float),
         np.array([obs.theta_ref_rate], dtype=float),
         obs.period,
+        None if not hasattr(obs, "sample_time") else np.array([np.nan if stamp is None else stamp], dtype=float),
     )
 
 

@@ -36,9 +36,9 @@ import numpy as np
 from ..model.params import Subject
 from ..model.stimulation import recruitment
 from ._batch import holding_requests, single
-from ._options import check_range, config_from_options
 from .actuation import Actuation, signed_to_array
 from .base import Observation, ObservationBatch, array_to_commands
+from .config import check_range, config_from_options
 
 __all__ = ["PCLConfig", "ChapterConfig", "PrescribedConvergenceHOSM", "PCLState", "design_pcl", "design_chapter"]
 

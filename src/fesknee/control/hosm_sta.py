@@ -40,9 +40,9 @@ from ..model.knee import force_length_factors, knee_torques, param_vector, unpac
 from ..model.params import Subject
 from ..model.stimulation import fused_input
 from ._batch import single
-from ._options import check_range, config_from_options
 from .actuation import MIN_ALPHA, Actuation, signed_to_array
 from .base import Observation, ObservationBatch, array_to_commands
+from .config import check_range, config_from_options
 from .feedforward import holding_request
 
 __all__ = ["HOSMConfig", "HOSMGains", "HOSMState", "SuperTwistingHOSM", "design", "design_gains", "sta_gains"]

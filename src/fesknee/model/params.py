@@ -5,6 +5,15 @@ A subject file has one table per part of the model (``segment``, ``passive``,
 where each value comes from (``"segment.mass" = "Table 2"``). Units are in each
 field's description; ``fesknee subjects show NAME`` prints them.
 
+Beyond each field's range, a subject must be physically consistent -- the inertia about
+the knee at least half that of its mass at the centre of mass (I >= 0.5 m l^2, see
+:data:`INERTIA_FLOOR`), a passive rest angle between the joint stops -- and integrable
+by the simulator's fixed-step RK4 (:mod:`fesknee.model.consistency`). A refusal names
+the field and its allowed range for that subject.
+
+A bare name (``healthy``) is always a shipped subject; a user's file is given as a path
+(it contains ``/`` or ends in ``.toml``); files are read only if regular and small.
+
 Examples
 --------
 >>> from fesknee.model.params import load_subject
@@ -17,6 +26,7 @@ Examples
 
 from __future__ import annotations
 
+import os
 import tomllib
 from importlib import resources
 from pathlib import Path
@@ -24,6 +34,9 @@ from typing import Any
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic_core import InitErrorDetails, PydanticCustomError
+
+from ..files import InputFileError, read_input_file
 
 __all__ = [
     "Segment",
@@ -36,7 +49,18 @@ __all__ = [
     "list_subjects",
     "subject_path",
     "PARAM_NAMES",
+    "INERTIA_FLOOR",
+    "resolve_data_file",
+    "register_physics_check",
+    "refuse",
 ]
+
+INERTIA_FLOOR = 0.5
+"""Smallest accepted I / (m l^2). A rigid shank and foot has I = m (l^2 + k^2) >= m l^2 about the knee.
+The chapter's own values sit below that bound: Table 2 gives I = 0.91 m l^2 for each of its subjects (I,
+m and l come from separate regressions), and its Fig. 14 mismatch cases go down to 0.62 m l^2; a
++-25 % sweep of m, l and I, to 0.35. fesknee refuses an inertia under half the bound -- a unit slip or a
+typo, not a shank -- and accepts the chapter's studies (the +-25 % sweep loses 3.5 % of its draws)."""
 
 
 class ParameterError(ValueError):
@@ -121,6 +145,11 @@ class Geometry(_Frozen):
                 f"quad_insertion ({self.quad_insertion}) must be greater than pulley_radius "
                 f"({self.pulley_radius}): Eq. 1 takes sqrt(L_iq^2 - r^2)"
             )
+        if self.thigh_length <= self.ham_insertion:
+            raise ValueError(
+                f"thigh_length ({self.thigh_length}) must be greater than ham_insertion ({self.ham_insertion}): "
+                "Eq. 2's hamstrings length L_0 + L_ii cos(theta) must stay positive up to 180 deg"
+            )
         return self
 
 
@@ -188,6 +217,23 @@ class Subject(_Frozen):
                 raise ValueError(f"sources key '{key}' names no parameter (use 'table.field')")
         return self
 
+    @model_validator(mode="after")
+    def _physically_consistent(self) -> Subject:
+        seg = self.segment
+        floor = INERTIA_FLOOR * seg.mass * seg.com_distance**2
+        if seg.inertia < floor:
+            refuse(
+                ("segment", "inertia"),
+                seg.inertia,
+                f"{seg.inertia:g} kg m^2 is less than the inertia of the mass at the centre of mass "
+                f"(m l^2 = {seg.mass:g} x {seg.com_distance:g}^2 = {seg.mass * seg.com_distance**2:.4g} kg m^2): "
+                f"no rigid shank has that (allowed for this mass and com_distance: "
+                f"{floor:.4g} <= inertia <= 5 kg m^2, i.e. at least {INERTIA_FLOOR:g} m l^2)",
+            )
+        for check in _PHYSICS_CHECKS:  # fesknee.model.consistency: rest angle, integrability
+            check(self)
+        return self
+
     def vector(self) -> np.ndarray:
         """Parameters as one flat vector, in the order of :data:`PARAM_NAMES`."""
         return np.array([getattr(getattr(self, p), f) for p, f in _split(PARAM_NAMES)], dtype=float)
@@ -222,7 +268,7 @@ _PARTS = ("segment", "passive", "geometry", "quadriceps", "hamstrings")
 
 PARAM_NAMES: tuple[str, ...] = tuple(
     f"{part}.{field}"
-    for part, cls in zip(_PARTS, (Segment, Passive, Geometry, Muscle, Muscle))
+    for part, cls in zip(_PARTS, (Segment, Passive, Geometry, Muscle, Muscle), strict=True)
     for field in cls.model_fields
 )
 """Names of the flat parameter vector, ``'table.field'``."""
@@ -238,6 +284,9 @@ ALIASES = {
 }
 
 
+_MODELS: dict[str, type[BaseModel]] = dict(zip(_PARTS, (Segment, Passive, Geometry, Muscle, Muscle), strict=True))
+
+
 def _split(names):
     return [n.split(".") for n in names]
 
@@ -250,6 +299,29 @@ def _resolve(key: str) -> tuple[str, str]:
         )
     part, field = full.split(".")
     return part, field
+
+
+_CUSTOM_ERRORS = ("inconsistent_subject",)
+
+
+def refuse(loc: tuple, value, message: str):
+    """Raise a validation error located at ``loc`` (so the message names the field, ``message`` says why
+    and gives the allowed range; the schema's static range is not appended)."""
+    raise ValidationError.from_exception_data(
+        "Subject",
+        [InitErrorDetails(type=PydanticCustomError("inconsistent_subject", message), loc=loc, input=value)],
+    )
+
+
+_PHYSICS_CHECKS: list = []
+
+
+def register_physics_check(check) -> None:
+    """Add ``check(subject)`` to what validates every :class:`Subject`; it raises a located error
+    (:func:`refuse`) when the subject is not physics. :mod:`fesknee.model.consistency` registers the
+    checks that need the model itself (this module sits below the model and cannot import it)."""
+    if check not in _PHYSICS_CHECKS:
+        _PHYSICS_CHECKS.append(check)
 
 
 def _allowed(model: type[BaseModel], loc: tuple) -> str:
@@ -295,7 +367,7 @@ def validation_message(path: str | Path, model: type[BaseModel], err: Validation
             msg = "unknown field"
         else:
             msg = e["msg"]
-        allowed = _allowed(model, loc)
+        allowed = _allowed(model, loc) if kind not in _CUSTOM_ERRORS else ""
         lines.append(f"{path}: field '{field}': {msg}" + (f" ({allowed})" if allowed else ""))
     return "\n".join(lines)
 
@@ -303,10 +375,11 @@ def validation_message(path: str | Path, model: type[BaseModel], err: Validation
 def load_toml_model(path: str | Path, model: type[BaseModel]) -> Any:
     """Load and validate a TOML file against ``model``; raise :class:`ParameterError`."""
     path = Path(path)
+    what = "subject" if model is Subject else "scenario" if model.__name__ == "Scenario" else "parameter"
     try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ParameterError(f"{path}: no such file") from None
+        data = tomllib.loads(read_input_file(path, what=what).decode("utf-8"))
+    except InputFileError as exc:
+        raise ParameterError(str(exc)) from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ParameterError(f"{path}: not valid TOML: {exc}") from None
     try:
@@ -328,14 +401,41 @@ def list_subjects() -> list[str]:
     return sorted(p.name[:-5] for p in _subjects_dir().iterdir() if p.name.endswith(".toml"))
 
 
-def subject_path(name_or_file: str | Path) -> Path:
-    """Path of a shipped subject by name, or the given file."""
-    p = Path(name_or_file)
-    if p.suffix == ".toml" or p.exists():
+def resolve_data_file(name_or_file: str | Path, shipped: list[str], folder, what: str) -> Path:
+    """The file a ``--subject``/``--scenario`` argument names.
+
+    A :class:`~pathlib.Path`, or text containing ``/`` or ending in ``.toml``, is a user's file.
+    Other text is the name of a shipped file -- whatever exists in the working directory -- and
+    an unknown name is refused, saying when a file of that name exists (give it as a path).
+    """
+    if isinstance(name_or_file, Path):
+        return name_or_file
+    text = str(name_or_file)
+    if "/" in text or os.sep in text or text.lower().endswith(".toml"):
+        p = Path(text)
+        if not p.exists() and p.name.lower().endswith(".toml") and p.name[:-5] in shipped and "/" not in text:
+            raise ParameterError(f"{text}: no such file (the shipped {what} is named '{p.name[:-5]}', without .toml)")
         return p
-    if str(name_or_file) in list_subjects():
-        return Path(str(_subjects_dir() / f"{name_or_file}.toml"))
-    raise ParameterError(f"unknown subject '{name_or_file}': use one of {', '.join(list_subjects())} or a .toml file")
+    if text in shipped:
+        return Path(str(folder / f"{text}.toml"))
+    hint = ""
+    if os.path.lexists(text):
+        hint = f"; '{text}' in the working directory is not read by its bare name: give it as a path, ./{text}"
+    raise ParameterError(
+        f"unknown {what} '{text}': use one of {', '.join(shipped)}, or a file given as a path "
+        f"(containing '/' or ending in .toml){hint}"
+    )
+
+
+def subject_path(name_or_file: str | Path) -> Path:
+    """Path of a shipped subject by name, or of a user's file given as a path (see :func:`resolve_data_file`).
+
+    >>> subject_path("healthy").name
+    'healthy.toml'
+    >>> str(subject_path("./healthy"))
+    'healthy'
+    """
+    return resolve_data_file(name_or_file, list_subjects(), _subjects_dir(), "subject")
 
 
 def load_subject(name_or_file: str | Path) -> Subject:
