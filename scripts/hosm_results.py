@@ -19,7 +19,7 @@ import math
 import numpy as np
 
 from fesknee.control.registry import make_controller
-from fesknee.model.params import load_subject
+from fesknee.model.params import ParameterError, load_subject
 from fesknee.simulation.metrics import (
     antagonist_switches_per_s,
     chattering,
@@ -146,10 +146,14 @@ def corners_table():
     for subj in SUBJECTS:
         model = load_subject(subj)
         for name in ("hosm", "hosm-pcl"):
-            ok, st_, sse, ov, cc = 0, [], [], [], []
+            ok, valid, st_, sse, ov, cc = 0, 0, [], [], [], []
             for corner in np.ndindex(2, 2, 2, 2):
                 f = {p: (0.75, 1.25)[c] for p, c in zip(PARAMS, corner, strict=True)}
-                plant = model.with_scaled(f)
+                try:
+                    plant = model.with_scaled(f)
+                except ParameterError:  # no rigid shank (I < 0.5 m l^2)
+                    continue
+                valid += 1
                 out = run_closed_loop(load_scenario("mpc-steps"), plant, controller=name, model=model)
                 m = out.metrics
                 settled = all(t is not None for t in m["settling_time_s"])
@@ -158,7 +162,10 @@ def corners_table():
                 sse.append(m["steady_state_error_deg"])
                 ov.append(m["overshoot_deg"])
                 cc.append(m["muscle"]["co_contraction_time_s"])
-            print(f"| {subj} | {name} | {ok} | {max(st_):.2f} | {max(sse):.2f} | {max(ov):.2f} | {max(cc):.2f} |")
+            print(
+                f"| {subj} | {name} | {ok} of {valid} | {max(st_):.2f} | {max(sse):.2f} | {max(ov):.2f} | "
+                f"{max(cc):.2f} |"
+            )
 
 
 def noise_table():

@@ -18,7 +18,7 @@ from hypothesis import strategies as st
 from fesknee.control.base import Observation, ObservationBatch
 from fesknee.control.hosm_sta import HOSMConfig, design, design_gains, motion_bounds, sta_gains
 from fesknee.control.registry import make_controller
-from fesknee.model.params import load_subject
+from fesknee.model.params import ParameterError, load_subject
 from fesknee.simulation.metrics import (
     antagonist_switches_per_s,
     chattering,
@@ -29,7 +29,7 @@ from fesknee.studies.scenarios import load_scenario
 
 HEALTHY = load_subject("healthy")
 SUBJECTS = ("healthy", "paraplegic1", "paraplegic2")
-HEAVY = {"m": 1.25, "com": 1.25, "I": 0.75, "F_v": 0.75}
+HEAVY = {"m": 1.25, "com": 1.25, "I": 1.25, "F_v": 0.75}  # (I x 0.75 would be no rigid shank: I < 0.5 m l^2)
 LIGHT = {"m": 0.75, "com": 0.75, "I": 1.25, "F_v": 1.25}
 
 
@@ -281,7 +281,9 @@ def test_the_observer_estimates_the_rate_and_the_mismatch_torque():
 # ------------------------------------------------------------------------------------ robustness
 
 
-@pytest.mark.parametrize("factors", [HEAVY, LIGHT, {**HEAVY, "I": 1.25}, {**LIGHT, "I": 0.75}])
+@pytest.mark.parametrize(
+    "factors", [HEAVY, LIGHT, {**LIGHT, "I": 0.75, "F_v": 0.75}, {"m": 1.25, "com": 0.75, "I": 0.75, "F_v": 1.25}]
+)
 def test_corners_of_the_25_percent_box_succeed(factors):
     """The sweep's success rule (every step settled within 2 deg, steady-state error < 1 deg)."""
     out = _run("hosm", "mpc-steps", HEALTHY.with_scaled(factors), model=HEALTHY)
@@ -305,7 +307,10 @@ def test_the_prescribed_convergence_variant_keeps_its_offset_on_a_heavy_plant():
 )
 def test_any_plant_within_25_percent_succeeds(subject, f, scenario):
     model = load_subject(subject)
-    plant = model.with_scaled(dict(zip(("m", "com", "I", "F_v"), f, strict=True)))
+    try:
+        plant = model.with_scaled(dict(zip(("m", "com", "I", "F_v"), f, strict=True)))
+    except ParameterError:  # no rigid shank: not a plant
+        return
     out = _run("hosm", scenario, plant, model=model)
     m = out.metrics
     assert all(t is not None for t in m["settling_time_s"]) and m["steady_state_error_deg"] < 1.0
@@ -315,10 +320,17 @@ def test_any_plant_within_25_percent_succeeds(subject, f, scenario):
 @pytest.mark.parametrize("subject", SUBJECTS)
 def test_every_corner_of_the_25_percent_box_succeeds_on_every_subject(subject):
     model = load_subject(subject)
+    valid = 0
     for corner in np.ndindex(2, 2, 2, 2):
         f = {p: (0.75, 1.25)[c] for p, c in zip(("m", "com", "I", "F_v"), corner, strict=True)}
-        m = _run("hosm", "mpc-steps", model.with_scaled(f), model=model).metrics
+        try:
+            plant = model.with_scaled(f)
+        except ParameterError:  # no rigid shank (I < 0.5 m l^2): the sweep counts it as invalid_plant
+            continue
+        valid += 1
+        m = _run("hosm", "mpc-steps", plant, model=model).metrics
         assert all(t is not None for t in m["settling_time_s"]) and m["steady_state_error_deg"] < 1.0, f
+    assert valid >= 14
 
 
 # ------------------------------------------------------------------------------------ the older variants
