@@ -159,6 +159,20 @@ def test_a_missing_sample_or_reference_stimulates_nothing_and_the_controller_rec
     assert cmd[0].on and info["u"] > 0
 
 
+def test_a_reset_without_a_sample_waits_for_the_first_one():
+    c = design(HEALTHY)
+    state = c.reset(Observation(0.0, math.nan, math.radians(45)))
+    for k in range(3):
+        cmd, state, info = c.step(state, Observation(0.01 * k, math.nan, math.radians(45)))
+        assert not cmd[0].on and not cmd[1].on and info["u"] == 0.0
+    fresh = c.reset(Observation(0.03, math.pi / 2, math.radians(45)))
+    for k in range(3, 30):  # from the first sample on, as if it had been reset there
+        obs = Observation(0.01 * k, math.pi / 2 - 0.002 * (k - 3), math.radians(45))
+        cmd, state, info = c.step(state, obs)
+        ref_cmd, fresh, ref_info = c.step(fresh, obs)
+        assert cmd == ref_cmd and info["u"] == pytest.approx(ref_info["u"], abs=1e-12)
+
+
 def test_batched_step_with_different_references_and_a_missing_sample_equals_scalar_steps():
     c = design(HEALTHY)
     refs = np.radians([45.0, 130.0, 60.0, 90.0])

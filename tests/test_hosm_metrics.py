@@ -111,7 +111,9 @@ def test_no_chattering_is_not_applicable_rather_than_a_number():
     slow = 0.2 + 0.05 * np.sin(2 * np.pi * 0.5 * np.arange(0, 4.0, TS))  # a movement, not chattering
     c = chattering(_run(slow))
     assert c["alpha_total_variation_per_s"] > 0
-    assert c["alpha_dominant_frequency_hz"] is None or c["alpha_oscillation_amplitude"] < 2e-3
+    assert c["alpha_dominant_frequency_hz"] is None and c["alpha_oscillation_amplitude"] is None
+    tiny = 0.2 + 2e-4 * np.sin(2 * np.pi * 7.0 * np.arange(0, 4.0, TS))  # below a stimulator's resolution
+    assert chattering(_run(tiny))["alpha_dominant_frequency_hz"] is None
     assert chattering(_run(np.full(300, 0.1)), window=(0.0, 0.2))["alpha_dominant_frequency_hz"] is None
 
 

@@ -13,8 +13,9 @@ inverting the force lag of the model (Eq. 29's force equation at the stimulation
 a recruitment. k1, k2 and the observer's L come from Levant's sufficient conditions with bounds
 computed from the declared ``uncertainty`` (:func:`design_gains`). Near zero, sign() becomes
 linear inside boundary layers sized by the 10 ms sampling. One muscle at a time: the antagonist
-is selected only once the agonist is released and its model force is below
-``co_contraction_fraction`` F0, and only for a request above ``switch_alpha`` (hysteresis).
+is selected only once the agonist is released, its model force is below ``co_contraction_fraction``
+F0 and it was selected ``dwell_time_constants`` relaxation times ago, and only for a request above
+``switch_alpha`` (hysteresis).
 Derivation, gain conditions and measurements: ``docs/control-hosm.md``.
 
 Examples
@@ -264,7 +265,7 @@ class SuperTwistingHOSM:
         refs = np.asarray(obs.theta_ref, dtype=float)
         sides = {r: _holding_side(r, self.model, self.config.actuation.frequency) for r in np.unique(refs)}
         side = np.array([sides.get(r, 1.0) for r in refs], dtype=float)
-        return HOSMState(np.where(np.isfinite(th), th, 0.0), zero, zero, zero, zero, zero, side, zero, zero - np.inf)
+        return HOSMState(th.copy(), zero, zero, zero, zero, zero, side, zero, zero - np.inf)  # z0 NaN: no sample yet
 
     def step_batch(self, state: HOSMState, obs: ObservationBatch):
         """One sample of N controllers: commands (N, 2, 3), next state, info of (N,) arrays."""
@@ -277,19 +278,19 @@ class SuperTwistingHOSM:
         ref = np.asarray(obs.theta_ref, dtype=float)
         active = measured & np.isfinite(ref)
         lo, hi = self._range
-        th = np.clip(np.where(measured, th, state.z0), lo, hi)  # no sample: the prediction; beyond the stops: there
+        z0_prior = np.where(np.isfinite(state.z0), state.z0, th)  # reset without a sample: start at the first one
+        th = np.clip(np.where(measured, th, z0_prior), lo, hi)  # no sample: the prediction; beyond the stops: there
         ref = np.where(active, ref, th)
         rr = np.where(active, np.asarray(obs.theta_ref_rate, dtype=float), 0.0)
 
         # observer: Levant's second-order differentiator with the model as known input, linear in its layer
         l2, l1, l0 = OBSERVER_GAINS
-        e0 = np.where(measured, state.z0 - th, 0.0)
+        e0 = np.where(measured, z0_prior - th, 0.0)
         ae = np.maximum(np.abs(e0), max(OBSERVER_LAYER * g.L * ts**3, g.noise_layer))
         z1 = np.clip(state.z1 - ts * l1 * g.L ** (2 / 3) * e0 / ae ** (2 / 3), -_OMEGA_MAX, _OMEGA_MAX)
         z2 = np.clip(state.z2 - ts * l0 * g.L * e0 / ae, -g.disturbance_limit, g.disturbance_limit)
 
-        # the model at the measured angle and the estimated rate (passive torque and its derivatives)
-        # the model at the measured angle and the estimated rate, with central differences (one call each)
+        # the model at the measured angle and the estimated rate; central differences, one call each
         inertia, n = m.segment.inertia, len(th)
         ths = np.concatenate([th, th + _H, th - _H, th, th])
         ws = np.concatenate([z1, z1, z1, z1 + _H, z1 - _H])
@@ -357,9 +358,11 @@ class SuperTwistingHOSM:
         f_h = fh_ss + (state.f_h - fh_ss) * np.exp(-kh * ts)
         applied = -r * kq * (fq_ss - state.f_q) + oh * kh * (fh_ss - state.f_h) + doh * z1 * state.f_h
         j_model = (applied + dtp_dth * z1 + dtp_dw * acc) / inertia
-        z0 = state.z0 - ts * l2 * g.L ** (1 / 3) * e0 / ae ** (1 / 3)
+        z0 = z0_prior - ts * l2 * g.L ** (1 / 3) * e0 / ae ** (1 / 3)
         z0n = z0 + ts * z1 + ts**2 / 2 * acc + ts**3 / 6 * j_model
         z1n = np.clip(z1 + ts * acc + ts**2 / 2 * j_model, -_OMEGA_MAX, _OMEGA_MAX)
+        started = np.isfinite(z0n) & np.isfinite(z1n)  # False until a first sample arrived after a reset
+        z0n, z1n, z2 = np.where(started, z0n, np.nan), np.where(started, z1n, 0.0), np.where(started, z2, 0.0)
 
         info = {
             "s": s,
