@@ -139,7 +139,7 @@ def sensitivity_table():
 
 def corners_table():
     print(
-        "| subject | controller | corners succeeded (of 16) | worst settling [s] | worst sse [deg] | "
+        "| subject | controller | corners succeeded (of the valid ones) | worst settling [s] | worst sse [deg] | "
         "worst overshoot [deg] | co-contraction time, worst [s] |"
     )
     print("|---|---|---|---|---|---|---|")
