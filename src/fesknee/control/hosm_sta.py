@@ -46,7 +46,16 @@ from .base import Observation, ObservationBatch, array_to_commands
 from .config import check_range, config_from_options
 from .feedforward import holding_request
 
-__all__ = ["HOSMConfig", "HOSMGains", "HOSMState", "SuperTwistingHOSM", "design", "design_gains", "sta_gains"]
+__all__ = [
+    "HOSMConfig",
+    "HOSMGains",
+    "HOSMState",
+    "SuperTwistingHOSM",
+    "design",
+    "design_gains",
+    "motion_bounds",
+    "sta_gains",
+]
 
 OBSERVER_GAINS = (2.0, 2.12, 1.1)
 """Levant's second-order differentiator, non-recursive form (λ2, λ1, λ0) = (2, 1.5 √2, 1.1)."""
