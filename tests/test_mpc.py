@@ -16,6 +16,7 @@ from hypothesis import strategies as st
 from fesknee.control.base import Observation
 from fesknee.control.mpc import MPCState, design
 from fesknee.control.registry import make_controller
+from fesknee.model.stimulation import pulse_width_for
 from fesknee.simulation.metrics import tracking_metrics
 from fesknee.studies.scenarios import load_scenario
 from fesknee.studies.simulate import simulate_closed_loop
@@ -56,12 +57,13 @@ def test_every_qp_solved_and_its_raw_first_move_within_the_input_bounds(steps_ru
     assert np.allclose(a[on], u[on], atol=TOL)
 
 
-def test_pulse_width_at_fixed_current(steps_run):
+def test_pulse_width_at_fixed_current(steps_run, healthy):
     q = steps_run.result.stim[:, 0, :]
     on = q[:, 0] > 0
     assert on.any()
     assert np.all(q[on, 0] == 60.0) and np.all(q[on, 2] == 40.0)
-    assert np.all((q[on, 1] >= 100.0) & (q[on, 1] <= 500.0))
+    pw_threshold = pulse_width_for(0.0, 60.0, healthy.quadriceps)  # the recruitment threshold at 60 mA
+    assert np.all((q[on, 1] >= pw_threshold) & (q[on, 1] <= 500.0))
 
 
 def test_angle_within_output_constraint_once_extension_started(steps_run):
@@ -70,9 +72,12 @@ def test_angle_within_output_constraint_once_extension_started(steps_run):
     assert np.all((th[after] >= 0.0) & (th[after] <= 90.0))
 
 
-def test_tracking_of_mpc_steps_as_before_the_condensed_qp(steps_run):
-    """Fig. 12. The OSQP sparse-QP MPC gave RMSE 5.593 deg and settling 0.69 s, 0.50 s here (same weights)."""
-    m = tracking_metrics(steps_run)
+def test_tracking_of_mpc_steps_as_before_the_condensed_qp():
+    """Fig. 12. The OSQP sparse-QP MPC gave RMSE 5.593 deg and settling 0.69 s, 0.50 s here (same weights),
+    on fesknee 0.1's muscle (``healthy-v0``; the calibrated muscle gives 0.77 s, 0.51 s: docs/model.md 11)."""
+    from fesknee.model.params import load_subject
+
+    m = tracking_metrics(run_scenario("mpc-steps", load_subject("healthy-v0")))
     assert len(m["settling_time_s"]) == 2
     assert all(s is not None and s <= 2.0 for s in m["settling_time_s"]), m["settling_time_s"]
     assert m["settling_time_s"] == pytest.approx([0.69, 0.50], abs=0.03)

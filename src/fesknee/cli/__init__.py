@@ -56,6 +56,7 @@ from . import (  # noqa: E402
     emulate,  # noqa: F401
     export,  # noqa: F401
     identify,  # noqa: F401
+    physiology,  # noqa: F401
     robustness,  # noqa: F401
     run,  # noqa: F401
 )
