@@ -16,9 +16,18 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from fesknee.control.base import Observation, ObservationBatch
-from fesknee.control.hosm_sta import HOSMConfig, design, design_gains, motion_bounds, sta_gains
+from fesknee.control.hosm_sta import (
+    LAM_MAX,
+    HOSMConfig,
+    design,
+    design_gains,
+    motion_bounds,
+    release_time,
+    sta_gains,
+)
 from fesknee.control.registry import make_controller
 from fesknee.model.params import ParameterError, load_subject
+from fesknee.model.stimulation import current_for, fused_input
 from fesknee.simulation.metrics import (
     antagonist_switches_per_s,
     chattering,
@@ -101,18 +110,33 @@ def test_gains_grow_with_the_declared_uncertainty():
 
 
 def test_sliding_rates_follow_the_models_force_lag():
-    """λ comes from the model's muscle, not a constant: a muscle twice as fast gives twice λ."""
-    fast = HEALTHY.replace(
-        **{
-            f"{m}.{f}": getattr(getattr(HEALTHY, m), f) * 2
-            for m in ("quadriceps", "hamstrings")
-            for f in ("contraction_rate", "relaxation_rate")
-        }
-    )
-    slow_g, fast_g = design(HEALTHY).gains, design(fast).gains
-    assert slow_g.force_lag_rate == pytest.approx(17.0)
-    assert fast_g.lam == pytest.approx(2 * slow_g.lam)
+    """λ comes from the model's muscle, not a constant: a muscle half as fast gives half λ; a much faster
+    one is held at the sampling's limit LAM_MAX."""
+
+    def scaled(k):
+        return HEALTHY.replace(
+            **{
+                f"{m}.{f}": getattr(getattr(HEALTHY, m), f) * k
+                for m in ("quadriceps", "hamstrings")
+                for f in ("contraction_rate", "relaxation_rate")
+            }
+        )
+
+    base, slow, fast = design(HEALTHY).gains, design(scaled(0.5)).gains, design(scaled(3.0)).gains
+    assert base.force_lag_rate == pytest.approx(fused_input(HEALTHY.quadriceps, 40.0)[0])
+    assert base.lam == pytest.approx(base.force_lag_rate / 3) and base.lam_sigma == base.lam
+    assert slow.lam == pytest.approx(base.lam / 2)
+    assert fast.lam == LAM_MAX
     assert design(HEALTHY, lam=4.0).gains.lam == 4.0 and design(HEALTHY, lam=4.0).gains.lam_sigma == 4.0
+
+
+def test_the_dwell_follows_the_models_release():
+    """The release time is the model's: 3 / relaxation_rate for fesknee 0.1's box, the activation's decay now."""
+    v0 = load_subject("healthy-v0").quadriceps
+    assert release_time(v0, 40.0) == pytest.approx(3.0 / v0.relaxation_rate, rel=0.05)
+    q = HEALTHY.quadriceps
+    assert release_time(q, 40.0) > 5.0 / q.relaxation_rate  # the activation outlasts the pulse: not 1/u_r
+    assert design(HEALTHY).gains.release_time == (release_time(q, 40.0), release_time(HEALTHY.hamstrings, 40.0))
 
 
 @pytest.mark.parametrize(
@@ -208,7 +232,7 @@ def test_the_controller_itself_never_commands_both_muscles_nor_leaves_the_recrui
         assert -1.0 <= info["alpha"] <= 1.0 and all(math.isfinite(v) for v in info.values())
         for stim, muscle in zip(cmd, (s.quadriceps, s.hamstrings), strict=True):
             if stim.on:  # the current never asks for more than full recruitment
-                assert stim.current * stim.pulse_width * 1e-3 <= muscle.saturation_charge + 1e-9
+                assert stim.current <= current_for(1.0, stim.pulse_width, muscle) + 1e-9
 
 
 # ------------------------------------------------------------------------------------ closed loop, nominal
@@ -365,12 +389,12 @@ def test_hosm_chapter_does_not_converge_on_our_model():
 
 
 def test_hosm_chapter_reports_the_recruitment_its_current_gives():
-    c = make_controller("hosm-chapter", HEALTHY)
-    obs = Observation(0.0, math.radians(90), math.radians(45))
-    state = c.reset(obs)
-    for k in range(1, 40):
-        cmd, state, info = c.step(state, Observation(0.01 * k, math.radians(90 - k * 0.3), math.radians(45)))
-        q, h = cmd
-        stim = q if q.on else h
-        expected = 0.0 if not stim.on else min(1.0, max(0.0, (stim.current * 0.3 - 6.0) / 24.0))
-        assert abs(info["alpha"]) == pytest.approx(expected, abs=1e-12)
+    """Its alpha is what its current recruits on the plant (|u| = 0.5 is 100 mA: full recruitment), not |u|."""
+    out = _run("hosm-chapter", "extension-45")
+    info, r = out.run.info, out.result
+    delivered = r.alpha[:, 0] - r.alpha[:, 1]
+    touched = {round(t, 6) for t, _ in out.run.events}  # samples where the envelope changed the command
+    unclamped = np.array([round(t, 6) not in touched for t in r.time])
+    assert unclamped.sum() > 100
+    np.testing.assert_allclose(info["alpha"][unclamped], delivered[unclamped], atol=1e-9)
+    assert np.max(np.abs(np.abs(info["alpha"]) - np.clip(np.abs(info["u"]), 0, 1))) > 0.1

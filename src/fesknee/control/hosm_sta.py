@@ -14,7 +14,7 @@ a recruitment. k1, k2 and the observer's L come from Levant's sufficient conditi
 computed from the declared ``uncertainty`` (:func:`design_gains`). Near zero, sign() becomes
 linear inside boundary layers sized by the 10 ms sampling. One muscle at a time: the antagonist
 is selected only once the agonist is released, its model force is below ``co_contraction_fraction``
-F0 and it was selected ``dwell_time_constants`` relaxation times ago, and only for a request above
+F0 and it was selected ``dwell_releases`` release times ago, and only for a request above
 ``switch_alpha`` (hysteresis).
 Derivation, gain conditions and measurements: ``docs/control-hosm.md``.
 
@@ -22,8 +22,8 @@ Examples
 --------
 >>> from fesknee.model.params import load_subject
 >>> c = design(load_subject("healthy"))
->>> round(c.gains.lam, 3), round(c.gains.force_lag_rate, 3)      # λ = λ_σ = a third of 17 1/s
-(5.667, 17.0)
+>>> round(c.gains.lam, 3), round(c.gains.force_lag_rate, 3)      # λ = λ_σ = a third of the lag rate
+(5.727, 17.181)
 >>> c.gains.k2 > c.gains.C / c.gains.gamma_min
 True
 """
@@ -37,9 +37,9 @@ import numpy as np
 from scipy.linalg import expm
 
 from ..model.geometry import hamstrings_moment_arm, quadriceps_moment_arm
-from ..model.knee import force_length_factors, knee_torques, param_vector, unpack
+from ..model.knee import effective_recruitments, knee_torques, param_vector, unpack
 from ..model.params import Subject
-from ..model.stimulation import fused_input
+from ..model.stimulation import activation, activation_integral, drive_rates, fused_input
 from ._batch import single
 from .actuation import MIN_ALPHA, Actuation, signed_to_array
 from .base import Observation, ObservationBatch, array_to_commands
@@ -68,7 +68,11 @@ NOISE_LAYER = 5.0
 """... and at least NOISE_LAYER times the declared sensor noise: an innovation that small is noise."""
 
 FORCE_LAG_SEPARATION = 3.0
-"""Default λ = λ_σ = the slowest muscle's force-lag rate divided by this (time-scale separation)."""
+"""Default λ = λ_σ = the slowest muscle's force-lag rate divided by this (time-scale separation) ..."""
+
+LAM_MAX = 6.0
+"""... but at most this [1/s]: at the 10 ms sampling, λ = 7-8.5 made light plants overshoot by 1-49° or
+alternate the muscles at the 90° hold (``docs/control-hosm.md``). Faster sampling: set ``lam``."""
 
 _H = 1e-6  # step of the central differences of the model's torques [rad, rad/s]
 _ARM_MIN = 1e-3  # smallest hamstrings moment arm the inversion divides by [m]
@@ -81,7 +85,8 @@ class HOSMConfig:
 
     Attributes
     ----------
-    lam : λ of Eq. 15 [1/s]; None: the slowest muscle's force-lag rate / :data:`FORCE_LAG_SEPARATION`
+    lam : λ of Eq. 15 [1/s]; None: the slowest muscle's force-lag rate / :data:`FORCE_LAG_SEPARATION`,
+        at most :data:`LAM_MAX`
     lam_sigma : λ_σ of σ = ṡ + λ_σ s [1/s]; None: λ (on σ = 0 the error has the double pole -λ)
     uncertainty : declared relative bound on the plant's m, com, I, F_v and K_e around the model
     design_step_deg : the largest reference step the motion bounds are computed for [deg]
@@ -89,8 +94,9 @@ class HOSMConfig:
     sample_gain : k1 Ts / sqrt(ε), the STA's proportional gain per sample inside its boundary layer ε
     switch_alpha : recruitment the antagonist must be asked for before it is selected
     co_contraction_fraction : the agonist's model force must be below this x F0 before the switch
-    dwell_time_constants : a selected muscle stays selected for at least this many of its relaxation
-        time constants (1 / relaxation_rate), so that the muscles never alternate faster than the force lag
+    dwell_releases : a selected muscle stays selected for at least this many of its release times (the
+        time the model's force needs to fall to 5 % once the stimulation stops), so that the muscles never
+        alternate faster than the force lag
     actuation : how alpha becomes stimulation (the current at a fixed pulse width, as in the chapter)
     """
 
@@ -102,7 +108,7 @@ class HOSMConfig:
     sample_gain: float = 0.5
     switch_alpha: float = 0.005
     co_contraction_fraction: float = 0.02
-    dwell_time_constants: float = 3.0
+    dwell_releases: float = 2.0
     actuation: Actuation = Actuation(mode="current", pulse_width=300.0)
 
     def __post_init__(self):
@@ -115,7 +121,7 @@ class HOSMConfig:
         check_range("sample_gain", self.sample_gain, 0.0, 1.0, open_lo=True)
         check_range("switch_alpha", self.switch_alpha, 0.0, 1.0)
         check_range("co_contraction_fraction", self.co_contraction_fraction, 0.0, 1.0)
-        check_range("dwell_time_constants", self.dwell_time_constants, 0.0, 100.0)
+        check_range("dwell_releases", self.dwell_releases, 0.0, 100.0)
         if not isinstance(self.actuation, Actuation):
             raise ValueError(f"option actuation must be an Actuation, got {self.actuation!r}")
 
@@ -135,6 +141,8 @@ class HOSMGains:
     jerk_limit : largest jerk the STA may ask for, the design motion's plus L [rad/s^3]
     disturbance_limit : bound of the disturbance estimate, twice both muscles' largest torque over I [rad/s^2]
     noise_layer : the observer's layer set by the sensor noise, NOISE_LAYER x noise [rad]
+    release_time : (quadriceps, hamstrings) time for the model's tetanic force to fall to 5 % once the
+        stimulation stops (:func:`release_time`) [s]
     """
 
     lam: float
@@ -149,6 +157,7 @@ class HOSMGains:
     jerk_limit: float
     disturbance_limit: float
     noise_layer: float
+    release_time: tuple[float, float]
 
 
 def sta_gains(C: float, gamma_min: float, gamma_max: float, margin: float = 2.0) -> tuple[float, float]:
@@ -192,7 +201,7 @@ def design_gains(model: Subject, config: HOSMConfig) -> HOSMGains:
     """
     f = config.actuation.frequency
     rate = min(fused_input(m, f)[0] for m in (model.quadriceps, model.hamstrings))
-    lam = config.lam if config.lam is not None else rate / FORCE_LAG_SEPARATION
+    lam = config.lam if config.lam is not None else min(rate / FORCE_LAG_SEPARATION, LAM_MAX)
     lam_s = config.lam_sigma if config.lam_sigma is not None else lam
     D = config.uncertainty
     w, a, j = motion_bounds(lam, lam_s, math.radians(config.design_step_deg))
@@ -211,9 +220,40 @@ def design_gains(model: Subject, config: HOSMConfig) -> HOSMGains:
     peak = model.geometry.pulley_radius * model.quadriceps.max_force + arm_h * model.hamstrings.max_force
     d_max = 2.0 * peak / inertia
     noise = NOISE_LAYER * math.radians(config.sensor_noise_deg)
+    release = tuple(release_time(mu, f) for mu in (model.quadriceps, model.hamstrings))
     return HOSMGains(
-        float(lam), float(lam_s), float(rate), float(L), float(C), gmin, gmax, k1, k2, float(j + L), d_max, noise
+        float(lam),
+        float(lam_s),
+        float(rate),
+        float(L),
+        float(C),
+        gmin,
+        gmax,
+        k1,
+        k2,
+        float(j + L),
+        d_max,
+        noise,
+        release,
     )
+
+
+def release_time(muscle, frequency: float, fraction: float = 0.05) -> float:
+    """Time [s] for the muscle's fused tetanic force to fall below ``fraction`` of itself after the last pulse.
+
+    The force follows the averaged drive of the model (:func:`~fesknee.model.stimulation.drive_rates` of
+    the activation after the pulse, :func:`~fesknee.model.stimulation.activation`), recruitment held at 1.
+
+    >>> from fesknee.model.params import load_subject
+    >>> round(release_time(load_subject("healthy-v0").quadriceps, 40.0), 2)   # 3 / relaxation_rate
+    0.62
+    """
+    _, gain = fused_input(muscle, frequency)
+    dt, s, f = 1e-4, 0.0, gain
+    while f > fraction * gain and s < 10.0:
+        up, un = drive_rates(float(activation(s + dt / 2, muscle)), muscle)
+        f, s = f + dt * (up * (1.0 - f) - un * f), s + dt
+    return float(s)
 
 
 @dataclass(frozen=True)
@@ -228,6 +268,8 @@ class HOSMState:
     side : +1 quadriceps selected, -1 hamstrings
     alpha : the signed recruitment applied at the previous sample
     selected_at : time the selected muscle was selected [s] (-inf: at reset)
+    last_pulse : (N, 2) time of each muscle's last pulse [s] (-inf: none), as the plant sends them
+    pulse_alpha : (N, 2) the recruitment of that pulse [1]
     """
 
     z0: np.ndarray
@@ -239,6 +281,8 @@ class HOSMState:
     side: np.ndarray
     alpha: np.ndarray
     selected_at: np.ndarray
+    last_pulse: np.ndarray
+    pulse_alpha: np.ndarray
 
 
 @dataclass(frozen=True, eq=False)
@@ -274,7 +318,11 @@ class SuperTwistingHOSM:
         refs = np.asarray(obs.theta_ref, dtype=float)
         sides = {r: _holding_side(r, self.model, self.config.actuation.frequency) for r in np.unique(refs)}
         side = np.array([sides.get(r, 1.0) for r in refs], dtype=float)
-        return HOSMState(th.copy(), zero, zero, zero, zero, zero, side, zero, zero - np.inf)  # z0 NaN: no sample yet
+        never = np.full((len(th), 2), -np.inf)
+        # z0 NaN: no sample yet
+        return HOSMState(
+            th.copy(), zero, zero, zero, zero, zero, side, zero, zero - np.inf, never, np.zeros_like(never)
+        )
 
     def step_batch(self, state: HOSMState, obs: ObservationBatch):
         """One sample of N controllers: commands (N, 2, 3), next state, info of (N,) arrays."""
@@ -289,6 +337,7 @@ class SuperTwistingHOSM:
         lo, hi = self._range
         z0_prior = np.where(np.isfinite(state.z0), state.z0, th)  # reset without a sample: start at the first one
         th = np.clip(np.where(measured, th, z0_prior), lo, hi)  # no sample: the prediction; beyond the stops: there
+        th = np.where(np.isfinite(th), th, 0.5 * math.pi)  # nothing yet (reset without a sample): at rest
         ref = np.where(active, ref, th)
         rr = np.where(active, np.asarray(obs.theta_ref_rate, dtype=float), 0.0)
 
@@ -326,12 +375,14 @@ class SuperTwistingHOSM:
         jerk = np.clip(jerk, -g.jerk_limit, g.jerk_limit)
         torque_rate = inertia * jerk - (dtp_dth * z1 + dtp_dw * acc)
         (uq, gq), (uh, gh) = self._lags
-        rq, rh = m.quadriceps.relaxation_rate, m.hamstrings.relaxation_rate
-        flq, flh = force_length_factors(th, self._params)
+        flq, flh = effective_recruitments(th, z1, 1.0, 1.0, self._params)  # f_l f_v fitness of each muscle
         fq_max = np.maximum(gq * m.quadriceps.max_force * flq, 1e-9 * m.quadriceps.max_force)
         fh_max = np.maximum(gh * m.hamstrings.max_force * flh, 1e-9 * m.hamstrings.max_force)
-        dfq = -(torque_rate + oh * rh * state.f_h - doh * z1 * state.f_h) / r  # hamstrings relaxing
-        dfh = (torque_rate + r * rq * state.f_q - doh * z1 * state.f_h) / oh  # quadriceps relaxing
+        forces = np.stack([state.f_q, state.f_h], axis=1)
+        off_ss, off_rate = self._released(state, np.stack([flq, flh], axis=1), float(obs.t), ts)
+        off_slope = (off_ss - forces) * (1.0 - np.exp(-off_rate * ts)) / ts  # mean rate if not stimulated
+        dfq = -(torque_rate - oh * off_slope[:, 1] - doh * z1 * state.f_h) / r  # hamstrings not stimulated
+        dfh = (torque_rate + r * off_slope[:, 0] - doh * z1 * state.f_h) / oh  # quadriceps not stimulated
         aq = (state.f_q + dfq * ts / (1 - math.exp(-uq * ts))) / fq_max
         ah = (state.f_h + dfh * ts / (1 - math.exp(-uh * ts))) / fh_max
 
@@ -340,8 +391,8 @@ class SuperTwistingHOSM:
         relaxed = np.where(
             state.side > 0, state.f_q < cc * m.quadriceps.max_force, state.f_h < cc * m.hamstrings.max_force
         )
-        dwell = cfg.dwell_time_constants / np.where(state.side > 0, rq, rh)
-        free = released & relaxed & (obs.t - state.selected_at >= dwell - 1e-9)
+        dwell = cfg.dwell_releases * np.where(state.side > 0, *g.release_time)
+        free = released & relaxed & (obs.t - state.selected_at >= dwell - 1e-9) & active  # no sample: no switch
         to_h = (state.side > 0) & free & (ah > cfg.switch_alpha)
         to_q = (state.side < 0) & free & (aq > cfg.switch_alpha)
         side = np.where(to_h, -1.0, np.where(to_q, 1.0, state.side))
@@ -359,13 +410,22 @@ class SuperTwistingHOSM:
         hold = ((request >= 1.0) & more) | ((request <= 0.0) & less & decaying) | ~active
         xi = np.clip(np.where(hold, state.xi, state.xi - ts * g.k2 * sign), -g.jerk_limit, g.jerk_limit)
 
-        # the model's muscles over the sample (exact solution of the lag, angle held), observer prediction
-        on_q, on_h = (side > 0) & (a > 0), (side < 0) & (a > 0)
-        fq_ss, fh_ss = np.where(on_q, fq_max * a, 0.0), np.where(on_h, fh_max * a, 0.0)
-        kq, kh = np.where(on_q, uq, rq), np.where(on_h, uh, rh)
-        f_q = fq_ss + (state.f_q - fq_ss) * np.exp(-kq * ts)
-        f_h = fh_ss + (state.f_h - fh_ss) * np.exp(-kh * ts)
-        applied = -r * kq * (fq_ss - state.f_q) + oh * kh * (fh_ss - state.f_h) + doh * z1 * state.f_h
+        # the model's muscles over the sample (exact solution of each lag, angle held), the pulses sent
+        on = np.stack([(side > 0) & (a > 0), (side < 0) & (a > 0)], axis=1)
+        a2 = np.where(on, a[:, None], 0.0)
+        target = np.where(on, np.stack([fq_max, fh_max], axis=1) * a2, off_ss)
+        k = np.where(on, np.array([uq, uh]), off_rate)
+        new_forces = target + (forces - target) * np.exp(-k * ts)
+        f_q, f_h = new_forces[:, 0], new_forces[:, 1]
+        slope = k * (target - forces)
+        applied = -r * slope[:, 0] + oh * slope[:, 1] + doh * z1 * state.f_h
+        period = 1.0 / cfg.actuation.frequency
+        rel = state.last_pulse - obs.t
+        first = np.where(np.isinf(rel), 0.0, np.maximum(0.0, rel + period))  # the plant's trains (plant.py)
+        n_pulses = np.maximum(0.0, np.ceil((ts - first) / period - 1e-9))
+        sent = on & (n_pulses >= 1)
+        last_pulse = np.where(sent, obs.t + first + (n_pulses - 1) * period, state.last_pulse)
+        pulse_alpha = np.where(sent, a2, state.pulse_alpha)
         j_model = (applied + dtp_dth * z1 + dtp_dw * acc) / inertia
         z0 = z0_prior - ts * l2 * g.L ** (1 / 3) * e0 / ae ** (1 / 3)
         z0n = z0 + ts * z1 + ts**2 / 2 * acc + ts**3 / 6 * j_model
@@ -382,7 +442,23 @@ class SuperTwistingHOSM:
             "solve_time_ms": np.zeros_like(th),
             "disturbance_Nm": inertia * z2,
         }
-        return signed_to_array(v, m, cfg.actuation), HOSMState(z0n, z1n, z2, f_q, f_h, xi, side, v, selected_at), info
+        new = HOSMState(z0n, z1n, z2, f_q, f_h, xi, side, v, selected_at, last_pulse, pulse_alpha)
+        return signed_to_array(v, m, cfg.actuation), new, info
+
+    def _released(self, state: HOSMState, fl: np.ndarray, t: float, ts: float) -> tuple[np.ndarray, np.ndarray]:
+        """(force target [N], rate [1/s]), (N, 2), of each muscle over [t, t + ts] if it is not stimulated.
+
+        The mean activation after its last pulse (:func:`~fesknee.model.stimulation.activation_integral`)
+        gives the model's averaged drive u+ (towards the pulse's alpha F0) and u- (relaxation).
+        """
+        age = np.minimum(t - state.last_pulse, 1e6)  # time since the last pulse (never: long ago)
+        target, rate = np.zeros_like(age), np.zeros_like(age)
+        for c, mu in enumerate((self.model.quadriceps, self.model.hamstrings)):
+            x = (activation_integral(age[:, c] + ts, mu) - activation_integral(age[:, c], mu)) / ts
+            up, un = drive_rates(np.clip(x, 0.0, 1.0), mu)
+            rate[:, c] = up + un
+            target[:, c] = up * state.pulse_alpha[:, c] * mu.max_force * fl[:, c] / np.maximum(up + un, 1e-12)
+        return target, rate
 
 
 def _holding_side(theta_ref: float, model: Subject, frequency: float) -> float:
