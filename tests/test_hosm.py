@@ -398,3 +398,33 @@ def test_hosm_chapter_reports_the_recruitment_its_current_gives():
     assert unclamped.sum() > 100
     np.testing.assert_allclose(info["alpha"][unclamped], delivered[unclamped], atol=1e-9)
     assert np.max(np.abs(np.abs(info["alpha"]) - np.clip(np.abs(info["u"]), 0, 1))) > 0.1
+
+
+# ------------------------------------------------------------------------------------ feedforward cost
+
+
+@pytest.mark.parametrize("name", ["pid", "hosm-pcl"])
+def test_the_feedforward_is_computed_once_per_reference_and_design(name, monkeypatch):
+    """The holding request of a reference is computed once per design, whatever the run; the values
+    are the feedforward's own, and a design without the cache gives the same commands."""
+    import fesknee.control._batch as batch
+    from fesknee.control.feedforward import holding_request
+
+    calls = []
+    monkeypatch.setattr(batch, "holding_request", lambda th, m, f: calls.append(th) or holding_request(th, m, f))
+    c = make_controller(name, HEALTHY)
+    refs = [math.radians(45)] * 10 + [math.radians(60)] * 10
+
+    def run():
+        state, out = c.reset(Observation(0.0, math.pi / 2, refs[0])), []
+        for k, ref in enumerate(refs, start=1):
+            cmd, state, _ = c.step(state, Observation(0.01 * k, math.pi / 2 - 0.01 * k, ref))
+            out.append(cmd)
+        assert state.holding[0] == pytest.approx(holding_request(refs[-1], HEALTHY, 40.0), abs=1e-15)
+        return out
+
+    first, second = run(), run()
+    assert sorted(calls) == sorted(set(refs))  # 45 and 60, once each for both runs
+    assert first == second and any(q.on for q, _ in first)
+    c.cache._entries.clear()  # a pure cache: dropping it changes nothing but the count
+    assert run() == first and len(calls) == 4

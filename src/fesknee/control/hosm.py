@@ -35,10 +35,11 @@ import numpy as np
 
 from ..model.params import Subject
 from ..model.stimulation import recruitment
-from ._batch import holding_requests, single
-from .actuation import Actuation, signed_to_array
+from ._batch import holding_requests, signed_commands, single
+from .actuation import Actuation
 from .base import Observation, ObservationBatch, array_to_commands
 from .config import check_range, config_from_options
+from .estimator import DesignCache
 
 __all__ = ["PCLConfig", "ChapterConfig", "PrescribedConvergenceHOSM", "PCLState", "design_pcl", "design_chapter"]
 
@@ -147,6 +148,8 @@ class PrescribedConvergenceHOSM:
     name: str
     model: Subject
     config: PCLConfig | ChapterConfig
+    cache: DesignCache = field(default_factory=DesignCache, repr=False, compare=False)
+    """The pure cache of the feedforward's holding requests, by reference angle."""
 
     def g(self, y1):
         """Eq. 22: the prescribed convergence law g(y1) = -λ1 |y1|^ρ sign(y1)."""
@@ -188,7 +191,9 @@ class PrescribedConvergenceHOSM:
             u_int = np.clip(u_int - ts * cfg.v_int * sign, -1.0, 1.0)
         holding = state.holding
         if cfg.feedforward:
-            holding = holding_requests(ref, self.model, cfg.actuation.frequency, state.last_ref, state.holding)
+            holding = holding_requests(
+                ref, self.model, cfg.actuation.frequency, state.last_ref, state.holding, self.cache
+            )
             v = u + holding
         else:
             v = u
@@ -208,7 +213,7 @@ class PrescribedConvergenceHOSM:
         cfg, m = self.config, self.model
         if cfg.mapping == "active-range":
             a = np.clip(v, -1.0, 1.0)
-            return signed_to_array(a, m, cfg.actuation), a
+            return signed_commands(a, m, cfg.actuation), a
         current = np.abs(v) / cfg.u_nom * cfg.i_max
         on = current > 0
         out = np.zeros((len(v), 2, 3))

@@ -40,8 +40,8 @@ from ..model.geometry import hamstrings_moment_arm, quadriceps_moment_arm
 from ..model.knee import effective_recruitments, knee_torques, param_vector, unpack
 from ..model.params import Subject
 from ..model.stimulation import activation, activation_integral, drive_rates, fused_input
-from ._batch import single
-from .actuation import MIN_ALPHA, Actuation, signed_to_array
+from ._batch import signed_commands, single
+from .actuation import MIN_ALPHA, Actuation
 from .base import Observation, ObservationBatch, array_to_commands
 from .config import check_range, config_from_options
 from .feedforward import holding_request
@@ -443,7 +443,7 @@ class SuperTwistingHOSM:
             "disturbance_Nm": inertia * z2,
         }
         new = HOSMState(z0n, z1n, z2, f_q, f_h, xi, side, v, selected_at, last_pulse, pulse_alpha)
-        return signed_to_array(v, m, cfg.actuation), new, info
+        return signed_commands(v, m, cfg.actuation), new, info
 
     def _released(self, state: HOSMState, fl: np.ndarray, t: float, ts: float) -> tuple[np.ndarray, np.ndarray]:
         """(force target [N], rate [1/s]), (N, 2), of each muscle over [t, t + ts] if it is not stimulated.

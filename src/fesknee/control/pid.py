@@ -19,15 +19,16 @@ Examples
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..model.params import Subject
-from ._batch import holding_requests, single
-from .actuation import Actuation, signed_to_array
+from ._batch import holding_requests, signed_commands, single
+from .actuation import Actuation
 from .base import Observation, ObservationBatch, array_to_commands
 from .config import check_range, config_from_options
+from .estimator import DesignCache
 
 __all__ = ["PIDConfig", "PIDState", "PID", "design"]
 
@@ -88,6 +89,8 @@ class PID:
     name: str
     model: Subject
     config: PIDConfig
+    cache: DesignCache = field(default_factory=DesignCache, repr=False, compare=False)
+    """The pure cache of the feedforward's holding requests, by reference angle."""
 
     def reset(self, obs: Observation) -> PIDState:
         """State before the first sample."""
@@ -114,7 +117,9 @@ class PID:
         a = ts / (cfg.tau_d + ts)
         d = (1 - a) * state.derivative + a * (th - state.last_theta) / ts
         if cfg.feedforward:
-            holding = holding_requests(ref, self.model, cfg.actuation.frequency, state.last_ref, state.holding)
+            holding = holding_requests(
+                ref, self.model, cfg.actuation.frequency, state.last_ref, state.holding, self.cache
+            )
             v_ff = holding
         else:
             holding, v_ff = state.holding, np.zeros_like(th)
@@ -132,7 +137,7 @@ class PID:
             "solve_time_ms": np.zeros_like(th),
             "feedforward": v_ff,
         }
-        cmds = signed_to_array(v_sat, self.model, cfg.actuation)
+        cmds = signed_commands(v_sat, self.model, cfg.actuation)
         return cmds, PIDState(integral, d, th.copy(), ref.copy(), holding), info
 
 
