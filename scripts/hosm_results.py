@@ -7,7 +7,7 @@ Tables: ``steps`` (settling and sliding per step, nominal plant; sliding from th
 ``holds`` (chattering at the 45 deg hold, switches at the 90 deg holds, mechanical co-contraction),
 ``hold90`` (long 90 deg holds after an extension and after a flexion),
 ``sensitivity`` (the ``perturbation`` scenario), ``corners`` (the 16 corners of the +-25 % box on
-mpc-steps), ``noise`` (measurement noise and quantisation), ``timing`` (wall time per step, rough).
+mpc-steps), ``noise`` (measurement noise and quantisation), ``timing`` (CPU time per step, rough).
 Markdown on stdout; every table but ``timing`` is deterministic.
 """
 
@@ -202,7 +202,7 @@ def noise_table():
 
 
 def timing_table():
-    """Wall time per step (rough: run it on a quiet machine), scalar and batched per plant."""
+    """CPU time per step (rough: run it on a quiet machine), scalar and batched per plant."""
     import time
 
     from fesknee.control.base import Observation, ObservationBatch
@@ -214,18 +214,18 @@ def timing_table():
         c = make_controller(name, s)
         obs = [Observation(0.01 * k, math.radians(90 - 0.3 * k), math.radians(45)) for k in range(200)]
         state = c.reset(obs[0])
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         for o in obs:
             _, state, _ = c.step(state, o)
-        row = [(time.perf_counter() - t0) / len(obs) * 1e6]
+        row = [(time.process_time() - t0) / len(obs) * 1e6]
         for n in (10, 100, 1000):
             th = np.linspace(1.2, 1.7, n)
             batch = [ObservationBatch(0.01 * k, th - 0.003 * k, np.full(n, 0.8), np.zeros(n)) for k in range(50)]
             state = c.reset_batch(batch[0])
-            t0 = time.perf_counter()
+            t0 = time.process_time()
             for o in batch:
                 _, state, _ = c.step_batch(state, o)
-            row.append((time.perf_counter() - t0) / len(batch) / n * 1e6)
+            row.append((time.process_time() - t0) / len(batch) / n * 1e6)
         print(f"| {name} | " + " | ".join(f"{v:.1f}" for v in row) + " |")
 
 
