@@ -234,6 +234,7 @@ def test_physiology_json_has_exactly_the_issues_keys(tmp_path):
     table = (out / "physiology_table.csv").read_text().splitlines()
     assert len(table) == 17 and all(",in," in line for line in table[1:])
     assert {p.name for p in out.glob("*.png")} == {
+        "fatigue.png",
         "twitch_tetanus.png",
         "force_frequency.png",
         "torque_angle.png",
@@ -251,7 +252,8 @@ def test_physiology_card_function_gives_the_same_dictionary(cards):
 
 def test_report_function_returns_figures_and_rows():
     figs, rows = physiology_report(load_subject("paraplegic2"), population="able_bodied")
-    assert len(figs) == 5 and all(hasattr(f, "savefig") for f in figs.values())
+    assert len(figs) == 6 and all(hasattr(f, "savefig") for f in figs.values())
+    assert "fatigue" in figs  # the fatigue curve: paraplegic2 has a [fatigue] table (docs/fatigue.md)
     assert len(rows) == 16 and {r.population for r in rows} == {"able_bodied"}
     # SCI muscle judged against able-bodied bands: its faster twitch is out of band
     assert not next(r for r in rows if r.key == "twitch_time_to_peak_ms").inside
