@@ -20,7 +20,7 @@ import numpy as np
 
 from ..control.registry import make_controller
 from ..model.params import Subject
-from ..simulation.metrics import fatigue_metrics, tracking_metrics
+from ..simulation.metrics import fatigue_metrics, muscle_metrics, tracking_metrics
 from .open_loop import StudyOutput
 from .scenarios import Scenario
 from .simulate import simulate_closed_loop
@@ -86,14 +86,14 @@ def run_closed_loop(
         ctrl = Supervisor(ctrl, envelope)
         simulate_options = {**simulate_options, "faults": faults, "envelope": envelope}
 
-    def once(p: Subject):
+    def once(p: Subject, torque=inputs["torque"]):
         run = simulate_closed_loop(
             p,
             ctrl,
             inputs["reference"],
             T,
             theta0=inputs["theta0"],
-            torque=inputs["torque"],
+            torque=torque,
             noise_deg=noise_deg,
             seed=seed,
             **simulate_options,
@@ -120,6 +120,8 @@ def run_closed_loop(
             if k != "nominal"
         ]
     metrics["perturbation_input_deviation"] = input_deviation(main_run, scenario)
+    quiet = once(plant, torque=None)[0] if scenario.perturbations else None  # the same controller, unperturbed
+    metrics["muscle"] = muscle_metrics(main_run, plant, quiet)
     if faults:
         from .fault_matrix import fault_report
 
