@@ -185,6 +185,7 @@ def live_pair(seconds: float, live: bool, tmp: Path, tag: str) -> dict:
                         "--no-sandbox",
                         "--disable-gpu",
                         "--disable-background-networking",
+                        "--host-resolver-rules=MAP * ~NOTFOUND , EXCLUDE 127.0.0.1",
                         "--disable-component-update",
                         "--disable-sync",
                         "--no-first-run",

@@ -29,6 +29,10 @@ FLAGS = [
     "--no-sandbox",
     "--disable-gpu",
     "--disable-background-networking",
+    # no name resolution at all: a headless Chromium otherwise asks DNS for its update and account hosts
+    "--host-resolver-rules=MAP * ~NOTFOUND , EXCLUDE 127.0.0.1",
+    "--disable-domain-reliability",
+    "--no-pings",
     "--disable-component-update",
     "--disable-sync",
     "--no-first-run",
