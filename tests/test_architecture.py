@@ -8,6 +8,8 @@ import sys
 from collections import defaultdict
 from pathlib import Path
 
+import pytest
+
 import fesknee
 
 ROOT = Path(fesknee.__file__).resolve().parent
@@ -121,3 +123,21 @@ def test_importing_fesknee_switches_no_matplotlib_backend():
     )
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr[-2000:]
+
+
+@pytest.mark.parametrize("package", ["model", "control", "simulation", "safety", "identification", "lab", "studies"])
+def test_each_subpackage_exports_its_public_names_lazily(package):
+    """``from fesknee.control import make_controller``: every name in ``__all__`` resolves to a documented
+    object of the package's own modules; an unknown name is an AttributeError, not None."""
+    import importlib
+
+    mod = importlib.import_module(f"fesknee.{package}")
+    assert mod.__all__, package
+    for name in mod.__all__:
+        obj = getattr(mod, name)
+        assert obj is not None and (getattr(obj, "__doc__", None) or isinstance(obj, dict)), name
+        home = getattr(obj, "__module__", f"fesknee.{package}")
+        assert home.startswith(f"fesknee.{package}"), (name, home)
+    assert sorted(dir(mod)) == sorted(mod.__all__)
+    with pytest.raises(AttributeError):
+        mod.no_such_name  # noqa: B018

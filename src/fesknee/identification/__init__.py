@@ -21,3 +21,14 @@ Modules:
 
 The passive torque and the passive structures are :mod:`fesknee.model.passive`.
 """
+
+from .._lazy import lazy_exports
+
+_EXPORTS = {
+    "identify_recording": "workflow",
+    "identify_geometry": "workflow",
+    "identify_force_length": "workflow",
+    "subject_from_fit": "workflow",
+}
+__all__ = sorted(_EXPORTS)
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

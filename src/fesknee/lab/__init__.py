@@ -12,3 +12,13 @@
 The simulated knee the loop can drive is :class:`fesknee.simulation.virtual.VirtualDevice`.
 See ``docs/lab.md``.
 """
+
+from .._lazy import lazy_exports
+
+_EXPORTS = {
+    "run_realtime": "realtime",
+    "run_session": "session",
+    "RunOptions": "session",
+}
+__all__ = sorted(_EXPORTS)
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

@@ -8,3 +8,14 @@
 The real-time loop, the devices and the sensors are in :mod:`fesknee.lab`; the fault matrix is
 :mod:`fesknee.studies.fault_matrix`. See ``docs/safety.md``.
 """
+
+from .._lazy import lazy_exports
+
+_EXPORTS = {
+    "Envelope": "envelope",
+    "Supervisor": "supervisor",
+    "SupervisorConfig": "supervisor",
+    "safety_chain": "chain",
+}
+__all__ = sorted(_EXPORTS)
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

@@ -1,1 +1,17 @@
-"""Simulation: one simulator owns time; pulse windows are never stepped over."""
+"""Simulation: one closed loop (N plants in lockstep) that owns time; pulse windows are never stepped over."""
+
+from .._lazy import lazy_exports
+
+_EXPORTS = {
+    "run_loop": "loop",
+    "LoopResult": "loop",
+    "NoisySensor": "loop",
+    "PerfectLink": "loop",
+    "simulate_open_loop": "open_loop",
+    "simulate_clamped": "plant",
+    "tracking_metrics": "metrics",
+    "NonFiniteRun": "metrics",
+    "VirtualDevice": "virtual",
+}
+__all__ = sorted(_EXPORTS)
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)
