@@ -24,13 +24,14 @@ Examples
 from __future__ import annotations
 
 import math
+import threading
 import time
 from collections import deque
 from dataclasses import dataclass
 
 from ...control.base import Measurement
 
-__all__ = ["Sample", "SensorError", "StreamSensor", "LineFormat"]
+__all__ = ["Sample", "SensorError", "StreamSensor", "LineFormat", "ThreadedSensor", "check_format_options"]
 
 
 class SensorError(ValueError):
@@ -240,3 +241,66 @@ class ClockMap:
         for stamp, arrival, _ in raw:
             self.learn(stamp, arrival)
         return [Sample(self(st, a), v, math.nan if st is None else st) for st, a, v in raw]
+
+
+class ThreadedSensor(StreamSensor):
+    """Base of the sensors whose samples a background thread reads (serial, UDP).
+
+    A subclass opens its port in :meth:`open`, then calls :meth:`start` with its reader; the reader
+    appends ``(stamp, arrival, value)`` with :meth:`push` until :attr:`done` is set. :meth:`poll` maps
+    the stamps to the loop's clock (:class:`ClockMap`); :meth:`close` stops the thread, then calls
+    :meth:`release` (the subclass closes its port there).
+
+    Parameters
+    ----------
+    calibration, spec : see :class:`StreamSensor`
+
+    Attributes
+    ----------
+    received : samples parsed since :meth:`open`
+    """
+
+    def __init__(self, calibration=None, spec: str = ""):
+        super().__init__(calibration, spec)
+        self.received = 0
+        self.done = threading.Event()
+        self._queue: deque[tuple[float | None, float, float]] = deque(maxlen=10000)  # (stamp, arrival, value)
+        self._thread: threading.Thread | None = None
+        self._clock = ClockMap()
+
+    def start(self, reader, name: str) -> None:
+        """Run ``reader()`` in a daemon thread called ``name``."""
+        self._thread = threading.Thread(target=reader, name=name, daemon=True)
+        self._thread.start()
+
+    def push(self, stamp: float | None, arrival: float, value: float) -> None:
+        """One parsed sample (from the reader thread)."""
+        self._queue.append((stamp, arrival, value))
+        self.received += 1
+
+    def poll(self) -> list[Sample]:
+        """The samples read since the last call."""
+        out = []
+        while self._queue:
+            out.append(self._queue.popleft())
+        return self._clock.samples(out)
+
+    def release(self) -> None:
+        """Close the port (nothing by default)."""
+
+    def close(self) -> None:
+        """Stop reading and close the port."""
+        self.done.set()
+        if self._thread is not None:
+            self._thread.join(timeout=1.0)
+        self.release()
+
+
+def check_format_options(sensor: str, fmt: dict, extra: tuple[str, ...] = ()) -> LineFormat:
+    """The :class:`LineFormat` of a spec's options, or a ValueError naming the unknown ones."""
+    unknown = sorted(set(fmt) - set(LineFormat.OPTIONS))
+    if unknown:
+        raise ValueError(
+            f"{sensor} sensor: unknown option(s) {unknown}; options: {', '.join((*extra, *LineFormat.OPTIONS))}"
+        )
+    return LineFormat.from_options(fmt)

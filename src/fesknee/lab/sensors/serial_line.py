@@ -11,16 +11,14 @@ The line format is a :class:`~fesknee.lab.sensors.base.LineFormat` (``column``, 
 
 from __future__ import annotations
 
-import threading
 import time
-from collections import deque
 
-from .base import ClockMap, LineFormat, Sample, SensorError, StreamSensor
+from .base import LineFormat, SensorError, ThreadedSensor, check_format_options
 
 __all__ = ["SerialSensor", "from_spec"]
 
 
-class SerialSensor(StreamSensor):
+class SerialSensor(ThreadedSensor):
     """Lines of numbers on a serial port (see the module docstring).
 
     Parameters
@@ -45,12 +43,7 @@ class SerialSensor(StreamSensor):
         super().__init__(calibration, spec or f"serial:{port}")
         self.port, self.baud, self.fmt = port, baud, fmt or LineFormat()
         self.bad_lines = 0
-        self.received = 0
-        self._queue: deque[tuple[float | None, float, float]] = deque(maxlen=10000)  # (stamp, arrival, value)
         self._serial = None
-        self._done = threading.Event()
-        self._thread: threading.Thread | None = None
-        self._clock = ClockMap()
 
     def open(self) -> None:
         """Open the port and start reading."""
@@ -60,12 +53,11 @@ class SerialSensor(StreamSensor):
             self._serial = serial.serial_for_url(self.port, baudrate=self.baud, timeout=0.05)
         except (serial.SerialException, ValueError, OSError) as exc:
             raise SensorError(f"serial sensor: cannot open {self.port} ({exc})") from None
-        self._thread = threading.Thread(target=self._reader, name="fesknee-serial-sensor", daemon=True)
-        self._thread.start()
+        self.start(self._reader, "fesknee-serial-sensor")
 
     def _reader(self) -> None:
         buf = b""
-        while not self._done.is_set():
+        while not self.done.is_set():
             try:
                 port = self._serial
                 assert port is not None  # opened before the thread starts
@@ -87,32 +79,19 @@ class SerialSensor(StreamSensor):
                     self.bad_lines += 1
                     self.event("sensor:bad_line")
                     continue
-                self._queue.append((stamp, arrival, value))
-                self.received += 1
+                self.push(stamp, arrival, value)
 
-    def poll(self) -> list[Sample]:
-        """The lines parsed since the last call."""
-        out = []
-        while self._queue:
-            out.append(self._queue.popleft())
-        return self._clock.samples(out)
-
-    def close(self) -> None:
-        """Stop reading and close the port."""
-        self._done.set()
-        if self._thread is not None:
-            self._thread.join(timeout=1.0)
+    def release(self) -> None:
+        """Close the port."""
         if self._serial is not None:
             self._serial.close()
 
 
 def from_spec(target: str, baud: str = "115200", **fmt):
     """``serial:PORT?baud=115200&column=0&sep=,&time_column=..&time_scale=..``."""
-    unknown = sorted(set(fmt) - set(LineFormat.OPTIONS))
-    if unknown:
-        raise ValueError(f"serial sensor: unknown option(s) {unknown}; options: baud, {', '.join(LineFormat.OPTIONS)}")
+    line_format = check_format_options("serial", fmt, ("baud",))
     try:
         b = int(baud)
     except ValueError:
         raise ValueError(f"serial sensor: baud must be an integer, got '{baud}'") from None
-    return SerialSensor(target, b, LineFormat.from_options(fmt), spec=f"serial:{target}")
+    return SerialSensor(target, b, line_format, spec=f"serial:{target}")

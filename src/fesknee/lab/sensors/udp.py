@@ -8,16 +8,14 @@ options as the serial sensor), time-stamped at arrival or by the sender's time c
 from __future__ import annotations
 
 import socket
-import threading
 import time
-from collections import deque
 
-from .base import ClockMap, LineFormat, Sample, SensorError, StreamSensor
+from .base import LineFormat, SensorError, ThreadedSensor, check_format_options
 
 __all__ = ["UDPSensor", "from_spec"]
 
 
-class UDPSensor(StreamSensor):
+class UDPSensor(ThreadedSensor):
     """Datagrams of numbers on a UDP port (see the module docstring).
 
     Parameters
@@ -41,12 +39,7 @@ class UDPSensor(StreamSensor):
         self.host, self.port, self.fmt = host, port, fmt or LineFormat()
         self.address: tuple[str, int] | None = None
         self.bad_datagrams = 0
-        self.received = 0
-        self._queue: deque[tuple[float | None, float, float]] = deque(maxlen=10000)  # (stamp, arrival, value)
         self._sock: socket.socket | None = None
-        self._done = threading.Event()
-        self._thread: threading.Thread | None = None
-        self._clock = ClockMap()
 
     def open(self) -> None:
         """Bind and start receiving."""
@@ -57,11 +50,10 @@ class UDPSensor(StreamSensor):
             raise SensorError(f"udp sensor: cannot bind {self.host}:{self.port} ({exc})") from None
         self._sock.settimeout(0.05)
         self.address = self._sock.getsockname()
-        self._thread = threading.Thread(target=self._reader, name="fesknee-udp-sensor", daemon=True)
-        self._thread.start()
+        self.start(self._reader, "fesknee-udp-sensor")
 
     def _reader(self) -> None:
-        while not self._done.is_set():
+        while not self.done.is_set():
             try:
                 sock = self._sock
                 assert sock is not None  # bound before the thread starts
@@ -77,33 +69,20 @@ class UDPSensor(StreamSensor):
                 self.bad_datagrams += 1
                 self.event("sensor:bad_datagram")
                 continue
-            self._queue.append((stamp, arrival, value))
-            self.received += 1
+            self.push(stamp, arrival, value)
 
-    def poll(self) -> list[Sample]:
-        """The datagrams received since the last call."""
-        out = []
-        while self._queue:
-            out.append(self._queue.popleft())
-        return self._clock.samples(out)
-
-    def close(self) -> None:
-        """Stop receiving and close the socket."""
-        self._done.set()
-        if self._thread is not None:
-            self._thread.join(timeout=1.0)
+    def release(self) -> None:
+        """Close the socket."""
         if self._sock is not None:
             self._sock.close()
 
 
 def from_spec(target: str, **fmt):
     """``udp:[HOST:]PORT?column=0&sep=,&time_column=..&time_scale=..``."""
-    unknown = sorted(set(fmt) - set(LineFormat.OPTIONS))
-    if unknown:
-        raise ValueError(f"udp sensor: unknown option(s) {unknown}; options: {', '.join(LineFormat.OPTIONS)}")
+    line_format = check_format_options("udp", fmt)
     host, _, port = target.rpartition(":")
     try:
         p = int(port)
     except ValueError:
         raise ValueError(f"udp sensor: give the port as udp:PORT or udp:HOST:PORT, got 'udp:{target}'") from None
-    return UDPSensor(p, host or "127.0.0.1", LineFormat.from_options(fmt), spec=f"udp:{target}")
+    return UDPSensor(p, host or "127.0.0.1", line_format, spec=f"udp:{target}")
