@@ -26,7 +26,14 @@ from typing import Any, TypeVar
 
 _C = TypeVar("_C")
 
-__all__ = ["config_from_options", "check_positive", "check_nonnegative", "check_int", "check_angle_bounds"]
+__all__ = [
+    "config_from_options",
+    "check_positive",
+    "check_nonnegative",
+    "check_int",
+    "check_angle_bounds",
+    "check_range",
+]
 
 
 def config_from_options(name: str, cls: type[_C], options: dict[str, Any]) -> _C:
@@ -86,3 +93,14 @@ def check_angle_bounds(name: str, bounds: Any) -> tuple[float, float]:
     if abs(lo) > 2 * math.pi or abs(hi) > 2 * math.pi:
         raise ValueError(f"{name} is in radians and must lie within [-2 pi, 2 pi], got {bounds!r} (degrees?)")
     return lo, hi
+
+
+def check_range(name: str, v, lo: float, hi: float, *, open_lo: bool = False) -> float:
+    """``v`` as a float if finite and in [lo, hi] ((lo, hi] with ``open_lo``), else ValueError naming both."""
+    if isinstance(v, bool):
+        raise ValueError(f"{name} must be a number, got {v!r}")
+    x = _number(name, v)
+    if not ((x > lo if open_lo else x >= lo) and x <= hi):
+        interval = f"({lo:g}, {hi:g}]" if open_lo else f"[{lo:g}, {hi:g}]"
+        raise ValueError(f"{name} must be within {interval}, got {v!r}")
+    return x

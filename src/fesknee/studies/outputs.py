@@ -38,6 +38,10 @@ DEFINITIONS: dict[str, str] = {
     "mismatch": "the scenario's mismatch cases: each case's factors and metrics (plant = model x factors)",
     "perturbation_input_deviation": "largest change of alpha_q - alpha_h from its mean over the 0.5 s before the "
     "first perturbation, during it and 1 s after [1]; null without a perturbation",
+    "muscle": "the muscle side (fesknee.simulation.metrics.muscle_metrics): co_contraction_time_s and "
+    "co_contraction_impulse_Ns (both forces above 5 % of the plant's F0), antagonist_switches_per_s, "
+    "alpha_total_variation_per_s, alpha_dominant_frequency_hz and alpha_oscillation_amplitude (above 2 Hz; "
+    "null below 1e-3), input_sensitivity (low-passed alpha minus the unperturbed run's; null without a push)",
     "faults": "per injected fault: when it was detected, by which event, and whether the envelope held",
     "theta0_deg": "initial knee angle [deg]",
     "first_swing_deg": "the angle at the first extremum after release (an absolute angle) [deg]",
