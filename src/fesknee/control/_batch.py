@@ -4,6 +4,7 @@ commands of N signed requests (one plant: the scalar inverse recruitment, N: num
 from __future__ import annotations
 
 import numpy as np
+import numpy.typing as npt
 
 from ..model.params import Subject
 from .actuation import Actuation, signed_to_array, signed_to_command
@@ -29,7 +30,12 @@ def single(obs: Observation) -> ObservationBatch:
 
 
 def holding_requests(
-    refs, model: Subject, frequency: float, last_refs=None, last_values=None, cache: DesignCache | None = None
+    refs: npt.ArrayLike,
+    model: Subject,
+    frequency: float,
+    last_refs: npt.ArrayLike | None = None,
+    last_values: npt.ArrayLike | None = None,
+    cache: DesignCache | None = None,
 ) -> np.ndarray:
     """:func:`~fesknee.control.feedforward.holding_request` of every reference in ``refs`` (NaN: NaN).
 
@@ -38,21 +44,21 @@ def holding_requests(
     taken from ``cache`` (the design's pure cache, keyed on the reference and the frequency), so a
     design pays for an angle once, whatever the run or the plant.
     """
-    refs = np.asarray(refs, dtype=float)
-    out = np.full(refs.shape, np.nan)
-    todo = np.isfinite(refs)
+    ref_arr = np.asarray(refs, dtype=float)
+    out = np.full(ref_arr.shape, np.nan)
+    todo = np.isfinite(ref_arr)
     if last_refs is not None:
-        same = todo & (refs == np.asarray(last_refs, dtype=float))
+        same = todo & (ref_arr == np.asarray(last_refs, dtype=float))
         out[same] = np.asarray(last_values, dtype=float)[same]
         todo &= ~same
     if not todo.any():
         return out
-    for r in np.unique(refs[todo]):
+    for r in np.unique(ref_arr[todo]):
         if cache is None:
             value = holding_request(float(r), model, frequency)
         else:
             value = cache.get(("holding", float(r), float(frequency)), lambda k: holding_request(k[1], model, k[2]))
-        out[todo & (refs == r)] = value
+        out[todo & (ref_arr == r)] = value
     return out
 
 

@@ -95,7 +95,7 @@ def check_angle_bounds(name: str, bounds: Any) -> tuple[float, float]:
     return lo, hi
 
 
-def check_range(name: str, v, lo: float, hi: float, *, open_lo: bool = False) -> float:
+def check_range(name: str, v: Any, lo: float, hi: float, *, open_lo: bool = False) -> float:
     """``v`` as a float if finite and in [lo, hi] ((lo, hi] with ``open_lo``), else ValueError naming both."""
     if isinstance(v, bool):
         raise ValueError(f"{name} must be a number, got {v!r}")
