@@ -336,28 +336,87 @@ def _move_inside(tmp: Path, out: Path, names: list[str]) -> None:
     os.replace(tmp / MARKER, out / MARKER)
 
 
-def write_output_files(targets: Mapping[str | Path, Callable[[Path], Any]], option: str = "--out") -> list[Path]:
-    """Write several single files all or nothing: each ``write(tmp_path)`` fills a temporary beside its
-    target; only when every one succeeded are they renamed into place. Modes follow the umask."""
-    paths = [check_output_file(p, option=option) for p in targets]
-    temps: list[tuple[Path, Path]] = []
+def _temp_file(path: Path) -> Path:
+    """A new empty file beside ``path`` (same folder: the rename is atomic), mode 0666 less the umask."""
+    for _ in range(100):
+        tmp = path.with_name(f".{path.name}.{os.urandom(4).hex()}{path.suffix}")  # writers go by the suffix
+        try:
+            os.close(os.open(tmp, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666))
+            return tmp
+        except FileExistsError:
+            continue
+    raise OutputError(f"{path}: cannot create a temporary file beside it")
+
+
+_Content = bytes | str | Callable[[Path], Any]
+
+
+def write_output_files(targets: Mapping[Path, _Content] | Mapping[str, _Content]) -> list[Path]:
+    """Write several single files all or nothing.
+
+    Each target's content (bytes, text, or ``write(tmp_path)`` that fills the temporary) is staged
+    beside it; only when every one is staged are they renamed into place. If a file cannot be staged or
+    renamed, the ones already renamed are rolled back (a previous file restored), the temporaries and
+    any folder created are removed, and an :class:`OutputError` names the file. Files get mode 0666
+    less the user's umask. Check the paths before the long work with :func:`check_output_file`.
+
+    Parameters
+    ----------
+    targets : mapping of path to bytes, str or callable
+        Each output file and its content.
+
+    Returns
+    -------
+    list of Path
+        The files written, in the order given.
+    """
+    created: list[Path] = []
+    staged: list[tuple[Path, Path]] = []
+    done: list[tuple[Path, Path | None]] = []
+    current: Path | None = None
     try:
-        for path, write in zip(paths, targets.values(), strict=True):
-            parent = Path(os.path.abspath(path)).parent
-            parent.mkdir(parents=True, exist_ok=True)
-            fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=parent)
-            os.close(fd)
-            temps.append((Path(name), path))
-            write(Path(name))
-            os.chmod(name, 0o666 & ~umask())
-        for tmp, path in temps:
+        for target, content in targets.items():
+            current = path = Path(target)
+            missing = [d for d in [path.parent, *path.parent.parents] if not d.exists()]
+            for d in reversed(missing):
+                d.mkdir()
+                created.append(d)
+            tmp = _temp_file(path)
+            staged.append((tmp, path))
+            if callable(content):
+                content(tmp)
+            else:
+                tmp.write_bytes(content.encode() if isinstance(content, str) else content)
+        for tmp, path in staged:
+            current = path
+            backup = None
+            if path.exists():
+                backup = _temp_file(path)
+                os.replace(path, backup)
+            done.append((path, backup))
             os.replace(tmp, path)
-        temps = []
-    finally:
-        for tmp, _ in temps:
+    except OSError as exc:
+        for path, backup in reversed(done):
+            if backup is not None:
+                os.replace(backup, path)
+            elif path.exists():
+                path.unlink()
+        for tmp, _ in staged:
+            if tmp.exists():
+                tmp.unlink()
+        for d in reversed(created):
             with contextlib.suppress(OSError):
-                os.unlink(tmp)
-    return paths
+                d.rmdir()
+        raise OutputError(f"{current}: cannot be written ({exc.strerror or exc}); nothing was written") from None
+    except BaseException:
+        for tmp, _ in staged:
+            with contextlib.suppress(OSError):
+                tmp.unlink()
+        raise
+    for _, backup in done:
+        if backup is not None and backup.exists():
+            backup.unlink()
+    return [p for _, p in staged]
 
 
 # --------------------------------------------------------------------------- JSON

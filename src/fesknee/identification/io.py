@@ -29,7 +29,6 @@ Examples
 
 from __future__ import annotations
 
-import contextlib
 import os
 import warnings
 from dataclasses import dataclass, field
@@ -37,6 +36,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import files as _files
+from ..files import write_output_files
 from .inputs import InputError, check_input_file, printable
 from .kinematics import knee_angle, thigh_inclination
 
@@ -382,36 +383,13 @@ def read_table(
 
 
 def atomic_write(path: str | Path, write) -> Path:
-    """Call ``write(tmp_path)`` then rename the temporary file to ``path`` (no partial files).
-
-    The temporary file is created with mode 0666 less the umask, so the result has the user's usual mode.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _temp_file(path)
-    try:
-        write(str(tmp))
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return path
+    """Call ``write(tmp_path)`` then rename the temporary file to ``path`` (no partial files);
+    :func:`fesknee.files.write_output_files` for one file. The result has the user's usual mode."""
+    return write_output_files({Path(path): lambda tmp: write(str(tmp))})[0]  # the writers take a str (ezc3d)
 
 
-class OutputError(ValueError):
-    """An output cannot be written; the message names the file (nothing was written)."""
-
-
-def _temp_file(path: Path) -> Path:
-    """A new empty file beside ``path`` (same folder: the rename is atomic), mode 0666 less the umask."""
-    for _ in range(100):
-        tmp = path.with_name(f".{path.name}.{os.urandom(4).hex()}{path.suffix}")  # writers go by the suffix
-        try:
-            os.close(os.open(tmp, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666))
-            return tmp
-        except FileExistsError:
-            continue
-    raise OutputError(f"{path}: cannot create a temporary file beside it")
+OutputError = _files.OutputError
+"""An output cannot be written; the message names the file (nothing was written)."""
 
 
 def check_outputs(paths: dict[str, Path | None]) -> None:
@@ -436,52 +414,10 @@ def check_outputs(paths: dict[str, Path | None]) -> None:
 
 
 def write_outputs(files: dict[Path, bytes]) -> list[Path]:
-    """Write several outputs all or nothing: every file staged beside its target, then all renamed.
-
-    If any file cannot be staged or renamed, the ones already renamed are rolled back (a previous
-    file restored), the temporary files and any folder created are removed, and an
-    :class:`OutputError` names the file. Files get mode 0666 less the user's umask.
-    """
-    created: list[Path] = []
-    staged: list[tuple[Path, Path]] = []
-    done: list[tuple[Path, Path | None]] = []
-    current = None
-    try:
-        for path, data in files.items():
-            current = path = Path(path)
-            missing = [d for d in [path.parent, *path.parent.parents] if not d.exists()]
-            for d in reversed(missing):
-                d.mkdir()
-                created.append(d)
-            tmp = _temp_file(path)
-            staged.append((tmp, path))
-            with open(tmp, "wb") as fh:
-                fh.write(data)
-        for tmp, path in staged:
-            current = path
-            backup = None
-            if path.exists():
-                backup = _temp_file(path)
-                os.replace(path, backup)
-            done.append((path, backup))
-            os.replace(tmp, path)
-    except OSError as exc:
-        for path, backup in reversed(done):
-            if backup is not None:
-                os.replace(backup, path)
-            elif path.exists():
-                path.unlink()
-        for tmp, _ in staged:
-            if tmp.exists():
-                tmp.unlink()
-        for d in reversed(created):
-            with contextlib.suppress(OSError):
-                d.rmdir()
-        raise OutputError(f"{current}: cannot be written ({exc.strerror or exc}); nothing was written") from None
-    for _, backup in done:
-        if backup is not None and backup.exists():
-            backup.unlink()
-    return [p for _, p in staged]
+    """Write several outputs all or nothing (:func:`fesknee.files.write_output_files`): every file
+    staged beside its target, then all renamed; on a failure the renamed ones are rolled back and an
+    :class:`OutputError` names the file. Files get mode 0666 less the user's umask."""
+    return write_output_files(files)
 
 
 def comment(text) -> str:
