@@ -27,7 +27,9 @@ def _run(name, scenario, plant=HEALTHY, model=None, **kw):
 
 @pytest.fixture(scope="module")
 def hosm_steps():
-    return _run("hosm", "hosm-steps")
+    # the chapter's study, unsupervised: the supervisor's slew limit (20 mA per period) slows the sliding mode's
+    # switching, so s takes longer than the chapter's ~1 s to converge
+    return _run("hosm", "hosm-steps", safety="envelope")
 
 
 def test_every_controller_follows_the_protocol():

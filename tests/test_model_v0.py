@@ -92,7 +92,8 @@ def test_v0_pulse_trains_are_fesknee_0_1s(v0):
 
 @pytest.mark.parametrize("name", ["pid", "hosm", "mpc"])
 def test_v0_closed_loop_is_fesknee_0_1s(v0, name):
-    run = simulate_closed_loop(v0, make_controller(name, v0), lambda t: np.radians(90.0 if t < 0.5 else 45.0), 3.0)
+    ref = lambda t: np.radians(90.0 if t < 0.5 else 45.0)  # noqa: E731
+    run = simulate_closed_loop(v0, make_controller(name, v0), ref, 3.0, safety="envelope")  # fesknee 0.1: unsupervised
     _close(np.degrees(run.result.states[::25, 4]), f"{name}_theta_deg", 1e-9)
     _close(run.result.stim[::25].reshape(-1, 6), f"{name}_stim", 1e-9)
 

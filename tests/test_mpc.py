@@ -28,6 +28,7 @@ TOL = 1e-7  # bound violation accepted from a QP solver (DAQP's primal tolerance
 def run_scenario(name, model, plant=None, controller=None, **kw):
     sc = load_scenario(name)
     ctrl = controller or design(model)
+    kw.setdefault("safety", "envelope")  # the chapter's MPC study, unsupervised (its slew limit ramps the current)
     return simulate_closed_loop(
         plant or model,
         ctrl,

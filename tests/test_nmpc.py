@@ -116,11 +116,13 @@ def test_soft_angle_bound_holds_against_an_unreachable_reference(healthy, nmpc):
     def ref(t):
         return np.radians(60.0 if t < 0.5 else -15.0)
 
-    th = simulate_closed_loop(healthy, nmpc, ref, 3.0).result.theta_deg
+    # the controller's own bound, unsupervised: the supervisor's knee-angle guard (0 deg here) cuts the quadriceps
+    # and the NMPC pushes again, a limit cycle that reaches -7 deg (docs/safety.md)
+    th = simulate_closed_loop(healthy, nmpc, ref, 3.0, safety="envelope").result.theta_deg
     assert th[50:].min() > -1.0
     assert abs(th[-50:].mean()) < 1.0  # it still goes as far as allowed
     unbounded = design(healthy, theta_bounds=(np.radians(-30.0), np.radians(90.0)), codegen=False)
-    th2 = simulate_closed_loop(healthy, unbounded, ref, 3.0).result.theta_deg
+    th2 = simulate_closed_loop(healthy, unbounded, ref, 3.0, safety="envelope").result.theta_deg
     assert th2[-50:].mean() < -5.0  # the bound is what stopped it
 
 

@@ -300,9 +300,9 @@ def test_out_in_a_folder_that_cannot_be_written_exits_2_before_simulating():
         shutil.rmtree(base, ignore_errors=True)
 
 
-@pytest.mark.parametrize("value", ["inf", "1e9", "601", "nan"])
+@pytest.mark.parametrize("value", ["inf", "1e9", "3601", "nan"])
 def test_duration_beyond_the_schemas_cap_is_refused(tmp_path, value, no_simulation):
-    refused(invoke(*SIM[:-2], "--duration", value, "--out", tmp_path / "o"), "--duration", "<= 600.0 s")
+    refused(invoke(*SIM[:-2], "--duration", value, "--out", tmp_path / "o"), "--duration", "<= 3600.0 s")
 
 
 @pytest.mark.parametrize("names, words", [(",", "names no controller"), ("pid,,pid", "more than once")])

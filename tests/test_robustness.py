@@ -510,7 +510,7 @@ def test_subject_option_designs_on_it_and_draws_plants_around_it(tiny, tmp_path,
 
     seen = []
 
-    def spy(scenario, plant, controller=None, model=None, seed=0):
+    def spy(scenario, plant, controller=None, model=None, seed=0, **kw):
         seen.append((plant, model))
         raise RuntimeError("stop here")
 

@@ -15,9 +15,9 @@ from fesknee.safety.faults import (
     SensorFaults,
     parse_fault,
 )
+from fesknee.studies.fault_matrix import SIMULATED_KINDS as FAULT_KINDS
 from fesknee.studies.fault_matrix import fault_report, matrix_markdown, run_with_fault
 from fesknee.studies.simulate import simulate_closed_loop
-from fesknee.studies.fault_matrix import SIMULATED_KINDS as FAULT_KINDS
 
 S = load_subject("healthy")
 
@@ -94,7 +94,12 @@ def test_device_disconnect_holds_then_the_device_watchdog_stops():
 def test_unsupervised_controller_is_not_protected():
     with pytest.raises(InjectedFault):
         simulate_closed_loop(
-            S, make_controller("pid", S), lambda t: 0.8, duration=1.0, faults=["controller-exception@0.5"]
+            S,
+            make_controller("pid", S),
+            lambda t: 0.8,
+            duration=1.0,
+            faults=["controller-exception@0.5"],
+            safety="envelope",  # the raw chain on purpose: nothing catches the exception
         )
 
 

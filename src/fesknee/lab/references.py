@@ -25,7 +25,14 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["Reference", "StartedReference", "parse_reference", "DEFAULT_RAMP_RATE_DEG_S", "ANGLE_RANGE_DEG"]
+__all__ = [
+    "Reference",
+    "StartedReference",
+    "parse_reference",
+    "read_reference_csv",
+    "DEFAULT_RAMP_RATE_DEG_S",
+    "ANGLE_RANGE_DEG",
+]
 
 DEFAULT_RAMP_RATE_DEG_S = 20.0
 """Speed of the ramp from the measured angle into the reference's first value [deg/s]."""
@@ -116,42 +123,50 @@ def _check_range(values, what: str) -> None:
         raise ValueError(f"{what}: reference angles must be finite and within [{lo:g}, {hi:g}] deg, got {bad[0]:g}")
 
 
-def _from_file(path: Path) -> Reference:
+def read_reference_csv(path: Path, what: str = "--reference") -> tuple[list[float], list[float]]:
+    """(times [s], angles [deg]) of a reference file: a CSV with columns ``time`` [s] and ``theta_ref_deg``
+    [deg], times finite and strictly increasing, angles within :data:`ANGLE_RANGE_DEG`; errors start with
+    ``what`` (the option or the scenario field that named the file)."""
     import pandas as pd
 
+    path = Path(path)
     if not path.is_file():
-        raise ValueError(f"--reference {path}: no such file")
+        raise ValueError(f"{what} {path}: no such file")
     if path.stat().st_size > 50_000_000:
-        raise ValueError(f"--reference {path}: larger than 50 MB")
+        raise ValueError(f"{what} {path}: larger than 50 MB")
     try:
         df = pd.read_csv(path)
     except Exception as exc:  # noqa: BLE001 -- pandas' parser errors
-        raise ValueError(f"--reference {path}: not a readable CSV file ({exc})") from None
+        raise ValueError(f"{what} {path}: not a readable CSV file ({exc})") from None
     cols = {str(c).strip().lower(): c for c in df.columns}
     col = cols.get("theta_ref_deg", cols.get("theta_deg"))
     if "time" not in cols or col is None:
-        raise ValueError(f"--reference {path}: needs columns 'time' [s] and 'theta_ref_deg' [deg]")
+        raise ValueError(f"{what} {path}: needs columns 'time' [s] and 'theta_ref_deg' [deg]")
     try:
         t = df[cols["time"]].to_numpy(float)
         v = df[col].to_numpy(float)
     except ValueError:
-        raise ValueError(f"--reference {path}: 'time' and '{col}' must be numbers") from None
+        raise ValueError(f"{what} {path}: 'time' and '{col}' must be numbers") from None
     if len(t) < 1 or not np.all(np.isfinite(t)) or (len(t) > 1 and not np.all(np.diff(t) > 0)):
-        raise ValueError(f"--reference {path}: 'time' must be finite and strictly increasing")
-    _check_range(v, f"--reference {path}")
-    t = t - t[0]
-    return Reference("file", str(path), tuple(map(float, t)), tuple(map(float, v)), float(t[-1]))
+        raise ValueError(f"{what} {path}: 'time' must be finite and strictly increasing")
+    _check_range(v, f"{what} {path}")
+    return [float(x) for x in t], [float(x) for x in v]
+
+
+def _from_file(path: Path) -> Reference:
+    t, v = read_reference_csv(path)
+    t = [x - t[0] for x in t]
+    return Reference("file", str(path), tuple(t), tuple(v), float(t[-1]))
 
 
 def from_scenario(sc) -> Reference:
-    """The reference of a closed-loop :class:`~fesknee.studies.scenarios.Scenario` (its steps)."""
+    """The reference of a closed-loop :class:`~fesknee.studies.scenarios.Scenario` (its steps, ramps,
+    minimum-jerk moves, sinusoids or file; a ``"rest"`` angle resolved first, ``Scenario.resolved``)."""
     if sc.kind != "closed-loop":
         raise ValueError(f"--reference '{sc.name}': scenario '{sc.name}' is {sc.kind}, it has no reference")
-    knots = sorted({0.0, *(s.start for s in sc.steps), *(s.stop for s in sc.steps)})
-    knots = [k for k in knots if 0.0 <= k <= sc.duration]
-    values = [float(sc.reference_deg(k)) for k in knots]
+    knots, values, steps = sc.reference_table()
     _check_range(values, f"--reference {sc.name}")
-    return Reference("scenario", sc.name, tuple(knots), tuple(values), float(sc.duration), steps=True)
+    return Reference("scenario", sc.name, tuple(knots), tuple(values), float(sc.duration), steps=steps)
 
 
 def parse_reference(text: str, load_scenario=None) -> Reference:

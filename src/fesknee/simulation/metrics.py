@@ -1,6 +1,7 @@
 """Tracking and effort metrics of a closed-loop run (the keys of ``metrics.json``).
 
-A *step* is a change of the reference, and also the start of a run whose angle is
+A *step* is a jump of the reference (:func:`reference_jumps`; a ramp, a minimum-jerk
+move or a sinusoid is tracked, not stepped), and also the start of a run whose angle is
 more than the settling band away from the reference (a step from theta0 at t = 0).
 Each step is labelled by its time, the angle it starts from and the reference it goes
 to, and carries its own settling time, 10-90 % rise time, overshoot, integral of
@@ -80,9 +81,24 @@ def check_finite(result) -> None:
         raise NonFiniteRun(result.time[k] if np.isfinite(result.time[k]) else k, ", ".join(cols))
 
 
+def reference_jumps(ref_deg) -> list[int]:
+    """Indices i where the sampled reference *jumps* (a step) between samples i - 1 and i: it changes, and
+    by more than twice as much as between the samples on either side. A ramp, a minimum-jerk move or a
+    sinusoid changes by similar amounts from sample to sample: it is tracked, not stepped.
+
+    >>> reference_jumps([90, 90, 45, 45, 45]), reference_jumps([90, 89, 88, 87, 87])
+    ([2], [])
+    """
+    d = np.abs(np.diff(np.asarray(ref_deg, dtype=float)))
+    if not len(d):
+        return []
+    near = np.maximum(np.concatenate(([0.0], d[:-1])), np.concatenate((d[1:], [0.0])))
+    return [int(i) + 1 for i in np.where((d > 1e-9) & (d > 2.0 * near))[0]]
+
+
 def _segments(time, ref_deg):
     """(start index, end index) of each reference step after the first sample."""
-    change = np.where(np.abs(np.diff(ref_deg)) > 1e-9)[0] + 1
+    change = reference_jumps(ref_deg)
     bounds = list(change) + [len(time)]
     return [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
 

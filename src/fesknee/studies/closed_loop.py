@@ -16,6 +16,8 @@ Examples
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ..control.registry import make_controller
@@ -40,14 +42,51 @@ def check_faults(faults, duration: float) -> tuple:
     return parsed
 
 
-def scenario_inputs(scenario: Scenario, theta0_deg: float | None = None, duration: float | None = None) -> dict:
-    """The loop's inputs a scenario defines: ``reference`` (t -> rad), ``duration`` [s], ``theta0``
-    [rad] and ``torque`` (t -> N m); the same for one run (:func:`run_closed_loop`) and a batch (sweeps)."""
+def controller_name(scenario: Scenario, controller: str | None = None) -> str:
+    """The controller to run: ``controller``, else the scenario's; a scenario that names none needs one
+    (no silent default)."""
+    name = controller or scenario.controller
+    if not name:
+        from ..control.registry import controller_names
+
+        raise ValueError(
+            f"scenario '{scenario.name}' names no controller: give one with --controller "
+            f"({', '.join(controller_names())})"
+        )
+    return name
+
+
+def scenario_inputs(
+    scenario: Scenario,
+    theta0_deg: float | str | None = None,
+    duration: float | None = None,
+    model: Subject | None = None,
+    plants: list[Subject] | None = None,
+) -> dict:
+    """The loop's inputs a scenario defines: ``reference`` (t -> rad), ``reference_rate`` (t -> rad/s),
+    ``duration`` [s], ``theta0`` [rad] and ``torque`` (t -> N m); the same for one run
+    (:func:`run_closed_loop`) and a batch (sweeps).
+
+    A ``"rest"`` reference is ``model``'s passive rest angle (the reference is shared by a batch); a
+    ``"rest"`` initial angle is each plant's own: ``theta0`` is then one angle per plant of ``plants``
+    (a number when ``plants`` is None: the plant is ``model``).
+    """
+    from .scenarios import REST, rest_angle_deg
+
     th0 = scenario.theta0_deg if theta0_deg is None else theta0_deg
+    needs_model = scenario.reference_default_deg == REST or (th0 == REST and plants is None)
+    if needs_model and model is None:
+        raise ValueError(f"scenario '{scenario.name}' uses the rest angle: give the subject (model=)")
+    rest = rest_angle_deg(model) if scenario.reference_default_deg == REST else None
+
+    def start(p: Subject) -> float:
+        return math.radians(rest_angle_deg(p) if th0 == REST else float(th0))
+
     return {
-        "reference": lambda t: float(np.radians(scenario.reference_deg(t))),
+        "reference": lambda t: math.radians(scenario.reference_deg(t, rest)),
+        "reference_rate": lambda t: math.radians(scenario.reference_rate_deg_s(t, rest)),
         "duration": duration or scenario.duration,
-        "theta0": float(np.radians(th0)),
+        "theta0": start(model) if plants is None else [start(p) for p in plants],
         "torque": scenario.torque,
     }
 
@@ -57,44 +96,57 @@ def run_closed_loop(
     plant: Subject,
     controller: str | None = None,
     model: Subject | None = None,
-    theta0_deg: float | None = None,
+    theta0_deg: float | str | None = None,
     duration: float | None = None,
     seed: int = 0,
     noise_deg: float = 0.0,
     mismatch_case: int | None = None,
     faults=(),
+    safety: str = "supervised",
     **simulate_options,
 ) -> StudyOutput:
     """Run ``scenario`` with ``controller`` designed on ``model`` (default: the plant's parameters).
 
-    With ``mismatch_case`` i, the plant is the model scaled by the scenario's i-th
-    mismatch factors (Fig. 14); for a robustness scenario without it, every case is
-    run and the worst metrics are reported, the nominal run being the main result.
+    ``controller`` defaults to the scenario's (one of them must name it). ``safety`` is the chain
+    between the controller and the muscle (:func:`fesknee.safety.chain.safety_chain`): the supervisor of
+    ``fesknee run`` by default, ``"envelope"`` for the stateless envelope alone (the chapter's
+    unsupervised studies); injected ``faults`` need the supervisor. With ``mismatch_case`` i, the plant
+    is the model scaled by the scenario's i-th mismatch factors (Fig. 14); for a robustness scenario
+    without it, every case is run and the worst metrics are reported, the nominal run being the main
+    result. Each plant starts at its own rest angle when the scenario's ``theta0_deg`` is ``"rest"``.
     """
-    name = controller or scenario.controller or "pid"
+    from ..safety.chain import SAFETY_MODES
+
+    if safety not in SAFETY_MODES:
+        raise ValueError(f"unknown safety chain '{safety}': use one of {', '.join(SAFETY_MODES)}")
+    name = controller_name(scenario, controller)
     model = model or plant
-    inputs = scenario_inputs(scenario, theta0_deg, duration)
-    T = inputs["duration"]
+    T = duration or scenario.duration
     faults = check_faults(faults, T)
+    if faults and safety != "supervised":
+        raise ValueError(
+            "injected faults are caught by the supervisor: --raw (the envelope alone) cannot run them; "
+            "drop --raw to inject --fault"
+        )
     ctrl = make_controller(name, model)
     if faults:
         from ..safety.envelope import Envelope
-        from ..safety.supervisor import Supervisor
 
-        envelope = Envelope.from_subject(plant)
-        ctrl = Supervisor(ctrl, envelope)
-        simulate_options = {**simulate_options, "faults": faults, "envelope": envelope}
+        simulate_options = {**simulate_options, "faults": faults, "envelope": Envelope.from_subject(plant)}
 
     def once(p: Subject):
+        inputs = scenario_inputs(scenario, theta0_deg, duration, model=model, plants=[p])
         run = simulate_closed_loop(
             p,
             ctrl,
             inputs["reference"],
             T,
-            theta0=inputs["theta0"],
+            theta0=inputs["theta0"][0],
             torque=inputs["torque"],
+            reference_rate=inputs["reference_rate"],
             noise_deg=noise_deg,
             seed=seed,
+            safety=safety,
             **simulate_options,
         )
         return run, tracking_metrics(run)
@@ -105,7 +157,14 @@ def run_closed_loop(
         plants[f"case{i}"] = model.with_scaled(scenario.mismatch[i].factors)
     runs = {k: once(p) for k, p in plants.items()}
     main_run, metrics = runs["nominal"]
-    metrics = {"controller": name, "plant": plant.name, "model": model.name, **metrics}
+    metrics = {
+        "controller": name,
+        "plant": plant.name,
+        "model": model.name,
+        "safety": safety,
+        "theta0_deg": round(math.degrees(main_run.result.states[0, 4]), 9),
+        **metrics,
+    }
     if len(runs) > 1:
         metrics["mismatch"] = [
             {

@@ -55,7 +55,7 @@ def save_static(spec: FigureSpec, folder: Path) -> tuple[Path, Path]:
     n = len(spec.panels)
     fig = Figure(figsize=(8, 2.4 * n + 0.6))
     axes = fig.subplots(n, 1, sharex=spec.kind == "line", squeeze=False)
-    for ax, panel in zip(axes[:, 0], spec.panels):
+    for ax, panel in zip(axes[:, 0], spec.panels, strict=True):
         for i, tr in enumerate(panel.traces):
             x, y = np.asarray(tr.x, float), np.asarray(tr.y, float)
             style = dict(

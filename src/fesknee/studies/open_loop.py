@@ -36,10 +36,10 @@ class StudyOutput:
 
 
 def run_pendulum(
-    scenario: Scenario, subject: Subject, theta0_deg: float | None = None, duration: float | None = None
+    scenario: Scenario, subject: Subject, theta0_deg: float | str | None = None, duration: float | None = None
 ) -> StudyOutput:
     """Release the shank at rest from ``theta0_deg`` with no stimulation."""
-    th0 = scenario.theta0_deg if theta0_deg is None else theta0_deg
+    th0 = scenario.initial_angle_deg(subject, theta0_deg)
     res = simulate_open_loop(
         subject, scenario.schedule(), duration or scenario.duration, theta0_deg=th0, torque=scenario.torque
     )
@@ -64,10 +64,10 @@ def run_pendulum(
 
 
 def run_reduced_vs_full(
-    scenario: Scenario, subject: Subject, theta0_deg: float | None = None, duration: float | None = None
+    scenario: Scenario, subject: Subject, theta0_deg: float | str | None = None, duration: float | None = None
 ) -> StudyOutput:
     """Fig. 11: the same constant quadriceps stimulation on both models."""
-    th0 = scenario.theta0_deg if theta0_deg is None else theta0_deg
+    th0 = scenario.initial_angle_deg(subject, theta0_deg)
     T = duration or scenario.duration
     q = scenario.quadriceps
     full_fine = simulate_open_loop(subject, scenario.schedule(), T, theta0_deg=th0, period=0.001)

@@ -35,11 +35,14 @@ DEFINITIONS: dict[str, str] = {
     "controller": "the controller's name",
     "plant": "the simulated subject (the plant)",
     "model": "the subject the controller was designed on",
+    "safety": "the chain between the controller and the muscle: 'supervised' (the supervisor of fesknee run: "
+    "sensor checks, fault fallback, slew limit, knee-angle guard, envelope; the default) or 'envelope' (the "
+    "stateless envelope alone, --raw: the chapter's unsupervised studies)",
     "mismatch": "the scenario's mismatch cases: each case's factors and metrics (plant = model x factors)",
     "perturbation_input_deviation": "largest change of alpha_q - alpha_h from its mean over the 0.5 s before the "
     "first perturbation, during it and 1 s after [1]; null without a perturbation",
     "faults": "per injected fault: when it was detected, by which event, and whether the envelope held",
-    "theta0_deg": "initial knee angle [deg]",
+    "theta0_deg": 'initial knee angle [deg] (the plant\'s passive rest angle when the scenario says "rest")',
     "first_swing_deg": "the angle at the first extremum after release (an absolute angle) [deg]",
     "first_swing_time_s": "time of that extremum [s]",
     "final_deg": "the angle at the end of the run [deg]",
@@ -95,9 +98,11 @@ def run_scenario(
     controller: str | None = None,
     model: Subject | None = None,
     faults=(),
+    safety: str = "supervised",
 ) -> StudyOutput:
     """Run ``scenario`` on ``subject`` by its kind (open loop, reduced vs full, closed loop); the result
-    is checked finite (:class:`~fesknee.simulation.metrics.NonFiniteRun` otherwise)."""
+    is checked finite (:class:`~fesknee.simulation.metrics.NonFiniteRun` otherwise). ``safety`` is the
+    closed loop's chain (:func:`~fesknee.studies.closed_loop.run_closed_loop`)."""
     from . import open_loop
 
     options = options or RunOptions()
@@ -124,6 +129,7 @@ def run_scenario(
             seed=options.seed,
             noise_deg=options.noise_deg,
             faults=check_faults(faults, T),
+            safety=safety,
         )
     check_finite(out.result)
     for other in out.others.values():
@@ -158,6 +164,7 @@ def simulate_to_folder(
     seed: int = 0,
     noise_deg: float = 0.0,
     faults=(),
+    safety: str = "supervised",
 ) -> SimulationDone:
     """Check everything, simulate ``scenario`` on ``subject`` and write the outputs into ``out``.
 
@@ -165,22 +172,33 @@ def simulate_to_folder(
     ----------
     out : output folder (new, empty, or an earlier fesknee output, which is replaced)
     scenario, subject, model_subject : shipped names or files given as paths
-    controller : closed loop: the controller's name (default: the scenario's)
-    theta0_deg, duration : override the scenario's initial angle [deg] and duration [s]
+    controller : closed loop: the controller's name (default: the scenario's; one of them must name it)
+    theta0_deg, duration : override the scenario's initial angle [deg] (or ``"rest"``) and duration [s]
     seed, noise_deg : seed and standard deviation [deg] of the measurement noise
-    faults : ``KIND@T[:DURATION]`` strings to inject (closed loop)
+    faults : ``KIND@T[:DURATION]`` strings to inject (closed loop; they need the supervisor)
+    safety : ``"supervised"`` (the supervisor of ``fesknee run``) or ``"envelope"`` (the envelope alone)
     """
     options = RunOptions.checked(theta0_deg=theta0_deg, duration=duration, noise_deg=noise_deg, seed=seed)
     plant = load_subject(subject)
     model = load_subject(model_subject) if model_subject is not None else None
     sc = load_scenario(scenario)
     if sc.kind == "closed-loop":
+        from ..safety.chain import SAFETY_MODES
+        from .closed_loop import controller_name
+
         check_controller(controller)
+        controller_name(sc, controller)
+        if safety not in SAFETY_MODES:
+            raise ValueError(f"unknown safety chain '{safety}': use one of {', '.join(SAFETY_MODES)}")
+        if faults and safety != "supervised":
+            raise ValueError("--fault needs the supervisor: --raw runs the stateless envelope alone")
         check_faults(faults, options.duration or sc.duration)
-    elif controller or model is not None or faults:
-        raise ValueError(f"scenario '{sc.name}' is open loop: --controller, --model-subject and --fault do not apply")
+    elif controller or model is not None or faults or safety != "supervised":
+        raise ValueError(
+            f"scenario '{sc.name}' is open loop: --controller, --model-subject, --fault and --raw do not apply"
+        )
     check_output_dir(out)
-    output = run_scenario(sc, plant, options, controller=controller, model=model, faults=faults)
+    output = run_scenario(sc, plant, options, controller=controller, model=model, faults=faults, safety=safety)
     who = output.metrics.get("controller")
     title = f"{sc.name} — {plant.name}" + (f" — {who}" if who else "")
     files = write_output_dir(out, lambda tmp: _write(tmp, output, title), command="simulate")

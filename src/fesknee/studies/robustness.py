@@ -151,6 +151,9 @@ class SweepSpec:
     distribution : ``'uniform'`` or ``'normal'``
     seed : the sweep's seed (``SeedSequence(seed)``)
     subject : the controller's model, name or TOML file; the plants are drawn around it
+    safety : the chain between the controller and the muscle: ``"supervised"`` (the supervisor of
+        ``fesknee run``, the default) or ``"envelope"`` (the stateless envelope alone: the chapter's
+        unsupervised study, ``--raw``)
     """
 
     controller: str
@@ -161,6 +164,7 @@ class SweepSpec:
     distribution: Literal["uniform", "normal"] = "uniform"
     seed: int = 0
     subject: str = "healthy"
+    safety: str = "supervised"
 
     def __post_init__(self):
         object.__setattr__(self, "params", tuple(self.params))
@@ -171,9 +175,12 @@ class SweepSpec:
         """Check every argument; return the scenario and the model subject. Raises :class:`ValueError`
         (:class:`~fesknee.model.params.ParameterError` for files and names) with an actionable message."""
         from ..control.registry import controller_names
+        from ..safety.chain import SAFETY_MODES
 
         if self.controller not in controller_names():
             raise ValueError(f"unknown controller '{self.controller}': use one of {', '.join(controller_names())}")
+        if self.safety not in SAFETY_MODES:
+            raise ValueError(f"unknown safety chain '{self.safety}': use one of {', '.join(SAFETY_MODES)}")
         if isinstance(self.n, bool) or not isinstance(self.n, (int, np.integer)) or self.n <= 0:
             raise ValueError(f"--n must be a positive number of runs, got {self.n}")
         if not (isinstance(self.spread, (int, float)) and 0 < self.spread <= MAX_SPREAD):
@@ -361,7 +368,7 @@ def run_one(spec: SweepSpec, i: int, scenario: Scenario | None = None, model: Su
     else:
         try:
             m = run_closed_loop(
-                scenario, plant, controller=spec.controller, model=model, seed=run_seed(spec, i)
+                scenario, plant, controller=spec.controller, model=model, seed=run_seed(spec, i), safety=spec.safety
             ).metrics
         except NonFiniteRun as exc:
             error, cause = _reason(exc), "non_finite"
@@ -384,7 +391,7 @@ def run_batch(spec: SweepSpec, indices, scenario: Scenario | None = None, model:
     """
     from ..control.registry import make_controller
     from ..simulation.metrics import NonFiniteRun, tracking_metrics
-    from .closed_loop import scenario_inputs
+    from .closed_loop import controller_name, scenario_inputs
     from .simulate import simulate_batch
 
     t0 = time.perf_counter()
@@ -400,9 +407,9 @@ def run_batch(spec: SweepSpec, indices, scenario: Scenario | None = None, model:
         except ValueError as exc:  # ParameterError: physically inconsistent or not integrable
             rows[i] = sweep_row(spec, i, None, _reason(exc), "invalid_plant", t0)
     if plants:
-        inputs = scenario_inputs(scenario)
+        inputs = scenario_inputs(scenario, model=model, plants=plants)
         try:
-            ctrl = make_controller(spec.controller or scenario.controller or "pid", model)
+            ctrl = make_controller(controller_name(scenario, spec.controller), model)
             b = simulate_batch(
                 plants,
                 ctrl,
@@ -410,7 +417,9 @@ def run_batch(spec: SweepSpec, indices, scenario: Scenario | None = None, model:
                 inputs["duration"],
                 theta0=inputs["theta0"],
                 torque=inputs["torque"],
+                reference_rate=inputs["reference_rate"],
                 seeds=[run_seed(spec, i) for i in idx],
+                safety=spec.safety,
             )
         except Exception:  # one run failing must not sink its batch: each alone, as run_one does
             return [rows[i] if i in rows else run_one(spec, i, scenario, model) for i in indices]
@@ -613,7 +622,11 @@ def summarize(
             "failures": "runs that did not succeed, counted by their first cause (the 'failure' column)",
             "failure_causes": dict(FAILURE_CAUSES),
             "settling_time_s": "largest settling time over the steps; NaN (null) if a step never settled",
+            "safety": "the chain between the controller and the muscle: 'supervised' (the supervisor of fesknee "
+            "run: sensor checks, fallback, slew limit, knee-angle guard, envelope) or 'envelope' (the stateless "
+            "envelope alone, --raw: the chapter's unsupervised studies)",
         },
+        "safety": spec.safety,
         "runs": n,
         "successes": successes,
         "success_rate": float(successes / n) if n else None,

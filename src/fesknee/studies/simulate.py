@@ -2,8 +2,11 @@
 
 :func:`simulate_closed_loop` (one plant) and :func:`simulate_batch` (N plants in lockstep) build the
 safety chain (:func:`fesknee.safety.chain.safety_chain`), plug the injected faults into the loop's
-sensor, controller and link, and run :func:`fesknee.simulation.loop.run_loop`. Every command passes
-the envelope; ``safety="supervised"`` adds the real-time loop's supervisor. Angles are radians.
+sensor, controller and link, and run :func:`fesknee.simulation.loop.run_loop`. By default the chain is
+the supervisor of ``fesknee run`` (``safety="supervised"``: sensor checks, fault fallback, slew limit,
+knee-angle guard, envelope), so that a simulation runs what the real loop runs; ``safety="envelope"``
+is the stateless envelope alone (the chapter's unsupervised studies). Every command passes the
+envelope. Angles are radians.
 
 Examples
 --------
@@ -74,7 +77,7 @@ def simulate_batch(
     period: float = 0.01,
     torque: Callable[[float], float] | None = None,
     reference_rate: Callable[[float], float] | None = None,
-    safety: str = "envelope",
+    safety: str = "supervised",
     envelope: Envelope | None = None,
     supervisor: SupervisorConfig | None = None,
     noise_deg: float = 0.0,
@@ -96,7 +99,8 @@ def simulate_batch(
     period : sampling period Ts [s]
     torque : external torque t [s] -> N m (positive flexes)
     reference_rate : t [s] -> reference rate [rad/s] (default 0)
-    safety : ``"envelope"`` (the stateless envelope: the chapter's studies) or ``"supervised"``
+    safety : ``"supervised"`` (the default: the supervisor of the real-time loop) or ``"envelope"`` (the
+        stateless envelope alone: the chapter's unsupervised studies)
     envelope : the envelope (default: the first plant subject's limits)
     supervisor : the supervisor's configuration (``safety="supervised"``); by default the supervisor of
         the real-time loop, except that the controller's deadline is not checked (simulated results
