@@ -49,6 +49,30 @@ def guarded(fn):
     return wrapper
 
 
+def controllers_help(text: str) -> str:
+    """``text`` followed by every registered controller's name (the shipped ones and users' plugins)."""
+    from ..control.registry import controller_names
+
+    return f"{text}: {', '.join(controller_names())}"
+
+
+def angle_or_rest(value: str | None, option: str) -> float | str | None:
+    """A command-line angle: a number [deg], or ``rest`` (the subject's passive rest angle)."""
+    if value is None or value.strip().lower() == "rest":
+        return None if value is None else "rest"
+    try:
+        return float(value)
+    except ValueError:
+        raise UserError(f"{option} must be a knee angle in degrees or 'rest', got '{value}'") from None
+
+
+RAW_HELP = (
+    "the stateless stimulation envelope alone, no supervisor (the chapter's unsupervised studies); "
+    "default: the supervisor of fesknee run (sensor checks, fallback, slew limit, knee-angle guard)"
+)
+"""Help of ``--raw`` (simulate, compare, robustness)."""
+
+
 # Sub-command groups register themselves here, one line each.
 from . import (  # noqa: E402
     calibrate,  # noqa: F401

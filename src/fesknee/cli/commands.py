@@ -11,20 +11,32 @@ from rich.table import Table
 
 from ..model.params import PARAM_NAMES, list_subjects, load_subject
 from ..studies.scenarios import list_scenarios, load_scenario
-from . import app, guarded
+from . import RAW_HELP, angle_or_rest, app, controllers_help, guarded
 
 console = Console()
 
 
 @app.command("subjects")
 @guarded
-def subjects(name: str | None = typer.Argument(None, help="a shipped subject's name, or a TOML file path")) -> None:
-    """List the shipped subjects, or show one with units and sources."""
+def subjects(
+    name: str | None = typer.Argument(None, help="a shipped subject's name, or a TOML file path"),
+    toml: bool = typer.Option(
+        False, "--toml", help="print the subject as a TOML file to edit and load (--subject FILE.toml)"
+    ),
+) -> None:
+    """List the shipped subjects, or show one with units and sources (--toml: a loadable copy)."""
     if name is None:
+        if toml:
+            raise ValueError("--toml needs a subject: fesknee subjects NAME --toml > me.toml")
         for n in list_subjects():
             typer.echo(f"{n}\t{load_subject(n).description}")
         return
     s = load_subject(name)
+    if toml:
+        from ..studies.outputs import subject_toml
+
+        typer.echo(subject_toml(s), nl=False)
+        return
     table = Table(title=f"{s.name}: {s.description}")
     for col in ("parameter", "value", "unit", "meaning", "source"):
         table.add_column(col, overflow="fold")
@@ -35,15 +47,37 @@ def subjects(name: str | None = typer.Argument(None, help="a shipped subject's n
         meaning = (info.description or "").rsplit(" [", 1)[0]
         table.add_row(full, f"{s.get(full):g}", unit, meaning, s.sources.get(full, "-"))
     console.print(table)
+    typer.echo(f"fesknee subjects {name} --toml > me.toml writes a copy to edit; docs/files.md lists every field")
 
 
 @app.command("scenarios")
 @guarded
-def scenarios() -> None:
-    """List the scenarios."""
-    for n in list_scenarios():
-        sc = load_scenario(n)
-        typer.echo(f"{n}\t{sc.kind}\t{sc.description}")
+def scenarios(
+    name: str | None = typer.Argument(None, help="a shipped scenario's name, or a TOML file path"),
+    toml: bool = typer.Option(False, "--toml", help="print the scenario's TOML file (a copy to edit and load)"),
+) -> None:
+    """List the scenarios, or show one: its kind, start, reference, controller (--toml: the file)."""
+    from ..studies.outputs import describe_scenario
+    from ..studies.scenarios import scenario_path
+
+    if name is None:
+        if toml:
+            raise ValueError("--toml needs a scenario: fesknee scenarios NAME --toml > mine.toml")
+        for n in list_scenarios():
+            sc = load_scenario(n)
+            typer.echo(f"{n}\t{sc.kind}\t{sc.description}")
+        return
+    sc = load_scenario(name)
+    if toml:
+        typer.echo(scenario_path(name).read_text(), nl=False)
+        return
+    table = Table(title=f"{sc.name} ({sc.kind}): {sc.description}", show_header=True)
+    for col in ("", "value"):
+        table.add_column(col, overflow="fold")
+    for key, text in describe_scenario(sc):
+        table.add_row(key, text)
+    console.print(table)
+    typer.echo(f"fesknee scenarios {name} --toml > mine.toml writes a copy to edit; docs/files.md lists every field")
 
 
 def json_ready(value):
@@ -74,20 +108,30 @@ def simulate(
     scenario: str = typer.Option(..., "--scenario", help="scenario: a shipped name, or a TOML file given as a path"),
     subject: str = typer.Option("healthy", "--subject", help="plant subject: a shipped name, or a TOML file path"),
     out: Path = typer.Option(..., "--out", help="output folder (new, empty, or an earlier fesknee output)"),
-    theta0: float | None = typer.Option(None, "--theta0", help="initial knee angle [deg], -10 to 160"),
-    duration: float | None = typer.Option(None, "--duration", help="simulated time [s], at most 600"),
-    controller: str | None = typer.Option(None, "--controller", help="closed loop: a registered controller name"),
+    theta0: str | None = typer.Option(
+        None,
+        "--theta0-deg",
+        help="initial knee flexion angle [deg], -10 to 160, or rest (the plant's passive rest angle); "
+        "default: the scenario's",
+    ),
+    duration: float | None = typer.Option(
+        None, "--duration-s", help="simulated time [s], at most 3600; default: the scenario's"
+    ),
+    controller: str | None = typer.Option(
+        None, "--controller", help=controllers_help("closed loop, default: the scenario's; one of")
+    ),
     model_subject: str | None = typer.Option(
         None, "--model-subject", help="controller's model: name or TOML path (default: the plant's)"
     ),
     seed: int = typer.Option(0, "--seed", help="seed of the measurement noise"),
     noise: float = typer.Option(0.0, "--noise-deg", help="measurement noise sd [deg], 0 to 10"),
     fault: list[str] = typer.Option(
-        [], "--fault", help="inject KIND@T[:DURATION] [s] (repeatable), e.g. sensor-nan@2:0.5"
+        [], "--fault", help="inject KIND@T[:DURATION], times [s] (repeatable), e.g. sensor-nan@2:0.5"
     ),
+    raw: bool = typer.Option(False, "--raw", help=RAW_HELP),
 ) -> None:
     """Simulate a scenario; write trajectory.csv, metrics.json and figure.png into OUT."""
-    from ..studies.outputs import simulate_to_folder
+    from ..studies.outputs import simulate_to_folder, summary_line
 
     done = simulate_to_folder(
         out,
@@ -95,12 +139,14 @@ def simulate(
         subject=subject,
         controller=controller,
         model_subject=model_subject,
-        theta0_deg=theta0,
+        theta0_deg=angle_or_rest(theta0, "--theta0-deg"),
         duration=duration,
         seed=seed,
         noise_deg=noise,
         faults=fault,
+        safety="envelope" if raw else "supervised",
     )
+    typer.echo(summary_line(done.output))
     typer.echo(f"wrote {out}/" + ", ".join(f.name for f in done.files))
 
 
@@ -108,15 +154,21 @@ def simulate(
 @guarded
 def compare(
     scenario: str = typer.Option(..., "--scenario", help="closed-loop scenario: a shipped name or a TOML path"),
-    controllers: str = typer.Option("pp,mpc,hosm", "--controllers", help="comma-separated controller names"),
+    controllers: str = typer.Option("pp,mpc,hosm", "--controllers", help=controllers_help("comma-separated, from")),
     subject: str = typer.Option("healthy", "--subject", help="plant subject: a shipped name or a TOML path"),
-    model_subject: str | None = typer.Option(None, "--model-subject", help="controllers' model: name or TOML path"),
+    model_subject: str | None = typer.Option(
+        None, "--model-subject", help="controllers' model: name or TOML path (default: the plant's)"
+    ),
     out: Path = typer.Option(..., "--out", help="output folder (new, empty, or an earlier fesknee output)"),
+    raw: bool = typer.Option(False, "--raw", help=RAW_HELP),
 ) -> None:
-    """Run several controllers on one scenario: overlay figures and tidy metrics tables (CSV, Markdown)."""
+    """Run several controllers on one scenario: figure.png (all signals), overlay figures and tidy metrics
+    tables (CSV, Markdown)."""
     from ..studies.compare import compare_controllers
 
-    files = compare_controllers(scenario, subject, controllers, out, model=model_subject)
+    files = compare_controllers(
+        scenario, subject, controllers, out, model=model_subject, safety="envelope" if raw else "supervised"
+    )
     typer.echo(f"wrote {out}/" + ", ".join(f.name for f in files))
 
 

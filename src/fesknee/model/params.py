@@ -3,7 +3,8 @@
 A subject file has one table per part of the model (``segment``, ``passive``,
 ``geometry``, ``quadriceps``, ``hamstrings``) and a ``sources`` table that says
 where each value comes from (``"segment.mass" = "Table 2"``). Units are in each
-field's description; ``fesknee subjects show NAME`` prints them.
+field's description; ``fesknee subjects NAME`` prints them, ``fesknee subjects NAME --toml`` writes a
+copy to edit, and ``docs/files.md`` lists every field.
 
 Beyond each field's range, a subject must be physically consistent -- the inertia about
 the knee at least half that of its mass at the centre of mass (I >= 0.5 m l^2, see
@@ -87,7 +88,7 @@ class Segment(_Frozen):
 
     inertia: float = _f("I, moment of inertia of shank and foot about the knee", "kg m^2", gt=0, le=5)
     mass: float = _f("m, mass of shank and foot", "kg", gt=0, le=50)
-    com_distance: float = _f("l = beta L_1, distance knee to centre of mass", "m", gt=0, le=1)
+    com_distance: float = _f("com, distance knee to centre of mass (the chapter's l = beta L_1)", "m", gt=0, le=1)
     gravity: float = _f("g, gravitational acceleration", "m/s^2", gt=0, le=20)
     thigh_inclination_deg: float = _f(
         "alpha, thigh below the horizontal (hip above knee); gravity's torque is "
@@ -546,3 +547,113 @@ def save_subject(subject: Subject, path: str | Path) -> Path:
     Subject.model_validate(tomllib.loads(text))
     path.write_text(text)
     return path
+
+
+# --------------------------------------------------------------------------- files a user writes
+
+
+def _field_types(annotation) -> tuple[str, type[BaseModel] | None]:
+    """(kind, nested model) of a field's annotation: 'table' or 'array of tables' with their model, else
+    a plain kind ('number', 'text', 'one of ...', 'map')."""
+    import typing
+
+    origin, args = typing.get_origin(annotation), typing.get_args(annotation)
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return "table", annotation
+    if origin is tuple and args and isinstance(args[0], type) and issubclass(args[0], BaseModel):
+        return "array of tables", args[0]
+    if origin is dict:
+        return "table of name = value", None
+    if origin is typing.Literal:
+        return "one of " + ", ".join(f'"{a}"' for a in args), None
+    if origin is typing.Annotated:
+        return _field_types(args[0])
+    if args:  # a union: describe its non-None members
+        kinds = [_field_types(a) for a in args if a is not type(None)]
+        models = [m for _, m in kinds if m is not None]
+        return " or ".join(k for k, _ in kinds), (models[0] if models else None)
+    if annotation in (float, int):
+        return "number" if annotation is float else "integer", None
+    if annotation is str:
+        return "text", None
+    return getattr(annotation, "__name__", str(annotation)), None
+
+
+def schema_rows(model: type[BaseModel]) -> list[dict[str, Any]]:
+    """One row per field of ``model``: ``field``, ``type``, ``meaning``, ``unit``, ``allowed`` (range) and
+    ``default`` (``"required"`` without one), read from the schema itself (descriptions, bounds).
+
+    >>> row = schema_rows(Segment)[0]
+    >>> row["field"], row["unit"], row["allowed"], row["default"]
+    ('inertia', 'kg m^2', '0 < value <= 5', 'required')
+    """
+    from pydantic_core import PydanticUndefined
+
+    rows = []
+    for name, info in model.model_fields.items():
+        extra = info.json_schema_extra if isinstance(info.json_schema_extra, dict) else {}
+        unit = str(extra.get("unit", ""))
+        kind, nested = _field_types(info.annotation)
+        allowed = str(extra.get("allowed", "")) or _allowed(model, (name,)).replace("allowed: ", "")
+        allowed = allowed.removesuffix(f" {unit}") if unit else allowed
+        if not allowed and kind.startswith("one of"):
+            allowed, kind = kind.removeprefix("one of "), "text"
+        if info.default is not PydanticUndefined:
+            default = info.default
+        elif info.default_factory is not None:
+            default = info.default_factory()
+        else:
+            default = "required"
+        meaning = (info.description or "").rsplit(" [", 1)[0] if unit else (info.description or "")
+        rows.append(
+            {
+                "field": name,
+                "type": kind,
+                "meaning": meaning,
+                "unit": unit,
+                "allowed": allowed,
+                "default": default,
+                "model": nested,
+            }
+        )
+    return rows
+
+
+def annotated_toml(obj: BaseModel, header: tuple[str, ...] = ()) -> str:
+    """``obj`` as TOML that reads back as ``obj``, every value followed by a comment with its meaning, unit
+    and allowed range (``fesknee subjects NAME --toml``). Tables of scalars and name = value maps only
+    (subjects); ``None`` values are left out (their default applies)."""
+    import tomli_w
+
+    def value(v) -> str:
+        return tomli_w.dumps({"x": v}).split("=", 1)[1].strip()
+
+    def scalars(o: BaseModel) -> list[str]:
+        lines = []
+        for row in schema_rows(type(o)):
+            v = getattr(o, row["field"])
+            if v is None or isinstance(v, (BaseModel, dict)):
+                continue
+            note = "; ".join(
+                x
+                for x in (
+                    row["meaning"] + (f" [{row['unit']}]" if row["unit"] else ""),
+                    f"allowed {row['allowed']}" if row["allowed"] else "",
+                )
+                if x
+            )
+            lines.append(f"{row['field']} = {value(v)}" + (f"  # {note}" if note else ""))
+        return lines
+
+    out = [f"# {h}" if h else "#" for h in header]
+    out += scalars(obj)
+    for name in type(obj).model_fields:
+        v = getattr(obj, name)
+        if isinstance(v, BaseModel):
+            out += ["", f"[{name}]", *scalars(v)]
+        elif isinstance(v, dict) and v:
+            out += ["", tomli_w.dumps({name: v}).rstrip()]
+    text = "\n".join(out) + "\n"
+    if type(obj).model_validate(tomllib.loads(text)) != obj:  # pragma: no cover - a writer bug
+        raise RuntimeError("the annotated TOML does not read back as the object it was written from")
+    return text

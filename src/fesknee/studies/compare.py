@@ -1,8 +1,10 @@
-"""Several controllers on one scenario: overlay figures and tidy metrics tables.
+"""Several controllers on one scenario: one combined figure, overlay figures and tidy metrics tables.
 
-``metrics.csv`` has one row per controller (run-level metrics, one value per cell);
-``steps.csv`` one row per controller and reference step (time, from, to and the step's
-metrics); values are rounded to a precision that suits their unit (:func:`_rounded`).
+``metrics.csv`` has one row per controller (run-level metrics, one value per cell, and the
+safety chain they ran behind); ``steps.csv`` one row per controller and reference step (time,
+from, to and the step's metrics); values are rounded to a precision that suits their unit
+(:func:`_rounded`). ``figure.png`` shows the angles, the delivered recruitment and the charge per
+pulse of every controller (:func:`fesknee.studies.figures.plot_comparison`).
 """
 
 from __future__ import annotations
@@ -15,6 +17,8 @@ import pandas as pd
 from .._figure import subplots
 from ..files import check_output_dir, write_output_dir
 from .closed_loop import run_closed_loop
+from .figures import plot_comparison, windows_of
+from .outputs import safety_note, start_note
 
 TABLE_COLUMNS = (
     "rmse_deg",
@@ -58,9 +62,9 @@ def _rounded(column: str, value):
     return float(f"{float(value):.6g}")
 
 
-def run_controllers(scenario, plant, names, model=None) -> dict:
-    """{name: StudyOutput} for each controller."""
-    return {n: run_closed_loop(scenario, plant, controller=n, model=model) for n in names}
+def run_controllers(scenario, plant, names, model=None, safety: str = "supervised") -> dict:
+    """{name: StudyOutput} for each controller, behind the safety chain ``safety``."""
+    return {n: run_closed_loop(scenario, plant, controller=n, model=model, safety=safety) for n in names}
 
 
 def metrics_table(outputs: dict) -> pd.DataFrame:
@@ -69,7 +73,7 @@ def metrics_table(outputs: dict) -> pd.DataFrame:
     rows = []
     for n, o in outputs.items():
         m = o.metrics
-        row = {"controller": n, "steps": len(m.get("steps", []))}
+        row = {"controller": n, "safety": m.get("safety"), "steps": len(m.get("steps", []))}
         for c in TABLE_COLUMNS:
             row[c] = _rounded(c, m.get(c))
         row["envelope_clamps"] = int(sum(m.get("envelope_clamps", {}).values()))
@@ -92,8 +96,10 @@ def steps_table(outputs: dict) -> pd.DataFrame:
 
 def overlay_figures(outputs: dict, title: str = ""):
     """{signal: Figure}: angle, quadriceps and hamstrings current, delivered recruitment."""
+    from .figures import angle_label
+
     signals = {
-        "theta": ("knee flexion [deg]", lambda r: r.theta_deg),
+        "theta": (angle_label(), lambda r: r.theta_deg),
         "current_q": ("I_q [mA]", lambda r: r.stim[:, 0, 0]),
         "current_h": ("I_h [mA]", lambda r: r.stim[:, 1, 0]),
         "alpha": ("alpha_q - alpha_h", lambda r: r.alpha[:, 0] - r.alpha[:, 1]),
@@ -106,7 +112,6 @@ def overlay_figures(outputs: dict, title: str = ""):
         if key == "theta":
             first = next(iter(outputs.values())).result
             ax.plot(first.time, np.degrees(first.theta_ref), "k--", lw=1, label="θ_d")
-            ax.invert_yaxis()
         ax.set_xlabel("time [s]")
         ax.set_ylabel(label)
         ax.legend(fontsize=8)
@@ -132,13 +137,16 @@ def parse_controllers(text: str | list[str] | tuple[str, ...]) -> list[str]:
     return names
 
 
-def compare_controllers(scenario, plant, names, out, model=None) -> list[Path]:
-    """Check, run, then write ``metrics.csv``, ``steps.csv``, ``metrics.md``, ``<signal>.png`` and
-    ``trajectory_<controller>.csv`` into ``out`` (all or nothing, :func:`fesknee.files.write_output_dir`).
+def compare_controllers(scenario, plant, names, out, model=None, safety: str = "supervised") -> list[Path]:
+    """Check, run, then write ``figure.png``, ``metrics.csv``, ``steps.csv``, ``metrics.md``,
+    ``<signal>.png`` and ``trajectory_<controller>.csv`` into ``out`` (all or nothing,
+    :func:`fesknee.files.write_output_dir`).
 
     ``scenario`` and ``plant``/``model`` may be objects or names/paths; the output folder is checked
-    before anything is simulated and a run that goes non-finite is refused."""
+    before anything is simulated and a run that goes non-finite is refused. ``safety`` is the chain every
+    controller runs behind (``"supervised"``, or ``"envelope"``: the chapter's unsupervised comparison)."""
     from ..model.params import load_subject
+    from ..safety.chain import SAFETY_MODES
     from .scenarios import load_scenario
 
     names = parse_controllers(names)
@@ -147,8 +155,10 @@ def compare_controllers(scenario, plant, names, out, model=None) -> list[Path]:
         raise ValueError(f"scenario '{scenario.name}' is {scenario.kind}: compare needs a closed-loop scenario")
     plant = plant if not isinstance(plant, (str, Path)) else load_subject(plant)
     model = model if not isinstance(model, (str, Path)) else load_subject(model)
+    if safety not in SAFETY_MODES:
+        raise ValueError(f"unknown safety chain '{safety}': use one of {', '.join(SAFETY_MODES)}")
     check_output_dir(out)
-    outputs = run_controllers(scenario, plant, names, model)
+    outputs = run_controllers(scenario, plant, names, model, safety)
 
     def write(tmp: Path) -> None:
         table, steps = metrics_table(outputs), steps_table(outputs)
@@ -156,7 +166,23 @@ def compare_controllers(scenario, plant, names, out, model=None) -> list[Path]:
         steps.to_csv(tmp / "steps.csv", index=False)
         md = _markdown(table) + "\n" + _markdown(steps)
         (tmp / "metrics.md").write_text(md)
-        for key, fig in overlay_figures(outputs, f"{scenario.name} — {plant.name}").items():
+        title = f"{scenario.name}: {', '.join(outputs)} on {plant.name}"
+        first = next(iter(outputs.values())).result
+        caption = " ".join(
+            (
+                "Same scenario, plant and model for every controller.",
+                start_note(scenario, plant, float(np.degrees(first.states[0, 4]))),
+                safety_note(safety),
+            )
+        )
+        plot_comparison(
+            {n: o.result for n, o in outputs.items()},
+            title,
+            tmp / "figure.png",
+            windows=windows_of(first),
+            caption=caption,
+        )
+        for key, fig in overlay_figures(outputs, title).items():
             fig.savefig(tmp / f"{key}.png", dpi=110)
         for n, o in outputs.items():
             o.result.write_csv(tmp / f"trajectory_{n}.csv", ("s",) if "s" in o.result.extra else ())

@@ -21,6 +21,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from ..files import check_output_dir, strict_json, write_output_dir
 from ..model.params import Subject, load_subject
 from ..simulation.metrics import METRIC_DEFINITIONS, check_finite
@@ -137,8 +139,48 @@ def run_scenario(
     return out
 
 
-def _write(tmp: Path, output: StudyOutput, title: str) -> None:
-    from .figures import plot_trajectory
+def start_note(scenario: Scenario, plant: Subject, theta0_deg: float) -> str:
+    """One sentence on where a run starts: at the plant's passive rest angle, or how far from it and why."""
+    from .scenarios import rest_angle_deg
+
+    try:
+        rest = rest_angle_deg(plant)
+    except ValueError:
+        return f"Starts at {theta0_deg:.1f}°."
+    if abs(theta0_deg - rest) <= 0.05:
+        return f"Starts at the plant's passive rest angle, {rest:.1f}°."
+    if scenario.kind == "open-loop":
+        return f"Released at {theta0_deg:.1f}°; the plant's passive rest angle is {rest:.1f}°."
+    return (
+        f"Starts at {theta0_deg:.1f}° (the scenario's theta0_deg, as in the chapter), {abs(theta0_deg - rest):.1f}° "
+        f"from this plant's passive rest angle {rest:.1f}°: the shank first sags towards its rest."
+    )
+
+
+def safety_note(safety: str | None) -> str:
+    """One sentence naming the safety chain a run ran behind ('' for an open-loop run)."""
+    if safety == "supervised":
+        return "Safety: the supervisor of fesknee run (sensor checks, fallback, slew limit, angle guard)."
+    if safety == "envelope":
+        return "Safety: the stateless envelope alone (--raw), no supervisor."
+    return ""
+
+
+def figure_text(scenario: Scenario, plant: Subject, output: StudyOutput) -> tuple[str, str]:
+    """(title, caption) of a run's figure: the scenario, the controller and the plant in the title; the
+    start angle against the plant's passive rest angle and the safety chain in the caption."""
+    m = output.metrics
+    who = m.get("controller")
+    title = f"{scenario.name}: {who} on {plant.name}" if who else f"{scenario.name}: {plant.name} (open loop)"
+    if who and m.get("model") not in (None, plant.name):
+        title += f" (designed on {m['model']})"
+    th0 = float(np.degrees(output.result.states[0, 4]))
+    caption = " ".join(x for x in (start_note(scenario, plant, th0), safety_note(m.get("safety"))) if x)
+    return title, caption
+
+
+def _write(tmp: Path, output: StudyOutput, title: str, caption: str = "", faults=()) -> None:
+    from .figures import plot_trajectory, windows_of
 
     result, others = output.result, output.others
     extra = ("s",) if "s" in result.extra else ()
@@ -150,7 +192,7 @@ def _write(tmp: Path, output: StudyOutput, title: str) -> None:
         if len(other.time) > 1 and other.time[1] - other.time[0] >= 0.0099:
             other.write_csv(tmp / f"trajectory_{name}.csv")
     shown = {k: v for k, v in others.items() if not k.endswith("kHz")}
-    plot_trajectory(result, title, shown, tmp / "figure.png")
+    plot_trajectory(result, title, shown, tmp / "figure.png", windows=windows_of(result, faults), caption=caption)
 
 
 def simulate_to_folder(
@@ -192,14 +234,125 @@ def simulate_to_folder(
             raise ValueError(f"unknown safety chain '{safety}': use one of {', '.join(SAFETY_MODES)}")
         if faults and safety != "supervised":
             raise ValueError("--fault needs the supervisor: --raw runs the stateless envelope alone")
-        check_faults(faults, options.duration or sc.duration)
+        faults = check_faults(faults, options.duration or sc.duration)
     elif controller or model is not None or faults or safety != "supervised":
         raise ValueError(
             f"scenario '{sc.name}' is open loop: --controller, --model-subject, --fault and --raw do not apply"
         )
     check_output_dir(out)
     output = run_scenario(sc, plant, options, controller=controller, model=model, faults=faults, safety=safety)
-    who = output.metrics.get("controller")
-    title = f"{sc.name} — {plant.name}" + (f" — {who}" if who else "")
-    files = write_output_dir(out, lambda tmp: _write(tmp, output, title), command="simulate")
+    title, caption = figure_text(sc, plant, output)
+    files = write_output_dir(out, lambda tmp: _write(tmp, output, title, caption, faults), command="simulate")
     return SimulationDone(sc, output, files)
+
+
+# --------------------------------------------------------------------------- what the commands print
+
+
+def subject_toml(subject: Subject) -> str:
+    """``subject`` as a TOML file to edit and load with ``--subject FILE.toml`` (``fesknee subjects NAME
+    --toml``): every value with its meaning, unit and allowed range; it reads back as ``subject``."""
+    from ..model.params import annotated_toml
+
+    return annotated_toml(
+        subject,
+        (
+            f"fesknee subject '{subject.name}' (fesknee subjects {subject.name} --toml).",
+            "Edit any value -- each line gives its unit and allowed range, docs/files.md lists every field --",
+            "then load the file with --subject FILE.toml (a path). Give it a name of its own, and update",
+            "[sources] for what you change.",
+        ),
+    )
+
+
+def _deg(v) -> str:
+    return f"{v:g} deg"
+
+
+def describe_scenario(sc: Scenario) -> list[tuple[str, str]]:
+    """(what, description) lines of a scenario, in words and units (``fesknee scenarios NAME``)."""
+    from ..control.registry import controller_names
+    from .scenarios import REST
+
+    rows = [("kind", sc.kind), ("duration", f"{sc.duration:g} s")]
+    start = (
+        "rest: the plant's passive rest angle (fesknee.model.passive; 88.4 deg for healthy)"
+        if sc.theta0_deg == REST
+        else _deg(sc.theta0_deg)
+    )
+    rows.append(("starts at", start))
+    for name in ("quadriceps", "hamstrings"):
+        s = getattr(sc, name)
+        if s is not None:
+            until = "" if s.stop == float("inf") else f" until {s.stop:g} s"
+            rows.append(
+                (
+                    f"stimulation ({name})",
+                    f"{s.current:g} mA, {s.pulse_width:g} us, {s.frequency:g} Hz from {s.start:g} s{until}",
+                )
+            )
+    if sc.reference_default_deg is not None:
+        d = sc.reference_default_deg
+        rows.append(("reference", "the passive rest angle of the controller's model" if d == REST else _deg(d)))
+
+    def until(w) -> str:
+        return "" if w.stop == float("inf") else f", until {w.stop:g} s"
+
+    for s in sc.steps:
+        rows.append(("step", f"at {s.start:g} s to {_deg(s.value_deg)}{until(s)}"))
+    for kind, moves in (("ramp", sc.ramps), ("minimum-jerk move", sc.min_jerk)):
+        for m in moves:
+            frm = "the reference before" if m.from_deg is None else _deg(m.from_deg)
+            rows.append((kind, f"at {m.start:g} s from {frm} to {_deg(m.to_deg)} in {m.duration:g} s{until(m)}"))
+    for w in sc.sines:
+        rows.append(
+            (
+                "sinusoid",
+                f"{_deg(w.mean_deg)} +- {_deg(w.amplitude_deg)} at {w.frequency:g} Hz (phase {w.phase_deg:g} deg) "
+                f"from {w.start:g} s to {w.stop:g} s",
+            )
+        )
+    if sc.reference_file is not None:
+        rows.append(("reference file", str(sc.reference_file)))
+    for p in sc.perturbations:
+        rows.append(("external torque", f"{p.torque:g} N m (positive flexes) at {p.start:g} s for {p.duration:g} s"))
+    for i, m in enumerate(sc.mismatch):
+        rows.append((f"mismatch case {i}", ", ".join(f"{k} x {v:g}" for k, v in m.factors.items())))
+    if sc.kind == "closed-loop":
+        rows.append(
+            (
+                "controller",
+                sc.controller if sc.controller else f"none: give --controller ({', '.join(controller_names())})",
+            )
+        )
+    return rows
+
+
+def summary_line(output: StudyOutput) -> str:
+    """One line saying what a run did (``fesknee simulate`` prints it)."""
+    m = output.metrics
+    if "controller" in m:
+        settling = m.get("settling_time_s") or []
+        if settling:
+            never = sum(s is None for s in settling)
+            steps = ", ".join("never" if s is None else f"{s:.2f}" for s in settling)
+            settled = f"settling per step [s]: {steps}" + (f" ({never} never settled)" if never else "")
+        else:
+            settled = "no step"
+        clamps = sum(m.get("envelope_clamps", {}).values())
+        events = sum(m.get("events", {}).values())
+        return (
+            f"{m['controller']} on {m['plant']} ({m['safety']}): RMSE {m['rmse_deg']:.3g} deg; {settled}; "
+            f"{clamps} envelope clamps, {events} other events"
+        )
+    if "first_swing_deg" in m:
+        return (
+            f"released at {m['theta0_deg']:g} deg: first swing to {m['first_swing_deg']:.1f} deg at "
+            f"{m['first_swing_time_s']:g} s; rest angle {m['rest_angle_deg']:.1f} deg"
+        )
+    if "max_angle_difference_deg" in m:
+        return (
+            f"full vs reduced model: largest angle difference {m['max_angle_difference_deg']:.3g} deg; force ripple "
+            f"{m['ripple_percent_of_force']:.2g} % at {m['ripple_peak_hz']:g} Hz"
+        )
+    return ""
