@@ -19,7 +19,7 @@ def test_fault_injection_reports_detection_and_envelope(tmp_path):
             "extension-45",
             "--controller",
             "pid",
-            "--duration",
+            "--duration-s",
             "3",
             "--fault",
             "sensor-nan@1.5:0.2",

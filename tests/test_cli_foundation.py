@@ -80,7 +80,17 @@ def test_simulate_pendulum_options_and_subject_file(tmp_path):
 
     subject_file.write_text(subject_path("paraplegic1").read_text())
     r = invoke(
-        "simulate", "--scenario", "pendulum", "--subject", subject_file, "--theta0", 30, "--duration", 2, "--out", out
+        "simulate",
+        "--scenario",
+        "pendulum",
+        "--subject",
+        subject_file,
+        "--theta0-deg",
+        30,
+        "--duration-s",
+        2,
+        "--out",
+        out,
     )
     assert r.exit_code == 0, r.output
     df, metrics = check_outputs(out, 2.0)
@@ -90,7 +100,7 @@ def test_simulate_pendulum_options_and_subject_file(tmp_path):
 
 def test_simulate_reduced_vs_full(tmp_path):
     out = tmp_path / "fig11"
-    r = invoke("simulate", "--scenario", "reduced-vs-full", "--duration", 2, "--out", out)
+    r = invoke("simulate", "--scenario", "reduced-vs-full", "--duration-s", 2, "--out", out)
     assert r.exit_code == 0, r.output
     df, metrics = check_outputs(out, 2.0)
     assert (df["I_q_mA"] == 35.0).all() and (df["PW_q_us"] == 300.0).all() and (df["I_h_mA"] == 0).all()
@@ -109,7 +119,7 @@ def test_simulate_reduced_vs_full(tmp_path):
 
 def test_simulate_twice_gives_identical_files(tmp_path):
     for name in ("a", "b"):
-        assert invoke("simulate", "--scenario", "pendulum", "--duration", 1, "--out", tmp_path / name).exit_code == 0
+        assert invoke("simulate", "--scenario", "pendulum", "--duration-s", 1, "--out", tmp_path / name).exit_code == 0
     assert (tmp_path / "a" / "trajectory.csv").read_bytes() == (tmp_path / "b" / "trajectory.csv").read_bytes()
     assert (tmp_path / "a" / "metrics.json").read_text() == (tmp_path / "b" / "metrics.json").read_text()
 
@@ -184,14 +194,18 @@ BAD_ARGS = [
     ("unknown-scenario", lambda tmp: ["--scenario", "nothing"], "unknown scenario 'nothing'"),
     (
         "negative-duration",
-        lambda tmp: ["--scenario", "pendulum", "--duration", "-1"],
-        "--duration -1: outside the allowed range 0 < value <= 600.0 s",
+        lambda tmp: ["--scenario", "pendulum", "--duration-s", "-1"],
+        "--duration-s -1: outside the allowed range 0 < value <= 3600.0 s",
     ),
-    ("zero-duration", lambda tmp: ["--scenario", "pendulum", "--duration", "0"], "--duration 0: outside the allowed"),
-    ("infinite-duration", lambda tmp: ["--scenario", "pendulum", "--duration", "inf"], "--duration inf: outside"),
-    ("huge-duration", lambda tmp: ["--scenario", "pendulum", "--duration", "1e9"], "--duration 1e+09: outside"),
+    (
+        "zero-duration",
+        lambda tmp: ["--scenario", "pendulum", "--duration-s", "0"],
+        "--duration-s 0: outside the allowed",
+    ),
+    ("infinite-duration", lambda tmp: ["--scenario", "pendulum", "--duration-s", "inf"], "--duration-s inf: outside"),
+    ("huge-duration", lambda tmp: ["--scenario", "pendulum", "--duration-s", "1e9"], "--duration-s 1e+09: outside"),
     ("noise-out-of-range", lambda tmp: ["--scenario", "extension-45", "--noise-deg", "11"], "--noise-deg 11: outside"),
-    ("theta0-out-of-range", lambda tmp: ["--scenario", "pendulum", "--theta0", "200"], "--theta0"),
+    ("theta0-out-of-range", lambda tmp: ["--scenario", "pendulum", "--theta0-deg", "200"], "--theta0-deg"),
     (
         "bad-subject-file",
         lambda tmp: ["--scenario", "pendulum", "--subject", str(_bad_subject_file(tmp))],
@@ -239,7 +253,7 @@ def test_console_script_end_to_end(tmp_path):
     env = {**os.environ, "MPLBACKEND": "Agg"}
     out = tmp_path / "run"
     done = subprocess.run(
-        [exe, "simulate", "--scenario", "pendulum", "--duration", "2", "--out", str(out)],
+        [exe, "simulate", "--scenario", "pendulum", "--duration-s", "2", "--out", str(out)],
         capture_output=True,
         text=True,
         timeout=120,
@@ -248,7 +262,7 @@ def test_console_script_end_to_end(tmp_path):
     assert done.returncode == 0, done.stderr
     check_outputs(out, 2.0)
     bad = subprocess.run(
-        [exe, "simulate", "--scenario", "pendulum", "--duration", "-1", "--out", str(tmp_path / "never")],
+        [exe, "simulate", "--scenario", "pendulum", "--duration-s", "-1", "--out", str(tmp_path / "never")],
         capture_output=True,
         text=True,
         timeout=120,

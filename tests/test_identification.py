@@ -420,12 +420,21 @@ def test_angle_csv_and_read_errors(tmp_path, healthy):
     toml = tmp_path / "a.toml"
     res = runner.invoke(
         app,
-        ["identify", "pendulum", str(p), *_seg_args(healthy), "--subject-out", str(toml), "--thigh-inclination", "0"],
+        [
+            "identify",
+            "pendulum",
+            str(p),
+            *_seg_args(healthy),
+            "--subject-out",
+            str(toml),
+            "--thigh-inclination-deg",
+            "0",
+        ],
     )
     assert res.exit_code == 0, res.output
     ident = load_subject(toml)
     assert ident.passive.stiffness == pytest.approx(0.17, rel=0.1)
-    assert ident.sources["segment.thigh_inclination_deg"] == "given with --thigh-inclination"
+    assert ident.sources["segment.thigh_inclination_deg"] == "given with --thigh-inclination-deg"
     (tmp_path / "x.txt2").write_text("nothing")
     with pytest.raises(InputError, match="unknown file type"):
         read_recording(tmp_path / "x.txt2")
@@ -446,7 +455,7 @@ def test_cli_synth_then_identify_writes_json_toml_figure(tmp_path, subjects):
             "pendulum",
             "--subject",
             "paraplegic1",
-            "--theta0",
+            "--theta0-deg",
             "45",
             "--noise-mm",
             "1",
@@ -501,7 +510,7 @@ def test_cli_release_time_override(tmp_path, healthy):
             "pendulum",
             str(f),
             *_seg_args(healthy),
-            "--release-time",
+            "--release-time-s",
             "2.0",
             "--no-refine",
             "--passive",
@@ -509,7 +518,7 @@ def test_cli_release_time_override(tmp_path, healthy):
         ],
     )
     assert res.exit_code == 0, res.output
-    res_bad = runner.invoke(app, ["identify", "pendulum", str(f), *_seg_args(healthy), "--release-time", "99"])
+    res_bad = runner.invoke(app, ["identify", "pendulum", str(f), *_seg_args(healthy), "--release-time-s", "99"])
     assert res_bad.exit_code == 2 and "outside the recording" in res_bad.stderr
     assert isinstance(res_bad.exception, SystemExit)
 

@@ -91,7 +91,7 @@ def test_negated_angle_is_refused_and_the_convention_named(tmp_path, healthy):
 def test_flat_recording_with_a_release_time_is_refused(tmp_path, healthy):
     t = np.arange(0, 20, 0.02)
     f = write_angle_csv(t, 88.4 + 0.05 * np.random.default_rng(0).normal(size=t.size), tmp_path / "flat.csv")
-    err = _refused(tmp_path, ["identify", "pendulum", str(f), *_seg(healthy), "--release-time", "2"], "no swing")
+    err = _refused(tmp_path, ["identify", "pendulum", str(f), *_seg(healthy), "--release-time-s", "2"], "no swing")
     assert "flat.csv" in err and "0.1 deg" in err
 
 
@@ -262,7 +262,7 @@ def test_inputs_must_be_regular_files_of_a_sensible_size(tmp_path, trial_c3d, he
         signal.signal(signal.SIGALRM, previous)
     assert time.perf_counter() - t0 < 5  # nothing opened the pipe or read the 300 MiB
     for args in (
-        ["identify", "pendulum", str(trial_c3d), *_seg(healthy), "--base-subject", "/dev/zero"],
+        ["identify", "pendulum", str(trial_c3d), *_seg(healthy), "--subject", "/dev/zero"],
         ["identify", "force-length", str(big), "--subject", "/dev/zero"],
         ["synth", "pendulum", "--subject", "/dev/zero", "--out", str(tmp_path / "s.c3d")],
     ):
@@ -341,7 +341,7 @@ def test_readme_example_with_matching_anthropometrics_is_meaningful(tmp_path):
     res = runner.invoke(
         app,
         ["synth", "pendulum", "--subject", "paraplegic1", "--body-mass", "70", "--height", "1.75"]
-        + ["--theta0", "45", "--noise-mm", "1", "--rate", "50", "--out", str(trial)],
+        + ["--theta0-deg", "45", "--noise-mm", "1", "--rate", "50", "--out", str(trial)],
     )
     assert res.exit_code == 0, res.output
     assert "--body-mass 70 --height 1.75" in res.stdout

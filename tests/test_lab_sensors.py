@@ -208,7 +208,7 @@ def test_fesknee_calibrate_on_a_serial_pty(tmp_path):
     master, port, slave = _pty()
     out = tmp_path / "cal.json"
     p = subprocess.Popen(
-        [FESKNEE, "calibrate", "--sensor", f"serial:{port}", "--out", str(out), "--seconds", "0.5"],
+        [FESKNEE, "calibrate", "--sensor", f"serial:{port}", "--out", str(out), "--average-s", "0.5"],
         stdin=subprocess.PIPE,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,

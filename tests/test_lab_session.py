@@ -34,7 +34,7 @@ SLACK = 0.005  # a loaded 2-core machine: the monitor may wait a few ms for a co
 
 
 def cli(*args):
-    res = CliRunner().invoke(app, ["run", *args])
+    res = CliRunner().invoke(app, ["run", "--controller", "pid", *args])
     assert res.exception is None or isinstance(res.exception, SystemExit), res.exception
     return res
 
@@ -42,11 +42,11 @@ def cli(*args):
 @pytest.mark.parametrize(
     "args, code, message",
     [
-        (["--duration", "1"], 0, ""),
-        (["--duration", "1", "--fault", "sensor-nan@0.05"], 5, "could not control"),
+        (["--duration-s", "1"], 0, ""),
+        (["--duration-s", "1", "--fault", "sensor-nan@0.05"], 5, "could not control"),
         (
             [
-                "--duration",
+                "--duration-s",
                 "1.5",
                 "--fault",
                 "sensor-nan@0.1:0.05",
@@ -58,7 +58,7 @@ def cli(*args):
             4,
             "latched",
         ),
-        (["--duration", "1", "--fault", "controller-hang@0.3"], 6, "dead-man"),
+        (["--duration-s", "1", "--fault", "controller-hang@0.3"], 6, "dead-man"),
     ],
 )
 def test_exit_status_says_how_the_run_ended(args, code, message):
@@ -72,17 +72,17 @@ def test_exit_status_says_how_the_run_ended(args, code, message):
 @pytest.mark.parametrize(
     "args, message",
     [
-        (["--duration", "1", "--report", "."], "is a folder"),
-        (["--duration", "1e9"], "--duration must be within"),
-        (["--duration", "nan"], "--duration must be within"),
-        (["--duration", "1", "--reference", "500"], "within [-10, 160] deg"),
-        (["--duration", "1", "--reference", "nope"], "not a number, a CSV file or a scenario"),
-        (["--reference", "45"], "--duration is needed"),
-        (["--duration", "1", "--sensor", "gonio:x"], "unknown sensor"),
-        (["--duration", "1", "--fault", "device-disconnect@0.5"], "pull the link"),
-        (["--duration", "1", "--deadman", "5"], "--deadman must be within"),
-        (["--duration", "1", "--device", "usb"], "--device must be one of"),
-        (["--duration", "1", "--calibration", "/nonexistent.json", "--sensor", "udp:0"], "no such file"),
+        (["--duration-s", "1", "--report", "."], "is a folder"),
+        (["--duration-s", "1e9"], "--duration-s must be within"),
+        (["--duration-s", "nan"], "--duration-s must be within"),
+        (["--duration-s", "1", "--reference", "500"], "within [-10, 160] deg"),
+        (["--duration-s", "1", "--reference", "nope"], "not a number, a CSV file or a scenario"),
+        (["--reference", "45"], "--duration-s is needed"),
+        (["--duration-s", "1", "--sensor", "gonio:x"], "unknown sensor"),
+        (["--duration-s", "1", "--fault", "device-disconnect@0.5"], "pull the link"),
+        (["--duration-s", "1", "--deadman-ms", "5"], "--deadman-ms must be within"),
+        (["--duration-s", "1", "--device", "usb"], "--device must be one of"),
+        (["--duration-s", "1", "--calibration", "/nonexistent.json", "--sensor", "udp:0"], "no such file"),
     ],
 )
 def test_bad_input_is_exit_2_before_anything_runs(tmp_path, args, message):
@@ -94,7 +94,7 @@ def test_bad_input_is_exit_2_before_anything_runs(tmp_path, args, message):
 
 def test_out_is_never_a_previous_run(tmp_path):
     (tmp_path / "old.txt").write_text("x")
-    res = cli("--duration", "1", "--out", str(tmp_path))
+    res = cli("--duration-s", "1", "--out", str(tmp_path))
     assert res.exit_code == 2 and "not empty" in res.output
 
 
@@ -192,13 +192,15 @@ def test_fesknee_run_hang_on_the_emulated_rehastim2_exits_6(tmp_path):
             [
                 FESKNEE,
                 "run",
+                "--controller",
+                "pid",
                 "--device",
                 "rehastim2",
                 "--port",
                 emu.port,
-                "--ack-timeout",
+                "--ack-timeout-ms",
                 "1000",
-                "--duration",
+                "--duration-s",
                 "5",
                 "--fault",
                 "controller-hang@0.5",
@@ -219,7 +221,11 @@ def test_fesknee_run_hang_on_the_emulated_rehastim2_exits_6(tmp_path):
 
 def test_a_killed_run_leaves_a_readable_recording(tmp_path):
     out = tmp_path / "run"
-    p = subprocess.Popen([FESKNEE, "run", "--duration", "60", "--out", str(out)], stderr=subprocess.PIPE, text=True)
+    p = subprocess.Popen(
+        [FESKNEE, "run", "--controller", "pid", "--duration-s", "60", "--out", str(out)],
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert p.stderr.readline().startswith("running")
         time.sleep(1.5)

@@ -35,7 +35,7 @@ from fesknee.simulation.metrics import NonFiniteRun, tracking_metrics
 from fesknee.studies.scenarios import load_scenario
 
 runner = CliRunner()
-SIM = ["simulate", "--scenario", "extension-45", "--controller", "pid", "--duration", "2"]
+SIM = ["simulate", "--scenario", "extension-45", "--controller", "pid", "--duration-s", "2"]
 
 
 def invoke(*args, cwd: Path | None = None):
@@ -202,7 +202,7 @@ def test_a_file_named_like_a_shipped_subject_does_not_replace_it(tmp_path, monke
 
 def test_a_folder_named_like_a_shipped_scenario_does_not_break_it(tmp_path):
     (tmp_path / "pendulum").mkdir()
-    res = invoke("simulate", "--scenario", "pendulum", "--duration", "1", "--out", tmp_path / "o", cwd=tmp_path)
+    res = invoke("simulate", "--scenario", "pendulum", "--duration-s", "1", "--out", tmp_path / "o", cwd=tmp_path)
     assert res.exit_code == 0, res.output
     assert json.loads((tmp_path / "o" / "metrics.json").read_text())["theta0_deg"] == 45.0
 
@@ -302,7 +302,7 @@ def test_out_in_a_folder_that_cannot_be_written_exits_2_before_simulating():
 
 @pytest.mark.parametrize("value", ["inf", "1e9", "3601", "nan"])
 def test_duration_beyond_the_schemas_cap_is_refused(tmp_path, value, no_simulation):
-    refused(invoke(*SIM[:-2], "--duration", value, "--out", tmp_path / "o"), "--duration", "<= 3600.0 s")
+    refused(invoke(*SIM[:-2], "--duration-s", value, "--out", tmp_path / "o"), "--duration-s", "<= 3600.0 s")
 
 
 @pytest.mark.parametrize("names, words", [(",", "names no controller"), ("pid,,pid", "more than once")])
@@ -342,7 +342,7 @@ def test_a_failure_while_writing_leaves_the_previous_output_and_no_temporary(tmp
         raise OSError(28, "No space left on device")
 
     monkeypatch.setattr("fesknee.studies.figures.plot_trajectory", disk_full)
-    res = invoke(*SIM, "--duration", "1", "--out", out)
+    res = invoke(*SIM, "--duration-s", "1", "--out", out)
     assert res.exit_code == 1 and isinstance(res.exception, SystemExit) and "No space left" in res.stderr
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
     assert [p.name for p in tmp_path.iterdir()] == ["o"]

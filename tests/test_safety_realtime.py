@@ -142,7 +142,7 @@ def test_signal_in_process_stops_within_one_period(sig):
 
 def test_sigterm_to_fesknee_run(tmp_path):
     report = tmp_path / "run.json"
-    p = _cli("run", "--duration", "60", "--report", str(report))
+    p = _cli("run", "--controller", "pid", "--duration-s", "60", "--report", str(report))
     try:
         assert p.stderr.readline().startswith("running")  # imports done, the loop starts
         time.sleep(1.0)
@@ -163,7 +163,7 @@ def test_sigterm_to_fesknee_run(tmp_path):
     [
         (["--device", "usb"], "--device must be one of"),
         (["--device", "rehastim2"], "needs --port"),
-        (["--duration", "-1"], "--duration must be within"),
+        (["--duration-s", "-1"], "--duration-s must be within"),
         (["--controller", "nope"], "unknown controller"),
         (["--port", "/dev/null"], "only for --device rehastim2"),
     ],
@@ -176,5 +176,5 @@ def test_run_user_errors(args, message):
         run,  # noqa: F401  (registers the command)
     )
 
-    res = CliRunner().invoke(app, ["run", "--duration", "1", *args])
+    res = CliRunner().invoke(app, ["run", "--controller", "pid", "--duration-s", "1", *args])
     assert res.exit_code == 2 and message in res.output

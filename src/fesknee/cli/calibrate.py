@@ -15,10 +15,10 @@ from . import app, guarded
 def calibrate(
     sensor: str = typer.Option(..., "--sensor", help="the sensor: lsl:NAME, serial:PORT, udp:PORT (see docs/lab.md)"),
     out: Path = typer.Option(..., "--out", help="calibration file to write (JSON), for fesknee run --calibration"),
-    seconds: float = typer.Option(2.0, "--seconds", help="averaging time per posture [s]"),
+    seconds: float = typer.Option(2.0, "--average-s", help="averaging time per posture [s]"),
     rest: float = typer.Option(90.0, "--rest-deg", help="knee angle at rest, shank hanging [deg]"),
     extension: float = typer.Option(0.0, "--extension-deg", help="knee angle at full extension [deg]"),
-    timeout: float = typer.Option(5.0, "--sensor-timeout", help="longest wait for the sensor's first sample [s]"),
+    timeout: float = typer.Option(5.0, "--sensor-timeout-s", help="longest wait for the sensor's first sample [s]"),
 ) -> None:
     """Two still postures: rest, then full extension; press Enter when each is held."""
     from ..lab.calibration import calibrate as run_calibration

@@ -145,22 +145,26 @@ def identify_pendulum(
     file: Path = typer.Argument(..., help="pendulum-test recording: .c3d, or .csv with markers or time,theta_deg"),
     markers: str = typer.Option("HIP,KNEE,ANKLE", "--markers", help="hip, knee and ankle marker labels"),
     units: str | None = typer.Option(None, "--units", help="marker units, mm or m (default: the C3D's, mm for CSV)"),
-    body_mass: float | None = typer.Option(None, "--body-mass", help="body mass (kg) (de Leva 1996)"),
-    height: float | None = typer.Option(None, "--height", help="stature (m) (de Leva 1996)"),
+    body_mass: float | None = typer.Option(None, "--body-mass", help="body mass [kg] (de Leva 1996)"),
+    height: float | None = typer.Option(None, "--height", help="stature [m] (de Leva 1996)"),
     sex: str = typer.Option("male", "--sex", help="male or female (de Leva 1996)"),
-    inertia: float | None = typer.Option(None, "--inertia", help="I about the knee (kg m^2)"),
-    mass: float | None = typer.Option(None, "--mass", help="shank-and-foot mass (kg)"),
-    com: float | None = typer.Option(None, "--com", help="knee to centre of mass (m)"),
-    release_time: float | None = typer.Option(None, "--release-time", help="release (s) (default: detected)"),
+    inertia: float | None = typer.Option(None, "--inertia", help="I, shank and foot about the knee [kg m^2]"),
+    mass: float | None = typer.Option(None, "--mass", help="m, shank-and-foot mass [kg]"),
+    com: float | None = typer.Option(None, "--com", help="com, knee to centre of mass [m] (the chapter's l)"),
+    release_time: float | None = typer.Option(
+        None, "--release-time-s", help="time of the release [s] (default: detected)"
+    ),
     out: Path | None = typer.Option(None, "--out", help="JSON of identified values (default: print only)"),
     subject_out: Path | None = typer.Option(None, "--subject-out", help="subject TOML for fesknee simulate"),
     figure: Path | None = typer.Option(
         None, "--figure", help="PNG of measured vs re-simulated angle (default: next to --out)"
     ),
     base_subject: str = typer.Option(
-        "healthy", "--base-subject", help="subject whose geometry and muscles the TOML keeps"
+        "healthy",
+        "--subject",
+        help="the subject the fit starts from: name or TOML path; --subject-out keeps its geometry and muscles",
     ),
-    cutoff: float | None = typer.Option(None, "--cutoff", help="low-pass cutoff (Hz) (default 5)"),
+    cutoff: float | None = typer.Option(None, "--cutoff", help="low-pass cutoff [Hz] (default 5)"),
     passive: str = typer.Option(
         "auto",
         "--passive",
@@ -172,8 +176,8 @@ def identify_pendulum(
     criterion: str = typer.Option("bic", "--criterion", help="aic or bic, for --passive auto"),
     thigh_inclination: float | None = typer.Option(
         None,
-        "--thigh-inclination",
-        help="thigh below horizontal (deg) (default: from the hip and knee markers; 0 for a time,theta_deg file)",
+        "--thigh-inclination-deg",
+        help="thigh below horizontal [deg] (default: from the hip and knee markers; 0 for a time,theta_deg file)",
     ),
 ) -> None:
     """Fit the passive pendulum (Eq. 11 or another structure) to a pendulum test; print and write the results."""
@@ -190,7 +194,7 @@ def identify_pendulum(
     if criterion.lower() not in ("aic", "bic"):
         raise UserError(f"--criterion must be aic or bic, got '{criterion}'")
     if thigh_inclination is not None and not -45 <= thigh_inclination <= 45:
-        raise UserError(f"--thigh-inclination must be within [-45, 45] deg, got {thigh_inclination:g}")
+        raise UserError(f"--thigh-inclination-deg must be within [-45, 45] deg, got {thigh_inclination:g}")
     fig_path = figure if figure is not None else (out.with_suffix(".png") if out is not None else None)
     _planned(out=(out, ".json"), subject_out=(subject_out, ".toml"), figure=(fig_path, ".png"))
     seg, seg_source = _segment(body_mass, height, sex, inertia, mass, com)
@@ -209,7 +213,7 @@ def identify_pendulum(
             inclination_deg=thigh_inclination,
             base=base,
             segment_source=seg_source,
-            inclination_source="given with --thigh-inclination" if thigh_inclination is not None else "",
+            inclination_source="given with --thigh-inclination-deg" if thigh_inclination is not None else "",
         )
     notes = _echo_warnings(caught)
     files: dict[Path, bytes | str] = {}
@@ -233,7 +237,7 @@ def identify_pendulum(
 @identify_app.command("geometry")
 @guarded
 def identify_geometry(
-    table: Path = typer.Argument(..., help="CSV with theta_deg, L_q, L_h (m) (muscle-tendon lengths)"),
+    table: Path = typer.Argument(..., help="CSV with theta_deg [deg], L_q, L_h [m] (muscle-tendon lengths)"),
     out: Path | None = typer.Option(None, "--out", help="JSON of the fitted geometry"),
     folds: int = typer.Option(5, "--folds", help="cross-validation folds"),
 ) -> None:
@@ -255,9 +259,11 @@ def identify_geometry(
 @identify_app.command("force-length")
 @guarded
 def identify_force_length(
-    table: Path = typer.Argument(..., help="CSV with theta_deg and force_N (or torque_Nm)"),
+    table: Path = typer.Argument(..., help="CSV with theta_deg [deg] and force_N [N] (or torque_Nm [N m])"),
     muscle: str = typer.Option("quadriceps", "--muscle", help="quadriceps or hamstrings"),
-    subject: str = typer.Option("healthy", "--subject", help="subject whose geometry gives the muscle length"),
+    subject: str = typer.Option(
+        "healthy", "--subject", help="the subject the fit starts from: its geometry gives the muscle length"
+    ),
     out: Path | None = typer.Option(None, "--out", help="JSON of F_max and b_l"),
 ) -> None:
     """Fit b_l of Eq. 12 (and F_max) to isometric forces or torques at several knee angles."""
@@ -283,27 +289,29 @@ def identify_force_length(
 @guarded
 def synth_pendulum_cmd(
     subject: str = typer.Option("healthy", "--subject", help="subject name or TOML file"),
-    theta0: float = typer.Option(45.0, "--theta0", help="release angle (deg)"),
-    noise_mm: float = typer.Option(1.0, "--noise-mm", help="marker noise sd per coordinate (mm)"),
-    rate: float = typer.Option(50.0, "--rate", help="sampling rate (Hz)"),
+    theta0: float = typer.Option(45.0, "--theta0-deg", help="release angle [deg]"),
+    noise_mm: float = typer.Option(1.0, "--noise-mm", help="marker noise sd per coordinate [mm]"),
+    rate: float = typer.Option(50.0, "--rate", help="sampling rate [Hz]"),
     out: Path = typer.Option(..., "--out", help="output file: .c3d or .csv"),
-    duration: float = typer.Option(20.0, "--duration", help="swing recorded after release (s)"),
+    duration: float = typer.Option(20.0, "--duration-s", help="swing recorded after release [s]"),
     seed: int = typer.Option(0, "--seed", help="random seed"),
     gaps: int = typer.Option(0, "--gaps", help="number of marker gaps"),
     gap_frames: int = typer.Option(3, "--gap-frames", help="frames per gap"),
     markers: str = typer.Option("HIP,KNEE,ANKLE", "--markers", help="marker labels"),
     passive: str = typer.Option("chapter", "--passive", help="chapter, rest-angle or baseline-torque"),
-    viscosity: float | None = typer.Option(None, "--viscosity", help="F_v (N m s/rad) (default: subject's)"),
-    stiffness: float | None = typer.Option(None, "--stiffness", help="K_e (N m/rad) (default: subject's)"),
-    rest_angle: float | None = typer.Option(None, "--rest-angle", help="theta_r (deg) (rest-angle)"),
-    baseline_torque: float | None = typer.Option(None, "--baseline-torque", help="tau_0 (N m) (baseline-torque)"),
-    thigh_inclination: float = typer.Option(0.0, "--thigh-inclination", help="thigh below horizontal (deg)"),
-    body_mass: float | None = typer.Option(None, "--body-mass", help="shank from de Leva: body mass (kg)"),
-    height: float | None = typer.Option(None, "--height", help="shank from de Leva: stature (m)"),
+    viscosity: float | None = typer.Option(None, "--viscosity", help="F_v [N m s/rad] (default: subject's)"),
+    stiffness: float | None = typer.Option(None, "--stiffness", help="K_e [N m/rad] (default: subject's)"),
+    rest_angle: float | None = typer.Option(None, "--rest-angle-deg", help="theta_r [deg] (rest-angle)"),
+    baseline_torque: float | None = typer.Option(None, "--baseline-torque", help="tau_0 [N m] (baseline-torque)"),
+    thigh_inclination: float = typer.Option(0.0, "--thigh-inclination-deg", help="thigh below horizontal [deg]"),
+    body_mass: float | None = typer.Option(None, "--body-mass", help="shank from de Leva: body mass [kg]"),
+    height: float | None = typer.Option(None, "--height", help="shank from de Leva: stature [m]"),
     sex: str = typer.Option("male", "--sex", help="male or female (de Leva 1996)"),
-    inertia: float | None = typer.Option(None, "--inertia", help="I about the knee (kg m^2) (default: subject's)"),
-    mass: float | None = typer.Option(None, "--mass", help="shank-and-foot mass (kg) (default: subject's)"),
-    com: float | None = typer.Option(None, "--com", help="knee to centre of mass (m) (default: subject's)"),
+    inertia: float | None = typer.Option(
+        None, "--inertia", help="I, shank and foot about the knee [kg m^2] (default: subject's)"
+    ),
+    mass: float | None = typer.Option(None, "--mass", help="m, shank-and-foot mass [kg] (default: subject's)"),
+    com: float | None = typer.Option(None, "--com", help="com, knee to centre of mass [m] (default: subject's)"),
 ) -> None:
     """Write a synthetic pendulum test (full model, markers with noise, optional gaps) as C3D or CSV.
 
@@ -318,15 +326,15 @@ def synth_pendulum_cmd(
     if out.suffix.lower() not in (".c3d", ".csv"):
         raise UserError(f"--out must end in .c3d or .csv, got {out}")
     for name, v, lo, hi, unit in (
-        ("--theta0", theta0, -10, 160, "deg"),
+        ("--theta0-deg", theta0, -10, 160, "deg"),
         ("--noise-mm", noise_mm, 0, 50, "mm"),
         ("--rate", rate, 5, 2000, "Hz"),
-        ("--thigh-inclination", thigh_inclination, -45, 45, "deg"),
+        ("--thigh-inclination-deg", thigh_inclination, -45, 45, "deg"),
     ):
         if not lo <= v <= hi:
             raise UserError(f"{name} must be within [{lo}, {hi}] {unit}, got {v:g}")
     if not 0 < duration <= 600:
-        raise UserError(f"--duration must be within (0, 600] s, got {duration:g}")
+        raise UserError(f"--duration-s must be within (0, 600] s, got {duration:g}")
     if gaps < 0 or gap_frames < 1:
         raise UserError("--gaps must be >= 0 and --gap-frames >= 1")
     sex, labels = _options(sex, markers)
@@ -343,7 +351,7 @@ def synth_pendulum_cmd(
         "theta_r": None if rest_angle is None else math.radians(rest_angle),
         "tau_0": baseline_torque,
     }
-    option = {"theta_r": "--rest-angle DEG", "tau_0": "--baseline-torque NM"}
+    option = {"theta_r": "--rest-angle-deg DEG", "tau_0": "--baseline-torque NM"}
     st = STRUCTURES[passive]
     missing = [option[p] for p in st.params if given[p] is None]
     if missing:

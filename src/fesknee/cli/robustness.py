@@ -6,13 +6,13 @@ from pathlib import Path
 
 import typer
 
-from . import UserError, app, guarded
+from . import RAW_HELP, UserError, app, controllers_help, guarded
 
 
 @app.command("robustness")
 @guarded
 def robustness(
-    controller: str = typer.Option(..., "--controller", help="a registered controller name (hosm, mpc, pp, pid, ...)"),
+    controller: str = typer.Option(..., "--controller", help=controllers_help("a registered controller")),
     scenario: str = typer.Option(..., "--scenario", help="closed-loop scenario: a shipped name or a TOML file path"),
     n: int = typer.Option(..., "--n", help="number of runs"),
     subject: str = typer.Option(
@@ -41,6 +41,7 @@ def robustness(
     tls_cert: Path | None = typer.Option(None, "--tls-cert", help="tls://: this client's certificate (PEM)"),
     tls_key: Path | None = typer.Option(None, "--tls-key", help="tls://: this client's private key (PEM)"),
     out: Path = typer.Option(..., "--out", help="output folder (runs.parquet, summary.json, figures)"),
+    raw: bool = typer.Option(False, "--raw", help=RAW_HELP),
 ) -> None:
     """Monte-Carlo robustness: run the scenario on N plants drawn around the controller's model.
 
@@ -77,6 +78,7 @@ def robustness(
         distribution=distribution,
         seed=seed,
         subject=subject,
+        safety="envelope" if raw else "supervised",
     )
     if batch < 1:
         raise UserError(f"--batch must be a positive number of runs, got {batch}")
@@ -116,7 +118,8 @@ def robustness(
     median = f"{rmse['median']:.3g}" if rmse["median"] is not None else "-"
     p95 = f"{rmse['p95']:.3g}" if rmse["p95"] is not None else "-"
     typer.echo(
-        f"{s['successes']}/{s['runs']} runs succeeded ({100 * s['success_rate']:.1f} %); failures by cause: {causes}; "
+        f"{spec.controller} ({s['safety']}): {s['successes']}/{s['runs']} runs succeeded "
+        f"({100 * s['success_rate']:.1f} %); failures by cause: {causes}; "
         f"RMSE median {median} deg, p95 {p95} deg; "
         f"{res.computed} computed, {res.reused} resumed, {s['total_time_s']:.1f} s"
     )

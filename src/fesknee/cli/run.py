@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from . import app, guarded
+from . import UserError, angle_or_rest, app, controllers_help, guarded
 
 
 def _exit_table() -> str:
@@ -29,7 +29,9 @@ def _doc() -> str:
 @app.command("run", help=_doc())
 @guarded
 def run(
-    controller: str = typer.Option("pid", "--controller", help="controller name (fesknee.control.registry)"),
+    controller: str | None = typer.Option(
+        None, "--controller", help=controllers_help("default: the --reference scenario's; one of")
+    ),
     subject: str = typer.Option("healthy", "--subject", help="subject: name or TOML file (limits, model)"),
     device: str = typer.Option("virtual", "--device", help="stimulator: virtual (simulated) or rehastim2"),
     port: str | None = typer.Option(None, "--port", help="serial port of the RehaStim2 (e.g. /dev/ttyUSB0)"),
@@ -40,17 +42,22 @@ def run(
     ),
     calibration: Path | None = typer.Option(None, "--calibration", help="calibration file from fesknee calibrate"),
     duration: float | None = typer.Option(
-        None, "--duration", help="run time [s] (max 7200); default: the reference's own duration"
+        None, "--duration-s", help="run time [s] (max 7200); default: the reference's own duration"
     ),
     reference: str = typer.Option(
         "45",
         "--reference",
-        help="a constant knee angle [deg], a closed-loop scenario, or a CSV of time [s], theta_ref_deg [deg]",
+        help="the reference: a constant knee flexion angle in degrees [deg] (45, or 45deg; 0.79rad for radians), "
+        "a closed-loop scenario, or a CSV of time [s], theta_ref_deg [deg]",
     ),
     ramp_rate: float = typer.Option(
-        20.0, "--ramp-rate", help="speed of the ramp from the measured angle into the reference [deg/s]"
+        20.0, "--ramp-rate-deg-s", help="speed of the ramp from the measured angle into the reference [deg/s]"
     ),
-    theta0: float = typer.Option(90.0, "--theta0", help="initial angle of the virtual knee [deg]"),
+    theta0: str = typer.Option(
+        "rest",
+        "--theta0-deg",
+        help="initial angle of the virtual knee [deg], or rest (the subject's passive rest angle)",
+    ),
     stop_file: Path | None = typer.Option(
         None, "--stop-file", help="emergency stop: the run ends when this file appears"
     ),
@@ -58,14 +65,14 @@ def run(
     report: Path | None = typer.Option(None, "--report", help="also write the run's summary (JSON) to this file"),
     frequency: float = typer.Option(40.0, "--frequency", help="RehaStim2 stimulation frequency [Hz]"),
     ack_timeout: float = typer.Option(
-        50.0, "--ack-timeout", help="RehaStim2: longest wait for an acknowledgement [ms]"
+        50.0, "--ack-timeout-ms", help="RehaStim2: longest wait for an acknowledgement [ms]"
     ),
     priority: int = typer.Option(10, "--priority", help="SCHED_FIFO priority of the loop (1-98; 0: normal scheduling)"),
     deadman: float = typer.Option(
-        20.0, "--deadman", help="dead-man timeout: stimulation stops when the loop is silent this long [ms]"
+        20.0, "--deadman-ms", help="dead-man timeout: stimulation stops when the loop is silent this long [ms]"
     ),
     fault: list[str] = typer.Option(
-        [], "--fault", help="inject KIND@T[:DURATION] [s] (repeatable), e.g. controller-hang@2"
+        [], "--fault", help="inject KIND@T[:DURATION], times [s] (repeatable), e.g. controller-hang@2"
     ),
     live: bool = typer.Option(False, "--live", help="serve a live view on http://127.0.0.1:PORT (see --live-port)"),
     live_port: int = typer.Option(8765, "--live-port", help="TCP port of the live view on 127.0.0.1 (0: any free one)"),
@@ -76,12 +83,29 @@ def run(
         0.1, "--max-fallback", help="fraction of periods under the fallback beyond which the run could not control [1]"
     ),
     sensor_timeout: float = typer.Option(
-        5.0, "--sensor-timeout", help="longest wait for the sensor's first sample [s]"
+        5.0, "--sensor-timeout-s", help="longest wait for the sensor's first sample [s]"
     ),
 ) -> None:
     """A lab session (the full help, with the exit codes, is built by ``_doc``)."""
+    from ..lab.references import parse_reference
     from ..lab.session import RunOptions, run_session
-    from ..studies.scenarios import load_scenario
+    from ..model.params import load_subject
+    from ..studies.scenarios import load_scenario, rest_angle_deg
+
+    model = load_subject(subject)
+
+    def scenario(name):  # a "rest" angle in a scenario is the subject's passive rest angle
+        return load_scenario(name).resolved(model)
+
+    ref = parse_reference(reference, scenario)
+    if controller is None:
+        controller = ref.controller
+        if controller is None:
+            raise UserError(controllers_help("give --controller (the reference names no controller); one of"))
+    if ref.kind == "constant" and ref.note:
+        typer.echo(f"fesknee: note: {ref.note}", err=True)
+    start = angle_or_rest(theta0, "--theta0-deg")
+    theta0_deg = rest_angle_deg(model) if start == "rest" else start
 
     opts = RunOptions(
         controller=controller,
@@ -92,9 +116,9 @@ def run(
         calibration=str(calibration) if calibration else None,
         duration_s=duration,
         reference=reference,
-        scenario_loader=load_scenario,
+        scenario_loader=scenario,
         ramp_rate_deg_s=ramp_rate,
-        theta0_deg=theta0,
+        theta0_deg=theta0_deg,
         stop_file=str(stop_file) if stop_file else None,
         report=str(report) if report else None,
         out=str(out) if out else None,

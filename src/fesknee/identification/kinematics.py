@@ -206,7 +206,7 @@ def detect_release(
     if np.ptp(th) < min_swing_deg:
         raise ValueError(
             f"no release found: the knee angle moves by only {np.ptp(th):.1f} deg "
-            f"(a pendulum test swings by tens of degrees); give --release-time if this is expected"
+            f"(a pendulum test swings by tens of degrees); give --release-time-s if this is expected"
         )
     peak = speed.max()
     first = int(np.argmax(speed > 0.5 * peak))
@@ -215,6 +215,6 @@ def detect_release(
     if len(before) == 0:
         raise ValueError(
             "no release found: the shank is already moving at the start of the recording "
-            "(no still phase before the first swing); give --release-time"
+            "(no still phase before the first swing); give --release-time-s"
         )
     return float(time[before[-1]])

@@ -65,7 +65,7 @@ def _pre_checks(rec, release: float, cutoff: float, incl: float, source: str) ->
             "passive pendulum",
             [f"no swing after the release at {release:g} s: the angle moves by only {swing:.1f} deg"],
             f"a pendulum test swings by tens of degrees (at least {MIN_SWING_DEG:g}); "
-            "check the file and --release-time",
+            "check the file and --release-time-s",
         )
     rest = float(np.mean(th[rec.time >= rec.time[-1] - 1.5]))
     if rest < -10.0 or rest > 180.0:

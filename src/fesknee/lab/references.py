@@ -1,9 +1,10 @@
 """References for the real-time loop: a constant, a scenario's reference, or a file of (t, theta_ref).
 
-:func:`parse_reference` reads ``fesknee run --reference``: a number is a constant angle in degrees;
-a path (it contains ``/`` or ends in ``.csv``/``.txt``) is a CSV file with columns ``time`` [s] and
-``theta_ref_deg`` [deg], linearly interpolated and held after its end; any other word is a shipped
-closed-loop scenario (or ``scenario:FILE.toml``), whose steps are the reference. A reference knows
+:func:`parse_reference` reads ``fesknee run --reference``: a number is a constant angle in degrees (a
+unit may follow: ``45deg``, or ``0.79rad`` in radians); a path (it contains ``/`` or ends in
+``.csv``/``.txt``) is a CSV file with columns ``time`` [s] and ``theta_ref_deg`` [deg], linearly
+interpolated and held after its end; any other word is a shipped closed-loop scenario (or
+``scenario:FILE.toml``), whose steps are the reference. A reference knows
 its value and rate in degrees; :meth:`Reference.start` gives the loop's reference in radians, which
 first *ramps* from the measured angle into the reference's first value at ``ramp_rate_deg_s`` and
 then plays the reference from its own time 0.
@@ -53,6 +54,8 @@ class Reference:
     values_deg: tuple[float, ...]
     duration: float | None = None
     steps: bool = False
+    controller: str | None = None
+    note: str = ""
 
     def value_deg(self, t: float) -> float:
         """The reference at its own time ``t`` [deg]."""
@@ -166,21 +169,43 @@ def from_scenario(sc) -> Reference:
         raise ValueError(f"--reference '{sc.name}': scenario '{sc.name}' is {sc.kind}, it has no reference")
     knots, values, steps = sc.reference_table()
     _check_range(values, f"--reference {sc.name}")
-    return Reference("scenario", sc.name, tuple(knots), tuple(values), float(sc.duration), steps=steps)
+    return Reference(
+        "scenario", sc.name, tuple(knots), tuple(values), float(sc.duration), steps=steps, controller=sc.controller
+    )
+
+
+_UNITS = {"deg": 1.0, "°": 1.0, "rad": 180.0 / math.pi}
+"""Units a constant ``--reference`` may carry (degrees without one)."""
+
+
+def _constant(text: str) -> tuple[float, str] | None:
+    """(angle [deg], note) of a constant with an optional unit (``45``, ``45deg``, ``0.79rad``), or None."""
+    for unit, factor in (*_UNITS.items(), ("", 1.0)):
+        if text.lower().endswith(unit):
+            try:
+                value = float(text[: len(text) - len(unit)] if unit else text)
+            except ValueError:
+                continue
+            if not unit and 0 < abs(value) <= 2 * math.pi:
+                return value, (
+                    f"--reference {text} is {value:g} deg, near full extension (angles on the command line are "
+                    f"degrees; write {text}rad for radians)"
+                )
+            return value * factor, ""
+    return None
 
 
 def parse_reference(text: str, load_scenario=None) -> Reference:
-    """``--reference``: a constant [deg], a CSV file of (time [s], theta_ref_deg [deg]), or a scenario
+    """``--reference``: a constant [deg] (``45``, ``45deg``, or ``0.79rad`` in radians), a CSV file of
+    (time [s], theta_ref_deg [deg]), or a scenario
     (``load_scenario(name)`` -- the caller's, :func:`fesknee.studies.scenarios.load_scenario`, since
     the lab does not import the studies)."""
     s = str(text).strip()
-    try:
-        value = float(s)
-    except ValueError:
-        value = None
-    if value is not None:
+    constant = _constant(s)
+    if constant is not None:
+        value, note = constant
         _check_range([value], f"--reference {s}")
-        return Reference("constant", f"{value:g} deg", (0.0,), (value,))
+        return Reference("constant", f"{value:g} deg", (0.0,), (value,), note=note)
     if "/" in s or s.lower().endswith((".csv", ".txt")):
         return _from_file(Path(s))
     name = s[len("scenario:") :] if s.startswith("scenario:") else s

@@ -32,7 +32,7 @@ __all__ = ["RunOptions", "SessionResult", "EXIT_CODES", "DEVICES", "MAX_DURATION
 
 DEVICES = ("virtual", "rehastim2")
 MAX_DURATION_S = 7200.0
-"""Longest run [s] (two hours: a lab session; the simulator's cap is 600 s)."""
+"""Longest run [s] (two hours: a lab session; a simulated scenario's cap is an hour)."""
 
 EXIT_CODES: dict[int, str] = {
     0: "completed: ran for the whole duration under control",
@@ -171,15 +171,15 @@ def check(o: RunOptions) -> dict:
         raise ValueError(f"unknown controller '{o.controller}': use one of {', '.join(controller_names())}")
     if not (isinstance(o.priority, int) and 0 <= o.priority <= 98):
         raise ValueError(f"--priority must be within [0, 98], got {o.priority}")
-    _finite("--ack-timeout", o.ack_timeout_ms, 1.0, 10_000.0, "ms")
+    _finite("--ack-timeout-ms", o.ack_timeout_ms, 1.0, 10_000.0, "ms")
     _finite("--frequency", o.frequency_hz, 1.0, 100.0, "Hz")
-    _finite("--theta0", o.theta0_deg, -10.0, 160.0, "deg")
-    _finite("--ramp-rate", o.ramp_rate_deg_s, 1.0, 200.0, "deg/s")
-    _finite("--deadman", o.deadman_ms, 1.5 * 1e3 * o.period_s, 1000.0, "ms")
+    _finite("--theta0-deg", o.theta0_deg, -10.0, 160.0, "deg")
+    _finite("--ramp-rate-deg-s", o.ramp_rate_deg_s, 1.0, 200.0, "deg/s")
+    _finite("--deadman-ms", o.deadman_ms, 1.5 * 1e3 * o.period_s, 1000.0, "ms")
     _finite("--max-fallback", o.max_fallback, 0.0, 1.0, "(a fraction of the periods)")
-    _finite("--sensor-timeout", o.sensor_timeout_s, 0.1, 60.0, "s")
+    _finite("--sensor-timeout-s", o.sensor_timeout_s, 0.1, 60.0, "s")
     if o.duration_s is not None:
-        _finite("--duration", o.duration_s, o.period_s, MAX_DURATION_S, "s")
+        _finite("--duration-s", o.duration_s, o.period_s, MAX_DURATION_S, "s")
     if o.live_port is not None and not (
         isinstance(o.live_port, int) and (o.live_port == 0 or 1024 <= o.live_port <= 65535)
     ):
@@ -188,7 +188,7 @@ def check(o: RunOptions) -> dict:
         raise ValueError(f"the stop file {o.stop_file} exists already: remove it to start")
     reference = parse_reference(o.reference, o.scenario_loader)
     if o.duration_s is None and reference.duration is None:
-        raise ValueError("--duration is needed with a constant --reference (a scenario or a file gives its own)")
+        raise ValueError("--duration-s is needed with a constant --reference (a scenario or a file gives its own)")
     faults = as_faults(o.faults, realtime=True)
     for f in faults:
         if f.kind == "device-disconnect":
@@ -238,7 +238,7 @@ def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionRe
             sensor.open()
             opened.append(sensor)
             if not sensor.wait_for_sample(o.sensor_timeout_s):
-                raise ValueError(f"--sensor {o.sensor}: no sample within {o.sensor_timeout_s:g} s (--sensor-timeout)")
+                raise ValueError(f"--sensor {o.sensor}: no sample within {o.sensor_timeout_s:g} s (--sensor-timeout-s)")
             rate = getattr(sensor, "nominal_rate", None)
             if rate is not None and rate < 1.0 / o.period_s:
                 raise ValueError(
