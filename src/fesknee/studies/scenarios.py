@@ -309,8 +309,8 @@ class Scenario(_Frozen):
     hamstrings: StimSpec | None = Field(default=None, description="open-loop stimulation of the hamstrings")
     reference_default_deg: AngleOrRest | None = Field(
         default=None,
-        description='closed loop: the reference outside the moves [deg], or "rest": the passive rest angle '
-        "of the controller's model subject",
+        description='closed loop (required there): the reference outside the moves [deg], or "rest": the '
+        "passive rest angle of the controller's model subject",
         json_schema_extra={"unit": "deg"},
     )
     steps: tuple[Step, ...] = Field(default=(), description="reference steps")
