@@ -1,4 +1,4 @@
-"""``fesknee physiology SUBJECT``: the physiology card (issue 12.1), beside its literature bands."""
+"""``fesknee physiology SUBJECT``: the physiology card, beside its literature bands."""
 
 from __future__ import annotations
 

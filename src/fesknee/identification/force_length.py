@@ -2,7 +2,7 @@
 
 Eq. 12: ``F(L) = F_max exp(-((L / L0 - 1) / b_l)^2)`` with ``L`` the muscle length
 at the knee angle (Eq. 1 or Eq. 2) and ``L0`` its length at the rest position
-(90 deg, SPEC-NOTES 2). Given isometric forces at several angles under the same
+(90 deg, docs/conventions.md). Given isometric forces at several angles under the same
 stimulation (or joint torques, divided by the muscle's moment arm), ``F_max`` and
 ``b_l`` are fitted by nonlinear least squares, with standard deviations in percent.
 

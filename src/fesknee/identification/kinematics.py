@@ -1,6 +1,6 @@
 """Knee kinematics from three markers: angle, thigh inclination, filtering, derivatives, release.
 
-Conventions (SPEC-NOTES 1): the knee angle ``theta`` is a flexion angle, 0 deg when
+Conventions (docs/conventions.md): the knee angle ``theta`` is a flexion angle, 0 deg when
 hip, knee and ankle markers are aligned (full extension) and about 90 deg when a
 seated subject's shank hangs. The lab's vertical is ``+z`` (Vicon's default) unless
 told otherwise.

@@ -1,6 +1,6 @@
 """Pendulum test: F_v and K_e by linear least squares on Eq. 11, clinical metrics, re-simulation.
 
-The passive pendulum (Eq. 11 in the flexion convention of SPEC-NOTES 1; the thigh inclined by
+The passive pendulum (Eq. 11 in the flexion convention of docs/conventions.md; the thigh inclined by
 ``alpha`` below the horizontal, 0 for the chapter's seated subject)::
 
     I θ̈ = m g l cos(θ + α) + τ_p(θ, θ̇)

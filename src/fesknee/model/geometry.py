@@ -2,7 +2,7 @@
 
 theta = 0 is full extension, pi/2 the rest position (shank hanging). The
 quadriceps lengthens with flexion (Eq. 1), the hamstrings shorten (Eq. 2); the
-muscle rest lengths are the lengths at theta = pi/2 (SPEC-NOTES 2).
+muscle rest lengths are the lengths at theta = pi/2 (docs/conventions.md).
 
 Every function accepts floats, numpy arrays or CasADi symbols.
 

@@ -1,4 +1,4 @@
-"""The full muscle-knee model: Eq. 5 and Eq. 9-10 in the flexion convention (SPEC-NOTES 1).
+"""The full muscle-knee model: Eq. 5 and Eq. 9-10 in the flexion convention (docs/conventions.md).
 
 State x = (K_q, K_h, F_q, F_h, theta, omega) -- the chapter's x1..x6: contractile
 stiffness [N/m] and force [N] of quadriceps and hamstrings, knee flexion angle
@@ -6,7 +6,7 @@ stiffness [N/m] and force [N] of quadriceps and hamstrings, knee flexion angle
 chemical inputs [1/s], the recruitments [1] and an external torque [N m]
 (positive flexes; zero unless a scenario perturbs the knee).
 
-Equation of motion (Eq. 5, signs of SPEC-NOTES 1)::
+Equation of motion (Eq. 5, signs of docs/conventions.md)::
 
     I dω/dt = - r F_q + OH(θ) F_h + m g l cos θ - K_e θ - F_v ω + τ_ext
 

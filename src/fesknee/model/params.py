@@ -157,7 +157,7 @@ class Geometry(_Frozen):
 class Muscle(_Frozen):
     """One muscle group: Eq. 6-8 (Table 4), Eq. 12, the pulse-train input and recruitment.
 
-    The fields after ``max_current`` refine what the chapter leaves open (issue 12, ``docs/model.md``
+    The fields after ``max_current`` refine what the chapter leaves open (``docs/model.md``
     section 6); each has a neutral default that gives fesknee 0.1's muscle exactly (the ``*-v0``
     subjects): box chemical input, recruitment linear in charge, force-length centred at 90 deg, no
     force-velocity term, full fitness.

@@ -1,6 +1,6 @@
 """The passive knee, written once: gravity, joint elasticity and viscosity, baseline torque, stops.
 
-The torque on the shank without muscle forces (Eq. 5 with F_q = F_h = 0, Eq. 11; SPEC-NOTES 1)::
+The torque on the shank without muscle forces (Eq. 5 with F_q = F_h = 0, Eq. 11; docs/conventions.md)::
 
     τ_p(θ, ω) = m g l cos(θ + α) − K_e (θ − θ_r) + τ_0 − F_v ω + τ_stop(θ, ω)
 

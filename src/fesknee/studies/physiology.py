@@ -1,4 +1,4 @@
-"""The physiology card (issue 12.1): what a dynamometer lab measures, measured on the full model.
+"""The physiology card: what a dynamometer lab measures, measured on the full model.
 
 Every property comes from a simulation of the full model (Eq. 6-10) with the knee held by a
 dynamometer (:func:`~fesknee.simulation.plant.simulate_clamped`: isometric clamp, or an imposed
@@ -8,7 +8,7 @@ group's maximal isometric torque against angle (0-130 deg), the quadriceps torqu
 (0-300 deg/s), H:Q and the recruitment curve (current and pulse width). Each is set beside its
 literature band (``data/physiology_bands.toml``, with sources).
 
-:func:`physiology_card` gives the ``physiology.json`` dictionary (exactly issue 12's keys);
+:func:`physiology_card` gives the ``physiology.json`` dictionary (the keys of :data:`CARD_KEYS`);
 :func:`measure` everything, :func:`card_rows` the table, :func:`card_figures` the figures,
 :func:`physiology_report` both (for ``fesknee reproduce``'s report); :func:`write_card` the files.
 
@@ -70,7 +70,7 @@ CARD_KEYS = (
     "max_torque_q_Nm",
     "max_torque_h_Nm",
 )
-"""The keys of ``physiology.json`` (issue 12.1)."""
+"""The keys of ``physiology.json``."""
 
 
 @dataclass(frozen=True)

@@ -89,7 +89,7 @@ def _settled(m) -> bool:
 
 
 def study_pendulum(subject: Subject) -> Section:
-    """The passive pendulum released from 45° (SPEC-NOTES §1)."""
+    """The passive pendulum released from 45° (docs/conventions.md)."""
     out = run_pendulum(load_scenario("pendulum"), subject)
     m = out.metrics
     fig = FigureSpec(
@@ -103,7 +103,7 @@ def study_pendulum(subject: Subject) -> Section:
             "§1 convention",
             "released from 45°, the healthy shank overshoots to ≈127° at ≈0.43 s and "
             "oscillates lightly damped around a little under 90°",
-            "SPEC-NOTES §1: ≈127° at ≈0.43 s",
+            "docs/conventions.md: ≈127° at ≈0.43 s",
             f"{m['first_swing_deg']:.1f}° at {m['first_swing_time_s']:.2f} s, rest {m['rest_angle_deg']:.2f}°,"
             f" energy never increases (max rise {m['max_energy_increase_J']:.1e} J)",
             ok and m["max_energy_increase_J"] < 1e-6 if subject.name == "healthy" else None,
