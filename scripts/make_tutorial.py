@@ -11,13 +11,17 @@ cells = [
 
 The Python API a researcher uses in Jupyter: load a subject, simulate the passive pendulum, identify
 it from a motion-capture trial, design and compare two controllers, and run a small Monte-Carlo
-sweep. Every function here is what the `fesknee` command calls.""",
+sweep. Every function here is what the `fesknee` command calls. Install the notebook extra
+(`pip install "fesknee[notebook]"`); figures render inline. Angles are radians in the API (names
+ending in `_deg` hold degrees); figures plot knee flexion upwards (0 = full extension).""",
     ),
     (
         "code",
-        """import numpy as np
+        """%matplotlib inline
+import math
+import numpy as np
 import matplotlib.pyplot as plt
-from fesknee.model.params import load_subject
+from fesknee import load_subject
 
 subject = load_subject("paraplegic1")
 print(subject.description)
@@ -26,12 +30,12 @@ print("I =", subject.segment.inertia, "kg m^2, F_v =", subject.passive.viscosity
     ("md", "## 1. The passive pendulum (Eq. 11)\nReleased at rest from 45°, no stimulation."),
     (
         "code",
-        """from fesknee.simulation.open_loop import simulate_open_loop
+        """from fesknee import simulate_open_loop
 
 res = simulate_open_loop(subject, duration=10.0, theta0_deg=45.0)
 df = res.to_pandas()
 ax = df.plot(x="t_s", y="theta_deg", figsize=(7, 3), legend=False)
-ax.invert_yaxis(); ax.set_ylabel("knee flexion [deg]")
+ax.set_ylabel("knee flexion [deg] (0 = extended)")
 print("first swing:", round(df.theta_deg.max(), 1), "deg")""",
     ),
     (
@@ -54,27 +58,32 @@ ident = identify_recording(rec, subject.segment)
 print({k: round(v, 4) for k, v in ident["json"].items() if isinstance(v, float)})
 fit = ident["fit"]
 plt.figure(figsize=(7, 3)); plt.plot(fit.time, fit.theta_meas, label="measured")
-plt.plot(fit.time, fit.theta_sim, "--", label="re-simulated"); plt.gca().invert_yaxis(); plt.legend()""",
+plt.plot(fit.time, fit.theta_sim, "--", label="re-simulated"); plt.ylabel("knee flexion [deg] (0 = extended)")
+plt.legend()""",
     ),
     (
         "md",
         """## 3. Design and compare two controllers
 The identified subject is the controllers' **model**; the plant keeps the true parameters, so the
-mismatch is real. Same 45° extension for both.""",
+mismatch is real. Same 45° extension for both, from the shank's passive rest angle. Both run behind
+the supervisor of `fesknee run` (the default, `safety="supervised"`; `safety="envelope"` is the
+chapter's unsupervised chain).""",
     ),
     (
         "code",
-        """from fesknee.control.registry import make_controller
-from fesknee.studies.simulate import simulate_closed_loop
-from fesknee.simulation.metrics import tracking_metrics
+        """from fesknee import make_controller, simulate_closed_loop, tracking_metrics
+from fesknee.model.passive import passive_equilibrium
 import pandas as pd
 
 model = subject.replace(**{"passive.viscosity": ident["json"]["F_v"], "passive.stiffness": ident["json"]["K_e"]})
-reference = lambda t: np.radians(45.0 if t >= 1.0 else 90.0)
-runs = {name: simulate_closed_loop(subject, make_controller(name, model), reference, duration=5.0)
+rest = passive_equilibrium(subject)  # [rad]
+reference = lambda t: math.radians(45.0) if t >= 1.0 else rest
+runs = {name: simulate_closed_loop(subject, make_controller(name, model), reference, duration=5.0, theta0=rest)
         for name in ("mpc", "hosm")}
 table = pd.DataFrame({n: tracking_metrics(r) for n, r in runs.items()}).T
-table[["rmse_deg", "settling_time_s", "overshoot_deg", "steady_state_error_deg", "charge_uC"]]""",
+for n, m in table.iterrows():
+    print(f"{n}: settled {m.steps[0]['settling_time_s']} s after the step (None: never)")
+table[["rmse_deg", "rise_time_s", "overshoot_deg", "steady_state_error_deg", "charge_uC"]]""",
     ),
     (
         "code",
@@ -82,11 +91,42 @@ table[["rmse_deg", "settling_time_s", "overshoot_deg", "steady_state_error_deg",
 for n, r in runs.items():
     ax[0].plot(r.result.time, r.result.theta_deg, label=n)
     ax[1].plot(r.result.time, r.result.alpha[:, 0] - r.result.alpha[:, 1], label=n)
-ax[0].invert_yaxis(); ax[0].set_ylabel("knee flexion [deg]"); ax[1].set_ylabel("alpha_q - alpha_h"); ax[0].legend()""",
+ax[0].set_ylabel("knee flexion [deg] (0 = extended)"); ax[1].set_ylabel("alpha_q - alpha_h"); ax[0].legend()""",
     ),
     (
         "md",
-        """## 4. A small robustness sweep
+        """## 4. Your own controller
+A controller is a design function and two pure methods, `reset(obs)` and `step(state, obs) ->
+(command, state, info)` (`docs/extending.md`). Registered, it is used like the shipped ones; a package
+declares it in the entry-point group `fesknee.controllers` for the command line.""",
+    ),
+    (
+        "code",
+        """from dataclasses import dataclass
+from fesknee import Stim, register_controller
+
+@dataclass(frozen=True)
+class Proportional:
+    name: str
+    gain: float  # recruitment per rad
+
+    def reset(self, obs):
+        return None
+
+    def step(self, state, obs):
+        v = self.gain * (obs.theta - obs.theta_ref)  # > 0: too flexed, extend with the quadriceps
+        pw = min(abs(v), 1.0) * 400.0  # pulse width [us] at 50 mA, 40 Hz
+        stim = Stim(50.0, pw, 40.0) if pw > 1.0 else Stim()
+        command = (stim, Stim()) if v > 0 else (Stim(), stim)
+        return command, state, {"u": v, "saturated": float(abs(v) >= 1), "solver_ok": 1.0, "solve_time_ms": 0.0}
+
+register_controller("my-p", lambda model, gain=0.8: Proportional("my-p", gain), replace=True)
+mine = simulate_closed_loop(subject, make_controller("my-p", model), reference, duration=5.0, theta0=rest)
+print("my-p: steady-state error", round(tracking_metrics(mine)["steady_state_error_deg"], 1), "deg (no integral action)")""",
+    ),
+    (
+        "md",
+        """## 5. A small robustness sweep
 Plants drawn ±25 % around the model (mass, centre of mass, inertia, viscosity), seeded; the same
 table comes out on local processes or on a Dask cluster (`fesknee robustness --scheduler ...`).""",
     ),

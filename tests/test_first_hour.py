@@ -191,3 +191,17 @@ def test_a_dumped_subject_simulates_identically_to_the_shipped_one(tmp_path):
     res = runner.invoke(app, [*args, "--out", str(tmp_path / "edited")])
     assert res.exit_code == 0, res.output
     assert (tmp_path / "edited" / "trajectory.csv").read_bytes() != outs["shipped"]["trajectory.csv"]
+
+
+def test_the_readme_python_example_prints_a_settling_time(capsys):
+    import re
+
+    readme = (ROOT / "README.md").read_text()
+    code = re.search(r"```python\n(.*?)```", readme, re.S).group(1)
+    assert "from fesknee import load_subject, make_controller, simulate_closed_loop, tracking_metrics" in code
+    exec(compile(code, "README.md", "exec"), {})
+    printed = capsys.readouterr().out.strip()
+    assert re.fullmatch(
+        r"settled \d+\.\d+ s after the step, RMSE \d+\.\d deg, steady-state error \d\.\d\d deg", printed
+    )
+    assert f"prints `{printed}`" in readme  # the README shows what it prints

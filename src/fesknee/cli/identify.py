@@ -364,7 +364,7 @@ def synth_pendulum_cmd(
     g = s.segment
     typer.echo(f"wrote {out} ({len(trial.time)} frames at {rate:g} Hz, release at {trial.truth['release_time']:g} s)")
     typer.echo(
-        f"segment: I {g.inertia:g} kg m^2, m {g.mass:g} kg, l {g.com_distance:g} m ({seg_source or s.name}); "
+        f"segment: I {g.inertia:g} kg m^2, m {g.mass:g} kg, com {g.com_distance:g} m ({seg_source or s.name}); "
         f"identify with --inertia {g.inertia:g} --mass {g.mass:g} --com {g.com_distance:g}"
         + (f" or --body-mass {body_mass:g} --height {height:g} --sex {sex}" if body_mass is not None else "")
     )

@@ -167,7 +167,7 @@ def _warnings(fit, rec, seg, seg_source, incl) -> list[str]:
     if k_grav > 0 and K_e > SEGMENT_STIFFNESS_WARN * k_grav:
         out.append(
             f"the identified stiffness K_e = {K_e:.3g} N m/rad is {100 * K_e / k_grav:.0f} % of gravity's stiffness "
-            f"at rest ({k_grav:.3g} N m/rad with I {inertia:.4g} kg m^2, m {mass:.4g} kg, l {lever:.4g} m: "
+            f"at rest ({k_grav:.3g} N m/rad with I {inertia:.4g} kg m^2, m {mass:.4g} kg, com {lever:.4g} m: "
             f"{seg_source}); a passive "
             "knee is much softer than gravity, so the segment probably does not match this leg (the swing's period "
             "depends on (m g l + K_e) / I): give the leg's own --inertia, --mass and --com, or check its body mass "
