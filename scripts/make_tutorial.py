@@ -122,7 +122,8 @@ class Proportional:
 
 register_controller("my-p", lambda model, gain=0.8: Proportional("my-p", gain), replace=True)
 mine = simulate_closed_loop(subject, make_controller("my-p", model), reference, duration=5.0, theta0=rest)
-print("my-p: steady-state error", round(tracking_metrics(mine)["steady_state_error_deg"], 1), "deg (no integral action)")""",
+error = tracking_metrics(mine)["steady_state_error_deg"]
+print("my-p: steady-state error", round(error, 1), "deg (no integral action)")""",
     ),
     (
         "md",
