@@ -47,12 +47,12 @@ def check_outputs(out: Path, duration: float) -> tuple[pd.DataFrame, dict]:
     assert np.all(np.isfinite(values))
     metrics = json.loads((out / "metrics.json").read_text(), parse_constant=lambda c: pytest.fail(f"{c} in JSON"))
     # the required keys are numbers (not nulls standing for NaN) and agree with the trajectory itself
-    for key in ("theta0_deg", "first_swing_deg", "final_deg") if "first_swing_deg" in metrics else ():
+    for key in ("theta0_deg", "first_swing_peak_deg", "final_deg") if "first_swing_peak_deg" in metrics else ():
         assert isinstance(metrics[key], float) and math.isfinite(metrics[key]), key
     if "final_deg" in metrics:
         assert metrics["final_deg"] == pytest.approx(df["theta_deg"].iloc[-1], abs=1e-3)
         assert metrics["theta0_deg"] == pytest.approx(df["theta_deg"].iloc[0], abs=1e-3)
-        assert np.min(np.abs(df["theta_deg"] - metrics["first_swing_deg"])) < 1e-3
+        assert np.min(np.abs(df["theta_deg"] - metrics["first_swing_peak_deg"])) < 1e-3
     assert set(metrics) - {"definitions"} <= set(metrics["definitions"])
     assert (out / "figure.png").read_bytes()[:8] == PNG and (out / "figure.png").stat().st_size > 10_000
     return df, metrics
@@ -69,7 +69,8 @@ def test_simulate_pendulum(tmp_path):
     assert df["theta_deg"].iloc[0] == pytest.approx(45.0)
     assert df["theta_deg"].max() == pytest.approx(127.0, abs=1.0)
     assert (df[["F_q_N", "F_h_N", "alpha_q", "alpha_h", "I_q_mA", "I_h_mA", "PW_q_us", "PW_h_us"]] == 0).all().all()
-    assert metrics["first_swing_deg"] == pytest.approx(127.0, abs=1.0)
+    assert metrics["first_swing_peak_deg"] == pytest.approx(127.0, abs=1.0)
+    assert metrics["first_swing_deg"] == pytest.approx(127.0 - 45.0, abs=1.0)  # as identify says it
     assert metrics["first_swing_time_s"] == pytest.approx(0.43, abs=0.011)
 
 

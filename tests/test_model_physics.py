@@ -130,7 +130,7 @@ def test_healthy_released_from_45_overshoots_to_127_at_043_s(released_from_45):
 def test_run_pendulum_metrics_report_the_first_swing(healthy):
     out = run_pendulum(load_scenario("pendulum"), healthy)
     assert out.metrics["theta0_deg"] == 45.0
-    assert out.metrics["first_swing_deg"] == pytest.approx(127.0, abs=1.0)
+    assert out.metrics["first_swing_peak_deg"] == pytest.approx(127.0, abs=1.0)
     assert out.metrics["first_swing_time_s"] == pytest.approx(0.43, abs=0.011)
     assert out.metrics["max_energy_increase_J"] == 0.0
 

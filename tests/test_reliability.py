@@ -571,7 +571,7 @@ def _check_property(subject: dict, scenario: dict, controller: str) -> None:
                 assert m["overshoot_deg"] is None and m["steady_state_error_deg"] is None
         else:
             assert m["final_deg"] == pytest.approx(df["theta_deg"].iloc[-1], abs=1e-3)
-            assert np.min(np.abs(df["theta_deg"] - m["first_swing_deg"])) < 1e-3
+            assert np.min(np.abs(df["theta_deg"] - m["first_swing_peak_deg"])) < 1e-3
 
 
 _VALID_CLOSED = {"name": "v", "kind": "closed-loop", "duration": 1.0, "theta0_deg": 90.0,

@@ -5,8 +5,8 @@ Examples
 >>> from fesknee.model.params import load_subject
 >>> from fesknee.studies.scenarios import load_scenario
 >>> out = run_pendulum(load_scenario("pendulum"), load_subject("healthy"))
->>> round(out.metrics["first_swing_deg"]), out.metrics["first_swing_time_s"]
-(127, 0.43)
+>>> round(out.metrics["first_swing_peak_deg"]), round(out.metrics["first_swing_deg"]), out.metrics["first_swing_time_s"]
+(127, 82, 0.43)
 """
 
 from __future__ import annotations
@@ -53,7 +53,8 @@ def run_pendulum(
     energy = mechanical_energy(res.states[:, 4], res.states[:, 5], subject)
     metrics = {
         "theta0_deg": th0,
-        "first_swing_deg": float(th[i]),
+        "first_swing_peak_deg": float(th[i]),
+        "first_swing_deg": float(abs(th[i] - th0)),
         "first_swing_time_s": float(round(res.time[i], 6)),
         "final_deg": float(th[-1]),
         "rest_angle_deg": float(np.degrees(passive_equilibrium(subject))),

@@ -45,7 +45,8 @@ DEFINITIONS: dict[str, str] = {
     "first perturbation, during it and 1 s after [1]; null without a perturbation",
     "faults": "per injected fault: when it was detected, by which event, and whether the envelope held",
     "theta0_deg": 'initial knee angle [deg] (the plant\'s passive rest angle when the scenario says "rest")',
-    "first_swing_deg": "the angle at the first extremum after release (an absolute angle) [deg]",
+    "first_swing_peak_deg": "the knee angle at the first extremum after release (an absolute angle) [deg]",
+    "first_swing_deg": "the first swing's excursion: |first_swing_peak_deg - theta0_deg|, as identify pendulum reports it [deg]",
     "first_swing_time_s": "time of that extremum [s]",
     "final_deg": "the angle at the end of the run [deg]",
     "rest_angle_deg": "the passive equilibrium: gravity balancing the passive torque [deg]",
@@ -347,7 +348,7 @@ def summary_line(output: StudyOutput) -> str:
         )
     if "first_swing_deg" in m:
         return (
-            f"released at {m['theta0_deg']:g} deg: first swing to {m['first_swing_deg']:.1f} deg at "
+            f"released at {m['theta0_deg']:g} deg: first swing to {m['first_swing_peak_deg']:.1f} deg at "
             f"{m['first_swing_time_s']:g} s; rest angle {m['rest_angle_deg']:.1f} deg"
         )
     if "max_angle_difference_deg" in m:

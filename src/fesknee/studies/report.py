@@ -97,14 +97,14 @@ def study_pendulum(subject: Subject) -> Section:
         "Passive pendulum released at rest from 45° (Eq. 11)",
         [Panel("knee flexion [deg]", [Trace("θ", out.result.time, out.result.theta_deg)], invert=True)],
     )
-    ok = abs(m["first_swing_deg"] - 127) < 3 and abs(m["first_swing_time_s"] - 0.43) < 0.03
+    ok = abs(m["first_swing_peak_deg"] - 127) < 3 and abs(m["first_swing_time_s"] - 0.43) < 0.03
     claims = [
         Claim(
             "§1 convention",
             "released from 45°, the healthy shank overshoots to ≈127° at ≈0.43 s and "
             "oscillates lightly damped around a little under 90°",
             "docs/conventions.md: ≈127° at ≈0.43 s",
-            f"{m['first_swing_deg']:.1f}° at {m['first_swing_time_s']:.2f} s, rest {m['rest_angle_deg']:.2f}°,"
+            f"{m['first_swing_peak_deg']:.1f}° at {m['first_swing_time_s']:.2f} s, rest {m['rest_angle_deg']:.2f}°,"
             f" energy never increases (max rise {m['max_energy_increase_J']:.1e} J)",
             ok and m["max_energy_increase_J"] < 1e-6 if subject.name == "healthy" else None,
         )
