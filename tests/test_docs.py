@@ -34,7 +34,8 @@ LEAKS = re.compile(
 PATH = re.compile(r"(?<![\w./-])((?:[\w-]+/)+[\w.-]+\.(?:md|py|png|toml|ipynb|rst|csv|sh))\b")
 """A path to a file of the repository (a folder, then a file with one of the repository's extensions)."""
 
-UNITS = re.compile(r"\[(?:deg|rad|s|ms|us|mA|Hz|kg|m|mm|N|N m|N m s/rad|N m/rad|kg m\^2|deg/s|1)\]")
+_UNIT = r"(?:deg|rad|s|ms|us|mA|Hz|kg|m|mm|N|uC|%|1)"
+UNITS = re.compile(rf"\[{_UNIT}(?:[ /^]?(?:{_UNIT}|\d))*\]")
 """A unit in brackets, as the help of an option gives it."""
 
 
@@ -145,3 +146,6 @@ def test_the_check_catches_what_it_is_for():
     assert not LEAKS.search("python-control issue #1152") and not LEAKS.search("the seed of the noise")
     assert PATH.search("see docs/nothing.md").group(1) == "docs/nothing.md"
     assert not UNITS.search("simulated time, default the scenario's") and UNITS.search("time [s]")
+    for unit in ("[kg m^2]", "[N m s/rad]", "[deg/s]", "[%]", "[1]", "[Hz]"):
+        assert UNITS.fullmatch(unit), unit
+    assert not UNITS.search("KIND@T[:DURATION]") and not UNITS.search("[default]")
