@@ -46,7 +46,8 @@ DEFINITIONS: dict[str, str] = {
     "faults": "per injected fault: when it was detected, by which event, and whether the envelope held",
     "theta0_deg": 'initial knee angle [deg] (the plant\'s passive rest angle when the scenario says "rest")',
     "first_swing_peak_deg": "the knee angle at the first extremum after release (an absolute angle) [deg]",
-    "first_swing_deg": "the first swing's excursion: |first_swing_peak_deg - theta0_deg|, as identify pendulum reports it [deg]",
+    "first_swing_deg": "the first swing's excursion: |first_swing_peak_deg - theta0_deg|, "
+    "as identify pendulum reports it [deg]",
     "first_swing_time_s": "time of that extremum [s]",
     "final_deg": "the angle at the end of the run [deg]",
     "rest_angle_deg": "the passive equilibrium: gravity balancing the passive torque [deg]",
