@@ -48,7 +48,7 @@ SUBJECT = """\
 
 A subject is the leg fesknee simulates (the plant) or designs a controller on (the model):
 `--subject FILE.toml` or `--model-subject FILE.toml` wherever a shipped name is accepted. Its tables
-are `[segment]`, `[passive]`, `[geometry]`, `[quadriceps]`, `[hamstrings]` and `[sources]`, where
+are `[segment]`, `[passive]`, `[geometry]`, `[quadriceps]`, `[hamstrings]`, `[fatigue]` and `[sources]`, where
 `sources` says, for any `"table.field"`, where its value comes from (`fesknee subjects NAME` prints
 them).
 """

@@ -33,7 +33,8 @@ from ..model.stimulation import OFF, Stim
 __all__ = ["Scenario", "RunOptions", "load_scenario", "list_scenarios", "scenario_path", "MAX_DURATION_S"]
 
 MAX_DURATION_S = 3600.0
-"""Longest simulated time, in a scenario file or on the command line [s] (an hour: a training session)."""
+"""Longest simulated time, in a scenario file or on the command line [s] (an hour: the 30-minute
+``session`` and its like)."""
 
 
 class StimSpec(_Frozen):
@@ -329,6 +330,12 @@ class Scenario(_Frozen):
         description="closed loop: the controller run when the command names none (a registered name); without it "
         "the command needs --controller",
     )
+    fatigue: bool | None = Field(
+        default=None,
+        strict=True,
+        description="simulate the subject's [fatigue] table (true), or not (false); unset: as the subject says. "
+        "A scenario that sets it gets the fatigue metrics (time to failure, fitness at the end, error per trial)",
+    )
     _table: _Table | None = PrivateAttr(default=None)
     _cache: dict = PrivateAttr(default_factory=dict)
 
@@ -356,6 +363,10 @@ class Scenario(_Frozen):
                     f"a move from {a.start:g} s is still moving when the next window starts ({b.start:g} s)"
                 )
         return self
+
+    def plant(self, subject):
+        """``subject`` as this scenario simulates it: fatigue switched on or off by :attr:`fatigue`."""
+        return subject.with_fatigue(self.fatigue)
 
     # ----------------------------------------------------------------------------------- the reference
 
