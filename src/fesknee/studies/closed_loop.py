@@ -22,7 +22,7 @@ import numpy as np
 
 from ..control.registry import make_controller
 from ..model.params import Subject
-from ..simulation.metrics import fatigue_metrics, tracking_metrics
+from ..simulation.metrics import fatigue_metrics, muscle_metrics, tracking_metrics
 from .open_loop import StudyOutput
 from .scenarios import Scenario
 from .simulate import simulate_closed_loop
@@ -135,7 +135,7 @@ def run_closed_loop(
 
         simulate_options = {**simulate_options, "faults": faults, "envelope": Envelope.from_subject(plant)}
 
-    def once(p: Subject):
+    def once(p: Subject, perturbed: bool = True):
         inputs = scenario_inputs(scenario, theta0_deg, duration, model=model, plants=[p])
         run = simulate_closed_loop(
             p,
@@ -143,7 +143,7 @@ def run_closed_loop(
             inputs["reference"],
             T,
             theta0=inputs["theta0"][0],
-            torque=inputs["torque"],
+            torque=inputs["torque"] if perturbed else None,
             reference_rate=inputs["reference_rate"],
             noise_deg=noise_deg,
             seed=seed,
@@ -179,6 +179,8 @@ def run_closed_loop(
             if k != "nominal"
         ]
     metrics["perturbation_input_deviation"] = input_deviation(main_run, scenario)
+    quiet = once(plant, perturbed=False)[0] if scenario.perturbations else None  # the same controller, unperturbed
+    metrics["muscle"] = muscle_metrics(main_run, plant, quiet)
     if faults:
         from .fault_matrix import fault_report
 
