@@ -219,7 +219,8 @@ def study_pendulum(subject: Subject) -> Section:
     if holds is None:
         reason = (
             f"the ≈127° at ≈0.43 s figure is for the healthy subject's Tables 2–3; this subject's segment or "
-            f"passive parameters differ (first swing {m['first_swing_peak_deg']:.1f}° at {m['first_swing_time_s']:.2f} s)"
+            f"passive parameters differ (first swing {m['first_swing_peak_deg']:.1f}° at "
+            f"{m['first_swing_time_s']:.2f} s)"
         )
     elif not holds:
         reason = (
