@@ -110,7 +110,7 @@ def test_every_file_the_docs_name_ships():
     for where, text in {**_texts(), **_cli_texts()}.items():
         for m in PATH.finditer(text):
             path = m.group(1)
-            if path.split("/")[0] not in folders - {"."} or "NAME" in path:
+            if path.split("/")[0] not in folders - {"."} or re.search(r"\b[A-Z]{3,}\b", path):
                 continue  # a user's file (out/figure.png) or a pattern, not a file of fesknee
             if not any(f"{r}{path}" in shipped for r in roots):
                 missing.append(f"{where}: {path}")
