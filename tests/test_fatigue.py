@@ -285,7 +285,7 @@ def test_simulate_writes_the_fitness_and_the_fatigue_metrics(tmp_path):
     r = CliRunner().invoke(
         app,
         ["simulate", "--scenario", "hold-45-fatigue", "--subject", "paraplegic1", "--controller", "pid"]
-        + ["--duration", "4", "--out", str(out)],
+        + ["--duration-s", "4", "--out", str(out)],
     )
     assert r.exit_code == 0, r.output
     df = pd.read_csv(out / "trajectory.csv")
@@ -302,7 +302,7 @@ def test_simulate_writes_the_fitness_and_the_fatigue_metrics(tmp_path):
 def test_chapter_scenario_output_has_no_fitness_columns(tmp_path):
     out = tmp_path / "ext"
     r = CliRunner().invoke(
-        app, ["simulate", "--scenario", "extension-45", "--controller", "pid", "--duration", "1", "--out", str(out)]
+        app, ["simulate", "--scenario", "extension-45", "--controller", "pid", "--duration-s", "1", "--out", str(out)]
     )
     assert r.exit_code == 0, r.output
     assert list(pd.read_csv(out / "trajectory.csv").columns) == list(TRAJECTORY_COLUMNS)

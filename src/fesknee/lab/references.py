@@ -1,9 +1,10 @@
 """References for the real-time loop: a constant, a scenario's reference, or a file of (t, theta_ref).
 
-:func:`parse_reference` reads ``fesknee run --reference``: a number is a constant angle in degrees;
-a path (it contains ``/`` or ends in ``.csv``/``.txt``) is a CSV file with columns ``time`` [s] and
-``theta_ref_deg`` [deg], linearly interpolated and held after its end; any other word is a shipped
-closed-loop scenario (or ``scenario:FILE.toml``), whose steps are the reference. A reference knows
+:func:`parse_reference` reads ``fesknee run --reference``: a number is a constant angle in degrees (a
+unit may follow: ``45deg``, or ``0.79rad`` in radians); a path (it contains ``/`` or ends in
+``.csv``/``.txt``) is a CSV file with columns ``time`` [s] and ``theta_ref_deg`` [deg], linearly
+interpolated and held after its end; any other word is a shipped closed-loop scenario (or
+``scenario:FILE.toml``), whose steps are the reference. A reference knows
 its value and rate in degrees; :meth:`Reference.start` gives the loop's reference in radians, which
 first *ramps* from the measured angle into the reference's first value at ``ramp_rate_deg_s`` and
 then plays the reference from its own time 0.
@@ -25,7 +26,14 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["Reference", "StartedReference", "parse_reference", "DEFAULT_RAMP_RATE_DEG_S", "ANGLE_RANGE_DEG"]
+__all__ = [
+    "Reference",
+    "StartedReference",
+    "parse_reference",
+    "read_reference_csv",
+    "DEFAULT_RAMP_RATE_DEG_S",
+    "ANGLE_RANGE_DEG",
+]
 
 DEFAULT_RAMP_RATE_DEG_S = 20.0
 """Speed of the ramp from the measured angle into the reference's first value [deg/s]."""
@@ -46,6 +54,8 @@ class Reference:
     values_deg: tuple[float, ...]
     duration: float | None = None
     steps: bool = False
+    controller: str | None = None
+    note: str = ""
 
     def value_deg(self, t: float) -> float:
         """The reference at its own time ``t`` [deg]."""
@@ -116,56 +126,86 @@ def _check_range(values, what: str) -> None:
         raise ValueError(f"{what}: reference angles must be finite and within [{lo:g}, {hi:g}] deg, got {bad[0]:g}")
 
 
-def _from_file(path: Path) -> Reference:
+def read_reference_csv(path: Path, what: str = "--reference") -> tuple[list[float], list[float]]:
+    """(times [s], angles [deg]) of a reference file: a CSV with columns ``time`` [s] and ``theta_ref_deg``
+    [deg], times finite and strictly increasing, angles within :data:`ANGLE_RANGE_DEG`; errors start with
+    ``what`` (the option or the scenario field that named the file)."""
     import pandas as pd
 
+    path = Path(path)
     if not path.is_file():
-        raise ValueError(f"--reference {path}: no such file")
+        raise ValueError(f"{what} {path}: no such file")
     if path.stat().st_size > 50_000_000:
-        raise ValueError(f"--reference {path}: larger than 50 MB")
+        raise ValueError(f"{what} {path}: larger than 50 MB")
     try:
         df = pd.read_csv(path)
     except Exception as exc:  # noqa: BLE001 -- pandas' parser errors
-        raise ValueError(f"--reference {path}: not a readable CSV file ({exc})") from None
+        raise ValueError(f"{what} {path}: not a readable CSV file ({exc})") from None
     cols = {str(c).strip().lower(): c for c in df.columns}
     col = cols.get("theta_ref_deg", cols.get("theta_deg"))
     if "time" not in cols or col is None:
-        raise ValueError(f"--reference {path}: needs columns 'time' [s] and 'theta_ref_deg' [deg]")
+        raise ValueError(f"{what} {path}: needs columns 'time' [s] and 'theta_ref_deg' [deg]")
     try:
         t = df[cols["time"]].to_numpy(float)
         v = df[col].to_numpy(float)
     except ValueError:
-        raise ValueError(f"--reference {path}: 'time' and '{col}' must be numbers") from None
+        raise ValueError(f"{what} {path}: 'time' and '{col}' must be numbers") from None
     if len(t) < 1 or not np.all(np.isfinite(t)) or (len(t) > 1 and not np.all(np.diff(t) > 0)):
-        raise ValueError(f"--reference {path}: 'time' must be finite and strictly increasing")
-    _check_range(v, f"--reference {path}")
-    t = t - t[0]
-    return Reference("file", str(path), tuple(map(float, t)), tuple(map(float, v)), float(t[-1]))
+        raise ValueError(f"{what} {path}: 'time' must be finite and strictly increasing")
+    _check_range(v, f"{what} {path}")
+    return [float(x) for x in t], [float(x) for x in v]
+
+
+def _from_file(path: Path) -> Reference:
+    t, v = read_reference_csv(path)
+    t = [x - t[0] for x in t]
+    return Reference("file", str(path), tuple(t), tuple(v), float(t[-1]))
 
 
 def from_scenario(sc) -> Reference:
-    """The reference of a closed-loop :class:`~fesknee.studies.scenarios.Scenario` (its steps)."""
+    """The reference of a closed-loop :class:`~fesknee.studies.scenarios.Scenario` (its steps, ramps,
+    minimum-jerk moves, sinusoids or file; a ``"rest"`` angle resolved first, ``Scenario.resolved``)."""
     if sc.kind != "closed-loop":
         raise ValueError(f"--reference '{sc.name}': scenario '{sc.name}' is {sc.kind}, it has no reference")
-    knots = sorted({0.0, *(s.start for s in sc.steps), *(s.stop for s in sc.steps)})
-    knots = [k for k in knots if 0.0 <= k <= sc.duration]
-    values = [float(sc.reference_deg(k)) for k in knots]
+    knots, values, steps = sc.reference_table()
     _check_range(values, f"--reference {sc.name}")
-    return Reference("scenario", sc.name, tuple(knots), tuple(values), float(sc.duration), steps=True)
+    return Reference(
+        "scenario", sc.name, tuple(knots), tuple(values), float(sc.duration), steps=steps, controller=sc.controller
+    )
+
+
+_UNITS = {"deg": 1.0, "°": 1.0, "rad": 180.0 / math.pi}
+"""Units a constant ``--reference`` may carry (degrees without one)."""
+
+
+def _constant(text: str) -> tuple[float, str] | None:
+    """(angle [deg], note) of a constant with an optional unit (``45``, ``45deg``, ``0.79rad``), or None."""
+    for unit, factor in (*_UNITS.items(), ("", 1.0)):
+        if text.lower().endswith(unit):
+            try:
+                value = float(text[: len(text) - len(unit)] if unit else text)
+            except ValueError:
+                continue
+            if not unit and 0 < abs(value) <= 2 * math.pi:
+                return value, (
+                    f"--reference {text} is {value:g} deg, near full extension (angles on the command line are "
+                    f"degrees; write {text}rad for radians)"
+                )
+            return value * factor, ""
+    return None
 
 
 def parse_reference(text: str, load_scenario=None) -> Reference:
-    """``--reference``: a constant [deg], a CSV file of (time [s], theta_ref_deg [deg]), or a scenario
+    """``--reference``: a constant [deg] (``45``, ``45deg``, or ``0.79rad`` in radians), a CSV file of
+    (time [s], theta_ref_deg [deg]), or a scenario
     (``load_scenario(name)`` -- the caller's, :func:`fesknee.studies.scenarios.load_scenario`, since
     the lab does not import the studies)."""
     s = str(text).strip()
-    try:
-        value = float(s)
-    except ValueError:
-        value = None
-    if value is not None:
+    constant = _constant(s)
+    if constant is not None:
+        value, note = constant
         _check_range([value], f"--reference {s}")
-        return Reference("constant", f"{value:g} deg", (0.0,), (value,))
+        return Reference("constant", f"{value:g} deg", (0.0,), (value,), note=note)
     if "/" in s or s.lower().endswith((".csv", ".txt")):
         return _from_file(Path(s))
     name = s[len("scenario:") :] if s.startswith("scenario:") else s

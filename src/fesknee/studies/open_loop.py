@@ -5,8 +5,8 @@ Examples
 >>> from fesknee.model.params import load_subject
 >>> from fesknee.studies.scenarios import load_scenario
 >>> out = run_pendulum(load_scenario("pendulum"), load_subject("healthy"))
->>> round(out.metrics["first_swing_deg"]), out.metrics["first_swing_time_s"]
-(127, 0.43)
+>>> round(out.metrics["first_swing_peak_deg"]), round(out.metrics["first_swing_deg"]), out.metrics["first_swing_time_s"]
+(127, 82, 0.43)
 """
 
 from __future__ import annotations
@@ -36,10 +36,10 @@ class StudyOutput:
 
 
 def run_pendulum(
-    scenario: Scenario, subject: Subject, theta0_deg: float | None = None, duration: float | None = None
+    scenario: Scenario, subject: Subject, theta0_deg: float | str | None = None, duration: float | None = None
 ) -> StudyOutput:
     """Release the shank at rest from ``theta0_deg`` with no stimulation."""
-    th0 = scenario.theta0_deg if theta0_deg is None else theta0_deg
+    th0 = scenario.initial_angle_deg(subject, theta0_deg)
     res = simulate_open_loop(
         subject, scenario.schedule(), duration or scenario.duration, theta0_deg=th0, torque=scenario.torque
     )
@@ -53,7 +53,8 @@ def run_pendulum(
     energy = mechanical_energy(res.states[:, 4], res.states[:, 5], subject)
     metrics = {
         "theta0_deg": th0,
-        "first_swing_deg": float(th[i]),
+        "first_swing_peak_deg": float(th[i]),
+        "first_swing_deg": float(abs(th[i] - th0)),
         "first_swing_time_s": float(round(res.time[i], 6)),
         "final_deg": float(th[-1]),
         "rest_angle_deg": float(np.degrees(passive_equilibrium(subject))),
@@ -64,10 +65,10 @@ def run_pendulum(
 
 
 def run_reduced_vs_full(
-    scenario: Scenario, subject: Subject, theta0_deg: float | None = None, duration: float | None = None
+    scenario: Scenario, subject: Subject, theta0_deg: float | str | None = None, duration: float | None = None
 ) -> StudyOutput:
     """Fig. 11: the same constant quadriceps stimulation on both models."""
-    th0 = scenario.theta0_deg if theta0_deg is None else theta0_deg
+    th0 = scenario.initial_angle_deg(subject, theta0_deg)
     T = duration or scenario.duration
     q = scenario.quadriceps
     full_fine = simulate_open_loop(subject, scenario.schedule(), T, theta0_deg=th0, period=0.001)
