@@ -109,11 +109,13 @@ def _single(subject: str, name: str, duration: float) -> float:
     s, sc = load_subject(subject), load_scenario("mpc-steps")
     inp = scenario_inputs(sc, duration=duration)
     c = make_controller(name, s)
-    simulate_closed_loop(s, c, inp["reference"], 1.0, theta0=inp["theta0"])
+    simulate_closed_loop(s, c, inp["reference"], 1.0, theta0=inp["theta0"], safety="envelope")
     best = np.inf
     for _ in range(2):
         t0 = time.perf_counter()
-        simulate_closed_loop(s, c, inp["reference"], duration, theta0=inp["theta0"], torque=inp["torque"])
+        simulate_closed_loop(
+            s, c, inp["reference"], duration, theta0=inp["theta0"], torque=inp["torque"], safety="envelope"
+        )
         best = min(best, time.perf_counter() - t0)
     return duration / best
 
@@ -156,7 +158,7 @@ def bench_loop(quick: bool, old: dict | None) -> tuple[str, dict]:
 def _sweep(name: str, n: int, out: Path, **backend) -> tuple[float, dict]:
     from fesknee.studies.robustness import SweepSpec, run_sweep
 
-    spec = SweepSpec(controller=name, scenario="mpc-steps", n=n, spread=0.25, seed=0)
+    spec = SweepSpec(controller=name, scenario="mpc-steps", n=n, spread=0.25, seed=0, safety="envelope")
     t0 = time.perf_counter()
     r = run_sweep(spec, out, **backend)
     return time.perf_counter() - t0, r.summary
@@ -174,7 +176,8 @@ def bench_sweeps(quick: bool, old: dict | None) -> tuple[str, dict]:
         "",
         f"{n:,} runs of `mpc-steps` (10 s), plants drawn uniformly within +-25 % of the controller's model "
         "(healthy) on m, com, I and F_v, seed 0: `fesknee.studies.robustness.run_sweep` (what `fesknee "
-        "robustness` calls) with 2 local worker processes, runs in batches of 250 through the one loop. "
+        "robustness` calls) with 2 local worker processes, runs in batches of 250 through the one loop, "
+        "the envelope chain (`--raw`: the previous path's; the supervisor is the default of the command). "
         "The previous path's sweep (one run per task, one Python loop per run) is measured on "
         f"{(old or {}).get('n', 48)} runs in the same session and extrapolated linearly.",
         "",
@@ -201,7 +204,7 @@ def bench_sweeps(quick: bool, old: dict | None) -> tuple[str, dict]:
     ]
     # time against N, one process (2 s runs, to keep 10,000 runs practical)
     Ns = [10, 100, 1000] if quick else [10, 100, 1000, 10000]
-    spec = SweepSpec(controller="mpc", scenario="mpc-steps", n=max(Ns), spread=0.25, seed=0)
+    spec = SweepSpec(controller="mpc", scenario="mpc-steps", n=max(Ns), spread=0.25, seed=0, safety="envelope")
     sc, model = spec.validate()
     from fesknee.studies.scenarios import Scenario
 

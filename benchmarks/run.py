@@ -140,7 +140,7 @@ def nmpc_breakdown(c, s, ref, duration) -> dict:
 
         b.ev = timed
     try:
-        run = simulate_closed_loop(s, Timed(c), ref, duration, theta0=np.radians(90.0))
+        run = simulate_closed_loop(s, Timed(c), ref, duration, theta0=np.radians(90.0), safety="envelope")
     finally:
         for key in acc:
             fns[key].ev = saved[key]
@@ -295,7 +295,7 @@ def bench_controllers(quick: bool) -> tuple[str, dict]:
         obs = Observation(0.0, np.radians(90), np.radians(90))
         c.step(c.reset(obs), obs)
         t0 = time.perf_counter()
-        run = simulate_closed_loop(s, Timed(c), ref, duration, theta0=np.radians(sc.theta0_deg))
+        run = simulate_closed_loop(s, Timed(c), ref, duration, theta0=np.radians(sc.theta0_deg), safety="envelope")
         wall = time.perf_counter() - t0
         m = tracking_metrics(run)
         step = stats_ms(run.info["bench_step_ms"])
@@ -377,7 +377,7 @@ def bench_controllers(quick: bool) -> tuple[str, dict]:
     qrows = []
     for qp in QP_SOLVERS:
         c = nmpc_design(s, qp_solver=qp)
-        run = simulate_closed_loop(s, Timed(c), ref, duration, theta0=np.radians(sc.theta0_deg))
+        run = simulate_closed_loop(s, Timed(c), ref, duration, theta0=np.radians(sc.theta0_deg), safety="envelope")
         st = stats_ms(run.info["bench_step_ms"])
         qrows.append(
             f"| {qp} | {st['median']:.3f} | {st['p99']:.3f} | {tracking_metrics(run)['rmse_deg']:.3f} | "
