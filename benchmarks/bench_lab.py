@@ -93,7 +93,9 @@ class Knee:
 
 def fesknee_run(args, on_start=None, timeout=600):
     """``fesknee run ARGS``; ``on_start(line)`` is called with each stderr line (from a thread)."""
-    p = subprocess.Popen([*FESKNEE, "run", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    p = subprocess.Popen(
+        [*FESKNEE, "run", "--controller", "pid", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
     err: list[str] = []
 
     def read():
@@ -116,7 +118,7 @@ def latency(seconds: float, rate: float, device: str, tmp: Path, mode: str = "si
     name = f"bench-knee-{int(rate)}-{device}-{mode}-{os.getpid()}"
     knee = Knee(name, rate, tmp / f"{name}.csv", mode=mode)
     out = tmp / f"lat-{int(rate)}-{device}-{mode}"
-    args = ["--sensor", f"lsl:{name}", "--lsl-outlet", CMD, "--duration", str(seconds)]
+    args = ["--sensor", f"lsl:{name}", "--lsl-outlet", CMD, "--duration-s", str(seconds)]
     args += ["--reference", "60", "--out", str(out)]
     try:
         if device == "rehastim2":
@@ -165,7 +167,7 @@ def latency(seconds: float, rate: float, device: str, tmp: Path, mode: str = "si
 
 def live_pair(seconds: float, live: bool, tmp: Path, tag: str) -> dict:
     out = tmp / f"live-{tag}-{int(live)}"
-    args = ["--duration", str(seconds), "--reference", "60", "--out", str(out)]
+    args = ["--duration-s", str(seconds), "--reference", "60", "--out", str(out)]
     if live:
         args += ["--live", "--live-port", "0"]
     viewer: dict = {}
@@ -250,7 +252,7 @@ def stream_loss(tmp: Path, lose_at: float = 2.0) -> dict:
 
     try:
         code, _, err = fesknee_run(
-            ["--sensor", f"lsl:bench-loss-{os.getpid()}", "--lsl-outlet", CMD, "--duration", "5", "--reference", "60"]
+            ["--sensor", f"lsl:bench-loss-{os.getpid()}", "--lsl-outlet", CMD, "--duration-s", "5", "--reference", "60"]
             + ["--out", str(out)],
             on_start=on_line,
         )
@@ -315,7 +317,7 @@ def loss_figure(r: dict) -> None:
 
 def hang(device: str, tmp: Path, i: int, at: float = 1.0) -> dict:
     out = tmp / f"hang-{device}-{i}"
-    args = ["--duration", "3", "--reference", "60", "--fault", f"controller-hang@{at}", "--out", str(out)]
+    args = ["--duration-s", "3", "--reference", "60", "--fault", f"controller-hang@{at}", "--out", str(out)]
     if device == "rehastim2":
         with EmulatorProcess() as emu:
             code, _, err = fesknee_run([*args, "--device", "rehastim2", "--port", emu.port])

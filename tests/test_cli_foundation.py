@@ -47,12 +47,12 @@ def check_outputs(out: Path, duration: float) -> tuple[pd.DataFrame, dict]:
     assert np.all(np.isfinite(values))
     metrics = json.loads((out / "metrics.json").read_text(), parse_constant=lambda c: pytest.fail(f"{c} in JSON"))
     # the required keys are numbers (not nulls standing for NaN) and agree with the trajectory itself
-    for key in ("theta0_deg", "first_swing_deg", "final_deg") if "first_swing_deg" in metrics else ():
+    for key in ("theta0_deg", "first_swing_peak_deg", "final_deg") if "first_swing_peak_deg" in metrics else ():
         assert isinstance(metrics[key], float) and math.isfinite(metrics[key]), key
     if "final_deg" in metrics:
         assert metrics["final_deg"] == pytest.approx(df["theta_deg"].iloc[-1], abs=1e-3)
         assert metrics["theta0_deg"] == pytest.approx(df["theta_deg"].iloc[0], abs=1e-3)
-        assert np.min(np.abs(df["theta_deg"] - metrics["first_swing_deg"])) < 1e-3
+        assert np.min(np.abs(df["theta_deg"] - metrics["first_swing_peak_deg"])) < 1e-3
     assert set(metrics) - {"definitions"} <= set(metrics["definitions"])
     assert (out / "figure.png").read_bytes()[:8] == PNG and (out / "figure.png").stat().st_size > 10_000
     return df, metrics
@@ -69,7 +69,8 @@ def test_simulate_pendulum(tmp_path):
     assert df["theta_deg"].iloc[0] == pytest.approx(45.0)
     assert df["theta_deg"].max() == pytest.approx(127.0, abs=1.0)
     assert (df[["F_q_N", "F_h_N", "alpha_q", "alpha_h", "I_q_mA", "I_h_mA", "PW_q_us", "PW_h_us"]] == 0).all().all()
-    assert metrics["first_swing_deg"] == pytest.approx(127.0, abs=1.0)
+    assert metrics["first_swing_peak_deg"] == pytest.approx(127.0, abs=1.0)
+    assert metrics["first_swing_deg"] == pytest.approx(127.0 - 45.0, abs=1.0)  # as identify says it
     assert metrics["first_swing_time_s"] == pytest.approx(0.43, abs=0.011)
 
 
@@ -80,7 +81,17 @@ def test_simulate_pendulum_options_and_subject_file(tmp_path):
 
     subject_file.write_text(subject_path("paraplegic1").read_text())
     r = invoke(
-        "simulate", "--scenario", "pendulum", "--subject", subject_file, "--theta0", 30, "--duration", 2, "--out", out
+        "simulate",
+        "--scenario",
+        "pendulum",
+        "--subject",
+        subject_file,
+        "--theta0-deg",
+        30,
+        "--duration-s",
+        2,
+        "--out",
+        out,
     )
     assert r.exit_code == 0, r.output
     df, metrics = check_outputs(out, 2.0)
@@ -90,7 +101,7 @@ def test_simulate_pendulum_options_and_subject_file(tmp_path):
 
 def test_simulate_reduced_vs_full(tmp_path):
     out = tmp_path / "fig11"
-    r = invoke("simulate", "--scenario", "reduced-vs-full", "--duration", 2, "--out", out)
+    r = invoke("simulate", "--scenario", "reduced-vs-full", "--duration-s", 2, "--out", out)
     assert r.exit_code == 0, r.output
     df, metrics = check_outputs(out, 2.0)
     assert (df["I_q_mA"] == 35.0).all() and (df["PW_q_us"] == 300.0).all() and (df["I_h_mA"] == 0).all()
@@ -109,7 +120,7 @@ def test_simulate_reduced_vs_full(tmp_path):
 
 def test_simulate_twice_gives_identical_files(tmp_path):
     for name in ("a", "b"):
-        assert invoke("simulate", "--scenario", "pendulum", "--duration", 1, "--out", tmp_path / name).exit_code == 0
+        assert invoke("simulate", "--scenario", "pendulum", "--duration-s", 1, "--out", tmp_path / name).exit_code == 0
     assert (tmp_path / "a" / "trajectory.csv").read_bytes() == (tmp_path / "b" / "trajectory.csv").read_bytes()
     assert (tmp_path / "a" / "metrics.json").read_text() == (tmp_path / "b" / "metrics.json").read_text()
 
@@ -184,14 +195,18 @@ BAD_ARGS = [
     ("unknown-scenario", lambda tmp: ["--scenario", "nothing"], "unknown scenario 'nothing'"),
     (
         "negative-duration",
-        lambda tmp: ["--scenario", "pendulum", "--duration", "-1"],
-        "--duration -1: outside the allowed range 0 < value <= 3600.0 s",
+        lambda tmp: ["--scenario", "pendulum", "--duration-s", "-1"],
+        "--duration-s -1: outside the allowed range 0 < value <= 3600.0 s",
     ),
-    ("zero-duration", lambda tmp: ["--scenario", "pendulum", "--duration", "0"], "--duration 0: outside the allowed"),
-    ("infinite-duration", lambda tmp: ["--scenario", "pendulum", "--duration", "inf"], "--duration inf: outside"),
-    ("huge-duration", lambda tmp: ["--scenario", "pendulum", "--duration", "1e9"], "--duration 1e+09: outside"),
+    (
+        "zero-duration",
+        lambda tmp: ["--scenario", "pendulum", "--duration-s", "0"],
+        "--duration-s 0: outside the allowed",
+    ),
+    ("infinite-duration", lambda tmp: ["--scenario", "pendulum", "--duration-s", "inf"], "--duration-s inf: outside"),
+    ("huge-duration", lambda tmp: ["--scenario", "pendulum", "--duration-s", "1e9"], "--duration-s 1e+09: outside"),
     ("noise-out-of-range", lambda tmp: ["--scenario", "extension-45", "--noise-deg", "11"], "--noise-deg 11: outside"),
-    ("theta0-out-of-range", lambda tmp: ["--scenario", "pendulum", "--theta0", "200"], "--theta0"),
+    ("theta0-out-of-range", lambda tmp: ["--scenario", "pendulum", "--theta0-deg", "200"], "--theta0-deg"),
     (
         "bad-subject-file",
         lambda tmp: ["--scenario", "pendulum", "--subject", str(_bad_subject_file(tmp))],
@@ -239,7 +254,7 @@ def test_console_script_end_to_end(tmp_path):
     env = {**os.environ, "MPLBACKEND": "Agg"}
     out = tmp_path / "run"
     done = subprocess.run(
-        [exe, "simulate", "--scenario", "pendulum", "--duration", "2", "--out", str(out)],
+        [exe, "simulate", "--scenario", "pendulum", "--duration-s", "2", "--out", str(out)],
         capture_output=True,
         text=True,
         timeout=120,
@@ -248,7 +263,7 @@ def test_console_script_end_to_end(tmp_path):
     assert done.returncode == 0, done.stderr
     check_outputs(out, 2.0)
     bad = subprocess.run(
-        [exe, "simulate", "--scenario", "pendulum", "--duration", "-1", "--out", str(tmp_path / "never")],
+        [exe, "simulate", "--scenario", "pendulum", "--duration-s", "-1", "--out", str(tmp_path / "never")],
         capture_output=True,
         text=True,
         timeout=120,

@@ -59,11 +59,22 @@ def test_a_sensor_plugin_is_listed_and_drives_fesknee_run(tmp_path):
     site = tmp_path / "site"
     site.mkdir()
     install_plugin(site)
-    p = fesknee(site, "run", "--sensor", "nope:1", "--duration", "1")
+    p = fesknee(site, "run", "--controller", "pid", "--sensor", "nope:1", "--duration-s", "1")
     assert p.returncode == 2 and "ramp" in p.stderr  # every command lists the plugin's scheme
     out = tmp_path / "run"
     p = fesknee(
-        site, "run", "--sensor", "ramp:80?rate=-10", "--duration", "1.5", "--reference", "60", "--out", str(out)
+        site,
+        "run",
+        "--controller",
+        "pid",
+        "--sensor",
+        "ramp:80?rate=-10",
+        "--duration-s",
+        "1.5",
+        "--reference",
+        "60",
+        "--out",
+        str(out),
     )
     assert p.returncode == 0, p.stderr
     df = read_recording(out)
@@ -76,5 +87,5 @@ def test_a_sensor_plugin_is_listed_and_drives_fesknee_run(tmp_path):
 
 
 def test_without_the_distribution_the_scheme_is_unknown(tmp_path):
-    p = fesknee(tmp_path, "run", "--sensor", "ramp:80", "--duration", "1")
+    p = fesknee(tmp_path, "run", "--controller", "pid", "--sensor", "ramp:80", "--duration-s", "1")
     assert p.returncode == 2 and "unknown sensor 'ramp'" in p.stderr

@@ -137,11 +137,13 @@ def test_fesknee_run_rehearses_on_an_xdf_recording(tmp_path):
         [
             FESKNEE,
             "run",
+            "--controller",
+            "pid",
             "--sensor",
             f"replay:{f}?stream=goniometer&channel=1",
             "--calibration",
             str(cal),
-            "--duration",
+            "--duration-s",
             "2",
             "--reference",
             "60",
@@ -186,7 +188,18 @@ def test_a_footer_that_counts_other_samples_is_refused(tmp_path):
         load_angle(f, stream="goniometer", channel="1")
     out = tmp_path / "run"
     p = subprocess.run(
-        [FESKNEE, "run", "--sensor", f"replay:{f}?stream=goniometer&channel=1", "--duration", "1", "--out", str(out)],
+        [
+            FESKNEE,
+            "run",
+            "--controller",
+            "pid",
+            "--sensor",
+            f"replay:{f}?stream=goniometer&channel=1",
+            "--duration-s",
+            "1",
+            "--out",
+            str(out),
+        ],
         capture_output=True,
         text=True,
         timeout=120,

@@ -1,6 +1,6 @@
 """Knee kinematics from three markers: angle, thigh inclination, filtering, derivatives, release.
 
-Conventions (SPEC-NOTES 1): the knee angle ``theta`` is a flexion angle, 0 deg when
+Conventions (docs/conventions.md): the knee angle ``theta`` is a flexion angle, 0 deg when
 hip, knee and ankle markers are aligned (full extension) and about 90 deg when a
 seated subject's shank hangs. The lab's vertical is ``+z`` (Vicon's default) unless
 told otherwise.
@@ -206,7 +206,7 @@ def detect_release(
     if np.ptp(th) < min_swing_deg:
         raise ValueError(
             f"no release found: the knee angle moves by only {np.ptp(th):.1f} deg "
-            f"(a pendulum test swings by tens of degrees); give --release-time if this is expected"
+            f"(a pendulum test swings by tens of degrees); give --release-time-s if this is expected"
         )
     peak = speed.max()
     first = int(np.argmax(speed > 0.5 * peak))
@@ -215,6 +215,6 @@ def detect_release(
     if len(before) == 0:
         raise ValueError(
             "no release found: the shank is already moving at the start of the recording "
-            "(no still phase before the first swing); give --release-time"
+            "(no still phase before the first swing); give --release-time-s"
         )
     return float(time[before[-1]])

@@ -1,4 +1,4 @@
-"""Active-muscle identification (issue 12.3): recruitment, F0 and the chemical input from a stimulated recording.
+"""Active-muscle identification: recruitment, F0 and the chemical input from a stimulated recording.
 
 What a lab measures: the knee torque at a dynamometer (**isometric**: twitches, trains, current and
 pulse-width ramps) or the angle of a **free shank** under a known stimulation sequence

@@ -1,4 +1,4 @@
-"""Stimulated-muscle recordings (issue 12.3): the CSV a dynamometer or a free-shank trial writes.
+"""Stimulated-muscle recordings: the CSV a dynamometer or a free-shank trial writes.
 
 One row per sample, evenly spaced in time (the format is in ``docs/identification.md``)::
 

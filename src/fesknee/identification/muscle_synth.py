@@ -1,4 +1,4 @@
-"""Synthetic stimulated-muscle recordings (issue 12.3): the protocols and the plant that plays them.
+"""Synthetic stimulated-muscle recordings: the protocols and the plant that plays them.
 
 Two protocols, each a stimulation sequence per sample, built for a subject's muscle (its clinical
 current limit ``max_current``, the device's longest pulse width :data:`MAX_PULSE_WIDTH_US`) and

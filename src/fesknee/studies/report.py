@@ -212,18 +212,19 @@ def study_pendulum(subject: Subject) -> Section:
         "Passive pendulum released at rest from 45° (Eq. 11)",
         [Panel("knee flexion [deg]", [Trace("θ", out.result.time, out.result.theta_deg)], invert=True)],
     )
-    swing_ok = abs(m["first_swing_deg"] - 127) < 3 and abs(m["first_swing_time_s"] - 0.43) < 0.03
+    swing_ok = abs(m["first_swing_peak_deg"] - 127) < 3 and abs(m["first_swing_time_s"] - 0.43) < 0.03
     energy_ok = m["max_energy_increase_J"] < 1e-6
     assessed = subject.name == "healthy" or _same_passive(subject, load_subject("healthy"))
     holds = (swing_ok and energy_ok) if assessed else None
     if holds is None:
         reason = (
             f"the ≈127° at ≈0.43 s figure is for the healthy subject's Tables 2–3; this subject's segment or "
-            f"passive parameters differ (first swing {m['first_swing_deg']:.1f}° at {m['first_swing_time_s']:.2f} s)"
+            f"passive parameters differ (first swing {m['first_swing_peak_deg']:.1f}° at "
+            f"{m['first_swing_time_s']:.2f} s)"
         )
     elif not holds:
         reason = (
-            f"first swing {m['first_swing_deg']:.1f}° at {m['first_swing_time_s']:.2f} s against ≈127° at ≈0.43 s "
+            f"first swing {m['first_swing_peak_deg']:.1f}° at {m['first_swing_time_s']:.2f} s against ≈127° at ≈0.43 s "
             f"(criterion ±3°, ±0.03 s), energy rise {m['max_energy_increase_J']:.1e} J (criterion < 1e-6 J)"
         )
     else:
@@ -234,7 +235,7 @@ def study_pendulum(subject: Subject) -> Section:
             "released from 45°, the healthy shank overshoots to ≈127° at ≈0.43 s and "
             "oscillates lightly damped around a little under 90°",
             "≈127° at ≈0.43 s (Tables 2–3, Eq. 11 in the flexion convention)",
-            f"{m['first_swing_deg']:.1f}° at {m['first_swing_time_s']:.2f} s, rest {m['rest_angle_deg']:.2f}°,"
+            f"{m['first_swing_peak_deg']:.1f}° at {m['first_swing_time_s']:.2f} s, rest {m['rest_angle_deg']:.2f}°,"
             f" energy never increases (max rise {m['max_energy_increase_J']:.1e} J)",
             holds,
             "C1",
