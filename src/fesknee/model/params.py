@@ -657,7 +657,7 @@ def save_subject(subject: Subject, path: str | Path) -> Path:
 # --------------------------------------------------------------------------- files a user writes
 
 
-def _field_types(annotation) -> tuple[str, type[BaseModel] | None]:
+def _field_types(annotation: Any) -> tuple[str, type[BaseModel] | None]:
     """(kind, nested model) of a field's annotation: 'table' or 'array of tables' with their model, else
     a plain kind ('number', 'text', 'one of ...', 'map')."""
     import typing
@@ -705,8 +705,8 @@ def schema_rows(model: type[BaseModel]) -> list[dict[str, Any]]:
             allowed, kind = kind.removeprefix("one of "), "text"
         if info.default is not PydanticUndefined:
             default = info.default
-        elif info.default_factory is not None:
-            default = info.default_factory()
+        elif info.default_factory is not None:  # (the schema's factories take no validated data)
+            default = info.get_default(call_default_factory=True)
         else:
             default = "required"
         meaning = (info.description or "").rsplit(" [", 1)[0] if unit else (info.description or "")
@@ -730,7 +730,7 @@ def annotated_toml(obj: BaseModel, header: tuple[str, ...] = ()) -> str:
     (subjects); ``None`` values are left out (their default applies)."""
     import tomli_w
 
-    def value(v) -> str:
+    def value(v: Any) -> str:
         return tomli_w.dumps({"x": v}).split("=", 1)[1].strip()
 
     def scalars(o: BaseModel) -> list[str]:
