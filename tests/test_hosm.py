@@ -42,8 +42,8 @@ HEAVY = {"m": 1.25, "com": 1.25, "I": 1.25, "F_v": 0.75}  # (I x 0.75 would be n
 LIGHT = {"m": 0.75, "com": 0.75, "I": 1.25, "F_v": 1.25}
 
 
-def _run(name, scenario, plant=HEALTHY, model=None):
-    return run_closed_loop(load_scenario(scenario), plant, controller=name, model=model or plant)
+def _run(name, scenario, plant=HEALTHY, model=None, safety="supervised"):
+    return run_closed_loop(load_scenario(scenario), plant, controller=name, model=model or plant, safety=safety)
 
 
 def _true_s(result, lam):
@@ -375,7 +375,10 @@ def test_every_corner_of_the_25_percent_box_succeeds_on_every_subject(subject):
 
 
 def test_hosm_pcl_is_the_former_default_and_meets_the_chapters_nominal_claims():
-    out = _run("hosm-pcl", "hosm-steps")
+    # the raw chain: fesknee 0.1's default ran the chapter's unsupervised study; under the supervisor its
+    # slew limit knocks this law's s out of the 10 % band after two steps (it still settles), the robust
+    # hosm's not (test above)
+    out = _run("hosm-pcl", "hosm-steps", safety="envelope")
     assert all(t is not None and t <= 1.5 for t in out.metrics["settling_time_s"])
     assert all(t is not None and t <= 1.5 for t in out.metrics["sliding_time_s"])
     assert out.metrics["co_activation_samples"] == 0
