@@ -13,7 +13,17 @@ score as perfect. :data:`METRIC_DEFINITIONS` says what every key means.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any, Protocol, TypedDict
+
 import numpy as np
+import numpy.typing as npt
+
+if TYPE_CHECKING:
+    from fesknee.model.params import Subject
+    from fesknee.simulation.result import SimulationResult
+
+FloatArray = npt.NDArray[np.float64]
 
 SETTLING_BAND_DEG = 2.0
 """Band around the reference for the settling time [deg]."""
@@ -82,7 +92,15 @@ class NonFiniteRun(ValueError):
 _STATE = ("K_q", "K_h", "F_q", "F_h", "theta", "omega")
 
 
-def check_finite(result) -> None:
+class Run(Protocol):
+    """What the metrics read of a run: its ``result`` (a :class:`~fesknee.simulation.closed_loop.ClosedLoopRun`
+    or any object with one); ``info`` and ``events`` are read when present."""
+
+    @property
+    def result(self) -> SimulationResult: ...
+
+
+def check_finite(result: SimulationResult) -> None:
     """Raise :class:`NonFiniteRun` at the first sample where the state, stimulation or time is not finite."""
     bad = ~np.isfinite(result.states).all(axis=1)
     bad |= ~np.isfinite(result.stim.reshape(len(result.time), -1)).all(axis=1)
@@ -93,7 +111,7 @@ def check_finite(result) -> None:
         raise NonFiniteRun(result.time[k] if np.isfinite(result.time[k]) else k, ", ".join(cols))
 
 
-def reference_jumps(ref_deg) -> list[int]:
+def reference_jumps(ref_deg: npt.ArrayLike) -> list[int]:
     """Indices i where the sampled reference *jumps* (a step) between samples i - 1 and i: it changes, and
     by more than twice as much as between the samples on either side. A ramp, a minimum-jerk move or a
     sinusoid changes by similar amounts from sample to sample: it is tracked, not stepped.
@@ -108,14 +126,19 @@ def reference_jumps(ref_deg) -> list[int]:
     return [int(i) + 1 for i in np.where((d > 1e-9) & (d > 2.0 * near))[0]]
 
 
-def _segments(time, ref_deg):
+def _segments(time: Sequence[float] | FloatArray, ref_deg: npt.ArrayLike) -> list[tuple[int, int]]:
     """(start index, end index) of each reference step after the first sample."""
     change = reference_jumps(ref_deg)
     bounds = list(change) + [len(time)]
     return [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
 
 
-def reference_steps(time, theta_deg, ref_deg, band_deg: float = SETTLING_BAND_DEG) -> list[tuple[int, int, float]]:
+def reference_steps(
+    time: Sequence[float] | FloatArray,
+    theta_deg: Sequence[float] | FloatArray,
+    ref_deg: Sequence[float] | FloatArray,
+    band_deg: float = SETTLING_BAND_DEG,
+) -> list[tuple[int, int, float]]:
     """(start, end, from_deg) of each step: every change of the reference, and the run's start when
     theta(0) is more than ``band_deg`` from the reference (a step from theta0)."""
     steps = [(a, b, float(ref_deg[a - 1])) for a, b in _segments(time, ref_deg)]
@@ -125,7 +148,30 @@ def reference_steps(time, theta_deg, ref_deg, band_deg: float = SETTLING_BAND_DE
     return steps
 
 
-def _step_metrics(t, dt, th, ref, a, b, start_deg, band_deg) -> dict:
+class StepMetrics(TypedDict):
+    """One entry of ``steps`` (:data:`METRIC_DEFINITIONS`)."""
+
+    time_s: float
+    from_deg: float
+    to_deg: float
+    settling_time_s: float | None
+    rise_time_s: float | None
+    overshoot_deg: float
+    iae_deg_s: float
+    max_error_after_transient_deg: float | None
+    steady_state_error_deg: float
+
+
+def _step_metrics(
+    t: FloatArray,
+    dt: FloatArray,
+    th: FloatArray,
+    ref: FloatArray,
+    a: int,
+    b: int,
+    start_deg: float,
+    band_deg: float,
+) -> StepMetrics:
     to = float(ref[a])
     e = th[a:b] - ref[a:b]
     ae = np.abs(e)
@@ -158,11 +204,12 @@ def _step_metrics(t, dt, th, ref, a, b, start_deg, band_deg) -> dict:
     }
 
 
-def _max_or_none(values):
-    return None if any(v is None for v in values) or not values else float(max(values))
+def _max_or_none(values: Sequence[float | None]) -> float | None:
+    present = [v for v in values if v is not None]
+    return float(max(present)) if values and len(present) == len(values) else None
 
 
-def tracking_metrics(run, band_deg: float = SETTLING_BAND_DEG) -> dict:
+def tracking_metrics(run: Run, band_deg: float = SETTLING_BAND_DEG) -> dict[str, Any]:
     """Metrics of a closed-loop run (``run.result``, ``run.info``, ``run.events``); see :data:`METRIC_DEFINITIONS`.
 
     Raises :class:`NonFiniteRun` when the run's state is not finite. A run without any step (it starts
@@ -178,6 +225,8 @@ def tracking_metrics(run, band_deg: float = SETTLING_BAND_DEG) -> dict:
     dt = np.diff(t, append=t[-1] + (t[-1] - t[-2] if len(t) > 1 else 0.0))
     steps = [_step_metrics(t, dt, th, ref, a, b, start, band_deg) for a, b, start in bounds]
     events = getattr(run, "events", None)
+    clamps: dict[str, int]
+    others: dict[str, int]
     if events is None:  # an object with only the envelope's counts
         clamps, others = dict(getattr(run, "envelope_clamps", {}) or {}), {}
     else:
@@ -186,7 +235,7 @@ def tracking_metrics(run, band_deg: float = SETTLING_BAND_DEG) -> dict:
             bucket = clamps if e.split(":", 1)[0] in CHANNELS else others
             bucket[e] = bucket.get(e, 0) + 1
     info = getattr(run, "info", {}) or {}
-    metrics = {
+    metrics: dict[str, Any] = {
         "rmse_deg": float(np.sqrt(np.mean(err**2))),
         "max_abs_error_deg": float(np.max(np.abs(err))),
         "max_error_after_transient_deg": _max_or_none([s["max_error_after_transient_deg"] for s in steps]),
@@ -219,7 +268,7 @@ def tracking_metrics(run, band_deg: float = SETTLING_BAND_DEG) -> dict:
     return metrics
 
 
-def charge_uC(result) -> float:
+def charge_uC(result: SimulationResult) -> float:
     """Total charge delivered [uC]: sum over channels of I * PW * f * Ts."""
     dt = np.diff(result.time, append=result.time[-1])
     s = result.stim
@@ -230,7 +279,13 @@ SLIDING_BAND = 0.1
 """Fraction of the step's peak |s| that counts as 'on the sliding surface'."""
 
 
-def sliding_times(time, s, ref_deg, band: float = SLIDING_BAND, theta_deg=None) -> list:
+def sliding_times(
+    time: FloatArray,
+    s: FloatArray,
+    ref_deg: FloatArray,
+    band: float = SLIDING_BAND,
+    theta_deg: FloatArray | None = None,
+) -> list[float | None]:
     """Per reference step: time after which |s| stays within ``band`` x its peak in that step.
 
     With ``theta_deg`` the steps are those of :func:`reference_steps` (a start away from the reference
@@ -269,7 +324,7 @@ SENSITIVITY_CUTOFF_HZ = 2.0
 """Cut-off of the low-pass filter applied to the recruitment before the input sensitivity [Hz]."""
 
 
-def _window_mask(time, window) -> np.ndarray:
+def _window_mask(time: npt.ArrayLike, window: tuple[float, float] | None) -> npt.NDArray[np.bool_]:
     time = np.asarray(time, dtype=float)
     if window is None:
         return np.ones(len(time), dtype=bool)
@@ -279,18 +334,25 @@ def _window_mask(time, window) -> np.ndarray:
     return (time >= t0) & (time < t1)
 
 
-def _finite(name: str, *arrays) -> None:
+def _finite(name: str, *arrays: npt.ArrayLike) -> None:
     for a in arrays:
         if not np.all(np.isfinite(a)):
             raise ValueError(f"{name}: the run has non-finite signals, so the metric has no meaning")
 
 
-def signed_recruitment(result) -> np.ndarray:
+def signed_recruitment(result: SimulationResult) -> FloatArray:
     """(n,) delivered recruitment, quadriceps minus hamstrings (> 0 extends, < 0 flexes) [1]."""
-    return np.asarray(result.alpha[:, 0], dtype=float) - np.asarray(result.alpha[:, 1], dtype=float)
+    quadriceps: FloatArray = np.asarray(result.alpha[:, 0], dtype=float)
+    hamstrings: FloatArray = np.asarray(result.alpha[:, 1], dtype=float)
+    return quadriceps - hamstrings
 
 
-def mechanical_co_contraction(run, max_force, fraction: float = CO_CONTRACTION_FRACTION, window=None) -> dict:
+def mechanical_co_contraction(
+    run: Run,
+    max_force: tuple[float, float],
+    fraction: float = CO_CONTRACTION_FRACTION,
+    window: tuple[float, float] | None = None,
+) -> dict[str, float]:
     """Time and impulse with both muscle *forces* above ``fraction`` of the plant's F0.
 
     ``max_force`` is the plant's (F0 quadriceps, F0 hamstrings) [N]. The impulse is the integral of
@@ -317,7 +379,7 @@ def mechanical_co_contraction(run, max_force, fraction: float = CO_CONTRACTION_F
     }
 
 
-def antagonist_switches_per_s(run, window=None) -> float | None:
+def antagonist_switches_per_s(run: Run, window: tuple[float, float] | None = None) -> float | None:
     """Changes of the stimulated muscle (quadriceps <-> hamstrings) per second within ``window``.
 
     Samples where neither muscle is stimulated are skipped: quadriceps, off, hamstrings is one
@@ -337,7 +399,9 @@ def antagonist_switches_per_s(run, window=None) -> float | None:
     return float(np.sum(side[1:] != side[:-1]) / duration)
 
 
-def chattering(run, window=None, min_frequency_hz: float = CHATTER_MIN_FREQUENCY_HZ) -> dict:
+def chattering(
+    run: Run, window: tuple[float, float] | None = None, min_frequency_hz: float = CHATTER_MIN_FREQUENCY_HZ
+) -> dict[str, float | None]:
     """Chattering of the delivered signed recruitment within ``window``.
 
     ``alpha_total_variation_per_s``: sum of |Δα| per second [1/s]. ``alpha_dominant_frequency_hz``:
@@ -352,7 +416,7 @@ def chattering(run, window=None, min_frequency_hz: float = CHATTER_MIN_FREQUENCY
     t = np.asarray(res.time, dtype=float)[mask]
     _finite("chattering", a, t)
     keys = ("alpha_total_variation_per_s", "alpha_dominant_frequency_hz", "alpha_oscillation_amplitude")
-    out: dict = dict.fromkeys(keys)
+    out: dict[str, float | None] = dict.fromkeys(keys)
     if len(a) < 2:
         return out
     dt = float(t[1] - t[0])
@@ -373,7 +437,12 @@ def chattering(run, window=None, min_frequency_hz: float = CHATTER_MIN_FREQUENCY
     return out
 
 
-def input_sensitivity(run, unperturbed, window=None, cutoff_hz: float = SENSITIVITY_CUTOFF_HZ) -> float | None:
+def input_sensitivity(
+    run: Run,
+    unperturbed: Run,
+    window: tuple[float, float] | None = None,
+    cutoff_hz: float = SENSITIVITY_CUTOFF_HZ,
+) -> float | None:
     """Largest |low-passed α - low-passed α of the same controller's unperturbed run| in ``window`` [1].
 
     α is the delivered signed recruitment; the filter is a zero-phase 2nd-order Butterworth at
@@ -402,9 +471,13 @@ def input_sensitivity(run, unperturbed, window=None, cutoff_hz: float = SENSITIV
     return float(np.max(np.abs(diff[mask]))) if mask.any() else None
 
 
-def muscle_metrics(run, plant, unperturbed=None, window=None) -> dict:
+def muscle_metrics(
+    run: Run, plant: Subject, unperturbed: Run | None = None, window: tuple[float, float] | None = None
+) -> dict[str, float | None]:
     """Every metric above for one run on ``plant`` (a :class:`~fesknee.model.params.Subject`)."""
-    out = mechanical_co_contraction(run, (plant.quadriceps.max_force, plant.hamstrings.max_force), window=window)
+    out: dict[str, float | None] = dict(
+        mechanical_co_contraction(run, (plant.quadriceps.max_force, plant.hamstrings.max_force), window=window)
+    )
     out["antagonist_switches_per_s"] = antagonist_switches_per_s(run, window)
     out.update(chattering(run, window))
     out["input_sensitivity"] = input_sensitivity(run, unperturbed) if unperturbed is not None else None
@@ -420,7 +493,9 @@ FAILURE_TIME_S = 1.0
 """Longest excursion out of the band that is not yet a failure [s]."""
 
 
-def _excursion_failure(t, dt, err, a, b, band_deg, hold_s):
+def _excursion_failure(
+    t: FloatArray, dt: FloatArray, err: FloatArray, a: int, b: int, band_deg: float, hold_s: float
+) -> float | None:
     """Time of the first failure in the segment [a, b), or None (see ``time_to_failure_s``)."""
     out = err[a:b] > band_deg
     inside = np.flatnonzero(~out)
@@ -447,7 +522,7 @@ MIN_TRIAL_S = 1.0
 """Shortest trial [s]: a start closer than this to the previous one belongs to the same trial."""
 
 
-def _jumps(ref_deg) -> list[int]:
+def _jumps(ref_deg: npt.ArrayLike) -> list[int]:
     """Indices where the sampled reference jumps (a step): it changes, by more than twice as much as
     between the samples on either side (a smooth move changes by similar amounts: no segment boundary)."""
     d = np.abs(np.diff(np.asarray(ref_deg, dtype=float)))
@@ -457,7 +532,13 @@ def _jumps(ref_deg) -> list[int]:
     return [int(i) + 1 for i in np.flatnonzero((d > 1e-9) & (d > 2.0 * near))]
 
 
-def time_to_failure(time, theta_deg, ref_deg, band_deg: float = FAILURE_BAND_DEG, hold_s: float = FAILURE_TIME_S):
+def time_to_failure(
+    time: npt.ArrayLike,
+    theta_deg: npt.ArrayLike,
+    ref_deg: npt.ArrayLike,
+    band_deg: float = FAILURE_BAND_DEG,
+    hold_s: float = FAILURE_TIME_S,
+) -> float | None:
     """The first time [s] the angle leaves ``band_deg`` around the reference for more than ``hold_s``
     (``METRIC_DEFINITIONS['time_to_failure_s']``), or None if it never does.
 
@@ -484,7 +565,9 @@ def time_to_failure(time, theta_deg, ref_deg, band_deg: float = FAILURE_BAND_DEG
     return None
 
 
-def trial_starts(time, theta_deg, ref_deg, band_deg: float = SETTLING_BAND_DEG) -> list[int]:
+def trial_starts(
+    time: npt.ArrayLike, theta_deg: npt.ArrayLike, ref_deg: npt.ArrayLike, band_deg: float = SETTLING_BAND_DEG
+) -> list[int]:
     """Sample indices where a trial starts: where the reference starts moving towards extension (theta_ref
     decreasing after a sample where it was not: a step down, or the start of a move), and 0 when the run
     starts more than ``band_deg`` flexed past the reference; a start less than :data:`MIN_TRIAL_S` after the
@@ -502,7 +585,7 @@ def trial_starts(time, theta_deg, ref_deg, band_deg: float = SETTLING_BAND_DEG) 
     return starts
 
 
-def trial_rmse(time, theta_deg, ref_deg) -> list[float]:
+def trial_rmse(time: npt.ArrayLike, theta_deg: npt.ArrayLike, ref_deg: npt.ArrayLike) -> list[float]:
     """RMSE of theta - theta_ref [deg] over each trial (:func:`trial_starts`), in order.
 
     >>> t = np.arange(0, 12, 0.01)
@@ -516,7 +599,7 @@ def trial_rmse(time, theta_deg, ref_deg) -> list[float]:
     return [float(np.sqrt(np.mean((th[a:b] - ref[a:b]) ** 2))) for a, b in zip(starts, ends, strict=True)]
 
 
-def fatigue_metrics(run) -> dict:
+def fatigue_metrics(run: Run) -> dict[str, Any]:
     """The fatigue scenarios' metrics of a closed-loop run: ``time_to_failure_s``, ``fitness_end``,
     ``fitness_min``, ``trial_rmse_deg``, ``charge_per_trial_uC`` (:data:`METRIC_DEFINITIONS`).
 
