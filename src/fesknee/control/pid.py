@@ -20,13 +20,15 @@ Examples
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from ..model.params import Subject
 from ._batch import holding_requests, signed_commands, single
 from .actuation import Actuation
-from .base import Observation, ObservationBatch, array_to_commands
+from .base import Command, Observation, ObservationBatch, array_to_commands
 from .config import check_range, config_from_options
 from .estimator import DesignCache
 
@@ -54,7 +56,7 @@ class PIDConfig:
     feedforward: bool = True
     actuation: Actuation = Actuation()
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for name in ("kp", "ki", "kd", "tau_d"):
             check_range(name, getattr(self, name), 0.0, 1e6)
         check_range("t_track", self.t_track, 0.0, 1e6, open_lo=True)
@@ -96,7 +98,7 @@ class PID:
         """State before the first sample."""
         return self.reset_batch(single(obs))
 
-    def step(self, state: PIDState, obs: Observation):
+    def step(self, state: PIDState, obs: Observation) -> tuple[Command, PIDState, dict[str, float]]:
         """One sample: :meth:`step_batch` with N = 1."""
         cmds, state, info = self.step_batch(state, single(obs))
         return array_to_commands(cmds)[0], state, {k: float(v[0]) for k, v in info.items()}
@@ -107,7 +109,9 @@ class PID:
         z, nan = np.zeros_like(th), np.full_like(th, np.nan)
         return PIDState(z, z, th.copy(), nan, nan)
 
-    def step_batch(self, state: PIDState, obs: ObservationBatch):
+    def step_batch(
+        self, state: PIDState, obs: ObservationBatch
+    ) -> tuple[npt.NDArray[np.float64], PIDState, dict[str, npt.NDArray[np.float64]]]:
         """One sample of N controllers: commands (N, 2, 3), next state, info of (N,) arrays."""
         cfg = self.config
         ts = float(obs.period)
@@ -141,6 +145,6 @@ class PID:
         return cmds, PIDState(integral, d, th.copy(), ref.copy(), holding), info
 
 
-def design(model: Subject, **options) -> PID:
+def design(model: Subject, **options: Any) -> PID:
     """A PID on the controller's ``model``; ``options`` are the fields of :class:`PIDConfig`."""
     return PID("pid", model, config_from_options("pid", PIDConfig, options))

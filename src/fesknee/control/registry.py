@@ -95,13 +95,18 @@ def design_function(name: str) -> Callable[..., Any]:
         return target
     module, _, attr = target.partition(":")
     try:
-        return getattr(importlib.import_module(module), attr)
+        function: Callable[..., Any] = getattr(importlib.import_module(module), attr)
+        return function
     except (ImportError, AttributeError) as exc:
         raise ValueError(f"controller '{name}' cannot be loaded from '{target}': {exc}") from None
 
 
-def make_controller(name: str, model: Subject, **options):
-    """Design the controller ``name`` on the internal ``model`` parameters."""
+def make_controller(name: str, model: Subject, **options: Any) -> Any:
+    """Design the controller ``name`` on the internal ``model`` parameters.
+
+    Typed ``Any``: a design function (a user's included) returns its own controller class, whose
+    extra attributes (``config``, ``step_batch``) callers may read.
+    """
     design = design_function(name)
     params = inspect.signature(design).parameters
     accepted = list(params)[1:]
