@@ -30,21 +30,25 @@ Examples
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from ..model.params import Subject
 from ..model.stimulation import recruitment
 from ._batch import holding_requests, signed_commands, single
 from .actuation import Actuation
-from .base import Observation, ObservationBatch, array_to_commands
+from .base import Command, Observation, ObservationBatch, array_to_commands
 from .config import check_range, config_from_options
 from .estimator import DesignCache
+
+FloatArray = npt.NDArray[np.float64]
 
 __all__ = ["PCLConfig", "ChapterConfig", "PrescribedConvergenceHOSM", "PCLState", "design_pcl", "design_chapter"]
 
 
-def _check_law(cfg) -> None:
+def _check_law(cfg: PCLConfig | ChapterConfig) -> None:
     check_range("lam", cfg.lam, 0.0, 1e3, open_lo=True)
     check_range("lam1", cfg.lam1, 0.0, 1e3, open_lo=True)
     check_range("v_max", cfg.v_max, 0.0, 1e3, open_lo=True)
@@ -81,7 +85,7 @@ class PCLConfig:
     u_nom: float = field(default=1.0, init=False)
     i_max: float = field(default=0.0, init=False)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         _check_law(self)
         if self.law not in ("integral", "direct"):
             raise ValueError(f"option law must be 'integral' or 'direct', got {self.law!r}")
@@ -113,7 +117,7 @@ class ChapterConfig:
     gain_slope: float = field(default=0.0, init=False)
     v_int: float = field(default=0.0, init=False)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         _check_law(self)
         check_range("u_nom", self.u_nom, 0.0, 1e3, open_lo=True)
         check_range("i_max", self.i_max, 0.0, 1e3, open_lo=True)
@@ -151,7 +155,7 @@ class PrescribedConvergenceHOSM:
     cache: DesignCache = field(default_factory=DesignCache, repr=False, compare=False)
     """The pure cache of the feedforward's holding requests, by reference angle."""
 
-    def g(self, y1):
+    def g(self, y1: FloatArray) -> FloatArray:
         """Eq. 22: the prescribed convergence law g(y1) = -λ1 |y1|^ρ sign(y1)."""
         return -self.config.lam1 * np.abs(y1) ** self.config.rho * np.sign(y1)
 
@@ -159,7 +163,7 @@ class PrescribedConvergenceHOSM:
         """State before the first sample."""
         return self.reset_batch(single(obs))
 
-    def step(self, state: PCLState, obs: Observation):
+    def step(self, state: PCLState, obs: Observation) -> tuple[Command, PCLState, dict[str, float]]:
         """One sample: :meth:`step_batch` with N = 1."""
         cmds, state, info = self.step_batch(state, single(obs))
         return array_to_commands(cmds)[0], state, {k: float(v[0]) for k, v in info.items()}
@@ -170,7 +174,7 @@ class PrescribedConvergenceHOSM:
         z, nan = np.zeros_like(th), np.full_like(th, np.nan)
         return PCLState(z, th.copy(), nan, z, nan, nan)
 
-    def step_batch(self, state: PCLState, obs: ObservationBatch):
+    def step_batch(self, state: PCLState, obs: ObservationBatch) -> tuple[FloatArray, PCLState, dict[str, FloatArray]]:
         """One sample of N controllers: commands (N, 2, 3), next state, info of (N,) arrays."""
         cfg = self.config
         ts = float(obs.period)
@@ -226,12 +230,12 @@ class PrescribedConvergenceHOSM:
         return out, alpha
 
 
-def design_pcl(model: Subject, **options) -> PrescribedConvergenceHOSM:
+def design_pcl(model: Subject, **options: Any) -> PrescribedConvergenceHOSM:
     """``hosm-pcl`` on the controller's ``model``; ``options`` are the fields of :class:`PCLConfig`."""
     return PrescribedConvergenceHOSM("hosm-pcl", model, config_from_options("hosm-pcl", PCLConfig, options))
 
 
-def design_chapter(model: Subject, **options) -> PrescribedConvergenceHOSM:
+def design_chapter(model: Subject, **options: Any) -> PrescribedConvergenceHOSM:
     """``hosm-chapter``, the chapter's exact form and values; ``options`` are the fields of :class:`ChapterConfig`."""
     cfg = config_from_options("hosm-chapter", ChapterConfig, options)
     return PrescribedConvergenceHOSM("hosm-chapter", model, cfg)
