@@ -31,18 +31,21 @@ True
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from types import SimpleNamespace
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 from scipy.linalg import expm
 
 from ..model.geometry import hamstrings_moment_arm, quadriceps_moment_arm
 from ..model.knee import effective_recruitments, knee_torques, param_vector, unpack
-from ..model.params import Subject
+from ..model.params import Muscle, Subject
 from ..model.stimulation import activation, activation_integral, drive_rates, fused_input
 from ._batch import signed_commands, single
 from .actuation import MIN_ALPHA, Actuation
-from .base import Observation, ObservationBatch, array_to_commands
+from .base import Command, Observation, ObservationBatch, array_to_commands
 from .config import check_range, config_from_options
 from .feedforward import holding_request
 
@@ -111,7 +114,7 @@ class HOSMConfig:
     dwell_releases: float = 2.0
     actuation: Actuation = Actuation(mode="current", pulse_width=300.0)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for name in ("lam", "lam_sigma"):
             if getattr(self, name) is not None:
                 check_range(name, getattr(self, name), 0.0, 100.0, open_lo=True)
@@ -220,7 +223,7 @@ def design_gains(model: Subject, config: HOSMConfig) -> HOSMGains:
     peak = model.geometry.pulley_radius * model.quadriceps.max_force + arm_h * model.hamstrings.max_force
     d_max = 2.0 * peak / inertia
     noise = NOISE_LAYER * math.radians(config.sensor_noise_deg)
-    release = tuple(release_time(mu, f) for mu in (model.quadriceps, model.hamstrings))
+    release = (release_time(model.quadriceps, f), release_time(model.hamstrings, f))
     return HOSMGains(
         float(lam),
         float(lam_s),
@@ -238,7 +241,7 @@ def design_gains(model: Subject, config: HOSMConfig) -> HOSMGains:
     )
 
 
-def release_time(muscle, frequency: float, fraction: float = 0.05) -> float:
+def release_time(muscle: Muscle, frequency: float, fraction: float = 0.05) -> float:
     """Time [s] for the muscle's fused tetanic force to fall below ``fraction`` of itself after the last pulse.
 
     The force follows the averaged drive of the model (:func:`~fesknee.model.stimulation.drive_rates` of
@@ -293,8 +296,14 @@ class SuperTwistingHOSM:
     model: Subject
     config: HOSMConfig
     gains: HOSMGains
+    _params: SimpleNamespace = field(init=False, repr=False, compare=False)
+    """The model's parameters, unpacked once (data of the design, not state)."""
+    _lags: tuple[tuple[float, float], ...] = field(init=False, repr=False, compare=False)
+    """(u_ch, gain) of the fused input of each muscle at the stimulation frequency."""
+    _range: tuple[float, ...] = field(init=False, repr=False, compare=False)
+    """Angles the observer's angle is clipped to: the stops widened by 20 deg [rad]."""
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         # constants of the model, computed once (data of the design, not state)
         m, f = self.model, self.config.actuation.frequency
         object.__setattr__(self, "_params", unpack(param_vector(m)))
@@ -306,7 +315,7 @@ class SuperTwistingHOSM:
         """State before the first sample: the observer at the measured angle and at rest, muscles relaxed."""
         return self.reset_batch(single(obs))
 
-    def step(self, state: HOSMState, obs: Observation):
+    def step(self, state: HOSMState, obs: Observation) -> tuple[Command, HOSMState, dict[str, float]]:
         """One sample: :meth:`step_batch` with N = 1."""
         cmds, state, info = self.step_batch(state, single(obs))
         return array_to_commands(cmds)[0], state, {k: float(v[0]) for k, v in info.items()}
@@ -324,7 +333,9 @@ class SuperTwistingHOSM:
             th.copy(), zero, zero, zero, zero, zero, side, zero, zero - np.inf, never, np.zeros_like(never)
         )
 
-    def step_batch(self, state: HOSMState, obs: ObservationBatch):
+    def step_batch(
+        self, state: HOSMState, obs: ObservationBatch
+    ) -> tuple[npt.NDArray[np.float64], HOSMState, dict[str, npt.NDArray[np.float64]]]:
         """One sample of N controllers: commands (N, 2, 3), next state, info of (N,) arrays."""
         cfg, g, m = self.config, self.gains, self.model
         ts = float(obs.period)
@@ -468,7 +479,7 @@ def _holding_side(theta_ref: float, model: Subject, frequency: float) -> float:
     return -1.0 if holding_request(float(theta_ref), model, frequency) < 0 else 1.0
 
 
-def design(model: Subject, **options) -> SuperTwistingHOSM:
+def design(model: Subject, **options: Any) -> SuperTwistingHOSM:
     """``hosm`` on the controller's ``model``; ``options`` are the fields of :class:`HOSMConfig`."""
     config = config_from_options("hosm", HOSMConfig, options)
     return SuperTwistingHOSM("hosm", model, config, design_gains(model, config))
