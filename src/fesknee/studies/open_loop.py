@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..model.knee import mechanical_energy, passive_equilibrium
+from ..model.passive import mechanical_energy, passive_equilibrium
 from ..model.params import Subject
 from ..model.stimulation import recruitment
 from ..simulation.open_loop import simulate_open_loop
@@ -71,6 +71,8 @@ def run_reduced_vs_full(
     th0 = scenario.initial_angle_deg(subject, theta0_deg)
     T = duration or scenario.duration
     q = scenario.quadriceps
+    if q is None:  # refused when the scenario is read (Scenario._consistent); a scenario built otherwise
+        raise ValueError("a reduced-vs-full scenario needs [quadriceps] stimulation")
     full_fine = simulate_open_loop(subject, scenario.schedule(), T, theta0_deg=th0, period=0.001)
     full = full_fine.resample(10)
     alpha = recruitment(q.current, q.pulse_width, subject.quadriceps)

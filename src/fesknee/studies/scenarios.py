@@ -22,7 +22,7 @@ import math
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Annotated, ClassVar, Literal
+from typing import Annotated, ClassVar, Final, Literal
 
 import numpy as np
 from pydantic import BeforeValidator, Field, PrivateAttr, model_validator
@@ -50,7 +50,7 @@ class StimSpec(_Frozen):
 ANGLE_RANGE_DEG = (-10.0, 160.0)
 """Allowed knee angles of a scenario [deg] (initial angle and reference)."""
 
-REST = "rest"
+REST: Final = "rest"
 """The value of an angle field that means the subject's passive rest angle."""
 
 
@@ -370,14 +370,16 @@ class Scenario(_Frozen):
 
     # ----------------------------------------------------------------------------------- the reference
 
-    def _windows(self, with_file: bool = True) -> list:
-        out = [*self.steps, *self.ramps, *self.min_jerk, *self.sines]
+    def _windows(self, with_file: bool = True) -> list[Step | Ramp | MinJerk | Sine | _Table]:
+        out: list[Step | Ramp | MinJerk | Sine | _Table] = [*self.steps, *self.ramps, *self.min_jerk, *self.sines]
         if with_file and self._table is not None:
             out.append(self._table)
         return sorted(out, key=lambda w: w.start)
 
     def _default(self, rest_deg: float | None) -> float:
         d = self.reference_default_deg
+        if d is None:
+            raise ValueError(f"scenario '{self.name}' is {self.kind}: it has no reference")
         if d == REST:
             if rest_deg is None:
                 raise ValueError(
@@ -469,11 +471,11 @@ class Scenario(_Frozen):
         """The open-loop stimulation as a function of time (see :mod:`fesknee.simulation.open_loop`)."""
         specs = (self.quadriceps, self.hamstrings)
 
+        def stim(s: StimSpec | None, t: float) -> Stim:
+            return Stim(s.current, s.pulse_width, s.frequency) if s is not None and s.start <= t < s.stop else OFF
+
         def sched(t: float) -> tuple[Stim, Stim]:
-            return tuple(
-                Stim(s.current, s.pulse_width, s.frequency) if s is not None and s.start <= t < s.stop else OFF
-                for s in specs
-            )
+            return stim(specs[0], t), stim(specs[1], t)
 
         return sched
 
