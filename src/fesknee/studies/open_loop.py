@@ -15,8 +15,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..model.passive import mechanical_energy, passive_equilibrium
 from ..model.params import Subject
+from ..model.passive import mechanical_energy, passive_equilibrium
 from ..model.stimulation import recruitment
 from ..simulation.open_loop import simulate_open_loop
 from ..simulation.reduced_sim import simulate_reduced

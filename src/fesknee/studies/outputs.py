@@ -278,7 +278,7 @@ def _deg(v) -> str:
 def describe_scenario(sc: Scenario) -> list[tuple[str, str]]:
     """(what, description) lines of a scenario, in words and units (``fesknee scenarios NAME``)."""
     from ..control.registry import controller_names
-    from .scenarios import REST
+    from .scenarios import REST, MinJerk, Ramp, Step
 
     rows = [("kind", sc.kind), ("duration", f"{sc.duration:g} s")]
     start = (
@@ -290,18 +290,18 @@ def describe_scenario(sc: Scenario) -> list[tuple[str, str]]:
     for name in ("quadriceps", "hamstrings"):
         s = getattr(sc, name)
         if s is not None:
-            until = "" if s.stop == float("inf") else f" until {s.stop:g} s"
+            off = "" if s.stop == float("inf") else f" until {s.stop:g} s"
             rows.append(
                 (
                     f"stimulation ({name})",
-                    f"{s.current:g} mA, {s.pulse_width:g} us, {s.frequency:g} Hz from {s.start:g} s{until}",
+                    f"{s.current:g} mA, {s.pulse_width:g} us, {s.frequency:g} Hz from {s.start:g} s{off}",
                 )
             )
     if sc.reference_default_deg is not None:
         d = sc.reference_default_deg
         rows.append(("reference", "the passive rest angle of the controller's model" if d == REST else _deg(d)))
 
-    def until(w) -> str:
+    def until(w: Step | Ramp | MinJerk) -> str:
         return "" if w.stop == float("inf") else f", until {w.stop:g} s"
 
     for s in sc.steps:
@@ -322,8 +322,8 @@ def describe_scenario(sc: Scenario) -> list[tuple[str, str]]:
         rows.append(("reference file", str(sc.reference_file)))
     for p in sc.perturbations:
         rows.append(("external torque", f"{p.torque:g} N m (positive flexes) at {p.start:g} s for {p.duration:g} s"))
-    for i, m in enumerate(sc.mismatch):
-        rows.append((f"mismatch case {i}", ", ".join(f"{k} x {v:g}" for k, v in m.factors.items())))
+    for i, case in enumerate(sc.mismatch):
+        rows.append((f"mismatch case {i}", ", ".join(f"{k} x {v:g}" for k, v in case.factors.items())))
     if sc.kind == "closed-loop":
         rows.append(
             (
