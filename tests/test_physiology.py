@@ -299,6 +299,8 @@ def test_bands_file_is_validated(tmp_path):
     path.write_text(tomli_w.dumps(data))
     with pytest.raises(ParameterError, match=r"bands\.toml.*hq_ratio.*low < high"):
         load_bands(path)
+    with pytest.raises(ParameterError, match=r"bands\.toml.*hq_ratio.*low < high"):
+        load_bands(str(path))  # a path as text, as the docstring's "path" allows (was an AttributeError)
     bands = load_bands()
     assert all(b.source for b in bands.bands.values())
     assert bands.population_of(load_subject("paraplegic1")) == "sci"

@@ -299,6 +299,8 @@ def calibrate_fatigue(subject: Subject, population: str = "able_bodied", start=(
 
     q = subject.quadriceps
     base = subject.fatigue if subject.fatigue is not None else load_subject("healthy").fatigue
+    if base is None:
+        raise ValueError("calibrate_fatigue: the shipped 'healthy' subject has lost its [fatigue] table")
 
     def values(x) -> dict:
         fat = base.model_copy(
@@ -364,6 +366,8 @@ def hold_study(
         out = run_closed_loop(sc, subject, controller=name, duration=duration)
         m = out.metrics
         res = out.result
+        if res.fitness is None:  # the scenario sets fatigue = true: its plant always fatigues
+            raise ValueError(f"scenario '{sc.name}' on '{subject.name}' has no fitness state: no [fatigue] table")
         ttf = m["time_to_failure_s"]
         end = len(res.time) if ttf is None else int(np.searchsorted(res.time, ttf))
         settle = int(np.searchsorted(res.time, 5.0))
@@ -557,7 +561,7 @@ def fatigue_section_data(
     half = {case: 0.5 * float(v[0]) for case, v in rmse.items() if len(v)}
     under = {}
     for case, v in rmse.items():
-        idx = np.flatnonzero(v < half[case]) if len(v) else []
+        idx = np.flatnonzero(v < half[case]) if len(v) else np.zeros(0, dtype=np.intp)
         under[case] = int(idx[0]) + 1 if len(idx) else None
     return {
         "subject": subject.name,

@@ -28,6 +28,7 @@ import math
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
+from pathlib import Path
 from typing import Literal
 
 import numpy as np
@@ -170,16 +171,16 @@ class Bands(BaseModel):
         return self.populations.get(subject.name, "able_bodied")
 
 
-def load_bands(path=None) -> Bands:
+def load_bands(path: str | Path | None = None) -> Bands:
     """The bands file (the shipped one by default), validated; a bad file raises :class:`ParameterError`."""
-    src = path if path is not None else resources.files("fesknee") / "data" / "physiology_bands.toml"
+    src = Path(path) if path is not None else resources.files("fesknee") / "data" / "physiology_bands.toml"
     try:
         data = tomllib.loads(src.read_text())
         return Bands.model_validate(data)
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ParameterError(f"{src}: not valid TOML: {exc}") from None
     except ValidationError as exc:
-        raise ParameterError(validation_message(src, Bands, exc)) from None
+        raise ParameterError(validation_message(str(src), Bands, exc)) from None
 
 
 # ---------------------------------------------------------------- measurement
@@ -233,7 +234,10 @@ def _peak(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
     return float(x[i]), float(y[i])
 
 
-def _twitch(subject: Subject, protocol: Protocol) -> tuple[dict, dict]:
+def _twitch(
+    subject: Subject, protocol: Protocol
+) -> tuple[tuple[dict[str, float], dict[str, tuple[np.ndarray, np.ndarray]]], float]:
+    """((the twitch's values, its curve), its peak force [N])."""
     q = subject.quadriceps
     th = np.radians(protocol.timing_angle_deg)
     r = simulate_clamped(subject, (_max_stim(q, 1.0, protocol), Stim()), 0.6, th, stim_end=0.5e-3, sample=0.5e-3)
@@ -357,6 +361,8 @@ def _fatigue(subject: Subject, protocol: Protocol) -> dict | None:
         sample=0.01,
     )
     starts = np.arange(0.0, math.floor(protocol.fatigue_s) - 1.0 + 1e-9, 1.0)
+    if r.fitness is None:  # with_fatigue(True) on a subject with a [fatigue] table: the plant fatigues
+        raise ValueError(f"subject '{subject.name}': the fatigue protocol ran without a fitness state")
     f = r.force[:, 0]
     peaks = np.array([f[(r.time >= a) & (r.time < a + 1.0)].max() for a in starts])
     ratio = peaks / peaks[: min(5, len(peaks))].max()
@@ -475,10 +481,11 @@ def card_rows(m: Measurement, bands: Bands | None = None, population: str | None
     pop = population or bands.populations.get(m.subject, "able_bodied")
     if pop not in ("able_bodied", "sci"):
         raise ValueError(f"population must be 'able_bodied' or 'sci', got {pop!r}")
-    return [
-        CardRow(key, b.label, _lookup(m, key), b.unit, *getattr(b, pop), b.source, pop)
-        for key, b in bands.bands.items()
-    ]
+    rows = []
+    for key, b in bands.bands.items():
+        low, high = b.able_bodied if pop == "able_bodied" else b.sci
+        rows.append(CardRow(key, b.label, _lookup(m, key), b.unit, low, high, b.source, pop))
+    return rows
 
 
 def format_rows(rows: list[CardRow]) -> str:
