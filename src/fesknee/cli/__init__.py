@@ -9,6 +9,7 @@ during the work (a full disk) ends with exit code 1 and its reason.
 from __future__ import annotations
 
 import sys
+from typing import Literal, overload
 
 import typer
 
@@ -56,7 +57,15 @@ def controllers_help(text: str) -> str:
     return f"{text}: {', '.join(controller_names())}"
 
 
-def angle_or_rest(value: str | None, option: str) -> float | str | None:
+@overload
+def angle_or_rest(value: str, option: str) -> float | Literal["rest"]: ...
+@overload
+def angle_or_rest(value: None, option: str) -> None: ...
+@overload
+def angle_or_rest(value: str | None, option: str) -> float | Literal["rest"] | None: ...
+
+
+def angle_or_rest(value: str | None, option: str) -> float | Literal["rest"] | None:
     """A command-line angle: a number [deg], or ``rest`` (the subject's passive rest angle)."""
     if value is None or value.strip().lower() == "rest":
         return None if value is None else "rest"

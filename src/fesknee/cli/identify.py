@@ -356,7 +356,8 @@ def synth_pendulum_cmd(
     missing = [option[p] for p in st.params if given[p] is None]
     if missing:
         raise UserError(f"--passive {passive} needs {' and '.join(missing)}")
-    params = tuple(given[p] for p in st.params)
+    chosen = [given[p] for p in st.params]
+    params = tuple(x for x in chosen if x is not None)  # every one given (checked above)
     trial = synth_pendulum(
         s, theta0, noise_mm, rate, duration, seed, gaps, gap_frames, passive, params, thigh_inclination, labels=labels
     )

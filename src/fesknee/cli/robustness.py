@@ -60,7 +60,14 @@ def robustness(
     )
 
     from ..files import check_output_dir
-    from ..studies.robustness import SchedulerSecurityWarning, SweepFailed, SweepSpec, check_backend, run_sweep
+    from ..studies.robustness import (
+        SchedulerSecurityWarning,
+        SweepFailed,
+        SweepSpec,
+        check_backend,
+        distribution_name,
+        run_sweep,
+    )
 
     security = {"ca_file": tls_ca_file, "cert": tls_cert, "key": tls_key}
     with warnings.catch_warnings(record=True) as caught:
@@ -75,7 +82,7 @@ def robustness(
         n=n,
         spread=spread,
         params=names,
-        distribution=distribution,
+        distribution=distribution_name(distribution),
         seed=seed,
         subject=subject,
         safety="envelope" if raw else "supervised",

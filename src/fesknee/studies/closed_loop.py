@@ -79,7 +79,7 @@ def scenario_inputs(
         raise ValueError(f"scenario '{scenario.name}' uses the rest angle: give the subject (model=)")
     rest = rest_angle_deg(model) if scenario.reference_default_deg == REST else None
 
-    def start(p: Subject) -> float:
+    def start(p: Subject | None) -> float:  # None: th0 is a number (needs_model above)
         return math.radians(rest_angle_deg(p) if th0 == REST else float(th0))
 
     return {

@@ -207,7 +207,7 @@ def simulate_to_folder(
     subject: str | Path = "healthy",
     controller: str | None = None,
     model_subject: str | Path | None = None,
-    theta0_deg: float | None = None,
+    theta0_deg: float | str | None = None,
     duration: float | None = None,
     seed: int = 0,
     noise_deg: float = 0.0,

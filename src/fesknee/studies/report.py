@@ -961,13 +961,14 @@ def study_sweeps(subject_arg: str, n: int, folder: Path) -> Section | None:
     from .robustness import FAILURE_CAUSES, SweepSpec, run_sweep
 
     names = _available(*SWEEP_CONTROLLERS)
-    chain = {"safety": SAFETY} if "safety" in {f.name for f in dataclasses.fields(SweepSpec)} else {}
     figs, measured, rows, used = [], {}, [], set()
     for name in names:
-        spec = SweepSpec(controller=name, scenario="mpc-steps", n=n, spread=0.25, seed=0, subject=subject_arg, **chain)
+        spec = SweepSpec(
+            controller=name, scenario="mpc-steps", n=n, spread=0.25, seed=0, subject=subject_arg, safety=SAFETY
+        )
         res = run_sweep(spec, folder / name, workers=1)
         table, summary = res.table, res.summary
-        used.add(summary.get("safety", chain.get("safety", default_safety())))
+        used.add(summary.get("safety", SAFETY))
         by_cause = summary["failures"]["by_cause"]
         measured[name] = {
             k: summary[k]
@@ -1023,7 +1024,7 @@ def study_sweeps(subject_arg: str, n: int, folder: Path) -> Section | None:
         "valid plants leaves out the drawn parameter sets the subject schema refuses (no rigid shank). Each sweep's "
         f"runs.parquet and summary.json are in sweeps/CONTROLLER/. Reproduce one: fesknee robustness --controller "
         f"NAME --scenario mpc-steps --n {n} --spread 0.25 --seed 0 --subject {subject_arg}"
-        + (" --raw" if chain and safety == "envelope" else "")
+        + (" --raw" if safety == "envelope" else "")
         + " --out DIR.",
         safety=safety,
         tables=[results, causes],
@@ -1621,9 +1622,11 @@ def build_report(
             future = pool.submit(_timed_fatigue)
         try:
             chapter = [(k, label, muscle) for k, label, muscle in CHAPTER_STUDIES if k in selected]
-            steps: list[tuple[str, Callable[[], list[Section]]]] = [
-                (label, lambda k=k: _chapter_study(k)(subject)) for k, label, _ in chapter
-            ]
+
+            def chapter_step(k: str) -> Callable[[], list[Section]]:
+                return lambda: _chapter_study(k)(subject)
+
+            steps: list[tuple[str, Callable[[], list[Section]]]] = [(label, chapter_step(k)) for k, label, _ in chapter]
             if "sweeps" in selected:
                 steps.append(
                     (

@@ -51,16 +51,19 @@ import os
 import socket
 import time
 from collections.abc import Callable, Iterable
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
 from ..files import check_output_dir, open_output_dir, read_input_file, strict_json, write_output_dir
 from ..model.params import ALIASES, ParameterError, Subject, _resolve, load_subject, subject_path
 from .scenarios import Scenario, load_scenario, scenario_path
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 __all__ = [
     "SweepSpec",
@@ -253,6 +256,15 @@ def code_digest() -> str:
 
 def _sha256(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def distribution_name(value: str) -> Literal["uniform", "normal"]:
+    """``value`` (a command line's text) as :attr:`SweepSpec.distribution`; a ValueError naming the option."""
+    if value == "uniform":
+        return "uniform"
+    if value == "normal":
+        return "normal"
+    raise ValueError(f"--distribution must be 'uniform' or 'normal', got '{value}'")
 
 
 def _factor_bounds(spread: float, distribution: str) -> tuple[float, float]:
@@ -538,7 +550,7 @@ def _existing(out: Path, fp: dict) -> dict[int, dict]:
 class SweepResult:
     """A finished sweep: the table (one row per run, sorted by run), its summary and the files written."""
 
-    table: object  # pandas.DataFrame
+    table: pd.DataFrame
     summary: dict
     files: list[Path] = field(default_factory=list)
     computed: int = 0
@@ -819,7 +831,7 @@ def _is_loopback(host: str) -> bool:
         addrs = {a[4][0] for a in socket.getaddrinfo(host, None)}
     except OSError:
         return False
-    return bool(addrs) and all(ipaddress.ip_address(a.split("%")[0]).is_loopback for a in addrs)
+    return bool(addrs) and all(ipaddress.ip_address(str(a).split("%")[0]).is_loopback for a in addrs)
 
 
 def check_backend(workers: int | None, scheduler: str | None, security: dict | None = None) -> None:
@@ -908,7 +920,8 @@ def _run_local(
         return {"kind": "local", "workers": 1, "batch": batch, "batches": len(chunks)}
     d = asdict(spec)
     pool = ProcessPoolExecutor(max_workers=workers)
-    pending, queue = set(), list(chunks)
+    pending: set[Future[list[dict]]] = set()
+    queue = list(chunks)
     try:
         while queue or pending:
             while queue and len(pending) < 2 * workers:

@@ -60,7 +60,7 @@ def _hooks(faults, noise_deg, quantization_deg, duration):
     for f in faults:
         if f.start > duration + 1e-9:
             raise ValueError(f"fault '{f.spec}' starts after the end of the run ({duration:g} s)")
-    sensor = NoisySensor(math.radians(noise_deg), math.radians(quantization_deg))
+    sensor: NoisySensor | FaultySensor = NoisySensor(math.radians(noise_deg), math.radians(quantization_deg))
     if any(f.kind.startswith("sensor-") for f in faults):
         sensor = FaultySensor(faults, sensor)
     link = DeviceLink(faults) if any(f.kind == "device-disconnect" for f in faults) else None
