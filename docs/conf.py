@@ -26,7 +26,12 @@ autodoc_typehints = "none"  # numpydoc writes the types from the docstrings
 numpydoc_show_class_members = False
 numpydoc_validation_checks = {"GL08"}  # every public object has a docstring
 # numpydoc cannot find the definition line of a package whose __init__ has no def or class (StopIteration)
-numpydoc_validation_exclude = {r"^fesknee(\.(control|identification|lab|model|safety|simulation|studies))?$"}
+numpydoc_validation_exclude = {
+    r"^fesknee(\.(control|identification|lab|model|safety|simulation|studies))?$",
+    # documented by a string under the assignment, which autodoc shows and numpydoc's check cannot see
+    r"\.(DAQP_SETTINGS|OSQP_SETTINGS)$",
+    r"\.StudyOutput\.run$",
+}
 
 myst_enable_extensions = ["dollarmath", "colon_fence"]
 myst_heading_anchors = 3

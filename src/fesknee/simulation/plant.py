@@ -70,7 +70,7 @@ _EPS = 1e-12
 ZERO, PREVIOUS, NEW = 0, 1, 2
 """Where a step's recruitment comes from: none, the channel's last pulse, the new command."""
 
-Timing: TypeAlias = tuple[float, float, float, float, float]
+Timing: TypeAlias = "tuple[float, float, float, float, float]"  # a string: autodoc documents the alias
 """One muscle's chemical-input timing constants (:func:`muscle_timing`)."""
 
 
@@ -404,6 +404,7 @@ class PlantBatch:
     subjects : the N subjects
     p : (N, N_PARAMS) parameter vectors
     timing : per plant, the two channels' pulse-train timing (see :func:`step_schedule`)
+    fatigues : (N,) True where the plant simulates its fitness state; None when no plant does
     """
 
     subjects: tuple[Subject, ...]
@@ -411,7 +412,6 @@ class PlantBatch:
     timing: tuple[tuple[Timing, ...], ...]
     _groups: tuple[tuple[tuple[Muscle, Muscle], np.ndarray], ...] = field(default=(), repr=False)
     fatigues: np.ndarray | None = None
-    """(N,) True where the plant simulates its fitness state; None when no plant does"""
 
     @classmethod
     def of(cls, subjects: Iterable[Subject]) -> PlantBatch:
