@@ -67,8 +67,9 @@ def _rehastim2_class():
             super().__init__(port, show_log=False)
 
         def send_generic_packet(self, cmd, packet):
+            began = time.monotonic()  # the device may read the frame before the write returns: keep its start
             out = super().send_generic_packet(cmd, packet)
-            self.writes.append((cmd, time.monotonic()))  # the frame has left the PC (the port's write returned)
+            self.writes.append((cmd, began))
             return out
 
         def _read_packet(self):
@@ -99,7 +100,8 @@ class RehaStim2Device:
     ----------
     sent : every command acknowledged by the device, as (t, command), stops included
     written : the last frames written to the port, as (command name, monotonic clock time [s] when
-        the write returned): what the PC did, to tell it from the port's delivery
+        the write began; the device can receive a frame before its write returns): what the PC did, to
+        tell it from the port's delivery
     tripped_at : run time [s] of the emergency stop, or ``None``
     """
 
