@@ -2,7 +2,7 @@
 
 Run::
 
-    /work/venv/bin/python benchmarks/bench_simulation.py [--repeats 7] [--reference-repeats 3] [--no-write]
+    python benchmarks/bench_simulation.py [--repeats 7] [--reference-repeats 3] [--no-write]
 
 Both integrators of :func:`fesknee.simulation.open_loop.simulate_open_loop` run the same case in the same
 process: the healthy subject from rest at 90 deg, the quadriceps stimulated for the whole 10 s at
@@ -35,7 +35,7 @@ from fesknee.model.stimulation import Stim
 from fesknee.simulation.open_loop import constant, simulate_open_loop
 
 START, END = "<!-- bench_simulation:start -->", "<!-- bench_simulation:end -->"
-COMMAND = "/work/venv/bin/python benchmarks/bench_simulation.py"
+COMMAND = "python benchmarks/bench_simulation.py"
 DURATION = 10.0
 STIM = Stim(current=35.0, pulse_width=300.0, frequency=40.0)
 BENCHMARKS_MD = Path(__file__).resolve().parent.parent / "BENCHMARKS.md"

@@ -16,6 +16,7 @@ Sections written between markers in ``BENCHMARKS.md`` (other sections kept):
 - ``bench_fatigue`` (``benchmarks/bench_fatigue.py``, ``--only fatigue``): the 30-minute ``session``
   (fatigue simulated, paraplegic1) per controller: wall and CPU time, simulated s per wall s.
 
+Every timed process runs with single-threaded BLAS (``threadpoolctl`` and ``OPENBLAS_NUM_THREADS=1``).
 Every figure is from this run on this machine; the machine is shared, so the
 ratios (measured side by side) are the figures to compare, not lone times.
 """
@@ -30,6 +31,9 @@ import platform
 import sys
 import time
 from pathlib import Path
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # single-threaded BLAS for everything timed (and below)
+os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import casadi as ca
 import numpy as np
@@ -508,7 +512,9 @@ def main(argv=None):
     stamp = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     import bench_fatigue
     import bench_scale
+    from threadpoolctl import threadpool_limits
 
+    threadpool_limits(1)  # single-threaded BLAS in this process (child processes get OPENBLAS_NUM_THREADS=1)
     old = bench_scale.previous_path(n=12 if args.quick else 48) if {"loop", "sweeps"} & set(todo) else None
     for name, fn, section in [
         ("controllers", bench_controllers, "realtime-controllers"),
