@@ -26,13 +26,13 @@ import time
 from datetime import UTC, datetime
 from pathlib import Path
 
+import sections
 from threadpoolctl import threadpool_limits
 
 from fesknee.model.params import load_subject
 from fesknee.studies.closed_loop import run_closed_loop
 from fesknee.studies.scenarios import load_scenario
 
-START, END = "<!-- bench_fatigue:start -->", "<!-- bench_fatigue:end -->"
 COMMAND = "python benchmarks/bench_fatigue.py"
 CONTROLLERS = ("pid", "pp", "hosm", "mpc", "ilc", "fatigue-mpc")
 BENCHMARKS_MD = Path(__file__).resolve().parent.parent / "BENCHMARKS.md"
@@ -109,14 +109,8 @@ def bench(quick: bool = False, subject: str = "paraplegic1", controllers=CONTROL
 
 
 def write_section(text: str, path: Path = BENCHMARKS_MD) -> None:
-    """Replace what is between the markers (or append the marked section); keep everything else."""
-    block = f"{START}\n{text}\n{END}"
-    old = path.read_text() if path.exists() else "# fesknee benchmarks\n"
-    if START in old and END in old and old.index(START) < old.index(END):
-        new = old[: old.index(START)] + block + old[old.index(END) + len(END) :]
-    else:
-        new = old.rstrip("\n") + "\n\n" + block + "\n"
-    path.write_text(new)
+    """This benchmark's section of ``path`` (:func:`sections.write_section`)."""
+    sections.write_section("bench_fatigue", text, path)
 
 
 def main(argv=None) -> int:
@@ -139,7 +133,7 @@ def main(argv=None) -> int:
     print(text)
     if not args.no_write:
         write_section(text)
-        print(f"\nwritten to {BENCHMARKS_MD} between {START} and {END}", file=sys.stderr)
+        print(f"\nwritten to {BENCHMARKS_MD}, section bench_fatigue", file=sys.stderr)
     return 0
 
 

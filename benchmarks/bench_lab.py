@@ -42,6 +42,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
+import sections
 
 ROOT = Path(__file__).resolve().parent.parent
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -52,7 +53,6 @@ from fesknee.lab.recording import read_recording  # noqa: E402
 from fesknee.lab.sched import fifo_available  # noqa: E402
 from fesknee.safety.supervisor import SupervisorConfig  # noqa: E402
 
-START, END = "<!-- lab:start -->", "<!-- lab:end -->"
 FESKNEE = [sys.executable, "-c", "from fesknee.cli import main; main()"]
 FIGURE = ROOT / "docs" / "lab-stream-loss.png"
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
@@ -517,14 +517,8 @@ def section(lat, live, loss, hangs, seconds, echoes) -> str:
 
 
 def write_section(text: str, path: Path) -> None:
-    """Replace what is between the markers (or append the marked section); keep everything else."""
-    block = f"{START}\n{text}\n{END}"
-    old = path.read_text()
-    if START in old and END in old and old.index(START) < old.index(END):
-        new = old[: old.index(START)] + block + old[old.index(END) + len(END) :]
-    else:
-        new = old.rstrip("\n") + "\n\n" + block + "\n"
-    path.write_text(new)
+    """This benchmark's section of ``path`` (:func:`sections.write_section`)."""
+    sections.write_section("lab", text, path)
 
 
 def main(argv=None) -> int:

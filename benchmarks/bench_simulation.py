@@ -29,12 +29,12 @@ from pathlib import Path
 
 import casadi
 import numpy as np
+import sections
 
 from fesknee.model.params import load_subject
 from fesknee.model.stimulation import Stim
 from fesknee.simulation.open_loop import constant, simulate_open_loop
 
-START, END = "<!-- bench_simulation:start -->", "<!-- bench_simulation:end -->"
 COMMAND = "python benchmarks/bench_simulation.py"
 DURATION = 10.0
 STIM = Stim(current=35.0, pulse_width=300.0, frequency=40.0)
@@ -102,14 +102,8 @@ def section(rk4_times, ref_times, max_dtheta, max_dforce) -> str:
 
 
 def write_section(text: str, path: Path = BENCHMARKS_MD) -> None:
-    """Replace what is between the markers (or append the marked section); keep everything else."""
-    block = f"{START}\n{text}\n{END}"
-    old = path.read_text() if path.exists() else "# fesknee benchmarks\n"
-    if START in old and END in old and old.index(START) < old.index(END):
-        new = old[: old.index(START)] + block + old[old.index(END) + len(END) :]
-    else:
-        new = old.rstrip("\n") + "\n\n" + block + "\n"
-    path.write_text(new)
+    """This benchmark's section of ``path`` (:func:`sections.write_section`)."""
+    sections.write_section("bench_simulation", text, path)
 
 
 def main(argv=None) -> int:
@@ -128,7 +122,7 @@ def main(argv=None) -> int:
     print(text)
     if not args.no_write:
         write_section(text)
-        print(f"\nwritten to {BENCHMARKS_MD} between {START} and {END}", file=sys.stderr)
+        print(f"\nwritten to {BENCHMARKS_MD}, section bench_simulation", file=sys.stderr)
     return 0
 
 

@@ -41,6 +41,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
+import sections  # noqa: E402
+
 from fesknee.control.actuation import Actuation, alpha_to_stim  # noqa: E402
 from fesknee.control.base import Observation  # noqa: E402
 from fesknee.control.nmpc import NMPCWeights, discrete_model  # noqa: E402
@@ -79,16 +81,8 @@ def fast_reference(sc):
 
 
 def write_section(name: str, body: str, path: Path = OUT) -> None:
-    """Replace the text between ``<!-- name:start -->`` and ``<!-- name:end -->`` (append if absent)."""
-    start, end = f"<!-- {name}:start -->", f"<!-- {name}:end -->"
-    text = path.read_text() if path.exists() else "# fesknee benchmarks\n"
-    block = f"{start}\n{body.rstrip()}\n{end}"
-    if start in text and end in text:
-        a, b = text.index(start), text.index(end) + len(end)
-        text = text[:a] + block + text[b:]
-    else:
-        text = text.rstrip() + "\n\n" + block + "\n"
-    path.write_text(text)
+    """The section ``name`` of ``BENCHMARKS.md`` (:func:`sections.write_section`)."""
+    sections.write_section(name, body, path)
 
 
 def stats_ms(v) -> dict:
