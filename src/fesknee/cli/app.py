@@ -1,18 +1,133 @@
 """The ``fesknee`` application object and what every command shares: the error rule (exit code 2 with a
-one-line reason), the controllers' help, the angle-or-rest option and the ``--raw`` help.
+one-line reason), help that shows what it was written with, the controllers' help, the angle-or-rest
+option and the ``--raw`` help.
 
-Command modules import from here; :mod:`fesknee.cli` imports the command modules (no cycle).
+Command modules import from here; :mod:`fesknee.cli` imports the command modules (no cycle). Nothing
+here imports the numerical stack: ``fesknee --help`` and a refused option cost the start-up alone.
 """
 
 from __future__ import annotations
 
-from typing import Literal, overload
+import inspect
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from typing import Any, Literal, overload
 
+import click
 import typer
+from rich.markup import escape
+from typer.core import TyperArgument, TyperCommand, TyperGroup
 
-from ..model.params import ParameterError
 
-app = typer.Typer(
+def _controller_names() -> str:
+    from ..control.registry import controller_names
+
+    return ", ".join(controller_names())
+
+
+_SHOWN_LATER: dict[str, Callable[[], str]] = {"{controllers}": _controller_names}
+"""Placeholders of help texts and what fills them when the help is shown (see :func:`shown_later`)."""
+
+
+def shown_later(name: str, fill: Callable[[], str]) -> str:
+    """A placeholder for part of a help text, filled by ``fill()`` when the help is shown.
+
+    What a help text lists from the library (the controllers, the exit codes) is read when a user asks
+    for it, so that defining the options imports nothing of the numerical stack."""
+    key = "{" + name + "}"
+    _SHOWN_LATER[key] = fill
+    return key
+
+
+def _as_text(value: str | None, summary: bool = False) -> str | None:
+    """A help text as the screen should show it: its placeholders filled (unless ``summary``: the first
+    paragraph alone), single line breaks joined, brackets escaped from rich markup."""
+    if not value:
+        return value
+    paragraphs = [" ".join(p.split()) for p in inspect.cleandoc(value).split("\n\n")]
+    if summary:
+        paragraphs = paragraphs[:1]
+    value = "\n\n".join(paragraphs)
+    if not summary:
+        for key, fill in _SHOWN_LATER.items():
+            if key in value:
+                value = value.replace(key, fill())
+    return escape(value)
+
+
+@contextmanager
+def _as_written(command: click.Command, ctx: click.Context, summaries: list[click.Command]) -> Iterator[None]:
+    """Help texts shown as written while ``command``'s help renders (:func:`_as_text`): a unit in
+    brackets (``[s]``, ``[deg]``) is text, not rich markup (``[s]`` would strike the rest of the line
+    through); a flag has no type; an argument is named in capitals as on the usage line; the
+    ``summaries`` (a group's commands) show their first paragraph."""
+    saved: list[tuple[Any, str, Any]] = []
+
+    def put(obj: Any, attr: str, value: Any) -> None:
+        saved.append((obj, attr, getattr(obj, attr)))
+        setattr(obj, attr, value)
+
+    try:
+        for attr in ("help", "short_help", "epilog"):
+            put(command, attr, _as_text(getattr(command, attr)))
+        for cmd in summaries:
+            put(cmd, "help", _as_text(cmd.help, summary=True))
+            put(cmd, "short_help", _as_text(cmd.short_help, summary=True))
+        for param in command.get_params(ctx):
+            put(param, "help", _as_text(getattr(param, "help", None)))
+            if getattr(param, "is_flag", False):  # typer's options are not click.Option subclasses
+                put(param, "metavar", "")
+            if isinstance(param, TyperArgument) and param.metavar is None:
+                put(param, "metavar", (param.name or "").upper())
+        yield
+    finally:
+        for obj, attr, value in reversed(saved):
+            setattr(obj, attr, value)
+
+
+def usage_name(param: click.Parameter) -> str:
+    """An argument on the usage line: ``NAME`` when required, ``[NAME]`` when not, ``...`` when repeated."""
+    name = (param.metavar or param.name or "").upper()
+    name = name if param.required else f"[{name}]"
+    return name + ("..." if param.nargs != 1 else "")
+
+
+class Command(TyperCommand):
+    """A ``fesknee`` command: help as written (:func:`_as_written`), arguments named in capitals."""
+
+    def format_help(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+        """Render the help with units, flags without a type."""
+        with _as_written(self, ctx, []):
+            super().format_help(ctx, formatter)
+
+    def collect_usage_pieces(self, ctx: click.Context) -> list[str]:
+        """``[OPTIONS] RUN``: the options, then each argument (:func:`usage_name`)."""
+        pieces = [self.options_metavar] if self.options_metavar else []
+        return pieces + [usage_name(p) for p in self.get_params(ctx) if isinstance(p, TyperArgument)]
+
+
+class Group(TyperGroup):
+    """A ``fesknee`` command group: its help and its commands' summaries as written."""
+
+    def format_help(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+        """Render the help with the commands' summaries as written."""
+        with _as_written(self, ctx, list(self.commands.values())):
+            super().format_help(ctx, formatter)
+
+
+class Typer(typer.Typer):
+    """``typer.Typer`` whose groups and commands are :class:`Group` and :class:`Command`."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        kwargs.setdefault("cls", Group)
+        super().__init__(**kwargs)
+
+    def command(self, *args: Any, **kwargs: Any) -> Any:  # noqa: D102 (typer's)
+        kwargs.setdefault("cls", Command)
+        return super().command(*args, **kwargs)
+
+
+app = Typer(
     add_completion=False,
     no_args_is_help=True,
     pretty_exceptions_enable=False,
@@ -38,7 +153,7 @@ def guarded(fn):
     def wrapper(*args, **kwargs):
         try:
             return fn(*args, **kwargs)
-        except (ParameterError, UserError, ValueError, FileNotFoundError) as exc:
+        except (UserError, ValueError, FileNotFoundError) as exc:  # ParameterError is a ValueError
             fail(str(exc).replace("\n", "; "))
         except OSError as exc:  # not the user's input: the system failed under the work
             typer.echo(f"fesknee: error: {exc}".replace("\n", "; "), err=True)
@@ -48,10 +163,9 @@ def guarded(fn):
 
 
 def controllers_help(text: str) -> str:
-    """``text`` followed by every registered controller's name (the shipped ones and users' plugins)."""
-    from ..control.registry import controller_names
-
-    return f"{text}: {', '.join(controller_names())}"
+    """``text`` followed by every registered controller's name (the shipped ones and users' plugins),
+    filled in when the help is shown."""
+    return f"{text}: {{controllers}}"
 
 
 @overload

@@ -9,8 +9,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from ..model.params import PARAM_NAMES, list_subjects, load_subject
-from ..studies.scenarios import list_scenarios, load_scenario
+from ..files import check_output_dir
 from .app import RAW_HELP, angle_or_rest, app, controllers_help, guarded
 
 console = Console()
@@ -25,6 +24,8 @@ def subjects(
     ),
 ) -> None:
     """List the shipped subjects, or show one with units and sources (--toml: a loadable copy)."""
+    from ..model.params import PARAM_NAMES, list_subjects, load_subject
+
     if name is None:
         if toml:
             raise ValueError("--toml needs a subject: fesknee subjects NAME --toml > me.toml")
@@ -58,7 +59,7 @@ def scenarios(
 ) -> None:
     """List the scenarios, or show one: its kind, start, reference, controller (--toml: the file)."""
     from ..studies.outputs import describe_scenario
-    from ..studies.scenarios import scenario_path
+    from ..studies.scenarios import list_scenarios, load_scenario, scenario_path
 
     if name is None:
         if toml:
@@ -131,6 +132,7 @@ def simulate(
     raw: bool = typer.Option(False, "--raw", help=RAW_HELP),
 ) -> None:
     """Simulate a scenario; write trajectory.csv, metrics.json and figure.png into OUT."""
+    check_output_dir(out)  # before the numerical stack is imported
     from ..studies.outputs import simulate_to_folder, summary_line
 
     done = simulate_to_folder(
@@ -164,6 +166,7 @@ def compare(
 ) -> None:
     """Run several controllers on one scenario: figure.png (all signals), overlay figures and tidy metrics
     tables (CSV, Markdown)."""
+    check_output_dir(out)
     from ..studies.compare import compare_controllers
 
     files = compare_controllers(
@@ -179,6 +182,8 @@ def reproduce(
     subject: str = typer.Option("healthy", "--subject", help="subject: a shipped name or a TOML file path"),
 ) -> None:
     """Run the chapter's studies and write the report into OUT."""
+    check_output_dir(out)
+    from ..model.params import load_subject
     from ..studies.report.build import build_report
 
     index = build_report(out, load_subject(subject), subject_arg=subject)

@@ -8,9 +8,9 @@ from pathlib import Path
 
 import typer
 
-from .app import app, guarded
+from .app import Typer, app, guarded
 
-emulate_app = typer.Typer(
+emulate_app = Typer(
     help="Emulated hardware: a RehaStim2 or a RehaStim P24 on a pseudo-terminal, a knee on LSL.", no_args_is_help=True
 )
 app.add_typer(emulate_app, name="emulate")

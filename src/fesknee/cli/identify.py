@@ -17,11 +17,11 @@ from pathlib import Path
 
 import typer
 
-from .app import UserError, app, guarded
+from .app import Typer, UserError, app, guarded
 from .commands import json_ready
 
-identify_app = typer.Typer(no_args_is_help=True, help="Identify subject parameters from experiments (Section 2.3).")
-synth_app = typer.Typer(no_args_is_help=True, help="Write synthetic experiments (for tests and demonstrations).")
+identify_app = Typer(no_args_is_help=True, help="Identify subject parameters from experiments (Section 2.3).")
+synth_app = Typer(no_args_is_help=True, help="Write synthetic experiments (for tests and demonstrations).")
 app.add_typer(identify_app, name="identify")
 app.add_typer(synth_app, name="synth")
 

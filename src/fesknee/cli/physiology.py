@@ -19,6 +19,10 @@ def physiology(
     ),
 ) -> None:
     """Measure the subject's muscles at a simulated dynamometer and compare with the literature."""
+    if out is not None:
+        from ..files import check_output_dir
+
+        check_output_dir(out)  # before the numerical stack is imported
     from rich.console import Console
     from rich.table import Table
 

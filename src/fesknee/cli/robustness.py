@@ -60,6 +60,8 @@ def robustness(
     )
 
     from ..files import check_output_dir
+
+    check_output_dir(out)  # before the numerical stack is imported
     from ..studies.robustness.backends import check_backend
     from ..studies.robustness.spec import SchedulerSecurityWarning, SweepFailed, SweepSpec, distribution_name
     from ..studies.robustness.sweep import run_sweep

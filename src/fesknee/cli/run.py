@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from .app import UserError, angle_or_rest, app, controllers_help, guarded
+from .app import UserError, angle_or_rest, app, controllers_help, guarded, shown_later
 
 
 def _exit_table() -> str:
@@ -22,7 +22,7 @@ def _doc() -> str:
         "udp:PORT, replay:FILE, see docs/lab.md), calibrated by --calibration (from fesknee calibrate). "
         "The supervisor, the envelope and a dead-man stand between the controller and the stimulator. "
         "Ctrl-C, SIGTERM or the stop file end stimulation within one period; every exit leaves "
-        "stimulation stopped.\n\nExit status:\n\n" + _exit_table()
+        "stimulation stopped.\n\nExit status:\n\n" + shown_later("exit_codes", _exit_table)
     )
 
 
