@@ -13,10 +13,12 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import Any, Literal, overload
 
-import click
 import typer
 from rich.markup import escape
 from typer.core import TyperArgument, TyperCommand, TyperGroup
+
+# click's Context, Command and Parameter are typed Any here: typer >= 0.29 renders with its own copy of
+# click (typer._click), older typer with click itself, and the help below works with either.
 
 
 def _controller_names() -> str:
@@ -56,7 +58,7 @@ def _as_text(value: str | None, summary: bool = False) -> str | None:
 
 
 @contextmanager
-def _as_written(command: click.Command, ctx: click.Context, summaries: list[click.Command]) -> Iterator[None]:
+def _as_written(command: Any, ctx: Any, summaries: list[Any]) -> Iterator[None]:
     """Help texts shown as written while ``command``'s help renders (:func:`_as_text`): a unit in
     brackets (``[s]``, ``[deg]``) is text, not rich markup (``[s]`` would strike the rest of the line
     through); a flag has no type; an argument is named in capitals as on the usage line; the
@@ -85,7 +87,7 @@ def _as_written(command: click.Command, ctx: click.Context, summaries: list[clic
             setattr(obj, attr, value)
 
 
-def usage_name(param: click.Parameter) -> str:
+def usage_name(param: Any) -> str:
     """An argument on the usage line: ``NAME`` when required, ``[NAME]`` when not, ``...`` when repeated."""
     name = (param.metavar or param.name or "").upper()
     name = name if param.required else f"[{name}]"
@@ -95,12 +97,12 @@ def usage_name(param: click.Parameter) -> str:
 class Command(TyperCommand):
     """A ``fesknee`` command: help as written (:func:`_as_written`), arguments named in capitals."""
 
-    def format_help(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+    def format_help(self, ctx: Any, formatter: Any) -> None:
         """Render the help with units, flags without a type."""
         with _as_written(self, ctx, []):
             super().format_help(ctx, formatter)
 
-    def collect_usage_pieces(self, ctx: click.Context) -> list[str]:
+    def collect_usage_pieces(self, ctx: Any) -> list[str]:
         """``[OPTIONS] RUN``: the options, then each argument (:func:`usage_name`)."""
         pieces = [self.options_metavar] if self.options_metavar else []
         return pieces + [usage_name(p) for p in self.get_params(ctx) if isinstance(p, TyperArgument)]
@@ -109,7 +111,7 @@ class Command(TyperCommand):
 class Group(TyperGroup):
     """A ``fesknee`` command group: its help and its commands' summaries as written."""
 
-    def format_help(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+    def format_help(self, ctx: Any, formatter: Any) -> None:
         """Render the help with the commands' summaries as written."""
         with _as_written(self, ctx, list(self.commands.values())):
             super().format_help(ctx, formatter)
