@@ -50,9 +50,9 @@ def test_completed_run_leaves_stimulation_off_and_inside_the_envelope():
     dev = VirtualDevice(S)
     rep = run_realtime(supervised(), dev, lambda t: 0.8, duration=0.5, handle_signals=False, priority=PRIORITY)
     assert rep.stop_reason == "completed"
-    assert dev.commands[-1][1] == (OFF, OFF)
-    assert any(c[0].on for _, c in dev.commands)  # it did stimulate
-    assert all(ENV.contains(c) for _, c in dev.commands)
+    assert dev.delivered[-1][1] == (OFF, OFF)
+    assert any(c[0].on for _, c in dev.delivered)  # it did stimulate
+    assert all(ENV.contains(c) for _, c in dev.delivered)
     assert rep.periods + rep.deadline_misses >= 45 and len(rep.jitter_ms) == rep.periods
 
 
@@ -80,7 +80,7 @@ def test_stop_file_stops_within_one_period(tmp_path):
         priority=PRIORITY,
         observers=[lambda row: started.set()],
     )
-    assert rep.stop_reason == "stop_file" and dev.commands[-1][1] == (OFF, OFF)
+    assert rep.stop_reason == "stop_file" and dev.delivered[-1][1] == (OFF, OFF)
     if PRIORITY is not None:
         assert rep.stopped_at - created["at"] <= STOP_BOUND
 
@@ -106,7 +106,7 @@ def test_device_error_ends_the_run_and_stops():
     rep = run_realtime(supervised(), dev, lambda t: 0.8, duration=2.0, handle_signals=False, priority=PRIORITY)
     assert rep.stop_reason.startswith("device_error")
     failed = [t for t, e in rep.events if e == "device:disconnect"]
-    sent = [t for t, _ in dev.commands[:-1]]  # the last one is the stop
+    sent = [t for t, _ in dev.delivered[:-1]]  # the last one is the stop
     # the run ended in the first period whose command failed (t >= 0.2: later after a deadline miss), at once
     assert len(failed) == 1 and failed[0] >= 0.2 > max(sent)
     assert dev.stops == 1
@@ -116,7 +116,7 @@ def test_an_exception_in_the_loop_still_stops():
     dev = Broken(S, error=OSError("port gone"))
     with pytest.raises(OSError):
         run_realtime(supervised(), dev, lambda t: 0.8, duration=2.0, handle_signals=False)
-    assert dev.stops == 1 and dev.commands[-1][1] == (OFF, OFF)
+    assert dev.stops == 1 and dev.delivered[-1][1] == (OFF, OFF)
 
 
 @pytest.mark.parametrize("bad", [{"duration": 0.0}, {"duration": math.nan}, {"period": -1.0}])
@@ -153,7 +153,7 @@ def test_signal_in_process_stops_within_one_period(sig):
     rep = run_realtime(
         supervised(), dev, lambda t: 0.8, duration=5.0, priority=PRIORITY, observers=[lambda row: started.set()]
     )
-    assert rep.stop_reason == f"signal:{sig.name}" and dev.commands[-1][1] == (OFF, OFF)
+    assert rep.stop_reason == f"signal:{sig.name}" and dev.delivered[-1][1] == (OFF, OFF)
     if PRIORITY is not None:
         assert rep.stopped_at - sent["at"] <= STOP_BOUND
     assert signal.getsignal(sig) is not None  # the previous handler is back

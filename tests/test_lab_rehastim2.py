@@ -160,7 +160,7 @@ def test_disconnect_is_detected_and_reported(emu):
 
     def pull():  # once the loop runs (its first command acknowledged), not at a fixed time after open()
         end = time.monotonic() + 20.0
-        while not dev.sent and time.monotonic() < end:
+        while not dev.delivered and time.monotonic() < end:
             time.sleep(0.01)
         time.sleep(0.2)
         pulled["at"] = time.monotonic()

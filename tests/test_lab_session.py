@@ -159,7 +159,7 @@ def test_deadman_stops_the_virtual_device_within_one_period_of_its_deadline():
     ctrl = Hanging(0.5)
     rep = run_realtime(Supervisor(ctrl, ENV), dev, lambda t: 0.8, duration=5.0, deadman=2 * PERIOD, priority=PRIORITY)
     deadline = deadman_checks(rep, ctrl.hung_at)
-    before = [c for t, c in dev.commands if t < 0.5]
+    before = [c for t, c in dev.delivered if t < 0.5]
     assert before[-1][0].on  # it was stimulating when the step hung
     assert dev.held == (OFF, OFF) and dev.tripped_at is not None
     off_at = rep.epoch + dev.tripped_at  # when the device switched off (run time it was given)

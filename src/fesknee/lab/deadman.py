@@ -36,6 +36,7 @@ import time
 from collections.abc import Callable
 
 from . import sched
+from .stimulators.base import StopsAtOnce
 
 __all__ = ["DeadMan"]
 
@@ -126,9 +127,8 @@ class DeadMan:
         t_run = now - self.epoch
         self.deadline, self.tripped_at = due, now
         try:
-            stop = getattr(self.stimulator, "emergency_stop", None)
-            if stop is not None:
-                stop(t_run)
+            if isinstance(self.stimulator, StopsAtOnce):
+                self.stimulator.emergency_stop(t_run)
             else:
                 self.stimulator.stop()
         except Exception as exc:  # noqa: BLE001 -- noted; the device's own watchdog is the last line

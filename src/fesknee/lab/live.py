@@ -26,9 +26,13 @@ import json
 import math
 import multiprocessing as mp
 import struct
+from collections.abc import Mapping
 from multiprocessing import shared_memory
+from typing import Any
 
 import numpy as np
+
+from .period import PeriodRecord, columns_of
 
 __all__ = ["LiveView", "COLUMNS", "HISTORY"]
 
@@ -94,8 +98,9 @@ class LiveView:
         self.port = int(msg)
         self.url = f"http://127.0.0.1:{self.port}/"
 
-    def __call__(self, row: dict) -> None:
-        """Publish one period (never blocks)."""
+    def __call__(self, record: PeriodRecord | Mapping[str, Any]) -> None:
+        """Publish one period, a :class:`~fesknee.lab.period.PeriodRecord` or its columns (never blocks)."""
+        row = columns_of(record)
         slot = self._ring[self.rows % HISTORY]
         for i, k in self._cols:
             v = row.get(k, math.nan)

@@ -11,6 +11,10 @@ capture -- and so that a simulated knee in another process can follow the comman
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
+from typing import Any
+
+from .period import PeriodRecord, columns_of
 
 __all__ = ["LSLOutlet", "CHANNELS"]
 
@@ -58,8 +62,9 @@ class LSLOutlet:
         """Run time 0 is ``epoch`` on the monotonic clock [s]."""
         self.epoch = epoch
 
-    def __call__(self, row: dict) -> None:
-        """Publish one period."""
+    def __call__(self, record: PeriodRecord | Mapping[str, Any]) -> None:
+        """Publish one period (a :class:`~fesknee.lab.period.PeriodRecord`, or its columns)."""
+        row = columns_of(record)
         values = []
         for k, _ in CHANNELS:
             v = row.get(k, math.nan)

@@ -1,21 +1,14 @@
 """The real-time loop: sensor -> supervisor -> stimulator every period on the wall clock.
 
-:func:`run_realtime` waits for each period's start on a monotonic clock, reads the sensor (the
-newest sample, time-stamped on the loop's clock), steps the controller (normally a
-:class:`~fesknee.safety.supervisor.Supervisor`), sends the command, beats the dead-man
-(:mod:`fesknee.lab.deadman`) and hands the period's row to the observers (the recording, the live
-view, an LSL outlet). It measures each period's jitter, work, and the sensor-to-command latency
-(the age of the sample when the stimulator acknowledged the command), and counts deadline misses
-(work ended after the next period's start; the schedule is then re-anchored, not caught up).
-
-Before the clock starts, one step is taken and discarded (the step is pure: it only loads what the
-controller lazily needs) and the garbage collector's objects are frozen. The loop can run under
-SCHED_FIFO (``priority``), and then so does every Python thread of its process
-(:mod:`fesknee.lab.sched`). SIGTERM, SIGINT and the appearance of ``stop_file`` end the run at the
-next period; every exit goes through ``finally: stimulator.stop(); stimulator.close()``. A loop
-that stops beating (a hung step) is stopped by the dead-man within one period of the missed beat;
-in the main thread its step is then interrupted (:class:`LoopHung`). A ``SIGKILL`` leaves only the
-stimulator's own watchdog.
+:func:`run_realtime` waits for each period's start on a monotonic clock, reads the sensor, steps the
+controller (normally a :class:`~fesknee.safety.supervisor.Supervisor`), sends the command, beats the
+dead-man (:mod:`fesknee.lab.deadman`) and hands the period's :class:`~fesknee.lab.period.PeriodRecord`
+to the observers (the recording, the live view, an LSL outlet). What the run changes in the process
+-- signal handlers, the switch interval, the scheduler, the garbage collector, the dead-man, the
+device -- is one context manager each, entered in one :class:`contextlib.ExitStack` and undone in
+reverse order whatever ends the run (the device stopped and closed first). The timing rules, the
+stop reasons and the dead-man are in ``docs/lab.md``; the devices' and sensors' protocols in
+:mod:`fesknee.lab.stimulators.base` and :mod:`fesknee.lab.sensors.protocol`.
 
 Examples
 --------
@@ -29,7 +22,7 @@ Examples
 >>> dev = VirtualDevice(s)
 >>> sup = Supervisor(make_controller("pid", s), Envelope.from_subject(s))
 >>> rep = run_realtime(sup, dev, lambda t: 0.8, duration=0.1, handle_signals=False)
->>> rep.stop_reason, dev.commands[-1][1] == (OFF, OFF), 0 < rep.periods <= 10
+>>> rep.stop_reason, dev.delivered[-1][1] == (OFF, OFF), 0 < rep.periods <= 10
 ('completed', True, True)
 """
 
@@ -45,28 +38,34 @@ import sys
 import threading
 import time
 from collections import Counter
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from ..control.base import INFO_KEYS, Measurement
-from ..safety.faults import FaultyController, SensorFaults, as_faults
+from ..control.base import Measurement
+from ..safety.faults import Fault, FaultyController, SensorFaults, as_faults
 from ..safety.supervisor import Supervisor
 from . import sched
 from .deadman import DeadMan
-from .stimulators.base import StimulatorError
+from .period import INFO_COLUMNS, Observer, PeriodRecord, Prepares, Syncs
+from .sensors.protocol import SensorPort
+from .stimulators.base import AcknowledgesWithin, Stimulator, StimulatorError
 
 __all__ = [
     "LoopHung",
     "RealtimeReport",
     "run_realtime",
     "INFO_COLUMNS",
+    "PeriodRecord",
+    "StartableReference",
+    "RatedReference",
 ]
 
-INFO_COLUMNS = tuple(k for k in INFO_KEYS if k != "events")
-"""The numeric ``info`` keys recorded every period (NaN when the controller did not give one)."""
+SWITCH_INTERVAL_S = 0.0005
+"""The interpreter's thread switch interval during a run [s]: the dead-man and the devices' threads
+get the GIL quickly."""
 
 
 class LoopHung(BaseException):
@@ -178,7 +177,7 @@ class _Tap:
 
     @property
     def name(self) -> str:
-        return getattr(self.controller, "name", "controller")
+        return str(self.controller.name)
 
     def reset(self, obs):
         return self.controller.reset(obs)
@@ -189,35 +188,362 @@ class _Tap:
         return cmd, new, info
 
 
-def _reference_at(reference, t: float) -> tuple[float, float]:
-    """(value [rad], rate [rad/s]) of ``reference`` at ``t``: a callable t -> rad, optionally with
-    a ``rate(t)`` method."""
-    value = float(reference(t))
-    rate = getattr(reference, "rate", None)
-    return value, float(rate(t)) if rate is not None else 0.0
+_NOW = object()
 
 
-def _pair(cmd) -> tuple:
-    """``cmd`` as two channel objects (``None`` for what is missing or malformed)."""
+class _StopRequest:
+    """The first reason the run ends (a signal, the stop file, the dead-man, the device, an error) and
+    when [clock s]; noting one wakes a loop waiting for its next period."""
+
+    def __init__(self, clock: Callable[[], float]):
+        self.reason: str | None = None
+        self.at: float | None = None
+        self.wake = threading.Event()
+        self._clock = clock
+
+    def note(self, reason: str, at: Any = _NOW) -> None:
+        """Note ``reason`` (at ``at``, default now; ``None``: no time) unless one was noted before."""
+        if self.reason is None:
+            self.reason = reason
+            self.at = self._clock() if at is _NOW else at
+        self.wake.set()
+
+
+@runtime_checkable
+class StartableReference(Protocol):
+    """A reference started from the measured angle (a :class:`~fesknee.lab.references.Reference`:
+    a ramp from there into its first value); ``start`` gives the reference the loop follows."""
+
+    def start(self, theta: float) -> Callable[[float], float]: ...
+
+
+@runtime_checkable
+class RatedReference(Protocol):
+    """A reference t -> rad with its rate ``rate(t)`` [rad/s] (without one the rate is 0)."""
+
+    def __call__(self, t: float) -> float: ...
+
+    def rate(self, t: float) -> float: ...
+
+
+@dataclass(frozen=True)
+class _Reference:
+    """The run's reference: ``value(t)`` [rad] and ``rate(t)`` [rad/s] (0 without a rate)."""
+
+    value: Callable[[float], float]
+    rate: Callable[[float], float] | None
+
+    @classmethod
+    def started(cls, reference: Any, theta: Any) -> _Reference:
+        """``reference``, a :class:`StartableReference` first started from the measured ``theta``."""
+        if isinstance(reference, StartableReference):
+            if not (isinstance(theta, (int, float)) and math.isfinite(theta)):
+                raise ValueError("the sensor gives no plausible knee angle at the start: nothing to ramp from")
+            reference = reference.start(float(theta))
+        return cls(reference, reference.rate if isinstance(reference, RatedReference) else None)
+
+    def at(self, t: float) -> tuple[float, float]:
+        """(value [rad], rate [rad/s]) at ``t``."""
+        return float(self.value(t)), float(self.rate(t)) if self.rate is not None else 0.0
+
+
+# --------------------------------------------------------------------------- what a run changes
+
+
+@contextlib.contextmanager
+def _signals(request: _StopRequest, handle: bool, deadman: bool, armed: list[bool]) -> Iterator[None]:
+    """SIGTERM and SIGINT note a stop (``handle``); SIGUSR1 raises :class:`LoopHung` while ``armed``
+    (the dead-man's interrupt of a hung step). Main thread only; the previous handlers come back."""
+    in_main = threading.current_thread() is threading.main_thread()
+
+    def on_signal(signum, frame):
+        request.note(f"signal:{signal.Signals(signum).name}")
+
+    def on_hung(signum, frame):
+        if armed[0]:
+            raise LoopHung("the dead-man stopped stimulation: the loop missed its heartbeat")
+
+    previous = {}
+    if handle and in_main:
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            previous[sig] = signal.signal(sig, on_signal)
+    if deadman and in_main:
+        previous[signal.SIGUSR1] = signal.signal(signal.SIGUSR1, on_hung)
     try:
-        q, h = cmd
-        return q, h
-    except (TypeError, ValueError):
-        return None, None
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
-def _stim_fields(prefix: str, cmd) -> dict:
-    out = {}
-    for name, s in zip(("q", "h"), _pair(cmd), strict=True):
-        ok = s is not None and all(hasattr(s, a) for a in ("current", "pulse_width", "frequency"))
-        for a, unit in (("current", "mA"), ("pulse_width", "us"), ("frequency", "Hz")):
-            v = getattr(s, a) if ok else math.nan
-            try:
-                v = float(v)
-            except (TypeError, ValueError):
-                v = math.nan
-            out[f"{prefix}{name}_{a}_{unit}"] = v
-    return out
+@contextlib.contextmanager
+def _switch_interval(seconds: float) -> Iterator[None]:
+    """The interpreter's thread switch interval at most ``seconds``, then as it was."""
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(min(old, seconds))
+    try:
+        yield
+    finally:
+        sys.setswitchinterval(old)
+
+
+@contextlib.contextmanager
+def _scheduling(priority: int | None, report: RealtimeReport) -> Iterator[Any]:
+    """The loop's thread under SCHED_FIFO at ``priority`` (and every Python thread of the process: they
+    share the GIL with the loop and the dead-man, see :mod:`fesknee.lab.sched`); yields the previous
+    policy (``None``: not real-time)."""
+    old_policy = sched.set_fifo(priority)
+    if priority is not None and old_policy is None:
+        report.events.append((0.0, "loop:no_realtime_priority"))
+    raised = sched.raise_threads(priority) if old_policy is not None else []
+    report.realtime = old_policy is not None
+    try:
+        yield old_policy
+    finally:
+        sched.restore(raised)
+        sched.restore(old_policy)
+
+
+@contextlib.contextmanager
+def _gc_frozen() -> Iterator[Callable[[], None]]:
+    """Yields ``freeze()``: what exists then is never scanned again (shorter collections inside the
+    loop); unfrozen on the way out."""
+
+    def freeze() -> None:
+        gc.collect()
+        gc.freeze()
+
+    try:
+        yield freeze
+    finally:
+        gc.unfreeze()
+
+
+@contextlib.contextmanager
+def _device(
+    stimulator: Stimulator, sensor: SensorPort, report: RealtimeReport, request: _StopRequest, clock
+) -> Iterator[None]:
+    """On the way out, whatever ended the run: ``stimulator.stop()`` (a failed stop is noted: the link
+    is down, the device's own watchdog stops it), then the sensor stopped and the stimulator closed."""
+    try:
+        yield
+    finally:
+        try:
+            stimulator.stop()
+        except StimulatorError as exc:
+            report.events.append((report.periods * report.period, "device:stop_failed"))
+            request.note(f"device_error: {exc}", at=None)
+        finally:
+            report.stopped_at = clock()
+            sensor.stop()
+            stimulator.close()
+
+
+@contextlib.contextmanager
+def _deadman_watching(
+    stimulator: Stimulator, timeout: float | None, t0: float, clock, request: _StopRequest, priority: int | None
+) -> Iterator[DeadMan | None]:
+    """The dead-man's monitor (``None`` without a ``timeout``); a trip notes the stop and, in the main
+    thread, interrupts the loop (SIGUSR1 -> :class:`LoopHung`). Entered last, closed first."""
+    if timeout is None:
+        yield None
+        return
+    in_main = threading.current_thread() is threading.main_thread()
+    main_ident = threading.get_ident()
+
+    def tripped():
+        request.note("deadman")
+        if in_main:
+            signal.pthread_kill(main_ident, signal.SIGUSR1)
+
+    monitor = DeadMan(stimulator, timeout, t0, clock=clock, on_trip=tripped, priority=priority).start()
+    try:
+        yield monitor
+    finally:
+        monitor.close()
+
+
+def _deadman_report(report: RealtimeReport, monitor: DeadMan, t0: float) -> None:
+    """The dead-man's trip into ``report.deadman`` (and the event ``loop:deadman``)."""
+    report.deadman = {"tripped": monitor.tripped, "timeout_ms": 1e3 * monitor.timeout}
+    if monitor.tripped_at is not None and monitor.deadline is not None:
+        report.deadman.update(
+            at_s=monitor.tripped_at - t0,
+            deadline_s=monitor.deadline - t0,
+            late_ms=1e3 * (monitor.tripped_at - monitor.deadline),
+            since_last_beat_ms=1e3 * (monitor.tripped_at - monitor.last_beat),
+            stop_sent_ms=1e3 * ((monitor.stop_sent_at or monitor.tripped_at) - monitor.tripped_at),
+            error=monitor.error,
+        )
+        report.events.append((monitor.tripped_at - t0, "loop:deadman"))
+
+
+# --------------------------------------------------------------------------- the loop body
+
+
+@dataclass
+class _Loop:
+    """One run's fixed parts and its period step."""
+
+    controller: Any
+    stimulator: Stimulator
+    sensor: SensorPort
+    reference: _Reference
+    period: float
+    clock: Callable[[], float]
+    faults: tuple[Fault, ...]
+    observers: Sequence[Observer]
+    report: RealtimeReport
+    request: _StopRequest
+    stop_file: str | os.PathLike | None
+    slot: list = field(default_factory=lambda: [None])
+    sensor_faults: SensorFaults | None = None
+    state: Any = None
+
+    def template(self, first: Measurement) -> PeriodRecord:
+        """A record of the run's columns before the clock starts (the recording's schema)."""
+        r0, rr0 = self.reference.at(0.0)
+        warm = Measurement(
+            t=0.0, theta=first.theta, theta_ref=r0, theta_ref_rate=rr0, period=self.period, sample_time=0.0
+        )
+        record = self._record(0, 0.0, 0.0, (0.0, 0.0, 0.0, 0.0), math.nan, warm, r0, rr0, None, None, {}, ())
+        return dataclasses.replace(record, faults=())
+
+    def start(self, reference: Any, plain: Any, freeze: Callable[[], None]) -> float:
+        """Before the clock starts: the reference started from the sensor's angle, one step of the plain
+        controller taken and discarded (the step is pure: it only loads what the controller lazily
+        needs), the observers prepared, the garbage collector frozen; returns run time 0 [clock s]
+        (the sensor and the observers told it)."""
+        self.sensor.sync(self.clock())
+        first = self.sensor.peek()
+        self.reference = _Reference.started(reference, first.theta)
+        template = self.template(first)
+        with contextlib.suppress(Exception):
+            plain.step(plain.reset(template.measurement), template.measurement)
+        for x in self.observers:
+            if isinstance(x, Prepares):
+                x.prepare(template)  # e.g. the recording's schema
+        freeze()
+        t0 = self.clock()
+        self.report.epoch = t0
+        self.sensor.sync(t0)
+        for x in self.observers:
+            if isinstance(x, Syncs):
+                x.sync(t0)
+        return t0
+
+    def run(self, t0: float, n: int, monitor: DeadMan | None) -> None:
+        """Periods ``0 .. n - 1`` from clock time ``t0`` until one notes a stop."""
+        ack_grace = (
+            float(self.stimulator.ack_timeout or 0.0) if isinstance(self.stimulator, AcknowledgesWithin) else 0.0
+        )
+        k = 0
+        while k < n:
+            scheduled = t0 + k * self.period
+            remaining = scheduled - self.clock()
+            if remaining > 0:
+                self.request.wake.wait(remaining)
+            start = self.clock()
+            if self.request.reason is None and self.stop_file is not None and os.path.exists(self.stop_file):
+                self.request.note("stop_file", at=start)
+            if self.request.reason is not None or not self.step(k, t0, scheduled, start, monitor, ack_grace):
+                break
+            end = self.clock()
+            self.report.step_ms.append((end - start) * 1e3)
+            self.report.periods += 1
+            k += 1
+            if end > scheduled + self.period:
+                self.report.deadline_misses += 1
+                k = max(k, int(math.floor((end - t0) / self.period)) + 1)  # re-anchor, no burst
+
+    def step(self, k: int, t0: float, scheduled: float, start: float, monitor: DeadMan | None, grace: float) -> bool:
+        """One period: read, step, send, observe. False when the stimulator failed (the run ends)."""
+        t = k * self.period
+        jitter = (start - scheduled) * 1e3
+        self.report.jitter_ms.append(jitter)
+        m = self.sensor.read(t)
+        t_read = self.clock()
+        if self.sensor_faults is not None and m.sample_time is not None:
+            m = self.sensor_faults.measure(m.sample_time, m.theta, theta_ref=math.nan)
+        ref, ref_rate = self.reference.at(t)
+        obs = Measurement(
+            t=t, theta=m.theta, theta_ref=ref, theta_ref_rate=ref_rate, period=self.period, sample_time=m.sample_time
+        )
+        if self.state is None:
+            self.state = self.controller.reset(obs)
+        self.slot[0] = None
+        cmd, self.state, info = self.controller.step(self.state, obs)
+        t_step = self.clock()
+        events = [*info.get("events", ()), *self.sensor.drain_events()]
+        self.report.events += [(t, e) for e in events]
+        if monitor is not None:
+            monitor.beat(grace)  # a command is ready; its acknowledgement has the driver's deadline
+        try:
+            self.stimulator.send(cmd, t)
+        except StimulatorError as exc:
+            self.report.events.append((t, "device:disconnect"))
+            self.request.note(f"device_error: {exc}")
+            return False
+        t_sent = self.clock()
+        if monitor is not None:
+            monitor.beat()
+        self.sensor.send(cmd, t)
+        latency = (t_sent - (t0 + m.sample_time)) * 1e3 if m.sample_time is not None else math.nan
+        self.report.latency_ms.append(latency)
+        self.report.fallback_periods += info.get("fallback", 0.0) == 1.0
+        if self.observers:
+            record = self._record(
+                k,
+                t,
+                jitter,
+                (start, t_read, t_step, t_sent),
+                latency,
+                m,
+                ref,
+                ref_rate,
+                self.slot[0],
+                cmd,
+                info,
+                events,
+            )
+            for observer in self.observers:
+                observer(record)
+        return True
+
+    def _record(self, k, t, jitter, times, latency, m, ref, ref_rate, requested, cmd, info, events) -> PeriodRecord:
+        last = self.sensor.last_sample()
+        state = self.state if isinstance(self.controller, Supervisor) else None
+        accepted = state.sensor.theta if state is not None else None
+        return PeriodRecord(
+            k=k,
+            t=t,
+            jitter_ms=jitter,
+            start=times[0],
+            t_read=times[1],
+            t_step=times[2],
+            t_sent=times[3],
+            latency_ms=latency,
+            measurement=m,
+            sample_value=float(last.value) if last is not None and m.sample_time is not None else math.nan,
+            sample_sensor_time=last.sensor_time if last is not None else math.nan,
+            theta_accepted=accepted if isinstance(accepted, float) else math.nan,
+            reference=ref,
+            reference_rate=ref_rate,
+            requested=requested,
+            command=cmd,
+            info=info,
+            events=tuple(events),
+            faults=tuple(f.kind for f in self.faults if f.active(t)),
+        )
+
+
+def _injected(controller: Any, faults: tuple[Fault, ...]) -> Any:
+    """``controller`` with the injected controller faults (inside the supervisor when it is one)."""
+    if not any(f.kind.startswith("controller") or f.kind in ("solver-failure", "overrun") for f in faults):
+        return controller
+    if isinstance(controller, Supervisor):
+        return dataclasses.replace(controller, controller=FaultyController(controller.controller, faults))
+    return FaultyController(controller, faults)
 
 
 def run_realtime(
@@ -233,24 +559,23 @@ def run_realtime(
     priority: int | None = None,
     deadman: float | None = None,
     faults=(),
-    observers: Sequence[Callable[[dict], None]] = (),
+    observers: Sequence[Observer] = (),
 ) -> RealtimeReport:
     """Run ``controller`` on ``stimulator`` at ``1/period`` Hz on the wall clock for ``duration`` s.
 
     Parameters
     ----------
     controller : a controller (normally a :class:`~fesknee.safety.supervisor.Supervisor`)
-    stimulator : has ``send(command, t)``, ``stop()``, ``close()`` (and ``read(t)`` when it is the
-        sensor; ``emergency_stop(t)`` for the dead-man)
+    stimulator : a :class:`~fesknee.lab.stimulators.base.Stimulator` (and a sensor when ``sensor`` is
+        None: a :class:`~fesknee.simulation.virtual.VirtualDevice`)
     reference : t [s] -> reference angle [rad] (with an optional ``rate(t)`` [rad/s]); an object
         with ``start(theta)`` is first started from the measured angle (a ramp into its first value)
     duration : [s], > 0
     period : [s]
-    sensor : has ``read(t) -> Measurement`` (the newest sample; ``sample_time`` on the run's clock,
-        ``None`` when none arrived) and optionally ``sync(epoch)`` (the clock value of run time 0)
-        and ``drain_events()``; default: the stimulator (a
-        :class:`~fesknee.simulation.virtual.VirtualDevice`). A sensor that also has ``send``
-        receives the commands too (a simulated knee beside a real stimulator)
+    sensor : a :class:`~fesknee.lab.sensors.protocol.Sensor` (``read(t) -> Measurement``: the newest
+        sample, ``sample_time`` on the run's clock, ``None`` when none arrived); default: the
+        stimulator. A sensor that also receives commands gets them too (a simulated knee beside a
+        real stimulator)
     stop_file : a path; the run stops when it appears (emergency stop)
     clock : monotonic clock [s]
     handle_signals : install SIGTERM/SIGINT handlers, and let the dead-man interrupt a hung step
@@ -261,8 +586,8 @@ def run_realtime(
     faults : faults to inject (``KIND@T[:DURATION]`` or :class:`~fesknee.safety.faults.Fault`):
         sensor kinds into the measurement, controller kinds (``controller-hang`` included) into the
         controller -- inside the supervisor when the controller is one
-    observers : called with each period's row (a dict, after the command was sent); they must not
-        block (the recording, the live view); one with ``sync(epoch)`` is told the clock of run time 0
+    observers : :class:`~fesknee.lab.period.Observer` objects, called with each period's
+        :class:`~fesknee.lab.period.PeriodRecord` (after the command was sent); they must not block
 
     Returns
     -------
@@ -273,274 +598,50 @@ def run_realtime(
     if not (isinstance(period, (int, float)) and math.isfinite(period) and period > 0):
         raise ValueError(f"period must be a finite number > 0 s, got {period}")
     faults = as_faults(faults, realtime=True)
-    plain = controller  # warmed up before any fault is injected
     if any(f.kind == "device-disconnect" for f in faults):
         raise ValueError("device-disconnect cannot be injected in the real-time loop: pull the link instead")
-    if any(f.kind.startswith("controller") or f.kind in ("solver-failure", "overrun") for f in faults):
-        if isinstance(controller, Supervisor):
-            controller = dataclasses.replace(controller, controller=FaultyController(controller.controller, faults))
-        else:
-            controller = FaultyController(controller, faults)
-    sensor_faults = SensorFaults(faults) if any(f.kind.startswith("sensor") for f in faults) else None
-    slot: list = [None]
-    if isinstance(controller, Supervisor):
-        controller = dataclasses.replace(controller, controller=_Tap(controller.controller, slot))
-    sensor = stimulator if sensor is None else sensor
-    report = RealtimeReport(period=period)
-    wake = threading.Event()
-    request: dict = {}
-    in_main = threading.current_thread() is threading.main_thread()
-
-    def on_signal(signum, frame):
-        if "reason" not in request:
-            request.update(reason=f"signal:{signal.Signals(signum).name}", at=clock())
-        wake.set()
-
+    plain = controller  # warmed up before any fault is injected
+    loop = _Loop(
+        controller=_injected(controller, faults),
+        stimulator=stimulator,
+        sensor=SensorPort.of(stimulator if sensor is None else sensor, shared=sensor is None or sensor is stimulator),
+        reference=_Reference(reference, None),
+        period=period,
+        clock=clock,
+        faults=faults,
+        observers=tuple(observers),
+        report=RealtimeReport(period=period),
+        request=_StopRequest(clock),
+        stop_file=stop_file,
+        sensor_faults=SensorFaults(faults) if any(f.kind.startswith("sensor") for f in faults) else None,
+    )
+    if isinstance(loop.controller, Supervisor):
+        loop.controller = dataclasses.replace(loop.controller, controller=_Tap(loop.controller.controller, loop.slot))
+    report, request = loop.report, loop.request
     armed = [True]  # the dead-man's interrupt raises only inside the loop, never in its clean-up
-
-    def on_hung(signum, frame):
-        if armed[0]:
-            raise LoopHung("the dead-man stopped stimulation: the loop missed its heartbeat")
-
-    previous = {}
-    if handle_signals and in_main:
-        for sig in (signal.SIGTERM, signal.SIGINT):
-            previous[sig] = signal.signal(sig, on_signal)
-    if deadman is not None and in_main:
-        previous[signal.SIGUSR1] = signal.signal(signal.SIGUSR1, on_hung)
-    old_switch = sys.getswitchinterval()
-    sys.setswitchinterval(min(old_switch, 0.0005))  # the dead-man and the devices' threads get the GIL quickly
-    old_policy = sched.set_fifo(priority)
-    if priority is not None and old_policy is None:
-        report.events.append((0.0, "loop:no_realtime_priority"))
-    # every Python thread of the process shares the GIL with the loop and the dead-man: none may
-    # hold it while the kernel runs another process (see fesknee.lab.sched)
-    raised = sched.raise_threads(priority) if old_policy is not None else []
-    report.realtime = old_policy is not None
-    n = int(round(duration / period))
-    monitor: DeadMan | None = None
-    ack_grace = float(getattr(stimulator, "ack_timeout", 0.0) or 0.0)
-    state, k = None, 0
-    t0 = clock()
-    try:
-        if hasattr(sensor, "sync"):
-            sensor.sync(t0)
-        first = sensor.peek() if hasattr(sensor, "peek") else sensor.read(0.0)
-        if hasattr(reference, "start"):
-            if not (isinstance(first.theta, (int, float)) and math.isfinite(first.theta)):
-                raise ValueError("the sensor gives no plausible knee angle at the start: nothing to ramp from")
-            reference = reference.start(float(first.theta))
-        r0, rr0 = _reference_at(reference, 0.0)
-        warm = Measurement(t=0.0, theta=first.theta, theta_ref=r0, theta_ref_rate=rr0, period=period, sample_time=0.0)
-        with contextlib.suppress(Exception):
-            plain.step(plain.reset(warm), warm)
-        template = _row(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, math.nan, warm, sensor, None, r0, rr0, None, None, {}, [], ())
-        for x in observers:
-            if hasattr(x, "prepare"):
-                x.prepare(template)  # e.g. the recording's schema, before the clock starts
-        gc.collect()
-        gc.freeze()  # what exists now is never scanned again: shorter collections inside the loop
-        t0 = clock()
-        report.epoch = t0
-        for x in (sensor, *observers):
-            if hasattr(x, "sync"):
-                x.sync(t0)
-        if deadman is not None:
-            main_ident = threading.get_ident()  # in_main: this thread is the main thread
-
-            def tripped():
-                request.setdefault("reason", "deadman")
-                request.setdefault("at", clock())
-                wake.set()
-                if in_main:
-                    signal.pthread_kill(main_ident, signal.SIGUSR1)
-
-            fifo = None if old_policy is None or priority is None else min(int(priority) + 1, 99)
-            monitor = DeadMan(stimulator, deadman, t0, clock=clock, on_trip=tripped, priority=fifo).start()
-        while k < n:
-            scheduled = t0 + k * period
-            remaining = scheduled - clock()
-            if remaining > 0:
-                wake.wait(remaining)
-            start = clock()
-            if "reason" not in request and stop_file is not None and os.path.exists(stop_file):
-                request.update(reason="stop_file", at=start)
-            if "reason" in request:
-                break
-            t = k * period
-            jitter = (start - scheduled) * 1e3
-            report.jitter_ms.append(jitter)
-            m = sensor.read(t)
-            t_read = clock()
-            if sensor_faults is not None and m.sample_time is not None:
-                m = sensor_faults.measure(m.sample_time, m.theta, theta_ref=math.nan)
-            ref, ref_rate = _reference_at(reference, t)
-            obs = Measurement(
-                t=t, theta=m.theta, theta_ref=ref, theta_ref_rate=ref_rate, period=period, sample_time=m.sample_time
-            )
-            if state is None:
-                state = controller.reset(obs)
-            slot[0] = None
-            cmd, state, info = controller.step(state, obs)
-            t_step = clock()
-            events = [(t, e) for e in info.get("events", ())]
-            if hasattr(sensor, "drain_events"):
-                events += [(t, e) for e in sensor.drain_events()]
-            report.events += events
-            if monitor is not None:
-                monitor.beat(ack_grace)  # a command is ready; its acknowledgement has the driver's deadline
-            try:
-                stimulator.send(cmd, t)
-            except StimulatorError as exc:
-                report.events.append((t, "device:disconnect"))
-                request.setdefault("reason", f"device_error: {exc}")
-                request.setdefault("at", clock())
-                break
-            t_sent = clock()
-            if monitor is not None:
-                monitor.beat()
-            if sensor is not stimulator and hasattr(sensor, "send"):
-                sensor.send(cmd, t)
-            latency = (t_sent - (t0 + m.sample_time)) * 1e3 if m.sample_time is not None else math.nan
-            report.latency_ms.append(latency)
-            fallback = info.get("fallback", 0.0) == 1.0
-            report.fallback_periods += fallback
-            if observers:
-                row = _row(
-                    k,
-                    t,
-                    jitter,
-                    start,
-                    t_read,
-                    t_step,
-                    t_sent,
-                    latency,
-                    m,
-                    sensor,
-                    state,
-                    ref,
-                    ref_rate,
-                    slot[0],
-                    cmd,
-                    info,
-                    events,
-                    faults,
-                )
-                for obs_fn in observers:
-                    obs_fn(row)
-            end = clock()
-            report.step_ms.append((end - start) * 1e3)
-            report.periods += 1
-            k += 1
-            if end > scheduled + period:
-                report.deadline_misses += 1
-                k = max(k, int(math.floor((end - t0) / period)) + 1)  # re-anchor, no burst
-    except LoopHung:
-        armed[0] = False
-        request.setdefault("reason", "deadman")
-        request.setdefault("at", clock())
-    except BaseException as exc:
-        armed[0] = False
-        request.setdefault("reason", f"exception: {type(exc).__name__}: {exc}")
-        request.setdefault("at", clock())
-        raise
-    finally:
-        armed[0] = False
-        if monitor is not None:
-            monitor.close()
+    monitor: list[DeadMan | None] = [None]
+    with contextlib.ExitStack() as stack:
+        freeze = stack.enter_context(_gc_frozen())
+        stack.enter_context(_signals(request, handle_signals, deadman is not None, armed))
+        stack.enter_context(_switch_interval(SWITCH_INTERVAL_S))
+        old_policy = stack.enter_context(_scheduling(priority, report))
+        stack.enter_context(_device(stimulator, loop.sensor, report, request, clock))
         try:
-            stimulator.stop()
-        except StimulatorError as exc:  # the link is down: the device's own watchdog stops it
-            report.events.append((report.periods * period, "device:stop_failed"))
-            request.setdefault("reason", f"device_error: {exc}")
+            t0 = loop.start(reference, plain, freeze)
+            fifo = None if old_policy is None or priority is None else min(int(priority) + 1, 99)
+            monitor[0] = stack.enter_context(_deadman_watching(stimulator, deadman, t0, clock, request, fifo))
+            loop.run(t0, int(round(duration / period)), monitor[0])
+        except LoopHung:
+            armed[0] = False
+            request.note("deadman")
+        except BaseException as exc:
+            armed[0] = False
+            request.note(f"exception: {type(exc).__name__}: {exc}")
+            raise
         finally:
-            report.stopped_at = clock()
-            if sensor is not stimulator and hasattr(sensor, "stop"):
-                sensor.stop()
-            stimulator.close()
-            for sig, handler in previous.items():
-                signal.signal(sig, handler)
-            sched.restore(raised)
-            sched.restore(old_policy)
-            sys.setswitchinterval(old_switch)
-            gc.unfreeze()
-            report.stop_reason = request.get("reason", "completed")
-            report.stop_requested_at = request.get("at")
-            if monitor is not None:
-                report.deadman = {"tripped": monitor.tripped, "timeout_ms": 1e3 * monitor.timeout}
-                if monitor.tripped_at is not None and monitor.deadline is not None:
-                    report.deadman.update(
-                        at_s=monitor.tripped_at - t0,
-                        deadline_s=monitor.deadline - t0,
-                        late_ms=1e3 * (monitor.tripped_at - monitor.deadline),
-                        since_last_beat_ms=1e3 * (monitor.tripped_at - monitor.last_beat),
-                        stop_sent_ms=1e3 * ((monitor.stop_sent_at or monitor.tripped_at) - monitor.tripped_at),
-                        error=monitor.error,
-                    )
-                    report.events.append((monitor.tripped_at - t0, "loop:deadman"))
+            armed[0] = False
+    if monitor[0] is not None:
+        _deadman_report(report, monitor[0], t0)
+    report.stop_reason = request.reason or "completed"
+    report.stop_requested_at = request.at
     return report
-
-
-def _row(
-    k,
-    t,
-    jitter,
-    start,
-    t_read,
-    t_step,
-    t_sent,
-    latency,
-    m,
-    sensor,
-    state,
-    ref,
-    ref_rate,
-    raw,
-    cmd,
-    info,
-    events,
-    faults,
-) -> dict:
-    """One period as the observers see it (units in the names)."""
-    return {
-        "k": k,
-        "t_s": t,
-        "jitter_ms": jitter,
-        "read_ms": (t_read - start) * 1e3,
-        "step_ms": (t_step - t_read) * 1e3,
-        "ack_ms": (t_sent - t_step) * 1e3,
-        "latency_ms": latency,
-        "sample_time_s": math.nan if m.sample_time is None else m.sample_time,
-        "sensor_raw": _raw(sensor, m),
-        "sensor_time_native_s": getattr(getattr(sensor, "last_sample", None), "sensor_time", math.nan),
-        "theta_deg": math.degrees(m.theta) if isinstance(m.theta, float) else math.nan,
-        "theta_accepted_deg": _accepted_deg(state),
-        "theta_ref_deg": math.degrees(ref),
-        "theta_ref_rate_deg_s": math.degrees(ref_rate),
-        **_stim_fields("req_", raw),
-        **_stim_fields("", cmd),
-        **{f"info_{key}": _num(info.get(key)) for key in INFO_COLUMNS},
-        "events": ";".join(e for _, e in events),
-        "faults": ";".join(f.kind for f in faults if f.active(t)),
-    }
-
-
-def _num(v) -> float:
-    try:
-        return float(v)
-    except (TypeError, ValueError):
-        return math.nan
-
-
-def _raw(sensor, m) -> float:
-    """The sensor's raw value of the period's sample (NaN for a dropout or a sensor without one)."""
-    last = getattr(sensor, "last_sample", None)
-    if m.sample_time is None or last is None:
-        return math.nan
-    return float(last.value)
-
-
-def _accepted_deg(state) -> float:
-    """The supervisor's last accepted angle [deg] (NaN without a supervisor or before a sample)."""
-    theta = getattr(getattr(state, "sensor", None), "theta", None)
-    return math.degrees(theta) if isinstance(theta, float) else math.nan

@@ -18,9 +18,13 @@ component) and the stimulation as ``ANALOG`` channels, one frame per period (mis
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+
+from .period import PeriodRecord, columns_of
 
 __all__ = ["Recorder", "read_recording", "export_csv", "export_c3d", "TEXT_COLUMNS", "TEXT_BYTES", "STREAM", "PARQUET"]
 
@@ -49,12 +53,12 @@ class Recorder:
         self._writer = None
         self._sink = None
 
-    def prepare(self, row: dict) -> None:
-        """Create the file and its schema from a row of the run's columns (before the clock starts)."""
+    def prepare(self, record: PeriodRecord) -> None:
+        """Create the file and its schema from a template record (before the clock starts)."""
         if self._writer is None:
-            self._open(row)
+            self._open(record.columns)
 
-    def _open(self, row: dict) -> None:
+    def _open(self, row: Mapping[str, Any]) -> None:
         import pyarrow as pa
 
         self._keys = list(row)
@@ -77,8 +81,9 @@ class Recorder:
         self._writer = pa.ipc.new_stream(self._sink, self._batch.schema)
         self._index = [(k, self._num.index(k)) for k in self._num]
 
-    def __call__(self, row: dict) -> None:
-        """Append one period."""
+    def __call__(self, record: PeriodRecord | Mapping[str, Any]) -> None:
+        """Append one period (a :class:`~fesknee.lab.period.PeriodRecord`, or its columns)."""
+        row = columns_of(record)
         if self._writer is None:
             self._open(row)
         f = self._fbuf

@@ -312,7 +312,7 @@ def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionRe
             x.close()
         sched.restore(old_policy)
     code, verdict = outcome(rep, o.max_fallback)
-    delivered = stim.commands if isinstance(stim, VirtualDevice) else getattr(stim, "sent", [])
+    delivered = stim.delivered
     summary = {
         "controller": o.controller,
         "subject": s.name,

@@ -19,7 +19,7 @@ Examples
 >>> bool(dev.read(0.5).theta < m0.theta)          # the quadriceps extends the knee
 True
 >>> dev.emergency_stop(0.5); dev.send((Stim(60.0, 300.0, 40.0), OFF), 0.51)
->>> dev.commands[-1]
+>>> dev.delivered[-1]
 (0.51, (Stim(current=0.0, pulse_width=0.0, frequency=0.0), Stim(current=0.0, pulse_width=0.0, frequency=0.0)))
 """
 
@@ -46,7 +46,7 @@ class VirtualDevice:
 
     Attributes
     ----------
-    commands : every command held, as (t [s], command), stops included (after an emergency stop,
+    delivered : every command held, as (t [s], command), stops included (after an emergency stop,
         what was asked is replaced by the off command actually held)
     tripped_at : run time [s] of the emergency stop, or ``None``
     """
@@ -61,7 +61,7 @@ class VirtualDevice:
         self._t = 0.0
         self._lock = threading.Lock()
         self.tripped_at: float | None = None
-        self.commands: list[tuple[float, Command]] = []
+        self.delivered: list[tuple[float, Command]] = []
 
     @property
     def theta(self) -> float:
@@ -89,7 +89,7 @@ class VirtualDevice:
             if self.tripped_at is not None:
                 command = (OFF, OFF)
             self._held = command
-            self.commands.append((self._t if t is None else t, command))
+            self.delivered.append((self._t if t is None else t, command))
 
     def stop(self) -> None:
         """Stimulation off."""
@@ -101,7 +101,7 @@ class VirtualDevice:
             if self.tripped_at is None:
                 self.tripped_at = self._t if t is None else t
             self._held = (OFF, OFF)
-            self.commands.append((self.tripped_at if t is None else t, (OFF, OFF)))
+            self.delivered.append((self.tripped_at if t is None else t, (OFF, OFF)))
 
     def close(self) -> None:
         """Nothing to close."""

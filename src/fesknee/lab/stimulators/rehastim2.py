@@ -98,7 +98,8 @@ class RehaStim2Device:
 
     Attributes
     ----------
-    sent : every command acknowledged by the device, as (t, command), stops included
+    delivered : every command acknowledged by the device, as (t, command), stops included (``t`` None
+        for the final stop)
     written : the last frames written to the port, as (command name, monotonic clock time [s] when
         the write began; the device can receive a frame before its write returns): what the PC did, to
         tell it from the port's delivery
@@ -122,7 +123,7 @@ class RehaStim2Device:
         self.port, self.frequency, self.envelope = port, float(frequency), envelope
         self.interval_ms = int(round(interval))
         self.channels, self.ack_timeout, self.connect_timeout = channels, ack_timeout, connect_timeout
-        self.sent: list[tuple[float | None, Command]] = []
+        self.delivered: list[tuple[float | None, Command]] = []
         self._dev: Any = None  # a pysciencemode device (untyped)
         self._holder: list = []
         self._broken = False
@@ -233,7 +234,7 @@ class RehaStim2Device:
         self._call(
             "StartChannelListMode", lambda: self._dev.start_stimulation(upd_list_channels=chans), self.ack_timeout
         )
-        self.sent.append((t, command))
+        self.delivered.append((t, command))
 
     def emergency_stop(self, t: float | None = None) -> None:
         """Write StopChannelListMode now, without waiting for its acknowledgement, and refuse every
@@ -247,7 +248,7 @@ class RehaStim2Device:
         if dev is None or self._broken:
             return
         dev.send_generic_packet("StopChannelListMode", packet_construction(dev.packet_count, "StopChannelListMode"))
-        self.sent.append((t, (Stim(), Stim())))
+        self.delivered.append((t, (Stim(), Stim())))
 
     def stop(self) -> None:
         """End stimulation (StopChannelListMode); best effort when the link is down; nothing more
@@ -255,7 +256,7 @@ class RehaStim2Device:
         if self._dev is None or self._broken or self.tripped_at is not None:
             return
         self._call("StopChannelListMode", self._dev.end_stimulation, max(self.ack_timeout, 0.5))
-        self.sent.append((None, (Stim(), Stim())))
+        self.delivered.append((None, (Stim(), Stim())))
 
     def close(self) -> None:
         """Stop pysciencemode's threads and close the port (after :meth:`stop`)."""
