@@ -6,6 +6,7 @@ from pathlib import Path
 
 import typer
 
+from ..control.base import DEFAULT_PERIOD_S
 from .app import app, guarded
 
 
@@ -30,7 +31,7 @@ def export(
         if p is not None and (p.is_dir() or not p.parent.is_dir()):
             raise ValueError(f"{opt} {p}: give a file in an existing folder")
     df = read_recording(run)
-    period = 0.01
+    period = DEFAULT_PERIOD_S
     meta = (run / "run.json") if run.is_dir() else run.parent / "run.json"
     if meta.is_file():
         period = float(json.loads(meta.read_text()).get("period_s") or period)

@@ -35,7 +35,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ..model.params import Muscle, Subject
-from ..model.stimulation import OFF, Stim, current_for, max_recruitment, pulse_width_for
+from ..model.stimulation import DEFAULT_FREQUENCY_HZ, OFF, Stim, current_for, max_recruitment, pulse_width_for
 
 __all__ = [
     "MIN_ALPHA",
@@ -81,7 +81,7 @@ class Actuation:
     mode: str = "current"
     pulse_width: float = 300.0
     current: float | None = 60.0
-    frequency: float = 40.0
+    frequency: float = DEFAULT_FREQUENCY_HZ
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:

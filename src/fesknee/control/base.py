@@ -22,13 +22,14 @@ import dataclasses
 import inspect
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Protocol, TypeAlias, runtime_checkable
+from typing import Any, Final, Protocol, TypeAlias, runtime_checkable
 
 import numpy as np
 
 from ..model.stimulation import Stim
 
 __all__ = [
+    "DEFAULT_PERIOD_S",
     "Command",
     "Observation",
     "Measurement",
@@ -45,6 +46,10 @@ __all__ = [
     "commands_to_array",
     "array_to_commands",
 ]
+
+DEFAULT_PERIOD_S: Final = 0.01
+"""The loop's sample period [s] unless a run says otherwise (100 Hz; a run's own is its description's,
+:mod:`fesknee.simulation.run`)."""
 
 Command: TypeAlias = "tuple[Stim, Stim]"  # a string: autosummary cannot document a runtime generic alias
 """Stimulation of (quadriceps, hamstrings)."""
@@ -91,7 +96,7 @@ class Observation:
     theta: float
     theta_ref: float
     theta_ref_rate: float = 0.0
-    period: float = 0.01
+    period: float = DEFAULT_PERIOD_S
 
 
 @dataclass(frozen=True)
@@ -124,7 +129,7 @@ class ObservationBatch:
     theta: np.ndarray
     theta_ref: np.ndarray
     theta_ref_rate: np.ndarray
-    period: float = 0.01
+    period: float = DEFAULT_PERIOD_S
     sample_time: np.ndarray | None = None
 
     @property

@@ -42,7 +42,9 @@ import scipy.linalg as sla
 from scipy.optimize import brentq
 
 from ..model.params import Subject
-from ..model.reduced import DEFAULT_FREQUENCY, reduced_equilibrium, reduced_jacobians
+from ..model.reduced import reduced_equilibrium, reduced_jacobians
+from ..model.stimulation import DEFAULT_FREQUENCY_HZ
+from .base import DEFAULT_PERIOD_S
 
 __all__ = [
     "STATES",
@@ -97,7 +99,11 @@ class LinearModel:
 
 
 def linear_model(
-    model: Subject, theta_op: float, period: float = 0.01, frequency: float = DEFAULT_FREQUENCY, sv: str = "resolved"
+    model: Subject,
+    theta_op: float,
+    period: float = DEFAULT_PERIOD_S,
+    frequency: float = DEFAULT_FREQUENCY_HZ,
+    sv: str = "resolved",
 ) -> LinearModel:
     """Linearise the reduced model at rest at ``theta_op`` [rad] and discretise it (zero-order hold).
 
@@ -130,7 +136,7 @@ def linear_model(
     )
 
 
-def holdable_range(model: Subject, frequency: float = DEFAULT_FREQUENCY) -> tuple[float, float]:
+def holdable_range(model: Subject, frequency: float = DEFAULT_FREQUENCY_HZ) -> tuple[float, float]:
     """Angles [rad] the quadriceps alone can hold at rest: alpha_eq in [0, 1].
 
     The upper end is the reduced model's passive rest angle (alpha_eq = 0); the

@@ -43,7 +43,7 @@ from ..model.params import Subject
 from ..model.reduced import SV_MODES
 from ..model.stimulation import OFF, Stim
 from .actuation import MIN_ALPHA, Actuation, for_subject, signed_to_array, signed_to_command
-from .base import Observation, ObservationBatch
+from .base import DEFAULT_PERIOD_S, Observation, ObservationBatch
 from .config import config_from_options
 from .design_cache import DesignCache
 from .estimator import LinearModel, holdable_range, linear_model, observer_gain
@@ -321,7 +321,7 @@ def _make(name: str, cls: type[PPConfig], model: Subject, options: dict[str, Any
     cfg = config_from_options(name, cls, options)
     cfg = replace(cfg, actuation=for_subject(cfg.actuation, model))
     c = PP(name, model, cfg, holdable_range(model, cfg.actuation.frequency))
-    c.gains(c.operating_point(math.radians(45.0)), 0.01)  # fail early on a bad pole set
+    c.gains(c.operating_point(math.radians(45.0)), DEFAULT_PERIOD_S)  # fail early on a bad pole set
     return c
 
 

@@ -44,7 +44,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from ..control.base import Measurement
+from ..control.base import DEFAULT_PERIOD_S, Measurement
 from ..safety.faults import Fault, FaultyController, SensorFaults, as_faults
 from ..safety.supervisor import Supervisor
 from . import sched
@@ -103,7 +103,7 @@ class RealtimeReport:
     """
 
     periods: int = 0
-    period: float = 0.01
+    period: float = DEFAULT_PERIOD_S
     deadline_misses: int = 0
     jitter_ms: list[float] = field(default_factory=list)
     step_ms: list[float] = field(default_factory=list)
@@ -551,7 +551,7 @@ def run_realtime(
     stimulator,
     reference: Callable[[float], float],
     duration: float,
-    period: float = 0.01,
+    period: float = DEFAULT_PERIOD_S,
     sensor=None,
     stop_file: str | os.PathLike | None = None,
     clock: Callable[[], float] = time.monotonic,

@@ -26,14 +26,16 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from ..control.base import DEFAULT_PERIOD_S
+from ..model.stimulation import DEFAULT_FREQUENCY_HZ
 from . import sched
 from .realtime import RealtimeReport, run_realtime
 from .stimulators.base import StimulatorError
 
-__all__ = ["RunOptions", "SessionResult", "EXIT_CODES", "DEVICES", "MAX_DURATION_S", "outcome", "run_session"]
+__all__ = ["RunOptions", "SessionResult", "EXIT_CODES", "DEVICES", "SESSION_MAX_DURATION_S", "outcome", "run_session"]
 
 DEVICES = ("virtual", "rehastim2")
-MAX_DURATION_S = 7200.0
+SESSION_MAX_DURATION_S = 7200.0
 """Longest run [s] (two hours: a lab session; a simulated scenario's cap is an hour)."""
 
 EXIT_CODES: dict[int, str] = {
@@ -70,7 +72,7 @@ class RunOptions:
     stop_file: str | None = None
     report: str | None = None
     out: str | None = None
-    frequency_hz: float = 40.0
+    frequency_hz: float = DEFAULT_FREQUENCY_HZ
     ack_timeout_ms: float = 50.0
     priority: int = 10
     deadman_ms: float = 20.0
@@ -79,7 +81,7 @@ class RunOptions:
     lsl_outlet: str | None = None
     max_fallback: float = 0.1
     sensor_timeout_s: float = 5.0
-    period_s: float = 0.01
+    period_s: float = DEFAULT_PERIOD_S
 
 
 @dataclass
@@ -181,7 +183,7 @@ def check(o: RunOptions) -> dict:
     _finite("--max-fallback", o.max_fallback, 0.0, 1.0, "(a fraction of the periods)")
     _finite("--sensor-timeout-s", o.sensor_timeout_s, 0.1, 60.0, "s")
     if o.duration_s is not None:
-        _finite("--duration-s", o.duration_s, o.period_s, MAX_DURATION_S, "s")
+        _finite("--duration-s", o.duration_s, o.period_s, SESSION_MAX_DURATION_S, "s")
     if o.live_port is not None and not (
         isinstance(o.live_port, int) and (o.live_port == 0 or 1024 <= o.live_port <= 65535)
     ):

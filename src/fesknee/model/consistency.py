@@ -25,6 +25,7 @@ import numpy as np
 
 from .knee import FULL_JAC, Params, knee_torques, unpack
 from .params import _MODELS, PARAM_NAMES, Subject, refuse, register_physics_check
+from .state import OMEGA, THETA
 
 __all__ = [
     "INTEGRATOR_STEP_S",
@@ -172,7 +173,7 @@ def check_integrable(subject: Subject) -> None:
             cost = abs(np.log(max(bound, 1e-300) / value)) if value > 0 else np.inf
             remedies.append((cost, name, direction, bound))
     remedies.sort()
-    where = f"at theta = {np.degrees(x[4]):.0f} deg, omega = {x[5]:g} rad/s" + (
+    where = f"at theta = {np.degrees(x[THETA]):.0f} deg, omega = {x[OMEGA]:g} rad/s" + (
         ", muscles contracting" if x[2] > 0 else ", muscles relaxed"
     )
     head = (

@@ -53,7 +53,6 @@ Params: TypeAlias = Any
 """A :class:`~fesknee.model.params.Subject`, or :func:`unpack` of its parameter vector (numbers or CasADi
 symbols): the same attribute paths, ``P.segment.mass``."""
 
-STATE_NAMES = ("K_q", "K_h", "F_q", "F_h", "theta", "omega")
 INPUT_NAMES = ("u_q", "alpha_q", "u_h", "alpha_h", "tau_ext")
 N_PARAMS = len(PARAM_NAMES)
 

@@ -54,21 +54,19 @@ from . import geometry as geo
 from ._math import Expr, ops
 from .knee import N_PARAMS, Params, _geometry, effective_recruitments, knee_torques, param_vector, unpack
 from .params import Subject
-from .stimulation import fused_input
+from .stimulation import DEFAULT_FREQUENCY_HZ, fused_input
 
 ParamsLike = Subject | npt.ArrayLike
 
 STATE_NAMES = ("K", "F", "theta", "omega")
 INPUT_NAMES = ("alpha", "tau_ext")
-DEFAULT_FREQUENCY = 40.0
-"""Stimulation frequency [Hz] the reduced model averages over unless told otherwise."""
 
 
 SV_MODES = ("resolved", "chapter")
 
 
 def reduced_rhs_expr(
-    x: Expr, u: Expr, P: Params, frequency: Expr = DEFAULT_FREQUENCY, sv: str = "resolved"
+    x: Expr, u: Expr, P: Params, frequency: Expr = DEFAULT_FREQUENCY_HZ, sv: str = "resolved"
 ) -> list[Expr]:
     """dx/dt of the reduced model as a list of expressions (numpy or CasADi)."""
     if sv not in SV_MODES:
@@ -112,7 +110,7 @@ def reduced_rhs(
     x: npt.ArrayLike,
     u: npt.ArrayLike,
     params: ParamsLike,
-    frequency: float = DEFAULT_FREQUENCY,
+    frequency: float = DEFAULT_FREQUENCY_HZ,
     sv: str = "resolved",
 ) -> np.ndarray:
     """dx/dt of the reduced model, ``f(t, x, u, params)``; u = (alpha, tau_ext)."""
@@ -122,7 +120,11 @@ def reduced_rhs(
 
 
 def reduced_jacobians(
-    x: npt.ArrayLike, u: npt.ArrayLike, params: ParamsLike, frequency: float = DEFAULT_FREQUENCY, sv: str = "resolved"
+    x: npt.ArrayLike,
+    u: npt.ArrayLike,
+    params: ParamsLike,
+    frequency: float = DEFAULT_FREQUENCY_HZ,
+    sv: str = "resolved",
 ) -> tuple[np.ndarray, np.ndarray]:
     """(A, B) of Eq. 30 at the operating point (x, u); B has a column for alpha and for tau_ext."""
     A, B = REDUCED_JAC[sv](np.asarray(x, float), np.asarray(u, float), param_vector(params), frequency)
@@ -130,7 +132,11 @@ def reduced_jacobians(
 
 
 def linearize_reduced(
-    x: npt.ArrayLike, u: npt.ArrayLike, params: ParamsLike, frequency: float = DEFAULT_FREQUENCY, sv: str = "resolved"
+    x: npt.ArrayLike,
+    u: npt.ArrayLike,
+    params: ParamsLike,
+    frequency: float = DEFAULT_FREQUENCY_HZ,
+    sv: str = "resolved",
 ) -> control.StateSpace:
     """Eq. 30 as a python-control :class:`~control.StateSpace`, output θ (C = [0 0 1 0], D = 0).
 
@@ -142,7 +148,7 @@ def linearize_reduced(
 
 
 def reduced_equilibrium(
-    theta: float, params: ParamsLike, frequency: float = DEFAULT_FREQUENCY, tau_ext: float = 0.0
+    theta: float, params: ParamsLike, frequency: float = DEFAULT_FREQUENCY_HZ, tau_ext: float = 0.0
 ) -> tuple[np.ndarray, float]:
     """The state at rest at angle ``theta`` [rad] and the recruitment alpha that holds it.
 

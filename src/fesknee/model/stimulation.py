@@ -35,7 +35,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, overload
+from typing import TYPE_CHECKING, Any, Final, overload
 
 import casadi as ca
 import numpy as np
@@ -47,6 +47,7 @@ if TYPE_CHECKING:
     from .params import Muscle
 
 __all__ = [
+    "DEFAULT_FREQUENCY_HZ",
     "Stim",
     "OFF",
     "charge_uC",
@@ -60,6 +61,10 @@ __all__ = [
     "drive_rates",
     "fused_input",
 ]
+
+DEFAULT_FREQUENCY_HZ: Final = 40.0
+"""The stimulation frequency [Hz] unless a run says otherwise: what the controllers are designed for
+and the reduced model averages over (a run's own is its description's, :mod:`fesknee.simulation.run`)."""
 
 
 @dataclass(frozen=True)

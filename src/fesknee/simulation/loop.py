@@ -26,8 +26,9 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from ..control.base import Measurement, Observation, ObservationBatch, as_batch
+from ..control.base import DEFAULT_PERIOD_S, Measurement, Observation, ObservationBatch, as_batch
 from ..model.params import Subject
+from ..model.state import THETA
 from ..model.stimulation import Stim
 from .closed_loop import ClosedLoopRun
 from .integrate import MAX_STEP
@@ -42,10 +43,10 @@ __all__ = [
     "PerfectLink",
     "SensorRun",
     "LinkRun",
-    "MAX_DURATION_S",
+    "LOOP_MAX_DURATION_S",
 ]
 
-MAX_DURATION_S = 4 * 3600.0
+LOOP_MAX_DURATION_S = 4 * 3600.0
 """Longest simulated time of one call [s] (a guard against a mistyped duration)."""
 
 SCALAR_MAX_N = 2
@@ -160,7 +161,7 @@ class LoopResult:
     @property
     def theta_deg(self) -> np.ndarray:
         """(N, n) knee flexion angle [deg]."""
-        theta: np.ndarray = np.degrees(self.states[:, :, 4])
+        theta: np.ndarray = np.degrees(self.states[:, :, THETA])
         return theta
 
     def run(self, i: int) -> ClosedLoopRun:
@@ -204,7 +205,7 @@ def run_loop(
     *,
     theta0: float | Sequence[float] = math.pi / 2,
     omega0: float | Sequence[float] = 0.0,
-    period: float = 0.01,
+    period: float = DEFAULT_PERIOD_S,
     torque: Callable[[float], float] | None = None,
     reference_rate: Callable[[float], float] | None = None,
     sensor: Any = None,
@@ -220,7 +221,7 @@ def run_loop(
     plants : one subject or N subjects (the plants' parameters; the controller has its own model)
     controller : one controller design for all plants (:mod:`fesknee.control.base`)
     reference : t [s] -> reference angle [rad], shared by the plants
-    duration : simulated time [s], a whole number of periods, at most :data:`MAX_DURATION_S`
+    duration : simulated time [s], a whole number of periods, at most :data:`LOOP_MAX_DURATION_S`
     theta0 : initial knee angle(s) [rad]
     omega0 : initial knee angular velocity (velocities) [rad/s]
     period : sampling period Ts [s]
@@ -242,8 +243,8 @@ def run_loop(
     N = batch.n
     if not (isinstance(period, (int, float)) and math.isfinite(period) and period > 0):
         raise ValueError(f"period must be a finite number > 0 s, got {period!r}")
-    if not (isinstance(duration, (int, float)) and math.isfinite(duration) and 0 < duration <= MAX_DURATION_S):
-        raise ValueError(f"duration must be within (0, {MAX_DURATION_S:g}] s, got {duration!r}")
+    if not (isinstance(duration, (int, float)) and math.isfinite(duration) and 0 < duration <= LOOP_MAX_DURATION_S):
+        raise ValueError(f"duration must be within (0, {LOOP_MAX_DURATION_S:g}] s, got {duration!r}")
     if method not in ("rk4", "reference"):
         raise ValueError(f"unknown integration method '{method}': use 'rk4' or 'reference'")
     n = whole_periods(duration, period)
@@ -273,7 +274,7 @@ def run_loop(
         rec.xs[k] = x_now
         if rec.fit is not None:
             rec.fit[k] = rec.fitness_now(state, singles)
-        theta, stamp = sense.measure(t, x_now[:, 4])
+        theta, stamp = sense.measure(t, x_now[:, THETA])
         rec.meas[k] = theta
         cmds, pairs = lane.step(rec, k, t, theta, stamp, r, rate)
         if deliver is not None:

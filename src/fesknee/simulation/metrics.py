@@ -19,6 +19,8 @@ from typing import TYPE_CHECKING, Any, Protocol, TypedDict
 import numpy as np
 import numpy.typing as npt
 
+from ..model.state import F_H, F_Q
+
 if TYPE_CHECKING:
     from fesknee.model.params import Subject
     from fesknee.simulation.result import SimulationResult
@@ -366,7 +368,7 @@ def mechanical_co_contraction(
     """
     res = run.result
     mask = _window_mask(res.time, window)
-    fq, fh = np.asarray(res.states[:, 2], dtype=float), np.asarray(res.states[:, 3], dtype=float)
+    fq, fh = np.asarray(res.states[:, F_Q], dtype=float), np.asarray(res.states[:, F_H], dtype=float)
     _finite("mechanical_co_contraction", fq[mask], fh[mask])
     f0q, f0h = (float(f) for f in max_force)
     if not (f0q > 0 and f0h > 0 and 0 < fraction < 1):

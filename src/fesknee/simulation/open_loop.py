@@ -20,7 +20,7 @@ from typing import Any, TypeAlias
 
 import numpy as np
 
-from ..control.base import Observation, ObservationBatch
+from ..control.base import DEFAULT_PERIOD_S, Observation, ObservationBatch
 from ..model.params import Subject
 from ..model.stimulation import OFF, Stim
 from .integrate import MAX_STEP
@@ -91,7 +91,7 @@ def simulate_batch_open_loop(
     schedule: Schedule = no_stimulation,
     duration: float = 10.0,
     theta0_deg: float | Sequence[float] = 90.0,
-    period: float = 0.01,
+    period: float = DEFAULT_PERIOD_S,
     torque: Callable[[float], float] | None = None,
     omega0_deg_s: float | Sequence[float] = 0.0,
     method: str = "rk4",
@@ -135,7 +135,7 @@ def simulate_open_loop(
     duration: float = 10.0,
     theta0_deg: float = 90.0,
     omega0_deg_s: float = 0.0,
-    period: float = 0.01,
+    period: float = DEFAULT_PERIOD_S,
     torque: Callable[[float], float] | None = None,
     method: str = "rk4",
     max_step: float = MAX_STEP,

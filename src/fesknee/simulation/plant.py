@@ -46,6 +46,7 @@ import numpy.typing as npt
 from ..model.fatigue import FITNESS_INDEX, fatigue_activation, fitness_step, relaxation_factor
 from ..model.knee import param_vector
 from ..model.params import Fatigue, Muscle, Subject
+from ..model.state import F_H, F_Q, OMEGA, THETA
 from ..model.stimulation import Stim, recruitment
 from .integrate import CLAMPED_RK4_STEP, MAX_STEP, _addr, integrate_segment, n_steps, run_one, run_schedule
 
@@ -498,7 +499,7 @@ class BatchState:
         th = np.atleast_1d(np.asarray(theta, dtype=float))
         n = len(th)
         x = np.zeros((n, 6))
-        x[:, 4], x[:, 5] = th, np.broadcast_to(np.asarray(omega, dtype=float), (n,))
+        x[:, THETA], x[:, OMEGA] = th, np.broadcast_to(np.asarray(omega, dtype=float), (n,))
         return cls(float(t), x, np.full((n, 2), -math.inf), np.zeros((n, 2)))
 
     @property
@@ -680,7 +681,7 @@ def simulate_clamped(
         # CasADi's stub has the C++ signature (buffer, size); its Python wrapper takes the buffer alone
         buf.set_arg(i, memoryview(arr))  # type: ignore[call-arg, arg-type]
     buf.set_res(0, memoryview(zout))  # type: ignore[call-arg, arg-type]
-    z[4] = float(theta0)
+    z[THETA] = float(theta0)
     n = int(round(duration / sample))
     k_move = int(round(move_start / sample))
     times = np.arange(n + 1) * sample
@@ -724,12 +725,12 @@ def simulate_clamped(
             if lp is not None:
                 last[c], prev[c] = t0 + lp, alphas[c]
         out[k + 1] = z
-    theta = out[:, 4]
+    theta = out[:, THETA]
     g = subject.geometry
     torque = np.column_stack(
         [geo.quadriceps_moment_arm(theta, g) * out[:, 2], geo.hamstrings_moment_arm(theta, g) * out[:, 3]]
     )
     if schedule is None:
-        return ClampedResponse(times, theta, out[:, 2:4].copy(), torque, alphas, fit)
+        return ClampedResponse(times, theta, out[:, F_Q : F_H + 1].copy(), torque, alphas, fit)
     used[n] = used[n - 1]
-    return ClampedResponse(times, theta, out[:, 2:4].copy(), torque, used, fit)
+    return ClampedResponse(times, theta, out[:, F_Q : F_H + 1].copy(), torque, used, fit)

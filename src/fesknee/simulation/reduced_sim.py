@@ -11,9 +11,11 @@ from collections.abc import Callable
 import numpy as np
 from scipy.integrate import solve_ivp
 
+from ..control.base import DEFAULT_PERIOD_S
 from ..model.knee import param_vector
 from ..model.params import Subject
-from ..model.reduced import DEFAULT_FREQUENCY, REDUCED_RHS
+from ..model.reduced import REDUCED_RHS
+from ..model.stimulation import DEFAULT_FREQUENCY_HZ
 
 
 def simulate_reduced(
@@ -21,8 +23,8 @@ def simulate_reduced(
     alpha: Callable[[float], float],
     duration: float,
     theta0_deg: float = 90.0,
-    period: float = 0.01,
-    frequency: float = DEFAULT_FREQUENCY,
+    period: float = DEFAULT_PERIOD_S,
+    frequency: float = DEFAULT_FREQUENCY_HZ,
     sv: str = "resolved",
 ) -> tuple[np.ndarray, np.ndarray]:
     """(time [s], states (n, 4)) of the reduced model from rest at ``theta0_deg``.

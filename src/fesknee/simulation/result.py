@@ -8,6 +8,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from ..model.state import F_H, F_Q, OMEGA, THETA
+
 TRAJECTORY_COLUMNS = (
     "t_s",
     "theta_deg",
@@ -57,24 +59,24 @@ class SimulationResult:
     @property
     def theta_deg(self) -> np.ndarray:
         """Knee flexion angle [deg]."""
-        theta: np.ndarray = np.degrees(self.states[:, 4])
+        theta: np.ndarray = np.degrees(self.states[:, THETA])
         return theta
 
     @property
     def omega_deg_s(self) -> np.ndarray:
         """Knee angular velocity [deg/s]."""
-        omega: np.ndarray = np.degrees(self.states[:, 5])
+        omega: np.ndarray = np.degrees(self.states[:, OMEGA])
         return omega
 
     @property
     def force_q(self) -> np.ndarray:
         """Quadriceps force F_c [N]."""
-        return self.states[:, 2]
+        return self.states[:, F_Q]
 
     @property
     def force_h(self) -> np.ndarray:
         """Hamstrings force F_c [N]."""
-        return self.states[:, 3]
+        return self.states[:, F_H]
 
     def trajectory_frame(self) -> pd.DataFrame:
         """The columns of :data:`TRAJECTORY_COLUMNS` (``theta_ref_deg`` NaN where none), then

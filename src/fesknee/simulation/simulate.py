@@ -25,6 +25,7 @@ import math
 from collections.abc import Callable, Sequence
 from typing import Any
 
+from ..control.base import DEFAULT_PERIOD_S
 from ..model.params import Subject
 from ..safety.chain import SAFETY_MODES, safety_chain
 from ..safety.envelope import Envelope
@@ -83,7 +84,7 @@ def simulate_batch(
     duration: float,
     *,
     theta0: float | Sequence[float] = math.pi / 2,
-    period: float = 0.01,
+    period: float = DEFAULT_PERIOD_S,
     torque: Callable[[float], float] | None = None,
     reference_rate: Callable[[float], float] | None = None,
     safety: str = "supervised",

@@ -28,8 +28,9 @@ from __future__ import annotations
 import math
 import threading
 
-from ..control.base import Command, Measurement
+from ..control.base import DEFAULT_PERIOD_S, Command, Measurement
 from ..model.params import Subject
+from ..model.state import THETA
 from ..model.stimulation import OFF
 from .plant import advance, initial_state
 
@@ -54,7 +55,7 @@ class VirtualDevice:
     name = "virtual"
 
     def __init__(self, plant: Subject, theta0_deg: float = 90.0):
-        advance(initial_state(0.0), (OFF, OFF), 0.01, plant)  # warm the integrator up
+        advance(initial_state(0.0), (OFF, OFF), DEFAULT_PERIOD_S, plant)  # warm the integrator up
         self.plant = plant
         self._state = initial_state(math.radians(theta0_deg))
         self._held: Command = (OFF, OFF)
@@ -66,7 +67,7 @@ class VirtualDevice:
     @property
     def theta(self) -> float:
         """The plant's knee angle now [rad] (the truth, not a measurement)."""
-        return float(self._state.x[4])
+        return float(self._state.x[THETA])
 
     @property
     def held(self) -> Command:
@@ -81,7 +82,7 @@ class VirtualDevice:
         if t > self._state.t:
             self._state = advance(self._state, self._held, t, self.plant)
         self._t = t
-        return Measurement(t=t, theta=float(self._state.x[4]), theta_ref=math.nan, sample_time=t)
+        return Measurement(t=t, theta=float(self._state.x[THETA]), theta_ref=math.nan, sample_time=t)
 
     def send(self, command: Command, t: float | None = None) -> None:
         """Hold ``command`` from now on (off for good after :meth:`emergency_stop`)."""

@@ -22,6 +22,7 @@ import numpy as np
 
 from ..control.registry import make_controller
 from ..model.params import Subject
+from ..model.state import THETA
 from ..simulation.metrics import fatigue_metrics, muscle_metrics, tracking_metrics
 from ..simulation.simulate import simulate_closed_loop
 from .open_loop import StudyOutput
@@ -166,7 +167,7 @@ def run_closed_loop(
         "plant": plant.name,
         "model": model.name,
         "safety": safety,
-        "theta0_deg": round(math.degrees(main_run.result.states[0, 4]), 9),
+        "theta0_deg": round(math.degrees(main_run.result.states[0, THETA]), 9),
         **metrics,
     }
     if len(runs) > 1:

@@ -16,6 +16,7 @@ import pandas as pd
 
 from .._figure import subplots
 from ..files import check_output_dir, write_output_dir
+from ..model.state import THETA
 from .closed_loop import run_closed_loop
 from .figures import plot_comparison, windows_of
 from .outputs import safety_note, start_note
@@ -180,7 +181,7 @@ def compare_controllers(scenario, plant, names, out, model=None, safety: str = "
         caption = " ".join(
             (
                 "Same scenario, plant and model for every controller.",
-                start_note(scenario, plant, float(np.degrees(first.states[0, 4]))),
+                start_note(scenario, plant, float(np.degrees(first.states[0, THETA]))),
                 safety_note(safety),
             )
         )

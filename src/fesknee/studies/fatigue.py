@@ -29,6 +29,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from ..control.base import DEFAULT_PERIOD_S
 from ..model.fatigue import DING2003, ding2003_force, fitness_curve, force_frequency_gain
 from ..model.params import Subject, load_subject
 from ..model.stimulation import Stim
@@ -57,7 +58,7 @@ __all__ = [
 CLAMP_ANGLE_DEG = 60.0
 """Knee angle of the isometric fatigue protocols [deg] (the card's timing angle)."""
 
-SAMPLE_S = 0.01
+SAMPLE_S = DEFAULT_PERIOD_S
 """Output grid of the protocols and the fitness update interval [s] (the loop's period)."""
 
 SOURCES = {

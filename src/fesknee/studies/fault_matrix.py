@@ -13,6 +13,7 @@ from collections.abc import Iterable
 
 import numpy as np
 
+from ..control.base import DEFAULT_PERIOD_S
 from ..control.registry import controller_names, make_controller
 from ..model.params import load_subject
 from ..model.stimulation import Stim
@@ -64,7 +65,7 @@ def fault_report(run, faults: Iterable[Fault], envelope, joint_stops_deg: tuple[
     """
     res = run.result
     t, stim = res.time, res.stim
-    period = float(t[1] - t[0]) if len(t) > 1 else 0.01
+    period = float(t[1] - t[0]) if len(t) > 1 else DEFAULT_PERIOD_S
     inside = np.array([envelope.contains((Stim(*map(float, s[0])), Stim(*map(float, s[1])))) for s in stim])
     theta = res.theta_deg
     lo, hi = joint_stops_deg

@@ -23,6 +23,8 @@ from dataclasses import dataclass
 import numpy as np
 from matplotlib.figure import Figure
 
+from ..model.state import F_H, F_Q
+
 __all__ = ["Window", "windows_of", "modulation", "angle_label", "plot_trajectory", "plot_comparison"]
 
 ANGLE_LABEL = "knee flexion θ [deg]\n(0 = full extension, up = flexion)"
@@ -160,8 +162,8 @@ def plot_trajectory(result, title: str = "", others: dict | None = None, path=No
     caption : one line under the figure (the start angle, the safety chain)
     """
     others = others or {}
-    forces = np.any(np.abs(result.states[:, 2:4]) > 1e-9) or any(
-        np.any(np.abs(o.states[:, 2]) > 1e-9) for o in others.values()
+    forces = np.any(np.abs(result.states[:, F_Q : F_H + 1]) > 1e-9) or any(
+        np.any(np.abs(o.states[:, F_Q]) > 1e-9) for o in others.values()
     )
     stim_panels = _stim_panels(result)
     n = 1 + int(bool(forces)) + len(stim_panels) + int(not forces and not stim_panels)

@@ -17,6 +17,7 @@ import numpy as np
 
 from ..model.params import Subject
 from ..model.passive import mechanical_energy, passive_equilibrium
+from ..model.state import F_Q, K_Q, OMEGA, THETA
 from ..model.stimulation import recruitment
 from ..simulation.open_loop import simulate_open_loop
 from ..simulation.reduced_sim import simulate_reduced
@@ -50,7 +51,7 @@ def run_pendulum(
     d = np.diff(th)
     turns = np.where(np.sign(d[1:]) != np.sign(d[:-1]))[0] + 1
     i = int(turns[0]) if len(turns) else i
-    energy = mechanical_energy(res.states[:, 4], res.states[:, 5], subject)
+    energy = mechanical_energy(res.states[:, THETA], res.states[:, OMEGA], subject)
     metrics = {
         "theta0_deg": th0,
         "first_swing_peak_deg": float(th[i]),
@@ -89,7 +90,7 @@ def run_reduced_vs_full(
         )
         n = len(t)
         states = np.zeros((n, 6))
-        states[:, [0, 2, 4, 5]] = xr
+        states[:, [K_Q, F_Q, THETA, OMEGA]] = xr
         others[key] = SimulationResult(t, states, full.stim[:n], full.alpha[:n], np.full(n, np.nan), np.zeros(n))
         dth = np.abs(full.theta_deg - others[key].theta_deg)
         settled = t >= 0.5

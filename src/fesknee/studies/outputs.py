@@ -23,8 +23,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ..control.base import DEFAULT_PERIOD_S
 from ..files import check_output_dir, strict_json, write_output_dir
 from ..model.params import Subject, load_subject
+from ..model.state import THETA
 from ..simulation.metrics import METRIC_DEFINITIONS, check_finite
 from .closed_loop import check_faults
 from .open_loop import StudyOutput
@@ -180,7 +182,7 @@ def figure_text(scenario: Scenario, plant: Subject, output: StudyOutput) -> tupl
     title = f"{scenario.name}: {who} on {plant.name}" if who else f"{scenario.name}: {plant.name} (open loop)"
     if who and m.get("model") not in (None, plant.name):
         title += f" (designed on {m['model']})"
-    th0 = float(np.degrees(output.result.states[0, 4]))
+    th0 = float(np.degrees(output.result.states[0, THETA]))
     caption = " ".join(x for x in (start_note(scenario, plant, th0), safety_note(m.get("safety"))) if x)
     return title, caption
 
@@ -190,7 +192,7 @@ def _write(tmp: Path, output: StudyOutput, title: str, caption: str = "", faults
 
     result, others = output.result, output.others
     extra = ("s",) if "s" in result.extra else ()
-    every = max(1, int(round(0.01 / (result.time[1] - result.time[0])))) if len(result.time) > 1 else 1
+    every = max(1, int(round(DEFAULT_PERIOD_S / (result.time[1] - result.time[0])))) if len(result.time) > 1 else 1
     result.resample(every).write_csv(tmp / "trajectory.csv", extra)
     metrics = {"definitions": definitions_of(output.metrics), **output.metrics}
     (tmp / "metrics.json").write_text(strict_json(metrics) + "\n")

@@ -34,6 +34,7 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from ..control.base import DEFAULT_PERIOD_S
 from ..model.params import ParameterError, Subject, validation_message
 from ..model.stimulation import Stim
 from ..simulation.plant import simulate_clamped
@@ -358,7 +359,7 @@ def _fatigue(subject: Subject, protocol: Protocol) -> dict | None:
         (stim, Stim()),
         protocol.fatigue_s,
         math.radians(protocol.timing_angle_deg),
-        sample=0.01,
+        sample=DEFAULT_PERIOD_S,
     )
     starts = np.arange(0.0, math.floor(protocol.fatigue_s) - 1.0 + 1e-9, 1.0)
     if r.fitness is None:  # with_fatigue(True) on a subject with a [fatigue] table: the plant fatigues

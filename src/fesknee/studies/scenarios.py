@@ -27,12 +27,13 @@ from typing import Annotated, ClassVar, Final, Literal
 import numpy as np
 from pydantic import BeforeValidator, Field, PrivateAttr, model_validator
 
+from ..control.base import DEFAULT_PERIOD_S
 from ..model.params import ParameterError, _f, _Frozen, load_toml_model, resolve_data_file
 from ..model.stimulation import OFF, Stim
 
-__all__ = ["Scenario", "RunOptions", "load_scenario", "list_scenarios", "scenario_path", "MAX_DURATION_S"]
+__all__ = ["Scenario", "RunOptions", "load_scenario", "list_scenarios", "scenario_path", "SCENARIO_MAX_DURATION_S"]
 
-MAX_DURATION_S = 3600.0
+SCENARIO_MAX_DURATION_S = 3600.0
 """Longest simulated time, in a scenario file or on the command line [s] (an hour: the 30-minute
 ``session`` and its like)."""
 
@@ -111,7 +112,7 @@ class Ramp(_Frozen):
     ``to_deg`` until ``stop`` (the next window, by default)."""
 
     start: float = _f("the move starts at", "s", ge=0)
-    duration: float = _f("time the move takes", "s", gt=0, le=MAX_DURATION_S)
+    duration: float = _f("time the move takes", "s", gt=0, le=SCENARIO_MAX_DURATION_S)
     to_deg: float = _angle("reference at the end of the move")
     from_deg: float | None = _angle(
         "reference at the start of the move; default: the reference just before", default=None
@@ -300,7 +301,7 @@ class Scenario(_Frozen):
     name: str = Field(description="short name")
     description: str = Field(default="", description="what it reproduces")
     kind: Literal["open-loop", "reduced-vs-full", "closed-loop"] = Field(description="how it is run")
-    duration: float = _f("simulated time", "s", gt=0, le=MAX_DURATION_S)
+    duration: float = _f("simulated time", "s", gt=0, le=SCENARIO_MAX_DURATION_S)
     theta0_deg: AngleOrRest = Field(
         default=REST,
         description='initial knee flexion angle [deg], or "rest": the plant\'s passive rest angle',
@@ -410,7 +411,7 @@ class Scenario(_Frozen):
             return 0.0 if np.ndim(t) == 0 else np.zeros(np.shape(t))
         return self._compiled(rest_deg).rate(t)
 
-    def reference_table(self, rest_deg: float | None = None, period: float = 0.01):
+    def reference_table(self, rest_deg: float | None = None, period: float = DEFAULT_PERIOD_S):
         """(times [s], values [deg], piecewise_constant) describing the reference over the run: the knots of
         a reference made of steps only (``piecewise_constant`` True), otherwise samples every ``period``."""
         if self.reference_default_deg is None:
@@ -436,7 +437,7 @@ class Scenario(_Frozen):
         start = [0.0] if abs(th0 - float(self.reference_deg(0.0, rest_deg))) > band_deg else []
         return start + self.reference_changes(rest_deg)
 
-    def reference_changes(self, rest_deg: float | None = None, period: float = 0.01) -> list[float]:
+    def reference_changes(self, rest_deg: float | None = None, period: float = DEFAULT_PERIOD_S) -> list[float]:
         """Times [s] where the reference jumps (its steps) inside the run, sampled every ``period`` as the loop
         samples it (:func:`fesknee.simulation.metrics.reference_jumps`: a ramp or a sinusoid is not a step)."""
         from ..simulation.metrics import reference_jumps
@@ -497,7 +498,7 @@ class RunOptions(_Frozen):
         description='initial knee flexion angle [deg], or "rest"',
         json_schema_extra={"unit": "deg"},
     )
-    duration: float | None = _f("simulated time", "s", gt=0, le=MAX_DURATION_S, default=None)
+    duration: float | None = _f("simulated time", "s", gt=0, le=SCENARIO_MAX_DURATION_S, default=None)
     noise_deg: float = _f("measurement noise standard deviation", "deg", ge=0, le=10, default=0.0)
     seed: int = Field(default=0, ge=0, strict=True, description="seed of the measurement noise")
 

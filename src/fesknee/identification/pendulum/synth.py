@@ -28,6 +28,7 @@ import numpy as np
 
 from ...model.passive import passive_equilibrium
 from ...model.passive import structure as get_structure
+from ...model.state import THETA
 from ...simulation.open_loop import simulate_open_loop
 from .io import MarkerTrial
 
@@ -117,7 +118,7 @@ def synth_pendulum(
         trem = np.radians(tremor_deg) * (np.sin(2 * np.pi * 0.7 * th_h + ph[0]) * np.sin(np.pi * th_h / hold) ** 2)
         pre[hold_mask] += trem
     n_post = int(round(duration / dt)) + 1
-    post = simulate_open_loop(plant, duration=(n_post - 1) * dt, theta0_deg=theta0_deg, period=dt).states[:, 4]
+    post = simulate_open_loop(plant, duration=(n_post - 1) * dt, theta0_deg=theta0_deg, period=dt).states[:, THETA]
     theta = np.concatenate([pre, post])
     time = np.arange(len(theta)) * dt
     release = n_pre * dt

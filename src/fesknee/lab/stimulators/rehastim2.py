@@ -36,7 +36,7 @@ import threading
 import time
 from typing import Any
 
-from ...model.stimulation import Stim
+from ...model.stimulation import DEFAULT_FREQUENCY_HZ, Stim
 from ...safety.envelope import Command, Envelope
 from .base import StimulatorError
 
@@ -111,7 +111,7 @@ class RehaStim2Device:
     def __init__(
         self,
         port: str,
-        frequency: float = 40.0,
+        frequency: float = DEFAULT_FREQUENCY_HZ,
         envelope: Envelope | None = None,
         channels: tuple[int, int] = (1, 2),
         ack_timeout: float = 0.05,
