@@ -102,20 +102,18 @@ def _single(subject: str, name: str, duration: float) -> float:
     """Simulated seconds per wall second of one closed-loop run (best of 2, after a warm-up)."""
     from fesknee.control.registry import make_controller
     from fesknee.model.params import load_subject
-    from fesknee.simulation.simulate import simulate_closed_loop
-    from fesknee.studies.closed_loop import scenario_inputs
+    from fesknee.simulation.simulate import run_description
+    from fesknee.studies.closed_loop import scenario_description
     from fesknee.studies.scenarios import load_scenario
 
     s, sc = load_subject(subject), load_scenario("mpc-steps")
-    inp = scenario_inputs(sc, duration=duration)
     c = make_controller(name, s)
-    simulate_closed_loop(s, c, inp["reference"], 1.0, theta0=inp["theta0"], safety="envelope")
+    run_description(scenario_description(sc, [s], s, c, duration=1.0, safety="envelope"))
+    desc = scenario_description(sc, [s], s, c, duration=duration, safety="envelope")
     best = np.inf
     for _ in range(2):
         t0 = time.perf_counter()
-        simulate_closed_loop(
-            s, c, inp["reference"], duration, theta0=inp["theta0"], torque=inp["torque"], safety="envelope"
-        )
+        run_description(desc)
         best = min(best, time.perf_counter() - t0)
     return duration / best
 

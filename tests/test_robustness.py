@@ -347,7 +347,7 @@ def test_systematic_failure_stops_the_sweep_and_failed_runs_are_retried(referenc
         raise AttributeError("'Segment' object has no attribute 'thigh_inclination'")
 
     monkeypatch.setattr("fesknee.studies.closed_loop.run_closed_loop", broken)  # runs alone
-    monkeypatch.setattr("fesknee.simulation.simulate.simulate_batch", broken)  # runs in batches
+    monkeypatch.setattr("fesknee.simulation.simulate.run_description", broken)  # runs in batches
     result = CliRunner().invoke(app, _args(tiny, out, "--workers", "1"))
     assert result.exit_code == 1
     assert "the first 5 runs all failed with: AttributeError" in result.output

@@ -45,8 +45,9 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from ..control.base import DEFAULT_PERIOD_S, Measurement
-from ..safety.faults import Fault, FaultyController, SensorFaults, as_faults
+from ..safety.faults import Fault, SensorFaults, as_faults
 from ..safety.supervisor import Supervisor
+from ..simulation.chain import build_chain
 from . import sched
 from .deadman import DeadMan
 from .period import INFO_COLUMNS, Observer, PeriodRecord, Prepares, Syncs
@@ -537,15 +538,6 @@ class _Loop:
         )
 
 
-def _injected(controller: Any, faults: tuple[Fault, ...]) -> Any:
-    """``controller`` with the injected controller faults (inside the supervisor when it is one)."""
-    if not any(f.kind.startswith("controller") or f.kind in ("solver-failure", "overrun") for f in faults):
-        return controller
-    if isinstance(controller, Supervisor):
-        return dataclasses.replace(controller, controller=FaultyController(controller.controller, faults))
-    return FaultyController(controller, faults)
-
-
 def run_realtime(
     controller,
     stimulator,
@@ -601,8 +593,9 @@ def run_realtime(
     if any(f.kind == "device-disconnect" for f in faults):
         raise ValueError("device-disconnect cannot be injected in the real-time loop: pull the link instead")
     plain = controller  # warmed up before any fault is injected
+    chain = build_chain(controller, safety=None, faults=faults, wall_clock=True)
     loop = _Loop(
-        controller=_injected(controller, faults),
+        controller=chain.controller,
         stimulator=stimulator,
         sensor=SensorPort.of(stimulator if sensor is None else sensor, shared=sensor is None or sensor is stimulator),
         reference=_Reference(reference, None),
@@ -613,7 +606,7 @@ def run_realtime(
         report=RealtimeReport(period=period),
         request=_StopRequest(clock),
         stop_file=stop_file,
-        sensor_faults=SensorFaults(faults) if any(f.kind.startswith("sensor") for f in faults) else None,
+        sensor_faults=chain.sample_faults,
     )
     if isinstance(loop.controller, Supervisor):
         loop.controller = dataclasses.replace(loop.controller, controller=_Tap(loop.controller.controller, loop.slot))

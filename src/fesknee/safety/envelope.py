@@ -43,6 +43,7 @@ The stateful envelope ramps a step up (here 20 mA per period):
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
@@ -175,6 +176,12 @@ class Envelope:
             co_contraction,
             **options,
         )
+
+    def holding_frequency(self, frequency: float) -> Envelope:
+        """This envelope with the device's frequency range narrowed to ``frequency`` [Hz]: the run's one
+        stimulation frequency (a command at another one is clamped to it, ``CHANNEL:frequency_limit``)."""
+        device = dataclasses.replace(self.device, min_frequency=float(frequency), max_frequency=float(frequency))
+        return dataclasses.replace(self, device=device)
 
     # -- stateless checks -------------------------------------------------------------------
 

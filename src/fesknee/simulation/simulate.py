@@ -1,8 +1,10 @@
 """Simulating a controller on a plant: the one loop behind the safety chain, with its faults.
 
-:func:`simulate_closed_loop` (one plant) and :func:`simulate_batch` (N plants in lockstep) build the
-safety chain (:func:`fesknee.safety.chain.safety_chain`), plug the injected faults into the loop's
-sensor, controller and link, and run :func:`fesknee.simulation.loop.run_loop`. By default the chain is
+:func:`simulate_closed_loop` (one plant) and :func:`simulate_batch` (N plants in lockstep) are the
+Python API's boundary: they describe the run once (:func:`fesknee.simulation.run.describe`: every
+argument checked) and :func:`run_description` runs it -- the chain built by
+:func:`fesknee.simulation.chain.build_chain`, the injected faults in the loop's sensor, controller and
+link -- in :func:`fesknee.simulation.loop.run_loop`. By default the chain is
 the supervisor of ``fesknee run`` (``safety="supervised"``: sensor checks, fault fallback, slew limit,
 knee-angle guard, envelope), so that a simulation runs what the real loop runs; ``safety="envelope"``
 is the stateless envelope alone (the chapter's unsupervised studies). Every command passes the
@@ -20,61 +22,21 @@ Examples
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Callable, Sequence
 from typing import Any
 
 from ..control.base import DEFAULT_PERIOD_S
 from ..model.params import Subject
-from ..safety.chain import SAFETY_MODES, safety_chain
 from ..safety.envelope import Envelope
-from ..safety.faults import DeviceLink, Fault, FaultyController, FaultySensor, as_faults
-from ..safety.supervisor import Supervisor, SupervisorConfig
+from ..safety.faults import Fault
+from ..safety.supervisor import SupervisorConfig
+from .chain import CONTROLLER_FAULTS, chain_of
 from .closed_loop import ClosedLoopRun
-from .loop import LoopResult, NoisySensor, run_loop
+from .loop import LoopResult, run_loop
+from .run import RunDescription, describe
 
-__all__ = ["simulate_closed_loop", "simulate_batch", "CONTROLLER_FAULTS"]
-
-CONTROLLER_FAULTS = ("controller-exception", "solver-failure", "overrun")
-"""Fault kinds injected into the controller (the others act on the sensor or the link)."""
-
-
-def _chain(
-    controller: Any,
-    subject: Subject,
-    safety: str,
-    envelope: Envelope | None,
-    supervisor: SupervisorConfig | None,
-    faults: tuple[Fault, ...],
-) -> Any:
-    if safety not in SAFETY_MODES:
-        raise ValueError(f"unknown safety chain '{safety}': use one of {', '.join(SAFETY_MODES)}")
-    inject = any(f.kind in CONTROLLER_FAULTS for f in faults)
-    if isinstance(controller, Supervisor):  # already a chain: keep it (and its envelope)
-        if inject:
-            controller = dataclasses.replace(controller, controller=FaultyController(controller.controller, faults))
-        return controller
-    if inject:
-        controller = FaultyController(controller, faults)
-    if safety == "supervised" and supervisor is None and not any(f.kind == "overrun" for f in faults):
-        # a simulated run's numbers must not depend on how loaded the machine is: the controller's
-        # time is checked against its deadline only when an overrun is what the run is about
-        supervisor = SupervisorConfig(deadline=math.inf)
-    return safety_chain(controller, subject, safety, envelope, supervisor if safety == "supervised" else None)
-
-
-def _hooks(
-    faults: tuple[Fault, ...], noise_deg: float, quantization_deg: float, duration: float
-) -> tuple[NoisySensor | FaultySensor, DeviceLink | None]:
-    for f in faults:
-        if f.start > duration + 1e-9:
-            raise ValueError(f"fault '{f.spec}' starts after the end of the run ({duration:g} s)")
-    sensor: NoisySensor | FaultySensor = NoisySensor(math.radians(noise_deg), math.radians(quantization_deg))
-    if any(f.kind.startswith("sensor-") for f in faults):
-        sensor = FaultySensor(faults, sensor)
-    link = DeviceLink(faults) if any(f.kind == "device-disconnect" for f in faults) else None
-    return sensor, link
+__all__ = ["simulate_closed_loop", "simulate_batch", "run_description", "CONTROLLER_FAULTS"]
 
 
 def simulate_batch(
@@ -95,6 +57,7 @@ def simulate_batch(
     seeds: int | Sequence[int] = 0,
     method: str = "rk4",
     faults: Sequence[Fault | str] = (),
+    frequency: float | None = None,
 ) -> LoopResult:
     """Run ``controller`` behind the safety chain on N ``plants`` in lockstep.
 
@@ -118,34 +81,55 @@ def simulate_batch(
     noise_deg, quantization_deg : measurement noise sd and quantisation step [deg]
     seeds : measurement-noise seed per plant (one number: the same for all)
     method : ``"rk4"`` or ``"reference"`` (see :func:`~fesknee.simulation.loop.run_loop`)
-    faults : :class:`~fesknee.safety.faults.Fault` objects or ``KIND@T[:DURATION]`` strings
+    faults : :class:`~fesknee.safety.faults.Fault` objects or ``KIND@T[:DURATION]`` strings, each starting
+        before the end of the run
+    frequency : the stimulation frequency the run holds [Hz] (the controller designed for it:
+        :func:`~fesknee.simulation.run.design_controller`); None: the controller's own
 
     Returns
     -------
     LoopResult
     """
-    plants = list(plants)
-    if not plants:
-        raise ValueError("a batch needs at least one plant")
-    faults = as_faults(faults)
-    for name, v in (("noise_deg", noise_deg), ("quantization_deg", quantization_deg)):
-        if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-            raise ValueError(f"{name} must be a finite number >= 0 deg, got {v!r}")
-    sensor, link = _hooks(faults, noise_deg, quantization_deg, duration)
-    chain = _chain(controller, plants[0], safety, envelope, supervisor, faults)
+    return run_description(
+        describe(
+            plants,
+            controller,
+            reference,
+            duration,
+            theta0=theta0,
+            period=period,
+            torque=torque,
+            reference_rate=reference_rate,
+            safety=safety,
+            envelope=envelope,
+            supervisor=supervisor,
+            noise_deg=noise_deg,
+            quantization_deg=quantization_deg,
+            seeds=seeds,
+            method=method,
+            faults=faults,
+            frequency=frequency,
+        )
+    )
+
+
+def run_description(desc: RunDescription) -> LoopResult:
+    """Run the checked description ``desc`` in the one loop, behind its chain
+    (:func:`~fesknee.simulation.chain.chain_of`)."""
+    chain = chain_of(desc)
     return run_loop(
-        plants,
-        chain,
-        reference,
-        duration,
-        theta0=theta0,
-        period=period,
-        torque=torque,
-        reference_rate=reference_rate,
-        sensor=sensor,
-        link=link,
-        seeds=seeds,
-        method=method,
+        list(desc.plants),
+        chain.controller,
+        desc.reference,
+        desc.duration,
+        theta0=list(desc.theta0),
+        period=desc.period,
+        torque=desc.torque,
+        reference_rate=desc.reference_rate,
+        sensor=chain.sensor,
+        link=chain.link,
+        seeds=list(desc.seeds),
+        method=desc.method,
     )
 
 
@@ -182,4 +166,5 @@ _OPTIONS = {
     "quantization_deg",
     "method",
     "faults",
+    "frequency",
 }

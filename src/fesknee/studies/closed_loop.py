@@ -1,9 +1,12 @@
 """Closed-loop studies: a scenario, a controller, a plant and the controller's model.
 
-The metrics are :func:`~fesknee.simulation.metrics.tracking_metrics` of the nominal run (and of each
-mismatch case); a run whose state goes non-finite raises
-:class:`~fesknee.simulation.metrics.NonFiniteRun` rather than giving numbers, and a fault that
-would start after the end of the run is refused before simulating.
+:func:`scenario_run` is the studies' boundary: it checks the arguments once and describes the
+run (:class:`ScenarioRun`: the nominal :class:`~fesknee.simulation.run.RunDescription`, one per
+mismatch case, the unperturbed twin), ``"rest"`` resolved there and nowhere else below;
+:func:`run_described` runs it without checking again. The metrics are
+:func:`~fesknee.simulation.metrics.tracking_metrics` of the nominal run (and of each mismatch case); a
+run whose state goes non-finite raises :class:`~fesknee.simulation.metrics.NonFiniteRun` rather than
+giving numbers.
 
 Examples
 --------
@@ -16,40 +19,48 @@ Examples
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
-from ..control.registry import make_controller
+from ..control.registry import controller_names, make_controller
 from ..model.params import Subject
 from ..model.state import THETA
+from ..safety.envelope import Envelope
 from ..simulation.metrics import fatigue_metrics, muscle_metrics, tracking_metrics
-from ..simulation.simulate import simulate_closed_loop
+from ..simulation.run import RunDescription, check_safety, describe
+from ..simulation.simulate import run_description
 from .open_loop import StudyOutput
 from .scenarios import Scenario
 
+__all__ = [
+    "ScenarioRun",
+    "check_controller",
+    "controller_name",
+    "scenario_description",
+    "scenario_run",
+    "run_described",
+    "run_closed_loop",
+    "input_deviation",
+]
 
-def check_faults(faults, duration: float) -> tuple:
-    """Faults parsed (``KIND@T[:DURATION]`` strings or objects); one starting at or after the end of the
-    run (``duration`` s) is refused: it could never act."""
-    from ..safety.faults import as_faults
 
-    parsed = as_faults(faults)
-    for f in parsed:
-        if f.start >= duration:
-            raise ValueError(
-                f"--fault {f.spec}: starts at {f.start:g} s, at or after the end of the run ({duration:g} s)"
-            )
-    return parsed
+def check_controller(name: str | None) -> None:
+    """Raise :class:`ValueError` unless ``name`` is None or a registered controller."""
+    if name is not None and name not in controller_names():
+        raise ValueError(f"unknown controller '{name}': use one of {', '.join(controller_names())}")
 
 
 def controller_name(scenario: Scenario, controller: str | None = None) -> str:
-    """The controller to run: ``controller``, else the scenario's; a scenario that names none needs one
-    (no silent default)."""
+    """The controller to run, checked: ``controller``, else the scenario's; a scenario that names none
+    needs one (no silent default)."""
+    check_controller(controller)
     name = controller or scenario.controller
     if not name:
-        from ..control.registry import controller_names
-
         raise ValueError(
             f"scenario '{scenario.name}' names no controller: give one with --controller "
             f"({', '.join(controller_names())})"
@@ -57,39 +68,157 @@ def controller_name(scenario: Scenario, controller: str | None = None) -> str:
     return name
 
 
-def scenario_inputs(
+def scenario_description(
     scenario: Scenario,
+    plants: Sequence[Subject],
+    model: Subject,
+    controller: Any,
     theta0_deg: float | str | None = None,
     duration: float | None = None,
-    model: Subject | None = None,
-    plants: list[Subject] | None = None,
-) -> dict:
-    """The loop's inputs a scenario defines: ``reference`` (t -> rad), ``reference_rate`` (t -> rad/s),
-    ``duration`` [s], ``theta0`` [rad] and ``torque`` (t -> N m); the same for one run
-    (:func:`run_closed_loop`) and a batch (sweeps).
+    perturbed: bool = True,
+    **options: Any,
+) -> RunDescription:
+    """The run of ``scenario`` on ``plants`` (a batch shares its reference): ``"rest"`` resolved here --
+    the reference's by ``model`` (the controller's), each plant's initial angle by the plant --, the
+    scenario's period unless ``options`` give one, its torque pulses unless not ``perturbed``; the
+    other ``options`` are :func:`~fesknee.simulation.run.describe`'s (checked there)."""
+    rest = scenario.reference_rest_deg(model)
+    options.setdefault("period", scenario.period_s)
+    return describe(
+        plants,
+        controller,
+        lambda t: math.radians(scenario.reference_deg(t, rest)),
+        duration or scenario.duration,
+        theta0=[math.radians(scenario.initial_angle_deg(p, theta0_deg)) for p in plants],
+        torque=scenario.torque if perturbed else None,
+        reference_rate=lambda t: math.radians(scenario.reference_rate_deg_s(t, rest)),
+        **options,
+    )
 
-    A ``"rest"`` reference is ``model``'s passive rest angle (the reference is shared by a batch); a
-    ``"rest"`` initial angle is each plant's own: ``theta0`` is then one angle per plant of ``plants``
-    (a number when ``plants`` is None: the plant is ``model``).
+
+@dataclass(frozen=True)
+class ScenarioRun:
+    """A closed-loop scenario's run, described and checked once (:func:`scenario_run`).
+
+    Attributes
+    ----------
+    scenario, controller : the scenario and the controller's name
+    plant, model : the nominal plant (fatigue as the scenario says) and the controller's model
+    runs : ``"nominal"`` and one ``"case<i>"`` per mismatch case run
+    quiet : the nominal run without the torque pulses (the input deviation, Fig. 16), or None
+    envelope : the envelope the injected faults are judged against, or None without faults
     """
-    from .scenarios import REST, rest_angle_deg
 
-    th0 = scenario.theta0_deg if theta0_deg is None else theta0_deg
-    needs_model = scenario.reference_default_deg == REST or (th0 == REST and plants is None)
-    if needs_model and model is None:
-        raise ValueError(f"scenario '{scenario.name}' uses the rest angle: give the subject (model=)")
-    rest = rest_angle_deg(model) if scenario.reference_default_deg == REST else None
+    scenario: Scenario
+    controller: str
+    plant: Subject
+    model: Subject
+    runs: Mapping[str, RunDescription]
+    quiet: RunDescription | None
+    envelope: Envelope | None
 
-    def start(p: Subject | None) -> float:  # None: th0 is a number (needs_model above)
-        return math.radians(rest_angle_deg(p) if th0 == REST else float(th0))
+    @property
+    def nominal(self) -> RunDescription:
+        """The nominal run."""
+        return self.runs["nominal"]
 
-    return {
-        "reference": lambda t: math.radians(scenario.reference_deg(t, rest)),
-        "reference_rate": lambda t: math.radians(scenario.reference_rate_deg_s(t, rest)),
-        "duration": duration or scenario.duration,
-        "theta0": start(model) if plants is None else [start(p) for p in plants],
-        "torque": scenario.torque,
+
+def scenario_run(
+    scenario: Scenario,
+    plant: Subject,
+    controller: str | None = None,
+    model: Subject | None = None,
+    theta0_deg: float | str | None = None,
+    duration: float | None = None,
+    seed: int = 0,
+    noise_deg: float = 0.0,
+    mismatch_case: int | None = None,
+    faults=(),
+    safety: str = "supervised",
+    **simulate_options: Any,
+) -> ScenarioRun:
+    """Check every argument of :func:`run_closed_loop` once and describe its runs (see there)."""
+    check_safety(safety)
+    name = controller_name(scenario, controller)
+    model = model or plant
+    plant = scenario.plant(plant)  # fatigue on or off as the scenario says
+    envelope = None
+    if faults:
+        envelope = Envelope.from_subject(plant)
+        simulate_options = {**simulate_options, "envelope": envelope}
+    nominal = scenario_description(
+        scenario,
+        [plant],
+        model,
+        make_controller(name, model),
+        theta0_deg,
+        duration,
+        seeds=seed,
+        noise_deg=noise_deg,
+        faults=faults,
+        safety=safety,
+        faults_need_supervisor=True,
+        **simulate_options,
+    )
+
+    def on(p: Subject) -> RunDescription:
+        return dataclasses.replace(
+            nominal, plants=(p,), theta0=(math.radians(scenario.initial_angle_deg(p, theta0_deg)),)
+        )
+
+    cases = range(len(scenario.mismatch)) if mismatch_case is None else [mismatch_case]
+    runs = {"nominal": nominal}
+    for i in cases:
+        runs[f"case{i}"] = on(scenario.plant(model.with_scaled(scenario.mismatch[i].factors)))
+    quiet = dataclasses.replace(nominal, torque=None) if scenario.perturbations else None
+    return ScenarioRun(scenario, name, plant, model, runs, quiet, envelope)
+
+
+def run_described(run: ScenarioRun) -> StudyOutput:
+    """Run ``run`` (already checked: :func:`scenario_run`) and compute its metrics."""
+    scenario = run.scenario
+
+    def once(desc: RunDescription):
+        result = run_description(desc).run(0)
+        metrics = tracking_metrics(result)
+        if scenario.fatigue is not None:
+            metrics.update(fatigue_metrics(result))
+        return result, metrics
+
+    runs = {k: once(d) for k, d in run.runs.items()}
+    main_run, metrics = runs["nominal"]
+    metrics = {
+        "controller": run.controller,
+        "plant": run.plant.name,
+        "model": run.model.name,
+        "safety": run.nominal.safety,
+        "theta0_deg": round(math.degrees(main_run.result.states[0, THETA]), 9),
+        **metrics,
     }
+    if len(runs) > 1:
+        metrics["mismatch"] = [
+            {
+                "factors": scenario.mismatch[int(k[4:])].factors,
+                **{m: v for m, v in met.items() if m not in ("envelope_clamps",)},
+            }
+            for k, (_, met) in runs.items()
+            if k != "nominal"
+        ]
+    metrics["perturbation_input_deviation"] = input_deviation(main_run, scenario)
+    quiet = once(run.quiet)[0] if run.quiet is not None else None  # the same controller, unperturbed
+    metrics["muscle"] = muscle_metrics(main_run, run.plant, quiet)
+    if run.nominal.faults:
+        from .fault_matrix import fault_report
+
+        assert run.envelope is not None  # set with the faults (scenario_run)
+        metrics["faults"] = fault_report(
+            main_run,
+            run.nominal.faults,
+            run.envelope,
+            (run.plant.passive.extension_stop_deg, run.plant.passive.flexion_stop_deg),
+        )
+    others = {k: r.result for k, (r, _) in runs.items() if k != "nominal"}
+    return StudyOutput(main_run.result, metrics, others, run=main_run)
 
 
 def run_closed_loop(
@@ -104,7 +233,7 @@ def run_closed_loop(
     mismatch_case: int | None = None,
     faults=(),
     safety: str = "supervised",
-    **simulate_options,
+    **simulate_options: Any,
 ) -> StudyOutput:
     """Run ``scenario`` with ``controller`` designed on ``model`` (default: the plant's parameters).
 
@@ -115,84 +244,24 @@ def run_closed_loop(
     is the model scaled by the scenario's i-th mismatch factors (Fig. 14); for a robustness scenario
     without it, every case is run and the worst metrics are reported, the nominal run being the main
     result. Each plant starts at its own rest angle when the scenario's ``theta0_deg`` is ``"rest"``.
+    The run is :func:`scenario_run` (every check, once) then :func:`run_described`.
     """
-    from ..safety.chain import SAFETY_MODES
-
-    if safety not in SAFETY_MODES:
-        raise ValueError(f"unknown safety chain '{safety}': use one of {', '.join(SAFETY_MODES)}")
-    name = controller_name(scenario, controller)
-    model = model or plant
-    plant = scenario.plant(plant)  # fatigue on or off as the scenario says
-    T = duration or scenario.duration
-    faults = check_faults(faults, T)
-    if faults and safety != "supervised":
-        raise ValueError(
-            "injected faults are caught by the supervisor: --raw (the envelope alone) cannot run them; "
-            "drop --raw to inject --fault"
-        )
-    ctrl = make_controller(name, model)
-    if faults:
-        from ..safety.envelope import Envelope
-
-        simulate_options = {**simulate_options, "faults": faults, "envelope": Envelope.from_subject(plant)}
-
-    def once(p: Subject, perturbed: bool = True):
-        inputs = scenario_inputs(scenario, theta0_deg, duration, model=model, plants=[p])
-        run = simulate_closed_loop(
-            p,
-            ctrl,
-            inputs["reference"],
-            T,
-            theta0=inputs["theta0"][0],
-            torque=inputs["torque"] if perturbed else None,
-            reference_rate=inputs["reference_rate"],
-            noise_deg=noise_deg,
-            seed=seed,
-            safety=safety,
+    return run_described(
+        scenario_run(
+            scenario,
+            plant,
+            controller,
+            model,
+            theta0_deg,
+            duration,
+            seed,
+            noise_deg,
+            mismatch_case,
+            faults,
+            safety,
             **simulate_options,
         )
-        metrics = tracking_metrics(run)
-        if scenario.fatigue is not None:
-            metrics.update(fatigue_metrics(run))
-        return run, metrics
-
-    plants = {"nominal": plant}
-    cases = range(len(scenario.mismatch)) if mismatch_case is None else [mismatch_case]
-    for i in cases:
-        plants[f"case{i}"] = scenario.plant(model.with_scaled(scenario.mismatch[i].factors))
-    runs = {k: once(p) for k, p in plants.items()}
-    main_run, metrics = runs["nominal"]
-    metrics = {
-        "controller": name,
-        "plant": plant.name,
-        "model": model.name,
-        "safety": safety,
-        "theta0_deg": round(math.degrees(main_run.result.states[0, THETA]), 9),
-        **metrics,
-    }
-    if len(runs) > 1:
-        metrics["mismatch"] = [
-            {
-                "factors": scenario.mismatch[int(k[4:])].factors,
-                **{m: v for m, v in met.items() if m not in ("envelope_clamps",)},
-            }
-            for k, (_, met) in runs.items()
-            if k != "nominal"
-        ]
-    metrics["perturbation_input_deviation"] = input_deviation(main_run, scenario)
-    quiet = once(plant, perturbed=False)[0] if scenario.perturbations else None  # the same controller, unperturbed
-    metrics["muscle"] = muscle_metrics(main_run, plant, quiet)
-    if faults:
-        from .fault_matrix import fault_report
-
-        metrics["faults"] = fault_report(
-            main_run,
-            faults,
-            simulate_options["envelope"],
-            (plant.passive.extension_stop_deg, plant.passive.flexion_stop_deg),
-        )
-    others = {k: r.result for k, (r, _) in runs.items() if k != "nominal"}
-    return StudyOutput(main_run.result, metrics, others, run=main_run)
+    )
 
 
 def input_deviation(run, scenario: Scenario) -> float | None:

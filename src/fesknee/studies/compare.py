@@ -133,7 +133,7 @@ def overlay_figures(outputs: dict, title: str = ""):
 
 def parse_controllers(text: str | list[str] | tuple[str, ...]) -> list[str]:
     """Controller names from ``"pp,mpc,hosm"`` (or a list), each checked; an empty list is refused."""
-    from .outputs import check_controller
+    from .closed_loop import check_controller
 
     names = [c.strip() for c in text.split(",")] if isinstance(text, str) else [str(c).strip() for c in text]
     names = [n for n in names if n]
@@ -156,7 +156,7 @@ def compare_controllers(scenario, plant, names, out, model=None, safety: str = "
     before anything is simulated and a run that goes non-finite is refused. ``safety`` is the chain every
     controller runs behind (``"supervised"``, or ``"envelope"``: the chapter's unsupervised comparison)."""
     from ..model.params import load_subject
-    from ..safety.chain import SAFETY_MODES
+    from ..simulation.run import check_safety
     from .scenarios import load_scenario
 
     names = parse_controllers(names)
@@ -165,8 +165,7 @@ def compare_controllers(scenario, plant, names, out, model=None, safety: str = "
         raise ValueError(f"scenario '{scenario.name}' is {scenario.kind}: compare needs a closed-loop scenario")
     plant = plant if not isinstance(plant, (str, Path)) else load_subject(plant)
     model = model if not isinstance(model, (str, Path)) else load_subject(model)
-    if safety not in SAFETY_MODES:
-        raise ValueError(f"unknown safety chain '{safety}': use one of {', '.join(SAFETY_MODES)}")
+    check_safety(safety)
     check_output_dir(out)
     outputs = run_controllers(scenario, plant, names, model, safety)
 

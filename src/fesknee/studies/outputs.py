@@ -28,11 +28,19 @@ from ..files import check_output_dir, strict_json, write_output_dir
 from ..model.params import Subject, load_subject
 from ..model.state import THETA
 from ..simulation.metrics import METRIC_DEFINITIONS, check_finite
-from .closed_loop import check_faults
+from .closed_loop import ScenarioRun, run_described, scenario_run
 from .open_loop import StudyOutput
 from .scenarios import RunOptions, Scenario, load_scenario
 
-__all__ = ["SimulationDone", "run_scenario", "simulate_to_folder", "check_controller", "definitions_of", "DEFINITIONS"]
+__all__ = [
+    "SimulationDone",
+    "describe_study",
+    "run_study",
+    "run_scenario",
+    "simulate_to_folder",
+    "definitions_of",
+    "DEFINITIONS",
+]
 
 DEFINITIONS: dict[str, str] = {
     **METRIC_DEFINITIONS,
@@ -93,12 +101,54 @@ class SimulationDone:
     files: list[Path] = field(default_factory=list)
 
 
-def check_controller(name: str | None) -> None:
-    """Raise :class:`ValueError` unless ``name`` is None or a registered controller."""
-    from ..control.registry import controller_names
+def describe_study(
+    scenario: Scenario,
+    subject: Subject,
+    options: RunOptions,
+    controller: str | None = None,
+    model: Subject | None = None,
+    faults=(),
+    safety: str = "supervised",
+) -> ScenarioRun | None:
+    """Every check of :func:`run_scenario`, once: a closed-loop scenario's described run
+    (:func:`~fesknee.studies.closed_loop.scenario_run`), None for an open-loop one (whose options
+    are ``options``'s, checked when they were made)."""
+    if scenario.kind != "closed-loop":
+        if controller or model is not None or faults or safety != "supervised":
+            raise ValueError(
+                f"scenario '{scenario.name}' is open loop: --controller, --model-subject, --fault and --raw "
+                "do not apply"
+            )
+        return None
+    return scenario_run(
+        scenario,
+        subject,
+        controller,
+        model,
+        options.theta0_deg,
+        options.duration,
+        options.seed,
+        options.noise_deg,
+        faults=faults,
+        safety=safety,
+    )
 
-    if name is not None and name not in controller_names():
-        raise ValueError(f"unknown controller '{name}': use one of {', '.join(controller_names())}")
+
+def run_study(scenario: Scenario, subject: Subject, options: RunOptions, run: ScenarioRun | None) -> StudyOutput:
+    """Run what :func:`describe_study` described (nothing checked again); the result is checked finite
+    (:class:`~fesknee.simulation.metrics.NonFiniteRun` otherwise)."""
+    from . import open_loop
+
+    if run is not None:
+        out = run_described(run)
+    elif scenario.kind == "open-loop":
+        out = open_loop.run_pendulum(scenario, subject, options.theta0_deg, options.duration)
+    else:
+        out = open_loop.run_reduced_vs_full(scenario, subject, options.theta0_deg, options.duration)
+    check_finite(out.result)
+    for other in out.others.values():
+        check_finite(other)
+    return out
 
 
 def run_scenario(
@@ -113,38 +163,10 @@ def run_scenario(
     """Run ``scenario`` on ``subject`` by its kind (open loop, reduced vs full, closed loop); the result
     is checked finite (:class:`~fesknee.simulation.metrics.NonFiniteRun` otherwise). ``safety`` is the
     closed loop's chain (:func:`~fesknee.studies.closed_loop.run_closed_loop`)."""
-    from . import open_loop
-
     options = options or RunOptions()
-    if scenario.kind != "closed-loop" and (controller or model is not None or faults):
-        raise ValueError(
-            f"scenario '{scenario.name}' is open loop: --controller, --model-subject and --fault do not apply"
-        )
-    T = options.duration or scenario.duration
-    if scenario.kind == "open-loop":
-        out = open_loop.run_pendulum(scenario, subject, options.theta0_deg, options.duration)
-    elif scenario.kind == "reduced-vs-full":
-        out = open_loop.run_reduced_vs_full(scenario, subject, options.theta0_deg, options.duration)
-    else:
-        from .closed_loop import run_closed_loop
-
-        check_controller(controller)
-        out = run_closed_loop(
-            scenario,
-            subject,
-            controller=controller,
-            model=model,
-            theta0_deg=options.theta0_deg,
-            duration=T,
-            seed=options.seed,
-            noise_deg=options.noise_deg,
-            faults=check_faults(faults, T),
-            safety=safety,
-        )
-    check_finite(out.result)
-    for other in out.others.values():
-        check_finite(other)
-    return out
+    return run_study(
+        scenario, subject, options, describe_study(scenario, subject, options, controller, model, faults, safety)
+    )
 
 
 def start_note(scenario: Scenario, plant: Subject, theta0_deg: float) -> str:
@@ -232,23 +254,10 @@ def simulate_to_folder(
     plant = load_subject(subject)
     model = load_subject(model_subject) if model_subject is not None else None
     sc = load_scenario(scenario)
-    if sc.kind == "closed-loop":
-        from ..safety.chain import SAFETY_MODES
-        from .closed_loop import controller_name
-
-        check_controller(controller)
-        controller_name(sc, controller)
-        if safety not in SAFETY_MODES:
-            raise ValueError(f"unknown safety chain '{safety}': use one of {', '.join(SAFETY_MODES)}")
-        if faults and safety != "supervised":
-            raise ValueError("--fault needs the supervisor: --raw runs the stateless envelope alone")
-        faults = check_faults(faults, options.duration or sc.duration)
-    elif controller or model is not None or faults or safety != "supervised":
-        raise ValueError(
-            f"scenario '{sc.name}' is open loop: --controller, --model-subject, --fault and --raw do not apply"
-        )
+    run = describe_study(sc, plant, options, controller, model, faults, safety)
     check_output_dir(out)
-    output = run_scenario(sc, plant, options, controller=controller, model=model, faults=faults, safety=safety)
+    output = run_study(sc, plant, options, run)
+    faults = run.nominal.faults if run is not None else ()
     title, caption = figure_text(sc, plant, output)
     files = write_output_dir(out, lambda tmp: _write(tmp, output, title, caption, faults), command="simulate")
     return SimulationDone(sc, output, files)

@@ -37,6 +37,12 @@ SCENARIO_MAX_DURATION_S = 3600.0
 """Longest simulated time, in a scenario file or on the command line [s] (an hour: the 30-minute
 ``session`` and its like)."""
 
+MIN_PERIOD_S = 0.001
+"""Shortest loop period a scenario or ``fesknee run --period-ms`` may give [s] (1 kHz)."""
+
+MAX_PERIOD_S = 0.1
+"""Longest loop period a scenario or ``fesknee run --period-ms`` may give [s] (10 Hz)."""
+
 
 class StimSpec(_Frozen):
     """Constant stimulation of one muscle between ``start`` and ``stop``."""
@@ -302,6 +308,13 @@ class Scenario(_Frozen):
     description: str = Field(default="", description="what it reproduces")
     kind: Literal["open-loop", "reduced-vs-full", "closed-loop"] = Field(description="how it is run")
     duration: float = _f("simulated time", "s", gt=0, le=SCENARIO_MAX_DURATION_S)
+    period_s: float = _f(
+        "the loop's sample period (closed loop; fesknee run takes it too, unless --period-ms says otherwise)",
+        "s",
+        ge=MIN_PERIOD_S,
+        le=MAX_PERIOD_S,
+        default=DEFAULT_PERIOD_S,
+    )
     theta0_deg: AngleOrRest = Field(
         default=REST,
         description='initial knee flexion angle [deg], or "rest": the plant\'s passive rest angle',
@@ -411,9 +424,11 @@ class Scenario(_Frozen):
             return 0.0 if np.ndim(t) == 0 else np.zeros(np.shape(t))
         return self._compiled(rest_deg).rate(t)
 
-    def reference_table(self, rest_deg: float | None = None, period: float = DEFAULT_PERIOD_S):
+    def reference_table(self, rest_deg: float | None = None, period: float | None = None):
         """(times [s], values [deg], piecewise_constant) describing the reference over the run: the knots of
-        a reference made of steps only (``piecewise_constant`` True), otherwise samples every ``period``."""
+        a reference made of steps only (``piecewise_constant`` True), otherwise samples every ``period``
+        (default: the scenario's)."""
+        period = self.period_s if period is None else period
         if self.reference_default_deg is None:
             raise ValueError(f"scenario '{self.name}' is {self.kind}: it has no reference")
         if not (self.ramps or self.min_jerk or self.sines or self._table is not None):
@@ -437,9 +452,11 @@ class Scenario(_Frozen):
         start = [0.0] if abs(th0 - float(self.reference_deg(0.0, rest_deg))) > band_deg else []
         return start + self.reference_changes(rest_deg)
 
-    def reference_changes(self, rest_deg: float | None = None, period: float = DEFAULT_PERIOD_S) -> list[float]:
-        """Times [s] where the reference jumps (its steps) inside the run, sampled every ``period`` as the loop
-        samples it (:func:`fesknee.simulation.metrics.reference_jumps`: a ramp or a sinusoid is not a step)."""
+    def reference_changes(self, rest_deg: float | None = None, period: float | None = None) -> list[float]:
+        """Times [s] where the reference jumps (its steps) inside the run, sampled every ``period`` (default:
+        the scenario's) as the loop samples it (:func:`fesknee.simulation.metrics.reference_jumps`: a ramp or
+        a sinusoid is not a step)."""
+        period = self.period_s if period is None else period
         from ..simulation.metrics import reference_jumps
 
         grid = np.round(np.arange(0, self.duration + period / 2, period), 10)
@@ -454,14 +471,20 @@ class Scenario(_Frozen):
         th0 = self.theta0_deg if override is None else override
         return rest_angle_deg(plant) if th0 == REST else float(th0)
 
+    def reference_rest_deg(self, model) -> float | None:
+        """The angle [deg] ``"rest"`` stands for in the reference: ``model``'s passive rest angle (the
+        controller's model; None when the reference is not ``"rest"``)."""
+        return rest_angle_deg(model) if self.reference_default_deg == REST else None
+
     def resolved(self, subject, plant=None) -> Scenario:
         """A copy with every ``"rest"`` replaced by a number [deg]: the initial angle by ``plant``'s rest angle
         (default: ``subject``'s), the reference by ``subject``'s (the controller's model)."""
-        changes = {}
+        changes: dict[str, float] = {}
         if self.theta0_deg == REST:
-            changes["theta0_deg"] = rest_angle_deg(plant if plant is not None else subject)
-        if self.reference_default_deg == REST:
-            changes["reference_default_deg"] = rest_angle_deg(subject)
+            changes["theta0_deg"] = self.initial_angle_deg(plant if plant is not None else subject)
+        rest = self.reference_rest_deg(subject)
+        if rest is not None:
+            changes["reference_default_deg"] = rest
         return self.model_copy(update=changes) if changes else self
 
     def torque(self, t: float) -> float:

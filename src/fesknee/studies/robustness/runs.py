@@ -56,14 +56,14 @@ def run_batch(spec: SweepSpec, indices, scenario: Scenario | None = None, model:
     """Runs ``indices`` of the sweep in lockstep, one batch of the one loop; row i is :func:`run_one`'s.
 
     The plants the schema refuses get their row at once; the others run together
-    (:func:`fesknee.simulation.simulate.simulate_batch`, each with its own seed). If the batch raises
+    (:func:`fesknee.simulation.simulate.run_description`, each with its own seed). If the batch raises
     (a controller failing on one plant), each of its runs is run alone, so that one run cannot take
     the others with it.
     """
     from ...control.registry import make_controller
     from ...simulation.metrics import NonFiniteRun, fatigue_metrics, tracking_metrics
-    from ...simulation.simulate import simulate_batch
-    from ..closed_loop import controller_name, scenario_inputs
+    from ...simulation.simulate import run_description
+    from ..closed_loop import scenario_description
 
     t0 = time.perf_counter()
     scenario = scenario if scenario is not None else load_scenario(spec.scenario)
@@ -78,20 +78,10 @@ def run_batch(spec: SweepSpec, indices, scenario: Scenario | None = None, model:
         except ValueError as exc:  # ParameterError: physically inconsistent or not integrable
             rows[i] = sweep_row(spec, i, None, _reason(exc), "invalid_plant", t0)
     if plants:
-        inputs = scenario_inputs(scenario, model=model, plants=plants)
-        try:
-            ctrl = make_controller(controller_name(scenario, spec.controller), model)
-            b = simulate_batch(
-                plants,
-                ctrl,
-                inputs["reference"],
-                inputs["duration"],
-                theta0=inputs["theta0"],
-                torque=inputs["torque"],
-                reference_rate=inputs["reference_rate"],
-                seeds=[run_seed(spec, i) for i in idx],
-                safety=spec.safety,
-            )
+        try:  # the spec was checked (SweepSpec.validate): the batch is described, not checked again
+            ctrl = make_controller(spec.controller, model)
+            seeds = [run_seed(spec, i) for i in idx]
+            b = run_description(scenario_description(scenario, plants, model, ctrl, seeds=seeds, safety=spec.safety))
         except Exception:  # one run failing must not sink its batch: each alone, as run_one does
             return [rows[i] if i in rows else run_one(spec, i, scenario, model) for i in indices]
         share = (time.perf_counter() - t0) / len(indices)

@@ -143,13 +143,11 @@ class SweepSpec:
     def validate(self) -> tuple[Scenario, Subject]:
         """Check every argument; return the scenario and the model subject. Raises :class:`ValueError`
         (:class:`~fesknee.model.params.ParameterError` for files and names) with an actionable message."""
-        from ...control.registry import controller_names
-        from ...safety.chain import SAFETY_MODES
+        from ...simulation.run import check_safety
+        from ..closed_loop import check_controller
 
-        if self.controller not in controller_names():
-            raise ValueError(f"unknown controller '{self.controller}': use one of {', '.join(controller_names())}")
-        if self.safety not in SAFETY_MODES:
-            raise ValueError(f"unknown safety chain '{self.safety}': use one of {', '.join(SAFETY_MODES)}")
+        check_controller(self.controller)
+        check_safety(self.safety)
         if isinstance(self.n, bool) or not isinstance(self.n, (int, np.integer)) or self.n <= 0:
             raise ValueError(f"--n must be a positive number of runs, got {self.n}")
         if not (isinstance(self.spread, (int, float)) and 0 < self.spread <= MAX_SPREAD):
