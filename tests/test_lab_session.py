@@ -286,3 +286,113 @@ def test_emulate_rehastim2_prints_what_to_do_next():
     port = first.split(" on ")[1].split(" ")[0]
     assert port.startswith("/dev/pts/") and "fesknee run --device rehastim2 --port " + port in third
     assert p.returncode == 0 and rest.startswith("stopped: 0 channel updates received")
+
+
+# --------------------------------------------------------------------------- one frequency, one period
+
+
+def _on_frequencies(df, prefix=""):
+    """The frequency columns [Hz] of the periods where a channel stimulates (both channels)."""
+    out = []
+    for ch in ("q", "h"):
+        on = df[f"{prefix}{ch}_current_mA"] > 0
+        out += list(df.loc[on, f"{prefix}{ch}_frequency_Hz"])
+    return np.array(out)
+
+
+def test_frequency_30_on_the_virtual_knee_is_what_every_part_holds(tmp_path):
+    """--frequency 30: the controller is designed for it, the envelope holds it, the recording shows it
+    and the simulated knee is stimulated at it."""
+    res = cli("--duration-s", "1", "--frequency", "30", "--out", str(tmp_path / "run"))
+    assert res.exit_code == 0, res.output
+    summary = json.loads((tmp_path / "run" / "run.json").read_text())
+    f = summary["frequency"]
+    assert f["requested_hz"] == 30 and f["delivered_hz"] == 30 and f["controller_hz"] == 30
+    assert f["envelope_hz"] == [30, 30]
+    df = read_recording(tmp_path / "run")
+    sent, requested = _on_frequencies(df), _on_frequencies(df, "req_")
+    assert len(sent) > 10 and np.all(sent == 30) and np.all(requested == 30)
+    assert not any("frequency_limit" in e for e in summary["events_summary"])  # nothing had to be clamped
+
+
+def test_frequency_30_on_the_emulated_rehastim2_is_what_the_device_receives(tmp_path):
+    """The RehaStim2 pulses every whole millisecond: 30 Hz is delivered as 1000/33 Hz, and the controller,
+    the envelope, the recording and the frames the device received all say 1000/33 Hz."""
+    from fesknee.lab.stimulators.rehastim2_emulator import EmulatorProcess
+
+    delivered = 1000.0 / 33.0
+    with EmulatorProcess() as emu:
+        p = subprocess.run(
+            [
+                FESKNEE,
+                "run",
+                "--controller",
+                "pid",
+                "--device",
+                "rehastim2",
+                "--port",
+                emu.port,
+                "--ack-timeout-ms",
+                "5000",
+                "--deadman-ms",
+                "1000",
+                "--duration-s",
+                "1",
+                "--frequency",
+                "30",
+                "--out",
+                str(tmp_path / "run"),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        starts = [c for c in emu.commands if c.kind == "start" and c.accepted]
+    assert p.returncode == 0, p.stderr
+    assert "delivers 30.3 Hz" in p.stderr  # said, not silently changed
+    summary = json.loads((tmp_path / "run" / "run.json").read_text())
+    f = summary["frequency"]
+    assert f["requested_hz"] == 30 and math.isclose(f["delivered_hz"], delivered, rel_tol=1e-12)
+    assert math.isclose(f["controller_hz"], delivered, rel_tol=1e-12)
+    assert np.allclose(f["envelope_hz"], delivered, rtol=1e-12)
+    df = read_recording(tmp_path / "run")
+    sent = _on_frequencies(df)
+    assert len(sent) > 10 and np.allclose(sent, delivered, rtol=1e-12)
+    assert starts and all(math.isclose(c.frequency, delivered, rel_tol=1e-12) for c in starts)  # the frames
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--device", "rehastim2", "--port", "/dev/null", "--frequency", "95"], "pulses every whole 1 ms"),
+        (["--device", "rehastim2", "--port", "/dev/null", "--frequency", "200"], "--frequency must be within"),
+        (["--frequency", "0.5"], "--frequency must be within"),
+        (["--controller", "fatigue-mpc", "--device", "rehastim2", "--port", "/dev/null"], "holds one frequency"),
+        (["--controller", "fatigue-mpc", "--frequency", "30"], "chooses its stimulation frequency itself"),
+        (["--period-ms", "0.1"], "--period-ms must be within"),
+    ],
+)
+def test_a_frequency_or_period_that_cannot_be_held_is_refused_before_anything_opens(tmp_path, args, message):
+    out = tmp_path / "run"
+    res = CliRunner().invoke(app, ["run", "--controller", "pid", "--duration-s", "1", *args, "--out", str(out)])
+    assert res.exit_code == 2 and message in res.output, res.output
+    assert not out.exists()
+
+
+def test_period_ms_and_a_scenarios_period_set_the_loop_period(tmp_path):
+    res = cli("--duration-s", "1", "--period-ms", "20", "--out", str(tmp_path / "a"))
+    assert res.exit_code == 0, res.output
+    summary = json.loads((tmp_path / "a" / "run.json").read_text())
+    df = read_recording(tmp_path / "a")
+    assert summary["period_s"] == 0.02 and summary["periods"] == len(df) == 50
+    assert np.allclose(np.diff(df.t_s), 0.02)
+    text = load_scenario("extension-45").model_dump_json()  # the same scenario with a 20 ms period
+    sc = json.loads(text)
+    toml = tmp_path / "slow.toml"
+    toml.write_text(
+        f'name = "slow"\nkind = "closed-loop"\nduration = 2.0\nperiod_s = 0.02\ncontroller = "pid"\n'
+        f"reference_default_deg = {sc['reference_default_deg'] if sc['reference_default_deg'] != 'rest' else 88.0}\n"
+    )
+    res = cli("--reference", f"scenario:{toml}", "--out", str(tmp_path / "b"))
+    assert res.exit_code == 0, res.output
+    assert json.loads((tmp_path / "b" / "run.json").read_text())["period_s"] == 0.02

@@ -17,7 +17,8 @@ def _exit_table() -> str:
 
 def _doc() -> str:
     return (
-        "Run a controller at 100 Hz on the wall clock on a real or virtual leg, recording every period.\n\n"
+        "Run a controller on the wall clock (every 10 ms, or --period-ms) on a real or virtual leg, recording "
+        "every period.\n\n"
         "The knee angle comes from --sensor (virtual: the simulated knee; lsl:NAME, serial:PORT, "
         "udp:PORT, replay:FILE, see docs/lab.md), calibrated by --calibration (from fesknee calibrate). "
         "The supervisor, the envelope and a dead-man stand between the controller and the stimulator. "
@@ -63,13 +64,25 @@ def run(
     ),
     out: Path | None = typer.Option(None, "--out", help="run folder (new or empty): recording, run.json"),
     report: Path | None = typer.Option(None, "--report", help="also write the run's summary (JSON) to this file"),
-    frequency: float = typer.Option(40.0, "--frequency", help="RehaStim2 stimulation frequency [Hz]"),
+    frequency: float | None = typer.Option(
+        None,
+        "--frequency",
+        help="stimulation frequency [Hz] the controller is designed for, the envelope holds and the device delivers "
+        "(default 40; a device that cannot deliver it within 2 % refuses it, e.g. the RehaStim2 pulses every whole ms)",
+    ),
+    period_ms: float | None = typer.Option(
+        None,
+        "--period-ms",
+        help="the loop's period in milliseconds (1 to 100; default: the --reference scenario's, else 10 ms)",
+    ),
     ack_timeout: float = typer.Option(
         50.0, "--ack-timeout-ms", help="RehaStim2: longest wait for an acknowledgement [ms]"
     ),
     priority: int = typer.Option(10, "--priority", help="SCHED_FIFO priority of the loop (1-98; 0: normal scheduling)"),
-    deadman: float = typer.Option(
-        20.0, "--deadman-ms", help="dead-man timeout: stimulation stops when the loop is silent this long [ms]"
+    deadman: float | None = typer.Option(
+        None,
+        "--deadman-ms",
+        help="dead-man timeout: stimulation stops when the loop is silent this long, in ms (default: two periods)",
     ),
     fault: list[str] = typer.Option(
         [], "--fault", help="inject KIND@T[:DURATION], times [s] (repeatable), e.g. controller-hang@2"
@@ -90,7 +103,7 @@ def run(
     from ..lab.references import parse_reference
     from ..lab.session import RunOptions, run_session
     from ..model.params import load_subject
-    from ..studies.scenarios import load_scenario, rest_angle_deg
+    from ..studies.scenarios import load_scenario
 
     model = load_subject(subject)
 
@@ -104,8 +117,6 @@ def run(
             raise UserError(controllers_help("give --controller (the reference names no controller); one of"))
     if ref.kind == "constant" and ref.note:
         typer.echo(f"fesknee: note: {ref.note}", err=True)
-    start = angle_or_rest(theta0, "--theta0-deg")
-    theta0_deg = rest_angle_deg(model) if start == "rest" else start
 
     opts = RunOptions(
         controller=controller,
@@ -118,11 +129,12 @@ def run(
         reference=reference,
         scenario_loader=scenario,
         ramp_rate_deg_s=ramp_rate,
-        theta0_deg=theta0_deg,
+        theta0_deg=angle_or_rest(theta0, "--theta0-deg"),
         stop_file=str(stop_file) if stop_file else None,
         report=str(report) if report else None,
         out=str(out) if out else None,
         frequency_hz=frequency,
+        period_s=period_ms / 1e3 if period_ms is not None else None,
         ack_timeout_ms=ack_timeout,
         priority=priority,
         deadman_ms=deadman,

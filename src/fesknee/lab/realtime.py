@@ -47,7 +47,7 @@ import numpy as np
 from ..control.base import DEFAULT_PERIOD_S, Measurement
 from ..safety.faults import Fault, SensorFaults, as_faults
 from ..safety.supervisor import Supervisor
-from ..simulation.chain import build_chain
+from ..simulation.chain import Chain, build_chain
 from . import sched
 from .deadman import DeadMan
 from .period import INFO_COLUMNS, Observer, PeriodRecord, Prepares, Syncs
@@ -55,6 +55,7 @@ from .sensors.protocol import SensorPort
 from .stimulators.base import AcknowledgesWithin, Stimulator, StimulatorError
 
 __all__ = [
+    "run_chain",
     "LoopHung",
     "RealtimeReport",
     "run_realtime",
@@ -592,22 +593,56 @@ def run_realtime(
     faults = as_faults(faults, realtime=True)
     if any(f.kind == "device-disconnect" for f in faults):
         raise ValueError("device-disconnect cannot be injected in the real-time loop: pull the link instead")
-    plain = controller  # warmed up before any fault is injected
     chain = build_chain(controller, safety=None, faults=faults, wall_clock=True)
+    return run_chain(
+        dataclasses.replace(chain, plain=controller),  # warmed up as given, before any fault is injected
+        stimulator,
+        reference,
+        duration,
+        period,
+        sensor=sensor,
+        stop_file=stop_file,
+        clock=clock,
+        handle_signals=handle_signals,
+        priority=priority,
+        deadman=deadman,
+        observers=observers,
+    )
+
+
+def run_chain(
+    chain: Chain,
+    stimulator: Stimulator,
+    reference: Any,
+    duration: float,
+    period: float,
+    *,
+    sensor: Any = None,
+    stop_file: str | os.PathLike | None = None,
+    clock: Callable[[], float] = time.monotonic,
+    handle_signals: bool = True,
+    priority: int | None = None,
+    deadman: float | None = None,
+    observers: Sequence[Observer] = (),
+) -> RealtimeReport:
+    """:func:`run_realtime` of a chain already built and checked (:func:`fesknee.simulation.chain.build_chain`
+    with ``wall_clock=True``): what a lab session runs, nothing checked again."""
+    source: Any = stimulator if sensor is None else sensor  # the virtual knee is both
     loop = _Loop(
         controller=chain.controller,
         stimulator=stimulator,
-        sensor=SensorPort.of(stimulator if sensor is None else sensor, shared=sensor is None or sensor is stimulator),
+        sensor=SensorPort.of(source, shared=source is stimulator),
         reference=_Reference(reference, None),
         period=period,
         clock=clock,
-        faults=faults,
+        faults=chain.faults,
         observers=tuple(observers),
         report=RealtimeReport(period=period),
         request=_StopRequest(clock),
         stop_file=stop_file,
         sensor_faults=chain.sample_faults,
     )
+    plain = chain.plain if chain.plain is not None else chain.controller
     if isinstance(loop.controller, Supervisor):
         loop.controller = dataclasses.replace(loop.controller, controller=_Tap(loop.controller.controller, loop.slot))
     report, request = loop.report, loop.request

@@ -46,7 +46,7 @@ ANGLE_RANGE_DEG = (-10.0, 160.0)
 class Reference:
     """A reference in degrees: ``kind`` (``constant``, ``scenario``, ``file``), a description, the
     sample times [s] and values [deg] (one value for a constant), and its duration [s] (``None``
-    for a constant)."""
+    for a constant); a scenario's also its controller and its loop period [s]."""
 
     kind: str
     description: str
@@ -56,6 +56,7 @@ class Reference:
     steps: bool = False
     controller: str | None = None
     note: str = ""
+    period_s: float | None = None
 
     def value_deg(self, t: float) -> float:
         """The reference at its own time ``t`` [deg]."""
@@ -170,7 +171,14 @@ def from_scenario(sc) -> Reference:
     knots, values, steps = sc.reference_table()
     _check_range(values, f"--reference {sc.name}")
     return Reference(
-        "scenario", sc.name, tuple(knots), tuple(values), float(sc.duration), steps=steps, controller=sc.controller
+        "scenario",
+        sc.name,
+        tuple(knots),
+        tuple(values),
+        float(sc.duration),
+        steps=steps,
+        controller=sc.controller,
+        period_s=float(sc.period_s),
     )
 
 
@@ -206,9 +214,9 @@ def parse_reference(text: str, load_scenario=None) -> Reference:
         value, note = constant
         _check_range([value], f"--reference {s}")
         return Reference("constant", f"{value:g} deg", (0.0,), (value,), note=note)
-    if "/" in s or s.lower().endswith((".csv", ".txt")):
+    if not s.startswith("scenario:") and ("/" in s or s.lower().endswith((".csv", ".txt"))):
         return _from_file(Path(s))
-    name = s[len("scenario:") :] if s.startswith("scenario:") else s
+    name = s[len("scenario:") :] if s.startswith("scenario:") else s  # scenario:FILE.toml for a scenario file
     if load_scenario is None:
         raise ValueError(f"--reference '{s}': not a number or a CSV file (and no scenario loader given)")
     try:

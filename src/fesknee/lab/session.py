@@ -28,13 +28,24 @@ from pathlib import Path
 
 from ..control.base import DEFAULT_PERIOD_S
 from ..model.stimulation import DEFAULT_FREQUENCY_HZ
+from ..simulation.run import MAX_FREQUENCY_HZ, MIN_FREQUENCY_HZ, check_frequency, design_controller
 from . import sched
-from .realtime import RealtimeReport, run_realtime
-from .stimulators.base import StimulatorError
+from .realtime import RealtimeReport, run_chain
+from .stimulators.base import Capabilities, StimulatorError
+from .stimulators.rehastim2 import RehaStim2Device
 
 __all__ = ["RunOptions", "SessionResult", "EXIT_CODES", "DEVICES", "SESSION_MAX_DURATION_S", "outcome", "run_session"]
 
-DEVICES = ("virtual", "rehastim2")
+VIRTUAL_KNEE = Capabilities("virtual knee", MIN_FREQUENCY_HZ, MAX_FREQUENCY_HZ)
+"""The simulated knee (:class:`~fesknee.simulation.virtual.VirtualDevice`): the plant takes every
+command's frequency, within the envelope's range."""
+
+DEVICES: dict[str, Capabilities] = {"virtual": VIRTUAL_KNEE, "rehastim2": RehaStim2Device.capabilities}
+"""The stimulators ``fesknee run --device`` drives, by name, with what each can deliver."""
+
+DEADMAN_PERIODS = 2
+"""The dead-man's timeout by default, in periods (``--deadman-ms``; :mod:`fesknee.lab.deadman`)."""
+
 SESSION_MAX_DURATION_S = 7200.0
 """Longest run [s] (two hours: a lab session; a simulated scenario's cap is an hour)."""
 
@@ -56,7 +67,13 @@ EXIT_CODES: dict[int, str] = {
 
 @dataclass(frozen=True)
 class RunOptions:
-    """Every option of ``fesknee run`` (units in the names; see ``fesknee run --help``)."""
+    """Every option of ``fesknee run`` (units in the names; see ``fesknee run --help``).
+
+    ``theta0_deg`` may be ``"rest"`` (the subject's passive rest angle); ``frequency_hz`` None is
+    :data:`~fesknee.model.stimulation.DEFAULT_FREQUENCY_HZ` (or, for a controller that chooses its
+    frequency itself, its own choice on a device that takes one per command); ``period_s`` None is the
+    ``--reference`` scenario's period, else :data:`~fesknee.control.base.DEFAULT_PERIOD_S`; ``deadman_ms``
+    None is :data:`DEADMAN_PERIODS` periods."""
 
     controller: str = "pid"
     subject: str = "healthy"
@@ -68,20 +85,20 @@ class RunOptions:
     reference: str = "45"
     scenario_loader: object = None
     ramp_rate_deg_s: float = 20.0
-    theta0_deg: float = 90.0
+    theta0_deg: float | str = 90.0
     stop_file: str | None = None
     report: str | None = None
     out: str | None = None
-    frequency_hz: float = DEFAULT_FREQUENCY_HZ
+    frequency_hz: float | None = None
     ack_timeout_ms: float = 50.0
     priority: int = 10
-    deadman_ms: float = 20.0
+    deadman_ms: float | None = None
     faults: tuple[str, ...] = ()
     live_port: int | None = None
     lsl_outlet: str | None = None
     max_fallback: float = 0.1
     sensor_timeout_s: float = 5.0
-    period_s: float = DEFAULT_PERIOD_S
+    period_s: float | None = None
 
 
 @dataclass
@@ -156,11 +173,42 @@ def _check_out(path: str) -> Path:
     return p
 
 
+def _design(o: RunOptions, subject) -> tuple[object, float | None, str]:
+    """(the controller designed on ``subject``, the run's one stimulation frequency [Hz], a note), by the
+    device's declared capabilities: the requested frequency (default
+    :data:`~fesknee.model.stimulation.DEFAULT_FREQUENCY_HZ`) as the device delivers it (refused when it
+    cannot), the controller designed for it; or None for a controller that chooses its frequency per
+    command, on a device that takes one per command."""
+    from ..control.registry import make_controller
+
+    caps = DEVICES[o.device]
+    controller = make_controller(o.controller, subject)
+    chooses = getattr(getattr(controller, "config", None), "actuation", None) is None
+    if o.frequency_hz is None and chooses:
+        if not caps.per_command_frequency:
+            raise ValueError(
+                f"controller '{o.controller}' chooses the stimulation frequency per command; the {caps.device} "
+                "holds one frequency for the session: use --device virtual, or another controller"
+            )
+        return controller, None, ""
+    requested = check_frequency(DEFAULT_FREQUENCY_HZ if o.frequency_hz is None else o.frequency_hz)
+    assert requested is not None  # a number was given
+    delivered = caps.frequency(requested)
+    note = ""
+    if delivered != requested:
+        note = (
+            f"--frequency {requested:g} Hz: the {caps.device} delivers {delivered:.4g} Hz "
+            f"({1e3 / delivered:.4g} ms between pulses); the controller, the envelope and the recording use it"
+        )
+    return design_controller(o.controller, subject, frequency=delivered), delivered, note
+
+
 def check(o: RunOptions) -> dict:
     """Every check that needs no device: the prepared inputs, or :class:`ValueError`."""
     from ..control.registry import controller_names
     from ..model.params import load_subject
-    from ..safety.faults import as_faults
+    from ..model.passive import rest_angle_deg
+    from ..simulation.run import MAX_PERIOD_S, MIN_PERIOD_S, RunDescription, check_faults
     from .calibration import load_calibration
     from .references import parse_reference
     from .sensors import make_sensor, parse_spec, sensor_schemes
@@ -176,14 +224,11 @@ def check(o: RunOptions) -> dict:
     if not (isinstance(o.priority, int) and 0 <= o.priority <= 98):
         raise ValueError(f"--priority must be within [0, 98], got {o.priority}")
     _finite("--ack-timeout-ms", o.ack_timeout_ms, 1.0, 10_000.0, "ms")
-    _finite("--frequency", o.frequency_hz, 1.0, 100.0, "Hz")
-    _finite("--theta0-deg", o.theta0_deg, -10.0, 160.0, "deg")
+    if o.theta0_deg != "rest":
+        _finite("--theta0-deg", o.theta0_deg, -10.0, 160.0, "deg")
     _finite("--ramp-rate-deg-s", o.ramp_rate_deg_s, 1.0, 200.0, "deg/s")
-    _finite("--deadman-ms", o.deadman_ms, 1.5 * 1e3 * o.period_s, 1000.0, "ms")
     _finite("--max-fallback", o.max_fallback, 0.0, 1.0, "(a fraction of the periods)")
     _finite("--sensor-timeout-s", o.sensor_timeout_s, 0.1, 60.0, "s")
-    if o.duration_s is not None:
-        _finite("--duration-s", o.duration_s, o.period_s, SESSION_MAX_DURATION_S, "s")
     if o.live_port is not None and not (
         isinstance(o.live_port, int) and (o.live_port == 0 or 1024 <= o.live_port <= 65535)
     ):
@@ -191,25 +236,47 @@ def check(o: RunOptions) -> dict:
     if o.stop_file is not None and Path(o.stop_file).exists():
         raise ValueError(f"the stop file {o.stop_file} exists already: remove it to start")
     reference = parse_reference(o.reference, o.scenario_loader)
+    period = o.period_s if o.period_s is not None else (reference.period_s or DEFAULT_PERIOD_S)
+    _finite("--period-ms", 1e3 * period, 1e3 * MIN_PERIOD_S, 1e3 * MAX_PERIOD_S, "ms")
+    deadman = DEADMAN_PERIODS * period if o.deadman_ms is None else o.deadman_ms / 1e3
+    _finite("--deadman-ms", 1e3 * deadman, 1.5 * 1e3 * period, 1000.0, "ms")
+    if o.duration_s is not None:
+        _finite("--duration-s", o.duration_s, period, SESSION_MAX_DURATION_S, "s")
     if o.duration_s is None and reference.duration is None:
         raise ValueError("--duration-s is needed with a constant --reference (a scenario or a file gives its own)")
-    faults = as_faults(o.faults, realtime=True)
-    for f in faults:
-        if f.kind == "device-disconnect":
-            raise ValueError(f"--fault {f.spec}: a disconnect is not injected in a real-time run: pull the link")
+    duration = float(o.duration_s) if o.duration_s is not None else float(reference.duration or 0.0)
     scheme, _, _ = parse_spec(o.sensor)
     if scheme not in sensor_schemes():
         raise ValueError(f"--sensor: unknown sensor '{scheme}': use one of {', '.join(sensor_schemes())}")
     subject = load_subject(o.subject)
+    theta0_deg = rest_angle_deg(subject) if o.theta0_deg == "rest" else float(o.theta0_deg)
+    faults = check_faults(o.faults, duration, "supervised", realtime=True)
+    for f in faults:
+        if f.kind == "device-disconnect":
+            raise ValueError(f"--fault {f.spec}: a disconnect is not injected in a real-time run: pull the link")
+    controller, frequency, frequency_note = _design(o, subject)
     calibration = load_calibration(o.calibration) if o.calibration else None
     if calibration is not None and scheme == "virtual":
         raise ValueError("--calibration does not apply to the virtual knee (it measures in fesknee degrees)")
-    sensor = make_sensor(o.sensor, plant=subject, theta0_deg=o.theta0_deg)
+    sensor = make_sensor(o.sensor, plant=subject, theta0_deg=theta0_deg)
     if calibration is not None:
         sensor.calibration = calibration
     report = _check_writable_file("--report", o.report) if o.report else None
     out = _check_out(o.out) if o.out else None
+    description = RunDescription(
+        plants=(subject,),
+        controller=controller,
+        reference=reference,
+        duration=duration,
+        theta0=(math.radians(theta0_deg),),
+        period=period,
+        frequency=frequency,
+        faults=faults,
+        notes=(frequency_note,) if frequency_note else (),
+    )
     return dict(
+        description=description,
+        deadman=deadman,
         subject=subject,
         reference=reference,
         faults=faults,
@@ -223,16 +290,16 @@ def check(o: RunOptions) -> dict:
 
 def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionResult:
     """Run one session (see the module docstring); :class:`ValueError` for bad input (nothing run)."""
-    from ..control.registry import make_controller
-    from ..safety.envelope import Envelope
-    from ..safety.supervisor import Supervisor
+    from ..simulation.chain import build_chain
     from ..simulation.virtual import VirtualDevice
     from .recording import Recorder
 
     p = check(o)
-    s, sensor, scheme = p["subject"], p["sensor"], p["scheme"]
-    env = Envelope.from_subject(s)
-    sup = Supervisor(make_controller(o.controller, s), env)
+    desc, s, sensor, scheme = p["description"], p["subject"], p["sensor"], p["scheme"]
+    chain = build_chain(desc.controller, s, faults=desc.faults, frequency=desc.frequency, wall_clock=True)
+    env = chain.controller.envelope
+    for note in desc.notes:
+        echo(f"note: {note}")
     opened: list = []
     observers: list = []
     recorder = None
@@ -244,21 +311,19 @@ def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionRe
             if not sensor.wait_for_sample(o.sensor_timeout_s):
                 raise ValueError(f"--sensor {o.sensor}: no sample within {o.sensor_timeout_s:g} s (--sensor-timeout-s)")
             rate = getattr(sensor, "nominal_rate", None)
-            if rate is not None and rate < 1.0 / o.period_s:
+            if rate is not None and rate < 1.0 / desc.period:
                 raise ValueError(
                     f"--sensor {o.sensor}: the stream sends {rate:g} Hz, fewer samples than the loop's "
-                    f"{1 / o.period_s:g} Hz (every period needs a new sample)"
+                    f"{1 / desc.period:g} Hz (every period needs a new sample)"
                 )
         first = sensor.peek() if hasattr(sensor, "peek") else sensor.read(0.0)
-        reference = p["reference"].start(first.theta, o.ramp_rate_deg_s)
-        duration = o.duration_s if o.duration_s is not None else reference.duration
+        reference = desc.reference.start(first.theta, o.ramp_rate_deg_s)
+        duration = desc.duration
         if o.device == "virtual":
-            stim = sensor if scheme == "virtual" else VirtualDevice(s, theta0_deg=o.theta0_deg)
+            stim = sensor if scheme == "virtual" else VirtualDevice(s, theta0_deg=math.degrees(desc.theta0[0]))
         else:
-            from .stimulators.rehastim2 import RehaStim2Device
-
-            assert o.port is not None  # check_options refuses rehastim2 without a port
-            stim = RehaStim2Device(o.port, frequency=o.frequency_hz, envelope=env, ack_timeout=o.ack_timeout_ms / 1e3)
+            assert o.port is not None and desc.frequency is not None  # check refuses rehastim2 without them
+            stim = RehaStim2Device(o.port, frequency=desc.frequency, envelope=env, ack_timeout=o.ack_timeout_ms / 1e3)
             try:
                 stim.open()
             except StimulatorError as exc:
@@ -280,7 +345,7 @@ def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionRe
         if o.lsl_outlet:
             from .lsl_outlet import LSLOutlet
 
-            outlet = LSLOutlet(o.lsl_outlet, o.period_s)
+            outlet = LSLOutlet(o.lsl_outlet, desc.period)
             opened.append(outlet)
             observers.append(outlet)
         echo(
@@ -291,21 +356,20 @@ def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionRe
         )
         rep = None
         try:
-            rep = run_realtime(
-                sup,
+            rep = run_chain(
+                chain,
                 stim,
                 reference,
                 duration,
-                period=o.period_s,
+                desc.period,
                 sensor=None if stim is sensor else sensor,
                 stop_file=o.stop_file,
                 priority=o.priority or None,
-                deadman=o.deadman_ms / 1e3,
-                faults=p["faults"],
+                deadman=p["deadman"],
                 observers=observers,
             )
-        except Exception as exc:  # noqa: BLE001 -- stimulation is stopped (run_realtime's finally); report it
-            rep = RealtimeReport(period=o.period_s, stop_reason=f"exception: {type(exc).__name__}: {exc}")
+        except Exception as exc:  # noqa: BLE001 -- stimulation is stopped (run_chain's ExitStack); report it
+            rep = RealtimeReport(period=desc.period, stop_reason=f"exception: {type(exc).__name__}: {exc}")
     finally:
         parquet = None
         if recorder is not None:
@@ -324,6 +388,8 @@ def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionRe
         "reference": p["reference"].description,
         "ramp_s": reference.ramp_s,
         "duration_s": duration,
+        "frequency": _frequency_summary(o, desc, env),
+        "notes": list(desc.notes),
         "exit_code": code,
         "verdict": verdict,
         **rep.summary(),
@@ -342,6 +408,19 @@ def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionRe
     if p["report"] is not None:
         p["report"].write_text(text + "\n")
     return SessionResult(code, verdict, summary)
+
+
+def _frequency_summary(o: RunOptions, desc, env) -> dict:
+    """The run's stimulation frequency as each part holds it: asked for, the device's (delivered), the
+    controller's design, the envelope's range (one number each when they agree)."""
+    actuation = getattr(getattr(desc.controller, "config", None), "actuation", None)
+    return {
+        "requested_hz": o.frequency_hz,
+        "device": DEVICES[o.device].device,
+        "delivered_hz": desc.frequency,
+        "controller_hz": actuation.frequency if actuation is not None else None,
+        "envelope_hz": [env.device.min_frequency, env.device.max_frequency],
+    }
 
 
 def _json_ready(v):

@@ -41,6 +41,7 @@ import numpy.typing as npt
 from ._math import Expr, ops
 
 __all__ = [
+    "rest_angle_deg",
     "DEG",
     "PassiveTerms",
     "Structure",
@@ -274,3 +275,10 @@ def structure(name: str) -> Structure:
 def affine_terms(F_v: float, K_e: float, c: float) -> PassiveTerms:
     """Joint terms of the affine form −K_e θ + c − F_v ω (every structure, linearly; CasADi-friendly)."""
     return PassiveTerms(viscosity=F_v, stiffness=K_e, baseline_torque=c)
+
+
+def rest_angle_deg(subject: Any) -> float:
+    """``subject``'s passive rest angle [deg] (:func:`passive_equilibrium`), rounded to 1e-9 deg so that it
+    reads the same in every file: what a ``"rest"`` angle stands for (a scenario's, ``fesknee run
+    --theta0-deg rest``)."""
+    return round(math.degrees(passive_equilibrium(subject)), 9)

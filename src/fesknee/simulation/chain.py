@@ -43,12 +43,16 @@ class Chain:
         :class:`~fesknee.safety.faults.FaultySensor` around it)
     link : the one loop's link hook (:class:`~fesknee.safety.faults.DeviceLink` for a disconnect), or None
     sample_faults : the wall clock's injected sensor faults, applied to each sample, or None
+    faults : the injected faults
+    plain : the same chain without the injected faults (the wall clock's warm-up step)
     """
 
     controller: Any
     sensor: NoisySensor | FaultySensor
     link: DeviceLink | None
     sample_faults: SensorFaults | None
+    faults: tuple[Fault, ...] = ()
+    plain: Any = None
 
 
 def _controller(
@@ -137,4 +141,6 @@ def build_chain(
         sensor=sensor,
         link=DeviceLink(faults) if any(f.kind == "device-disconnect" for f in faults) else None,
         sample_faults=SensorFaults(faults) if has_sensor_faults and wall_clock else None,
+        faults=faults,
+        plain=_controller(controller, subject, safety, envelope, supervisor, (), wall_clock),
     )

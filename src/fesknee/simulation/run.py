@@ -36,9 +36,17 @@ __all__ = [
     "check_faults",
     "check_frequency",
     "design_controller",
+    "MIN_PERIOD_S",
+    "MAX_PERIOD_S",
     "MIN_FREQUENCY_HZ",
     "MAX_FREQUENCY_HZ",
 ]
+
+MIN_PERIOD_S = 0.001
+"""Shortest loop period a run may have [s] (1 kHz: a scenario's ``period_s``, ``fesknee run --period-ms``)."""
+
+MAX_PERIOD_S = 0.1
+"""Longest loop period a run may have [s] (10 Hz)."""
 
 MIN_FREQUENCY_HZ = 1.0
 """Lowest stimulation frequency a run may hold [Hz] (the envelope's device limit)."""
@@ -55,7 +63,8 @@ class RunDescription:
     ----------
     plants : the plant subjects (N >= 1)
     controller : the designed controller (designed on its model), or a ready supervisor
-    reference : t [s] -> reference angle [rad]
+    reference : t [s] -> reference angle [rad] (on the wall clock: a reference the loop starts from the
+        measured angle, :class:`~fesknee.lab.realtime.StartableReference`)
     reference_rate : t [s] -> reference rate [rad/s], or None (0)
     duration : simulated time [s], a whole number of periods
     theta0 : initial knee angle of each plant [rad]
@@ -75,7 +84,7 @@ class RunDescription:
 
     plants: tuple[Subject, ...]
     controller: Any
-    reference: Callable[[float], float]
+    reference: Any
     duration: float
     theta0: tuple[float, ...]
     reference_rate: Callable[[float], float] | None = None

@@ -29,19 +29,23 @@ from pydantic import BeforeValidator, Field, PrivateAttr, model_validator
 
 from ..control.base import DEFAULT_PERIOD_S
 from ..model.params import ParameterError, _f, _Frozen, load_toml_model, resolve_data_file
+from ..model.passive import rest_angle_deg
 from ..model.stimulation import OFF, Stim
+from ..simulation.run import MAX_PERIOD_S, MIN_PERIOD_S
 
-__all__ = ["Scenario", "RunOptions", "load_scenario", "list_scenarios", "scenario_path", "SCENARIO_MAX_DURATION_S"]
+__all__ = [
+    "Scenario",
+    "RunOptions",
+    "load_scenario",
+    "list_scenarios",
+    "scenario_path",
+    "rest_angle_deg",
+    "SCENARIO_MAX_DURATION_S",
+]
 
 SCENARIO_MAX_DURATION_S = 3600.0
 """Longest simulated time, in a scenario file or on the command line [s] (an hour: the 30-minute
 ``session`` and its like)."""
-
-MIN_PERIOD_S = 0.001
-"""Shortest loop period a scenario or ``fesknee run --period-ms`` may give [s] (1 kHz)."""
-
-MAX_PERIOD_S = 0.1
-"""Longest loop period a scenario or ``fesknee run --period-ms`` may give [s] (10 Hz)."""
 
 
 class StimSpec(_Frozen):
@@ -502,14 +506,6 @@ class Scenario(_Frozen):
             return stim(specs[0], t), stim(specs[1], t)
 
         return sched
-
-
-def rest_angle_deg(subject) -> float:
-    """``subject``'s passive rest angle [deg] (:func:`fesknee.model.passive.passive_equilibrium`), rounded to
-    1e-9 deg so that it reads the same in every file."""
-    from ..model.passive import passive_equilibrium
-
-    return round(math.degrees(passive_equilibrium(subject)), 9)
 
 
 class RunOptions(_Frozen):

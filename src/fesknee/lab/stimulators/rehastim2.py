@@ -38,7 +38,7 @@ from typing import Any
 
 from ...model.stimulation import DEFAULT_FREQUENCY_HZ, Stim
 from ...safety.envelope import Command, Envelope
-from .base import StimulatorError
+from .base import Capabilities, StimulatorError
 
 WRITES_KEPT = 1000
 """Frames whose write time is kept (:attr:`RehaStim2Device.written`)."""
@@ -107,6 +107,9 @@ class RehaStim2Device:
     """
 
     name = "rehastim2"
+    capabilities = Capabilities("RehaStim2", 1000.0 / 1025.0, 125.0, interval_step_ms=1.0, per_command_frequency=False)
+    """ScienceMode2's channel list mode: one main stimulation interval for the session, a whole number of
+    milliseconds in [8, 1025] (pysciencemode's ``init_channel``)."""
 
     def __init__(
         self,
