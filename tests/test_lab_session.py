@@ -364,7 +364,7 @@ def test_frequency_30_on_the_emulated_rehastim2_is_what_the_device_receives(tmp_
 @pytest.mark.parametrize(
     "args, message",
     [
-        (["--device", "rehastim2", "--port", "/dev/null", "--frequency", "95"], "pulses every whole 1 ms"),
+        (["--device", "rehastim2", "--port", "/dev/null", "--frequency", "95"], "pulse periods of whole 1 ms"),
         (["--device", "rehastim2", "--port", "/dev/null", "--frequency", "200"], "--frequency must be within"),
         (["--frequency", "0.5"], "--frequency must be within"),
         (["--controller", "fatigue-mpc", "--device", "rehastim2", "--port", "/dev/null"], "holds one frequency"),

@@ -34,8 +34,12 @@ def run(
         None, "--controller", help=controllers_help("default: the --reference scenario's; one of")
     ),
     subject: str = typer.Option("healthy", "--subject", help="subject: name or TOML file (limits, model)"),
-    device: str = typer.Option("virtual", "--device", help="stimulator: virtual (simulated) or rehastim2"),
-    port: str | None = typer.Option(None, "--port", help="serial port of the RehaStim2 (e.g. /dev/ttyUSB0)"),
+    device: str = typer.Option(
+        "virtual", "--device", help="stimulator: virtual (simulated), rehastim2 or p24 (RehaStim P24, ScienceMode4)"
+    ),
+    port: str | None = typer.Option(
+        None, "--port", help="serial port of the stimulator (RehaStim2: /dev/ttyUSB0; P24: /dev/ttyACM0)"
+    ),
     sensor: str = typer.Option(
         "virtual",
         "--sensor",
@@ -68,7 +72,8 @@ def run(
         None,
         "--frequency",
         help="stimulation frequency [Hz] the controller is designed for, the envelope holds and the device delivers "
-        "(default 40; a device that cannot deliver it within 2 % refuses it, e.g. the RehaStim2 pulses every whole ms)",
+        "(default 40; a device refuses one it cannot deliver within 2 %: the RehaStim2 and the P24 pulse every "
+        "whole ms)",
     ),
     period_ms: float | None = typer.Option(
         None,
@@ -76,7 +81,7 @@ def run(
         help="the loop's period in milliseconds (1 to 100; default: the --reference scenario's, else 10 ms)",
     ),
     ack_timeout: float = typer.Option(
-        50.0, "--ack-timeout-ms", help="RehaStim2: longest wait for an acknowledgement [ms]"
+        50.0, "--ack-timeout-ms", help="stimulator: longest wait for a command's acknowledgement [ms]"
     ),
     priority: int = typer.Option(10, "--priority", help="SCHED_FIFO priority of the loop (1-98; 0: normal scheduling)"),
     deadman: float | None = typer.Option(

@@ -38,6 +38,8 @@ class PeriodRecord:
     sample_value, sample_sensor_time : the sensor's raw value of the period's sample (NaN: no sample or
         a sensor that keeps none) and the sensor's own time stamp of its newest sample [s]
     theta_accepted : the supervisor's last accepted angle [rad] (NaN without a supervisor)
+    sample_age_ms : age at the read of the sample that drove the period -- the supervisor's newest
+        accepted one, new or held [ms] (NaN without a supervisor or before a sample)
     reference, reference_rate : [rad], [rad/s]
     requested : the controller's command before the envelope (``None``: not a supervisor's run)
     command : the command sent
@@ -58,6 +60,7 @@ class PeriodRecord:
     sample_value: float
     sample_sensor_time: float
     theta_accepted: float
+    sample_age_ms: float
     reference: float
     reference_rate: float
     requested: Any
@@ -85,6 +88,7 @@ class PeriodRecord:
             "theta_accepted_deg": math.degrees(self.theta_accepted)
             if isinstance(self.theta_accepted, float)
             else math.nan,
+            "sample_age_ms": self.sample_age_ms,
             "theta_ref_deg": math.degrees(self.reference),
             "theta_ref_rate_deg_s": math.degrees(self.reference_rate),
             **_stim_columns("req_", self.requested),

@@ -51,6 +51,7 @@ from ..simulation.chain import Chain, build_chain
 from . import sched
 from .deadman import DeadMan
 from .period import INFO_COLUMNS, Observer, PeriodRecord, Prepares, Syncs
+from .prefetch import prefetch_designs
 from .sensors.protocol import SensorPort
 from .stimulators.base import AcknowledgesWithin, Stimulator, StimulatorError
 
@@ -411,7 +412,7 @@ class _Loop:
         record = self._record(0, 0.0, 0.0, (0.0, 0.0, 0.0, 0.0), math.nan, warm, r0, rr0, None, None, {}, ())
         return dataclasses.replace(record, faults=())
 
-    def start(self, reference: Any, plain: Any, freeze: Callable[[], None]) -> float:
+    def start(self, reference: Any, plain: Any, freeze: Callable[[], None], n: int) -> float:
         """Before the clock starts: the reference started from the sensor's angle, one step of the plain
         controller taken and discarded (the step is pure: it only loads what the controller lazily
         needs), the observers prepared, the garbage collector frozen; returns run time 0 [clock s]
@@ -422,6 +423,8 @@ class _Loop:
         template = self.template(first)
         with contextlib.suppress(Exception):
             plain.step(plain.reset(template.measurement), template.measurement)
+        # the re-linearisations of the reference's operating points, built now rather than in the loop
+        prefetch_designs(plain, lambda t: self.reference.at(t)[0], self.period, n)
         for x in self.observers:
             if isinstance(x, Prepares):
                 x.prepare(template)  # e.g. the recording's schema
@@ -469,7 +472,13 @@ class _Loop:
             m = self.sensor_faults.measure(m.sample_time, m.theta, theta_ref=math.nan)
         ref, ref_rate = self.reference.at(t)
         obs = Measurement(
-            t=t, theta=m.theta, theta_ref=ref, theta_ref_rate=ref_rate, period=self.period, sample_time=m.sample_time
+            t=t,
+            theta=m.theta,
+            theta_ref=ref,
+            theta_ref_rate=ref_rate,
+            period=self.period,
+            sample_time=m.sample_time,
+            earlier=m.earlier,  # a chunk read whole: the supervisor checks every sample
         )
         if self.state is None:
             self.state = self.controller.reset(obs)
@@ -516,6 +525,7 @@ class _Loop:
         last = self.sensor.last_sample()
         state = self.state if isinstance(self.controller, Supervisor) else None
         accepted = state.sensor.theta if state is not None else None
+        stamp = state.sensor.sample_time if state is not None else None  # the sample that drove the period
         return PeriodRecord(
             k=k,
             t=t,
@@ -529,6 +539,7 @@ class _Loop:
             sample_value=float(last.value) if last is not None and m.sample_time is not None else math.nan,
             sample_sensor_time=last.sensor_time if last is not None else math.nan,
             theta_accepted=accepted if isinstance(accepted, float) else math.nan,
+            sample_age_ms=(t + jitter / 1e3 - stamp) * 1e3 if isinstance(stamp, float) else math.nan,
             reference=ref,
             reference_rate=ref_rate,
             requested=requested,
@@ -655,10 +666,11 @@ def run_chain(
         old_policy = stack.enter_context(_scheduling(priority, report))
         stack.enter_context(_device(stimulator, loop.sensor, report, request, clock))
         try:
-            t0 = loop.start(reference, plain, freeze)
+            n = int(round(duration / period))
+            t0 = loop.start(reference, plain, freeze, n)
             fifo = None if old_policy is None or priority is None else min(int(priority) + 1, 99)
             monitor[0] = stack.enter_context(_deadman_watching(stimulator, deadman, t0, clock, request, fifo))
-            loop.run(t0, int(round(duration / period)), monitor[0])
+            loop.run(t0, n, monitor[0])
         except LoopHung:
             armed[0] = False
             request.note("deadman")

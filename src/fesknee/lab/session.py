@@ -28,20 +28,16 @@ from pathlib import Path
 
 from ..control.base import DEFAULT_PERIOD_S
 from ..model.stimulation import DEFAULT_FREQUENCY_HZ
-from ..simulation.run import MAX_FREQUENCY_HZ, MIN_FREQUENCY_HZ, check_frequency, design_controller
+from ..simulation.run import check_frequency, design_controller
 from . import sched
 from .realtime import RealtimeReport, run_chain
-from .stimulators.base import Capabilities, StimulatorError
-from .stimulators.rehastim2 import RehaStim2Device
+from .stimulators.base import StimulatorError
 
 __all__ = ["RunOptions", "SessionResult", "EXIT_CODES", "DEVICES", "SESSION_MAX_DURATION_S", "outcome", "run_session"]
 
-VIRTUAL_KNEE = Capabilities("virtual knee", MIN_FREQUENCY_HZ, MAX_FREQUENCY_HZ)
-"""The simulated knee (:class:`~fesknee.simulation.virtual.VirtualDevice`): the plant takes every
-command's frequency, within the envelope's range."""
-
-DEVICES: dict[str, Capabilities] = {"virtual": VIRTUAL_KNEE, "rehastim2": RehaStim2Device.capabilities}
-"""The stimulators ``fesknee run --device`` drives, by name, with what each can deliver."""
+DEVICES = ("virtual", "rehastim2", "p24")
+STIMULATORS = ("rehastim2", "p24")
+"""The devices on a serial port (``--port``)."""
 
 DEADMAN_PERIODS = 2
 """The dead-man's timeout by default, in periods (``--deadman-ms``; :mod:`fesknee.lab.deadman`)."""
@@ -59,10 +55,19 @@ EXIT_CODES: dict[int, str] = {
     "--max-fallback of the periods (e.g. a sensor that was non-finite most of the run)",
     6: "dead-man: the loop missed its heartbeat (a hung step); the monitor stopped stimulation",
     7: "emergency stop: the stop file appeared",
+    8: "sensor failed: frozen, not responding to stimulation, or another source took its stream's place "
+    "(the verdict says which); stimulation was ramped to zero and not resumed",
     130: "interrupted by Ctrl-C (SIGINT)",
     143: "terminated (SIGTERM)",
 }
-"""Exit status of ``fesknee run``: a failure (1, 3-6) outranks how the run was stopped (7, 130, 143)."""
+"""Exit status of ``fesknee run``: a failure (1, 3-6, 8) outranks how the run was stopped (7, 130, 143)."""
+
+SENSOR_FAILURES = {
+    "sensor:frozen": "the sensor froze (bit-identical values with fresh time stamps)",
+    "sensor:unresponsive": "the knee angle did not respond to the stimulation",
+    "sensor:impostor": "another source took the sensor's stream (refused)",
+}
+"""Events that make a run's exit status 8, and what each means."""
 
 
 @dataclass(frozen=True)
@@ -110,6 +115,11 @@ class SessionResult:
     summary: dict = field(default_factory=dict)
 
 
+AGE_MARGIN = 2.0 / 3.0
+"""A stream's nominal sample interval may be at most this fraction of the sample age bound (the rest
+is room for jitter and transport)."""
+
+
 def outcome(report: RealtimeReport, max_fallback: float) -> tuple[int, str]:
     """(exit code, verdict) of a run (see :data:`EXIT_CODES`)."""
     r = report.stop_reason
@@ -119,6 +129,9 @@ def outcome(report: RealtimeReport, max_fallback: float) -> tuple[int, str]:
         return 3, r
     if r == "deadman":
         return 6, "the loop missed its heartbeat: the dead-man stopped stimulation"
+    failed = next(((t, e) for t, e in report.events if e in SENSOR_FAILURES), None)
+    if failed is not None:
+        return 8, f"sensor failed at {failed[0]:.2f} s: {SENSOR_FAILURES[failed[1]]} ({failed[1]})"
     if report.latched:
         return 4, "the supervisor latched its fallback: stimulation was cut for good"
     if report.fallback_fraction > max_fallback:
@@ -175,29 +188,33 @@ def _check_out(path: str) -> Path:
 
 def _design(o: RunOptions, subject) -> tuple[object, float | None, str]:
     """(the controller designed on ``subject``, the run's one stimulation frequency [Hz], a note), by the
-    device's declared capabilities: the requested frequency (default
+    device's row of :data:`fesknee.safety.envelope.DEVICE_LIMITS`: the requested frequency (default
     :data:`~fesknee.model.stimulation.DEFAULT_FREQUENCY_HZ`) as the device delivers it (refused when it
     cannot), the controller designed for it; or None for a controller that chooses its frequency per
     command, on a device that takes one per command."""
     from ..control.registry import make_controller
+    from ..safety.envelope import DEVICE_LIMITS
 
-    caps = DEVICES[o.device]
+    limits = DEVICE_LIMITS[o.device]
     controller = make_controller(o.controller, subject)
     chooses = getattr(getattr(controller, "config", None), "actuation", None) is None
     if o.frequency_hz is None and chooses:
-        if not caps.per_command_frequency:
+        if not limits.per_command_frequency:
             raise ValueError(
-                f"controller '{o.controller}' chooses the stimulation frequency per command; the {caps.device} "
+                f"controller '{o.controller}' chooses the stimulation frequency per command; the {limits.name} "
                 "holds one frequency for the session: use --device virtual, or another controller"
             )
         return controller, None, ""
     requested = check_frequency(DEFAULT_FREQUENCY_HZ if o.frequency_hz is None else o.frequency_hz)
     assert requested is not None  # a number was given
-    delivered = caps.frequency(requested)
+    try:
+        delivered = limits.deliverable_frequency(requested)
+    except ValueError as exc:
+        raise ValueError(f"--frequency {requested:g} Hz: {exc}") from None
     note = ""
     if delivered != requested:
         note = (
-            f"--frequency {requested:g} Hz: the {caps.device} delivers {delivered:.4g} Hz "
+            f"--frequency {requested:g} Hz: the {limits.name} delivers {delivered:.4g} Hz "
             f"({1e3 / delivered:.4g} ms between pulses); the controller, the envelope and the recording use it"
         )
     return design_controller(o.controller, subject, frequency=delivered), delivered, note
@@ -208,6 +225,9 @@ def check(o: RunOptions) -> dict:
     from ..control.registry import controller_names
     from ..model.params import load_subject
     from ..model.passive import rest_angle_deg
+    from ..safety.response import ResponseCheck
+    from ..safety.sensor import FROZEN_S, FROZEN_S_DEFAULT, SensorConfig
+    from ..safety.supervisor import SupervisorConfig
     from ..simulation.run import MAX_PERIOD_S, MIN_PERIOD_S, RunDescription, check_faults
     from .calibration import load_calibration
     from .references import parse_reference
@@ -215,10 +235,10 @@ def check(o: RunOptions) -> dict:
 
     if o.device not in DEVICES:
         raise ValueError(f"--device must be one of {', '.join(DEVICES)}, got '{o.device}'")
-    if o.device == "rehastim2" and not o.port:
-        raise ValueError("--device rehastim2 needs --port (the stimulator's serial port)")
+    if o.device in STIMULATORS and not o.port:
+        raise ValueError(f"--device {o.device} needs --port (the stimulator's serial port)")
     if o.device == "virtual" and o.port:
-        raise ValueError("--port is only for --device rehastim2")
+        raise ValueError(f"--port is only for --device {' or '.join(STIMULATORS)}")
     if o.controller not in controller_names():
         raise ValueError(f"unknown controller '{o.controller}': use one of {', '.join(controller_names())}")
     if not (isinstance(o.priority, int) and 0 <= o.priority <= 98):
@@ -263,6 +283,12 @@ def check(o: RunOptions) -> dict:
         sensor.calibration = calibration
     report = _check_writable_file("--report", o.report) if o.report else None
     out = _check_out(o.out) if o.out else None
+    frozen = getattr(sensor, "frozen_s", None)
+    frozen_s = None if frozen == "off" else frozen if frozen is not None else FROZEN_S.get(scheme, FROZEN_S_DEFAULT)
+    age = getattr(sensor, "max_sample_age_ms", None)
+    supervisor = SupervisorConfig(
+        sensor=SensorConfig(max_frozen_s=frozen_s, max_sample_age_ms=age), response=ResponseCheck.from_subject(subject)
+    )
     description = RunDescription(
         plants=(subject,),
         controller=controller,
@@ -272,11 +298,13 @@ def check(o: RunOptions) -> dict:
         period=period,
         frequency=frequency,
         faults=faults,
+        supervisor=supervisor,
         notes=(frequency_note,) if frequency_note else (),
     )
     return dict(
         description=description,
         deadman=deadman,
+        supervisor=supervisor,
         subject=subject,
         reference=reference,
         faults=faults,
@@ -290,14 +318,26 @@ def check(o: RunOptions) -> dict:
 
 def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionResult:
     """Run one session (see the module docstring); :class:`ValueError` for bad input (nothing run)."""
+    from ..safety.envelope import DEVICE_LIMITS, REHASTIM2, Envelope
+    from ..safety.sensor import max_age_s
     from ..simulation.chain import build_chain
     from ..simulation.virtual import VirtualDevice
     from .recording import Recorder
 
     p = check(o)
     desc, s, sensor, scheme = p["description"], p["subject"], p["sensor"], p["scheme"]
-    chain = build_chain(desc.controller, s, faults=desc.faults, frequency=desc.frequency, wall_clock=True)
-    env = chain.controller.envelope
+    device_env = Envelope.from_subject(s, device=DEVICE_LIMITS.get(o.device, REHASTIM2))
+    chain = build_chain(
+        desc.controller,
+        s,
+        faults=desc.faults,
+        envelope=device_env,
+        supervisor=desc.supervisor,
+        frequency=desc.frequency,
+        wall_clock=True,
+    )
+    env = chain.controller.envelope  # the device's, held to the run's one frequency
+    age_s = max_age_s(p["supervisor"].sensor, desc.period)
     for note in desc.notes:
         echo(f"note: {note}")
     opened: list = []
@@ -311,10 +351,11 @@ def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionRe
             if not sensor.wait_for_sample(o.sensor_timeout_s):
                 raise ValueError(f"--sensor {o.sensor}: no sample within {o.sensor_timeout_s:g} s (--sensor-timeout-s)")
             rate = getattr(sensor, "nominal_rate", None)
-            if rate is not None and rate < 1.0 / desc.period:
+            if rate is not None and 1.0 / rate > AGE_MARGIN * age_s:
                 raise ValueError(
-                    f"--sensor {o.sensor}: the stream sends {rate:g} Hz, fewer samples than the loop's "
-                    f"{1 / desc.period:g} Hz (every period needs a new sample)"
+                    f"--sensor {o.sensor}: the stream sends {rate:g} Hz, a sample every {1e3 / rate:.1g} ms, too "
+                    f"slow for the sample age bound of {1e3 * age_s:g} ms (the interval may be at most "
+                    f"{AGE_MARGIN:g} of it); raise it with ?max_sample_age_ms=MS in the sensor spec"
                 )
         first = sensor.peek() if hasattr(sensor, "peek") else sensor.read(0.0)
         reference = desc.reference.start(first.theta, o.ramp_rate_deg_s)
@@ -322,8 +363,17 @@ def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionRe
         if o.device == "virtual":
             stim = sensor if scheme == "virtual" else VirtualDevice(s, theta0_deg=math.degrees(desc.theta0[0]))
         else:
-            assert o.port is not None and desc.frequency is not None  # check refuses rehastim2 without them
-            stim = RehaStim2Device(o.port, frequency=desc.frequency, envelope=env, ack_timeout=o.ack_timeout_ms / 1e3)
+            assert o.port is not None and desc.frequency is not None  # check refuses a stimulator without them
+            if o.device == "p24":
+                from .stimulators.p24 import P24Device
+
+                stim = P24Device(o.port, frequency=desc.frequency, envelope=env, ack_timeout=o.ack_timeout_ms / 1e3)
+            else:
+                from .stimulators.rehastim2 import RehaStim2Device
+
+                stim = RehaStim2Device(
+                    o.port, frequency=desc.frequency, envelope=env, ack_timeout=o.ack_timeout_ms / 1e3
+                )
             try:
                 stim.open()
             except StimulatorError as exc:
@@ -333,7 +383,7 @@ def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionRe
                 )
         if p["out"] is not None:
             p["out"].mkdir(parents=True, exist_ok=True)
-            recorder = Recorder(p["out"])
+            recorder = Recorder(p["out"], sensor=None if sensor is stim else sensor)
             observers.append(recorder)
         if o.live_port is not None:
             from .live import LiveView
@@ -394,11 +444,19 @@ def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionRe
         "verdict": verdict,
         **rep.summary(),
         "events_summary": events_summary(rep.events),
+        "stimulator": stim.describe() if hasattr(stim, "describe") else {"name": o.device},
         "commands_sent": len(delivered),
         "commands_inside_envelope": all(env.contains(c) for _, c in delivered),
         "last_command_off": bool(delivered) and not any(x.on for x in delivered[-1][1]),
         "recording": str(parquet) if parquet else (str(recorder.path) if recorder else None),
         "recorded_periods": recorder.rows if recorder else 0,
+        "recorded_samples": recorder.samples if recorder else 0,
+        "sensor_checks": {
+            "max_sample_age_ms": 1e3 * age_s,
+            "frozen_s": p["supervisor"].sensor.max_frozen_s,
+            "response": "sensor:unresponsive rule of fesknee.safety.response (defaults)",
+        },
+        "sensor_source": getattr(sensor, "source", None) or getattr(getattr(sensor, "guard", None), "identity", None),
         "options": {k: v for k, v in asdict(o).items() if k != "scenario_loader"},
         "command": sys.argv,
     }
@@ -416,7 +474,7 @@ def _frequency_summary(o: RunOptions, desc, env) -> dict:
     actuation = getattr(getattr(desc.controller, "config", None), "actuation", None)
     return {
         "requested_hz": o.frequency_hz,
-        "device": DEVICES[o.device].device,
+        "device": o.device,
         "delivered_hz": desc.frequency,
         "controller_hz": actuation.frequency if actuation is not None else None,
         "envelope_hz": [env.device.min_frequency, env.device.max_frequency],
