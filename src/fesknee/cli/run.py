@@ -78,7 +78,7 @@ def run(
     period_ms: float | None = typer.Option(
         None,
         "--period-ms",
-        help="the loop's period in milliseconds (1 to 100; default: the --reference scenario's, else 10 ms)",
+        help="the loop's period [ms] (1 to 100; default: the --reference scenario's, else 10 ms)",
     ),
     ack_timeout: float = typer.Option(
         50.0, "--ack-timeout-ms", help="stimulator: longest wait for a command's acknowledgement [ms]"
@@ -87,7 +87,7 @@ def run(
     deadman: float | None = typer.Option(
         None,
         "--deadman-ms",
-        help="dead-man timeout: stimulation stops when the loop is silent this long, in ms (default: two periods)",
+        help="dead-man timeout: stimulation stops when the loop is silent this long [ms] (default: two periods)",
     ),
     fault: list[str] = typer.Option(
         [], "--fault", help="inject KIND@T[:DURATION], times [s] (repeatable), e.g. controller-hang@2"
