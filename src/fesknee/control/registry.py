@@ -19,15 +19,21 @@ ValueError: controller 'pid' has no option(s) ['gain']; options: ['kp', 'ki', ..
 
 from __future__ import annotations
 
-import importlib
 import inspect
 from collections.abc import Callable
-from importlib.metadata import entry_points
 from typing import Any
 
+from .._plugins import Registry
 from ..model.params import Subject
 
-__all__ = ["register_controller", "controller_names", "make_controller", "design_function", "ENTRY_POINT_GROUP"]
+__all__ = [
+    "register_controller",
+    "controller_names",
+    "make_controller",
+    "design_function",
+    "ENTRY_POINT_GROUP",
+    "CONTROLLERS",
+]
 
 ENTRY_POINT_GROUP = "fesknee.controllers"
 """Entry-point group of users' controllers: ``name = "module:design"``."""
@@ -46,8 +52,8 @@ _SHIPPED: dict[str, str] = {
 }
 """name -> ``module:function`` of the shipped controllers."""
 
-_REGISTERED: dict[str, Callable[..., Any] | str] = {}
-_ENTRY_POINTS_LOADED: list[bool] = []
+CONTROLLERS = Registry("controller", ENTRY_POINT_GROUP, _SHIPPED)
+"""The controllers' registry (:class:`fesknee._plugins.Registry`)."""
 
 
 def register_controller(name: str, design: Callable[..., Any] | str, replace: bool = False) -> None:
@@ -55,50 +61,21 @@ def register_controller(name: str, design: Callable[..., Any] | str, replace: bo
 
     Parameters
     ----------
-    name : the name used on the command line and by :func:`make_controller`
+    name : the name used on the command line and by :func:`make_controller` (:data:`fesknee._plugins.NAME_RULE`)
     design : the design function, or its ``"module:function"`` path (imported on first use)
     replace : allow replacing an existing name (a shipped controller cannot be replaced)
     """
-    if not isinstance(name, str) or not name or any(c.isspace() or c == "," for c in name):
-        raise ValueError(f"a controller name must be a non-empty word without spaces or commas, got {name!r}")
-    if name in _SHIPPED:
-        raise ValueError(f"'{name}' is a shipped controller and cannot be replaced")
-    if name in _REGISTERED and not replace:
-        raise ValueError(f"controller '{name}' is already registered (pass replace=True to replace it)")
-    if not (callable(design) or (isinstance(design, str) and ":" in design)):
-        raise ValueError(f"design must be a function or a 'module:function' string, got {design!r}")
-    _REGISTERED[name] = design
-
-
-def _load_entry_points() -> None:
-    if _ENTRY_POINTS_LOADED:
-        return
-    _ENTRY_POINTS_LOADED.append(True)
-    for ep in entry_points(group=ENTRY_POINT_GROUP):
-        if ep.name not in _SHIPPED and ep.name not in _REGISTERED:
-            _REGISTERED[ep.name] = ep.value
+    CONTROLLERS.register(name, design, replace)
 
 
 def controller_names() -> list[str]:
     """Names of every available controller: the shipped ones, then users' (registered or entry points)."""
-    _load_entry_points()
-    return list(_SHIPPED) + sorted(_REGISTERED)
+    return CONTROLLERS.names()
 
 
 def design_function(name: str) -> Callable[..., Any]:
     """The design function of controller ``name``."""
-    _load_entry_points()
-    target = _SHIPPED.get(name, _REGISTERED.get(name))
-    if target is None:
-        raise ValueError(f"unknown controller '{name}': use one of {', '.join(controller_names())}")
-    if callable(target):
-        return target
-    module, _, attr = target.partition(":")
-    try:
-        function: Callable[..., Any] = getattr(importlib.import_module(module), attr)
-        return function
-    except (ImportError, AttributeError) as exc:
-        raise ValueError(f"controller '{name}' cannot be loaded from '{target}': {exc}") from None
+    return CONTROLLERS.load(name)
 
 
 def make_controller(name: str, model: Subject, **options: Any) -> Any:

@@ -25,19 +25,46 @@ import sys
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 from ..control.base import DEFAULT_PERIOD_S
 from ..model.stimulation import DEFAULT_FREQUENCY_HZ
 from ..simulation.run import check_frequency, design_controller
 from . import sched
 from .realtime import RealtimeReport, run_chain
+from .stimulators import STIMULATORS
 from .stimulators.base import StimulatorError
 
-__all__ = ["RunOptions", "SessionResult", "EXIT_CODES", "DEVICES", "SESSION_MAX_DURATION_S", "outcome", "run_session"]
+__all__ = [
+    "RunOptions",
+    "SessionResult",
+    "EXIT_CODES",
+    "device_names",
+    "device_limits",
+    "SESSION_MAX_DURATION_S",
+    "outcome",
+    "run_session",
+]
 
-DEVICES = ("virtual", "rehastim2", "p24")
-STIMULATORS = ("rehastim2", "p24")
-"""The devices on a serial port (``--port``)."""
+VIRTUAL_DEVICE = "virtual"
+"""The simulated knee's ``--device`` name; every other is a driver of
+:data:`fesknee.lab.stimulators.STIMULATORS` (a stimulator on a serial port, ``--port``)."""
+
+
+def device_names() -> list[str]:
+    """Every ``--device``: the virtual knee, then the stimulators' drivers (users' plugins included)."""
+    return [VIRTUAL_DEVICE, *STIMULATORS.names()]
+
+
+def device_limits(device: str):
+    """What ``device`` can deliver: its :class:`~fesknee.safety.envelope.DeviceLimits`."""
+    from ..safety.envelope import VIRTUAL
+
+    if device == VIRTUAL_DEVICE:
+        return VIRTUAL
+    driver: Any = STIMULATORS.load(device)
+    return driver.limits
+
 
 DEADMAN_PERIODS = 2
 """The dead-man's timeout by default, in periods (``--deadman-ms``; :mod:`fesknee.lab.deadman`)."""
@@ -188,14 +215,13 @@ def _check_out(path: str) -> Path:
 
 def _design(o: RunOptions, subject) -> tuple[object, float | None, str]:
     """(the controller designed on ``subject``, the run's one stimulation frequency [Hz], a note), by the
-    device's row of :data:`fesknee.safety.envelope.DEVICE_LIMITS`: the requested frequency (default
+    device's declared limits (:func:`device_limits`): the requested frequency (default
     :data:`~fesknee.model.stimulation.DEFAULT_FREQUENCY_HZ`) as the device delivers it (refused when it
     cannot), the controller designed for it; or None for a controller that chooses its frequency per
     command, on a device that takes one per command."""
     from ..control.registry import make_controller
-    from ..safety.envelope import DEVICE_LIMITS
 
-    limits = DEVICE_LIMITS[o.device]
+    limits = device_limits(o.device)
     controller = make_controller(o.controller, subject)
     chooses = getattr(getattr(controller, "config", None), "actuation", None) is None
     if o.frequency_hz is None and chooses:
@@ -233,12 +259,12 @@ def check(o: RunOptions) -> dict:
     from .references import parse_reference
     from .sensors import make_sensor, parse_spec, sensor_schemes
 
-    if o.device not in DEVICES:
-        raise ValueError(f"--device must be one of {', '.join(DEVICES)}, got '{o.device}'")
-    if o.device in STIMULATORS and not o.port:
+    if o.device not in device_names():
+        raise ValueError(f"--device must be one of {', '.join(device_names())}, got '{o.device}'")
+    if o.device != VIRTUAL_DEVICE and not o.port:
         raise ValueError(f"--device {o.device} needs --port (the stimulator's serial port)")
     if o.device == "virtual" and o.port:
-        raise ValueError(f"--port is only for --device {' or '.join(STIMULATORS)}")
+        raise ValueError(f"--port is only for --device {' or '.join(STIMULATORS.names())}")
     if o.controller not in controller_names():
         raise ValueError(f"unknown controller '{o.controller}': use one of {', '.join(controller_names())}")
     if not (isinstance(o.priority, int) and 0 <= o.priority <= 98):
@@ -318,7 +344,7 @@ def check(o: RunOptions) -> dict:
 
 def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionResult:
     """Run one session (see the module docstring); :class:`ValueError` for bad input (nothing run)."""
-    from ..safety.envelope import DEVICE_LIMITS, REHASTIM2, Envelope
+    from ..safety.envelope import Envelope
     from ..safety.sensor import max_age_s
     from ..simulation.chain import build_chain
     from ..simulation.virtual import VirtualDevice
@@ -326,7 +352,7 @@ def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionRe
 
     p = check(o)
     desc, s, sensor, scheme = p["description"], p["subject"], p["sensor"], p["scheme"]
-    device_env = Envelope.from_subject(s, device=DEVICE_LIMITS.get(o.device, REHASTIM2))
+    device_env = Envelope.from_subject(s, device=device_limits(o.device))
     chain = build_chain(
         desc.controller,
         s,
@@ -364,16 +390,8 @@ def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionRe
             stim = sensor if scheme == "virtual" else VirtualDevice(s, theta0_deg=math.degrees(desc.theta0[0]))
         else:
             assert o.port is not None and desc.frequency is not None  # check refuses a stimulator without them
-            if o.device == "p24":
-                from .stimulators.p24 import P24Device
-
-                stim = P24Device(o.port, frequency=desc.frequency, envelope=env, ack_timeout=o.ack_timeout_ms / 1e3)
-            else:
-                from .stimulators.rehastim2 import RehaStim2Device
-
-                stim = RehaStim2Device(
-                    o.port, frequency=desc.frequency, envelope=env, ack_timeout=o.ack_timeout_ms / 1e3
-                )
+            driver = STIMULATORS.load(o.device)
+            stim = driver(o.port, frequency=desc.frequency, envelope=env, ack_timeout=o.ack_timeout_ms / 1e3)
             try:
                 stim.open()
             except StimulatorError as exc:

@@ -36,10 +36,18 @@ from ..model.params import Subject
 from .envelope import Envelope
 from .supervisor import Supervisor, SupervisorConfig
 
-__all__ = ["SAFETY_MODES", "Enveloped", "safety_chain"]
+__all__ = ["SAFETY_MODES", "Enveloped", "safety_chain", "check_safety"]
 
 SAFETY_MODES = ("supervised", "envelope")
 """The safety chains :func:`safety_chain` builds."""
+
+
+def check_safety(mode: str) -> str:
+    """``mode`` if it names a safety chain (:data:`SAFETY_MODES`), else :class:`ValueError`: the one rule,
+    which every boundary (the Python API, the studies, the sweeps, the command line) calls once."""
+    if mode not in SAFETY_MODES:
+        raise ValueError(f"unknown safety chain '{mode}': use one of {', '.join(SAFETY_MODES)}")
+    return mode
 
 
 @dataclass(frozen=True)
@@ -95,8 +103,7 @@ def safety_chain(
     envelope : the envelope (default: :meth:`Envelope.from_subject` of ``subject``)
     config : the supervisor's configuration (``"supervised"`` only)
     """
-    if mode not in SAFETY_MODES:
-        raise ValueError(f"unknown safety chain '{mode}': use one of {', '.join(SAFETY_MODES)}")
+    check_safety(mode)
     envelope = envelope or Envelope.from_subject(subject)
     if mode == "envelope":
         if config is not None:

@@ -23,7 +23,7 @@ import numpy as np
 
 from ..control.base import DEFAULT_PERIOD_S
 from ..model.params import Subject
-from ..safety.chain import SAFETY_MODES
+from ..safety.chain import check_safety
 from ..safety.envelope import Envelope
 from ..safety.faults import Fault, as_faults
 from ..safety.supervisor import SupervisorConfig
@@ -32,7 +32,6 @@ from .loop import LOOP_MAX_DURATION_S, whole_periods
 __all__ = [
     "RunDescription",
     "describe",
-    "check_safety",
     "check_faults",
     "check_frequency",
     "design_controller",
@@ -105,13 +104,6 @@ class RunDescription:
     def n(self) -> int:
         """Number of plants."""
         return len(self.plants)
-
-
-def check_safety(safety: str) -> str:
-    """``safety`` if it names a safety chain (:data:`~fesknee.safety.chain.SAFETY_MODES`), else ValueError."""
-    if safety not in SAFETY_MODES:
-        raise ValueError(f"unknown safety chain '{safety}': use one of {', '.join(SAFETY_MODES)}")
-    return safety
 
 
 def check_faults(

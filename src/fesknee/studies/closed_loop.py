@@ -30,9 +30,10 @@ import numpy as np
 from ..control.registry import controller_names, make_controller
 from ..model.params import Subject
 from ..model.state import THETA
+from ..safety.chain import check_safety
 from ..safety.envelope import Envelope
 from ..simulation.metrics import fatigue_metrics, muscle_metrics, tracking_metrics
-from ..simulation.run import RunDescription, check_safety, describe
+from ..simulation.run import RunDescription, describe
 from ..simulation.simulate import run_description
 from .open_loop import StudyOutput
 from .scenarios import Scenario

@@ -156,7 +156,7 @@ def compare_controllers(scenario, plant, names, out, model=None, safety: str = "
     before anything is simulated and a run that goes non-finite is refused. ``safety`` is the chain every
     controller runs behind (``"supervised"``, or ``"envelope"``: the chapter's unsupervised comparison)."""
     from ..model.params import load_subject
-    from ..simulation.run import check_safety
+    from ..safety.chain import check_safety
     from .scenarios import load_scenario
 
     names = parse_controllers(names)

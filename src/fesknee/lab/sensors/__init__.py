@@ -34,17 +34,17 @@ ValueError: sensor 'lsl' has no option(s) ['chanel']; options: ['channel', 'type
 
 from __future__ import annotations
 
-import importlib
 import inspect
 from collections.abc import Callable
-from importlib.metadata import entry_points
 from typing import Any
 from urllib.parse import parse_qsl
 
+from ..._plugins import Registry
 from .base import LineFormat, Sample, SensorError, StreamSensor
 
 __all__ = [
     "ENTRY_POINT_GROUP",
+    "SENSORS",
     "register_sensor",
     "sensor_schemes",
     "parse_spec",
@@ -71,8 +71,8 @@ _SHIPPED: dict[str, str] = {
     "replay": "fesknee.lab.sensors.replay:from_spec",
     "imu": "fesknee.lab.sensors.imu:from_spec",
 }
-_REGISTERED: dict[str, Callable[..., Any] | str] = {}
-_ENTRY_POINTS_LOADED: list[bool] = []
+SENSORS = Registry("sensor", ENTRY_POINT_GROUP, _SHIPPED)
+"""The sensors' registry (:class:`fesknee._plugins.Registry`): scheme -> ``factory(target, **options)``."""
 
 
 def _virtual(target: str = "", *, plant=None, theta0_deg: float = 90.0):
@@ -87,31 +87,14 @@ def _virtual(target: str = "", *, plant=None, theta0_deg: float = 90.0):
 
 
 def register_sensor(scheme: str, factory: Callable[..., Any] | str, replace: bool = False) -> None:
-    """Make ``factory(target, **options)`` available as sensor scheme ``scheme`` to every command."""
-    if not isinstance(scheme, str) or not scheme.isidentifier():
-        raise ValueError(f"a sensor scheme must be a word (letters, digits, _), got {scheme!r}")
-    if scheme in _SHIPPED:
-        raise ValueError(f"'{scheme}' is a shipped sensor and cannot be replaced")
-    if scheme in _REGISTERED and not replace:
-        raise ValueError(f"sensor '{scheme}' is already registered (pass replace=True to replace it)")
-    if not (callable(factory) or (isinstance(factory, str) and ":" in factory)):
-        raise ValueError(f"factory must be a function or a 'module:function' string, got {factory!r}")
-    _REGISTERED[scheme] = factory
-
-
-def _load_entry_points() -> None:
-    if _ENTRY_POINTS_LOADED:
-        return
-    _ENTRY_POINTS_LOADED.append(True)
-    for ep in entry_points(group=ENTRY_POINT_GROUP):
-        if ep.name not in _SHIPPED and ep.name not in _REGISTERED:
-            _REGISTERED[ep.name] = ep.value
+    """Make ``factory(target, **options)`` available as sensor scheme ``scheme`` to every command
+    (:data:`fesknee._plugins.NAME_RULE`)."""
+    SENSORS.register(scheme, factory, replace)
 
 
 def sensor_schemes() -> list[str]:
     """Every available scheme: the shipped ones, then users' (registered or entry points)."""
-    _load_entry_points()
-    return list(_SHIPPED) + sorted(_REGISTERED)
+    return SENSORS.names()
 
 
 def parse_spec(spec: str) -> tuple[str, str, dict[str, str]]:
@@ -128,17 +111,7 @@ def parse_spec(spec: str) -> tuple[str, str, dict[str, str]]:
 
 
 def _factory(scheme: str) -> Callable[..., Any]:
-    _load_entry_points()
-    target = _SHIPPED.get(scheme, _REGISTERED.get(scheme))
-    if target is None:
-        raise ValueError(f"unknown sensor '{scheme}': use one of {', '.join(sensor_schemes())}")
-    if callable(target):
-        return target
-    module, _, attr = target.partition(":")
-    try:
-        return getattr(importlib.import_module(module), attr)
-    except (ImportError, AttributeError) as exc:
-        raise ValueError(f"sensor '{scheme}' cannot be loaded from '{target}': {exc}") from None
+    return SENSORS.load(scheme)
 
 
 def common_options(options: dict[str, str]) -> dict[str, float | str | None]:

@@ -11,3 +11,22 @@
 
 The simulated knee the loop can drive is :class:`fesknee.simulation.virtual.VirtualDevice`.
 """
+
+from ..._plugins import Registry
+
+__all__ = ["STIMULATORS", "ENTRY_POINT_GROUP"]
+
+ENTRY_POINT_GROUP = "fesknee.stimulators"
+"""Entry-point group of users' stimulator drivers: ``name = "module:Driver"``."""
+
+STIMULATORS = Registry(
+    "stimulator",
+    ENTRY_POINT_GROUP,
+    {
+        "rehastim2": "fesknee.lab.stimulators.rehastim2:RehaStim2Device",
+        "p24": "fesknee.lab.stimulators.p24:P24Device",
+    },
+)
+"""The drivers of the stimulators on a serial port (:class:`fesknee._plugins.Registry`): ``--device``
+name -> ``Driver(port, frequency=, envelope=, ack_timeout=)`` with a class attribute ``limits`` (its
+:class:`~fesknee.safety.envelope.DeviceLimits`); ``virtual`` (the simulated knee) is not a driver."""

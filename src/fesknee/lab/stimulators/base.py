@@ -1,9 +1,9 @@
 """What the wall-clock loop needs of a stimulator, what a stimulator may add, and the error of a driver.
 
-A stimulator **must** provide :class:`Stimulator` (``send``, ``stop``, ``close``) and have its row in
-:data:`fesknee.safety.envelope.DEVICE_LIMITS` (what it can deliver: a run's frequency is made deliverable
-or refused there before anything opens, :meth:`~fesknee.safety.envelope.DeviceLimits.deliverable_frequency`);
-it **may** provide
+A stimulator **must** provide :class:`Stimulator` (``send``, ``stop``, ``close``) and its driver class
+declares ``limits``, its :class:`~fesknee.safety.envelope.DeviceLimits` (what it can deliver: a run's
+frequency is made deliverable or refused there before anything opens,
+:meth:`~fesknee.safety.envelope.DeviceLimits.deliverable_frequency`); it **may** provide
 :class:`StopsAtOnce` (the dead-man's ``emergency_stop``, else ``stop`` is called from the monitor's
 thread) and :class:`AcknowledgesWithin` (the driver's deadline for the device's acknowledgement: the
 dead-man's grace while a command is on its way). Each shipped device keeps what it delivered in

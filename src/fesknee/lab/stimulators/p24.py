@@ -93,6 +93,8 @@ class P24Device:
     """
 
     name = "p24"
+    limits = P24
+    """What it can deliver (:data:`fesknee.safety.envelope.DEVICE_LIMITS`)."""
 
     def __init__(
         self,

@@ -37,7 +37,7 @@ import time
 from typing import Any
 
 from ...model.stimulation import DEFAULT_FREQUENCY_HZ, Stim
-from ...safety.envelope import Command, Envelope
+from ...safety.envelope import REHASTIM2, Command, Envelope
 from .base import StimulatorError
 
 WRITES_KEPT = 1000
@@ -107,6 +107,8 @@ class RehaStim2Device:
     """
 
     name = "rehastim2"
+    limits = REHASTIM2
+    """What it can deliver (:data:`fesknee.safety.envelope.DEVICE_LIMITS`)."""
 
     def __init__(
         self,

@@ -143,7 +143,7 @@ class SweepSpec:
     def validate(self) -> tuple[Scenario, Subject]:
         """Check every argument; return the scenario and the model subject. Raises :class:`ValueError`
         (:class:`~fesknee.model.params.ParameterError` for files and names) with an actionable message."""
-        from ...simulation.run import check_safety
+        from ...safety.chain import check_safety
         from ..closed_loop import check_controller
 
         check_controller(self.controller)
