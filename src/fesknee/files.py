@@ -49,6 +49,11 @@ __all__ = [
     "OutputError",
     "MARKER",
     "MAX_TOML_BYTES",
+    "MAX_CSV_BYTES",
+    "NONFINITE",
+    "to_json",
+    "check_input_file",
+    "read_csv",
     "read_input_file",
     "check_output_dir",
     "check_output_file",
@@ -422,11 +427,18 @@ def write_output_files(targets: Mapping[Path, _Content] | Mapping[str, _Content]
 # --------------------------------------------------------------------------- JSON
 
 
-def _finite(value: Any, where: str) -> Any:
+NONFINITE = ("refuse", "null")
+"""The one JSON policy, by kind of file: a *result* (a study's metrics, a sweep's summary, the physiology
+card) refuses a non-finite number -- it would be a wrong result written as if right; a *record* (a lab
+session's ``run.json``, an identification's report) is written whatever happened, ``null`` where a number
+could not be measured. ``None`` is ``null`` in both: "not applicable"."""
+
+
+def _plain(value: Any, where: str, nonfinite: str) -> Any:
     if isinstance(value, Mapping):
-        return {str(k): _finite(v, f"{where}.{k}" if where else str(k)) for k, v in value.items()}
+        return {str(k): _plain(v, f"{where}.{k}" if where else str(k), nonfinite) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_finite(v, f"{where}[{i}]") for i, v in enumerate(value)]
+        return [_plain(v, f"{where}[{i}]", nonfinite) for i, v in enumerate(value)]
     if isinstance(value, bool) or value is None or isinstance(value, str):
         return value
     if hasattr(value, "item") and callable(value.item) and getattr(value, "shape", None) == ():
@@ -436,18 +448,39 @@ def _finite(value: Any, where: str) -> Any:
     if isinstance(value, int):
         return int(value)
     if isinstance(value, float):
-        if not math.isfinite(value):
-            raise OutputError(
-                f"non-finite number at '{where or '(top level)'}' ({'NaN' if math.isnan(value) else value}): "
-                "refused rather than written"
-            )
-        return float(value)
+        if math.isfinite(value):
+            return float(value)
+        if nonfinite == "null":
+            return None
+        raise OutputError(
+            f"non-finite number at '{where or '(top level)'}' ({'NaN' if math.isnan(value) else value}): "
+            "refused rather than written"
+        )
+    if nonfinite == "null":
+        return str(value)  # a record keeps what it was given (a path, an enum) as text
     raise OutputError(f"'{where}': a {type(value).__name__} is not a JSON value")
 
 
+def to_json(value: Any, indent: int | None = 2, nonfinite: str = "refuse") -> str:
+    """``value`` as strict JSON text by the one policy (:data:`NONFINITE`): numpy scalars become numbers;
+    a non-finite number raises :class:`OutputError` naming where (``nonfinite="refuse"``, results) or is
+    ``null`` (``nonfinite="null"``, records, where other objects are written as text).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> to_json({"a": np.float64(1.5), "b": [1, None]}, indent=None)
+    '{"a": 1.5, "b": [1, null]}'
+    >>> to_json({"latency_ms": float("nan")}, indent=None, nonfinite="null")
+    '{"latency_ms": null}'
+    """
+    if nonfinite not in NONFINITE:
+        raise ValueError(f"nonfinite must be one of {NONFINITE}, got {nonfinite!r}")
+    return json.dumps(_plain(value, "", nonfinite), indent=indent, allow_nan=False)
+
+
 def strict_json(value: Any, indent: int | None = 2) -> str:
-    """``value`` as strict JSON text; numpy scalars become numbers; NaN or infinity anywhere raise
-    :class:`OutputError` naming where (``None`` stays ``null``: "not applicable", by choice).
+    """A result as JSON: :func:`to_json` refusing a non-finite number (:class:`OutputError` naming where).
 
     Examples
     --------
@@ -455,4 +488,46 @@ def strict_json(value: Any, indent: int | None = 2) -> str:
     >>> strict_json({"a": np.float64(1.5), "b": [1, None]}, indent=None)
     '{"a": 1.5, "b": [1, null]}'
     """
-    return json.dumps(_finite(value, ""), indent=indent, allow_nan=False)
+    return to_json(value, indent, "refuse")
+
+
+# --------------------------------------------------------------------------- CSV
+
+MAX_CSV_BYTES = 256 * 2**20
+"""Largest CSV file read [bytes] (recordings, tables, references: every CSV fesknee reads)."""
+
+
+def check_input_file(
+    path: str | Path, max_bytes: int, what: str = "input", error: type[Exception] = InputFileError
+) -> int:
+    """Size [bytes] of ``path`` if it is a regular file of at most ``max_bytes``; else ``error`` (a folder, a
+    device such as ``/dev/zero``, a pipe are refused before anything opens them; ``FileNotFoundError``
+    when there is nothing)."""
+    path = Path(path)
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{path}: no such file") from None
+    except OSError as exc:
+        raise error(f"{path}: cannot read the {what} ({exc.strerror})") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise error(f"{path}: not a regular file (the {what} must be a file, not a device, pipe or folder)")
+    if st.st_size > max_bytes:
+        raise error(
+            f"{path}: {st.st_size / 2**20:.1f} MiB is larger than the {max_bytes / 2**20:g} MiB an {what} may be"
+        )
+    return int(st.st_size)
+
+
+def read_csv(
+    path: str | Path, what: str = "table", max_bytes: int = MAX_CSV_BYTES, error: type[Exception] = InputFileError
+):
+    """The one CSV reader: ``path`` checked (:func:`check_input_file`), then parsed by pandas into a
+    DataFrame; a file pandas cannot parse is ``error`` ("not a readable CSV file") naming the file."""
+    import pandas as pd
+
+    check_input_file(path, max_bytes, what, error)
+    try:
+        return pd.read_csv(path)
+    except Exception as exc:  # pandas raises many types for a bad file; all mean "not a CSV table"
+        raise error(f"{path}: not a readable CSV file ({exc})") from None

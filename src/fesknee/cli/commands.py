@@ -80,28 +80,6 @@ def scenarios(
     typer.echo(f"fesknee scenarios {name} --toml > mine.toml writes a copy to edit; docs/files.md lists every field")
 
 
-def json_ready(value):
-    """``value`` with numpy scalars as Python numbers and NaN / infinity as null.
-
-    Kept for ``fesknee identify``; new outputs use :func:`fesknee.files.strict_json`, which refuses
-    a non-finite number instead of hiding it as null."""
-    import math
-
-    import numpy as np
-
-    if isinstance(value, dict):
-        return {str(k): json_ready(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [json_ready(v) for v in value]
-    if isinstance(value, (np.integer,)):
-        return int(value)
-    if isinstance(value, (float, np.floating)):
-        return float(value) if math.isfinite(value) else None
-    if isinstance(value, np.bool_):
-        return bool(value)
-    return value
-
-
 @app.command("simulate")
 @guarded
 def simulate(

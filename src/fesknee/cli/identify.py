@@ -11,14 +11,13 @@ line on stderr, and no file left behind.
 from __future__ import annotations
 
 import io
-import json
 import warnings
 from pathlib import Path
 
 import typer
 
+from ..files import to_json
 from .app import UserError, app, guarded
-from .commands import json_ready
 
 identify_app = typer.Typer(no_args_is_help=True, help="Identify subject parameters from experiments (Section 2.3).")
 synth_app = typer.Typer(no_args_is_help=True, help="Write synthetic experiments (for tests and demonstrations).")
@@ -43,7 +42,7 @@ def _planned(**outputs: tuple[Path | None, str]) -> None:
 
 
 def _json_text(payload: dict) -> str:
-    return json.dumps(json_ready(payload), indent=2, default=str)
+    return to_json(payload, nonfinite="null")  # a record: null where nothing could be measured
 
 
 def _finish(payload: dict, files: dict[Path, bytes | str]) -> None:

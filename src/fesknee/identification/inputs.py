@@ -12,9 +12,7 @@ Examples
 
 from __future__ import annotations
 
-import os
-import stat
-from pathlib import Path
+from .. import files
 
 __all__ = ["InputError", "check_input_file", "printable"]
 
@@ -24,24 +22,9 @@ class InputError(ValueError):
 
 
 def check_input_file(path, max_bytes: int, what: str = "input") -> int:
-    """Size [bytes] of ``path`` if it is a regular file of at most ``max_bytes``; else an ``InputError``.
-
-    Devices, FIFOs and folders are refused before anything opens them (``/dev/zero`` never ends).
-    """
-    path = Path(path)
-    try:
-        st = os.stat(path)
-    except FileNotFoundError:
-        raise FileNotFoundError(f"{path}: no such file") from None
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read the {what} ({exc.strerror})") from None
-    if not stat.S_ISREG(st.st_mode):
-        raise InputError(f"{path}: not a regular file (the {what} must be a file, not a device, pipe or folder)")
-    if st.st_size > max_bytes:
-        raise InputError(
-            f"{path}: {st.st_size / 2**20:.1f} MiB is larger than the {max_bytes / 2**20:g} MiB an {what} may be"
-        )
-    return int(st.st_size)
+    """Size [bytes] of ``path`` if it is a regular file of at most ``max_bytes``; else an ``InputError``
+    (:func:`fesknee.files.check_input_file`, the one rule)."""
+    return files.check_input_file(path, max_bytes, what, InputError)
 
 
 def printable(text) -> str:

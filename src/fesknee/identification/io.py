@@ -14,7 +14,7 @@ import numpy as np
 
 from .. import files as _files
 from ..files import write_output_files
-from .inputs import InputError, check_input_file, printable
+from .inputs import InputError, printable
 
 __all__ = [
     "InputError",
@@ -29,8 +29,8 @@ __all__ = [
     "MAX_CSV_BYTES",
 ]
 
-MAX_CSV_BYTES = 256 * 2**20
-"""Largest CSV file read [bytes] (regular files only, see :func:`~.inputs.check_input_file`)."""
+MAX_CSV_BYTES = _files.MAX_CSV_BYTES
+"""Largest CSV file read [bytes] (:data:`fesknee.files.MAX_CSV_BYTES`)."""
 
 
 def check_time(path, time) -> float:
@@ -59,14 +59,8 @@ def read_table(
     InputError
         not a regular file or too large, not CSV, a column missing, non-numeric or non-finite values.
     """
-    import pandas as pd
-
     path = Path(path)
-    check_input_file(path, MAX_CSV_BYTES, "table")
-    try:
-        df = pd.read_csv(path)
-    except Exception as exc:  # pandas raises many types for a bad file; all mean "not a CSV table"
-        raise InputError(f"{path}: not a readable CSV file ({exc})") from None
+    df = _files.read_csv(path, "table", MAX_CSV_BYTES, InputError)
     have = [str(c) for c in df.columns]
     missing = [c for c in columns if c not in have]
     picked = next((c for c in choose if c in have), None)

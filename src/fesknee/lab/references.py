@@ -131,17 +131,15 @@ def read_reference_csv(path: Path, what: str = "--reference") -> tuple[list[floa
     """(times [s], angles [deg]) of a reference file: a CSV with columns ``time`` [s] and ``theta_ref_deg``
     [deg], times finite and strictly increasing, angles within :data:`ANGLE_RANGE_DEG`; errors start with
     ``what`` (the option or the scenario field that named the file)."""
-    import pandas as pd
+    from ..files import InputFileError, read_csv
 
     path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"{what} {path}: no such file")
-    if path.stat().st_size > 50_000_000:
-        raise ValueError(f"{what} {path}: larger than 50 MB")
     try:
-        df = pd.read_csv(path)
-    except Exception as exc:  # noqa: BLE001 -- pandas' parser errors
-        raise ValueError(f"{what} {path}: not a readable CSV file ({exc})") from None
+        df = read_csv(path, "reference file")
+    except FileNotFoundError:
+        raise ValueError(f"{what} {path}: no such file") from None
+    except InputFileError as exc:
+        raise ValueError(f"{what} {exc}") from None
     cols = {str(c).strip().lower(): c for c in df.columns}
     col = cols.get("theta_ref_deg", cols.get("theta_deg"))
     if "time" not in cols or col is None:

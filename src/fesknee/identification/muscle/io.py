@@ -41,7 +41,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..inputs import InputError, check_input_file
+from ...files import MAX_CSV_BYTES
+from ..inputs import InputError
 
 __all__ = [
     "CHANNELS",
@@ -66,7 +67,7 @@ STIM_RANGES = {"current_mA": (0.0, 200.0), "pulse_width_us": (0.0, 1000.0), "fre
 THETA_RANGE_DEG = (-30.0, 180.0)
 """Accepted knee angles [deg] (the joint stops' schema ranges)."""
 
-MAX_MUSCLE_CSV_BYTES = 256 * 2**20
+MAX_MUSCLE_CSV_BYTES = MAX_CSV_BYTES
 """Largest recording read [bytes]."""
 
 ISOMETRIC_ANGLE_TOLERANCE_DEG = 0.5
@@ -146,16 +147,11 @@ def read_muscle_recording(path: str | Path) -> MuscleRecording:
     FileNotFoundError
         no such file.
     """
-    import pandas as pd
-
+    from ...files import read_csv
     from ..io import check_time
 
     path = Path(path)
-    check_input_file(path, MAX_MUSCLE_CSV_BYTES, "recording")
-    try:
-        df = pd.read_csv(path)
-    except Exception as exc:  # pandas raises many types for a bad file; all mean "not a CSV table"
-        raise InputError(f"{path}: not a readable CSV file ({exc})") from None
+    df = read_csv(path, "recording", MAX_MUSCLE_CSV_BYTES, InputError)
     df.columns = [str(c).strip() for c in df.columns]
     have = list(df.columns)
     missing = [c for c in ("time", "theta_deg") if c not in have]

@@ -35,7 +35,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..inputs import InputError, check_input_file
+from ...files import read_csv
+from ..inputs import InputError
 from ..io import MAX_CSV_BYTES, atomic_write, check_time
 from ..kinematics import knee_angle, thigh_inclination
 
@@ -134,13 +135,7 @@ def _read_c3d(path: Path) -> MarkerTrial:
 
 
 def _read_csv(path: Path):
-    import pandas as pd
-
-    check_input_file(path, MAX_CSV_BYTES, "recording")
-    try:
-        df = pd.read_csv(path)
-    except Exception as exc:
-        raise InputError(f"{path}: not a readable CSV file ({exc})") from None
+    df = read_csv(path, "recording", MAX_CSV_BYTES, InputError)
     cols = {c.strip().lower(): c for c in df.columns}
     if "time" not in cols:
         raise InputError(f"{path}: no 'time' column (columns: {', '.join(map(str, df.columns))})")

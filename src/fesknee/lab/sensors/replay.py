@@ -43,12 +43,12 @@ def load_angle(path: str | Path, **options) -> tuple[np.ndarray, np.ndarray]:
             raise SensorError(f"replay: {exc}") from None
         t, v = np.asarray(rec.time, float), np.asarray(rec.theta_deg, float)
     elif suffix in (".csv", ".txt"):
-        import pandas as pd
+        from ...files import read_csv
 
         try:
-            df = pd.read_csv(path)
-        except Exception as exc:  # noqa: BLE001 -- pandas' many parser errors
-            raise SensorError(f"replay: {path}: not a readable CSV file ({exc})") from None
+            df = read_csv(path, "replay file", error=SensorError)
+        except SensorError as exc:
+            raise SensorError(f"replay: {exc}") from None
         col = options.get("column", "theta_deg")
         for need in ("time", col):
             if need not in df.columns:

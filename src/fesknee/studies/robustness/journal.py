@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     pass
+from ...files import to_json
 from .spec import METRIC_COLUMNS, SweepMismatch
 
 __all__ = []
@@ -37,9 +38,7 @@ def _load_journal(path: Path, n: int) -> dict[int, dict]:
 
 
 def _to_json(row: dict) -> str:
-    return json.dumps(
-        {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in row.items()}, allow_nan=False
-    )
+    return to_json(row, indent=None, nonfinite="null")  # a record: a run's NaN metrics as null
 
 
 def _from_json(row: dict) -> dict:
