@@ -47,6 +47,7 @@ if TYPE_CHECKING:
     from .params import Muscle
 
 __all__ = [
+    "activation_tail",
     "DEFAULT_FREQUENCY_HZ",
     "Stim",
     "OFF",
@@ -312,6 +313,16 @@ def _tail_integral(s: Expr, muscle: Any) -> Expr:
     if not td > 0:
         return 0.0 * r
     return td * (1.0 + k) * m.log((1.0 + k) / (k + m.exp(-r / td)))
+
+
+def activation_tail(s: float, window: float, decay: float, saturation: float) -> float:
+    """The tail of :func:`activation_integral` for one time ``s`` [s] after a pulse, in floats: the integral
+    of the activation over [T_w, s] (0 before T_w; ``decay`` > 0). The same formula as the expression
+    form above, written for the plant's pulse-aligned steps, which call it on every step."""
+    r = s - window
+    if r <= 0.0:
+        return 0.0
+    return decay * (1.0 + saturation) * math.log((1.0 + saturation) / (saturation + math.exp(-r / decay)))
 
 
 def activation_integral(s: Expr, muscle: Any) -> Expr:

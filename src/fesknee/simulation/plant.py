@@ -47,7 +47,7 @@ from ..model.fatigue import FITNESS_INDEX, fatigue_activation, fitness_step, rel
 from ..model.knee import param_vector
 from ..model.params import Fatigue, Muscle, Subject
 from ..model.state import F_H, F_Q, OMEGA, THETA
-from ..model.stimulation import Stim, recruitment
+from ..model.stimulation import Stim, activation_tail, recruitment
 from .integrate import CLAMPED_RK4_STEP, MAX_STEP, _addr, integrate_segment, n_steps, run_one, run_schedule
 
 __all__ = [
@@ -154,14 +154,6 @@ _G_NEGLIGIBLE = 1e-6
 """Contraction share u+ / (u+ + u-) below which a step is pure relaxation (its force target < 1e-6 alpha F0)."""
 
 
-def _tail(s: float, window: float, decay: float, sat: float) -> float:
-    """Integral of the activation after the plateau over [T_w, s] (the scalar form of the model's)."""
-    r = s - window
-    if r <= 0.0:
-        return 0.0
-    return decay * (1.0 + sat) * math.log((1.0 + sat) / (sat + math.exp(-r / decay)))
-
-
 def _channel_step(t0: float, t1: float, lst: float, s: int, timing: Timing) -> tuple[str, float, int, float]:
     """One channel on the step [t0, t1] after its last pulse ``lst``: (kind, rate, source, contraction fraction).
 
@@ -177,7 +169,7 @@ def _channel_step(t0: float, t1: float, lst: float, s: int, timing: Timing) -> t
     if not decay > 0:
         return "r", rate_r, ZERO, 0.0
     h = t1 - t0
-    x = (_tail(t1 - lst, window, decay, sat) - _tail(t0 - lst, window, decay, sat)) / h
+    x = (activation_tail(t1 - lst, window, decay, sat) - activation_tail(t0 - lst, window, decay, sat)) / h
     x = min(x, 1.0)
     u_pos, u_neg = rate_c * x, rate_r * (1.0 - x)
     rate = u_pos + u_neg
