@@ -38,18 +38,17 @@ the tests and ``fesknee emulate p24`` do (see ``docs/lab.md``).
 from __future__ import annotations
 
 import binascii
-import contextlib
 import json
 import os
 import select
 import threading
 import time
-import tty
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from enum import IntEnum
 
 from .device_process import DeviceProcess, wait_for
+from .pty_device import PtyDevice
 
 START, STOP, STUFF, KEY = 0xF0, 0x0F, 0x81, 0x55
 SPECIAL = (START, STOP, STUFF)
@@ -280,7 +279,7 @@ class FrameReader:
         return Packet(t, cmd, name, number, list(payload[2:]), error)
 
 
-class P24Emulator:
+class P24Emulator(PtyDevice):
     """See the module docstring. Use as a context manager, or :meth:`start` / :meth:`close`.
 
     Parameters
@@ -291,9 +290,7 @@ class P24Emulator:
     """
 
     def __init__(self, watchdog_timeout: float = WATCHDOG_S, record=None, device_id: str = "P24EMULATE"):
-        self.master, self.slave = os.openpty()
-        tty.setraw(self.slave)
-        self.port = os.ttyname(self.slave)
+        super().__init__("p24-emulator")
         self.watchdog_timeout, self.record = float(watchdog_timeout), record
         self.device_id = device_id.encode()[:10].ljust(10, b" ")
         self.packets: list[Packet] = []
@@ -309,35 +306,12 @@ class P24Emulator:
         self._lose = 0
         self._fail: tuple[int, int] = (0, 0)
         self._lock = threading.Lock()
-        self._closed = threading.Event()
-        self._disconnected = threading.Event()
-        self._thread = threading.Thread(target=self._serve, name="p24-emulator", daemon=True)
 
     # -- control ------------------------------------------------------------------------------
 
-    def start(self) -> P24Emulator:
-        """Start the device thread."""
-        self._thread.start()
-        return self
-
-    def close(self) -> None:
-        """Stop the device and close the pseudo-terminal."""
-        self._closed.set()
-        if self._thread.is_alive():
-            self._thread.join(timeout=2.0)
-        for fd in (self.master, self.slave):
-            with contextlib.suppress(OSError):
-                os.close(fd)
-
-    def __enter__(self):
-        return self.start()
-
-    def __exit__(self, *exc):
-        self.close()
-
     def disconnect(self) -> None:
         """Pull the cable: from now on nothing is read or answered (the watchdog runs on)."""
-        self._disconnected.set()
+        super().disconnect()
 
     def delay_acks(self, seconds: float, count: int = -1) -> None:
         """Answer the next ``count`` packets (-1: all) ``seconds`` late."""

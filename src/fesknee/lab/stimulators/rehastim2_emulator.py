@@ -1,47 +1,24 @@
 """A RehaStim2 on a pseudo-terminal: the ScienceMode2 framing as pysciencemode speaks it.
 
-:class:`RehaStim2Emulator` opens a pseudo-terminal (``os.openpty``); its slave
-path (``emulator.port``) is what ``pysciencemode.Rehastim2(port)`` opens. A thread
-plays the stimulator:
-
-* until the PC answers ``InitAck``, it sends ``Init`` every ``init_interval``
-  (the PC's constructor waits for it and replies with its packet number);
-* ``InitChannelListMode`` (channels, main stimulation interval),
-  ``StartChannelListMode`` (per channel: mode, pulse width, current),
-  ``StopChannelListMode`` and ``GetStimulationMode`` are acknowledged as the
-  device does -- result 0, or -2 (parameter error: current > 130 mA, pulse width
-  > 500 us, interval outside [8, 1025] ms) and -3 (wrong mode: a start before an
-  init) -- and ``Watchdog`` is noted;
-* without any packet for ``watchdog_timeout`` while stimulating, it stops
-  stimulating by itself (the device's watchdog);
-* :meth:`disconnect` plays a pulled cable: from then on nothing is read or answered.
-
-Frames: ``0xF0 | 0x81 checksum^0x55 | 0x81 length^0x55 | packet number, command,
-data | 0x0F``, the checksum a CRC-8 of the (stuffed) payload, data bytes in
-{0xF0, 0x0F, 0x81, 0x55, 0x0A} sent as 0x81 followed by the byte XOR 0x55
-(``pysciencemode.utils.packet_construction``). Every frame received is kept in
-:attr:`RehaStim2Emulator.frames`, every stimulation command in
-:attr:`RehaStim2Emulator.commands`.
-
-A device is hardware: it never waits for the PC's process. :class:`EmulatorProcess` runs the
-emulator in a process of its own (under ``SCHED_FIFO`` when allowed) with the same attributes, read
-from the child; that is how the tests and benchmarks drive it -- a thread beside the loop would
-share its GIL with pysciencemode's busy wait for each acknowledgement. Linux's monotonic clock is
-the machine's, so the device's time stamps compare with the loop's.
-
-Run it alone with ``fesknee emulate rehastim2 [--record FILE.jsonl]``: it prints the port and
-the ``fesknee run`` line to use (see ``docs/lab.md``).
+:class:`RehaStim2Emulator` opens a pseudo-terminal (:class:`~fesknee.lab.stimulators.pty_device.PtyDevice`);
+its ``port`` is what ``pysciencemode.Rehastim2(port)`` opens. A thread plays the stimulator: ``Init``
+until the PC answers, ``InitChannelListMode`` / ``StartChannelListMode`` / ``StopChannelListMode`` /
+``GetStimulationMode`` acknowledged as the device does (result 0, -2 for a parameter error, -3 for a
+wrong mode), the device's watchdog (no packet for ``watchdog_timeout`` while stimulating: it stops),
+:meth:`~fesknee.lab.stimulators.pty_device.PtyDevice.disconnect` for a pulled cable. Every frame
+received is kept in :attr:`RehaStim2Emulator.frames`, every stimulation command in
+:attr:`RehaStim2Emulator.commands`. :class:`EmulatorProcess` runs it in a process of its own (a device
+never waits for the PC's process). The frame format and its use: ``docs/lab.md`` (Emulators);
+``fesknee emulate rehastim2`` runs it alone.
 """
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import select
 import threading
 import time
-import tty
 from dataclasses import asdict, dataclass, field
 
 import crccheck
@@ -49,6 +26,7 @@ from pysciencemode.enums import Rehastim2Commands as C
 from pysciencemode.utils import packet_construction
 
 from .device_process import DeviceProcess, wait_for
+from .pty_device import PtyDevice
 
 START, STOP, STUFF, KEY = 0xF0, 0x0F, 0x81, 0x55
 STUFFED = {0xF0, 0x0F, 0x81, 0x55, 0x0A}
@@ -100,7 +78,7 @@ def unstuff(data: bytes) -> list[int]:
     return out
 
 
-class RehaStim2Emulator:
+class RehaStim2Emulator(PtyDevice):
     """See the module docstring. Use as a context manager, or :meth:`start` / :meth:`close`.
 
     Parameters
@@ -111,9 +89,7 @@ class RehaStim2Emulator:
     """
 
     def __init__(self, init_interval: float = 0.05, watchdog_timeout: float = 1.5, record=None):
-        self.master, self.slave = os.openpty()
-        tty.setraw(self.slave)
-        self.port = os.ttyname(self.slave)
+        super().__init__("rehastim2-emulator")
         self.init_interval, self.watchdog_timeout = init_interval, watchdog_timeout
         self.record = record
         self.frames: list[Frame] = []
@@ -126,35 +102,6 @@ class RehaStim2Emulator:
         self._count = 0
         self._buf = b""
         self._lock = threading.Lock()
-        self._closed = threading.Event()
-        self._disconnected = threading.Event()
-        self._thread = threading.Thread(target=self._serve, name="rehastim2-emulator", daemon=True)
-
-    # -- control --------------------------------------------------------------------------
-
-    def start(self) -> RehaStim2Emulator:
-        """Start the device thread."""
-        self._thread.start()
-        return self
-
-    def disconnect(self) -> None:
-        """Pull the cable: stop reading and answering."""
-        self._disconnected.set()
-
-    def close(self) -> None:
-        """Stop the device and close the pseudo-terminal."""
-        self._closed.set()
-        if self._thread.is_alive():
-            self._thread.join(timeout=2.0)
-        for fd in (self.master, self.slave):
-            with contextlib.suppress(OSError):
-                os.close(fd)
-
-    def __enter__(self):
-        return self.start()
-
-    def __exit__(self, *exc):
-        self.close()
 
     @property
     def stimulating(self) -> bool:
