@@ -192,9 +192,10 @@ def test_report_with_the_fatigue_section_and_a_subject_without_a_v0_pair(monkeyp
 
 
 def test_the_library_default_chain_is_read_from_the_loop():
-    from fesknee.simulation.simulate import simulate_batch
+    from fesknee.safety.chain import DEFAULT_SAFETY
+    from fesknee.simulation.run import describe
 
-    assert base.default_safety() == inspect.signature(simulate_batch).parameters["safety"].default
+    assert base.default_safety() == inspect.signature(describe).parameters["safety"].default == DEFAULT_SAFETY
     assert base.SAFETY == "envelope"
 
 

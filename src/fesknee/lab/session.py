@@ -18,7 +18,6 @@ Examples
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import sys
@@ -28,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from ..control.base import DEFAULT_PERIOD_S
+from ..files import to_json
 from ..model.stimulation import DEFAULT_FREQUENCY_HZ
 from ..simulation.run import check_frequency, design_controller
 from . import sched
@@ -478,7 +478,7 @@ def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionRe
         "options": {k: v for k, v in asdict(o).items() if k != "scenario_loader"},
         "command": sys.argv,
     }
-    text = json.dumps(_json_ready(summary), indent=2)
+    text = to_json(summary, nonfinite="null")  # a record: written whatever happened
     if p["out"] is not None:
         (p["out"] / "run.json").write_text(text + "\n")
     if p["report"] is not None:
@@ -497,13 +497,3 @@ def _frequency_summary(o: RunOptions, desc, env) -> dict:
         "controller_hz": actuation.frequency if actuation is not None else None,
         "envelope_hz": [env.device.min_frequency, env.device.max_frequency],
     }
-
-
-def _json_ready(v):
-    if isinstance(v, dict):
-        return {str(k): _json_ready(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_json_ready(x) for x in v]
-    if isinstance(v, float):
-        return v if math.isfinite(v) else None
-    return v

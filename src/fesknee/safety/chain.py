@@ -36,10 +36,14 @@ from ..model.params import Subject
 from .envelope import Envelope
 from .supervisor import Supervisor, SupervisorConfig
 
-__all__ = ["SAFETY_MODES", "Enveloped", "safety_chain", "check_safety"]
+__all__ = ["SAFETY_MODES", "DEFAULT_SAFETY", "Enveloped", "safety_chain", "check_safety"]
 
 SAFETY_MODES = ("supervised", "envelope")
 """The safety chains :func:`safety_chain` builds."""
+
+DEFAULT_SAFETY = "supervised"
+"""The chain a run gets when it names none: the supervisor of ``fesknee run``, so that a simulation runs
+what the real loop runs."""
 
 
 def check_safety(mode: str) -> str:
@@ -89,7 +93,7 @@ class Enveloped:
 def safety_chain(
     controller: Any,
     subject: Subject,
-    mode: str = "supervised",
+    mode: str = DEFAULT_SAFETY,
     envelope: Envelope | None = None,
     config: SupervisorConfig | None = None,
 ) -> Supervisor | Enveloped:

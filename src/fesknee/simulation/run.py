@@ -23,7 +23,7 @@ import numpy as np
 
 from ..control.base import DEFAULT_PERIOD_S
 from ..model.params import Subject
-from ..safety.chain import check_safety
+from ..safety.chain import DEFAULT_SAFETY, check_safety
 from ..safety.envelope import Envelope
 from ..safety.faults import Fault, as_faults
 from ..safety.supervisor import SupervisorConfig
@@ -191,7 +191,7 @@ def describe(
     period: float = DEFAULT_PERIOD_S,
     torque: Callable[[float], float] | None = None,
     reference_rate: Callable[[float], float] | None = None,
-    safety: str = "supervised",
+    safety: str = DEFAULT_SAFETY,
     envelope: Envelope | None = None,
     supervisor: SupervisorConfig | None = None,
     noise_deg: float = 0.0,
@@ -204,10 +204,37 @@ def describe(
 ) -> RunDescription:
     """Check every argument once and return the run's description (a bad one: ValueError naming it).
 
-    The arguments are :func:`~fesknee.simulation.simulate.simulate_batch`'s (angles [rad], noise [deg]);
-    ``frequency`` [Hz] is the stimulation frequency the run holds (the controller must be designed for
-    it: :func:`design_controller`); ``faults_need_supervisor`` refuses faults without the supervisor
-    (the studies' and the command line's rule; the Python API lets a test run a fault on the raw chain).
+    Parameters
+    ----------
+    plants : N plant subjects (the controller was designed on its own model)
+    controller : a controller (:mod:`fesknee.control.base`), or a ready
+        :class:`~fesknee.safety.supervisor.Supervisor`
+    reference : t [s] -> reference angle [rad]
+    duration : simulated time [s]
+    theta0 : initial knee angle(s) [rad]
+    period : sampling period Ts [s]
+    torque : external torque t [s] -> N m (positive flexes)
+    reference_rate : t [s] -> reference rate [rad/s] (default 0)
+    safety : ``"supervised"`` (the default: the supervisor of the real-time loop) or ``"envelope"`` (the
+        stateless envelope alone: the chapter's unsupervised studies)
+    envelope : the envelope (default: the first plant subject's limits)
+    supervisor : the supervisor's configuration (``safety="supervised"``); by default the supervisor of
+        the real-time loop, except that the controller's deadline is not checked (simulated results
+        would depend on the machine's load) unless an ``overrun`` fault is injected
+    noise_deg, quantization_deg : measurement noise sd and quantisation step [deg]
+    seeds : measurement-noise seed per plant (one number: the same for all)
+    method : ``"rk4"`` or ``"reference"`` (see :func:`~fesknee.simulation.loop.run_loop`)
+    faults : :class:`~fesknee.safety.faults.Fault` objects or ``KIND@T[:DURATION]`` strings, each starting
+        before the end of the run
+    frequency : the stimulation frequency the run holds [Hz] (the controller designed for it:
+        :func:`~fesknee.simulation.run.design_controller`); None: the controller's own
+
+    faults_need_supervisor : refuse faults without the supervisor (the studies' and the command line's
+        rule; the Python API lets a test run a fault on the raw chain)
+
+    Returns
+    -------
+    RunDescription
     """
     plants = tuple(plants)
     if not plants:

@@ -22,15 +22,12 @@ Examples
 
 from __future__ import annotations
 
+import inspect
 import math
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from ..control.base import DEFAULT_PERIOD_S
 from ..model.params import Subject
-from ..safety.envelope import Envelope
-from ..safety.faults import Fault
-from ..safety.supervisor import SupervisorConfig
 from .chain import CONTROLLER_FAULTS, chain_of
 from .closed_loop import ClosedLoopRun
 from .loop import LoopResult, run_loop
@@ -40,26 +37,10 @@ __all__ = ["simulate_closed_loop", "simulate_batch", "run_description", "CONTROL
 
 
 def simulate_batch(
-    plants: Sequence[Subject],
-    controller: Any,
-    reference: Callable[[float], float],
-    duration: float,
-    *,
-    theta0: float | Sequence[float] = math.pi / 2,
-    period: float = DEFAULT_PERIOD_S,
-    torque: Callable[[float], float] | None = None,
-    reference_rate: Callable[[float], float] | None = None,
-    safety: str = "supervised",
-    envelope: Envelope | None = None,
-    supervisor: SupervisorConfig | None = None,
-    noise_deg: float = 0.0,
-    quantization_deg: float = 0.0,
-    seeds: int | Sequence[int] = 0,
-    method: str = "rk4",
-    faults: Sequence[Fault | str] = (),
-    frequency: float | None = None,
+    plants: Sequence[Subject], controller: Any, reference: Callable[[float], float], duration: float, **options: Any
 ) -> LoopResult:
-    """Run ``controller`` behind the safety chain on N ``plants`` in lockstep.
+    """Run ``controller`` behind the safety chain on N ``plants`` in lockstep: :func:`run_description` of
+    :func:`~fesknee.simulation.run.describe` (every argument checked there, once).
 
     Parameters
     ----------
@@ -68,49 +49,15 @@ def simulate_batch(
         :class:`~fesknee.safety.supervisor.Supervisor`
     reference : t [s] -> reference angle [rad]
     duration : simulated time [s]
-    theta0 : initial knee angle(s) [rad]
-    period : sampling period Ts [s]
-    torque : external torque t [s] -> N m (positive flexes)
-    reference_rate : t [s] -> reference rate [rad/s] (default 0)
-    safety : ``"supervised"`` (the default: the supervisor of the real-time loop) or ``"envelope"`` (the
-        stateless envelope alone: the chapter's unsupervised studies)
-    envelope : the envelope (default: the first plant subject's limits)
-    supervisor : the supervisor's configuration (``safety="supervised"``); by default the supervisor of
-        the real-time loop, except that the controller's deadline is not checked (simulated results
-        would depend on the machine's load) unless an ``overrun`` fault is injected
-    noise_deg, quantization_deg : measurement noise sd and quantisation step [deg]
-    seeds : measurement-noise seed per plant (one number: the same for all)
-    method : ``"rk4"`` or ``"reference"`` (see :func:`~fesknee.simulation.loop.run_loop`)
-    faults : :class:`~fesknee.safety.faults.Fault` objects or ``KIND@T[:DURATION]`` strings, each starting
-        before the end of the run
-    frequency : the stimulation frequency the run holds [Hz] (the controller designed for it:
-        :func:`~fesknee.simulation.run.design_controller`); None: the controller's own
+    **options : :func:`~fesknee.simulation.run.describe`'s keywords (``theta0``, ``period``, ``torque``,
+        ``reference_rate``, ``safety``, ``envelope``, ``supervisor``, ``noise_deg``, ``quantization_deg``,
+        ``seeds``, ``method``, ``faults``, ``frequency``)
 
     Returns
     -------
     LoopResult
     """
-    return run_description(
-        describe(
-            plants,
-            controller,
-            reference,
-            duration,
-            theta0=theta0,
-            period=period,
-            torque=torque,
-            reference_rate=reference_rate,
-            safety=safety,
-            envelope=envelope,
-            supervisor=supervisor,
-            noise_deg=noise_deg,
-            quantization_deg=quantization_deg,
-            seeds=seeds,
-            method=method,
-            faults=faults,
-            frequency=frequency,
-        )
-    )
+    return run_description(describe(plants, controller, reference, duration, **options))
 
 
 def run_description(desc: RunDescription) -> LoopResult:
@@ -155,16 +102,12 @@ def simulate_closed_loop(
     return simulate_batch([plant], controller, reference, duration, theta0=theta0, seeds=seed, **options).run(0)
 
 
-_OPTIONS = {
-    "period",
-    "torque",
-    "reference_rate",
-    "safety",
-    "envelope",
-    "supervisor",
-    "noise_deg",
-    "quantization_deg",
-    "method",
-    "faults",
-    "frequency",
+_OPTIONS = set(inspect.signature(describe).parameters) - {
+    "plants",
+    "controller",
+    "reference",
+    "duration",
+    "theta0",
+    "seeds",
 }
+"""The options :func:`simulate_closed_loop` passes on (``describe``'s keywords but its own ``seed``)."""

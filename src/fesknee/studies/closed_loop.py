@@ -30,7 +30,7 @@ import numpy as np
 from ..control.registry import controller_names, make_controller
 from ..model.params import Subject
 from ..model.state import THETA
-from ..safety.chain import check_safety
+from ..safety.chain import DEFAULT_SAFETY, check_safety
 from ..safety.envelope import Envelope
 from ..simulation.metrics import fatigue_metrics, muscle_metrics, tracking_metrics
 from ..simulation.run import RunDescription, describe
@@ -135,7 +135,7 @@ def scenario_run(
     noise_deg: float = 0.0,
     mismatch_case: int | None = None,
     faults=(),
-    safety: str = "supervised",
+    safety: str = DEFAULT_SAFETY,
     **simulate_options: Any,
 ) -> ScenarioRun:
     """Check every argument of :func:`run_closed_loop` once and describe its runs (see there)."""
@@ -223,18 +223,7 @@ def run_described(run: ScenarioRun) -> StudyOutput:
 
 
 def run_closed_loop(
-    scenario: Scenario,
-    plant: Subject,
-    controller: str | None = None,
-    model: Subject | None = None,
-    theta0_deg: float | str | None = None,
-    duration: float | None = None,
-    seed: int = 0,
-    noise_deg: float = 0.0,
-    mismatch_case: int | None = None,
-    faults=(),
-    safety: str = "supervised",
-    **simulate_options: Any,
+    scenario: Scenario, plant: Subject, controller: str | None = None, model: Subject | None = None, **options: Any
 ) -> StudyOutput:
     """Run ``scenario`` with ``controller`` designed on ``model`` (default: the plant's parameters).
 
@@ -245,24 +234,11 @@ def run_closed_loop(
     is the model scaled by the scenario's i-th mismatch factors (Fig. 14); for a robustness scenario
     without it, every case is run and the worst metrics are reported, the nominal run being the main
     result. Each plant starts at its own rest angle when the scenario's ``theta0_deg`` is ``"rest"``.
-    The run is :func:`scenario_run` (every check, once) then :func:`run_described`.
+    ``options`` are :func:`scenario_run`'s (``theta0_deg``, ``duration``, ``seed``, ``noise_deg``,
+    ``mismatch_case``, ``faults``, ``safety`` and the simulation's own); the run is :func:`scenario_run`
+    (every check, once) then :func:`run_described`.
     """
-    return run_described(
-        scenario_run(
-            scenario,
-            plant,
-            controller,
-            model,
-            theta0_deg,
-            duration,
-            seed,
-            noise_deg,
-            mismatch_case,
-            faults,
-            safety,
-            **simulate_options,
-        )
-    )
+    return run_described(scenario_run(scenario, plant, controller, model, **options))
 
 
 def input_deviation(run, scenario: Scenario) -> float | None:

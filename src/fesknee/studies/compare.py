@@ -17,6 +17,7 @@ import pandas as pd
 from .._figure import subplots
 from ..files import check_output_dir, write_output_dir
 from ..model.state import THETA
+from ..safety.chain import DEFAULT_SAFETY
 from .closed_loop import run_closed_loop
 from .figures import plot_comparison, windows_of
 from .outputs import safety_note, start_note
@@ -63,7 +64,7 @@ def _rounded(column: str, value):
     return float(f"{float(value):.6g}")
 
 
-def run_controllers(scenario, plant, names, model=None, safety: str = "supervised") -> dict:
+def run_controllers(scenario, plant, names, model=None, safety: str = DEFAULT_SAFETY) -> dict:
     """{name: StudyOutput} for each controller, behind the safety chain ``safety``."""
     return {n: run_closed_loop(scenario, plant, controller=n, model=model, safety=safety) for n in names}
 
@@ -147,7 +148,7 @@ def parse_controllers(text: str | list[str] | tuple[str, ...]) -> list[str]:
     return names
 
 
-def compare_controllers(scenario, plant, names, out, model=None, safety: str = "supervised") -> list[Path]:
+def compare_controllers(scenario, plant, names, out, model=None, safety: str = DEFAULT_SAFETY) -> list[Path]:
     """Check, run, then write ``figure.png``, ``metrics.csv``, ``steps.csv``, ``metrics.md``,
     ``<signal>.png`` and ``trajectory_<controller>.csv`` into ``out`` (all or nothing,
     :func:`fesknee.files.write_output_dir`).

@@ -27,6 +27,7 @@ from ..control.base import DEFAULT_PERIOD_S
 from ..files import check_output_dir, strict_json, write_output_dir
 from ..model.params import Subject, load_subject
 from ..model.state import THETA
+from ..safety.chain import DEFAULT_SAFETY
 from ..simulation.metrics import METRIC_DEFINITIONS, check_finite
 from .closed_loop import ScenarioRun, run_described, scenario_run
 from .open_loop import StudyOutput
@@ -108,13 +109,13 @@ def describe_study(
     controller: str | None = None,
     model: Subject | None = None,
     faults=(),
-    safety: str = "supervised",
+    safety: str = DEFAULT_SAFETY,
 ) -> ScenarioRun | None:
     """Every check of :func:`run_scenario`, once: a closed-loop scenario's described run
     (:func:`~fesknee.studies.closed_loop.scenario_run`), None for an open-loop one (whose options
     are ``options``'s, checked when they were made)."""
     if scenario.kind != "closed-loop":
-        if controller or model is not None or faults or safety != "supervised":
+        if controller or model is not None or faults or safety != DEFAULT_SAFETY:
             raise ValueError(
                 f"scenario '{scenario.name}' is open loop: --controller, --model-subject, --fault and --raw "
                 "do not apply"
@@ -158,7 +159,7 @@ def run_scenario(
     controller: str | None = None,
     model: Subject | None = None,
     faults=(),
-    safety: str = "supervised",
+    safety: str = DEFAULT_SAFETY,
 ) -> StudyOutput:
     """Run ``scenario`` on ``subject`` by its kind (open loop, reduced vs full, closed loop); the result
     is checked finite (:class:`~fesknee.simulation.metrics.NonFiniteRun` otherwise). ``safety`` is the
@@ -236,7 +237,7 @@ def simulate_to_folder(
     seed: int = 0,
     noise_deg: float = 0.0,
     faults=(),
-    safety: str = "supervised",
+    safety: str = DEFAULT_SAFETY,
 ) -> SimulationDone:
     """Check everything, simulate ``scenario`` on ``subject`` and write the outputs into ``out``.
 

@@ -4,7 +4,6 @@ chapter's studies run on, and the helpers every section shares.
 
 from __future__ import annotations
 
-import inspect
 import math
 from dataclasses import dataclass, field
 
@@ -156,13 +155,9 @@ def _closed(scenario, subject: Subject, controller: str):
 
 def default_safety() -> str:
     """The chain a study gets when it does not name one (the library's default)."""
-    for fn in (run_closed_loop,):
-        p = inspect.signature(fn).parameters.get("safety")
-        if p is not None and p.default is not inspect.Parameter.empty:
-            return p.default
-    from ...simulation.simulate import simulate_batch
+    from ...safety.chain import DEFAULT_SAFETY
 
-    return inspect.signature(simulate_batch).parameters["safety"].default
+    return DEFAULT_SAFETY
 
 
 def _same_passive(a: Subject, b: Subject) -> bool:

@@ -1,34 +1,11 @@
-"""Monte-Carlo robustness: the plant's parameters drawn around the controller's model.
+"""Monte-Carlo robustness: the plant's parameters drawn around the controller's model (``fesknee robustness``).
 
-A sweep designs the controller on the nominal subject (the controller's model),
-then runs the scenario ``n`` times on plants whose parameters are the model's
-multiplied by random factors. Run ``i``'s factors are drawn from its own
-generator, ``numpy.random.default_rng(SeedSequence(seed).spawn(n)[i])`` (built
-directly as ``SeedSequence(seed, spawn_key=(i,))``, which is the same thing), so
-they depend on neither the backend, the order the runs finish in, nor ``n``.
-
-Factors are ``1 + spread * u`` with ``u`` uniform on [-1, 1] (``spread`` is the
-half-width) or ``1 + spread * z`` with ``z`` standard normal (``spread`` is the
-standard deviation), ``z`` redrawn until ``|spread * z| <= min(2 * spread, 0.9)``:
-a normal truncated at two standard deviations, and symmetrically narrower when
-that would reach below a factor of 0.1 (a plant with a negative mass is no plant).
-
-A run *succeeds* when its plant is valid, its state stayed finite, it has at least
-one step (:func:`~fesknee.simulation.metrics.reference_steps`), the angle settled
-(stayed within :data:`~fesknee.simulation.metrics.SETTLING_BAND_DEG` of the reference)
-on every step and the steady-state error is below :data:`SUCCESS_SSE_DEG`; otherwise
-its ``failure`` column names the first cause of :data:`FAILURE_CAUSES` that applies,
-and ``summary.json`` counts failures by cause.
-
-The scheduler may be ``tcp://`` (a warning when it is not on this machine: Dask
-unpickles what it is sent, so whoever answers runs code here) or ``tls://`` with
-Dask's TLS security (:func:`dask_security`).
-
-Results are journaled as they arrive in ``DIR/.partial/journal.jsonl`` (one JSON
-line per finished run, flushed and fsynced); a rerun with the same arguments
-skips the journaled runs, a rerun with other arguments is refused. When every
-run is done, ``runs.parquet``, ``summary.json`` and the figures are written and
-the journal removed.
+A sweep designs the controller on the nominal subject, then runs the scenario ``n`` times on plants whose
+parameters are the model's times random factors; run ``i``'s factors come from its own generator
+(``SeedSequence(seed, spawn_key=(i,))``), so they depend on neither the backend, the order the runs
+finish in, nor ``n``. Results are journaled as they arrive, a rerun resumes, and ``runs.parquet``,
+``summary.json`` and the figures are written when every run is done. The draws, the success rule, the
+backends (local processes, Dask over ``tcp://`` or ``tls://``) and resuming: ``docs/robustness.md``.
 
 One module per part: :mod:`.spec` (the arguments, the draws, a run's row), :mod:`.runs` (a run, a
 batch of runs in lockstep), :mod:`.journal` (resuming), :mod:`.summary` (the table, the summary, the

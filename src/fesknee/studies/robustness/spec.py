@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING, Literal
 import numpy as np
 
 from ...model.params import ALIASES, ParameterError, Subject, _resolve, load_subject, subject_path
+from ...safety.chain import DEFAULT_SAFETY
 from ..scenarios import Scenario, load_scenario, scenario_path
 
 if TYPE_CHECKING:
@@ -133,7 +134,7 @@ class SweepSpec:
     distribution: Literal["uniform", "normal"] = "uniform"
     seed: int = 0
     subject: str = "healthy"
-    safety: str = "supervised"
+    safety: str = DEFAULT_SAFETY
 
     def __post_init__(self):
         object.__setattr__(self, "params", tuple(self.params))
