@@ -186,7 +186,8 @@ def whole_periods(duration: float, period: float) -> int:
     return int(round(n))
 
 
-def _broadcast(value: float | Sequence[float], n: int, name: str) -> np.ndarray:
+def per_plant(value: float | Sequence[float], n: int, name: str) -> np.ndarray:
+    """``value`` as one number per plant: (n,) floats (one number for all, or one each), else ValueError."""
     a = np.asarray(value, dtype=float)
     if a.ndim == 0:
         a = np.full(n, float(a))
@@ -248,8 +249,8 @@ def run_loop(
     if method not in ("rk4", "reference"):
         raise ValueError(f"unknown integration method '{method}': use 'rk4' or 'reference'")
     n = whole_periods(duration, period)
-    theta0s = _broadcast(theta0, N, "theta0")
-    omega0s = _broadcast(omega0, N, "omega0")
+    theta0s = per_plant(theta0, N, "theta0")
+    omega0s = per_plant(omega0, N, "omega0")
     seed_arr = np.asarray(seeds)
     seed_list = [int(seed_arr)] * N if seed_arr.ndim == 0 else [int(s) for s in seed_arr]
     if len(seed_list) != N:

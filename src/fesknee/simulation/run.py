@@ -27,7 +27,7 @@ from ..safety.chain import DEFAULT_SAFETY, check_safety
 from ..safety.envelope import Envelope
 from ..safety.faults import Fault, as_faults
 from ..safety.supervisor import SupervisorConfig
-from .loop import LOOP_MAX_DURATION_S, whole_periods
+from .loop import LOOP_MAX_DURATION_S, per_plant, whole_periods
 
 __all__ = [
     "RunDescription",
@@ -165,11 +165,7 @@ def design_controller(
 
 
 def _angles(value: float | Sequence[float], n: int, name: str) -> tuple[float, ...]:
-    a = np.asarray(value, dtype=float)
-    if a.ndim == 0:
-        a = np.full(n, float(a))
-    if a.shape != (n,):
-        raise ValueError(f"{name} must be one number or one per plant ({n}), got shape {a.shape}")
+    a = per_plant(value, n, name)
     if not np.all(np.isfinite(a)):
         raise ValueError(f"{name} must be finite angles [rad], got {value!r}")
     return tuple(float(v) for v in a)
