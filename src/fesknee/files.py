@@ -1,18 +1,15 @@
 """Files: safe reading of inputs and all-or-nothing writing of outputs, for every command.
 
-Inputs are read only from regular files, with a size cap (:func:`read_input_file`): a
-device (``/dev/zero``), a FIFO or a folder is refused with the file named.
-
-Outputs are checked before any long work (:func:`check_output_dir`,
-:func:`check_output_file`) and written all or nothing: a folder is filled in a
-staging folder beside it and renamed into place (:func:`write_output_dir`), a set of
-single files is written to temporaries and renamed (:func:`write_output_files`). A
-folder written by fesknee holds a marker (:data:`MARKER`); a later run may replace
-it, never mix its files with the new ones, and never touches a non-empty folder
-without the marker. Written files keep the user's umask. JSON is strict
-(:func:`strict_json`): a non-finite number is refused, never turned into ``null``.
-
-This module imports nothing else from fesknee, so every layer may use it.
+Inputs are read only from regular files, with a size cap (:func:`read_input_file`,
+:func:`check_input_file`; every CSV through :func:`read_csv`): a device (``/dev/zero``), a FIFO or a
+folder is refused with the file named. Outputs are checked before any long work
+(:func:`check_output_dir`, :func:`check_output_file`) and written all or nothing: a folder is filled
+beside it and renamed into place (:func:`write_output_dir`), single files are written to temporaries
+and renamed (:func:`write_output_files`). A folder fesknee wrote holds a marker (:data:`MARKER`); a
+later run may replace it, never mix its files with the new ones, never touch a non-empty folder
+without it. Files keep the user's umask. JSON has one policy (:func:`to_json`, :data:`NONFINITE`):
+a result refuses a non-finite number, a record writes ``null``. This module imports nothing else
+from fesknee, so every layer may use it.
 
 Examples
 --------
