@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import functools
 import html
-import inspect
 import json
 import re
 import shutil
@@ -64,18 +63,15 @@ def report(tmp_path_factory):
     every chain the loop was asked for recorded (as the loop applies it, defaults included)."""
     out = tmp_path_factory.mktemp("r") / "report"
     chains = []
-    real = simulate_module.simulate_batch
-    signature = inspect.signature(real)
+    real = simulate_module.chain_of  # every run, a study's or a sweep's, is chained here once
 
     @functools.wraps(real)
-    def spy(*args, **kwargs):
-        bound = signature.bind(*args, **kwargs)
-        bound.apply_defaults()
-        chains.append(bound.arguments["safety"])
-        return real(*args, **kwargs)
+    def spy(desc):
+        chains.append(desc.safety)
+        return real(desc)
 
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(simulate_module, "simulate_batch", spy)
+        mp.setattr(simulate_module, "chain_of", spy)
         index = build_report(
             out,
             load_subject("healthy"),
