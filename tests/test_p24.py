@@ -247,7 +247,7 @@ def test_connect_stops_a_stimulation_left_running_then_updates_and_stops(emu):
     assert updates[-2].points == {1: [(300, 55.5), (300, -55.5)]}  # biphasic, symmetric
     assert updates[-1].channels == {2: (30.0, 250.0, 40.0)}
     assert emu.deliveries[-1].kind == "stop" and not emu.stimulating
-    assert [c for _, c in dev.sent] == [(Stim(55.5, 300.0, 40.0), OFF), (OFF, Stim(30.0, 250.0, 40.0)), (OFF, OFF)]
+    assert [c for _, c in dev.delivered] == [(Stim(55.5, 300.0, 40.0), OFF), (OFF, Stim(30.0, 250.0, 40.0)), (OFF, OFF)]
 
 
 def test_without_an_envelope_current_and_phase_are_rounded_down_to_the_devices_steps(emu):

@@ -26,6 +26,7 @@ def export(
     """
     import json
 
+    from ..control.base import DEFAULT_PERIOD_S  # here, not at the top: fesknee --help imports no model
     from ..lab.recording import export_c3d, export_csv, read_recording, read_samples
 
     if not (csv or c3d or parquet):
@@ -40,7 +41,7 @@ def export(
     except ValueError:  # a recording from before the samples table
         samples = None
     written = []
-    period = 0.01
+    period = DEFAULT_PERIOD_S
     meta = (run / "run.json") if run.is_dir() else run.parent / "run.json"
     if meta.is_file():
         period = float(json.loads(meta.read_text()).get("period_s") or period)
