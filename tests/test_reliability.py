@@ -564,9 +564,15 @@ def _check_property(subject: dict, scenario: dict, controller: str) -> None:
             start = int(abs(df["theta_deg"].iloc[0] - ref[0]) > 2.0)
             assert len(m["steps"]) == changes + start
             required = ["rmse_deg", "max_abs_error_deg", "iae_deg_s", "charge_uC"]
-            required += ["overshoot_deg", "steady_state_error_deg"] if m["steps"] else []  # null: no step
+            required += ["overshoot_deg"] if m["steps"] else []  # null: no step
+            judged = [s for s in m["steps"] if s["steady_state_not_judged"] is None]
+            required += ["steady_state_error_deg"] if judged else []  # null: no step judged, each says why
             for key in required:
                 assert m[key] is not None and math.isfinite(m[key]), key
+            for s in m["steps"]:  # a step is judged (a finite error) or says why it is not, never both
+                assert (s["steady_state_error_deg"] is None) == bool(s["steady_state_not_judged"]), s
+            if m["steps"] and not judged:
+                assert m["steady_state_error_deg"] is None and len(m["steady_state_not_judged"]) == len(m["steps"])
             if not m["steps"]:
                 assert m["overshoot_deg"] is None and m["steady_state_error_deg"] is None
         else:

@@ -209,6 +209,7 @@ def test_robustness_section_shows_success_over_valid_plants_and_failure_causes(r
         causes = {k[len("failed: ") :]: int(v) for k, v in cells.items() if k.startswith("failed: ")}
         assert causes == summary["failures"]["by_cause"]
         assert sum(causes.values()) == int(cells["runs"]) - int(cells["successes"])
+        assert int(cells["steps not judged"]) == summary["steps_not_judged"]["steps"]
     # pp-classic keeps the offset of its one linearisation at 45 deg: at 60 deg it never enters the band
     pp_classic = dict(zip(head, next(r for r in rows if r[0] == "pp-classic"), strict=True))
     assert pp_classic["successes"] == "0" and pp_classic["failed: not_settled"] == "2"

@@ -250,6 +250,7 @@ def test_sweep_table_counts_success_over_valid_plants_and_each_cause(monkeypatch
                 "by_cause": {c: int(c in ("invalid_plant", "not_settled")) for c in sweep_spec.FAILURE_CAUSES},
             },
             "rmse_deg": {"median": 6.5, "p95": 9.0},
+            "steps_not_judged": {"steps": 3, "runs": 2},
         }
         return types.SimpleNamespace(table=pd.DataFrame({"rmse_deg": [6.0, 7.0, np.nan, 9.0]}), summary=summary)
 
@@ -260,6 +261,7 @@ def test_sweep_table_counts_success_over_valid_plants_and_each_cause(monkeypatch
     mpc = rows["mpc"]
     assert mpc["success rate"] == "50.0 %" and mpc["success rate (valid plants)"] == "66.7 %"
     assert mpc["failed: invalid_plant"] == 1 and mpc["failed: not_settled"] == 1 and mpc["failed: non_finite"] == 0
+    assert mpc["steps not judged"] == 3
     assert [r[0] for r in sec.tables[1].rows] == list(sweep_spec.FAILURE_CAUSES)
     assert sec.safety == "envelope"
 

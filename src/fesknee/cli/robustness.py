@@ -121,9 +121,11 @@ def robustness(
     causes = ", ".join(f"{k} {v}" for k, v in s["failures"]["by_cause"].items() if v) or "none"
     median = f"{rmse['median']:.3g}" if rmse["median"] is not None else "-"
     p95 = f"{rmse['p95']:.3g}" if rmse["p95"] is not None else "-"
+    nj = s["steps_not_judged"]
     typer.echo(
         f"{spec.controller} ({s['safety']}): {s['successes']}/{s['runs']} runs succeeded "
         f"({100 * s['success_rate']:.1f} %); failures by cause: {causes}; "
+        f"steps not judged (settled too close to their end): {nj['steps']} in {nj['runs']} runs; "
         f"RMSE median {median} deg, p95 {p95} deg; "
         f"{res.computed} computed, {res.reused} resumed, {s['total_time_s']:.1f} s"
     )

@@ -31,7 +31,12 @@ SETTLING_BAND_DEG = 2.0
 """Band around the reference for the settling time [deg]."""
 
 STEADY_STATE_WINDOW_S = 0.5
-"""The steady-state error is the mean |error| over the last this-many seconds of a step [s]."""
+"""The steady-state error of a step is the mean |error| from when it settled, or over its last this-many
+seconds, whichever starts later [s]."""
+
+STEADY_STATE_MIN_S = STEADY_STATE_WINDOW_S / 2
+"""Shortest stretch after settling over which a step's steady state is judged: half the window [s]. A
+step that settles later than this before its end, or never, is *not judged* (docs/robustness.md)."""
 
 CHANNELS = ("quadriceps", "hamstrings")
 """Event sources that are the envelope's (``"quadriceps:current_limit"`` ...)."""
@@ -50,11 +55,16 @@ METRIC_DEFINITIONS: dict[str, str] = {
     "90 % is never reached before the next step",
     "overshoot_deg": "largest excursion past a step's new reference in the step's direction, over the steps "
     "[deg]; null without a step",
-    "steady_state_error_deg": f"largest, over the steps, mean |theta - theta_ref| over the last "
-    f"{STEADY_STATE_WINDOW_S:g} s of the step [deg]; null without a step",
+    "steady_state_error_deg": "largest, over the judged steps, mean |theta - theta_ref| after the step settled "
+    f"(from its settling time, or over its last {STEADY_STATE_WINDOW_S:g} s, whichever starts later) [deg]; a step "
+    f"that never settled, or settled less than {STEADY_STATE_MIN_S:g} s before it ended, is not judged "
+    "(steady_state_not_judged); null when no step is judged",
+    "steady_state_not_judged": "the steps whose steady state could not be judged: time_s and the reason "
+    "(never settled, or too little of the step left after settling); empty when every step was judged",
     "steps": "one entry per step: time_s, from_deg (the previous reference; theta0 for a step at the start), "
     "to_deg (the new reference) and that step's settling_time_s, rise_time_s, overshoot_deg, iae_deg_s, "
-    "max_error_after_transient_deg, steady_state_error_deg",
+    "max_error_after_transient_deg, steady_state_error_deg (null when not judged) and steady_state_not_judged "
+    "(the reason, null when judged)",
     "input_saturation_fraction": "fraction of samples where the controller's request reached full recruitment",
     "charge_uC": "total charge delivered, sum over channels of I PW f dt [uC]",
     "co_activation_samples": "samples with both channels stimulated",
@@ -161,7 +171,8 @@ class StepMetrics(TypedDict):
     overshoot_deg: float
     iae_deg_s: float
     max_error_after_transient_deg: float | None
-    steady_state_error_deg: float
+    steady_state_error_deg: float | None
+    steady_state_not_judged: str | None
 
 
 def _step_metrics(
@@ -192,7 +203,7 @@ def _step_metrics(
     rise = float(round(ts[i90[0]] - ts[i10[0]], 6)) if len(i90) and len(i10) else None
     inside = np.where(ae <= band_deg)[0]
     after = float(np.max(ae[inside[0] :])) if len(inside) else None
-    tail = ts >= ts[-1] - STEADY_STATE_WINDOW_S
+    sse, not_judged = steady_state_error(ts, ae, settling, float(ts[-1] + dt[b - 1]))
     return {
         "time_s": float(round(t[a], 6)),
         "from_deg": round(float(start_deg), 6),
@@ -202,13 +213,50 @@ def _step_metrics(
         "overshoot_deg": float(np.max(direction * (th[a:b] - to), initial=0.0)) if direction else 0.0,
         "iae_deg_s": float(np.sum(ae * dt[a:b])),
         "max_error_after_transient_deg": after,
-        "steady_state_error_deg": float(np.mean(ae[tail])),
+        "steady_state_error_deg": sse,
+        "steady_state_not_judged": not_judged,
     }
+
+
+def steady_state_error(
+    ts: FloatArray, abs_err: FloatArray, settling_s: float | None, end_s: float | None = None
+) -> tuple[float | None, str | None]:
+    """(steady-state error [deg], None) of one step, or (None, why it is not judged).
+
+    ``ts`` is the time since the step [s] at each of its samples, ``abs_err`` the |error| there [deg],
+    ``settling_s`` its settling time (None if it never settled), ``end_s`` its duration (default: its
+    last sample's time). The error is the mean |error| from the settling time, or over the last
+    :data:`STEADY_STATE_WINDOW_S`, whichever starts later; the step is judged only if at least
+    :data:`STEADY_STATE_MIN_S` of it is left after settling.
+
+    >>> ts = np.arange(100) * 0.01  # a 1 s step that settles at 0.75 s
+    >>> err = np.where(ts < 0.75, 5.0, 0.1)
+    >>> round(steady_state_error(ts, err, 0.75, 1.0)[0], 9)  # the transient before 0.75 s is not counted
+    0.1
+    >>> steady_state_error(ts, err, 0.9, 1.0)[1]
+    'settled at 0.9 s, 0.1 s before the step ended (under 0.25 s left to judge its steady state)'
+    """
+    if settling_s is None:
+        return None, "never settled within the settling band"
+    end = float(ts[-1]) if end_s is None else float(end_s)
+    start = max(settling_s, end - STEADY_STATE_WINDOW_S)
+    left = end - settling_s
+    if left < STEADY_STATE_MIN_S - 1e-9:
+        return None, (
+            f"settled at {settling_s:g} s, {left:.3g} s before the step ended "
+            f"(under {STEADY_STATE_MIN_S:g} s left to judge its steady state)"
+        )
+    return float(np.mean(abs_err[ts >= start - 1e-9])), None
 
 
 def _max_or_none(values: Sequence[float | None]) -> float | None:
     present = [v for v in values if v is not None]
     return float(max(present)) if values and len(present) == len(values) else None
+
+
+def _max_judged(values: Sequence[float | None]) -> float | None:
+    present = [v for v in values if v is not None]
+    return float(max(present)) if present else None
 
 
 def tracking_metrics(run: Run, band_deg: float = SETTLING_BAND_DEG) -> dict[str, Any]:
@@ -245,7 +293,12 @@ def tracking_metrics(run: Run, band_deg: float = SETTLING_BAND_DEG) -> dict[str,
         "settling_time_s": [s["settling_time_s"] for s in steps],
         "rise_time_s": [s["rise_time_s"] for s in steps],
         "overshoot_deg": _max_or_none([s["overshoot_deg"] for s in steps]),
-        "steady_state_error_deg": _max_or_none([s["steady_state_error_deg"] for s in steps]),
+        "steady_state_error_deg": _max_judged([s["steady_state_error_deg"] for s in steps]),
+        "steady_state_not_judged": [
+            {"time_s": s["time_s"], "reason": s["steady_state_not_judged"]}
+            for s in steps
+            if s["steady_state_not_judged"]
+        ],
         "steps": steps,
         "input_saturation_fraction": float(np.mean(np.nan_to_num(info.get("saturated", np.zeros(len(t)))))),
         "envelope_clamps": clamps,

@@ -46,6 +46,7 @@ STEP_COLUMNS = (
     "iae_deg_s",
     "max_error_after_transient_deg",
     "steady_state_error_deg",
+    "steady_state_not_judged",
 )
 """Columns of ``steps.csv`` (one row per controller and step), after ``controller`` and ``step``."""
 

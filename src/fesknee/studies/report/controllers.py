@@ -234,12 +234,14 @@ def study_robustness(subject: Subject) -> Section | None:
         "Fig. 14 — MPC robustness: plant m, l, I, F_v 20–25 % away from the model",
         [Panel("knee flexion [deg]", traces, invert=True)],
     )
-    sse = [c["steady_state_error_deg"] for c in cases]
+    sse = [c["steady_state_error_deg"] for c in cases]  # None: no step of the case could be judged
     settled = [all(t is not None for t in c["settling_time_s"]) for c in cases]
     bad = [
-        f"case {i + 1} ({_fmt(c['factors'])}): error {e:.2f}°{'' if s else ', never settles'}"
+        f"case {i + 1} ({_fmt(c['factors'])}): "
+        + ("steady state not judged" if e is None else f"error {e:.2f}°")
+        + ("" if s else ", never settles")
         for i, (c, e, s) in enumerate(zip(cases, sse, settled, strict=True))
-        if not (e < 1.0 and s)
+        if not (e is not None and e < 1.0 and s)
     ]
     claims = [
         Claim(
@@ -247,7 +249,7 @@ def study_robustness(subject: Subject) -> Section | None:
             "robust to 20–25 % mismatch of m, l, I, F_v (steady-state error < 1°)",
             "satisfactory robustness",
             f"steady-state error per case {_fmt(sse)}°, settling {_fmt([c['settling_time_s'] for c in cases])}",
-            all(e < 1.0 for e in sse) and all(settled),
+            all(e is not None and e < 1.0 for e in sse) and all(settled),
             "C5.5",
             "; ".join(bad),
             DOCS["mpc-robustness"],

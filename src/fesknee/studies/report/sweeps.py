@@ -35,7 +35,7 @@ def study_sweeps(subject_arg: str, n: int, folder: Path) -> Section | None:
             k: summary[k]
             for k in ("runs", "successes", "invalid_plants", "success_rate", "success_rate_valid_plants", "rmse_deg")
             if k in summary
-        } | {"failures_by_cause": by_cause}
+        } | {"failures_by_cause": by_cause, "steps_not_judged": summary["steps_not_judged"]}
         rmse = summary["rmse_deg"]
         rows.append(
             [
@@ -46,6 +46,7 @@ def study_sweeps(subject_arg: str, n: int, folder: Path) -> Section | None:
                 _pct(summary["success_rate"]),
                 _pct(summary["success_rate_valid_plants"]),
                 *[by_cause.get(c, 0) for c in FAILURE_CAUSES],
+                summary["steps_not_judged"]["steps"],
                 _fmt(rmse.get("median")),
                 _fmt(rmse.get("p95")),
             ]
@@ -65,6 +66,7 @@ def study_sweeps(subject_arg: str, n: int, folder: Path) -> Section | None:
         f"Success and failure causes, {n} plants per controller (m, com, I, F_v uniform within ±25 %, seed 0)",
         ["controller", "runs", "successes", "invalid plants", "success rate", "success rate (valid plants)"]
         + [f"failed: {c}" for c in FAILURE_CAUSES]
+        + ["steps not judged"]
         + ["RMSE median [deg]", "RMSE p95 [deg]"],
         rows,
     )
@@ -81,7 +83,9 @@ def study_sweeps(subject_arg: str, n: int, folder: Path) -> Section | None:
         figs,
         measured,
         note="A run succeeds when its plant is valid, it stays finite, it has a step, every step settles within the "
-        "settling band and the steady-state error is small (docs/robustness.md#definitions). The success rate over "
+        "settling band and the steady-state error of every judged step is small; a step that settled too close to its "
+        "end to judge its steady state is not judged and counts neither way (docs/robustness.md#definitions). "
+        "The success rate over "
         "valid plants leaves out the drawn parameter sets the subject schema refuses (no rigid shank). Each sweep's "
         f"runs.parquet and summary.json are in sweeps/CONTROLLER/. Reproduce one: fesknee robustness --controller "
         f"NAME --scenario mpc-steps --n {n} --spread 0.25 --seed 0 --subject {subject_arg}"

@@ -27,6 +27,7 @@ import numpy as np
 
 from ...model.params import ALIASES, ParameterError, Subject, _resolve, load_subject, subject_path
 from ...safety.chain import DEFAULT_SAFETY
+from ...simulation.metrics import STEADY_STATE_MIN_S
 from ..scenarios import Scenario, load_scenario, scenario_path
 
 if TYPE_CHECKING:
@@ -58,7 +59,9 @@ DEFAULT_PARAMS: tuple[str, ...] = ("m", "com", "I", "F_v")
 """Parameters varied by default: mass, centre of mass, inertia, viscosity (Fig. 14)."""
 
 SUCCESS_SSE_DEG = 1.0
-"""A run succeeds if its steady-state error is below this [deg] (and it settled on every step)."""
+"""A run succeeds if it settled on every step and the steady-state error of every judged step is below
+this [deg]; a step not judged (settled less than :data:`~fesknee.simulation.metrics.STEADY_STATE_MIN_S`
+before its end) counts neither way and is counted in ``steps_not_judged``."""
 
 MAX_SPREAD = 0.9
 """Largest accepted spread (half-width or sd of the factors)."""
@@ -73,6 +76,7 @@ METRIC_COLUMNS: tuple[str, ...] = (
     "settling_time_s",
     "settled_steps",
     "steps",
+    "steps_not_judged",
     "overshoot_deg",
     "steady_state_error_deg",
     "input_saturation_fraction",
@@ -89,7 +93,9 @@ FAILURE_CAUSES: dict[str, str] = {
     "error": "the run raised an error (see the 'error' column)",
     "never_stepped": "the scenario has no step for this run: nothing was tracked",
     "not_settled": "some step never settled within the settling band",
-    "steady_state_error": f"settled, but the steady-state error is >= {SUCCESS_SSE_DEG} deg",
+    "steady_state_error": f"settled, but the steady-state error of a judged step is >= {SUCCESS_SSE_DEG} deg",
+    "not_judged": "settled on every step, but no step was judged: each settled less than "
+    f"{STEADY_STATE_MIN_S:g} s before it ended",
 }
 """Why a run failed, in the order they are tested (the first that applies is the run's ``failure``)."""
 
@@ -281,7 +287,10 @@ def classify(metrics: dict | None, cause: str | None = None) -> str:
         return "never_stepped"
     if any(s is None for s in st):
         return "not_settled"
-    if not metrics["steady_state_error_deg"] < SUCCESS_SSE_DEG:
+    sse = metrics["steady_state_error_deg"]  # the largest over the judged steps; None if none was judged
+    if sse is None:
+        return "not_judged"
+    if not sse < SUCCESS_SSE_DEG:
         return "steady_state_error"
     return ""
 
@@ -302,6 +311,9 @@ def sweep_row(
             settling_time_s=float(max(st)) if st and len(settled) == len(st) else math.nan,
             settled_steps=len(settled),
             steps=len(st),
+            steps_not_judged=sum(  # settled, but too close to the step's end (a step never settled: not_settled)
+                x["settling_time_s"] is not None and x["steady_state_error_deg"] is None for x in metrics["steps"]
+            ),
             overshoot_deg=_nan(metrics["overshoot_deg"]),
             steady_state_error_deg=_nan(metrics["steady_state_error_deg"]),
             input_saturation_fraction=float(metrics["input_saturation_fraction"]),
@@ -312,7 +324,7 @@ def sweep_row(
             row["fitness_end_q"] = _nan((metrics["fitness_end"] or {}).get("quadriceps"))
     else:
         row.update({c: math.nan for c in METRIC_COLUMNS})
-        row.update(settled_steps=0, steps=0)
+        row.update(settled_steps=0, steps=0, steps_not_judged=0)
     failure = classify(metrics, cause)
     row["success"] = failure == ""
     row["failure"] = failure

@@ -14,6 +14,7 @@ import numpy as np
 
 if TYPE_CHECKING:
     import pandas as pd
+from ...simulation.metrics import STEADY_STATE_MIN_S
 from .spec import _STATS, FAILURE_CAUSES, METRIC_COLUMNS, SUCCESS_SSE_DEG, TIMING_COLUMNS, SweepSpec, factor_column
 
 __all__ = ["SweepResult", "summarize", "plot_sweep"]
@@ -42,11 +43,10 @@ def _table(spec: SweepSpec, rows: Iterable[dict]):
     )
     df = pd.DataFrame(sorted(rows, key=lambda r: r["run"]))
     df = df[cols]
-    for c in ("run", "seed", "settled_steps", "steps"):
+    counts = ("settled_steps", "steps", "steps_not_judged")
+    for c in ("run", "seed", *counts):
         df[c] = df[c].astype("int64")
-    for c in [factor_column(p) for p in spec.params] + [
-        c for c in METRIC_COLUMNS if c not in ("settled_steps", "steps")
-    ]:
+    for c in [factor_column(p) for p in spec.params] + [c for c in METRIC_COLUMNS if c not in counts]:
         df[c] = df[c].astype("float64")
     df["success"] = df["success"].astype("bool")
     df["error"] = df["error"].astype(str)
@@ -106,7 +106,12 @@ def summarize(
         "definitions": {
             "factor": "plant parameter / controller's model parameter",
             "success": "the plant is valid, the run stayed finite, has at least one step, settled within the "
-            f"settling band on every step and its steady-state error is < {SUCCESS_SSE_DEG} deg",
+            f"settling band on every step and the steady-state error of every judged step is < {SUCCESS_SSE_DEG} "
+            "deg; a step not judged (it settled too close to its end to judge its steady state) counts neither "
+            "way, and a run with no judged step fails as not_judged",
+            "steps_not_judged": "steps, over all runs, whose steady state was not judged (settled, but less than "
+            f"{STEADY_STATE_MIN_S:g} s before the step ended; a step that never settled makes its run not_settled), "
+            "and the runs with at least one",
             "success_rate": "successes / runs (every drawn plant counts)",
             "success_rate_valid_plants": "successes / (runs - invalid_plant): the plants the schema accepts",
             "failures": "runs that did not succeed, counted by their first cause (the 'failure' column)",
@@ -127,6 +132,10 @@ def summarize(
             "by_cause": {c: int((df["failure"] == c).sum()) for c in FAILURE_CAUSES},
         },
         "never_settled": int((df["failure"] == "not_settled").sum()),
+        "steps_not_judged": {
+            "steps": int(df["steps_not_judged"].sum()),
+            "runs": int((df["steps_not_judged"] > 0).sum()),
+        },
         "errors": int((df["failure"] == "error").sum()),
         "rmse_deg": _stats(df["rmse_deg"]),
         "settling_time_s": _stats(df["settling_time_s"]),
