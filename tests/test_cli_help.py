@@ -125,3 +125,28 @@ def test_help_and_a_refused_out_import_nothing_of_the_numerical_stack(tmp_path):
         rc, heavy = _modules_after([*command, "--out", str(existing)])
         assert rc == 2 and heavy == [], (command, heavy)
     assert existing.read_text() == "mine"
+
+
+UNIT = re.compile(r"\[[A-Za-z][A-Za-z0-9/^ ]*\]")  # [s], [deg], [kg m^2], [mA]: not [default: 1] nor [NAME]
+
+
+def test_the_docs_show_three_commands_help_with_their_units():
+    """docs/cli.md holds simulate's, synth pendulum's and run's help as written by
+    scripts/help_screens.py: every unit the live help shows is in the docs' capture."""
+    import importlib.util
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "scripts" / "help_screens.py"
+    spec = importlib.util.spec_from_file_location("help_screens", script)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    doc = mod.DOC.read_text()
+    for path in mod.SCREENS:
+        head = f"## `fesknee {' '.join(path)} --help`"
+        assert head in doc, f"{head} missing from docs/cli.md: python scripts/help_screens.py"
+        block = doc.split(head, 1)[1].split("```", 2)[1]
+        live = {u for u in UNIT.findall(mod.screen(path)) if u not in ("[required]",) and not u.isupper()}
+        assert {"[s]"} <= live, path  # every one of the three has a time in seconds
+        missing = live - set(UNIT.findall(block))
+        assert not missing, f"{path}: {missing} not in docs/cli.md: python scripts/help_screens.py"
