@@ -150,3 +150,25 @@ def test_the_docs_show_three_commands_help_with_their_units():
         assert {"[s]"} <= live, path  # every one of the three has a time in seconds
         missing = live - set(UNIT.findall(block))
         assert not missing, f"{path}: {missing} not in docs/cli.md: python scripts/help_screens.py"
+
+
+def test_a_reader_that_leaves_ends_the_command_quietly():
+    """``fesknee subjects healthy | head``: when the reader has gone, no "Broken pipe" message and no
+    traceback, exit status 1 -- the plain lines (typer.echo, here the last) as rich's table."""
+    import os
+
+    code = (
+        "import sys; sys.argv = ['fesknee', 'subjects', 'healthy']\n"
+        "import rich.console\n"
+        "rich.console.Console.print = lambda self, *a, **k: None  # only typer.echo's line reaches the pipe\n"
+        "from fesknee.cli import main; main()"
+    )
+    read_end, write_end = os.pipe()
+    os.close(read_end)  # the reader has left before the first write: that write fails for certain
+    try:
+        res = subprocess.run([sys.executable, "-c", code], stdout=write_end, stderr=subprocess.PIPE, timeout=120)
+    finally:
+        os.close(write_end)
+    err = res.stderr.decode()
+    assert "Broken pipe" not in err and "Traceback" not in err and "Exception ignored" not in err, err
+    assert res.returncode == 1

@@ -3,12 +3,15 @@
 User errors (bad file, unknown name, value out of range, an output that cannot be
 written, a run whose result would be non-finite) end with exit code 2 and a
 one-line reason, no traceback, and nothing written. An operating-system failure
-during the work (a full disk) ends with exit code 1 and its reason.
+during the work (a full disk) ends with exit code 1 and its reason. A reader that leaves
+(``fesknee subjects healthy | head``) ends the command quietly (exit code 1, no message).
 """
 
 from __future__ import annotations
 
 import sys
+
+import typer
 
 # Each command module registers its commands on the one app, one line each.
 from . import (
@@ -21,7 +24,7 @@ from . import (
     robustness,  # noqa: F401
     run,  # noqa: F401
 )
-from .app import app
+from .app import app, reader_left
 
 __all__ = ["app", "main"]
 
@@ -32,3 +35,8 @@ def main() -> None:
         app()
     except KeyboardInterrupt:  # pragma: no cover
         sys.exit(130)
+    except BrokenPipeError:  # a command outside guarded() whose reader left
+        try:
+            reader_left()
+        except typer.Exit as done:
+            sys.exit(done.exit_code)

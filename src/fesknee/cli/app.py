@@ -157,11 +157,30 @@ def guarded(fn):
             return fn(*args, **kwargs)
         except (UserError, ValueError, FileNotFoundError) as exc:  # ParameterError is a ValueError
             fail(str(exc).replace("\n", "; "))
+        except BrokenPipeError:
+            reader_left()
         except OSError as exc:  # not the user's input: the system failed under the work
             typer.echo(f"fesknee: error: {exc}".replace("\n", "; "), err=True)
             raise typer.Exit(code=1) from None
 
     return wrapper
+
+
+READER_LEFT_EXIT = 1
+"""Exit status when the reader of the output left (``fesknee subjects healthy | head``): 1, quietly, as
+click and rich end on a closed pipe (rich's tables end so by themselves)."""
+
+
+def reader_left() -> None:
+    """The output's reader closed the pipe: stop quietly (no "Broken pipe" message) with
+    :data:`READER_LEFT_EXIT`, and point stdout at the null device so the exit's flush cannot fail again."""
+    import contextlib
+    import os
+    import sys
+
+    with contextlib.suppress(OSError, ValueError):  # no real stdout (a test runner's): nothing to flush
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    raise typer.Exit(code=READER_LEFT_EXIT)
 
 
 def controllers_help(text: str) -> str:
