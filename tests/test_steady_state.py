@@ -1,8 +1,9 @@
 """The steady-state error judges the part of a step after it settled, and says when it cannot judge.
 
 A step's steady-state error is the mean |error| from its settling time, or over its last 0.5 s,
-whichever starts later; a step that settled less than 0.25 s before its end, or never, is *not judged*
-(with its reason) instead of scored on its transient. A robustness sweep counts such steps and its
+whichever starts later; a step that settled less than 0.25 s before its end is *not judged* (with its
+reason) instead of scored on its transient; a step that never settled is scored on its last 0.5 s (its
+offset). A robustness sweep counts such steps and its
 success rule ignores them, failing a run only when none of its steps could be judged.
 """
 
@@ -86,11 +87,12 @@ def test_a_step_that_settles_too_late_is_not_judged_and_says_why():
     json.dumps(m)
 
 
-def test_a_step_that_never_settles_is_not_judged():
+def test_a_step_that_never_settles_is_judged_on_its_offset_and_fails_as_not_settled():
     ref, theta = _exponential_steps([1.0], offset_deg=5.0)
     m = tracking_metrics(_run(ref, theta))
-    assert m["settling_time_s"] == [None] and m["steady_state_error_deg"] is None
-    assert m["steady_state_not_judged"][0]["reason"] == "never settled within the settling band"
+    assert m["settling_time_s"] == [None] and m["steady_state_not_judged"] == []
+    assert m["steady_state_error_deg"] == pytest.approx(np.mean(np.abs(theta[-50:] - ref[-50:])), rel=1e-12)
+    assert m["steady_state_error_deg"] > 5.0  # the offset, and what is left of the transient
     assert classify(m) == "not_settled"
 
 

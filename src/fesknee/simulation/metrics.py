@@ -57,10 +57,11 @@ METRIC_DEFINITIONS: dict[str, str] = {
     "[deg]; null without a step",
     "steady_state_error_deg": "largest, over the judged steps, mean |theta - theta_ref| after the step settled "
     f"(from its settling time, or over its last {STEADY_STATE_WINDOW_S:g} s, whichever starts later) [deg]; a step "
-    f"that never settled, or settled less than {STEADY_STATE_MIN_S:g} s before it ended, is not judged "
-    "(steady_state_not_judged); null when no step is judged",
+    f"that settled less than {STEADY_STATE_MIN_S:g} s before it ended is not judged (steady_state_not_judged); "
+    f"a step that never settled is judged over its last {STEADY_STATE_WINDOW_S:g} s (its offset); null when no step "
+    "is judged",
     "steady_state_not_judged": "the steps whose steady state could not be judged: time_s and the reason "
-    "(never settled, or too little of the step left after settling); empty when every step was judged",
+    "(too little of the step left after it settled); empty when every step was judged",
     "steps": "one entry per step: time_s, from_deg (the previous reference; theta0 for a step at the start), "
     "to_deg (the new reference) and that step's settling_time_s, rise_time_s, overshoot_deg, iae_deg_s, "
     "max_error_after_transient_deg, steady_state_error_deg (null when not judged) and steady_state_not_judged "
@@ -226,8 +227,9 @@ def steady_state_error(
     ``ts`` is the time since the step [s] at each of its samples, ``abs_err`` the |error| there [deg],
     ``settling_s`` its settling time (None if it never settled), ``end_s`` its duration (default: its
     last sample's time). The error is the mean |error| from the settling time, or over the last
-    :data:`STEADY_STATE_WINDOW_S`, whichever starts later; the step is judged only if at least
-    :data:`STEADY_STATE_MIN_S` of it is left after settling.
+    :data:`STEADY_STATE_WINDOW_S`, whichever starts later; a settled step is judged only if at least
+    :data:`STEADY_STATE_MIN_S` of it is left after settling. A step that never settled is judged over
+    its last window: its offset.
 
     >>> ts = np.arange(100) * 0.01  # a 1 s step that settles at 0.75 s
     >>> err = np.where(ts < 0.75, 5.0, 0.1)
@@ -236,9 +238,9 @@ def steady_state_error(
     >>> steady_state_error(ts, err, 0.9, 1.0)[1]
     'settled at 0.9 s, 0.1 s before the step ended (under 0.25 s left to judge its steady state)'
     """
-    if settling_s is None:
-        return None, "never settled within the settling band"
     end = float(ts[-1]) if end_s is None else float(end_s)
+    if settling_s is None:  # never settled: its offset over the last window (the step fails as not settled)
+        return float(np.mean(abs_err[ts >= end - STEADY_STATE_WINDOW_S - 1e-9])), None
     start = max(settling_s, end - STEADY_STATE_WINDOW_S)
     left = end - settling_s
     if left < STEADY_STATE_MIN_S - 1e-9:
