@@ -43,15 +43,27 @@ import scipy.linalg as sla
 from scipy.optimize import brentq
 
 from ..model.params import Subject
-from ..model.reduced import DEFAULT_FREQUENCY, reduced_equilibrium, reduced_jacobians
+from ..model.reduced import (
+    DEFAULT_FREQUENCY,
+    reduced_equilibrium,
+    reduced_jacobians,
+    reduced_two_equilibrium,
+    reduced_two_jacobians,
+)
 
 _T = TypeVar("_T")
 
 __all__ = [
     "STATES",
+    "TWO_STATES",
     "LinearModel",
     "linear_model",
     "holdable_range",
+    "TwoMuscleLinearModel",
+    "linear_model_two",
+    "holdable_range_two",
+    "TwoMuscleTargets",
+    "two_muscle_targets",
     "operating_angle",
     "augmented",
     "KalmanNoise",
@@ -68,6 +80,8 @@ __all__ = [
 
 STATES = ("F", "theta", "omega", "d")
 """Names of the estimated states: quadriceps force [N], angle [rad], rate [rad/s], disturbance torque [N m]."""
+TWO_STATES = ("F_q", "F_h", "theta", "omega", "d")
+"""The same with both muscles' forces [N] (:class:`TwoMuscleLinearModel`)."""
 
 _KEEP = (1, 2, 3)
 """Indices of (F, θ, ω) in the reduced model's state (K, F, θ, ω)."""
@@ -135,6 +149,139 @@ def linear_model(
     )
 
 
+@dataclass(frozen=True, eq=False)
+class TwoMuscleLinearModel:
+    """The two-muscle reduced model linearised at rest at ``theta_op``, discretised (ZOH), on (F_q, F_h, θ, ω).
+
+    Attributes
+    ----------
+    theta_op : operating angle [rad]
+    alpha_op : (alpha_q, alpha_h) holding ``theta_op`` (one of them 0) [-]
+    x_op : operating state (F_q, F_h, θ, ω) [N, N, rad, rad/s]
+    A, B, E : discrete-time matrices: state (4x4), recruitments (4x2), external torque (4,)
+    Ac, Bc, Ec : the continuous-time ones
+    C : output row (4,): the angle
+    period : sampling period [s]
+    """
+
+    theta_op: float
+    alpha_op: np.ndarray
+    x_op: np.ndarray
+    A: np.ndarray
+    B: np.ndarray
+    E: np.ndarray
+    Ac: np.ndarray
+    Bc: np.ndarray
+    Ec: np.ndarray
+    C: np.ndarray
+    period: float
+
+
+_KEEP_TWO = (1, 3, 4, 5)
+"""Indices of (F_q, F_h, θ, ω) in the two-muscle reduced state (K_q, F_q, K_h, F_h, θ, ω)."""
+
+
+def linear_model_two(
+    model: Subject, theta_op: float, period: float = 0.01, frequency: float = DEFAULT_FREQUENCY, sv: str = "resolved"
+) -> TwoMuscleLinearModel:
+    """Linearise the two-muscle reduced model at rest at ``theta_op`` [rad] (CasADi AD) and discretise it (ZOH).
+
+    The stiffnesses K_q, K_h act on nothing at rest and are dropped, as in :func:`linear_model`.
+
+    >>> import numpy as np
+    >>> from fesknee.model.params import load_subject
+    >>> lin = linear_model_two(load_subject("healthy"), np.radians(130))
+    >>> lin.B.shape, float(lin.alpha_op[0]), bool(lin.alpha_op[1] > 0)
+    ((4, 2), 0.0, True)
+    """
+    if not (math.isfinite(period) and period > 0):
+        raise ValueError(f"period must be a finite number > 0 s, got {period}")
+    x_eq, alpha = reduced_two_equilibrium(theta_op, model, frequency)
+    A6, B6 = reduced_two_jacobians(x_eq, [alpha[0], alpha[1], 0.0], model, frequency, sv)
+    idx = np.array(_KEEP_TWO)
+    Ac, Bc = A6[np.ix_(idx, idx)], B6[idx, :]
+    n = len(idx)
+    Mx = np.zeros((n + 3, n + 3))
+    Mx[:n, :n], Mx[:n, n:] = Ac * period, Bc * period
+    Phi = sla.expm(Mx)
+    return TwoMuscleLinearModel(
+        float(theta_op),
+        np.array(alpha, dtype=float),
+        x_eq[idx].copy(),
+        Phi[:n, :n],
+        Phi[:n, n : n + 2].copy(),
+        Phi[:n, n + 2].copy(),
+        Ac,
+        Bc[:, :2].copy(),
+        Bc[:, 2].copy(),
+        np.array([0.0, 0.0, 1.0, 0.0]),
+        float(period),
+    )
+
+
+def holdable_range_two(model: Subject, frequency: float = DEFAULT_FREQUENCY) -> tuple[float, float]:
+    """Angles [rad] the two muscles can hold at rest, one at a time: from the quadriceps' full
+    recruitment (:func:`holdable_range`) to the hamstrings' (or the flexion stop, if they hold it).
+
+    >>> import numpy as np
+    >>> from fesknee.model.params import load_subject
+    >>> lo, hi = holdable_range_two(load_subject("healthy"))
+    >>> bool(np.radians(130) < hi <= np.radians(150))
+    True
+    """
+    lo, rest = holdable_range(model, frequency)
+    stop = math.radians(model.passive.flexion_stop_deg)
+
+    def a_h(th: float) -> float:
+        return float(reduced_two_equilibrium(th, model, frequency)[1][1])
+
+    hi = stop if a_h(stop) <= 1.0 else brentq(lambda th: a_h(th) - 1.0, rest, stop)
+    return lo, float(hi)
+
+
+@dataclass(frozen=True, eq=False)
+class TwoMuscleTargets:
+    """The steady state (x_s, alpha_s) at θ_t with d̂ of a :class:`TwoMuscleLinearModel`, one muscle holding.
+
+    With q = (d̂, θ_t, 1): in mode m (0 quadriceps, 1 hamstrings) ``x[m] @ q`` is x_s (F_q, F_h, θ, ω)
+    and ``alpha[m] @ q`` is (alpha_q, alpha_h), the other muscle's recruitment 0. Mode 0 is used
+    where its alpha_q >= 0 (``mode``), mode 1 otherwise.
+    """
+
+    x: np.ndarray
+    alpha: np.ndarray
+
+    def mode(self, q: np.ndarray) -> int:
+        """0 where the quadriceps holds θ_t (its steady recruitment >= 0), else 1 (the hamstrings)."""
+        return 0 if float(self.alpha[0, 0] @ q) >= 0.0 else 1
+
+
+def two_muscle_targets(lin: TwoMuscleLinearModel) -> TwoMuscleTargets:
+    """The affine target maps of both modes (see :class:`TwoMuscleTargets`).
+
+    In mode m, [[A - I, B_m], [C, 0]] (x_s - x_op, alpha_m - alpha_op,m) = (-E d - B_o (0 - alpha_op,o),
+    θ_t - θ_op), o the other muscle, held at 0.
+    """
+    n = lin.A.shape[0]
+    xs, als = np.zeros((2, n, 3)), np.zeros((2, 2, 3))
+    for m in (0, 1):
+        o = 1 - m
+        Mt = np.zeros((n + 1, n + 1))
+        Mt[:n, :n], Mt[:n, n], Mt[n, :n] = lin.A - np.eye(n), lin.B[:, m], lin.C
+        T = np.linalg.inv(Mt)
+        rhs = np.zeros((n + 1, 3))  # over (d, θ_t, 1)
+        rhs[:n, 0] = -lin.E
+        rhs[n, 1] = 1.0
+        rhs[:n, 2] = lin.B[:, o] * lin.alpha_op[o]
+        rhs[n, 2] = -lin.theta_op
+        sol = T @ rhs
+        xs[m] = sol[:n]
+        xs[m][:, 2] += lin.x_op
+        als[m, m] = sol[n]
+        als[m, m, 2] += lin.alpha_op[m]
+    return TwoMuscleTargets(xs, als)
+
+
 def holdable_range(model: Subject, frequency: float = DEFAULT_FREQUENCY) -> tuple[float, float]:
     """Angles [rad] the quadriceps alone can hold at rest: alpha_eq in [0, 1].
 
@@ -164,11 +311,12 @@ def operating_angle(theta_ref: float, holdable: tuple[float, float]) -> float:
     return float(np.clip(theta_ref, *holdable))
 
 
-def augmented(lin: LinearModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(A, B, C) of the model with the disturbance state: x = (F, θ, ω, d), d constant."""
-    Aa = np.zeros((4, 4))
-    Aa[:3, :3], Aa[:3, 3], Aa[3, 3] = lin.A, lin.E, 1.0
-    Ba = np.append(lin.B, 0.0)
+def augmented(lin: LinearModel | TwoMuscleLinearModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(A, B, C) of the model with the disturbance state appended: x = (forces, θ, ω, d), d constant."""
+    n = lin.A.shape[0]
+    Aa = np.zeros((n + 1, n + 1))
+    Aa[:n, :n], Aa[:n, n], Aa[n, n] = lin.A, lin.E, 1.0
+    Ba = np.append(lin.B, 0.0) if lin.B.ndim == 1 else np.vstack([lin.B, np.zeros((1, lin.B.shape[1]))])
     Ca = np.append(lin.C, 0.0)
     return Aa, Ba, Ca
 
@@ -197,35 +345,37 @@ class KalmanNoise:
                 raise ValueError(f"KalmanNoise.{name} must be a finite number > 0, got {v!r}")
 
 
-def kalman_gain(lin: LinearModel, noise: KalmanNoise = KalmanNoise()) -> np.ndarray:
-    """Steady-state Kalman filter gain M (4,) of the current-estimator form.
+def kalman_gain(lin: LinearModel | TwoMuscleLinearModel, noise: KalmanNoise = KalmanNoise()) -> np.ndarray:
+    """Steady-state Kalman filter gain M (n + 1,) of the current-estimator form (``force_sd`` on each force).
 
     With the default :class:`KalmanNoise` the disturbance estimate settles in
     about 0.3 s on the healthy subject while 0.1 deg of angle noise is not
     amplified much.
     """
     Aa, _, Ca = augmented(lin)
-    Q = np.diag([noise.force_sd**2, 1e-10, noise.omega_sd**2, noise.disturbance_sd**2])
+    forces = lin.A.shape[0] - 2
+    Q = np.diag([noise.force_sd**2] * forces + [1e-10, noise.omega_sd**2, noise.disturbance_sd**2])
     R = np.array([[noise.angle_sd**2]])
     P = sla.solve_discrete_are(Aa.T, Ca[:, None], Q, R)
     return np.asarray((P @ Ca) / (Ca @ P @ Ca + R[0, 0]), dtype=float)
 
 
-def observer_gain(lin: LinearModel, poles: Sequence[complex] | np.ndarray, disturbance: bool = True) -> np.ndarray:
+def observer_gain(
+    lin: LinearModel | TwoMuscleLinearModel, poles: Sequence[complex] | np.ndarray, disturbance: bool = True
+) -> np.ndarray:
     """Current-estimator gain M placing the estimation-error poles (continuous, 1/s) by pole placement.
 
     The discrete poles are z = exp(s Ts). The predictor gain L = A M is placed on
     the dual system (``control.place(A.T, C.T, z).T``), so that
-    eig(A - L C) = z. With ``disturbance=False`` the observer has the three
-    states (F, θ, ω) only and M has a zero disturbance entry.
+    eig(A - L C) = z. With ``disturbance=False`` the observer has the model's
+    states only and M has a zero disturbance entry.
     """
     s = np.asarray(poles, dtype=complex)
     Aa, _, Ca = augmented(lin)
-    n = 4 if disturbance else 3
+    n = Aa.shape[0] if disturbance else Aa.shape[0] - 1
     if len(s) != n:
-        raise ValueError(
-            f"observer_poles needs {n} poles (F, theta, omega{', d' if disturbance else ''}), got {len(s)}"
-        )
+        names = ", ".join(_state_names(lin)[:n])
+        raise ValueError(f"observer_poles needs {n} poles ({names}), got {len(s)}")
     A, C = Aa[:n, :n], Ca[None, :n]
     z = np.exp(s * lin.period)
     L = np.asarray(control.place(A.T, C.T, z)).T.ravel()
@@ -233,7 +383,11 @@ def observer_gain(lin: LinearModel, poles: Sequence[complex] | np.ndarray, distu
     return M if disturbance else np.append(M, 0.0)
 
 
-def estimator_poles(lin: LinearModel, M: np.ndarray) -> np.ndarray:
+def _state_names(lin: LinearModel | TwoMuscleLinearModel) -> tuple[str, ...]:
+    return STATES if lin.A.shape[0] == 3 else TWO_STATES
+
+
+def estimator_poles(lin: LinearModel | TwoMuscleLinearModel, M: np.ndarray) -> np.ndarray:
     """Discrete eigenvalues of the estimation error, eig(A - A M C)."""
     Aa, _, Ca = augmented(lin)
     return np.linalg.eigvals(Aa - Aa @ np.outer(M, Ca))

@@ -45,6 +45,8 @@ True
 
 from __future__ import annotations
 
+from typing import Any
+
 import casadi as ca
 import control
 import numpy as np
@@ -60,6 +62,10 @@ ParamsLike = Subject | npt.ArrayLike
 
 STATE_NAMES = ("K", "F", "theta", "omega")
 INPUT_NAMES = ("alpha", "tau_ext")
+TWO_STATE_NAMES = ("K_q", "F_q", "K_h", "F_h", "theta", "omega")
+"""States of the two-muscle reduced model (:func:`reduced_two_rhs_expr`)."""
+TWO_INPUT_NAMES = ("alpha_q", "alpha_h", "tau_ext")
+"""Inputs of the two-muscle reduced model."""
 DEFAULT_FREQUENCY = 40.0
 """Stimulation frequency [Hz] the reduced model averages over unless told otherwise."""
 
@@ -67,44 +73,85 @@ DEFAULT_FREQUENCY = 40.0
 SV_MODES = ("resolved", "chapter")
 
 
+def _muscle_rates(K: Expr, F: Expr, drive: Expr, ec: Expr, muscle: Any, u_ch: Expr, sv: str) -> tuple[Expr, Expr]:
+    """(dK/dt, dF/dt) of one muscle in the reduced model: u_ch constant (fused), de_c/dt = ``ec`` (stiff tendon).
+
+    ``drive`` is u_ch g alpha~ (alpha~ with f_l, f_v and the fitness). The resolved form has -|de_c/dt|
+    (s_v = sign(de_c/dt)); the chapter's (``sv="chapter"``) assumes shortening, -|de_c/dt| = de_c/dt.
+    """
+    shortening = -ops(ec).fabs(ec) if sv == "resolved" else ec
+    dK = -u_ch * K + muscle.max_stiffness * drive + K * shortening
+    dF = -u_ch * F + muscle.max_force * drive + muscle.contractile_length * K * ec + F * shortening
+    return dK, dF
+
+
+def _contractile_strain_rates(theta: Expr, omega: Expr, P: Params) -> tuple[Expr, Expr]:
+    """(de_c/dt quadriceps, de_c/dt hamstrings) with a stiff tendon: a de/dt, a = L0 / L_c0 [1/s]."""
+    eps_q, eps_h = geo.strain_rates(theta, omega, _geometry(P))
+    q, h = P.quadriceps, P.hamstrings
+    a_q = (q.contractile_length + q.series_length) / q.contractile_length
+    a_h = (h.contractile_length + h.series_length) / h.contractile_length
+    return a_q * eps_q, a_h * eps_h
+
+
+def _check_sv(sv: str) -> None:
+    if sv not in SV_MODES:
+        raise ValueError(f"sv must be one of {SV_MODES}, got {sv!r}")
+
+
 def reduced_rhs_expr(
     x: Expr, u: Expr, P: Params, frequency: Expr = DEFAULT_FREQUENCY, sv: str = "resolved"
 ) -> list[Expr]:
     """dx/dt of the reduced model as a list of expressions (numpy or CasADi)."""
-    if sv not in SV_MODES:
-        raise ValueError(f"sv must be one of {SV_MODES}, got {sv!r}")
+    _check_sv(sv)
     K, F, theta, omega = (x[i] for i in range(4))
     alpha, tau = u[0], u[1]
     q = P.quadriceps
-    Lq0 = geo.rest_lengths(_geometry(P))[0]
-    r = P.geometry.pulley_radius
-    a = (q.contractile_length + q.series_length) / q.contractile_length
-    beta = a * r / Lq0
     u_ch, gain = fused_input(q, frequency)
     drive = u_ch * gain * effective_recruitments(theta, omega, alpha, 0.0, P)[0]
-    shortening = -ops(omega, beta).fabs(omega) if sv == "resolved" else omega  # = -|de_c/dt| / β
-    dK = -u_ch * K + q.max_stiffness * drive + beta * K * shortening
-    dF = -u_ch * F + q.max_force * drive + q.contractile_length * a * r / Lq0 * K * omega + beta * F * shortening
+    dK, dF = _muscle_rates(K, F, drive, _contractile_strain_rates(theta, omega, P)[0], q, u_ch, sv)
     domega = knee_torques(theta, omega, F, 0.0, tau, P) / P.segment.inertia
     return [dK, dF, omega, domega]
 
 
-_x = ca.SX.sym("x", 4)
-_u = ca.SX.sym("u", 2)
-_p = ca.SX.sym("p", N_PARAMS)
-_fr = ca.SX.sym("f")
-_EXPR = {sv: ca.vertcat(*reduced_rhs_expr(_x, _u, unpack(_p), _fr, sv)) for sv in SV_MODES}
-REDUCED_RHS = {
-    sv: ca.Function("reduced_rhs", [_x, _u, _p, _fr], [e], ["x", "u", "p", "f"], ["xdot"]) for sv, e in _EXPR.items()
-}
-"""CasADi functions (x, u, p, frequency) -> dx/dt of the reduced model, by ``sv`` mode."""
-REDUCED_JAC = {
-    sv: ca.Function(
-        "reduced_jac", [_x, _u, _p, _fr], [ca.jacobian(e, _x), ca.jacobian(e, _u)], ["x", "u", "p", "f"], ["A", "B"]
-    )
-    for sv, e in _EXPR.items()
-}
-"""CasADi functions (x, u, p, frequency) -> (df/dx, df/du), by automatic differentiation."""
+def reduced_two_rhs_expr(
+    x: Expr, u: Expr, P: Params, frequency: Expr = DEFAULT_FREQUENCY, sv: str = "resolved"
+) -> list[Expr]:
+    """dx/dt of the two-muscle reduced model, x = :data:`TWO_STATE_NAMES`, u = :data:`TWO_INPUT_NAMES`.
+
+    Each muscle as the quadriceps of :func:`reduced_rhs_expr` (its own fused u_ch and gain, its own
+    strain rate through its moment arm), both torques in Eq. 5.
+    """
+    _check_sv(sv)
+    K_q, F_q, K_h, F_h, theta, omega = (x[i] for i in range(6))
+    a_q, a_h, tau = u[0], u[1], u[2]
+    q, h = P.quadriceps, P.hamstrings
+    ae_q, ae_h = effective_recruitments(theta, omega, a_q, a_h, P)
+    ec_q, ec_h = _contractile_strain_rates(theta, omega, P)
+    (u_q, g_q), (u_h, g_h) = fused_input(q, frequency), fused_input(h, frequency)
+    dK_q, dF_q = _muscle_rates(K_q, F_q, u_q * g_q * ae_q, ec_q, q, u_q, sv)
+    dK_h, dF_h = _muscle_rates(K_h, F_h, u_h * g_h * ae_h, ec_h, h, u_h, sv)
+    domega = knee_torques(theta, omega, F_q, F_h, tau, P) / P.segment.inertia
+    return [dK_q, dF_q, dK_h, dF_h, omega, domega]
+
+
+def _functions(rhs: Any, nx: int, nu: int, name: str) -> tuple[dict[str, ca.Function], dict[str, ca.Function]]:
+    x, u, p, fr = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("p", N_PARAMS), ca.SX.sym("f")
+    exprs = {sv: ca.vertcat(*rhs(x, u, unpack(p), fr, sv)) for sv in SV_MODES}
+    io = (["x", "u", "p", "f"],)
+    f = {sv: ca.Function(f"{name}_rhs", [x, u, p, fr], [e], *io, ["xdot"]) for sv, e in exprs.items()}
+    jac = {
+        sv: ca.Function(f"{name}_jac", [x, u, p, fr], [ca.jacobian(e, x), ca.jacobian(e, u)], *io, ["A", "B"])
+        for sv, e in exprs.items()
+    }
+    return f, jac
+
+
+REDUCED_RHS, REDUCED_JAC = _functions(reduced_rhs_expr, 4, 2, "reduced")
+"""CasADi functions (x, u, p, frequency) -> dx/dt, and -> (df/dx, df/du) by automatic differentiation,
+of the reduced model, by ``sv`` mode."""
+REDUCED_TWO_RHS, REDUCED_TWO_JAC = _functions(reduced_two_rhs_expr, 6, 3, "reduced_two")
+"""The same for the two-muscle reduced model (:func:`reduced_two_rhs_expr`)."""
 
 
 def reduced_rhs(
@@ -157,3 +204,58 @@ def reduced_equilibrium(
     alpha = F / (q.max_force * gain * per_alpha)
     K = q.max_stiffness * gain * per_alpha * alpha
     return np.array([K, F, theta, 0.0]), float(alpha)
+
+
+def reduced_two_equilibrium(
+    theta: float, params: ParamsLike, frequency: float = DEFAULT_FREQUENCY, tau_ext: float = 0.0
+) -> tuple[np.ndarray, tuple[float, float]]:
+    """The two-muscle state at rest at ``theta`` [rad] and the recruitments (alpha_q, alpha_h) holding it.
+
+    One muscle holds: the quadriceps where the passive torque (with ``tau_ext``) flexes, the
+    hamstrings where it extends (flexed past the passive rest angle); the other is relaxed.
+    The recruitment may exceed 1 where the muscle cannot hold the angle.
+
+    >>> import numpy as np
+    >>> from fesknee.model.params import load_subject
+    >>> x, (a_q, a_h) = reduced_two_equilibrium(np.radians(130), load_subject("healthy"))
+    >>> a_q, bool(0 < a_h < 1), bool(np.allclose(reduced_two_rhs(0, x, [a_q, a_h, 0.0], load_subject("healthy")), 0))
+    (0.0, True, True)
+    """
+    P = unpack(param_vector(params))
+    torque = knee_torques(theta, 0.0, 0.0, 0.0, tau_ext, P)  # > 0: flexes, the quadriceps must hold
+    per_q, per_h = effective_recruitments(theta, 0.0, 1.0, 1.0, P)  # f_l(theta) mu (f_v = 1 at rest)
+    x = np.zeros(6)
+    x[4] = theta
+    if torque >= 0:
+        _, g = fused_input(P.quadriceps, frequency)
+        x[1] = torque / P.geometry.pulley_radius
+        alpha = x[1] / (P.quadriceps.max_force * g * per_q)
+        x[0] = P.quadriceps.max_stiffness * g * per_q * alpha
+        return x, (float(alpha), 0.0)
+    _, g = fused_input(P.hamstrings, frequency)
+    x[3] = -torque / geo.hamstrings_moment_arm(theta, _geometry(P))
+    alpha = x[3] / (P.hamstrings.max_force * g * per_h)
+    x[2] = P.hamstrings.max_stiffness * g * per_h * alpha
+    return x, (0.0, float(alpha))
+
+
+def reduced_two_rhs(
+    t: float,
+    x: npt.ArrayLike,
+    u: npt.ArrayLike,
+    params: ParamsLike,
+    frequency: float = DEFAULT_FREQUENCY,
+    sv: str = "resolved",
+) -> np.ndarray:
+    """dx/dt of the two-muscle reduced model, ``f(t, x, u, params)``; u = (alpha_q, alpha_h, tau_ext)."""
+    return np.asarray(
+        REDUCED_TWO_RHS[sv](np.asarray(x, float), np.asarray(u, float), param_vector(params), frequency)
+    ).ravel()
+
+
+def reduced_two_jacobians(
+    x: npt.ArrayLike, u: npt.ArrayLike, params: ParamsLike, frequency: float = DEFAULT_FREQUENCY, sv: str = "resolved"
+) -> tuple[np.ndarray, np.ndarray]:
+    """(df/dx (6, 6), df/du (6, 3)) of the two-muscle reduced model at (x, u)."""
+    A, B = REDUCED_TWO_JAC[sv](np.asarray(x, float), np.asarray(u, float), param_vector(params), frequency)
+    return np.asarray(A), np.asarray(B)
