@@ -47,6 +47,7 @@ __all__ = [
     "for_subject",
     "alpha_to_stim",
     "signed_to_command",
+    "pair_to_command",
     "signed_to_array",
 ]
 
@@ -76,6 +77,14 @@ class Actuation:
 
     ``current=None`` (pulse-width mode): the subject's :func:`full_recruitment_current`, set by
     :func:`for_subject` when a controller is designed.
+
+    Attributes
+    ----------
+    mode : ``current`` (alpha by the current at a fixed pulse width) or ``pulse_width`` (by the pulse width
+        at a fixed current), one of :data:`MODES`
+    pulse_width : the fixed pulse width of the current mode [us]
+    current : the fixed current of the pulse-width mode [mA]; None: the subject's full-recruitment current
+    frequency : the stimulation frequency [Hz]; the reduced model of a model-based controller averages over it
     """
 
     mode: str = "current"
@@ -155,6 +164,15 @@ def signed_to_command(v: float, model: Subject, act: Actuation = Actuation()) ->
     if v >= 0:
         return alpha_to_stim(v, model.quadriceps, act), OFF
     return OFF, alpha_to_stim(-v, model.hamstrings, act)
+
+
+def pair_to_command(alpha_q: float, alpha_h: float, model: Subject, act: Actuation = Actuation()) -> tuple[Stim, Stim]:
+    """(quadriceps, hamstrings) recruiting ``alpha_q`` and ``alpha_h`` (a controller with one input per muscle).
+
+    Each channel as :func:`alpha_to_stim` (off below :data:`MIN_ALPHA` or NaN); both may be on: the
+    controller decides whether it co-contracts, and the envelope whether that is allowed.
+    """
+    return alpha_to_stim(alpha_q, model.quadriceps, act), alpha_to_stim(alpha_h, model.hamstrings, act)
 
 
 def signed_to_array(v: np.ndarray, model: Subject, act: Actuation = Actuation()) -> np.ndarray:

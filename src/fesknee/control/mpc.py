@@ -48,10 +48,22 @@ from ..model.reduced import SV_MODES
 from ..model.stimulation import OFF, Stim
 from .actuation import MIN_ALPHA, Actuation, for_subject, signed_to_array, signed_to_command
 from .base import Observation, ObservationBatch
-from .config import check_angle_bounds, check_int, check_nonnegative, check_positive, config_from_options
+from .config import check_angle_bounds, check_int, check_nonnegative, check_positive, config_from_options, takes_options
 from .estimator import DesignCache, KalmanNoise, LinearModel, holdable_range, kalman_gain, linear_model
 
-__all__ = ["MPC", "MPCConfig", "MPCState", "MPCBatchState", "MPCPlan", "MPCLinearization", "QP_SOLVERS", "design"]
+__all__ = [
+    "MPC",
+    "MPCConfig",
+    "MPCState",
+    "MPCBatchState",
+    "MPCPlan",
+    "MPCLinearization",
+    "QPWorkspace",
+    "QP_SOLVERS",
+    "condensed_prediction",
+    "condensed_cost",
+    "design",
+]
 
 QP_SOLVERS = ("daqp", "osqp")
 """Solvers of the condensed QP: DAQP (default) and OSQP."""
@@ -228,13 +240,16 @@ class MPCPlan:
     row_upper: np.ndarray
 
 
-class _Workspace:
-    """A solver and its buffers for one linearisation (a cache entry; overwritten before every solve)."""
+class QPWorkspace:
+    """A solver and its buffers for one condensed QP (a cache entry; overwritten before every solve).
 
-    def __init__(self, L: MPCLinearization, cfg: MPCConfig) -> None:
+    The variables are recruitments in [0, 1] and a last one, the slack, in [0, inf).
+    """
+
+    def __init__(self, L: Any, cfg: Any) -> None:
         nz, nr = L.H.shape[0], L.A_con.shape[0]
-        self.p = np.zeros(len(_P_NAMES))
-        self.q = np.zeros(6)
+        self.p = np.zeros(L.Gf.shape[-1])
+        self.q = np.zeros(L.Pm.shape[1])
         self.f = np.zeros(nz)
         self.c = np.zeros(nr // 2)
         self.bu = np.concatenate([np.ones(nz - 1), [INF], np.full(nr, INF)])
@@ -242,6 +257,8 @@ class _Workspace:
         self.sense = np.zeros(nz + nr, dtype=np.intc)
         self.kind = cfg.qp_solver
         self.settings = dict(cfg.solver_settings)
+        self.control_horizon = int(cfg.control_horizon)
+        self.inputs = (nz - 1) // self.control_horizon
         self.solver: Any  # daqp.Model or osqp.OSQP (neither package ships type information)
         if self.kind == "daqp":
             self.solver = daqp.Model()
@@ -253,6 +270,15 @@ class _Workspace:
             self.solver = osqp.OSQP()
             A = sp.csc_matrix(np.vstack([np.eye(nz), L.A_con]))
             self.solver.setup(P=sp.csc_matrix(np.triu(L.H)), q=self.f, A=A, l=self.bl, u=self.bu, **self.settings)
+
+    def _shifted(self, z: np.ndarray) -> np.ndarray:
+        """The plan one sample on: each input's moves shifted by one (the last repeated), the slack kept."""
+        hu = self.control_horizon
+        parts = [
+            np.concatenate([z[b * hu + 1 : (b + 1) * hu], z[(b + 1) * hu - 1 : (b + 1) * hu]])
+            for b in range(self.inputs)
+        ]
+        return np.concatenate([*parts, z[-1:]])
 
     def solve(self, warm: _Warm | None) -> tuple[np.ndarray, int, bool, int, float, _Warm | None]:
         """Solve with the current buffers: (z, status, ok, iterations, first multiplier, next warm start)."""
@@ -270,7 +296,7 @@ class _Workspace:
         z, y = np.asarray(res.x, dtype=float), np.asarray(res.y, dtype=float)
         status = int(res.info.status_val)
         ok = status in (1, 2) and math.isfinite(z.sum())
-        nxt = (np.concatenate([z[1:-1], z[-2:-1], z[-1:]]), np.nan_to_num(y)) if ok else None
+        nxt = (self._shifted(z), np.nan_to_num(y)) if ok else None
         return z, status, ok, int(res.info.iter), float(y[0]) if ok else 0.0, nxt
 
 
@@ -286,7 +312,7 @@ class MPC:
     cache : the pure cache of per-(angle, period) linearisations and their solver workspaces
     """
 
-    name: ClassVar[str] = "mpc"
+    name: ClassVar[str] = "mpc-q"
     model: Subject
     config: MPCConfig
     holdable: tuple[float, float]
@@ -297,15 +323,15 @@ class MPC:
         """The memoised design at the operating angle ``theta_op`` [rad] and sampling ``period`` [s]."""
         return self._entry(float(theta_op), float(period))[0]
 
-    def _entry(self, theta_op: float, period: float) -> tuple[MPCLinearization, _Workspace]:
+    def _entry(self, theta_op: float, period: float) -> tuple[MPCLinearization, QPWorkspace]:
         return self.cache.get((theta_op, period), self._build)
 
-    def _build(self, key: tuple[float, float]) -> tuple[MPCLinearization, _Workspace]:
+    def _build(self, key: tuple[float, float]) -> tuple[MPCLinearization, QPWorkspace]:
         theta_op, period = key
         cfg = self.config
         lin = linear_model(self.model, theta_op, period, cfg.actuation.frequency, cfg.sv)
         L = _condense(lin, cfg)
-        return L, _Workspace(L, cfg)
+        return L, QPWorkspace(L, cfg)
 
     def operating_angle(self, theta_ref: float) -> float:
         """The linearisation angle [rad] for ``theta_ref``: clipped to the holdable range (NaN: passive rest)."""
@@ -340,7 +366,7 @@ class MPC:
         )
 
     def _parameters(
-        self, L: MPCLinearization, W: _Workspace, state: MPCState, theta: float, ref: float
+        self, L: MPCLinearization, W: QPWorkspace, state: MPCState, theta: float, ref: float
     ) -> tuple[float, float, float, float]:
         x0, x1, x2, d = state.estimate
         innov = theta - x1 if math.isfinite(theta) else 0.0
@@ -353,7 +379,7 @@ class MPC:
         return xc
 
     def _solve(
-        self, L: MPCLinearization, W: _Workspace, ref: float, warm: _Warm | None
+        self, L: MPCLinearization, W: QPWorkspace, ref: float, warm: _Warm | None
     ) -> tuple[np.ndarray, int, bool, int, float, _Warm | None]:
         """The linear term and the output bounds from ``W.p``, then the solve."""
         np.dot(L.Gf, W.p, out=W.f)
@@ -361,7 +387,7 @@ class MPC:
         self._bounds(W, ref)
         return W.solve(warm)
 
-    def _bounds(self, W: _Workspace, ref: float) -> None:
+    def _bounds(self, W: QPWorkspace, ref: float) -> None:
         """Output-constraint bounds from the free response ``W.c``, while the quadriceps can hold ``ref``."""
         nz, nr = W.f.shape[0], W.c.shape[0]
         lo, hi = self.holdable
@@ -404,7 +430,7 @@ class MPC:
 
     @staticmethod
     def _predict(
-        L: MPCLinearization, W: _Workspace, xc: tuple[float, float, float, float], alpha: float
+        L: MPCLinearization, W: QPWorkspace, xc: tuple[float, float, float, float], alpha: float
     ) -> tuple[float, float, float, float]:
         q = W.q
         q[0], q[1], q[2], q[3], q[4], q[5] = (*xc, alpha, 1.0)
@@ -565,6 +591,44 @@ def _info(
     }
 
 
+def condensed_prediction(
+    A: np.ndarray, B: np.ndarray, horizon: int, control_horizon: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """(Phi (Hp, n, n), G (Hp, n, m Hu)): x̃_{i+1} = Phi[i] x̃_0 + G[i] w of x̃_{k+1} = A x̃_k + B w_k.
+
+    w stacks each input's Hu moves (input 0's first, then input 1's ...); each input is held after Hu.
+    """
+    n, m = B.shape
+    Hp, Hu = horizon, control_horizon
+    Phi, G = np.zeros((Hp, n, n)), np.zeros((Hp, n, m * Hu))
+    Ai, Gi = np.eye(n), np.zeros((n, m * Hu))
+    for i in range(Hp):
+        Ai, Gi = A @ Ai, A @ Gi
+        for j in range(m):
+            Gi[:, j * Hu + min(i, Hu - 1)] += B[:, j]
+        Phi[i], G[i] = Ai, Gi
+    return Phi, G
+
+
+def condensed_cost(
+    Phi: np.ndarray, G: np.ndarray, Q: np.ndarray, P: np.ndarray, r: np.ndarray, control_horizon: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """(Hw, Fx) of Σ_{i<Hp} |x̃_{i+1}|²_{Q or P at Hp} + Σ_{i<Hp} r_j w_{j,i}²: w'Hw w + 2 x̃_0'Fx'w + ...
+
+    ``r`` holds one weight per input; each input's last move is weighted Hp - Hu + 1 times (it is held).
+    """
+    Hp, Hu = Phi.shape[0], control_horizon
+    held = np.ones(Hu)
+    held[-1] = Hp - Hu + 1
+    Hw = np.diag(np.concatenate([rj * held for rj in r]))
+    Fx = np.zeros((G.shape[2], Phi.shape[1]))
+    for i in range(Hp):
+        Qi = P if i == Hp - 1 else Q
+        Hw += G[i].T @ Qi @ G[i]
+        Fx += G[i].T @ Qi @ Phi[i]
+    return Hw, Fx
+
+
 def _condense(lin: LinearModel, cfg: MPCConfig) -> MPCLinearization:
     """The condensed QP of one linearisation (see :class:`MPCLinearization`)."""
     A, B, E = lin.A, lin.B, lin.E
@@ -572,20 +636,8 @@ def _condense(lin: LinearModel, cfg: MPCConfig) -> MPCLinearization:
     Q = np.diag([0.0, cfg.q_theta, cfg.q_omega])
     P = sla.solve_discrete_are(A, B[:, None], Q, np.array([[cfg.r]]))
     # x̃_{i+1} = Phi[i] x̃_0 + G[i] w, w = α - α_s (Hu), x̃ = x - x_s; the input is held after Hu
-    Phi, G = np.zeros((Hp, n, n)), np.zeros((Hp, n, Hu))
-    Ai, Gi = np.eye(n), np.zeros((n, Hu))
-    for i in range(Hp):
-        Ai, Gi = A @ Ai, A @ Gi
-        Gi[:, min(i, Hu - 1)] += B
-        Phi[i], G[i] = Ai, Gi
-    held = np.ones(Hu)
-    held[-1] = Hp - Hu + 1
-    Hw = cfg.r * np.diag(held)
-    Fx = np.zeros((Hu, n))
-    for i in range(Hp):
-        Qi = P if i == Hp - 1 else Q
-        Hw += G[i].T @ Qi @ G[i]
-        Fx += G[i].T @ Qi @ Phi[i]
+    Phi, G = condensed_prediction(A, B[:, None], Hp, Hu)
+    Hw, Fx = condensed_cost(Phi, G, Q, P, np.array([cfg.r]), Hu)
     D = np.eye(Hu) - np.eye(Hu, k=-1)
     nz = Hu + 1
     H = np.zeros((nz, nz))
@@ -627,6 +679,7 @@ def _condense(lin: LinearModel, cfg: MPCConfig) -> MPCLinearization:
     return MPCLinearization(lin, *(_ro(np.ascontiguousarray(a)) for a in (M, H, Gf, Gc, A_con, Pm, a_s)))
 
 
+@takes_options(MPCConfig)
 def design(model: Subject, **options: Any) -> MPC:
     """Design the linear MPC on the controller's ``model``; ``options`` are the fields of :class:`MPCConfig`.
 
@@ -634,6 +687,6 @@ def design(model: Subject, **options: Any) -> MPC:
     >>> design(load_subject("healthy"), horizon=20, control_horizon=5).config.horizon
     20
     """
-    cfg = config_from_options("mpc", MPCConfig, options)
+    cfg = config_from_options("mpc-q", MPCConfig, options)
     cfg = replace(cfg, actuation=for_subject(cfg.actuation, model))
     return MPC(model, cfg, holdable_range(model, cfg.actuation.frequency))
