@@ -44,13 +44,24 @@ from ..model.reduced import SV_MODES
 from ..model.stimulation import OFF, Stim
 from .actuation import MIN_ALPHA, Actuation, for_subject, signed_to_array, signed_to_command
 from .base import Observation, ObservationBatch
-from .config import config_from_options
+from .config import config_from_options, takes_options
 from .estimator import DesignCache, LinearModel, holdable_range, linear_model, observer_gain
 
-__all__ = ["PP", "PPConfig", "PPClassicConfig", "PPGains", "PPState", "PPBatchState", "design", "design_classic"]
+__all__ = [
+    "check_poles",
+    "PP",
+    "PPConfig",
+    "PPClassicConfig",
+    "PPGains",
+    "PPState",
+    "PPBatchState",
+    "design",
+    "design_classic",
+]
 
 
-def _poles(name: str, values: Any, n: int | None) -> tuple[complex | float, ...]:
+def check_poles(name: str, values: Any, n: int | None) -> tuple[complex | float, ...]:
+    """``values`` as a tuple of ``n`` finite, stable poles [1/s] in conjugate pairs, else ValueError naming ``name``."""
     try:
         arr = np.atleast_1d(np.asarray(values, dtype=complex))
     except (TypeError, ValueError):
@@ -91,9 +102,9 @@ class PPConfig:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "disturbance", bool(self.disturbance))
-        object.__setattr__(self, "poles", _poles("poles", self.poles, 3))
+        object.__setattr__(self, "poles", check_poles("poles", self.poles, 3))
         object.__setattr__(
-            self, "observer_poles", _poles("observer_poles", self.observer_poles, 4 if self.disturbance else 3)
+            self, "observer_poles", check_poles("observer_poles", self.observer_poles, 4 if self.disturbance else 3)
         )
         if self.operating is not None:
             op = float(self.operating)
@@ -166,7 +177,7 @@ class PP:
 
     Attributes
     ----------
-    name : ``"pp"`` or ``"pp-classic"``
+    name : ``"pp-q"`` or ``"pp-classic"``
     model : the controller's model of the subject
     config : the options
     holdable : angles [rad] the quadriceps alone can hold; operating angles are clipped to it
@@ -324,11 +335,13 @@ def _make(name: str, cls: type[PPConfig], model: Subject, options: dict[str, Any
     return c
 
 
+@takes_options(PPConfig)
 def design(model: Subject, **options: Any) -> PP:
-    """``pp`` on the controller's ``model``; ``options`` are the fields of :class:`PPConfig`."""
-    return _make("pp", PPConfig, model, options)
+    """``pp-q`` on the controller's ``model``; ``options`` are the fields of :class:`PPConfig`."""
+    return _make("pp-q", PPConfig, model, options)
 
 
+@takes_options(PPClassicConfig)
 def design_classic(model: Subject, **options: Any) -> PP:
     """``pp-classic`` on the controller's ``model``; ``options`` are the fields of :class:`PPClassicConfig`.
 
