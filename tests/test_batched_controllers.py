@@ -22,7 +22,17 @@ from fesknee.simulation.plant import advance, initial_state
 
 PERIOD = 0.01
 STEPS = 220
-CONTROLLERS = [("mpc", {}), ("mpc", {"qp_solver": "osqp"}), ("pp", {}), ("pp-classic", {}), ("nmpc", {})]
+CONTROLLERS = [
+    ("mpc-q", {}),
+    ("mpc-q", {"qp_solver": "osqp"}),
+    ("pp-q", {}),
+    ("pp-classic", {}),
+    ("nmpc-q", {}),
+    ("mpc", {}),
+    ("mpc", {"qp_solver": "osqp"}),
+    ("pp", {}),
+    ("nmpc", {}),
+]
 COMPARED = ("alpha", "u", "saturated", "solver_ok", "disturbance_Nm", "slack_rad", "relinearized", "feedforward")
 
 
@@ -111,7 +121,7 @@ def test_batched_closed_loop_equals_scalar_runs_whatever_n(healthy, name, option
 
 
 def test_batched_mpc_solves_every_qp_and_reports_per_plant_timings(healthy):
-    ctrl = make_controller("mpc", healthy)
+    ctrl = make_controller("mpc-q", healthy)
     out = _batched(ctrl, _plants(healthy, 3), [0, 1, 2])
     ok = np.array([o[1]["solver_ok"] for o in out])
     assert np.all(ok == 1.0)

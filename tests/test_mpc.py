@@ -273,10 +273,10 @@ def test_bad_options_raise(healthy, bad):
 
 
 def test_no_period_option_and_unknown_options_refused(healthy):
-    assert make_controller("mpc", healthy).name == "mpc"
+    assert make_controller("mpc-q", healthy).name == "mpc-q"
     for bad in ("horizn", "period", "frequency", "theta_min_deg"):
         with pytest.raises(ValueError, match="no option"):
-            make_controller("mpc", healthy, **{bad: 1})
+            make_controller("mpc-q", healthy, **{bad: 1})
 
 
 def _check_plan(c, state, obs):

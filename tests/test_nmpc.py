@@ -17,7 +17,7 @@ from fesknee.studies.simulate import simulate_closed_loop
 def nmpc(healthy):
     # The CasADi virtual machine: no C compiler run on a fresh machine (the compiled
     # functions give the same numbers, see test_compiled_and_virtual_machine_agree).
-    return make_controller("nmpc", healthy, codegen=False)
+    return make_controller("nmpc-q", healthy, codegen=False)
 
 
 @pytest.fixture(scope="module")
@@ -48,7 +48,7 @@ def _commands(c, observations, state=None):
 
 
 def test_protocol_and_info(nmpc):
-    assert isinstance(nmpc, Controller) and nmpc.name == "nmpc"
+    assert isinstance(nmpc, Controller) and nmpc.name == "nmpc-q"
     obs = _observations(1)[0]
     cmd, st, info = nmpc.step(nmpc.reset(obs), obs)
     assert {"solve_time_ms", "alpha", "saturated", "solver_ok"} <= set(info)
@@ -71,7 +71,7 @@ def test_raw_qp_solution_within_its_bounds_and_solved(name):
     hold, and the solver reports success at every sample of a run that moves the knee."""
     from fesknee.model.params import load_subject
 
-    nmpc = make_controller("nmpc", load_subject(name), codegen=False)
+    nmpc = make_controller("nmpc-q", load_subject(name), codegen=False)
     ws = nmpc.workspace()
     obs = _observations(80)
     state = nmpc.reset(obs[0])
@@ -99,7 +99,7 @@ def test_with_the_joint_stops_in_its_model_the_guess_diverges_and_is_restarted(m
     from fesknee.model.params import load_subject
 
     def run():
-        c = make_controller("nmpc", load_subject("healthy"), codegen=False)
+        c = make_controller("nmpc-q", load_subject("healthy"), codegen=False)
         state = c.reset(_observations(80)[0])
         bad = []
         for k, o in enumerate(_observations(80)):
@@ -217,7 +217,7 @@ def test_bad_options_raise(healthy, bad):
 def test_unknown_option_raises(healthy):
     for bad in ("horizn", "period", "theta_bounds_deg"):
         with pytest.raises(ValueError, match="no option"):
-            make_controller("nmpc", healthy, **{bad: 1})
+            make_controller("nmpc-q", healthy, **{bad: 1})
 
 
 def test_the_observation_period_is_the_prediction_step(healthy, nmpc):

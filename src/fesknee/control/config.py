@@ -22,12 +22,18 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from typing import Any, TypeVar
 
 _C = TypeVar("_C")
+_F = TypeVar("_F", bound=Callable[..., Any])
+
+_OPTIONS_ATTR = "fesknee_options_class"
 
 __all__ = [
     "config_from_options",
+    "takes_options",
+    "options_class",
     "check_positive",
     "check_nonnegative",
     "check_int",
@@ -43,6 +49,35 @@ def config_from_options(name: str, cls: type[_C], options: dict[str, Any]) -> _C
     if unknown:
         raise ValueError(f"controller '{name}' has no option(s) {unknown}; options: {fields}")
     return cls(**options)
+
+
+def takes_options(cls: type) -> Callable[[_F], _F]:
+    """Declare that a design function's options are the fields of the config dataclass ``cls``.
+
+    What :mod:`fesknee.control.options` checks ``--set KEY=VALUE`` against and the docs list.
+
+    >>> from dataclasses import dataclass
+    >>> @dataclass(frozen=True)
+    ... class Example:
+    ...     gain: float = 1.0
+    >>> @takes_options(Example)
+    ... def design(model, **options):
+    ...     return config_from_options("example", Example, options)
+    >>> options_class(design).__name__
+    'Example'
+    """
+
+    def mark(design: _F) -> _F:
+        setattr(design, _OPTIONS_ATTR, cls)
+        return design
+
+    return mark
+
+
+def options_class(design: Callable[..., Any]) -> type | None:
+    """The config dataclass declared by :func:`takes_options` on ``design``, or None."""
+    found = getattr(design, _OPTIONS_ATTR, None)
+    return found if isinstance(found, type) else None
 
 
 def _number(name: str, v: Any) -> float:

@@ -27,7 +27,14 @@ from typing import Any
 
 from ..model.params import Subject
 
-__all__ = ["register_controller", "controller_names", "make_controller", "design_function", "ENTRY_POINT_GROUP"]
+__all__ = [
+    "register_controller",
+    "controller_names",
+    "shipped_names",
+    "make_controller",
+    "design_function",
+    "ENTRY_POINT_GROUP",
+]
 
 ENTRY_POINT_GROUP = "fesknee.controllers"
 """Entry-point group of users' controllers: ``name = "module:design"``."""
@@ -36,9 +43,12 @@ _SHIPPED: dict[str, str] = {
     "hosm": "fesknee.control.hosm_sta:design",
     "hosm-pcl": "fesknee.control.hosm:design_pcl",
     "hosm-chapter": "fesknee.control.hosm:design_chapter",
-    "mpc": "fesknee.control.mpc:design",
-    "nmpc": "fesknee.control.nmpc:design",
-    "pp": "fesknee.control.pp:design",
+    "mpc": "fesknee.control.mpc_two:design",
+    "mpc-q": "fesknee.control.mpc:design",
+    "nmpc": "fesknee.control.nmpc:design_two",
+    "nmpc-q": "fesknee.control.nmpc:design",
+    "pp": "fesknee.control.pp_two:design",
+    "pp-q": "fesknee.control.pp:design",
     "pp-classic": "fesknee.control.pp:design_classic",
     "pid": "fesknee.control.pid:design",
     "ilc": "fesknee.control.ilc:design",
@@ -77,6 +87,11 @@ def _load_entry_points() -> None:
     for ep in entry_points(group=ENTRY_POINT_GROUP):
         if ep.name not in _SHIPPED and ep.name not in _REGISTERED:
             _REGISTERED[ep.name] = ep.value
+
+
+def shipped_names() -> list[str]:
+    """Names of the controllers fesknee ships (not users')."""
+    return list(_SHIPPED)
 
 
 def controller_names() -> list[str]:
