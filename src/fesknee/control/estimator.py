@@ -64,6 +64,7 @@ __all__ = [
     "holdable_range_two",
     "TwoMuscleTargets",
     "two_muscle_targets",
+    "MIN_TORQUE_SHARE",
     "operating_angle",
     "augmented",
     "KalmanNoise",
@@ -176,6 +177,23 @@ class TwoMuscleLinearModel:
     C: np.ndarray
     period: float
 
+    def static_gains(self) -> np.ndarray:
+        """Angular acceleration [rad/s²] per unit of each recruitment once its force has settled (< 0: extends)."""
+        forces = np.arange(2)
+        return np.asarray(-self.Ac[3, forces] * self.Bc[forces, forces] / self.Ac[forces, forces], dtype=float)
+
+    def available(self) -> tuple[bool, bool]:
+        """Whether each muscle acts at ``theta_op``: its static gain at least :data:`MIN_TORQUE_SHARE` of the other's.
+
+        Near full extension the hamstrings' moment arm (chapter Eq. 4) vanishes: they cannot hold or move the knee.
+        """
+        g = np.abs(self.static_gains())
+        return bool(g[0] >= MIN_TORQUE_SHARE * g[1]), bool(g[1] >= MIN_TORQUE_SHARE * g[0])
+
+
+MIN_TORQUE_SHARE = 0.05
+"""A muscle whose torque per recruitment is below this share of its antagonist's, at an operating angle,
+is not used to hold or to brake there (:meth:`TwoMuscleLinearModel.available`)."""
 
 _KEEP_TWO = (1, 3, 4, 5)
 """Indices of (F_q, F_h, θ, ω) in the two-muscle reduced state (K_q, F_q, K_h, F_h, θ, ω)."""
@@ -250,9 +268,17 @@ class TwoMuscleTargets:
 
     x: np.ndarray
     alpha: np.ndarray
+    available: tuple[bool, bool] = (True, True)
 
     def mode(self, q: np.ndarray) -> int:
-        """0 where the quadriceps holds θ_t (its steady recruitment >= 0), else 1 (the hamstrings)."""
+        """0 where the quadriceps holds θ_t (its steady recruitment >= 0), else 1 (the hamstrings).
+
+        A muscle that does not act at the operating angle (``available``) never holds.
+        """
+        if not self.available[1]:
+            return 0
+        if not self.available[0]:
+            return 1
         return 0 if float(self.alpha[0, 0] @ q) >= 0.0 else 1
 
 
@@ -260,11 +286,15 @@ def two_muscle_targets(lin: TwoMuscleLinearModel) -> TwoMuscleTargets:
     """The affine target maps of both modes (see :class:`TwoMuscleTargets`).
 
     In mode m, [[A - I, B_m], [C, 0]] (x_s - x_op, alpha_m - alpha_op,m) = (-E d - B_o (0 - alpha_op,o),
-    θ_t - θ_op), o the other muscle, held at 0.
+    θ_t - θ_op), o the other muscle, held at 0. A muscle that does not act at θ_op
+    (:meth:`TwoMuscleLinearModel.available`) gets no mode of its own (its maps are the other's).
     """
     n = lin.A.shape[0]
     xs, als = np.zeros((2, n, 3)), np.zeros((2, 2, 3))
+    available = lin.available()
     for m in (0, 1):
+        if not available[m]:
+            continue
         o = 1 - m
         Mt = np.zeros((n + 1, n + 1))
         Mt[:n, :n], Mt[:n, n], Mt[n, :n] = lin.A - np.eye(n), lin.B[:, m], lin.C
@@ -279,7 +309,10 @@ def two_muscle_targets(lin: TwoMuscleLinearModel) -> TwoMuscleTargets:
         xs[m][:, 2] += lin.x_op
         als[m, m] = sol[n]
         als[m, m, 2] += lin.alpha_op[m]
-    return TwoMuscleTargets(xs, als)
+    for m in (0, 1):
+        if not available[m]:
+            xs[m], als[m] = xs[1 - m], als[1 - m]
+    return TwoMuscleTargets(xs, als, available)
 
 
 def holdable_range(model: Subject, frequency: float = DEFAULT_FREQUENCY) -> tuple[float, float]:
