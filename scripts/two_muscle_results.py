@@ -49,9 +49,7 @@ def steps_table() -> None:
 
 
 def chapter_table() -> None:
-    print(
-        "| scenario | controller | settling [s] | overshoot [deg] | ss error [deg] | RMSE [deg] | input deviation |"
-    )
+    print("| scenario | controller | settling [s] | overshoot [deg] | ss error [deg] | RMSE [deg] | input deviation |")
     print("|---|---|---|---|---|---|---|")
     s = load_subject("healthy")
     for scen in ("mpc-steps", "extension-45", "perturbation"):

@@ -21,9 +21,9 @@ from fesknee.model.reduced import (
     reduced_two_equilibrium,
     reduced_two_rhs,
 )
+from fesknee.simulation.simulate import simulate_closed_loop
 from fesknee.studies.closed_loop import run_closed_loop
 from fesknee.studies.scenarios import load_scenario
-from fesknee.studies.simulate import simulate_closed_loop
 
 TWO = ("mpc", "nmpc", "pp")
 SUBJECT = load_subject("healthy")

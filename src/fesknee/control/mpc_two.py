@@ -44,8 +44,8 @@ from ..model.stimulation import OFF, Stim
 from .actuation import MIN_ALPHA, Actuation, for_subject, pair_to_command
 from .base import Observation, ObservationBatch, stack_commands, stack_info
 from .config import check_angle_bounds, check_int, check_nonnegative, check_positive, config_from_options, takes_options
+from .design_cache import DesignCache
 from .estimator import (
-    DesignCache,
     KalmanNoise,
     TwoMuscleLinearModel,
     TwoMuscleTargets,

@@ -25,7 +25,7 @@ A step's three parts -- ``prepare`` (EKF correction, linearisation, condensing),
 (:mod:`fesknee.control.nmpc_functions`) called through their buffer interface, generated C when a
 compiler is there (:mod:`fesknee._codegen`), kept in a pure :class:`FunctionCache` (keyed by
 structure); their buffers are scratch in the design's
-:class:`~fesknee.control.estimator.DesignCache`. :class:`NMPCState` carries the estimate, the
+:class:`~fesknee.control.design_cache.DesignCache`. :class:`NMPCState` carries the estimate, the
 guess and the QP's multipliers; ``reset`` clears them. Weights, results: ``docs/control-mpc-pp.md``.
 
 >>> import numpy as np
@@ -56,7 +56,7 @@ from ..model.stimulation import Stim
 from .actuation import MIN_ALPHA, Actuation, for_subject, pair_to_command, signed_to_array, signed_to_command
 from .base import Observation, ObservationBatch, stack_commands, stack_info
 from .config import check_angle_bounds, check_int, check_nonnegative, config_from_options, takes_options
-from .estimator import DesignCache
+from .design_cache import DesignCache
 from .nmpc_functions import FUNCTIONS, MUSCLE_STATES, Buffered, FunctionCache, discrete_model
 
 __all__ = [
