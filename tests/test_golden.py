@@ -31,7 +31,21 @@ last digit of a change of summation order."""
 SHORT_S = 1.0
 """Duration [s] of the default-profile runs: long enough to leave the start, cheap enough for CI."""
 
-CONTROLLERS = ("hosm", "hosm-pcl", "hosm-chapter", "mpc", "nmpc", "pp", "pp-classic", "pid", "ilc", "fatigue-mpc")
+CONTROLLERS = (
+    "hosm",
+    "hosm-pcl",
+    "hosm-chapter",
+    "mpc",
+    "mpc-q",
+    "nmpc",
+    "nmpc-q",
+    "pp",
+    "pp-q",
+    "pp-classic",
+    "pid",
+    "ilc",
+    "fatigue-mpc",
+)
 SCENARIOS = (
     "extension-45",
     "hold-45-fatigue",
@@ -155,8 +169,8 @@ def _cases() -> dict[str, tuple[bool, Callable[[], dict]]]:
             cases[f"controller-{c}-mpc-steps-full"] = (True, _scenario_case("mpc-steps", None, controller=c))
     cases["scenario-repeated-extension-30s"] = (True, _scenario_case("repeated-extension", 30.0))
     cases["scenario-hold-45-fatigue-30s"] = (True, _scenario_case("hold-45-fatigue", 30.0))
-    cases["sweep-mpc-full"] = (True, _sweep_case("mpc", "mpc-steps", 4, None))
-    cases["sweep-pp-envelope-extension"] = (True, _sweep_case("pp", "extension-45", 4, None))
+    cases["sweep-mpc-q-full"] = (True, _sweep_case("mpc-q", "mpc-steps", 4, None))
+    cases["sweep-pp-q-envelope-extension"] = (True, _sweep_case("pp-q", "extension-45", 4, None))
     return cases
 
 
