@@ -11,6 +11,7 @@ Only the text between the two markers is written; a key without a description is
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from pathlib import Path
 
@@ -48,6 +49,11 @@ def describe(k: OptionKey) -> str:
 
 
 def _cell(text: str) -> str:
+    """Markdown of a docstring fragment: roles and double backticks as code, pipes escaped."""
+    text = re.sub(
+        r":\w+:`~?([^`]+)`", lambda m: f"`{m.group(1).split('.')[-1] if '~' in m.group(0) else m.group(1)}`", text
+    )
+    text = re.sub(r"``([^`]+)``", r"`\1`", text)
     return text.replace("|", "\\|").replace("\n", " ")
 
 

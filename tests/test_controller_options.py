@@ -6,6 +6,7 @@ import importlib.util
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from fesknee.control.options import ControllerSpec, design_options, option_keys, parse_settings
@@ -144,3 +145,72 @@ def test_docs_list_every_key_of_every_controller():
     for name in shipped_names():
         for k in option_keys(name):
             assert f"| `{k.key}` |" in text, (name, k.key)
+
+
+# -- the commands ----------------------------------------------------------------------------------
+
+
+def _cli(*args):
+    from typer.testing import CliRunner
+
+    from fesknee.cli import app
+
+    return CliRunner().invoke(app, [str(a) for a in args], catch_exceptions=False)
+
+
+def test_simulate_passes_the_options_and_records_them(tmp_path):
+    import json
+
+    out = tmp_path / "o"
+    r = _cli(
+        "simulate", "--scenario", "extension-45", "--controller", "mpc-q", "--duration-s", "1.2", "--raw",
+        "--set", "actuation.frequency=20", "--set", "horizon=25", "--out", out,
+    )  # fmt: skip
+    assert r.exit_code == 0, r.output
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["controller_options"] == {"actuation": {"frequency": 20.0}, "horizon": 25}
+    assert "controller_options" in m["definitions"]
+    freq = np.loadtxt(out / "trajectory.csv", delimiter=",", skiprows=1, usecols=[8, 10])  # I_q_mA, PW_q_us
+    assert np.any(freq[:, 0] > 0)  # it stimulated: the option's 20 Hz reached the plant (golden runs: 40 Hz)
+
+
+@pytest.mark.parametrize(
+    "command",
+    [
+        ("simulate", "--scenario", "extension-45", "--controller", "mpc"),
+        ("compare", "--scenario", "extension-45", "--controllers", "mpc-q,mpc"),
+        ("robustness", "--controller", "mpc", "--scenario", "extension-45", "--n", "2", "--workers", "1"),
+        ("run", "--controller", "mpc", "--device", "virtual", "--duration-s", "1", "--reference", "60"),
+    ],
+)
+def test_a_bad_setting_exits_2_naming_it_before_any_work(tmp_path, command):
+    out = tmp_path / "o"
+    r = _cli(*command, "--set", "horizon=20", "--set", "horizn=20", "--out", out)
+    assert r.exit_code == 2
+    assert "horizn" in r.output and "Traceback" not in r.output
+    assert not out.exists()
+
+
+def test_compare_sets_one_controllers_option_or_every_ones():
+    from fesknee.studies.compare import controller_settings
+
+    opts = controller_settings(["pid", "pp-q"], ["pid:kp=0.2", "actuation.frequency=30"])
+    assert opts == {"pid": {"kp": 0.2, "actuation": {"frequency": 30.0}}, "pp-q": {"actuation": {"frequency": 30.0}}}
+    with pytest.raises(ValueError, match="'mpc' is not among --controllers"):
+        controller_settings(["pid", "pp-q"], ["mpc:horizon=3"])
+    with pytest.raises(ValueError, match="controller 'pid' has no option 'horizon'"):
+        controller_settings(["pid", "pp-q"], ["horizon=3"])
+
+
+def test_the_options_reach_every_command_record():
+    """What metrics.json (via the studies), summary.json and run.json record, from the same spec."""
+    from fesknee.lab.session import RunOptions, check
+    from fesknee.studies.robustness.spec import SweepSpec
+
+    sweep = SweepSpec(controller="mpc", scenario="extension-45", n=2, spread=0.2, controller_options=("r=20",))
+    sweep.validate()
+    assert sweep.controller_spec().options == {"r": 20.0}
+    assert sweep.fingerprint()["controller_options"] == ["r=20"]
+    assert check(RunOptions(controller="pp", controller_options=("sv=chapter",), duration_s=1.0))[
+        "controller"
+    ].options == {"sv": "chapter"}

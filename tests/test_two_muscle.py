@@ -102,23 +102,18 @@ def test_no_command_stimulates_both_muscles(controllers, points):
             assert (info["alpha"] > 0) == q.on and (info["alpha"] < 0) == h.on, (ctrl.name, o, info["alpha"])
 
 
-def _first_steps(name):
+def _first_steps(name, **options):
     """``hosm-steps``' first step (90 -> 130 deg) and the way back, on the raw chain."""
     sc = load_scenario("hosm-steps").model_copy(update={"duration": 5.5})
-    return run_closed_loop(sc, SUBJECT, controller=name, safety="envelope")
+    return run_closed_loop(sc, SUBJECT, controller=name, safety="envelope", controller_options=options)
 
 
-def test_asked_for_co_contraction_the_mpc_gives_it_and_by_default_it_does_not(monkeypatch):
+def test_asked_for_co_contraction_the_mpc_gives_it_and_by_default_it_does_not():
     """The rule that keeps one muscle on is the branch step: without it (co_contraction=True, no cost) the
     plan does stimulate both at some samples; the envelope (which forbids it) then cuts the weaker."""
-    import fesknee.studies.closed_loop as cl
-
-    real = cl.make_controller
-    monkeypatch.setattr(cl, "make_controller", lambda n, m: real(n, m, cocontraction=0.0, co_contraction=True))
-    both = _first_steps("mpc").metrics["envelope_clamps"]
+    both = _first_steps("mpc", cocontraction=0.0, co_contraction=True).metrics["envelope_clamps"]
     assert sum(v for k, v in both.items() if k.endswith(":co_contraction")) > 0
-    monkeypatch.setattr(cl, "make_controller", lambda n, m: real(n, m, cocontraction=0.0))
-    one = _first_steps("mpc").metrics
+    one = _first_steps("mpc", cocontraction=0.0).metrics
     assert not any(k.endswith(":co_contraction") for k in one["envelope_clamps"])
     assert one["co_activation_samples"] == 0
 

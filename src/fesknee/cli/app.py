@@ -77,3 +77,10 @@ RAW_HELP = (
     "default: the supervisor of fesknee run (sensor checks, fallback, slew limit, knee-angle guard)"
 )
 """Help of ``--raw`` (simulate, compare, robustness)."""
+
+
+SET_HELP = (
+    "a design option of the controller, KEY=VALUE (repeatable; nested keys dotted: actuation.frequency=20, "
+    "horizon=30), checked against its config; docs/extending.md lists every controller's keys"
+)
+"""Help of ``--set`` (simulate, compare, robustness, run)."""

@@ -11,7 +11,7 @@ from rich.table import Table
 
 from ..model.params import PARAM_NAMES, list_subjects, load_subject
 from ..studies.scenarios import list_scenarios, load_scenario
-from .app import RAW_HELP, angle_or_rest, app, controllers_help, guarded
+from .app import RAW_HELP, SET_HELP, angle_or_rest, app, controllers_help, guarded
 
 console = Console()
 
@@ -129,6 +129,7 @@ def simulate(
         [], "--fault", help="inject KIND@T[:DURATION], times [s] (repeatable), e.g. sensor-nan@2:0.5"
     ),
     raw: bool = typer.Option(False, "--raw", help=RAW_HELP),
+    settings: list[str] = typer.Option([], "--set", help=SET_HELP),
 ) -> None:
     """Simulate a scenario; write trajectory.csv, metrics.json and figure.png into OUT."""
     from ..studies.outputs import simulate_to_folder, summary_line
@@ -145,6 +146,7 @@ def simulate(
         noise_deg=noise,
         faults=fault,
         safety="envelope" if raw else "supervised",
+        settings=settings,
     )
     typer.echo(summary_line(done.output))
     typer.echo(f"wrote {out}/" + ", ".join(f.name for f in done.files))
@@ -161,13 +163,22 @@ def compare(
     ),
     out: Path = typer.Option(..., "--out", help="output folder (new, empty, or an earlier fesknee output)"),
     raw: bool = typer.Option(False, "--raw", help=RAW_HELP),
+    settings: list[str] = typer.Option(
+        [], "--set", help=SET_HELP + "; NAME:KEY=VALUE sets one compared controller's, KEY=VALUE every one's"
+    ),
 ) -> None:
     """Run several controllers on one scenario: figure.png (all signals), overlay figures and tidy metrics
     tables (CSV, Markdown)."""
     from ..studies.compare import compare_controllers
 
     files = compare_controllers(
-        scenario, subject, controllers, out, model=model_subject, safety="envelope" if raw else "supervised"
+        scenario,
+        subject,
+        controllers,
+        out,
+        model=model_subject,
+        safety="envelope" if raw else "supervised",
+        settings=settings,
     )
     typer.echo(f"wrote {out}/" + ", ".join(f.name for f in files))
 

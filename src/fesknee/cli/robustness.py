@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from .app import RAW_HELP, UserError, app, controllers_help, guarded
+from .app import RAW_HELP, SET_HELP, UserError, app, controllers_help, guarded
 
 
 @app.command("robustness")
@@ -42,6 +42,7 @@ def robustness(
     tls_key: Path | None = typer.Option(None, "--tls-key", help="tls://: this client's private key (PEM)"),
     out: Path = typer.Option(..., "--out", help="output folder (runs.parquet, summary.json, figures)"),
     raw: bool = typer.Option(False, "--raw", help=RAW_HELP),
+    settings: list[str] = typer.Option([], "--set", help=SET_HELP),
 ) -> None:
     """Monte-Carlo robustness: run the scenario on N plants drawn around the controller's model.
 
@@ -81,6 +82,7 @@ def robustness(
         seed=seed,
         subject=subject,
         safety="envelope" if raw else "supervised",
+        controller_options=tuple(settings),
     )
     if batch < 1:
         raise UserError(f"--batch must be a positive number of runs, got {batch}")

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from .app import UserError, angle_or_rest, app, controllers_help, guarded
+from .app import SET_HELP, UserError, angle_or_rest, app, controllers_help, guarded
 
 
 def _exit_table() -> str:
@@ -32,6 +32,7 @@ def run(
     controller: str | None = typer.Option(
         None, "--controller", help=controllers_help("default: the --reference scenario's; one of")
     ),
+    settings: list[str] = typer.Option([], "--set", help=SET_HELP),
     subject: str = typer.Option("healthy", "--subject", help="subject: name or TOML file (limits, model)"),
     device: str = typer.Option("virtual", "--device", help="stimulator: virtual (simulated) or rehastim2"),
     port: str | None = typer.Option(None, "--port", help="serial port of the RehaStim2 (e.g. /dev/ttyUSB0)"),
@@ -109,6 +110,7 @@ def run(
 
     opts = RunOptions(
         controller=controller,
+        controller_options=tuple(settings),
         subject=subject,
         device=device,
         port=port,

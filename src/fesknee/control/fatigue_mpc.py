@@ -43,7 +43,7 @@ from ..model.params import Fatigue, Subject
 from ..model.stimulation import OFF, Stim, charge_uC, pulse_width_for, recruitment
 from .actuation import Actuation
 from .base import Observation
-from .config import check_nonnegative, check_positive, config_from_options
+from .config import check_nonnegative, check_positive, config_from_options, takes_options
 from .design_cache import DesignCache
 from .mpc import MPC, MPCConfig, MPCState
 from .mpc import design as mpc_design
@@ -259,6 +259,7 @@ class FatigueMPC:
         return command, FatigueMPCState(new_inner, key, mu_next, f, decided), info
 
 
+@takes_options(FatigueMPCConfig)
 def design(model: Subject, **options: Any) -> FatigueMPC:
     """Design the fatigue-aware MPC on the controller's ``model`` (it needs a ``[fatigue]`` table);
     ``options`` are the fields of :class:`FatigueMPCConfig`."""

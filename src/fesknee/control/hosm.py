@@ -46,7 +46,7 @@ from ..model.stimulation import activation, activation_integral, drive_rates, fu
 from ._batch import signed_commands, single
 from .actuation import MIN_ALPHA, Actuation
 from .base import Command, Observation, ObservationBatch, array_to_commands
-from .config import check_range, config_from_options
+from .config import check_range, config_from_options, takes_options
 from .feedforward import holding_request
 
 __all__ = [
@@ -479,6 +479,7 @@ def _holding_side(theta_ref: float, model: Subject, frequency: float) -> float:
     return -1.0 if holding_request(float(theta_ref), model, frequency) < 0 else 1.0
 
 
+@takes_options(HOSMConfig)
 def design(model: Subject, **options: Any) -> SuperTwistingHOSM:
     """``hosm`` on the controller's ``model``; ``options`` are the fields of :class:`HOSMConfig`."""
     config = config_from_options("hosm", HOSMConfig, options)

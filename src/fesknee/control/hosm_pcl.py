@@ -40,7 +40,7 @@ from ..model.stimulation import recruitment
 from ._batch import holding_requests, signed_commands, single
 from .actuation import Actuation
 from .base import Command, Observation, ObservationBatch, array_to_commands
-from .config import check_range, config_from_options
+from .config import check_range, config_from_options, takes_options
 from .design_cache import DesignCache
 
 FloatArray = npt.NDArray[np.float64]
@@ -230,11 +230,13 @@ class PrescribedConvergenceHOSM:
         return out, alpha
 
 
+@takes_options(PCLConfig)
 def design_pcl(model: Subject, **options: Any) -> PrescribedConvergenceHOSM:
     """``hosm-pcl`` on the controller's ``model``; ``options`` are the fields of :class:`PCLConfig`."""
     return PrescribedConvergenceHOSM("hosm-pcl", model, config_from_options("hosm-pcl", PCLConfig, options))
 
 
+@takes_options(ChapterConfig)
 def design_chapter(model: Subject, **options: Any) -> PrescribedConvergenceHOSM:
     """``hosm-chapter``, the chapter's exact form and values; ``options`` are the fields of :class:`ChapterConfig`."""
     cfg = config_from_options("hosm-chapter", ChapterConfig, options)

@@ -37,7 +37,7 @@ from ..model.params import Subject
 from ..model.stimulation import Stim
 from .actuation import Actuation, signed_to_command
 from .base import Observation
-from .config import check_int, check_nonnegative, check_positive, config_from_options
+from .config import check_int, check_nonnegative, check_positive, config_from_options, takes_options
 from .design_cache import DesignCache
 from .pid import PID, PIDState
 from .pid import design as pid_design
@@ -206,6 +206,7 @@ class ILC:
         return command, new, info
 
 
+@takes_options(ILCConfig)
 def design(model: Subject, **options: Any) -> ILC:
     """Design the ILC on the controller's ``model``; ``options`` are the fields of :class:`ILCConfig`.
 

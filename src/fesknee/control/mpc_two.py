@@ -74,7 +74,7 @@ class TwoMuscleMPCConfig:
     horizon, control_horizon : Hp and Hu [samples], 1 <= Hu <= Hp; the inputs are held after Hu
     q_theta, q_omega : weights on the angle [1/rad²] and rate [s²/rad²] errors
     r, r_delta : weights on each α - α_s (> 0) and on each muscle's moves α_i - α_{i-1}
-    cocontraction : weight c of α_q α_h per predicted sample, 0 <= c < 2 r (the QP stays convex)
+    cocontraction : weight c of α_q α_h per predicted sample, 0 <= c < 2 r (the QP stays convex); None: r
     co_contraction : allow both muscles in one command (the envelope must allow it too)
     slack_linear, slack_quadratic : penalties ρ₁ [1/rad], ρ₂ [1/rad²] on the output slack
     theta_bounds : soft output constraint (θ_min, θ_max) [rad]
@@ -93,7 +93,7 @@ class TwoMuscleMPCConfig:
     q_omega: float = 1.0
     r: float = 50.0
     r_delta: float = 50.0
-    cocontraction: float = 50.0
+    cocontraction: float | None = None
     co_contraction: bool = False
     slack_linear: float = 1e4
     slack_quadratic: float = 1e6
@@ -109,10 +109,12 @@ class TwoMuscleMPCConfig:
         hp = check_int("horizon", self.horizon, 1)
         check_int("control_horizon", self.control_horizon, 1, hp)
         check_int("constraint_start", self.constraint_start, 1, hp)
-        for name in ("q_theta", "q_omega", "r_delta", "slack_linear", "slack_quadratic", "cocontraction"):
+        for name in ("q_theta", "q_omega", "r_delta", "slack_linear", "slack_quadratic"):
             object.__setattr__(self, name, check_nonnegative(name, getattr(self, name)))
         object.__setattr__(self, "r", check_positive("r (the terminal Riccati weight needs r > 0)", self.r))
-        if not self.cocontraction < 2.0 * self.r:
+        c = self.r if self.cocontraction is None else check_nonnegative("cocontraction", self.cocontraction)
+        object.__setattr__(self, "cocontraction", c)
+        if not c < 2.0 * self.r:
             raise ValueError(
                 f"cocontraction must be < 2 r = {2.0 * self.r:g} (the QP must stay convex), got {self.cocontraction:g}"
             )
@@ -356,8 +358,9 @@ def _condense(lin: TwoMuscleLinearModel, cfg: TwoMuscleMPCConfig) -> TwoMuscleLi
     nz = 2 * Hu + 1
     H = np.zeros((nz, nz))
     H[: 2 * Hu, : 2 * Hu] = 2.0 * (Hw + cfg.r_delta * DD)
-    H[:Hu, Hu : 2 * Hu] += cfg.cocontraction * np.diag(held)
-    H[Hu : 2 * Hu, :Hu] += cfg.cocontraction * np.diag(held)
+    c = float(cfg.cocontraction if cfg.cocontraction is not None else cfg.r)
+    H[:Hu, Hu : 2 * Hu] += c * np.diag(held)
+    H[Hu : 2 * Hu, :Hu] += c * np.diag(held)
     H[-1, -1] = 2.0 * cfg.slack_quadratic
     H = 0.5 * (H + H.T)
     npar = len(_P_NAMES)

@@ -121,10 +121,12 @@ def _parse(text: str, tp: Any) -> Any:
             continue
         try:
             return _parse_one(text, arm)
-        except (ValidationError, ValueError) as exc:
-            errors.append(exc)
-    names = " or ".join(getattr(a, "__name__", str(a)) for a in arms)
-    raise ValueError(f"must be {names}, got {text!r}") from (errors[0] if errors else None)
+        except ValidationError as exc:
+            errors.append(str(exc.errors()[0]["msg"]).lower())
+        except ValueError as exc:
+            errors.append(str(exc))
+    names = " or ".join(_type_name(a) if a is not type(None) else "none" for a in arms)
+    raise ValueError(f"must be {names} ({'; '.join(errors)}), got {text!r}")
 
 
 def _parse_one(text: str, tp: Any) -> Any:

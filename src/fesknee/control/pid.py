@@ -29,7 +29,7 @@ from ..model.params import Subject
 from ._batch import holding_requests, signed_commands, single
 from .actuation import Actuation
 from .base import Command, Observation, ObservationBatch, array_to_commands
-from .config import check_range, config_from_options
+from .config import check_range, config_from_options, takes_options
 from .design_cache import DesignCache
 
 __all__ = ["PIDConfig", "PIDState", "PID", "design"]
@@ -145,6 +145,7 @@ class PID:
         return cmds, PIDState(integral, d, th.copy(), ref.copy(), holding), info
 
 
+@takes_options(PIDConfig)
 def design(model: Subject, **options: Any) -> PID:
     """A PID on the controller's ``model``; ``options`` are the fields of :class:`PIDConfig`."""
     return PID("pid", model, config_from_options("pid", PIDConfig, options))

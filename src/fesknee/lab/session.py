@@ -57,6 +57,7 @@ class RunOptions:
     """Every option of ``fesknee run`` (units in the names; see ``fesknee run --help``)."""
 
     controller: str = "pid"
+    controller_options: tuple[str, ...] = ()
     subject: str = "healthy"
     device: str = "virtual"
     port: str | None = None
@@ -156,6 +157,7 @@ def _check_out(path: str) -> Path:
 
 def check(o: RunOptions) -> dict:
     """Every check that needs no device: the prepared inputs, or :class:`ValueError`."""
+    from ..control.options import ControllerSpec
     from ..control.registry import controller_names
     from ..model.params import load_subject
     from ..safety.faults import as_faults
@@ -171,6 +173,7 @@ def check(o: RunOptions) -> dict:
         raise ValueError("--port is only for --device rehastim2")
     if o.controller not in controller_names():
         raise ValueError(f"unknown controller '{o.controller}': use one of {', '.join(controller_names())}")
+    controller = ControllerSpec.parse(o.controller, o.controller_options)  # --set, each checked
     if not (isinstance(o.priority, int) and 0 <= o.priority <= 98):
         raise ValueError(f"--priority must be within [0, 98], got {o.priority}")
     _finite("--ack-timeout-ms", o.ack_timeout_ms, 1.0, 10_000.0, "ms")
@@ -208,6 +211,7 @@ def check(o: RunOptions) -> dict:
     report = _check_writable_file("--report", o.report) if o.report else None
     out = _check_out(o.out) if o.out else None
     return dict(
+        controller=controller,
         subject=subject,
         reference=reference,
         faults=faults,
@@ -221,7 +225,6 @@ def check(o: RunOptions) -> dict:
 
 def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionResult:
     """Run one session (see the module docstring); :class:`ValueError` for bad input (nothing run)."""
-    from ..control.registry import make_controller
     from ..safety.envelope import Envelope
     from ..safety.supervisor import Supervisor
     from ..simulation.virtual import VirtualDevice
@@ -230,7 +233,7 @@ def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionRe
     p = check(o)
     s, sensor, scheme = p["subject"], p["sensor"], p["scheme"]
     env = Envelope.from_subject(s)
-    sup = Supervisor(make_controller(o.controller, s), env)
+    sup = Supervisor(p["controller"].build(s), env)
     opened: list = []
     observers: list = []
     recorder = None
@@ -315,6 +318,7 @@ def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionRe
     delivered = stim.commands if isinstance(stim, VirtualDevice) else getattr(stim, "sent", [])
     summary = {
         "controller": o.controller,
+        "controller_options": p["controller"].to_json()["options"],
         "subject": s.name,
         "device": o.device,
         "sensor": o.sensor,

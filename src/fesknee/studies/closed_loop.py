@@ -20,7 +20,7 @@ import math
 
 import numpy as np
 
-from ..control.registry import make_controller
+from ..control.options import ControllerSpec
 from ..model.params import Subject
 from ..simulation.metrics import fatigue_metrics, muscle_metrics, tracking_metrics
 from ..simulation.simulate import simulate_closed_loop
@@ -103,6 +103,7 @@ def run_closed_loop(
     mismatch_case: int | None = None,
     faults=(),
     safety: str = "supervised",
+    controller_options=None,
     **simulate_options,
 ) -> StudyOutput:
     """Run ``scenario`` with ``controller`` designed on ``model`` (default: the plant's parameters).
@@ -110,7 +111,9 @@ def run_closed_loop(
     ``controller`` defaults to the scenario's (one of them must name it). ``safety`` is the chain
     between the controller and the muscle (:func:`fesknee.safety.chain.safety_chain`): the supervisor of
     ``fesknee run`` by default, ``"envelope"`` for the stateless envelope alone (the chapter's
-    unsupervised studies); injected ``faults`` need the supervisor. With ``mismatch_case`` i, the plant
+    unsupervised studies); injected ``faults`` need the supervisor. ``controller_options`` are the
+    controller's design options as plain nested values (:class:`~fesknee.control.options.ControllerSpec`,
+    ``--set``), recorded in the metrics. With ``mismatch_case`` i, the plant
     is the model scaled by the scenario's i-th mismatch factors (Fig. 14); for a robustness scenario
     without it, every case is run and the worst metrics are reported, the nominal run being the main
     result. Each plant starts at its own rest angle when the scenario's ``theta0_deg`` is ``"rest"``.
@@ -129,7 +132,8 @@ def run_closed_loop(
             "injected faults are caught by the supervisor: --raw (the envelope alone) cannot run them; "
             "drop --raw to inject --fault"
         )
-    ctrl = make_controller(name, model)
+    spec = ControllerSpec(name, dict(controller_options or {}))
+    ctrl = spec.build(model)
     if faults:
         from ..safety.envelope import Envelope
 
@@ -163,6 +167,7 @@ def run_closed_loop(
     main_run, metrics = runs["nominal"]
     metrics = {
         "controller": name,
+        "controller_options": spec.to_json()["options"],
         "plant": plant.name,
         "model": model.name,
         "safety": safety,

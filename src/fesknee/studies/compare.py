@@ -9,6 +9,7 @@ pulse of every controller (:func:`fesknee.studies.figures.plot_comparison`).
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -62,9 +63,32 @@ def _rounded(column: str, value):
     return float(f"{float(value):.6g}")
 
 
-def run_controllers(scenario, plant, names, model=None, safety: str = "supervised") -> dict:
-    """{name: StudyOutput} for each controller, behind the safety chain ``safety``."""
-    return {n: run_closed_loop(scenario, plant, controller=n, model=model, safety=safety) for n in names}
+def run_controllers(scenario, plant, names, model=None, safety: str = "supervised", options=None) -> dict:
+    """{name: StudyOutput} for each controller, behind the safety chain ``safety``, designed with
+    ``options[name]`` (plain nested options, :func:`controller_settings`) where given."""
+    options = options or {}
+    return {
+        n: run_closed_loop(scenario, plant, controller=n, model=model, safety=safety, controller_options=options.get(n))
+        for n in names
+    }
+
+
+def controller_settings(names, settings) -> dict:
+    """``{name: options}`` from ``--set`` strings: ``NAME:KEY=VALUE`` sets one controller's option,
+    ``KEY=VALUE`` every compared controller's (each must have it); checked (ValueError naming the setting)."""
+    from ..control.options import ControllerSpec
+
+    per: dict[str, list[str]] = {n: [] for n in names}
+    for item in settings:
+        target, sep, rest = str(item).partition(":")
+        if sep and "=" not in target:
+            if target not in per:
+                raise ValueError(f"--set {item}: '{target}' is not among --controllers ({', '.join(names)})")
+            per[target].append(rest)
+        else:
+            for n in names:
+                per[n].append(str(item))
+    return {n: ControllerSpec.parse(n, s).options for n, s in per.items()}
 
 
 def metrics_table(outputs: dict) -> pd.DataFrame:
@@ -74,6 +98,7 @@ def metrics_table(outputs: dict) -> pd.DataFrame:
     for n, o in outputs.items():
         m = o.metrics
         row = {"controller": n, "safety": m.get("safety"), "steps": len(m.get("steps", []))}
+        row["options"] = json.dumps(m.get("controller_options") or {}, sort_keys=True)
         for c in TABLE_COLUMNS:
             row[c] = _rounded(c, m.get(c))
         row["envelope_clamps"] = int(sum(m.get("envelope_clamps", {}).values()))
@@ -146,14 +171,15 @@ def parse_controllers(text: str | list[str] | tuple[str, ...]) -> list[str]:
     return names
 
 
-def compare_controllers(scenario, plant, names, out, model=None, safety: str = "supervised") -> list[Path]:
+def compare_controllers(scenario, plant, names, out, model=None, safety: str = "supervised", settings=()) -> list[Path]:
     """Check, run, then write ``figure.png``, ``metrics.csv``, ``steps.csv``, ``metrics.md``,
     ``<signal>.png`` and ``trajectory_<controller>.csv`` into ``out`` (all or nothing,
     :func:`fesknee.files.write_output_dir`).
 
     ``scenario`` and ``plant``/``model`` may be objects or names/paths; the output folder is checked
     before anything is simulated and a run that goes non-finite is refused. ``safety`` is the chain every
-    controller runs behind (``"supervised"``, or ``"envelope"``: the chapter's unsupervised comparison)."""
+    controller runs behind (``"supervised"``, or ``"envelope"``: the chapter's unsupervised comparison);
+    ``settings`` the controllers' design options (:func:`controller_settings`), recorded in ``metrics.csv``."""
     from ..model.params import load_subject
     from ..safety.chain import SAFETY_MODES
     from .scenarios import load_scenario
@@ -166,8 +192,9 @@ def compare_controllers(scenario, plant, names, out, model=None, safety: str = "
     model = model if not isinstance(model, (str, Path)) else load_subject(model)
     if safety not in SAFETY_MODES:
         raise ValueError(f"unknown safety chain '{safety}': use one of {', '.join(SAFETY_MODES)}")
+    options = controller_settings(names, settings)
     check_output_dir(out)
-    outputs = run_controllers(scenario, plant, names, model, safety)
+    outputs = run_controllers(scenario, plant, names, model, safety, options)
 
     def write(tmp: Path) -> None:
         table, steps = metrics_table(outputs), steps_table(outputs)

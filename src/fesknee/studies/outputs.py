@@ -35,6 +35,8 @@ __all__ = ["SimulationDone", "run_scenario", "simulate_to_folder", "check_contro
 DEFINITIONS: dict[str, str] = {
     **METRIC_DEFINITIONS,
     "controller": "the controller's name",
+    "controller_options": "the options the controller was designed with beyond its defaults (--set KEY=VALUE; "
+    "groups nested: {'actuation': {'frequency': 20}}); {} for the defaults",
     "plant": "the simulated subject (the plant)",
     "model": "the subject the controller was designed on",
     "safety": "the chain between the controller and the muscle: 'supervised' (the supervisor of fesknee run: "
@@ -107,16 +109,18 @@ def run_scenario(
     model: Subject | None = None,
     faults=(),
     safety: str = "supervised",
+    controller_options=None,
 ) -> StudyOutput:
     """Run ``scenario`` on ``subject`` by its kind (open loop, reduced vs full, closed loop); the result
     is checked finite (:class:`~fesknee.simulation.metrics.NonFiniteRun` otherwise). ``safety`` is the
-    closed loop's chain (:func:`~fesknee.studies.closed_loop.run_closed_loop`)."""
+    closed loop's chain and ``controller_options`` the controller's design options
+    (:func:`~fesknee.studies.closed_loop.run_closed_loop`)."""
     from . import open_loop
 
     options = options or RunOptions()
-    if scenario.kind != "closed-loop" and (controller or model is not None or faults):
+    if scenario.kind != "closed-loop" and (controller or model is not None or faults or controller_options):
         raise ValueError(
-            f"scenario '{scenario.name}' is open loop: --controller, --model-subject and --fault do not apply"
+            f"scenario '{scenario.name}' is open loop: --controller, --model-subject, --fault and --set do not apply"
         )
     T = options.duration or scenario.duration
     if scenario.kind == "open-loop":
@@ -138,6 +142,7 @@ def run_scenario(
             noise_deg=options.noise_deg,
             faults=check_faults(faults, T),
             safety=safety,
+            controller_options=controller_options,
         )
     check_finite(out.result)
     for other in out.others.values():
@@ -213,6 +218,7 @@ def simulate_to_folder(
     noise_deg: float = 0.0,
     faults=(),
     safety: str = "supervised",
+    settings=(),
 ) -> SimulationDone:
     """Check everything, simulate ``scenario`` on ``subject`` and write the outputs into ``out``.
 
@@ -225,28 +231,42 @@ def simulate_to_folder(
     seed, noise_deg : seed and standard deviation [deg] of the measurement noise
     faults : ``KIND@T[:DURATION]`` strings to inject (closed loop; they need the supervisor)
     safety : ``"supervised"`` (the supervisor of ``fesknee run``) or ``"envelope"`` (the envelope alone)
+    settings : the controller's design options as ``KEY=VALUE`` strings (``--set``; nested keys dotted),
+        checked against its config before anything runs
     """
     options = RunOptions.checked(theta0_deg=theta0_deg, duration=duration, noise_deg=noise_deg, seed=seed)
     plant = load_subject(subject)
     model = load_subject(model_subject) if model_subject is not None else None
     sc = load_scenario(scenario)
     if sc.kind == "closed-loop":
+        from ..control.options import ControllerSpec
         from ..safety.chain import SAFETY_MODES
         from .closed_loop import controller_name
 
         check_controller(controller)
-        controller_name(sc, controller)
+        controller_options = ControllerSpec.parse(controller_name(sc, controller), settings).options
         if safety not in SAFETY_MODES:
             raise ValueError(f"unknown safety chain '{safety}': use one of {', '.join(SAFETY_MODES)}")
         if faults and safety != "supervised":
             raise ValueError("--fault needs the supervisor: --raw runs the stateless envelope alone")
         faults = check_faults(faults, options.duration or sc.duration)
-    elif controller or model is not None or faults or safety != "supervised":
+    elif controller or model is not None or faults or safety != "supervised" or settings:
         raise ValueError(
-            f"scenario '{sc.name}' is open loop: --controller, --model-subject, --fault and --raw do not apply"
+            f"scenario '{sc.name}' is open loop: --controller, --model-subject, --fault, --raw and --set do not apply"
         )
+    else:
+        controller_options = {}
     check_output_dir(out)
-    output = run_scenario(sc, plant, options, controller=controller, model=model, faults=faults, safety=safety)
+    output = run_scenario(
+        sc,
+        plant,
+        options,
+        controller=controller,
+        model=model,
+        faults=faults,
+        safety=safety,
+        controller_options=controller_options,
+    )
     title, caption = figure_text(sc, plant, output)
     files = write_output_dir(out, lambda tmp: _write(tmp, output, title, caption, faults), command="simulate")
     return SimulationDone(sc, output, files)

@@ -39,7 +39,13 @@ def run_one(spec: SweepSpec, i: int, scenario: Scenario | None = None, model: Su
     else:
         try:
             m = run_closed_loop(
-                scenario, plant, controller=spec.controller, model=model, seed=run_seed(spec, i), safety=spec.safety
+                scenario,
+                plant,
+                controller=spec.controller,
+                model=model,
+                seed=run_seed(spec, i),
+                safety=spec.safety,
+                controller_options=spec.controller_spec().options,
             ).metrics
         except NonFiniteRun as exc:
             error, cause = _reason(exc), "non_finite"
@@ -60,10 +66,9 @@ def run_batch(spec: SweepSpec, indices, scenario: Scenario | None = None, model:
     (a controller failing on one plant), each of its runs is run alone, so that one run cannot take
     the others with it.
     """
-    from ...control.registry import make_controller
     from ...simulation.metrics import NonFiniteRun, fatigue_metrics, tracking_metrics
     from ...simulation.simulate import simulate_batch
-    from ..closed_loop import controller_name, scenario_inputs
+    from ..closed_loop import scenario_inputs
 
     t0 = time.perf_counter()
     scenario = scenario if scenario is not None else load_scenario(spec.scenario)
@@ -80,7 +85,7 @@ def run_batch(spec: SweepSpec, indices, scenario: Scenario | None = None, model:
     if plants:
         inputs = scenario_inputs(scenario, model=model, plants=plants)
         try:
-            ctrl = make_controller(controller_name(scenario, spec.controller), model)
+            ctrl = spec.controller_spec().build(model)
             b = simulate_batch(
                 plants,
                 ctrl,

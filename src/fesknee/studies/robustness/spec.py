@@ -123,6 +123,8 @@ class SweepSpec:
     safety : the chain between the controller and the muscle: ``"supervised"`` (the supervisor of
         ``fesknee run``, the default) or ``"envelope"`` (the stateless envelope alone: the chapter's
         unsupervised study, ``--raw``)
+    controller_options : the controller's design options as ``KEY=VALUE`` strings (``--set``), checked
+        by :meth:`validate` (:class:`~fesknee.control.options.ControllerSpec`)
     """
 
     controller: str
@@ -134,9 +136,11 @@ class SweepSpec:
     seed: int = 0
     subject: str = "healthy"
     safety: str = "supervised"
+    controller_options: tuple[str, ...] = ()
 
     def __post_init__(self):
         object.__setattr__(self, "params", tuple(self.params))
+        object.__setattr__(self, "controller_options", tuple(str(s) for s in self.controller_options))
         object.__setattr__(self, "scenario", str(self.scenario))
         object.__setattr__(self, "subject", str(self.subject))
 
@@ -148,6 +152,7 @@ class SweepSpec:
 
         if self.controller not in controller_names():
             raise ValueError(f"unknown controller '{self.controller}': use one of {', '.join(controller_names())}")
+        self.controller_spec()  # the --set options, each checked
         if self.safety not in SAFETY_MODES:
             raise ValueError(f"unknown safety chain '{self.safety}': use one of {', '.join(SAFETY_MODES)}")
         if isinstance(self.n, bool) or not isinstance(self.n, (int, np.integer)) or self.n <= 0:
@@ -196,10 +201,17 @@ class SweepSpec:
                     ) from None
         return scenario, model
 
+    def controller_spec(self):
+        """The controller with its options (:class:`~fesknee.control.options.ControllerSpec`; ValueError)."""
+        from ...control.options import ControllerSpec
+
+        return ControllerSpec.parse(self.controller, self.controller_options)
+
     def fingerprint(self) -> dict:
         """The arguments plus digests of the scenario and subject files (so an edited file is noticed)."""
         d = asdict(self)
         d["params"] = list(self.params)
+        d["controller_options"] = list(self.controller_options)
         d["scenario_sha256"] = _sha256(scenario_path(self.scenario))
         d["subject_sha256"] = _sha256(subject_path(self.subject))
         d["code_sha256"] = code_digest()

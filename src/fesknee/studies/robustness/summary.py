@@ -112,11 +112,13 @@ def summarize(
             "failures": "runs that did not succeed, counted by their first cause (the 'failure' column)",
             "failure_causes": dict(FAILURE_CAUSES),
             "settling_time_s": "largest settling time over the steps; NaN (null) if a step never settled",
+            "controller_options": "the options the controller was designed with beyond its defaults (--set)",
             "safety": "the chain between the controller and the muscle: 'supervised' (the supervisor of fesknee "
             "run: sensor checks, fallback, slew limit, knee-angle guard, envelope) or 'envelope' (the stateless "
             "envelope alone, --raw: the chapter's unsupervised studies)",
         },
         "safety": spec.safety,
+        "controller_options": spec.controller_spec().to_json()["options"],
         "runs": n,
         "successes": successes,
         "success_rate": float(successes / n) if n else None,
