@@ -129,7 +129,7 @@ def test_every_figure_is_written_static_and_interactive(report):
     page = index.read_text()
     keys = set(re.findall(r"data-figure='([^']+)'", page))
     assert keys >= EXPECTED_FIGURES, EXPECTED_FIGURES - keys
-    assert {"sweep-mpc", "sweep-pp-classic"} <= keys
+    assert {"sweep-mpc-q", "sweep-pp-classic"} <= keys
     assert any(k.startswith("physiology-") for k in keys)
     for k in keys:
         assert (out / "figures" / f"{k}.png").stat().st_size > 1000
@@ -158,6 +158,14 @@ def test_claims_table_is_measured_and_numbered(report):
     )
     md = (out / "claims.md").read_text().splitlines()
     assert len(md) == 2 + len(claims) and all(f"| {i} |" in "\n".join(md) for i in ids)
+    # each verdict names the chain it was measured on: the closed-loop claims the raw chain, as their sections
+    assert md[0].split(" | ")[3] == "chain"
+    chain = {c["id"]: c["chain"] for c in claims}
+    assert {chain[i] for i in ids if i.startswith(("C4", "C5", "C6", "C7"))} == {"envelope"}
+    assert all(chain[i] for i in ids)
+    for c in claims:
+        row = re.search(rf"<tr[^>]*data-claim='{re.escape(c['id'])}'>(.*?)</tr>", table, re.S).group(1)
+        assert f"<td>{base.CHAIN_LABEL[c['chain']]}</td>" in row
 
 
 def test_every_claim_that_fails_gives_a_reason_with_numbers_and_an_existing_doc_section(report):
@@ -191,9 +199,14 @@ def test_every_doc_section_the_report_links_exists():
 
 
 def test_closed_loop_studies_and_sweeps_run_on_the_raw_chain_and_say_so(report):
-    _, index, chains = report
+    """Every study's verdict on the raw chain; the supervised runs are C6's figures beside them (4 controllers
+    on extension-45), named as such in its rows."""
+    out, index, chains = report
     assert len(chains) >= 20, "the spy saw the loop"
-    assert set(chains) == {"envelope"}, chains
+    assert set(chains) == {"envelope", "supervised"} and chains.count("supervised") == 4, chains
+    claims = {c["id"]: c for c in json.loads((out / "claims.json").read_text())}
+    for cid in ("C6.1a", "C6.1b", "C6.2a", "C6.2b", "C6.3", "C6.4"):
+        assert "; supervised chain: " in claims[cid]["measured"] and claims[cid]["chain"] == "envelope", cid
     page = index.read_text()
     for key in CLOSED_LOOP_SECTIONS:
         assert "Chain: raw chain (safety=&quot;envelope&quot;" in _section(page, key), key
@@ -204,7 +217,7 @@ def test_robustness_section_shows_success_over_valid_plants_and_failure_causes(r
     out, index, _ = report
     caption, head, rows = _tables(_section(index.read_text(), "sweeps"))[0]
     assert "success rate (valid plants)" in head and "failed: not_settled" in head
-    assert {r[0] for r in rows} == {"mpc", "hosm", "pp", "pp-classic", "pid"}
+    assert {r[0] for r in rows} == {"mpc-q", "hosm", "pp-q", "pp-classic", "pid"}
     for r in rows:
         cells = dict(zip(head, r, strict=True))
         summary = json.loads((out / "sweeps" / r[0] / "summary.json").read_text())
@@ -240,12 +253,12 @@ def test_c6_and_c7_judge_pp_classic_beside_pp_and_state_the_poles(report):
     out, index, _ = report
     claims = {c["id"]: c for c in json.loads((out / "claims.json").read_text())}
     for cid in ("C6.1", "C6.2", "C7.2"):
-        assert claims[f"{cid}a"]["claim"].endswith("— pp") and claims[f"{cid}b"]["claim"].endswith("— pp-classic")
+        assert claims[f"{cid}a"]["claim"].endswith("— pp-q") and claims[f"{cid}b"]["claim"].endswith("— pp-classic")
     section = _section(index.read_text(), "fig15")
     _, head, rows = _tables(section)[0]
     by_name = {r[0]: dict(zip(head, r, strict=True)) for r in rows}
     healthy = load_subject("healthy")
-    for name in ("pp", "pp-classic"):
+    for name in ("pp-q", "pp-classic"):
         cfg = make_controller(name, healthy).config
         stated = by_name[name]["poles [1/s]"]
         for p in cfg.poles:
@@ -253,7 +266,7 @@ def test_c6_and_c7_judge_pp_classic_beside_pp_and_state_the_poles(report):
         for p in cfg.observer_poles:
             assert f"{complex(p).real:g}" in by_name[name]["observer poles [1/s]"]
     assert by_name["pp-classic"]["operating point"] == "45°" and by_name["pp-classic"]["disturbance state"] == "no"
-    assert by_name["pp"]["disturbance state"] == "yes"
+    assert by_name["pp-q"]["disturbance state"] == "yes"
     assert "θ pp-classic" in _section(index.read_text(), "fig16") or "pp-classic" in _section(
         index.read_text(), "fig16"
     )

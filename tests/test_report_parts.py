@@ -256,7 +256,7 @@ def test_sweep_table_counts_success_over_valid_plants_and_each_cause(monkeypatch
     sec = sweeps.study_sweeps("healthy", 4, tmp_path)
     table = sec.tables[0]
     rows = {r[0]: dict(zip(table.columns, r, strict=True)) for r in table.rows}
-    mpc = rows["mpc"]
+    mpc = rows["mpc-q"]
     assert mpc["success rate"] == "50.0 %" and mpc["success rate (valid plants)"] == "66.7 %"
     assert mpc["failed: invalid_plant"] == 1 and mpc["failed: not_settled"] == 1 and mpc["failed: non_finite"] == 0
     assert [r[0] for r in sec.tables[1].rows] == list(sweep_spec.FAILURE_CAUSES)

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import inspect
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -15,7 +15,17 @@ from ...model.params import Subject
 from ..closed_loop import run_closed_loop
 from ..figspec import Panel, Trace
 
-__all__ = ["SAFETY", "SAFETY_TEXT", "DOCS", "Claim", "Table", "StaticFigure", "Section", "default_safety"]
+__all__ = [
+    "SAFETY",
+    "SAFETY_TEXT",
+    "CHAIN_LABEL",
+    "DOCS",
+    "Claim",
+    "Table",
+    "StaticFigure",
+    "Section",
+    "default_safety",
+]
 
 SAFETY = "envelope"
 """The chain the chapter's closed-loop studies run on: the stateless envelope alone (no supervisor)."""
@@ -28,6 +38,9 @@ SAFETY_TEXT = {
     "open loop": "open loop: no controller, so no safety chain (the stimulation is the study's own)",
     "passive": "no stimulation",
 }
+
+CHAIN_LABEL = {"envelope": "raw", "supervised": "supervised", "open loop": "open loop", "passive": "passive"}
+"""The chain of a claim in one word, as the claims tables show it (raw: the envelope alone)."""
 
 DOCS = {
     "convention": "docs/model.md#1-convention",
@@ -59,7 +72,8 @@ class Claim:
     ``id`` numbers the chapter's claims (C1 pendulum, C2 identification, C3 reduced model, C4 HOSM, C5 MPC,
     C6 Fig. 15, C7 Fig. 16; ``docs/report.md``);
     ``reason`` is one sentence with numbers saying why the claim does not hold, is not assessed, or
-    changed; ``doc`` the ``docs/*.md#anchor`` section that explains it.
+    changed; ``doc`` the ``docs/*.md#anchor`` section that explains it; ``chain`` the safety chain the
+    verdict was measured on (a key of :data:`SAFETY_TEXT`; its :class:`Section` fills it when empty).
     """
 
     section: str
@@ -70,6 +84,7 @@ class Claim:
     id: str = ""
     reason: str = ""
     doc: str = ""
+    chain: str = ""
 
     @property
     def verdict(self) -> str:
@@ -108,6 +123,10 @@ class Section:
     note: str = ""
     safety: str = SAFETY
     tables: list[Table] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        """Each claim measured on this section's chain unless it says otherwise."""
+        self.claims[:] = [c if c.chain else replace(c, chain=self.safety) for c in self.claims]
 
 
 def _fmt(v) -> str:

@@ -10,11 +10,15 @@ import numpy as np
 
 from ...control.registry import controller_names, make_controller
 from ...model.params import Subject
+from ..closed_loop import run_closed_loop
 from ..figspec import FigureSpec, Panel, Trace
 from ..scenarios import load_scenario
 from .base import DOCS, Claim, Section, Table, _angle_panel, _available, _closed, _deg, _fmt, _settled
 
-__all__ = ["study_hosm", "study_mpc", "study_robustness", "PP_NAMES", "pp_design", "study_comparison"]
+__all__ = ["MPC", "study_hosm", "study_mpc", "study_robustness", "PP_NAMES", "pp_design", "study_comparison"]
+
+MPC = "mpc-q"
+"""The chapter's MPC (Section 4: the quadriceps alone), whose claims C5-C7 judge (``mpc`` drives both muscles)."""
 
 # --------------------------------------------------------------------------- controllers
 
@@ -131,10 +135,10 @@ def study_hosm(subject: Subject) -> Section:
 
 def study_mpc(subject: Subject) -> Section | None:
     """Fig. 12–13 (C5.1–C5.4): MPC on ``mpc-steps`` and its solve time per step."""
-    if "mpc" not in controller_names():
+    if MPC not in controller_names():
         return None
     sc = load_scenario("mpc-steps")
-    o = _closed(sc, subject, "mpc")
+    o = _closed(sc, subject, MPC)
     r, m = o.result, o.metrics
     info = o.run.info
     figs = [
@@ -142,7 +146,7 @@ def study_mpc(subject: Subject) -> Section | None:
             "fig12",
             "Fig. 12 — MPC: 45° from 2 s, 60° from 6 s",
             [
-                _angle_panel({"mpc": o}),
+                _angle_panel({MPC: o}),
                 Panel(
                     "α",
                     [
@@ -219,10 +223,10 @@ def study_mpc(subject: Subject) -> Section | None:
 
 def study_robustness(subject: Subject) -> Section | None:
     """Fig. 14 (C5.5): MPC with the plant 20–25 % away from its model."""
-    if "mpc" not in controller_names():
+    if MPC not in controller_names():
         return None
     sc = load_scenario("robustness")
-    o = _closed(sc, subject, "mpc")
+    o = _closed(sc, subject, MPC)
     cases = o.metrics["mismatch"]
     traces = [Trace("nominal", o.result.time, o.result.theta_deg)]
     for i, (_, res) in enumerate(o.others.items()):
@@ -263,8 +267,9 @@ def study_robustness(subject: Subject) -> Section | None:
     )
 
 
-PP_NAMES = ("pp", "pp-classic")
-"""The pole placements judged for C6 and C7: ours (``pp``) and the chapter's classical one (``pp-classic``)."""
+PP_NAMES = ("pp-q", "pp-classic")
+"""The pole placements judged for C6 and C7: ours (``pp-q``, the quadriceps alone as the chapter's) and the
+chapter's classical one (``pp-classic``)."""
 
 
 def _poles_text(poles) -> str:
@@ -322,9 +327,12 @@ def _sensitivity(outputs: dict) -> tuple[dict, str]:
 
 
 def study_comparison(subject: Subject) -> tuple[Section, Section]:
-    """Fig. 15–16 (C6, C7): PP (``pp`` and ``pp-classic``), MPC and HOSM on the 45° extension and under a push."""
-    names = _available("pp", "pp-classic", "mpc", "hosm")
+    """Fig. 15–16 (C6, C7): PP (``pp-q`` and ``pp-classic``), MPC (``mpc-q``) and HOSM on the 45° extension and
+    under a push. The verdicts are the raw chain's (the section's); C6's measurements on the supervised chain
+    are given beside them, since the order of the settling times depends on the chain."""
+    names = _available(*PP_NAMES, MPC, "hosm")
     ext = {n: _closed(load_scenario("extension-45"), subject, n) for n in names}
+    sup = {n: run_closed_loop(load_scenario("extension-45"), subject, controller=n, safety="supervised") for n in names}
     per = {n: _closed(load_scenario("perturbation"), subject, n) for n in names}
     pps = [n for n in PP_NAMES if n in names]
     design = {n: pp_design(subject, n) for n in pps}
@@ -355,6 +363,14 @@ def study_comparison(subject: Subject) -> tuple[Section, Section]:
     st = {n: o.metrics["settling_time_s"][0] for n, o in ext.items()}
     ov = {n: o.metrics["overshoot_deg"] for n, o in ext.items()}
     sat = {n: o.metrics["input_saturation_fraction"] for n, o in ext.items()}
+    st_sup = {n: o.metrics["settling_time_s"][0] for n, o in sup.items()}
+    ov_sup = {n: o.metrics["overshoot_deg"] for n, o in sup.items()}
+    sat_sup = {n: o.metrics["input_saturation_fraction"] for n, o in sup.items()}
+    s_sup = {k: (math.inf if v is None else v) for k, v in st_sup.items()}
+
+    def on_sup(text: str, holds: bool) -> str:
+        return f"; supervised chain: {text} ({'holds' if holds else 'does not hold'} there)"
+
     u_max = {n: float(np.nanmax(np.abs(o.run.info["u"]))) for n, o in ext.items()}
     hold = {n: float(np.mean(o.result.alpha[o.result.time >= o.result.time[-1] - 0.5, 0])) for n, o in ext.items()}
     sens, sens_what = _sensitivity(per)
@@ -366,18 +382,19 @@ def study_comparison(subject: Subject) -> tuple[Section, Section]:
     inf = lambda d: {k: (math.inf if v is None else v) for k, v in d.items()}  # noqa: E731
     s = inf(st)
     claims15, claims16 = [], []
-    have_all = {"mpc", "hosm"} <= set(names) and pps
+    have_all = {MPC, "hosm"} <= set(names) and pps
     if have_all:
         for k, n in zip("ab", pps, strict=False):
             d = design[n]
-            others = {x: s[x] for x in ("mpc", "hosm")}
+            others = {x: s[x] for x in (MPC, "hosm")}
             faster = ", ".join(f"{x} {_fmt(st[x])} s" for x, v in others.items() if v > s[n]) or "none"
+            slowest_sup = s_sup[n] >= max(s_sup[x] for x in (MPC, "hosm"))
             claims15.append(
                 Claim(
                     "§6 comparison",
                     f"PP is the slowest to settle — {n}",
                     "PP takes the longest",
-                    f"settling {_fmt(st)} s",
+                    f"settling {_fmt(st)} s" + on_sup(f"settling {_fmt(st_sup)} s", slowest_sup),
                     s[n] >= max(others.values()),
                     f"C6.1{k}",
                     f"{n} settles in {_fmt(st[n])} s, before {faster}: its poles {d['poles_text']} (ζ "
@@ -391,7 +408,8 @@ def study_comparison(subject: Subject) -> tuple[Section, Section]:
                     "§6 comparison",
                     f"PP saturates its input in the transient — {n}",
                     "input saturation",
-                    f"fraction of samples saturated {_fmt(sat)}; largest request |u| {_fmt(u_max)}",
+                    f"fraction of samples saturated {_fmt(sat)}; largest request |u| {_fmt(u_max)}"
+                    + on_sup(f"fraction saturated {_fmt(sat_sup)}", sat_sup[n] > 0),
                     sat[n] > 0,
                     f"C6.2{k}",
                     f"{n} asks for at most α = {u_max[n]:.2f} (0 samples saturated) against the {hold[n]:.2f} that "
@@ -405,17 +423,17 @@ def study_comparison(subject: Subject) -> tuple[Section, Section]:
                 "§6 comparison",
                 "MPC settles faster than HOSM",
                 "MPC fastest",
-                f"settling {_fmt(st)} s",
-                s["mpc"] < s["hosm"],
+                f"settling {_fmt(st)} s" + on_sup(f"settling {_fmt(st_sup)} s", s_sup[MPC] < s_sup["hosm"]),
+                s[MPC] < s["hosm"],
                 "C6.3",
-                f"mpc settles in {_fmt(st['mpc'])} s, hosm in {_fmt(st['hosm'])} s",
+                f"{MPC} settles in {_fmt(st[MPC])} s, hosm in {_fmt(st['hosm'])} s",
                 DOCS["claims"],
             ),
             Claim(
                 "§6 comparison",
                 "HOSM without overshoot (< 1°)",
                 "no overshoot",
-                f"overshoot {_fmt(ov)}°",
+                f"overshoot {_fmt(ov)}°" + on_sup(f"overshoot {_fmt(ov_sup)}°", ov_sup["hosm"] < 1.0),
                 ov["hosm"] < 1.0,
                 "C6.4",
                 f"hosm overshoots by {ov['hosm']:.2f}° (criterion 1°)",
@@ -436,7 +454,7 @@ def study_comparison(subject: Subject) -> tuple[Section, Section]:
             )
         )
         for k, n in zip("ab", pps, strict=False):
-            trio = {n: sens[n], "mpc": sens["mpc"], "hosm": sens["hosm"]}
+            trio = {n: sens[n], MPC: sens[MPC], "hosm": sens["hosm"]}
             known = all(v is not None for v in trio.values())
             order = " > ".join(f"{x} {v:.3g}" for x, v in sorted(trio.items(), key=lambda kv: -kv[1])) if known else ""
             claims16.append(
@@ -445,12 +463,12 @@ def study_comparison(subject: Subject) -> tuple[Section, Section]:
                     f"input sensitivity to the perturbation PP > MPC > HOSM — {n}",
                     "PP most sensitive, HOSM least",
                     f"{sens_what}: {_fmt(trio)}",
-                    (sens[n] > sens["mpc"] > sens["hosm"]) if known else None,
+                    (sens[n] > sens[MPC] > sens["hosm"]) if known else None,
                     f"C7.2{k}",
                     (
                         f"measured order {order}: {n} (poles {design[n]['poles_text']}) moves its input "
                         f"{'least' if sens[n] == min(trio.values()) else 'less than the chapter says'} and lets the "
-                        f"angle go {push[n]:.1f}° from 45° under the push (mpc {push['mpc']:.1f}°, "
+                        f"angle go {push[n]:.1f}° from 45° under the push ({MPC} {push[MPC]:.1f}°, "
                         f"hosm {push['hosm']:.1f}°)"
                     )
                     if known
@@ -461,8 +479,11 @@ def study_comparison(subject: Subject) -> tuple[Section, Section]:
     poles_note = "; ".join(_pp_text(n, design[n]) for n in pps)
     note = (
         f"The chapter gives no poles. {poles_note}. pp-classic is the chapter's classical reference (fixed gains by "
-        "control.place at one operating point, static pre-gain, observer without a disturbance state); pp is ours "
-        "(offset-free, re-linearised like the MPC). Claims about PP are judged for each (rows a: pp, b: pp-classic)."
+        "control.place at one operating point, static pre-gain, observer without a disturbance state); pp-q is ours "
+        "(offset-free, re-linearised like the MPC), the quadriceps alone as the chapter's (pp, mpc and nmpc drive "
+        "both muscles: docs/control-mpc-pp.md 3d). Claims about PP are judged for each (rows a: pp-q, "
+        "b: pp-classic). The verdicts are the raw chain's; C6's rows give the supervised chain's figures beside "
+        "them: the supervisor's slew limit slows pp-q's first rise."
     )
     table = Table(
         "Pole placement designs used",

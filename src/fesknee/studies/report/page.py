@@ -15,7 +15,7 @@ from pathlib import Path
 
 from ...model.params import PARAM_NAMES, Subject
 from ..figspec import plotly_js, save_static, to_plotly_html
-from .base import DOCS, SAFETY, SAFETY_TEXT, Claim, Section, StaticFigure, Table, _fmt
+from .base import CHAIN_LABEL, DOCS, SAFETY, SAFETY_TEXT, Claim, Section, StaticFigure, Table, _fmt
 
 __all__ = ["REPOSITORY", "doc_link", "claim_order", "claims_text", "save_figure", "write_page", "check_claims"]
 
@@ -61,12 +61,14 @@ def _claims_table(claims: list[Claim], page_dir: Path | None = None) -> str:
     rows = "".join(
         f"<tr class='{_ROW_CLASS[c.holds]}' data-claim='{html.escape(c.id)}'><td>{html.escape(c.id)}</td>"
         f"<td>{html.escape(c.section)}</td><td>{html.escape(c.claim)}</td><td>{html.escape(c.chapter)}</td>"
-        f"<td>{html.escape(c.measured)}</td><td>{c.verdict}</td><td class='why'>{_why(c, page_dir)}</td></tr>"
+        f"<td>{html.escape(c.measured)}</td><td>{html.escape(CHAIN_LABEL.get(c.chain, c.chain))}</td>"
+        f"<td>{c.verdict}</td><td class='why'>{_why(c, page_dir)}</td></tr>"
         for c in claims
     )
     return (
         "<table id='claims'><tr><th>id</th><th>section</th><th>claim</th><th>the chapter reports</th>"
-        "<th>we measure</th><th>verdict</th><th>why it does not hold (and where it is explained)</th></tr>"
+        "<th>we measure</th><th>chain</th><th>verdict</th><th>why it does not hold (and where it is explained)</th>"
+        "</tr>"
         f"{rows}</table>"
     )
 
@@ -74,10 +76,11 @@ def _claims_table(claims: list[Claim], page_dir: Path | None = None) -> str:
 def claims_text(claims: list[Claim]) -> str:
     """The claims table as plain text (Markdown), as ``claims.md`` and the closing notes carry it."""
     esc = lambda s: str(s).replace("|", "\\|")  # noqa: E731
-    lines = ["| id | claim | we measure | verdict | why (doc) |", "|---|---|---|---|---|"]
+    lines = ["| id | claim | we measure | chain | verdict | why (doc) |", "|---|---|---|---|---|---|"]
     for c in sorted(claims, key=claim_order):
         why = "" if c.holds is True or not c.reason else f"{c.reason} ({c.doc})"
-        lines.append(f"| {c.id} | {esc(c.claim)} | {esc(c.measured)} | {c.verdict} | {esc(why)} |")
+        chain = CHAIN_LABEL.get(c.chain, c.chain)
+        lines.append(f"| {c.id} | {esc(c.claim)} | {esc(c.measured)} | {chain} | {c.verdict} | {esc(why)} |")
     return "\n".join(lines) + "\n"
 
 

@@ -11,7 +11,7 @@ __all__ = ["SWEEP_CONTROLLERS", "study_sweeps"]
 
 # --------------------------------------------------------------------------- robustness at scale
 
-SWEEP_CONTROLLERS = ("mpc", "hosm", "pp", "pp-classic", "pid")
+SWEEP_CONTROLLERS = ("mpc-q", "hosm", "pp-q", "pp-classic", "pid")
 """The controllers of the report's Monte-Carlo sweeps."""
 
 
