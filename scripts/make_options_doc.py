@@ -68,7 +68,7 @@ def section() -> str:
             text = describe(k)
             if not text:
                 missing.append(f"{name}: {k.key}")
-            lines.append(f"| `{k.key}` | {_cell(k.type)} | `{_cell(k.default)}` | {_cell(text)} |")
+            lines.append(f"| `{k.key}` | {_cell(k.type_name)} | `{_cell(k.default)}` | {_cell(text)} |")
         lines.append("")
     if missing:
         raise SystemExit(

@@ -614,7 +614,7 @@ def condensed_prediction(
 def condensed_cost(
     Phi: np.ndarray, G: np.ndarray, Q: np.ndarray, P: np.ndarray, r: np.ndarray, control_horizon: int
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(Hw, Fx) of Σ_{i<Hp} |x̃_{i+1}|²_{Q or P at Hp} + Σ_{i<Hp} r_j w_{j,i}²: w'Hw w + 2 x̃_0'Fx'w + ...
+    """(Hw, Fx) of Σ_{i<Hp} x̃_{i+1}' Q_i x̃_{i+1} + Σ_{i<Hp} r_j w_{j,i}² = w'Hw w + 2 x̃_0'Fx'w + ... (Q_i: P at Hp).
 
     ``r`` holds one weight per input; each input's last move is weighted Hp - Hu + 1 times (it is held).
     """

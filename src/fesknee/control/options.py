@@ -45,13 +45,13 @@ class OptionKey:
     Attributes
     ----------
     key : the dotted key, ``actuation.frequency``; ``solver_settings.KEY`` for a mapping's entries
-    type : the value's type as written in the config
+    type_name : the value's type as written in the config
     default : the default value (``repr``)
     owner : the dataclass that documents the key's last part (its ``Attributes`` section), or None
     """
 
     key: str
-    type: str
+    type_name: str
     default: str
     owner: type | None
 
@@ -71,7 +71,8 @@ def option_fields(target: Any) -> dict[str, _Field] | None:
         for f in dataclasses.fields(target):
             if not f.init:
                 continue
-            default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
+            factory = f.default_factory
+            default = f.default if f.default is not dataclasses.MISSING else factory() if callable(factory) else None
             tp = hints.get(f.name, Any)
             if _is_group(tp) and isinstance(default, tp):
                 tp = type(default)  # a subclass's default (TwoMuscleNMPCWeights for NMPCWeights) has its fields
@@ -137,10 +138,10 @@ def _parse_one(text: str, tp: Any) -> Any:
         if body[:1] in "([" and body[-1:] in ")]":
             body = body[1:-1]
         parts = [p.strip() for p in body.split(",")] if body.strip() else []
-        element = (lambda i: args[0]) if len(args) == 2 and args[1] is Ellipsis else (lambda i: args[i])
-        if not (len(args) == 2 and args[1] is Ellipsis) and len(parts) != len(args):
+        homogeneous = len(args) == 2 and args[1] is Ellipsis
+        if not homogeneous and len(parts) != len(args):
             raise ValueError(f"needs {len(args)} comma-separated values, got {len(parts)}")
-        return tuple(_parse(p, element(i)) for i, p in enumerate(parts))
+        return tuple(_parse(p, args[0] if homogeneous else args[i]) for i, p in enumerate(parts))
     if tp is Any or tp is object:
         return _literal(text)
     if _is_group(tp):
@@ -228,7 +229,7 @@ def _build_groups(fields: dict[str, _Field] | None, options: Mapping[str, Any]) 
     for key, value in options.items():
         f = None if fields is None else fields.get(key)
         if f is not None and _is_group(f.type) and isinstance(value, Mapping):
-            base = f.default if dataclasses.is_dataclass(f.default) else f.type()
+            base: Any = f.default if dataclasses.is_dataclass(f.default) else f.type()
             try:
                 out[key] = dataclasses.replace(base, **_build_groups(option_fields(f.type), value))
             except ValueError as exc:

@@ -171,7 +171,7 @@ class TwoMusclePP:
         Pm = np.zeros((4, 8))
         Pm[:, :4], Pm[:, 4], Pm[:, 5:7] = lin.A, lin.E, lin.B
         Pm[:, 7] = lin.x_op - lin.A @ lin.x_op - lin.B @ lin.alpha_op
-        return TwoMusclePPGains(lin, *(_ro(a) for a in (K, M, law, ff, rho, Pm)), available)
+        return TwoMusclePPGains(lin, _ro(K), _ro(M), _ro(law), _ro(ff), _ro(rho), _ro(Pm), available)
 
     def operating_point(self, theta_ref: float) -> float:
         """The linearisation angle [rad] for ``theta_ref``: clipped to the holdable range (NaN: the upper end)."""

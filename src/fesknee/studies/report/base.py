@@ -55,7 +55,7 @@ DOCS = {
     "mpc": "docs/control-mpc-pp.md#mpc-steps-90---45-deg-at-2-s---60-deg-at-6-s",
     "mpc-robustness": "docs/control-mpc-pp.md#robustness-mpc-steps-plant-parameters-scaled-controller-on-the-"
     "nominal-model",
-    "pp": "docs/control-mpc-pp.md#3-pole-placement-pp-pp-classic",
+    "pp": "docs/control-mpc-pp.md#3-pole-placement-pp-q-pp-classic",
     "claims": "docs/control-mpc-pp.md#5-the-chapters-claims-against-these-figures",
     "sweeps": "docs/robustness.md#definitions",
     "physiology": "docs/model.md#the-card",
