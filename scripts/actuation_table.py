@@ -57,7 +57,7 @@ def run(subject, name, scenario, plant=None, **options):
 
 def lifting_restarts(subject) -> list[int]:
     """Samples where the NMPC restarted its guess on tests/test_nmpc.py's lifting sequence."""
-    c = make_controller("nmpc", subject, codegen=False)
+    c = make_controller("nmpc-q", subject, codegen=False)
     th = np.radians(90.0 - 40.0 * (1 - np.exp(-np.arange(80) / 25.0)))
     obs = [Observation(t=0.01 * k, theta=float(th[k]), theta_ref=np.radians(45.0)) for k in range(80)]
     state, bad = c.reset(obs[0]), []
@@ -77,13 +77,13 @@ def main():
         "alpha given | PW max [us] | envelope clamps | θ last 0.5 s [deg] |\n" + "|---" * 11 + "|"
     )
     print(head)
-    cases = [(n, "mpc-steps", {}) for n in ("mpc", "pp", "pp-classic", "nmpc")]
-    cases += [("mpc (r 1, r_delta 0.5)", "mpc-steps", {"r": 1.0, "r_delta": 0.5})]
-    cases += [(f"{n}, plant F0 x 0.6", "hold-5", {}) for n in ("mpc", "nmpc")]
+    cases = [(n, "mpc-steps", {}) for n in ("mpc-q", "pp-q", "pp-classic", "nmpc-q")]
+    cases += [("mpc-q (r 1, r_delta 0.5)", "mpc-steps", {"r": 1.0, "r_delta": 0.5})]
+    cases += [(f"{n}, plant F0 x 0.6", "hold-5", {}) for n in ("mpc-q", "nmpc-q")]
     weak = s.with_scaled(WEAK)
     for label, scenario, opts in cases:
         name = label.split(" ")[0].rstrip(",")
-        if name == "nmpc":
+        if name == "nmpc-q":
             opts = {**opts, "codegen": False}
         for current in (60.0, None):
             plant = weak if "x 0.6" in label else None
@@ -102,7 +102,7 @@ def main():
     for label, fn in (("with the joint stops (before)", lambda m: m), ("without (now)", keep)):
         nmpc_mod.prediction_model = fn
         try:
-            r = run(s, "nmpc", "mpc-steps", codegen=False)
+            r = run(s, "nmpc-q", "mpc-steps", codegen=False)
             print(f"| {label} | {lifting_restarts(s)} | {r['settling']} | {r['rmse']:.3f} | {r['unsolved']} |")
         finally:
             nmpc_mod.prediction_model = keep

@@ -23,8 +23,8 @@ OUT = ROOT / "docs" / "figures"
 CASES = {
     # name: (arguments before, arguments now)
     "extension-45-mpc": (
-        ["--scenario", "extension-45", "--controller", "mpc"],
-        ["--scenario", "extension-45", "--controller", "mpc"],
+        ["--scenario", "extension-45", "--controller", "mpc-q"],
+        ["--scenario", "extension-45", "--controller", "mpc-q"],
     ),
     "pendulum": (["--scenario", "pendulum"], ["--scenario", "pendulum"]),
     "perturbation-hosm-fault": (

@@ -79,7 +79,7 @@ def holds_table():
     for subj in SUBJECTS:
         s = load_subject(subj)
         f0 = (s.quadriceps.max_force, s.hamstrings.max_force)
-        for name in ("hosm", "hosm-pcl", "hosm-chapter", "pid", "mpc"):
+        for name in ("hosm", "hosm-pcl", "hosm-chapter", "pid", "mpc-q"):
             mpc_steps = run_closed_loop(load_scenario("mpc-steps"), s, controller=name).run
             hosm_steps = run_closed_loop(load_scenario("hosm-steps"), s, controller=name).run
             c = chattering(mpc_steps, (3.5, 6.0))
@@ -107,8 +107,8 @@ def hold90_table():
     print("|---|---|---|---|---|---|")
     for subj in SUBJECTS:
         s = load_subject(subj)
-        for name in ("hosm", "hosm-pcl", "pid", "mpc"):
-            if name == "mpc":  # quadriceps only: it cannot reach 130 deg
+        for name in ("hosm", "hosm-pcl", "pid", "mpc-q"):
+            if name == "mpc-q":  # quadriceps only: it cannot reach 130 deg
                 continue
             run = simulate_closed_loop(s, make_controller(name, s), ref, 14.0)
             r = run.result
@@ -126,7 +126,7 @@ def sensitivity_table():
     print("|---|---|---|---|---|---|")
     for subj in SUBJECTS:
         s = load_subject(subj)
-        for name in ("hosm", "hosm-pcl", "pid", "pp", "mpc"):
+        for name in ("hosm", "hosm-pcl", "pid", "pp-q", "mpc-q"):
             out = run_closed_loop(load_scenario("perturbation"), s, controller=name)
             r, m = out.result, out.metrics
             after = r.time >= 5.0
@@ -179,7 +179,7 @@ def noise_table():
         "hosm (sensor_noise_deg=0)": make_controller("hosm", s, sensor_noise_deg=0.0),
         "hosm (sensor_noise_deg=0.2)": make_controller("hosm", s, sensor_noise_deg=0.2),
         "hosm-pcl": make_controller("hosm-pcl", s),
-        "mpc": make_controller("mpc", s),
+        "mpc-q": make_controller("mpc-q", s),
     }
     for label, ctrl in controllers.items():
         for noise, quant in ((0.0, 0.0), (0.0, 0.1), (0.1, 0.0), (0.3, 0.0)):
