@@ -192,10 +192,12 @@ def test_a_bad_setting_exits_2_naming_it_before_any_work(tmp_path, command):
 
 
 def test_compare_sets_one_controllers_option_or_every_ones():
-    from fesknee.studies.compare import controller_settings
+    from fesknee.studies.compare import controller_settings, settings_text
 
     opts = controller_settings(["pid", "pp-q"], ["pid:kp=0.2", "actuation.frequency=30"])
     assert opts == {"pid": {"kp": 0.2, "actuation": {"frequency": 30.0}}, "pp-q": {"actuation": {"frequency": 30.0}}}
+    assert settings_text(opts["pid"]) == "kp=0.2 actuation.frequency=30.0"  # metrics.csv's options column
+    assert ControllerSpec.parse("pid", settings_text(opts["pid"]).split()).options == opts["pid"]
     with pytest.raises(ValueError, match="'mpc' is not among --controllers"):
         controller_settings(["pid", "pp-q"], ["mpc:horizon=3"])
     with pytest.raises(ValueError, match="controller 'pid' has no option 'horizon'"):

@@ -92,8 +92,9 @@ def test_v0_pulse_trains_are_fesknee_0_1s(v0):
 
 @pytest.mark.parametrize("name", ["pid", "hosm", "mpc"])
 def test_v0_closed_loop_is_fesknee_0_1s(v0, name):
-    """fesknee 0.1's ``hosm`` is ``hosm-pcl`` (``hosm`` is now the super-twisting design); unsupervised, as 0.1."""
-    c = make_controller({"hosm": "hosm-pcl"}.get(name, name), v0)
+    """fesknee 0.1's ``hosm`` is ``hosm-pcl`` (``hosm`` is now the super-twisting design) and its ``mpc`` is
+    ``mpc-q`` (``mpc`` now drives both muscles); unsupervised, as 0.1."""
+    c = make_controller({"hosm": "hosm-pcl", "mpc": "mpc-q"}.get(name, name), v0)
     run = simulate_closed_loop(v0, c, lambda t: np.radians(90.0 if t < 0.5 else 45.0), 3.0, safety="envelope")
     _close(np.degrees(run.result.states[::25, 4]), f"{name}_theta_deg", 1e-9)
     _close(run.result.stim[::25].reshape(-1, 6), f"{name}_stim", 1e-9)

@@ -69,7 +69,7 @@ def test_batched_supervisor_angle_guard_and_slew(healthy, plants):
     assert "quadriceps:slew_limit" in kinds
 
 
-@pytest.mark.parametrize("name", ["mpc", "hosm"])
+@pytest.mark.parametrize("name", ["mpc", "pp", "hosm"])
 def test_batched_supervisor_other_controllers(healthy, plants, name):
     c = make_controller(name, healthy)
     kw = dict(safety="supervised", faults=["sensor-dropout@0.6:0.2"], noise_deg=0.1)

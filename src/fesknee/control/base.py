@@ -40,6 +40,7 @@ __all__ = [
     "as_batch",
     "merge_states",
     "reset_where",
+    "reset_each",
     "stack_commands",
     "stack_info",
     "commands_to_array",
@@ -198,11 +199,7 @@ class _Looped:
     def reset_batch(
         self, obs: ObservationBatch, state: tuple[Any, ...] | None = None, where: np.ndarray | None = None
     ) -> tuple[Any, ...]:
-        if state is None or where is None:
-            return tuple(self.controller.reset(obs.item(i)) for i in range(obs.n))
-        return tuple(
-            self.controller.reset(obs.item(i)) if w else st for i, (st, w) in enumerate(zip(state, where, strict=True))
-        )
+        return reset_each(self.controller, obs, state, where)
 
     def step_batch(
         self, state: tuple[Any, ...], obs: ObservationBatch
@@ -287,6 +284,17 @@ def reset_where(controller: BatchController, obs: ObservationBatch, state: Any, 
     if "where" in params:
         return controller.reset_batch(obs, state=state, where=where)  # type: ignore[call-arg]  # checked above
     return merge_states(where, controller.reset_batch(obs), state)
+
+
+def reset_each(controller: Any, obs: ObservationBatch, state: Any = None, where: Any = None) -> tuple[Any, ...]:
+    """The batched reset of a controller whose batched state is a tuple of its N scalar states.
+
+    Without ``state`` and ``where``: the N scalar resets; with them, ``state`` with the runs ``where``
+    reset and the others kept (what :func:`reset_where` asks of a ``reset_batch`` taking ``where``).
+    """
+    if state is None or where is None:
+        return tuple(controller.reset(obs.item(i)) for i in range(obs.n))
+    return tuple(controller.reset(obs.item(i)) if w else st for i, (st, w) in enumerate(zip(state, where, strict=True)))
 
 
 def as_batch(controller: Any) -> BatchController:

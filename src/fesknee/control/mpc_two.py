@@ -42,7 +42,7 @@ from ..model.params import Subject
 from ..model.reduced import SV_MODES
 from ..model.stimulation import OFF, Stim
 from .actuation import MIN_ALPHA, Actuation, for_subject, pair_to_command
-from .base import Observation, ObservationBatch, stack_commands, stack_info
+from .base import Observation, ObservationBatch, reset_each, stack_commands, stack_info
 from .config import check_angle_bounds, check_int, check_nonnegative, check_positive, config_from_options, takes_options
 from .design_cache import DesignCache
 from .estimator import (
@@ -265,9 +265,14 @@ class TwoMuscleMPC:
         new = TwoMuscleMPCState(_predict(L, xc, aq, ah), (aq, ah), ref, theta_op, warm)
         return command, new, _info(aq, ah, uq, uh, ok, solve_ms, t0, iters, max(s, 0.0), float(xc[4]), relin)
 
-    def reset_batch(self, obs: ObservationBatch) -> tuple[TwoMuscleMPCState, ...]:
-        """:meth:`reset` of N plants: a tuple of N states."""
-        return tuple(self.reset(obs.item(i)) for i in range(obs.n))
+    def reset_batch(
+        self,
+        obs: ObservationBatch,
+        state: tuple[TwoMuscleMPCState, ...] | None = None,
+        where: np.ndarray | None = None,
+    ) -> tuple[TwoMuscleMPCState, ...]:
+        """:meth:`reset` of N plants (a tuple of N states); with ``state`` and ``where``, only the runs ``where``."""
+        return reset_each(self, obs, state, where)
 
     def step_batch(
         self, state: tuple[TwoMuscleMPCState, ...], obs: ObservationBatch

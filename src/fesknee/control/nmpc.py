@@ -54,7 +54,7 @@ from ..model.params import Subject
 from ..model.reduced import SV_MODES
 from ..model.stimulation import Stim
 from .actuation import MIN_ALPHA, Actuation, for_subject, pair_to_command, signed_to_array, signed_to_command
-from .base import Observation, ObservationBatch, stack_commands, stack_info
+from .base import Observation, ObservationBatch, reset_each, stack_commands, stack_info
 from .config import check_angle_bounds, check_int, check_nonnegative, config_from_options, takes_options
 from .design_cache import DesignCache
 from .nmpc_functions import FUNCTIONS, MUSCLE_STATES, Buffered, FunctionCache, discrete_model
@@ -455,9 +455,12 @@ class NMPC:
         return cmd, new, info
 
     # -- batched protocol -----------------------------------------------------------------------
-    def reset_batch(self, obs: ObservationBatch) -> tuple[NMPCState, ...]:
-        """:meth:`reset` of N plants: a tuple of N :class:`NMPCState`."""
-        return tuple(self.reset(obs.item(i)) for i in range(obs.n))
+    def reset_batch(
+        self, obs: ObservationBatch, state: tuple[NMPCState, ...] | None = None, where: np.ndarray | None = None
+    ) -> tuple[NMPCState, ...]:
+        """:meth:`reset` of N plants (a tuple of N :class:`NMPCState`); with ``state`` and ``where``, only the
+        runs ``where`` (a tuple of per-plant states is not merged array-wise: ``base.reset_where``)."""
+        return reset_each(self, obs, state, where)
 
     def step_batch(
         self, state: tuple[NMPCState, ...], obs: ObservationBatch

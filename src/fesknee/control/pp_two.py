@@ -38,7 +38,7 @@ from ..model.params import Subject
 from ..model.reduced import SV_MODES
 from ..model.stimulation import OFF, Stim
 from .actuation import MIN_ALPHA, Actuation, for_subject, pair_to_command
-from .base import Observation, ObservationBatch, stack_commands, stack_info
+from .base import Observation, ObservationBatch, reset_each, stack_commands, stack_info
 from .config import config_from_options, takes_options
 from .design_cache import DesignCache
 from .estimator import (
@@ -221,9 +221,14 @@ class TwoMusclePP:
         }
         return command, new, info
 
-    def reset_batch(self, obs: ObservationBatch) -> tuple[TwoMusclePPState, ...]:
-        """:meth:`reset` of N plants: a tuple of N states."""
-        return tuple(self.reset(obs.item(i)) for i in range(obs.n))
+    def reset_batch(
+        self,
+        obs: ObservationBatch,
+        state: tuple[TwoMusclePPState, ...] | None = None,
+        where: np.ndarray | None = None,
+    ) -> tuple[TwoMusclePPState, ...]:
+        """:meth:`reset` of N plants (a tuple of N states); with ``state`` and ``where``, only the runs ``where``."""
+        return reset_each(self, obs, state, where)
 
     def step_batch(
         self, state: tuple[TwoMusclePPState, ...], obs: ObservationBatch

@@ -9,7 +9,6 @@ pulse of every controller (:func:`fesknee.studies.figures.plot_comparison`).
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -73,6 +72,22 @@ def run_controllers(scenario, plant, names, model=None, safety: str = "supervise
     }
 
 
+def settings_text(options: dict, prefix: str = "") -> str:
+    """Nested options as the ``--set`` settings that give them, ``KEY=VALUE`` joined by spaces ("" for none).
+
+    >>> settings_text({"actuation": {"frequency": 20.0}, "horizon": 30})
+    'actuation.frequency=20.0 horizon=30'
+    """
+    parts = []
+    for k, v in options.items():
+        if isinstance(v, dict):
+            parts.append(settings_text(v, f"{prefix}{k}."))
+        else:
+            text = ",".join(str(x) for x in v) if isinstance(v, (list, tuple)) else str(v)
+            parts.append(f"{prefix}{k}={text}")
+    return " ".join(p for p in parts if p)
+
+
 def controller_settings(names, settings) -> dict:
     """``{name: options}`` from ``--set`` strings: ``NAME:KEY=VALUE`` sets one controller's option,
     ``KEY=VALUE`` every compared controller's (each must have it); checked (ValueError naming the setting)."""
@@ -98,7 +113,7 @@ def metrics_table(outputs: dict) -> pd.DataFrame:
     for n, o in outputs.items():
         m = o.metrics
         row = {"controller": n, "safety": m.get("safety"), "steps": len(m.get("steps", []))}
-        row["options"] = json.dumps(m.get("controller_options") or {}, sort_keys=True)
+        row["options"] = settings_text(m.get("controller_options") or {})
         for c in TABLE_COLUMNS:
             row[c] = _rounded(c, m.get(c))
         row["envelope_clamps"] = int(sum(m.get("envelope_clamps", {}).values()))
