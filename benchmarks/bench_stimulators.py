@@ -182,7 +182,7 @@ def fault_run(fault: str, tmp: Path, i: int) -> dict:
         "off_kind": last.kind,
         "stimulating": bool(last.stimulating),
         "updates_after": sum(1 for d in deliveries if d.kind == "update" and d.t > ref),
-        "inside": all(ENV.contains(c) for _, c in dev.sent),
+        "inside": all(ENV.contains(c) for _, c in dev.delivered),
     }
     if fault == "pulled cable":
         keep = [p.t for p in packets if p.command == Cmd.ML_GET_CURRENT_DATA]

@@ -213,6 +213,24 @@ def test_the_options_reach_every_command_record():
     sweep.validate()
     assert sweep.controller_spec().options == {"r": 20.0}
     assert sweep.fingerprint()["controller_options"] == ["r=20"]
-    assert check(RunOptions(controller="pp", controller_options=("sv=chapter",), duration_s=1.0))[
-        "controller"
-    ].options == {"sv": "chapter"}
+    p = check(RunOptions(controller="pp", controller_options=("sv=chapter",), duration_s=1.0))
+    assert p["spec"].options == {"sv": "chapter"}
+    assert p["description"].controller.config.sv == "chapter"  # the run's controller is designed with it
+
+
+def test_run_frequency_from_set_or_frequency_but_not_two_different_ones():
+    """``fesknee run``: ``--set actuation.frequency`` is the run's one frequency unless ``--frequency``
+    gives it; both, different: refused before any device is opened."""
+    from fesknee.lab.session import RunOptions, check
+
+    p = check(RunOptions(controller="pid", controller_options=("actuation.frequency=30",), duration_s=1.0))
+    assert p["description"].frequency == 30.0
+    assert p["description"].controller.config.actuation.frequency == 30.0
+    p = check(RunOptions(controller="pid", frequency_hz=25.0, duration_s=1.0))
+    assert p["description"].controller.config.actuation.frequency == 25.0
+    with pytest.raises(ValueError, match="--set actuation.frequency=30 and --frequency 25 disagree"):
+        check(
+            RunOptions(
+                controller="pid", controller_options=("actuation.frequency=30",), frequency_hz=25.0, duration_s=1.0
+            )
+        )

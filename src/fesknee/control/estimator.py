@@ -41,13 +41,9 @@ import scipy.linalg as sla
 from scipy.optimize import brentq
 
 from ..model.params import Subject
-from ..model.reduced import (
-    DEFAULT_FREQUENCY,
-    reduced_equilibrium,
-    reduced_jacobians,
-    reduced_two_equilibrium,
-    reduced_two_jacobians,
-)
+from ..model.reduced import reduced_equilibrium, reduced_jacobians, reduced_two_equilibrium, reduced_two_jacobians
+from ..model.stimulation import DEFAULT_FREQUENCY_HZ
+from .base import DEFAULT_PERIOD_S
 
 __all__ = [
     "STATES",
@@ -111,7 +107,11 @@ class LinearModel:
 
 
 def linear_model(
-    model: Subject, theta_op: float, period: float = 0.01, frequency: float = DEFAULT_FREQUENCY, sv: str = "resolved"
+    model: Subject,
+    theta_op: float,
+    period: float = DEFAULT_PERIOD_S,
+    frequency: float = DEFAULT_FREQUENCY_HZ,
+    sv: str = "resolved",
 ) -> LinearModel:
     """Linearise the reduced model at rest at ``theta_op`` [rad] and discretise it (zero-order hold).
 
@@ -194,7 +194,11 @@ _KEEP_TWO = (1, 3, 4, 5)
 
 
 def linear_model_two(
-    model: Subject, theta_op: float, period: float = 0.01, frequency: float = DEFAULT_FREQUENCY, sv: str = "resolved"
+    model: Subject,
+    theta_op: float,
+    period: float = DEFAULT_PERIOD_S,
+    frequency: float = DEFAULT_FREQUENCY_HZ,
+    sv: str = "resolved",
 ) -> TwoMuscleLinearModel:
     """Linearise the two-muscle reduced model at rest at ``theta_op`` [rad] (CasADi AD) and discretise it (ZOH).
 
@@ -231,7 +235,7 @@ def linear_model_two(
     )
 
 
-def holdable_range_two(model: Subject, frequency: float = DEFAULT_FREQUENCY) -> tuple[float, float]:
+def holdable_range_two(model: Subject, frequency: float = DEFAULT_FREQUENCY_HZ) -> tuple[float, float]:
     """Angles [rad] the two muscles can hold at rest, one at a time: from the quadriceps' full
     recruitment (:func:`holdable_range`) to the hamstrings' (or the flexion stop, if they hold it).
 
@@ -309,7 +313,7 @@ def two_muscle_targets(lin: TwoMuscleLinearModel) -> TwoMuscleTargets:
     return TwoMuscleTargets(xs, als, available)
 
 
-def holdable_range(model: Subject, frequency: float = DEFAULT_FREQUENCY) -> tuple[float, float]:
+def holdable_range(model: Subject, frequency: float = DEFAULT_FREQUENCY_HZ) -> tuple[float, float]:
     """Angles [rad] the quadriceps alone can hold at rest: alpha_eq in [0, 1].
 
     The upper end is the reduced model's passive rest angle (alpha_eq = 0); the

@@ -55,7 +55,7 @@ from . import geometry as geo
 from ._math import Expr, ops
 from .knee import N_PARAMS, Params, _geometry, effective_recruitments, knee_torques, param_vector, unpack
 from .params import Subject
-from .stimulation import fused_input
+from .stimulation import DEFAULT_FREQUENCY_HZ, fused_input
 
 if TYPE_CHECKING:  # python-control (with scipy.signal, matplotlib) costs seconds to import: only when used
     import control
@@ -68,8 +68,6 @@ TWO_STATE_NAMES = ("K_q", "F_q", "K_h", "F_h", "theta", "omega")
 """States of the two-muscle reduced model (:func:`reduced_two_rhs_expr`)."""
 TWO_INPUT_NAMES = ("alpha_q", "alpha_h", "tau_ext")
 """Inputs of the two-muscle reduced model."""
-DEFAULT_FREQUENCY = 40.0
-"""Stimulation frequency [Hz] the reduced model averages over unless told otherwise."""
 
 
 SV_MODES = ("resolved", "chapter")
@@ -102,7 +100,7 @@ def _check_sv(sv: str) -> None:
 
 
 def reduced_rhs_expr(
-    x: Expr, u: Expr, P: Params, frequency: Expr = DEFAULT_FREQUENCY, sv: str = "resolved"
+    x: Expr, u: Expr, P: Params, frequency: Expr = DEFAULT_FREQUENCY_HZ, sv: str = "resolved"
 ) -> list[Expr]:
     """dx/dt of the reduced model as a list of expressions (numpy or CasADi)."""
     _check_sv(sv)
@@ -117,7 +115,7 @@ def reduced_rhs_expr(
 
 
 def reduced_two_rhs_expr(
-    x: Expr, u: Expr, P: Params, frequency: Expr = DEFAULT_FREQUENCY, sv: str = "resolved"
+    x: Expr, u: Expr, P: Params, frequency: Expr = DEFAULT_FREQUENCY_HZ, sv: str = "resolved"
 ) -> list[Expr]:
     """dx/dt of the two-muscle reduced model, x = :data:`TWO_STATE_NAMES`, u = :data:`TWO_INPUT_NAMES`.
 
@@ -161,7 +159,7 @@ def reduced_rhs(
     x: npt.ArrayLike,
     u: npt.ArrayLike,
     params: ParamsLike,
-    frequency: float = DEFAULT_FREQUENCY,
+    frequency: float = DEFAULT_FREQUENCY_HZ,
     sv: str = "resolved",
 ) -> np.ndarray:
     """dx/dt of the reduced model, ``f(t, x, u, params)``; u = (alpha, tau_ext)."""
@@ -171,7 +169,11 @@ def reduced_rhs(
 
 
 def reduced_jacobians(
-    x: npt.ArrayLike, u: npt.ArrayLike, params: ParamsLike, frequency: float = DEFAULT_FREQUENCY, sv: str = "resolved"
+    x: npt.ArrayLike,
+    u: npt.ArrayLike,
+    params: ParamsLike,
+    frequency: float = DEFAULT_FREQUENCY_HZ,
+    sv: str = "resolved",
 ) -> tuple[np.ndarray, np.ndarray]:
     """(A, B) of Eq. 30 at the operating point (x, u); B has a column for alpha and for tau_ext."""
     A, B = REDUCED_JAC[sv](np.asarray(x, float), np.asarray(u, float), param_vector(params), frequency)
@@ -179,7 +181,11 @@ def reduced_jacobians(
 
 
 def linearize_reduced(
-    x: npt.ArrayLike, u: npt.ArrayLike, params: ParamsLike, frequency: float = DEFAULT_FREQUENCY, sv: str = "resolved"
+    x: npt.ArrayLike,
+    u: npt.ArrayLike,
+    params: ParamsLike,
+    frequency: float = DEFAULT_FREQUENCY_HZ,
+    sv: str = "resolved",
 ) -> control.StateSpace:
     """Eq. 30 as a python-control :class:`~control.StateSpace`, output θ (C = [0 0 1 0], D = 0).
 
@@ -193,7 +199,7 @@ def linearize_reduced(
 
 
 def reduced_equilibrium(
-    theta: float, params: ParamsLike, frequency: float = DEFAULT_FREQUENCY, tau_ext: float = 0.0
+    theta: float, params: ParamsLike, frequency: float = DEFAULT_FREQUENCY_HZ, tau_ext: float = 0.0
 ) -> tuple[np.ndarray, float]:
     """The state at rest at angle ``theta`` [rad] and the recruitment alpha that holds it.
 
@@ -211,7 +217,7 @@ def reduced_equilibrium(
 
 
 def reduced_two_equilibrium(
-    theta: float, params: ParamsLike, frequency: float = DEFAULT_FREQUENCY, tau_ext: float = 0.0
+    theta: float, params: ParamsLike, frequency: float = DEFAULT_FREQUENCY_HZ, tau_ext: float = 0.0
 ) -> tuple[np.ndarray, tuple[float, float]]:
     """The two-muscle state at rest at ``theta`` [rad] and the recruitments (alpha_q, alpha_h) holding it.
 
@@ -248,7 +254,7 @@ def reduced_two_rhs(
     x: npt.ArrayLike,
     u: npt.ArrayLike,
     params: ParamsLike,
-    frequency: float = DEFAULT_FREQUENCY,
+    frequency: float = DEFAULT_FREQUENCY_HZ,
     sv: str = "resolved",
 ) -> np.ndarray:
     """dx/dt of the two-muscle reduced model, ``f(t, x, u, params)``; u = (alpha_q, alpha_h, tau_ext)."""
@@ -258,7 +264,11 @@ def reduced_two_rhs(
 
 
 def reduced_two_jacobians(
-    x: npt.ArrayLike, u: npt.ArrayLike, params: ParamsLike, frequency: float = DEFAULT_FREQUENCY, sv: str = "resolved"
+    x: npt.ArrayLike,
+    u: npt.ArrayLike,
+    params: ParamsLike,
+    frequency: float = DEFAULT_FREQUENCY_HZ,
+    sv: str = "resolved",
 ) -> tuple[np.ndarray, np.ndarray]:
     """(df/dx (6, 6), df/du (6, 3)) of the two-muscle reduced model at (x, u)."""
     A, B = REDUCED_TWO_JAC[sv](np.asarray(x, float), np.asarray(u, float), param_vector(params), frequency)

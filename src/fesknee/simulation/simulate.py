@@ -1,8 +1,10 @@
 """Simulating a controller on a plant: the one loop behind the safety chain, with its faults.
 
-:func:`simulate_closed_loop` (one plant) and :func:`simulate_batch` (N plants in lockstep) build the
-safety chain (:func:`fesknee.safety.chain.safety_chain`), plug the injected faults into the loop's
-sensor, controller and link, and run :func:`fesknee.simulation.loop.run_loop`. By default the chain is
+:func:`simulate_closed_loop` (one plant) and :func:`simulate_batch` (N plants in lockstep) are the
+Python API's boundary: they describe the run once (:func:`fesknee.simulation.run.describe`: every
+argument checked) and :func:`run_description` runs it -- the chain built by
+:func:`fesknee.simulation.chain.build_chain`, the injected faults in the loop's sensor, controller and
+link -- in :func:`fesknee.simulation.loop.run_loop`. By default the chain is
 the supervisor of ``fesknee run`` (``safety="supervised"``: sensor checks, fault fallback, slew limit,
 knee-angle guard, envelope), so that a simulation runs what the real loop runs; ``safety="envelope"``
 is the stateless envelope alone (the chapter's unsupervised studies). Every command passes the
@@ -20,82 +22,25 @@ Examples
 
 from __future__ import annotations
 
-import dataclasses
+import inspect
 import math
 from collections.abc import Callable, Sequence
 from typing import Any
 
 from ..model.params import Subject
-from ..safety.chain import SAFETY_MODES, safety_chain
-from ..safety.envelope import Envelope
-from ..safety.faults import DeviceLink, Fault, FaultyController, FaultySensor, as_faults
-from ..safety.supervisor import Supervisor, SupervisorConfig
+from .chain import CONTROLLER_FAULTS, chain_of
 from .closed_loop import ClosedLoopRun
-from .loop import LoopResult, NoisySensor, run_loop
+from .loop import LoopResult, run_loop
+from .run import RunDescription, describe
 
-__all__ = ["simulate_closed_loop", "simulate_batch", "CONTROLLER_FAULTS"]
-
-CONTROLLER_FAULTS = ("controller-exception", "solver-failure", "overrun")
-"""Fault kinds injected into the controller (the others act on the sensor or the link)."""
-
-
-def _chain(
-    controller: Any,
-    subject: Subject,
-    safety: str,
-    envelope: Envelope | None,
-    supervisor: SupervisorConfig | None,
-    faults: tuple[Fault, ...],
-) -> Any:
-    if safety not in SAFETY_MODES:
-        raise ValueError(f"unknown safety chain '{safety}': use one of {', '.join(SAFETY_MODES)}")
-    inject = any(f.kind in CONTROLLER_FAULTS for f in faults)
-    if isinstance(controller, Supervisor):  # already a chain: keep it (and its envelope)
-        if inject:
-            controller = dataclasses.replace(controller, controller=FaultyController(controller.controller, faults))
-        return controller
-    if inject:
-        controller = FaultyController(controller, faults)
-    if safety == "supervised" and supervisor is None and not any(f.kind == "overrun" for f in faults):
-        # a simulated run's numbers must not depend on how loaded the machine is: the controller's
-        # time is checked against its deadline only when an overrun is what the run is about
-        supervisor = SupervisorConfig(deadline=math.inf)
-    return safety_chain(controller, subject, safety, envelope, supervisor if safety == "supervised" else None)
-
-
-def _hooks(
-    faults: tuple[Fault, ...], noise_deg: float, quantization_deg: float, duration: float
-) -> tuple[NoisySensor | FaultySensor, DeviceLink | None]:
-    for f in faults:
-        if f.start > duration + 1e-9:
-            raise ValueError(f"fault '{f.spec}' starts after the end of the run ({duration:g} s)")
-    sensor: NoisySensor | FaultySensor = NoisySensor(math.radians(noise_deg), math.radians(quantization_deg))
-    if any(f.kind.startswith("sensor-") for f in faults):
-        sensor = FaultySensor(faults, sensor)
-    link = DeviceLink(faults) if any(f.kind == "device-disconnect" for f in faults) else None
-    return sensor, link
+__all__ = ["simulate_closed_loop", "simulate_batch", "run_description", "CONTROLLER_FAULTS"]
 
 
 def simulate_batch(
-    plants: Sequence[Subject],
-    controller: Any,
-    reference: Callable[[float], float],
-    duration: float,
-    *,
-    theta0: float | Sequence[float] = math.pi / 2,
-    period: float = 0.01,
-    torque: Callable[[float], float] | None = None,
-    reference_rate: Callable[[float], float] | None = None,
-    safety: str = "supervised",
-    envelope: Envelope | None = None,
-    supervisor: SupervisorConfig | None = None,
-    noise_deg: float = 0.0,
-    quantization_deg: float = 0.0,
-    seeds: int | Sequence[int] = 0,
-    method: str = "rk4",
-    faults: Sequence[Fault | str] = (),
+    plants: Sequence[Subject], controller: Any, reference: Callable[[float], float], duration: float, **options: Any
 ) -> LoopResult:
-    """Run ``controller`` behind the safety chain on N ``plants`` in lockstep.
+    """Run ``controller`` behind the safety chain on N ``plants`` in lockstep: :func:`run_description` of
+    :func:`~fesknee.simulation.run.describe` (every argument checked there, once).
 
     Parameters
     ----------
@@ -104,47 +49,34 @@ def simulate_batch(
         :class:`~fesknee.safety.supervisor.Supervisor`
     reference : t [s] -> reference angle [rad]
     duration : simulated time [s]
-    theta0 : initial knee angle(s) [rad]
-    period : sampling period Ts [s]
-    torque : external torque t [s] -> N m (positive flexes)
-    reference_rate : t [s] -> reference rate [rad/s] (default 0)
-    safety : ``"supervised"`` (the default: the supervisor of the real-time loop) or ``"envelope"`` (the
-        stateless envelope alone: the chapter's unsupervised studies)
-    envelope : the envelope (default: the first plant subject's limits)
-    supervisor : the supervisor's configuration (``safety="supervised"``); by default the supervisor of
-        the real-time loop, except that the controller's deadline is not checked (simulated results
-        would depend on the machine's load) unless an ``overrun`` fault is injected
-    noise_deg, quantization_deg : measurement noise sd and quantisation step [deg]
-    seeds : measurement-noise seed per plant (one number: the same for all)
-    method : ``"rk4"`` or ``"reference"`` (see :func:`~fesknee.simulation.loop.run_loop`)
-    faults : :class:`~fesknee.safety.faults.Fault` objects or ``KIND@T[:DURATION]`` strings
+    **options : :func:`~fesknee.simulation.run.describe`'s keywords (``theta0``, ``period``, ``torque``,
+        ``reference_rate``, ``safety``, ``envelope``, ``supervisor``, ``noise_deg``, ``quantization_deg``,
+        ``seeds``, ``method``, ``faults``, ``frequency``)
 
     Returns
     -------
     LoopResult
     """
-    plants = list(plants)
-    if not plants:
-        raise ValueError("a batch needs at least one plant")
-    faults = as_faults(faults)
-    for name, v in (("noise_deg", noise_deg), ("quantization_deg", quantization_deg)):
-        if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-            raise ValueError(f"{name} must be a finite number >= 0 deg, got {v!r}")
-    sensor, link = _hooks(faults, noise_deg, quantization_deg, duration)
-    chain = _chain(controller, plants[0], safety, envelope, supervisor, faults)
+    return run_description(describe(plants, controller, reference, duration, **options))
+
+
+def run_description(desc: RunDescription) -> LoopResult:
+    """Run the checked description ``desc`` in the one loop, behind its chain
+    (:func:`~fesknee.simulation.chain.chain_of`)."""
+    chain = chain_of(desc)
     return run_loop(
-        plants,
-        chain,
-        reference,
-        duration,
-        theta0=theta0,
-        period=period,
-        torque=torque,
-        reference_rate=reference_rate,
-        sensor=sensor,
-        link=link,
-        seeds=seeds,
-        method=method,
+        list(desc.plants),
+        chain.controller,
+        desc.reference,
+        desc.duration,
+        theta0=list(desc.theta0),
+        period=desc.period,
+        torque=desc.torque,
+        reference_rate=desc.reference_rate,
+        sensor=chain.sensor,
+        link=chain.link,
+        seeds=list(desc.seeds),
+        method=desc.method,
     )
 
 
@@ -170,15 +102,12 @@ def simulate_closed_loop(
     return simulate_batch([plant], controller, reference, duration, theta0=theta0, seeds=seed, **options).run(0)
 
 
-_OPTIONS = {
-    "period",
-    "torque",
-    "reference_rate",
-    "safety",
-    "envelope",
-    "supervisor",
-    "noise_deg",
-    "quantization_deg",
-    "method",
-    "faults",
+_OPTIONS = set(inspect.signature(describe).parameters) - {
+    "plants",
+    "controller",
+    "reference",
+    "duration",
+    "theta0",
+    "seeds",
 }
+"""The options :func:`simulate_closed_loop` passes on (``describe``'s keywords but its own ``seed``)."""

@@ -19,7 +19,7 @@ Examples
 >>> bool(dev.read(0.5).theta < m0.theta)          # the quadriceps extends the knee
 True
 >>> dev.emergency_stop(0.5); dev.send((Stim(60.0, 300.0, 40.0), OFF), 0.51)
->>> dev.commands[-1]
+>>> dev.delivered[-1]
 (0.51, (Stim(current=0.0, pulse_width=0.0, frequency=0.0), Stim(current=0.0, pulse_width=0.0, frequency=0.0)))
 """
 
@@ -28,8 +28,9 @@ from __future__ import annotations
 import math
 import threading
 
-from ..control.base import Command, Measurement
+from ..control.base import DEFAULT_PERIOD_S, Command, Measurement
 from ..model.params import Subject
+from ..model.state import THETA
 from ..model.stimulation import OFF
 from .plant import advance, initial_state
 
@@ -46,7 +47,7 @@ class VirtualDevice:
 
     Attributes
     ----------
-    commands : every command held, as (t [s], command), stops included (after an emergency stop,
+    delivered : every command held, as (t [s], command), stops included (after an emergency stop,
         what was asked is replaced by the off command actually held)
     tripped_at : run time [s] of the emergency stop, or ``None``
     """
@@ -54,19 +55,19 @@ class VirtualDevice:
     name = "virtual"
 
     def __init__(self, plant: Subject, theta0_deg: float = 90.0):
-        advance(initial_state(0.0), (OFF, OFF), 0.01, plant)  # warm the integrator up
+        advance(initial_state(0.0), (OFF, OFF), DEFAULT_PERIOD_S, plant)  # warm the integrator up
         self.plant = plant
         self._state = initial_state(math.radians(theta0_deg))
         self._held: Command = (OFF, OFF)
         self._t = 0.0
         self._lock = threading.Lock()
         self.tripped_at: float | None = None
-        self.commands: list[tuple[float, Command]] = []
+        self.delivered: list[tuple[float, Command]] = []
 
     @property
     def theta(self) -> float:
         """The plant's knee angle now [rad] (the truth, not a measurement)."""
-        return float(self._state.x[4])
+        return float(self._state.x[THETA])
 
     @property
     def held(self) -> Command:
@@ -81,7 +82,7 @@ class VirtualDevice:
         if t > self._state.t:
             self._state = advance(self._state, self._held, t, self.plant)
         self._t = t
-        return Measurement(t=t, theta=float(self._state.x[4]), theta_ref=math.nan, sample_time=t)
+        return Measurement(t=t, theta=float(self._state.x[THETA]), theta_ref=math.nan, sample_time=t)
 
     def send(self, command: Command, t: float | None = None) -> None:
         """Hold ``command`` from now on (off for good after :meth:`emergency_stop`)."""
@@ -89,7 +90,7 @@ class VirtualDevice:
             if self.tripped_at is not None:
                 command = (OFF, OFF)
             self._held = command
-            self.commands.append((self._t if t is None else t, command))
+            self.delivered.append((self._t if t is None else t, command))
 
     def stop(self) -> None:
         """Stimulation off."""
@@ -101,7 +102,7 @@ class VirtualDevice:
             if self.tripped_at is None:
                 self.tripped_at = self._t if t is None else t
             self._held = (OFF, OFF)
-            self.commands.append((self.tripped_at if t is None else t, (OFF, OFF)))
+            self.delivered.append((self.tripped_at if t is None else t, (OFF, OFF)))
 
     def close(self) -> None:
         """Nothing to close."""
