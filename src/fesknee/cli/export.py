@@ -6,7 +6,6 @@ from pathlib import Path
 
 import typer
 
-from ..control.base import DEFAULT_PERIOD_S
 from .app import app, guarded
 
 
@@ -27,6 +26,7 @@ def export(
     """
     import json
 
+    from ..control.base import DEFAULT_PERIOD_S  # here, not at the top: fesknee --help imports no model
     from ..lab.recording import export_c3d, export_csv, read_recording, read_samples
 
     if not (csv or c3d or parquet):
