@@ -32,6 +32,7 @@ from fesknee.lab.sensors.replay import load_angle
 FESKNEE = os.path.join(os.path.dirname(sys.executable), "fesknee")
 RATE = 200.0  # Hz: more than one sample per control period
 T0 = 5000.25  # the recorder's clock at the first sample [s]
+NOISE = {"rest_sd": 0.5, "extension_sd": 0.5, "samples": 400}  # the calibration's noise figures [counts]
 
 
 def varlen(n: int) -> bytes:
@@ -112,8 +113,9 @@ def test_xdf_stream_and_channel_are_read_as_written(tmp_path):
 def test_xdf_replay_plays_at_its_own_rate(tmp_path):
     f = tmp_path / "session.xdf"
     stamps, knee = write_xdf(f)
-    s = make_sensor(f"replay:{f}?stream=goniometer&channel=1")
-    s.calibration = Calibration(sensor="gonio", raw_rest=512.0, raw_extension=312.0)
+    spec = f"replay:{f}?stream=goniometer&channel=1"
+    s = make_sensor(spec)
+    s.calibration = Calibration(sensor=spec, raw_rest=512.0, raw_extension=312.0, **NOISE)
     epoch = time.monotonic()
     s.sync(epoch)
     time.sleep(0.4)
@@ -131,7 +133,9 @@ def test_fesknee_run_rehearses_on_an_xdf_recording(tmp_path):
     f = tmp_path / "session.xdf"
     stamps, knee = write_xdf(f)
     cal = tmp_path / "cal.json"
-    Calibration(sensor="gonio", raw_rest=512.0, raw_extension=312.0).write(cal)
+    Calibration(sensor=f"replay:{f}?stream=goniometer&channel=1", raw_rest=512.0, raw_extension=312.0, **NOISE).write(
+        cal
+    )
     out = tmp_path / "run"
     p = subprocess.run(
         [

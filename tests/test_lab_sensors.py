@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import socket
@@ -274,14 +275,17 @@ def test_calibration_maps_an_inverted_scaled_sensor():
         calibrate(Noisy(), "noisy", lambda text: None, seconds=0.3)
 
 
+NOISE = {"rest_sd": 0.01, "extension_sd": 0.01, "samples": 100}  # a calibration's noise figures
+
+
 def test_calibration_file_errors_name_the_file_and_field(tmp_path):
     f = tmp_path / "c.json"
-    Calibration(sensor="x", raw_rest=1.0, raw_extension=3.0).write(f)
+    Calibration(sensor="x", raw_rest=1.0, raw_extension=3.0, **NOISE).write(f)
     assert load_calibration(f).to_deg(3.0) == 0.0
-    f.write_text('{"sensor": "x", "raw_rest": 1.0, "raw_extension": 1.0}')
+    f.write_text(json.dumps({"sensor": "x", "raw_rest": 1.0, "raw_extension": 1.0, **NOISE}))
     with pytest.raises(ValueError, match="c.json.*did not move"):
         load_calibration(f)
-    f.write_text('{"sensor": "x", "raw_rest": 1.0, "raw_extension": 2.0, "rest_deg": 400}')
+    f.write_text(json.dumps({"sensor": "x", "raw_rest": 1.0, "raw_extension": 2.0, "rest_deg": 400, **NOISE}))
     with pytest.raises(ValueError, match="rest_deg"):
         load_calibration(f)
 

@@ -541,15 +541,29 @@ def test_subject_option_on_the_command_line(tiny, tmp_path):
 # --------------------------------------------------------------------------- a scheduler that can be trusted
 
 
-def test_plain_tcp_to_another_machine_warns_and_loopback_does_not():
+@pytest.mark.parametrize("address", ["tcp://10.20.30.40:8786", "tcp://scheduler.lab:8786", "tcp://0.0.0.0:8786"])
+def test_plain_tcp_to_another_machine_is_refused_unless_insecure(address):
+    with pytest.raises(ValueError, match="whoever answers.*refused.*--insecure"):
+        check_backend(None, address)  # a name is not resolved: it may resolve elsewhere when Dask connects
     with pytest.warns(SchedulerSecurityWarning, match="whoever answers"):
-        check_backend(None, "tcp://10.20.30.40:8786")
+        check_backend(None, address, insecure=True)
     import warnings
 
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         check_backend(None, "tcp://127.0.0.1:8786")
         check_backend(None, "tcp://localhost:8786")
+        check_backend(None, "tcp://[::1]:8786")
+    with pytest.raises(ValueError, match="--insecure is for a plain tcp"):
+        check_backend(None, "tls://10.20.30.40:8786", {"ca_file": "ca.pem", "cert": "me.pem"}, insecure=True)
+
+
+def test_plain_tcp_to_another_machine_exits_2_before_anything_runs(tmp_path):
+    out = tmp_path / "o"
+    args = ["robustness", "--controller", "pid", "--scenario", "extension-45", "--n", "4", "--out", str(out)]
+    res = CliRunner().invoke(app, [*args, "--scheduler", "tcp://10.20.30.40:8786"])
+    assert res.exit_code == 2 and "refused" in res.output and "--insecure" in res.output, res.output
+    assert isinstance(res.exception, SystemExit) and not out.exists()
 
 
 def _openssl(*args, cwd):

@@ -10,7 +10,10 @@ single files is written to temporaries and renamed (:func:`write_output_files`).
 folder written by fesknee holds a marker (:data:`MARKER`); a later run may replace
 it, never mix its files with the new ones, and never touches a non-empty folder
 without the marker. Written files keep the user's umask. JSON is strict
-(:func:`strict_json`): a non-finite number is refused, never turned into ``null``.
+(:func:`strict_json`): a non-finite number is refused, never turned into ``null``. JSON and TOML
+are parsed with a size and a nesting limit (:func:`loads_json`, :func:`loads_toml`,
+:func:`read_json_file`: :data:`MAX_NESTING` levels), so a hostile file is an error, not a
+``RecursionError``.
 
 This module imports nothing else from fesknee, so every layer may use it.
 
@@ -36,6 +39,7 @@ import contextlib
 import json
 import math
 import os
+import re
 import shutil
 import stat
 import tempfile
@@ -58,6 +62,11 @@ __all__ = [
     "write_output_files",
     "strict_json",
     "umask",
+    "MAX_NESTING",
+    "MAX_JSON_BYTES",
+    "loads_json",
+    "loads_toml",
+    "read_json_file",
 ]
 
 MARKER = ".fesknee-output.json"
@@ -68,6 +77,13 @@ _LEGACY_MARKERS = (".fesknee-report",)
 
 MAX_TOML_BYTES = 1 << 20
 """Largest subject or scenario file read [bytes] (1 MiB; the shipped ones are under 10 kB)."""
+
+MAX_JSON_BYTES = 16 << 20
+"""Largest JSON file read [bytes] (16 MiB: a run's ``run.json`` with its events is under 1 MiB)."""
+
+MAX_NESTING = 32
+"""Deepest nesting of arrays and tables/objects accepted in a JSON or TOML file (fesknee's own
+files nest at most 5 levels)."""
 
 _PSEUDO_FILESYSTEMS = ("/proc", "/sys")
 
@@ -456,3 +472,138 @@ def strict_json(value: Any, indent: int | None = 2) -> str:
     '{"a": 1.5, "b": [1, null]}'
     """
     return json.dumps(_finite(value, ""), indent=indent, allow_nan=False)
+
+
+# --------------------------------------------------------------------------- bounded parsing
+
+
+def _depth(value: Any) -> int:
+    """How deeply lists and mappings nest in ``value`` (0 for a scalar), without recursion."""
+    deepest, todo = 0, [(value, 1)]
+    while todo:
+        v, d = todo.pop()
+        if isinstance(v, Mapping):
+            children = list(v.values())
+        elif isinstance(v, (list, tuple)):
+            children = list(v)
+        else:
+            continue
+        deepest = max(deepest, d)
+        if d <= MAX_NESTING * 4:  # deep enough to refuse: stop looking
+            todo.extend((c, d + 1) for c in children)
+    return deepest
+
+
+def _too_deep(source: str, what: str, max_depth: int) -> InputFileError:
+    return InputFileError(f"{source}: arrays or tables nested deeper than {max_depth} levels: not a {what} file")
+
+
+def loads_json(text: str | bytes, *, source: str = "input", what: str = "JSON", max_depth: int = MAX_NESTING) -> Any:
+    """Parse JSON text nesting at most ``max_depth`` levels; :class:`InputFileError` naming ``source``
+    otherwise (not JSON, too deep). NaN and infinity, which JSON does not have, are refused too.
+
+    Examples
+    --------
+    >>> loads_json('{"a": [1, 2]}')
+    {'a': [1, 2]}
+    >>> loads_json("[" * 100 + "]" * 100, source="x.json")
+    Traceback (most recent call last):
+    ...
+    fesknee.files.InputFileError: x.json: arrays or tables nested deeper than 32 levels: not a JSON file
+    """
+
+    def constant(name: str) -> Any:
+        raise ValueError(f"{name} is not a JSON number")
+
+    try:
+        value = json.loads(text, parse_constant=constant)
+    except RecursionError:
+        raise _too_deep(source, what, max_depth) from None
+    except UnicodeDecodeError as exc:
+        raise InputFileError(f"{source}: not UTF-8 text ({exc.reason})") from None
+    except ValueError as exc:  # json.JSONDecodeError and the constants
+        raise InputFileError(f"{source}: not a {what} file ({exc})") from None
+    if _depth(value) > max_depth:
+        raise _too_deep(source, what, max_depth)
+    return value
+
+
+_TOML_TOKEN = re.compile(r"""#|\"\"\"|'''|"|'|[\[\]{}=,.\n]""")
+
+
+def _closing(text: str, pos: int, quote: str) -> int:
+    """The index after the string that ``quote`` opened before ``pos`` (escapes in basic strings)."""
+    while True:
+        j = text.find(quote, pos)
+        if j < 0:
+            return len(text)
+        if quote[0] == "'":
+            return j + len(quote)
+        k = j
+        while k > pos and text[k - 1] == "\\":
+            k -= 1
+        if (j - k) % 2 == 0:  # not escaped
+            return j + len(quote)
+        pos = j + 1
+
+
+def _toml_nesting(text: str, limit: int = 1 << 30) -> int:
+    """How deeply a TOML text nests, read before parsing it (linear: ``tomllib`` takes seconds for a
+    key of 100000 dotted parts): brackets and braces, plus the dotted parts of a key, outside strings
+    and comments; the scan stops once it is deeper than ``limit``."""
+    depth = deepest = dots = pos = 0
+    while (m := _TOML_TOKEN.search(text, pos)) is not None:
+        tok, pos = m.group(), m.end()
+        if tok == "#":
+            nl = text.find("\n", pos)
+            pos = len(text) if nl < 0 else nl
+        elif tok[0] in "\"'":
+            pos = _closing(text, pos, tok)
+        elif tok in "[{":
+            depth, dots = depth + 1, 0
+        elif tok in "]}":
+            depth, dots = max(depth - 1, 0), 0
+        elif tok == ".":
+            dots += 1
+        else:
+            dots = 0
+        deepest = max(deepest, depth + dots)
+        if deepest > limit:
+            break
+    return deepest
+
+
+def loads_toml(text: str, *, source: str = "input", what: str = "TOML", max_depth: int = MAX_NESTING) -> dict:
+    """Parse TOML text nesting at most ``max_depth`` levels (dotted keys count); :class:`InputFileError`
+    naming ``source`` otherwise.
+
+    Examples
+    --------
+    >>> loads_toml("a = " + "[" * 40 + "]" * 40, source="x.toml", what="subject")
+    Traceback (most recent call last):
+    ...
+    fesknee.files.InputFileError: x.toml: arrays or tables nested deeper than 32 levels: not a subject file
+    """
+    import tomllib
+
+    if _toml_nesting(text, max_depth) > max_depth:
+        raise _too_deep(source, what, max_depth)
+    try:
+        value = tomllib.loads(text)
+    except RecursionError:
+        raise _too_deep(source, what, max_depth) from None
+    except tomllib.TOMLDecodeError as exc:
+        raise InputFileError(f"{source}: not valid TOML: {exc}") from None
+    if _depth(value) > max_depth:
+        raise _too_deep(source, what, max_depth)
+    return value
+
+
+def read_json_file(
+    path: str | Path, *, what: str = "JSON", max_bytes: int = MAX_JSON_BYTES, max_depth: int = MAX_NESTING
+) -> Any:
+    """A JSON file read with :func:`read_input_file` (a regular file of at most ``max_bytes``) and
+    parsed with :func:`loads_json`; :class:`InputFileError` naming the file otherwise."""
+    return loads_json(
+        read_input_file(path, what=what, max_bytes=max_bytes), source=str(path), what=what, max_depth=max_depth
+    )

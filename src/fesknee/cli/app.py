@@ -11,6 +11,7 @@ from typing import Literal, overload
 import typer
 
 from ..model.params import ParameterError
+from ..safetext import printable
 
 app = typer.Typer(
     add_completion=False,
@@ -24,9 +25,15 @@ class UserError(Exception):
     """An input error to report in one line with exit code 2."""
 
 
+def echo(message: object = "", err: bool = False, nl: bool = True) -> None:
+    """``typer.echo`` of text that may hold what a file said: control characters shown escaped
+    (:func:`fesknee.safetext.printable`), so no escape sequence in a subject reaches the terminal."""
+    typer.echo(printable(message), err=err, nl=nl)
+
+
 def fail(message: str) -> None:
     """Print ``message`` on stderr and exit with code 2."""
-    typer.echo(f"fesknee: error: {message}", err=True)
+    echo(f"fesknee: error: {message}", err=True)
     raise typer.Exit(code=2)
 
 
@@ -41,7 +48,7 @@ def guarded(fn):
         except (ParameterError, UserError, ValueError, FileNotFoundError) as exc:
             fail(str(exc).replace("\n", "; "))
         except OSError as exc:  # not the user's input: the system failed under the work
-            typer.echo(f"fesknee: error: {exc}".replace("\n", "; "), err=True)
+            echo(f"fesknee: error: {exc}".replace("\n", "; "), err=True)
             raise typer.Exit(code=1) from None
 
     return wrapper

@@ -21,11 +21,16 @@ def calibrate(
     timeout: float = typer.Option(5.0, "--sensor-timeout-s", help="longest wait for the sensor's first sample [s]"),
 ) -> None:
     """Two still postures: rest, then full extension; press Enter when each is held."""
+    from ..files import OutputError, check_output_file
     from ..lab.calibration import calibrate as run_calibration
     from ..lab.sensors import make_sensor
 
     if out.is_dir() or not (out.parent if str(out.parent) else Path(".")).is_dir():
         raise ValueError(f"--out {out}: give a file in an existing folder")
+    try:
+        check_output_file(out, (".json",))
+    except OutputError as exc:
+        raise ValueError(str(exc)) from None
     s = make_sensor(sensor)
     if not hasattr(s, "poll"):
         raise ValueError(f"--sensor {sensor}: only a stream sensor (lsl, serial, udp) can be calibrated")
@@ -36,7 +41,7 @@ def calibrate(
 
         def confirm(text: str) -> None:
             typer.echo(f"{text}; press Enter when ready", err=True)
-            if not sys.stdin.readline():
+            if not sys.stdin.readline(1024):  # bounded: only the Enter matters
                 raise ValueError("calibration cancelled: no confirmation on standard input")
 
         cal = run_calibration(s, sensor, confirm, seconds, rest, extension)

@@ -10,8 +10,9 @@ from rich.console import Console
 from rich.table import Table
 
 from ..model.params import PARAM_NAMES, list_subjects, load_subject
+from ..safetext import rich_text
 from ..studies.scenarios import list_scenarios, load_scenario
-from .app import RAW_HELP, angle_or_rest, app, controllers_help, guarded
+from .app import RAW_HELP, angle_or_rest, app, controllers_help, echo, guarded
 
 console = Console()
 
@@ -29,15 +30,15 @@ def subjects(
         if toml:
             raise ValueError("--toml needs a subject: fesknee subjects NAME --toml > me.toml")
         for n in list_subjects():
-            typer.echo(f"{n}\t{load_subject(n).description}")
+            echo(f"{n}\t{load_subject(n).description}")
         return
     s = load_subject(name)
     if toml:
         from ..studies.outputs import subject_toml
 
-        typer.echo(subject_toml(s), nl=False)
+        echo(subject_toml(s), nl=False)
         return
-    table = Table(title=f"{s.name}: {s.description}")
+    table = Table(title=rich_text(f"{s.name}: {s.description}"))
     for col in ("parameter", "value", "unit", "meaning", "source"):
         table.add_column(col, overflow="fold")
     for full in PARAM_NAMES:
@@ -45,9 +46,9 @@ def subjects(
         info = type(getattr(s, part)).model_fields[field]
         unit = (info.json_schema_extra or {}).get("unit", "")
         meaning = (info.description or "").rsplit(" [", 1)[0]
-        table.add_row(full, f"{s.get(full):g}", unit, meaning, s.sources.get(full, "-"))
+        table.add_row(full, f"{s.get(full):g}", unit, meaning, rich_text(s.sources.get(full, "-")))
     console.print(table)
-    typer.echo(f"fesknee subjects {name} --toml > me.toml writes a copy to edit; docs/files.md lists every field")
+    echo(f"fesknee subjects {name} --toml > me.toml writes a copy to edit; docs/files.md lists every field")
 
 
 @app.command("scenarios")
@@ -65,19 +66,19 @@ def scenarios(
             raise ValueError("--toml needs a scenario: fesknee scenarios NAME --toml > mine.toml")
         for n in list_scenarios():
             sc = load_scenario(n)
-            typer.echo(f"{n}\t{sc.kind}\t{sc.description}")
+            echo(f"{n}\t{sc.kind}\t{sc.description}")
         return
     sc = load_scenario(name)
     if toml:
-        typer.echo(scenario_path(name).read_text(), nl=False)
+        echo(scenario_path(name).read_text(), nl=False)
         return
-    table = Table(title=f"{sc.name} ({sc.kind}): {sc.description}", show_header=True)
+    table = Table(title=rich_text(f"{sc.name} ({sc.kind}): {sc.description}"), show_header=True)
     for col in ("", "value"):
         table.add_column(col, overflow="fold")
     for key, text in describe_scenario(sc):
-        table.add_row(key, text)
+        table.add_row(key, rich_text(text))
     console.print(table)
-    typer.echo(f"fesknee scenarios {name} --toml > mine.toml writes a copy to edit; docs/files.md lists every field")
+    echo(f"fesknee scenarios {name} --toml > mine.toml writes a copy to edit; docs/files.md lists every field")
 
 
 def json_ready(value):
@@ -146,8 +147,8 @@ def simulate(
         faults=fault,
         safety="envelope" if raw else "supervised",
     )
-    typer.echo(summary_line(done.output))
-    typer.echo(f"wrote {out}/" + ", ".join(f.name for f in done.files))
+    echo(summary_line(done.output))
+    echo(f"wrote {out}/" + ", ".join(f.name for f in done.files))
 
 
 @app.command("compare")
@@ -169,7 +170,7 @@ def compare(
     files = compare_controllers(
         scenario, subject, controllers, out, model=model_subject, safety="envelope" if raw else "supervised"
     )
-    typer.echo(f"wrote {out}/" + ", ".join(f.name for f in files))
+    echo(f"wrote {out}/" + ", ".join(f.name for f in files))
 
 
 @app.command("reproduce")
@@ -182,4 +183,4 @@ def reproduce(
     from ..studies.report.build import build_report
 
     index = build_report(out, load_subject(subject), subject_arg=subject)
-    typer.echo(f"report: {index}")
+    echo(f"report: {index}")

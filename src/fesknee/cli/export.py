@@ -1,4 +1,4 @@
-"""``fesknee export``: a run's recording as CSV or C3D."""
+"""``fesknee export``: a run's recording as CSV, C3D or Parquet."""
 
 from __future__ import annotations
 
@@ -22,42 +22,43 @@ def export(
     """Export a run's recording (also a killed run's, read up to its last period).
 
     --csv and --parquet also write the run's samples table (every sensor sample with its own time
-    stamp) beside the file, as NAME.samples.csv / NAME.samples.parquet.
+    stamp) beside the file, as NAME.samples.csv / NAME.samples.parquet. The run folder is checked
+    first (run.json, the recording, the samples table agree: docs/reliability.md); the files are
+    written all or nothing.
     """
-    import json
-
-    from ..lab.recording import export_c3d, export_csv, read_recording, read_samples
+    from ..files import OutputError, check_output_file, write_output_files
+    from ..lab.recording import export_c3d, export_csv
+    from ..lab.run_data import read_run
 
     if not (csv or c3d or parquet):
         raise ValueError("give --csv FILE, --c3d FILE and/or --parquet FILE")
-    for opt, p in (("--csv", csv), ("--c3d", c3d), ("--parquet", parquet)):
-        if p is not None and (p.is_dir() or not p.parent.is_dir()):
-            raise ValueError(f"{opt} {p}: give a file in an existing folder")
-    df = read_recording(run)
-    folder = run if run.is_dir() else run.parent
-    try:
-        samples = read_samples(folder)
-    except ValueError:  # a recording from before the samples table
-        samples = None
-    written = []
-    period = 0.01
-    meta = (run / "run.json") if run.is_dir() else run.parent / "run.json"
-    if meta.is_file():
-        period = float(json.loads(meta.read_text()).get("period_s") or period)
+    for opt, p, suffix in (("--csv", csv, ".csv"), ("--c3d", c3d, ".c3d"), ("--parquet", parquet, ".parquet")):
+        if p is not None:
+            if not (p.parent if str(p.parent) else Path(".")).is_dir():
+                raise ValueError(f"{opt} {p}: give a file in an existing folder")
+            try:
+                check_output_file(p, (suffix,), option=opt)
+            except OutputError as exc:
+                raise ValueError(str(exc)) from None
+    data = read_run(run)
+    df, samples = data.recording, data.samples
+    targets: dict = {}
     if csv:
-        export_csv(df, csv)
-        written.append(csv)
+        targets[csv] = lambda tmp: export_csv(df, tmp)
         if samples is not None:
-            written.append(export_csv(samples, csv.with_name(f"{csv.stem}.samples.csv")))
+            targets[csv.with_name(f"{csv.stem}.samples.csv")] = lambda tmp: export_csv(samples, tmp)
     if c3d:
-        export_c3d(df, c3d, period)
-        written.append(c3d)
+        targets[c3d] = lambda tmp: export_c3d(df, tmp, data.period_s)
     if parquet:
-        df.to_parquet(parquet, index=False)
-        written.append(parquet)
+        targets[parquet] = lambda tmp: df.to_parquet(tmp, index=False)
         if samples is not None:
-            out = parquet.with_name(f"{parquet.stem}.samples.parquet")
-            samples.to_parquet(out, index=False)
-            written.append(out)
+            targets[parquet.with_name(f"{parquet.stem}.samples.parquet")] = lambda tmp: samples.to_parquet(
+                tmp, index=False
+            )
+    try:
+        written = write_output_files(targets)
+    except OutputError as exc:
+        typer.echo(f"fesknee: error: {exc}", err=True)
+        raise typer.Exit(code=1) from None
     n = "" if samples is None else f" and {len(samples)} sensor samples"
     typer.echo(f"{len(df)} periods{n} exported to " + ", ".join(str(p) for p in written))

@@ -35,11 +35,19 @@ def robustness(
         250, "--batch", help="runs simulated together in lockstep per task (the results do not depend on it)"
     ),
     scheduler: str | None = typer.Option(
-        None, "--scheduler", help="Dask scheduler: tls://HOST:PORT (with the --tls-* files) or tcp://HOST:PORT"
+        None,
+        "--scheduler",
+        help="Dask scheduler: tls://HOST:PORT (with the --tls-* files), or tcp://127.0.0.1:PORT on this machine",
     ),
     tls_ca_file: Path | None = typer.Option(None, "--tls-ca-file", help="tls://: CA certificate (PEM) to trust"),
     tls_cert: Path | None = typer.Option(None, "--tls-cert", help="tls://: this client's certificate (PEM)"),
     tls_key: Path | None = typer.Option(None, "--tls-key", help="tls://: this client's private key (PEM)"),
+    insecure: bool = typer.Option(
+        False,
+        "--insecure",
+        help="allow a plain tcp:// scheduler on another machine (whoever answers there can run code here; "
+        "refused without this)",
+    ),
     out: Path = typer.Option(..., "--out", help="output folder (runs.parquet, summary.json, figures)"),
     raw: bool = typer.Option(False, "--raw", help=RAW_HELP),
 ) -> None:
@@ -67,7 +75,7 @@ def robustness(
     security = {"ca_file": tls_ca_file, "cert": tls_cert, "key": tls_key}
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", SchedulerSecurityWarning)
-        check_backend(workers, scheduler, security)
+        check_backend(workers, scheduler, security, insecure)
     for w in caught:
         typer.echo(f"fesknee: warning: {w.message}", err=True)
     names = tuple(p.strip() for p in params.split(",") if p.strip())
@@ -104,7 +112,14 @@ def robustness(
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", SchedulerSecurityWarning)  # already said
                 res = run_sweep(
-                    spec, out, workers=workers, scheduler=scheduler, progress=progress, security=security, batch=batch
+                    spec,
+                    out,
+                    workers=workers,
+                    scheduler=scheduler,
+                    progress=progress,
+                    security=security,
+                    batch=batch,
+                    insecure=insecure,
                 )
         except SweepFailed as exc:
             bar.stop()

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from .app import UserError, angle_or_rest, app, controllers_help, guarded
+from .app import UserError, angle_or_rest, app, controllers_help, echo, guarded
 
 
 def _exit_table() -> str:
@@ -109,7 +109,7 @@ def run(
         if controller is None:
             raise UserError(controllers_help("give --controller (the reference names no controller); one of"))
     if ref.kind == "constant" and ref.note:
-        typer.echo(f"fesknee: note: {ref.note}", err=True)
+        echo(f"fesknee: note: {ref.note}", err=True)
     start = angle_or_rest(theta0, "--theta0-deg")
     theta0_deg = rest_angle_deg(model) if start == "rest" else start
 
@@ -138,7 +138,7 @@ def run(
         max_fallback=max_fallback,
         sensor_timeout_s=sensor_timeout,
     )
-    res = run_session(opts, echo=lambda m: typer.echo(m, err=True))
+    res = run_session(opts, echo=lambda m: echo(m, err=True))
     s = res.summary
     j = s.get("jitter_ms", {})
     lat = s.get("latency_ms", {})
@@ -146,17 +146,17 @@ def run(
     def ms(v):
         return "n/a" if v is None else f"{v:.3f} ms"
 
-    typer.echo(
+    echo(
         f"{s.get('periods', 0)} periods, {s.get('deadline_misses', 0)} deadline misses, jitter p99 {ms(j.get('p99'))}, "
         f"sensor-to-command latency p50 {ms(lat.get('p50'))} p99 {ms(lat.get('p99'))}; "
         f"stopped: {s.get('stop_reason', '?')}"
     )
     events = s.get("events_summary", {})
     if events:
-        typer.echo(
+        echo(
             "events: "
             + ", ".join(f"{e} x{d['count']} (first at {d['first_s']:g} s)" for e, d in sorted(events.items()))
         )
     if res.exit_code != 0:
-        typer.echo(f"fesknee: run ended with exit status {res.exit_code}: {res.verdict}", err=True)
+        echo(f"fesknee: run ended with exit status {res.exit_code}: {res.verdict}", err=True)
         raise typer.Exit(code=res.exit_code)

@@ -7,11 +7,22 @@ other way round gets a negative scale, one in radians or counts a scale other th
 :func:`calibrate` runs the procedure on an open sensor (``fesknee calibrate --sensor ...``), and
 :class:`Calibration` is the JSON file that ``fesknee run --calibration FILE`` applies.
 
+A file cannot lie: every check of the procedure is made again whenever a calibration is built or
+loaded -- the two postures separated by :data:`MIN_SEPARATION_SD` noise standard deviations, from at
+least :data:`MIN_SAMPLES` samples each, the scale within :data:`SCALE_RANGE_DEG_PER_UNIT` -- and
+:meth:`Calibration.check_sensor` refuses a calibration made on another sensor than the run's.
+
 Examples
 --------
->>> c = Calibration(sensor="serial:/dev/ttyUSB0", raw_rest=0.1, raw_extension=1.6)
+>>> c = Calibration(sensor="serial:/dev/ttyUSB0", raw_rest=0.1, raw_extension=1.6, rest_sd=0.01,
+...                 extension_sd=0.01, samples=200)
 >>> round(c.to_deg(0.1), 6), round(c.to_deg(1.6), 6), round(c.scale_deg_per_unit, 3)
 (90.0, 0.0, -60.0)
+>>> Calibration(sensor="udp:9000", raw_rest=0.0, raw_extension=1e300, rest_sd=0.0, extension_sd=0.0, samples=200)
+Traceback (most recent call last):
+...
+pydantic_core._pydantic_core.ValidationError: 1 validation error for Calibration
+  Value error, the scale is 9e-299 deg per sensor unit, outside the physical range [1e-06, 1000] ...
 """
 
 from __future__ import annotations
@@ -26,10 +37,30 @@ from pathlib import Path
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-__all__ = ["Calibration", "load_calibration", "calibrate", "MIN_SEPARATION_SD"]
+__all__ = [
+    "Calibration",
+    "load_calibration",
+    "calibrate",
+    "MIN_SEPARATION_SD",
+    "MIN_SAMPLES",
+    "SCALE_RANGE_DEG_PER_UNIT",
+    "same_sensor",
+]
 
 MIN_SEPARATION_SD = 10.0
 """The two postures' mean raw values must differ by this many standard deviations of the noise."""
+
+MIN_SAMPLES = 5
+"""Samples averaged per posture, at least (the noise figures are estimated from them)."""
+
+SCALE_RANGE_DEG_PER_UNIT = (1e-6, 1e3)
+"""Allowed magnitude of the scale [deg per sensor unit]: from a count of a 28-bit encoder (1.3e-6 deg)
+to a sensor counting in revolutions (360 deg); radians are 57.3, a potentiometer about 60 deg/V.
+Outside it the map is not a sensor's: ``raw_extension = 1e300`` would map every reading to the rest
+angle."""
+
+MAX_CALIBRATION_BYTES = 1 << 16
+"""Largest calibration file read [bytes] (one is about 400 bytes)."""
 
 
 class Calibration(BaseModel):
@@ -37,15 +68,15 @@ class Calibration(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    sensor: str = Field(description="the sensor spec it was measured on")
+    sensor: str = Field(max_length=1000, description="the sensor spec it was measured on")
     raw_rest: float = Field(description="mean raw value with the knee at rest [sensor unit]")
     raw_extension: float = Field(description="mean raw value at full extension [sensor unit]")
     rest_deg: float = Field(90.0, ge=30.0, le=150.0, description="knee angle at rest [deg]")
     extension_deg: float = Field(0.0, ge=-20.0, le=30.0, description="knee angle at full extension [deg]")
-    rest_sd: float = Field(0.0, ge=0.0, description="sd of the raw value at rest [sensor unit]")
-    extension_sd: float = Field(0.0, ge=0.0, description="sd of the raw value at full extension [sensor unit]")
-    samples: int = Field(0, ge=0, description="samples averaged per posture")
-    created: str = Field("", description="UTC time of the calibration (ISO 8601)")
+    rest_sd: float = Field(ge=0.0, description="sd of the raw value at rest [sensor unit]")
+    extension_sd: float = Field(ge=0.0, description="sd of the raw value at full extension [sensor unit]")
+    samples: int = Field(ge=MIN_SAMPLES, description="samples averaged per posture")
+    created: str = Field("", max_length=100, description="UTC time of the calibration (ISO 8601)")
 
     @model_validator(mode="after")
     def _usable(self) -> Calibration:
@@ -56,7 +87,29 @@ class Calibration(BaseModel):
             raise ValueError("raw_rest and raw_extension are equal: the sensor did not move between the postures")
         if abs(self.rest_deg - self.extension_deg) < 30.0:
             raise ValueError("rest_deg and extension_deg must be at least 30 deg apart")
+        lo, hi = SCALE_RANGE_DEG_PER_UNIT
+        scale = abs(self.scale_deg_per_unit)
+        if not (lo <= scale <= hi):
+            raise ValueError(
+                f"the scale is {scale:.3g} deg per sensor unit, outside the physical range [{lo:g}, {hi:g}] "
+                "(raw_rest and raw_extension are not two readings of one sensor)"
+            )
+        noise = max(self.rest_sd, self.extension_sd)
+        if abs(self.raw_extension - self.raw_rest) < MIN_SEPARATION_SD * noise:
+            raise ValueError(
+                f"rest ({self.raw_rest:.4g}) and extension ({self.raw_extension:.4g}) differ by less than "
+                f"{MIN_SEPARATION_SD:g} noise sd ({noise:.3g}): the postures are not told apart by this sensor"
+            )
         return self
+
+    def check_sensor(self, spec: str) -> None:
+        """:class:`ValueError` unless ``spec`` is the sensor this calibration was measured on (the same
+        scheme, target and options; the supervisor's options do not count, :func:`same_sensor`)."""
+        if not same_sensor(self.sensor, spec):
+            raise ValueError(
+                f"the calibration was measured on the sensor '{self.sensor}', not on '{spec}': a calibration "
+                f"holds only for its sensor; calibrate this one (fesknee calibrate --sensor '{spec}')"
+            )
 
     @property
     def scale_deg_per_unit(self) -> float:
@@ -76,17 +129,41 @@ class Calibration(BaseModel):
         return path
 
 
-def load_calibration(path: str | Path) -> Calibration:
-    """Read a calibration file; :class:`ValueError` naming the file and the field when it is wrong."""
-    path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"calibration file {path}: no such file")
-    if path.stat().st_size > 1_000_000:
-        raise ValueError(f"calibration file {path}: larger than 1 MB, not a calibration")
+def same_sensor(a: str, b: str) -> bool:
+    """True when the specs ``a`` and ``b`` name the same sensor: scheme, target and options equal, in any
+    order of the options, without the supervisor's (``max_sample_age_ms``, ``frozen_s``).
+
+    Examples
+    --------
+    >>> same_sensor("serial:/dev/ttyUSB0?baud=9600&column=1", "serial:/dev/ttyUSB0?column=1&baud=9600&frozen_s=2")
+    True
+    >>> same_sensor("lsl:knee-A", "lsl:knee-B"), same_sensor("udp:9000?column=0", "udp:9000?column=1")
+    (False, False)
+    """
+    from .sensors import COMMON_OPTIONS, parse_spec
+
+    def key(spec: str) -> tuple:
+        scheme, target, options = parse_spec(spec)
+        return scheme, target.strip(), sorted((k, v) for k, v in options.items() if k not in COMMON_OPTIONS)
+
     try:
-        data = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ValueError(f"calibration file {path}: not JSON ({exc})") from None
+        return key(a) == key(b)
+    except ValueError:
+        return False
+
+
+def load_calibration(path: str | Path) -> Calibration:
+    """Read a calibration file; :class:`ValueError` naming the file and the field when it is wrong (every
+    check of :class:`Calibration` is made again: a file is not trusted for having been written)."""
+    from ..files import InputFileError, read_json_file
+
+    path = Path(path)
+    try:
+        data = read_json_file(path, what="calibration", max_bytes=MAX_CALIBRATION_BYTES, max_depth=4)
+    except InputFileError as exc:
+        raise ValueError(f"calibration file {exc}") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"calibration file {path}: not a calibration (a JSON object of fields is expected)")
     try:
         return Calibration.model_validate(data)
     except ValidationError as exc:
@@ -104,7 +181,7 @@ def _hold(sensor, seconds: float, what: str) -> tuple[float, float, int]:
             if s.time >= settle and math.isfinite(s.value):
                 values.append(float(s.value))
         time.sleep(0.005)
-    if len(values) < 5:
+    if len(values) < MIN_SAMPLES:
         raise ValueError(f"calibration: only {len(values)} sample(s) from the sensor during the {what} posture")
     return statistics.fmean(values), statistics.pstdev(values), len(values)
 

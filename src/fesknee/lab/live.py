@@ -10,6 +10,14 @@ page's own report of its update rate). The page polls every 50 ms (20 Hz) and dr
 reference, the currents and pulse widths, and the supervisor's status. The loop never waits for
 the server, and the server never holds the loop's GIL.
 
+It is for this machine's browser only: a request whose ``Host`` is not ``127.0.0.1`` or
+``localhost`` (with the server's port) is refused (403: a page of another site that a DNS
+rebinding pointed at 127.0.0.1 cannot read the session); ``/ack`` keeps only its three numbers
+(:data:`ACK_KEYS`); a malformed query is a 400 with one line, never a traceback; at most
+:data:`MAX_CONNECTIONS` connections are served at once, each closed after
+:data:`IDLE_TIMEOUT_S` s of silence. The server process ends when the run's process does, even
+when that is killed by SIGKILL (it watches its pipe to the run: :func:`_serve`).
+
 Examples
 --------
 >>> live = LiveView(port=0)
@@ -30,7 +38,7 @@ from multiprocessing import shared_memory
 
 import numpy as np
 
-__all__ = ["LiveView", "COLUMNS", "HISTORY"]
+__all__ = ["LiveView", "COLUMNS", "HISTORY", "ACK_KEYS", "MAX_CONNECTIONS", "IDLE_TIMEOUT_S", "allowed_host"]
 
 COLUMNS = (
     "t_s",
@@ -47,6 +55,35 @@ COLUMNS = (
 """The numbers the page receives each period."""
 HISTORY = 4096
 """Rows kept in the ring buffer (41 s at 100 Hz)."""
+ACK_KEYS = ("rate_hz", "points", "shown")
+"""What the page reports on ``/ack`` (numbers); any other key is ignored."""
+MAX_CONNECTIONS = 16
+"""Connections served at once; more are closed at once."""
+IDLE_TIMEOUT_S = 10.0
+"""A connection silent this long is closed [s]."""
+
+
+def allowed_host(header: str | None, port: int) -> bool:
+    """True when a request's ``Host`` header names this machine's live view: ``127.0.0.1`` or
+    ``localhost``, with ``port`` or without a port.
+
+    Examples
+    --------
+    >>> allowed_host("127.0.0.1:8765", 8765), allowed_host("localhost", 8765), allowed_host("LocalHost:8765", 8765)
+    (True, True, True)
+    >>> allowed_host("evil.example:8765", 8765), allowed_host("127.0.0.1:9999", 8765), allowed_host(None, 8765)
+    (False, False, False)
+    """
+    if not header:
+        return False
+    host, sep, given = header.strip().lower().rpartition(":")
+    if not sep:
+        host, given = given, ""
+    if host not in ("127.0.0.1", "localhost"):
+        return False
+    return given == "" or given == str(port)
+
+
 _STATUS = 1024
 _HEAD = 16  # counter (int64), status sequence (int64)
 
@@ -84,6 +121,8 @@ class LiveView:
             target=_serve, args=(self._shm.name, port, title, child), name="fesknee-live", daemon=True
         )
         self._proc.start()
+        child.close()  # the server's end: only the server holds it, so its EOF says this process ended
+        self._conn = parent
         if not parent.poll(30):
             self.close()
             raise RuntimeError("the live view's server did not start within 30 s")
@@ -117,55 +156,108 @@ class LiveView:
         if self._proc.is_alive():
             self._proc.terminate()
             self._proc.join(timeout=5)
+        self._conn.close()
         del self._ring
         self._shm.close()
         with contextlib.suppress(FileNotFoundError):
             self._shm.unlink()
 
 
+def _watch_parent(conn) -> None:  # pragma: no cover - runs in the child
+    """End this process when the run's process ends: its end of the pipe closes (even after SIGKILL)."""
+    import os
+
+    try:
+        while True:
+            conn.recv()
+    except (EOFError, OSError):
+        os._exit(0)
+
+
 def _serve(shm_name: str, port: int, title: str, conn) -> None:  # pragma: no cover - runs in the child
-    """The server process: the page, the data, the browser's stats."""
+    """The server process: the page, the data, the browser's stats (see the module docstring)."""
     import html
     import os
+    import threading
     from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
     from urllib.parse import parse_qs, urlparse
 
     import plotly
 
+    from ..safetext import printable
     from .sched import set_normal
 
     set_normal()  # never compete with the loop: the normal scheduler, whatever the parent ran under
+    threading.Thread(target=_watch_parent, args=(conn,), name="fesknee-live-parent", daemon=True).start()
     shm = shared_memory.SharedMemory(name=shm_name)
     n = len(COLUMNS)
     ring = np.ndarray((HISTORY, n), dtype=np.float64, buffer=_buf(shm), offset=_HEAD + _STATUS)
     js_path = os.path.join(os.path.dirname(plotly.__file__), "package_data", "plotly.min.js")
     with open(js_path, "rb") as f:
         plotly_js = f.read()
-    page = _PAGE.replace("{title}", html.escape(title)).replace("{columns}", json.dumps(COLUMNS)).encode()
+    page = _PAGE.replace("{title}", html.escape(printable(title))).replace("{columns}", json.dumps(COLUMNS)).encode()
     stats: dict = {}
+    served_port = [port]
+
+    class BadQuery(ValueError):
+        pass
+
+    def number(q: dict, key: str, default: float, lo: float, hi: float) -> float:
+        values = q.get(key)
+        if not values:
+            return default
+        try:
+            v = float(values[0])
+        except ValueError:
+            raise BadQuery(f"{key} must be a number") from None
+        if not (math.isfinite(v) and lo <= v <= hi):
+            raise BadQuery(f"{key} must be within [{lo:g}, {hi:g}]")
+        return v
 
     class Handler(BaseHTTPRequestHandler):
+        timeout = IDLE_TIMEOUT_S  # a silent connection is closed
+
         def log_message(self, *args):
             pass
 
-        def _send(self, body: bytes, ctype: str, cache: bool = False):
-            self.send_response(200)
+        def _send(self, body: bytes, ctype: str, cache: bool = False, status: int = 200):
+            self.send_response(status)
             self.send_header("Content-Type", ctype)
             self.send_header("Content-Length", str(len(body)))
             self.send_header("Cache-Control", "max-age=3600" if cache else "no-store")
+            self.send_header("X-Content-Type-Options", "nosniff")
             self.end_headers()
             self.wfile.write(body)
 
+        def _refuse(self, status: int, text: str):
+            self.close_connection = True
+            return self._send(text.encode() + b"\n", "text/plain; charset=utf-8", status=status)
+
         def do_GET(self):
+            if not allowed_host(self.headers.get("Host"), served_port[0]):
+                return self._refuse(403, f"the live view answers only http://127.0.0.1:{served_port[0]}/")
+            try:
+                return self._get()
+            except BadQuery as exc:
+                return self._refuse(400, f"bad query: {exc}")
+            except (BrokenPipeError, ConnectionError):
+                return None
+            except Exception:  # noqa: BLE001 -- one line to the client, never a traceback on the console
+                return self._refuse(500, "internal error")
+
+        def _get(self):
             url = urlparse(self.path)
-            q = parse_qs(url.query)
+            try:
+                q = parse_qs(url.query, max_num_fields=20, strict_parsing=False)
+            except ValueError:
+                raise BadQuery("too many fields") from None
             if url.path == "/":
                 return self._send(page, "text/html; charset=utf-8")
             if url.path == "/plotly.min.js":
                 return self._send(plotly_js, "application/javascript", cache=True)
             if url.path == "/data":
                 count, seq = struct.unpack_from("qq", _buf(shm), 0)
-                since = int(q.get("since", ["0"])[0])
+                since = int(number(q, "since", 0, 0, 2.0**62))
                 since = max(since, count - min(HISTORY - 1, 1000))
                 rows = [ring[i % HISTORY].tolist() for i in range(since, count)]
                 rows = [[None if not math.isfinite(v) else round(v, 4) for v in r] for r in rows]
@@ -173,18 +265,38 @@ def _serve(shm_name: str, port: int, title: str, conn) -> None:  # pragma: no co
                 body = json.dumps({"n": count, "rows": rows, "status": status, "status_seq": seq})
                 return self._send(body.encode(), "application/json")
             if url.path == "/ack":
-                stats.update({k: v[0] for k, v in q.items()})
+                stats.update({k: number(q, k, math.nan, 0, 1e12) for k in ACK_KEYS if k in q})
                 return self._send(b"{}", "application/json")
             if url.path == "/stats":
-                return self._send(json.dumps(stats).encode(), "application/json")
-            self.send_error(404)
+                return self._send(json.dumps({k: v for k, v in stats.items() if v == v}).encode(), "application/json")
+            return self._refuse(404, "not found")
+
+    class Server(ThreadingHTTPServer):
+        daemon_threads = True
+        busy = threading.BoundedSemaphore(MAX_CONNECTIONS)
+
+        def process_request(self, request, client_address):
+            if not self.busy.acquire(blocking=False):  # too many at once: this one is closed
+                self.shutdown_request(request)
+                return
+            super().process_request(request, client_address)
+
+        def process_request_thread(self, request, client_address):
+            try:
+                super().process_request_thread(request, client_address)
+            finally:
+                self.busy.release()
+
+        def handle_error(self, request, client_address):
+            pass  # a client that went away: nothing to print on the run's console
 
     try:
-        server = ThreadingHTTPServer(("127.0.0.1", port), Handler)
+        server = Server(("127.0.0.1", port), Handler)
     except OSError as exc:
         conn.send(str(exc))
         return
-    conn.send(server.server_address[1])
+    served_port[0] = server.server_address[1]
+    conn.send(served_port[0])
     server.serve_forever(poll_interval=0.2)
 
 

@@ -213,18 +213,26 @@ def _read_stream(path: Path):
     return pa.Table.from_batches(batches, schema=schema)
 
 
+def _read_parquet(path: Path):
+    """A Parquet file as a DataFrame; :class:`ValueError` naming it when it is not one."""
+    import pandas as pd
+
+    try:
+        return pd.read_parquet(path)
+    except Exception as exc:  # noqa: BLE001 -- pyarrow's many errors for a file that is not Parquet
+        raise ValueError(f"{path}: not a readable Parquet file ({type(exc).__name__}: {exc})") from None
+
+
 def read_recording(run: str | Path):
     """A run's recording as a pandas DataFrame: ``run`` is a run folder, a ``.parquet`` or a
     ``.arrows`` file; a folder without Parquet (a killed run) is read from its stream."""
-    import pandas as pd
-
     path = Path(run)
     if path.is_dir():
         path = path / PARQUET if (path / PARQUET).exists() else path / STREAM
     if not path.is_file():
         raise ValueError(f"{run}: no recording ({PARQUET} or {STREAM}) there")
     if path.suffix == ".parquet":
-        return pd.read_parquet(path)
+        return _read_parquet(path)
     df = _read_stream(path).to_pandas()
     for k in TEXT_COLUMNS:
         if k in df:
@@ -235,15 +243,13 @@ def read_recording(run: str | Path):
 def read_samples(run: str | Path):
     """A run's samples table as a pandas DataFrame (:data:`SAMPLE_COLUMNS`): ``run`` is a run folder,
     a ``.parquet`` or an ``.arrows`` file; a killed run's is read from its stream."""
-    import pandas as pd
-
     path = Path(run)
     if path.is_dir():
         path = path / SAMPLES_PARQUET if (path / SAMPLES_PARQUET).exists() else path / SAMPLES_STREAM
     if not path.is_file():
         raise ValueError(f"{run}: no samples table ({SAMPLES_PARQUET} or {SAMPLES_STREAM}) there")
     if path.suffix == ".parquet":
-        return pd.read_parquet(path)
+        return _read_parquet(path)
     return _read_stream(path).to_pandas()
 
 
@@ -283,7 +289,13 @@ def export_c3d(df, path: str | Path, period: float) -> Path:
 
     if not len(df):
         raise ValueError("the recording has no period to export")
+    if not (isinstance(period, (int, float)) and math.isfinite(period) and 1e-4 <= period <= 1.0):
+        raise ValueError(f"C3D export: the period must be within [0.0001, 1] s, got {period}")
+    if "k" not in df or not np.all(np.isfinite(df["k"].to_numpy(float))):
+        raise ValueError("C3D export: the recording needs finite period numbers (column 'k')")
     k = df["k"].to_numpy(int)
+    if k.max() - k.min() > 7200.0 / period:
+        raise ValueError("C3D export: the periods span more than a session (7200 s)")
     frames = int(k.max() - k.min() + 1)
     idx = k - k.min()
     c = ezc3d.c3d()

@@ -21,7 +21,7 @@ Examples
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -56,22 +56,32 @@ class Reference:
     steps: bool = False
     controller: str | None = None
     note: str = ""
+    _t: np.ndarray = field(init=False, repr=False, compare=False)
+    _v: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        # the knots as arrays, once: a 30-minute scenario has 180001 of them, and converting the tuples
+        # at every period cost 36 ms of a 10 ms period
+        object.__setattr__(self, "_t", np.asarray(self.times, dtype=float))
+        object.__setattr__(self, "_v", np.asarray(self.values_deg, dtype=float))
 
     def value_deg(self, t: float) -> float:
         """The reference at its own time ``t`` [deg]."""
-        if len(self.values_deg) == 1:
-            return self.values_deg[0]
+        v = self._v
+        if len(v) == 1:
+            return float(v[0])
         if self.steps:  # piecewise constant: the value of the last knot at or before t
-            i = int(np.searchsorted(self.times, t, side="right")) - 1
-            return self.values_deg[max(i, 0)]
-        return float(np.interp(t, self.times, self.values_deg))
+            i = int(np.searchsorted(self._t, t, side="right")) - 1
+            return float(v[max(i, 0)])
+        return float(np.interp(t, self._t, v))
 
     def rate_deg_s(self, t: float) -> float:
         """Its rate at ``t`` [deg/s] (0 on a constant or a step)."""
-        if len(self.values_deg) == 1 or self.steps or t < self.times[0] or t >= self.times[-1]:
+        k, v = self._t, self._v
+        if len(v) == 1 or self.steps or t < k[0] or t >= k[-1]:
             return 0.0
-        i = int(np.searchsorted(self.times, t, side="right")) - 1
-        return (self.values_deg[i + 1] - self.values_deg[i]) / (self.times[i + 1] - self.times[i])
+        i = int(np.searchsorted(k, t, side="right")) - 1
+        return float((v[i + 1] - v[i]) / (k[i + 1] - k[i]))
 
     def start(self, theta_rad: float, ramp_rate_deg_s: float = DEFAULT_RAMP_RATE_DEG_S) -> StartedReference:
         """The loop's reference, ramping from the measured ``theta_rad`` into the first value."""
@@ -150,7 +160,12 @@ def read_reference_csv(path: Path, what: str = "--reference") -> tuple[list[floa
         v = df[col].to_numpy(float)
     except ValueError:
         raise ValueError(f"{what} {path}: 'time' and '{col}' must be numbers") from None
-    if len(t) < 1 or not np.all(np.isfinite(t)) or (len(t) > 1 and not np.all(np.diff(t) > 0)):
+    if len(t) < 2:
+        raise ValueError(
+            f"{what} {path}: {len(t)} row(s); a reference file has at least two (its duration is the time "
+            "from the first to the last): for a constant angle give the number, e.g. --reference 60"
+        )
+    if not np.all(np.isfinite(t)) or not np.all(np.diff(t) > 0):
         raise ValueError(f"{what} {path}: 'time' must be finite and strictly increasing")
     _check_range(v, f"{what} {path}")
     return [float(x) for x in t], [float(x) for x in v]

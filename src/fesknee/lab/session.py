@@ -18,14 +18,14 @@ Examples
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
-import os
 import sys
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
-from pathlib import Path
 
+from ..files import write_output_files
 from . import sched
 from .realtime import RealtimeReport, run_realtime
 from .stimulators.base import StimulatorError
@@ -148,29 +148,14 @@ def _finite(name: str, v, lo: float, hi: float, unit: str) -> float:
     return float(v)
 
 
-def _check_writable_file(opt: str, path: str) -> Path:
-    p = Path(path)
-    if p.is_dir():
-        raise ValueError(f"{opt} {p} is a folder: give a file name (e.g. {p}/run.json)")
-    parent = p.parent if str(p.parent) else Path(".")
-    if not parent.is_dir():
-        raise ValueError(f"{opt} {p}: the folder {parent} does not exist")
-    if not os.access(parent, os.W_OK):
-        raise ValueError(f"{opt} {p}: the folder {parent} is not writable")
-    return p
-
-
-def _check_out(path: str) -> Path:
-    p = Path(path)
-    if p.exists() and not p.is_dir():
-        raise ValueError(f"--out {p} is a file: give a new (or empty) folder for the run")
-    if p.is_dir() and any(p.iterdir()):
-        raise ValueError(f"--out {p} is not empty: a run is never written over another; give a new folder")
-    parent = p.parent if str(p.parent) else Path(".")
-    probe = p if p.is_dir() else parent
-    if not probe.is_dir() or not os.access(probe, os.W_OK):
-        raise ValueError(f"--out {p}: {probe} is not a writable folder")
-    return p
+def _check_reference_duration(text: str, duration, how: str) -> None:
+    """The run's length when the reference gives it: within (0, :data:`MAX_DURATION_S`] like
+    ``--duration-s``, whichever way the duration is given."""
+    if not (isinstance(duration, (int, float)) and math.isfinite(duration) and 0 < duration <= MAX_DURATION_S):
+        raise ValueError(
+            f"--reference {text} lasts {duration:g} s{how}: a run lasts at most {MAX_DURATION_S:g} s "
+            "(give --duration-s to play only its beginning)"
+        )
 
 
 def check(o: RunOptions) -> dict:
@@ -183,6 +168,7 @@ def check(o: RunOptions) -> dict:
     from ..safety.supervisor import SupervisorConfig
     from .calibration import load_calibration
     from .references import parse_reference
+    from .run_folder import check_report_file, check_run_folder, check_stop_file
     from .sensors import make_sensor, parse_spec, sensor_schemes
 
     if o.device not in DEVICES:
@@ -215,11 +201,13 @@ def check(o: RunOptions) -> dict:
         isinstance(o.live_port, int) and (o.live_port == 0 or 1024 <= o.live_port <= 65535)
     ):
         raise ValueError(f"--live port must be 0 (any free port) or within [1024, 65535], got {o.live_port}")
-    if o.stop_file is not None and Path(o.stop_file).exists():
-        raise ValueError(f"the stop file {o.stop_file} exists already: remove it to start")
+    if o.stop_file is not None:
+        check_stop_file(o.stop_file)
     reference = parse_reference(o.reference, o.scenario_loader)
     if o.duration_s is None and reference.duration is None:
         raise ValueError("--duration-s is needed with a constant --reference (a scenario or a file gives its own)")
+    if o.duration_s is None:
+        _check_reference_duration(o.reference, reference.duration, "")
     faults = as_faults(o.faults, realtime=True)
     for f in faults:
         if f.kind == "device-disconnect":
@@ -231,11 +219,16 @@ def check(o: RunOptions) -> dict:
     calibration = load_calibration(o.calibration) if o.calibration else None
     if calibration is not None and scheme == "virtual":
         raise ValueError("--calibration does not apply to the virtual knee (it measures in fesknee degrees)")
+    if calibration is not None:
+        calibration.check_sensor(o.sensor)
     sensor = make_sensor(o.sensor, plant=subject, theta0_deg=o.theta0_deg)
     if calibration is not None:
         sensor.calibration = calibration
-    report = _check_writable_file("--report", o.report) if o.report else None
-    out = _check_out(o.out) if o.out else None
+    unit_problem = getattr(sensor, "unit_problem", None)  # a replayed file that does not say what it holds
+    if callable(unit_problem) and (why := unit_problem()):
+        raise ValueError(f"--sensor {why}")
+    report = check_report_file(o.report) if o.report else None
+    out = check_run_folder(o.out) if o.out else None
     frozen = getattr(sensor, "frozen_s", None)
     frozen_s = None if frozen == "off" else frozen if frozen is not None else FROZEN_S.get(scheme, FROZEN_S_DEFAULT)
     age = getattr(sensor, "max_sample_age_ms", None)
@@ -256,7 +249,19 @@ def check(o: RunOptions) -> dict:
 
 
 def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionResult:
-    """Run one session (see the module docstring); :class:`ValueError` for bad input (nothing run)."""
+    """Run one session (see the module docstring); :class:`ValueError` for bad input (nothing run).
+
+    ``--out`` is claimed for this process (:class:`~fesknee.lab.run_folder.RunFolderLock`) from before
+    the devices are opened until ``run.json`` is written: a second run given it is refused."""
+    from .run_folder import RunFolderLock
+
+    p = check(o)
+    with RunFolderLock(p["out"]) if p["out"] is not None else contextlib.nullcontext():
+        return _session(o, echo, p)
+
+
+def _session(o: RunOptions, echo: Callable[[str], None], p: dict) -> SessionResult:
+    """The session after :func:`check` (``p``: its prepared inputs)."""
     from ..control.registry import make_controller
     from ..safety.envelope import DEVICE_LIMITS, REHASTIM2, Envelope
     from ..safety.sensor import max_age_s
@@ -264,7 +269,6 @@ def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionRe
     from ..simulation.virtual import VirtualDevice
     from .recording import Recorder
 
-    p = check(o)
     s, sensor, scheme = p["subject"], p["sensor"], p["scheme"]
     env = Envelope.from_subject(s, device=DEVICE_LIMITS.get(o.device, REHASTIM2))
     sup = Supervisor(make_controller(o.controller, s), env, p["supervisor"])
@@ -289,6 +293,8 @@ def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionRe
         first = sensor.peek() if hasattr(sensor, "peek") else sensor.read(0.0)
         reference = p["reference"].start(first.theta, o.ramp_rate_deg_s)
         duration = o.duration_s if o.duration_s is not None else reference.duration
+        if o.duration_s is None:  # the ramp into it counts too
+            _check_reference_duration(o.reference, duration, f" with its {reference.ramp_s:.3g} s ramp")
         if o.device == "virtual":
             stim = sensor if scheme == "virtual" else VirtualDevice(s, theta0_deg=o.theta0_deg)
         else:
@@ -388,11 +394,11 @@ def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionRe
         "options": {k: v for k, v in asdict(o).items() if k != "scenario_loader"},
         "command": sys.argv,
     }
-    text = json.dumps(_json_ready(summary), indent=2)
+    text = json.dumps(_json_ready(summary), indent=2) + "\n"
     if p["out"] is not None:
-        (p["out"] / "run.json").write_text(text + "\n")
+        write_output_files({p["out"] / "run.json": text})
     if p["report"] is not None:
-        p["report"].write_text(text + "\n")
+        write_output_files({p["report"]: text})
     return SessionResult(code, verdict, summary)
 
 

@@ -39,7 +39,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 from pydantic_core import InitErrorDetails, PydanticCustomError, PydanticUndefined
 
-from ..files import InputFileError, read_input_file
+from ..files import InputFileError, loads_toml, read_input_file
 
 __all__ = [
     "Segment",
@@ -572,10 +572,10 @@ def load_toml_model(path: str | Path, model: type[_M]) -> _M:
     path = Path(path)
     what = "subject" if model is Subject else "scenario" if model.__name__ == "Scenario" else "parameter"
     try:
-        data = tomllib.loads(read_input_file(path, what=what).decode("utf-8"))
+        data = loads_toml(read_input_file(path, what=what).decode("utf-8"), source=str(path), what=what)
     except InputFileError as exc:
         raise ParameterError(str(exc)) from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+    except UnicodeDecodeError as exc:
         raise ParameterError(f"{path}: not valid TOML: {exc}") from None
     try:
         return model.model_validate(data)

@@ -50,6 +50,9 @@ PENDING_MAX = 100_000
 """Samples a stream sensor keeps between two reads (about 100 s at 1 kHz); older ones are dropped
 and counted (``StreamSensor.overflowed``)."""
 
+EVENTS_MAX = 1000
+"""Events a sensor keeps between two reads (the oldest are dropped: a flood of bad lines stays bounded)."""
+
 
 class SensorError(ValueError):
     """A sensor cannot be opened or read (the message says which and why)."""
@@ -98,7 +101,7 @@ class StreamSensor:
         self.overflowed = 0
         self._newest: Sample | None = None
         self._pending: deque[Sample] = deque()
-        self._events: deque[str] = deque()
+        self._events: deque[str] = deque(maxlen=EVENTS_MAX)
 
     # -- for subclasses --------------------------------------------------------------------------
 

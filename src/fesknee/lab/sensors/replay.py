@@ -11,11 +11,19 @@ run have passed, so a session can be rehearsed on recorded data. Files:
   raw values (give a calibration unless they are degrees). A file damaged inside a chunk, or whose
   stream footer counts other samples than it holds, is refused; one cut between chunks (a recorder
   that crashed) reads as the shorter recording it is.
+
+A file states its unit, or it is not read as an angle: a CSV column's name ends in ``_deg`` or
+``_rad`` (``theta_deg``, ``knee_rad``, or ``[deg]``/``[rad]``), an XDF channel carries its ``unit``
+(``degrees``, ``radians``; any other unit -- counts, volts -- is a raw value that needs a
+calibration), a C3D's angle is computed in degrees; ``?unit=deg|rad|raw`` states it for a file
+that does not (a stated unit it contradicts is refused). Radians are converted to degrees; a raw or
+unstated unit is refused by ``fesknee run`` unless a calibration maps it (:attr:`ReplaySensor.unit`).
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import time
 from pathlib import Path
 
@@ -23,14 +31,70 @@ import numpy as np
 
 from .base import Sample, SensorError, StreamSensor
 
-__all__ = ["ReplaySensor", "load_angle", "from_spec"]
+__all__ = ["ReplaySensor", "load_angle", "load_replay", "unit_of_name", "from_spec", "UNITS", "MAX_REPLAY_BYTES"]
+
+UNITS = ("deg", "rad", "raw")
+"""Units a replayed value may have: degrees, radians, or the sensor's raw unit (calibrated)."""
+
+MAX_REPLAY_BYTES = 1 << 30
+"""Largest replay file read [bytes] (1 GiB: an hour of a 1 kHz goniometer in CSV is about 60 MB)."""
+
+_UNIT_WORDS = {
+    "deg": "deg",
+    "degree": "deg",
+    "degrees": "deg",
+    "°": "deg",
+    "rad": "rad",
+    "radian": "rad",
+    "radians": "rad",
+}
+
+
+def unit_of_name(name: str) -> str | None:
+    """The unit a column's name states (``deg`` or ``rad``), or ``None``.
+
+    Examples
+    --------
+    >>> unit_of_name("theta_deg"), unit_of_name("Knee [rad]"), unit_of_name("theta")
+    ('deg', 'rad', None)
+    """
+    n = str(name).strip().lower()
+    for word, unit in _UNIT_WORDS.items():
+        if n.endswith((f"_{word}", f"[{word}]", f"({word})", f" {word}")):
+            return unit
+    return None
+
+
+def _xdf_unit(stream: dict, channel: int) -> str | None:
+    """The unit the XDF stream's header gives its channel (``deg``, ``rad``, ``raw`` for any other), or None."""
+    try:
+        ch = stream["info"]["desc"][0]["channels"][0]["channel"][channel]
+        text = str((ch.get("unit") or [""])[0]).strip().lower()
+    except (KeyError, IndexError, TypeError, AttributeError):
+        return None
+    if not text:
+        return None
+    return _UNIT_WORDS.get(text, "raw")
 
 
 def load_angle(path: str | Path, **options) -> tuple[np.ndarray, np.ndarray]:
     """(time [s], value) of the file (see the module docstring); :class:`SensorError` when unusable."""
+    t, v, _ = load_replay(path, **options)
+    return t, v
+
+
+def load_replay(path: str | Path, **options) -> tuple[np.ndarray, np.ndarray, str | None]:
+    """(time [s], value, unit) of the file: the unit the file states (:data:`UNITS`; ``?unit=`` for one
+    that states none), ``None`` when neither says; :class:`SensorError` when unusable or contradictory."""
     path = Path(path)
     if not path.is_file():
         raise SensorError(f"replay: {path}: no such file")
+    if path.stat().st_size > MAX_REPLAY_BYTES:
+        raise SensorError(f"replay: {path}: larger than {MAX_REPLAY_BYTES >> 20} MiB")
+    asked = options.get("unit")
+    if asked is not None and asked not in UNITS:
+        raise SensorError(f"replay: ?unit= must be one of {', '.join(UNITS)}, got '{asked}'")
+    stated: str | None = None
     suffix = path.suffix.lower()
     if suffix == ".c3d":
         from ...identification.io import InputError
@@ -42,11 +106,18 @@ def load_angle(path: str | Path, **options) -> tuple[np.ndarray, np.ndarray]:
         except InputError as exc:
             raise SensorError(f"replay: {exc}") from None
         t, v = np.asarray(rec.time, float), np.asarray(rec.theta_deg, float)
+        stated = "deg"  # the knee angle computed from the markers
     elif suffix in (".csv", ".txt"):
+        import io
+
         import pandas as pd
 
+        from ...files import InputFileError, read_input_file
+
         try:
-            df = pd.read_csv(path)
+            df = pd.read_csv(io.BytesIO(read_input_file(path, what="replay", max_bytes=MAX_REPLAY_BYTES)))
+        except InputFileError as exc:
+            raise SensorError(f"replay: {exc}") from None
         except Exception as exc:  # noqa: BLE001 -- pandas' many parser errors
             raise SensorError(f"replay: {path}: not a readable CSV file ({exc})") from None
         col = options.get("column", "theta_deg")
@@ -57,6 +128,7 @@ def load_angle(path: str | Path, **options) -> tuple[np.ndarray, np.ndarray]:
             t, v = df["time"].to_numpy(float), df[col].to_numpy(float)
         except ValueError:
             raise SensorError(f"replay: {path}: columns 'time' and '{col}' must be numbers") from None
+        stated = unit_of_name(col)
     elif suffix == ".xdf":
         import pyxdf
 
@@ -93,6 +165,7 @@ def load_angle(path: str | Path, **options) -> tuple[np.ndarray, np.ndarray]:
         if data.ndim != 2 or not 0 <= ch < data.shape[1]:
             raise SensorError(f"replay: {path}: stream '{field(s, 'name')}' has no channel {ch}")
         t, v = np.asarray(s["time_stamps"], float), data[:, ch]
+        stated = _xdf_unit(s, ch)
         footer = s.get("footer") or {}
         count = ((footer.get("info") or {}).get("sample_count") or [None])[0]
         if count is not None and int(count) != len(t):
@@ -105,7 +178,9 @@ def load_angle(path: str | Path, **options) -> tuple[np.ndarray, np.ndarray]:
         raise SensorError(
             f"replay: {path}: the time column must be finite and strictly increasing (2 samples at least)"
         )
-    return t, v
+    if asked is not None and stated is not None and asked != stated:
+        raise SensorError(f"replay: {path}: the file states its unit as {stated}, not ?unit={asked}")
+    return t, v, stated or asked
 
 
 class _Errors(logging.Handler):
@@ -130,11 +205,39 @@ class ReplaySensor(StreamSensor):
 
     name = "replay"
 
-    def __init__(self, time_s, value, calibration=None, spec: str = "replay"):
+    def __init__(self, time_s, value, calibration=None, spec: str = "replay", unit: str | None = "deg"):
         super().__init__(calibration, spec)
+        if unit not in (*UNITS, None):
+            raise ValueError(f"replay: unit must be one of {', '.join(UNITS)} or None, got {unit!r}")
         self.time = np.asarray(time_s, dtype=float) - float(time_s[0])
         self.value = np.asarray(value, dtype=float)
+        self.unit = unit
         self._next = 0
+
+    def degrees(self, value: float) -> float:
+        """A replayed value in fesknee flexion degrees: through the calibration when there is one
+        (it was measured on these values), else from the file's unit (radians converted)."""
+        if self.calibration is not None:
+            return self.calibration.to_deg(value)
+        if self.unit == "rad":
+            return math.degrees(float(value))
+        if self.unit == "deg":
+            return float(value)
+        raise ValueError(f"{self.spec}: values in an unstated or raw unit need a calibration")
+
+    def unit_problem(self) -> str | None:
+        """Why these values cannot be read as an angle without a calibration (``None``: they can)."""
+        if self.calibration is not None or self.unit in ("deg", "rad"):
+            return None
+        if self.unit == "raw":
+            return (
+                f"{self.spec}: the file's values are in the sensor's own unit, not an angle: give --calibration "
+                "(fesknee calibrate) or ?unit=deg|rad if they are degrees or radians"
+            )
+        return (
+            f"{self.spec}: the file does not state the unit of its values: name the column *_deg or *_rad, "
+            "or give ?unit=deg|rad (or ?unit=raw with --calibration)"
+        )
 
     @property
     def duration(self) -> float:
@@ -169,12 +272,12 @@ class ReplaySensor(StreamSensor):
 
 def from_spec(target: str, **options):
     """``replay:FILE?markers=HIP,KNEE,ANKLE`` (C3D), ``?column=NAME`` (CSV),
-    ``?stream=NAME&type=TYPE&channel=0`` (XDF)."""
-    allowed = {"markers", "column", "stream", "type", "channel"}
+    ``?stream=NAME&type=TYPE&channel=0`` (XDF); ``&unit=deg|rad|raw`` for a file that states none."""
+    allowed = {"markers", "column", "stream", "type", "channel", "unit"}
     unknown = sorted(set(options) - allowed)
     if unknown:
         raise ValueError(f"replay sensor: unknown option(s) {unknown}; options: {', '.join(sorted(allowed))}")
-    t, v = load_angle(target, **options)
+    t, v, unit = load_replay(target, **options)
     if not np.any(np.isfinite(v)):
         raise SensorError(f"replay: {target}: the angle has no finite value")
-    return ReplaySensor(t, v, spec=f"replay:{target}")
+    return ReplaySensor(t, v, spec=f"replay:{target}", unit=unit)

@@ -6,7 +6,8 @@ sample with its time: the arrival time, or -- with a time column -- the board's 
 mapped to the loop's clock by the least-delayed sample (:class:`~fesknee.lab.sensors.base.ClockMap`).
 The line format is a :class:`~fesknee.lab.sensors.base.LineFormat` (``column``, ``sep``,
 ``time_column``, ``time_scale``, ``id_column``). A line that does not parse is skipped and noted
-(``sensor:bad_line``). With ``id_column`` the board names itself in every line: the first name
+(``sensor:bad_line``), and so is a line longer than :data:`MAX_LINE_BYTES` (the buffer of what
+arrived stays bounded whatever the board sends). With ``id_column`` the board names itself in every line: the first name
 heard is the sensor's, lines with another are refused (``sensor:impostor``,
 :class:`~fesknee.lab.sensors.base.SourceGuard`).
 """
@@ -17,7 +18,10 @@ import time
 
 from .base import LineFormat, SensorError, ThreadedSensor, check_format_options
 
-__all__ = ["SerialSensor", "from_spec"]
+__all__ = ["SerialSensor", "from_spec", "MAX_LINE_BYTES"]
+
+MAX_LINE_BYTES = 4096
+"""Longest line kept [bytes]; a longer one (a board sending without end of line) is dropped as a bad line."""
 
 
 class SerialSensor(ThreadedSensor):
@@ -72,6 +76,10 @@ class SerialSensor(ThreadedSensor):
             arrival = time.monotonic()
             buf += chunk
             *lines, buf = buf.split(b"\n")
+            if len(buf) > MAX_LINE_BYTES:  # no end of line in sight: garbage, not a sample
+                buf = b""
+                self.bad_lines += 1
+                self.event("sensor:bad_line")
             for line in lines:
                 if not line.strip():
                     continue

@@ -49,6 +49,8 @@ WRITES_KEPT = 1000
 """Frames whose write time is kept (:attr:`P24Device.written`)."""
 WATCHDOG_S = 2.0
 """The device stops stimulating without a keep-alive for this long [s] (``smpt_ml_client.h``)."""
+_MAX_BUFFER = 1 << 16
+"""Bytes of the port kept while looking for an answer (a frame is at most a few hundred bytes)."""
 
 _quiet = False
 
@@ -219,7 +221,7 @@ class P24Device:
                     chunk = os.read(ser.fileno(), 4096)
                     if not chunk:
                         raise OSError("the port was closed (end of file)")
-                    self._buf += chunk
+                    self._buf = (self._buf + chunk)[-_MAX_BUFFER:]  # bounded whatever the port sends
             except (OSError, ValueError, TypeError) as exc:  # a closed port, a vanished device
                 self._dead = True
                 raise StimulatorError(f"P24 on {self.port}: reading the port failed ({exc})") from None

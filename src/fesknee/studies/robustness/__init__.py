@@ -20,9 +20,10 @@ on every step and the steady-state error is below :data:`SUCCESS_SSE_DEG`; other
 its ``failure`` column names the first cause of :data:`FAILURE_CAUSES` that applies,
 and ``summary.json`` counts failures by cause.
 
-The scheduler may be ``tcp://`` (a warning when it is not on this machine: Dask
-unpickles what it is sent, so whoever answers runs code here) or ``tls://`` with
-Dask's TLS security (:func:`dask_security`).
+The scheduler may be ``tls://`` with Dask's TLS security (:func:`dask_security`), or
+``tcp://`` on this machine; plain tcp to another machine is refused unless ``insecure``
+(``--insecure``) is given (then a warning): Dask unpickles what it is sent, so whoever
+answers runs code here.
 
 Results are journaled as they arrive in ``DIR/.partial/journal.jsonl`` (one JSON
 line per finished run, flushed and fsynced); a rerun with the same arguments

@@ -1,11 +1,12 @@
-"""Where a sweep's runs are computed: worker processes on this machine or a Dask cluster (``tcp://``
-with a warning off this machine, ``tls://`` with Dask's TLS security).
+"""Where a sweep's runs are computed: worker processes on this machine or a Dask cluster (``tls://``
+with Dask's TLS security; ``tcp://`` only to this machine, or to another with an explicit
+``--insecure``: Dask unpickles what the scheduler sends, so plain tcp lets whoever answers at the
+address run code here).
 """
 
 from __future__ import annotations
 
 import os
-import socket
 import time
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import asdict
@@ -24,25 +25,25 @@ __all__ = ["check_backend", "dask_security"]
 
 
 def _is_loopback(host: str) -> bool:
+    """True for a loopback address written as such (``127.0.0.1``, ``[::1]``) or ``localhost``; a
+    name is not resolved: what it resolves to when Dask connects may differ from what it did here."""
     import ipaddress
 
     host = host.strip("[]")
-    if host == "localhost":
+    if host.lower() == "localhost":
         return True
     try:
         return ipaddress.ip_address(host).is_loopback
     except ValueError:
-        pass
-    try:
-        addrs = {a[4][0] for a in socket.getaddrinfo(host, None)}
-    except OSError:
         return False
-    return bool(addrs) and all(ipaddress.ip_address(str(a).split("%")[0]).is_loopback for a in addrs)
 
 
-def check_backend(workers: int | None, scheduler: str | None, security: dict | None = None) -> None:
-    """Raise :class:`ValueError` unless at most one backend is given and it is well formed; warn
-    (:class:`SchedulerSecurityWarning`) on a plain-tcp scheduler that is not on this machine."""
+def check_backend(
+    workers: int | None, scheduler: str | None, security: dict | None = None, insecure: bool = False
+) -> None:
+    """Raise :class:`ValueError` unless at most one backend is given and it is well formed, and a
+    plain-tcp scheduler is on this machine; with ``insecure`` one on another machine only warns
+    (:class:`SchedulerSecurityWarning`)."""
     import warnings
 
     if workers is not None and scheduler is not None:
@@ -53,6 +54,8 @@ def check_backend(workers: int | None, scheduler: str | None, security: dict | N
     if scheduler is None:
         if security:
             raise ValueError("--tls-ca-file, --tls-cert and --tls-key go with --scheduler tls://HOST:PORT")
+        if insecure:
+            raise ValueError("--insecure goes with --scheduler tcp://HOST:PORT")
         return
     proto, _, rest = scheduler.partition("://")
     host, _, port = rest.rpartition(":")
@@ -62,14 +65,19 @@ def check_backend(workers: int | None, scheduler: str | None, security: dict | N
         if security:
             raise ValueError("--tls-ca-file, --tls-cert and --tls-key need --scheduler tls://HOST:PORT, not tcp://")
         if not _is_loopback(host):
-            warnings.warn(
+            risk = (
                 f"--scheduler {scheduler} is plain tcp to another machine: Dask unpickles what it receives, "
-                "so whoever answers at that address can run code here; use tls:// with --tls-ca-file, "
-                "--tls-cert and --tls-key",
-                SchedulerSecurityWarning,
-                stacklevel=2,
+                "so whoever answers at that address can run code here"
             )
+            if not insecure:
+                raise ValueError(
+                    f"{risk}: refused; use tls:// with --tls-ca-file, --tls-cert and --tls-key, or give "
+                    "--insecure on a network you trust"
+                )
+            warnings.warn(f"{risk} (--insecure)", SchedulerSecurityWarning, stacklevel=2)
     else:
+        if insecure:
+            raise ValueError("--insecure is for a plain tcp:// scheduler; tls:// is checked by its certificates")
         dask_security(security)
 
 

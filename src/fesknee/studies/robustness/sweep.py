@@ -36,6 +36,7 @@ def run_sweep(
     progress: Callable[[int, int], None] | None = None,
     security: dict | None = None,
     batch: int = DEFAULT_BATCH,
+    insecure: bool = False,
 ) -> SweepResult:
     """Run the sweep ``spec`` and write ``runs.parquet``, ``summary.json`` and figures into ``out``.
 
@@ -50,13 +51,15 @@ def run_sweep(
     progress : called as ``progress(done, total)`` after each finished run (and once at the start)
     security : for ``tls://``: ``{"ca_file", "cert", "key"}`` paths (see :func:`dask_security`)
     batch : runs simulated together in one batch (:func:`run_batch`); the rows do not depend on it
+    insecure : allow a plain ``tcp://`` scheduler on another machine (refused otherwise:
+        :func:`~fesknee.studies.robustness.backends.check_backend`)
 
     Returns
     -------
     SweepResult : ``.table`` (pandas, sorted by run), ``.summary`` (the JSON), ``.files``, and how many
     runs were ``computed`` now and ``reused`` from the journal.
     """
-    check_backend(workers, scheduler, security)
+    check_backend(workers, scheduler, security, insecure)
     if isinstance(batch, bool) or not isinstance(batch, (int, np.integer)) or batch < 1:
         raise ValueError(f"--batch must be a positive number of runs, got {batch!r}")
     scenario, model = spec.validate()
