@@ -428,3 +428,69 @@ def test_a_sensors_events_are_bounded():
     for _ in range(100_000):
         s.event("sensor:bad_line")
     assert len(s.drain_events()) == 1000
+
+
+def test_the_p24_drivers_buffer_is_bounded_whatever_the_port_sends():
+    pytest.importorskip("science_mode_4")
+    import threading
+
+    from fesknee.lab.stimulators.base import StimulatorError
+    from fesknee.lab.stimulators.p24 import P24Device
+    from fesknee.lab.stimulators.p24_emulator import P24Emulator
+    from fesknee.model.stimulation import OFF, Stim
+
+    with P24Emulator() as emu:
+        dev = P24Device(emu.port, ack_timeout=1.0)
+        dev.open()
+        emu.lose_acks()  # the update is never answered: the driver waits its whole deadline ...
+        done = threading.Event()
+
+        def flood():  # ... while the port delivers bytes that hold no frame (no start byte 0xF0)
+            junk = b"\x55" * 4096
+            for _ in range(1024):  # 4 MiB
+                if done.is_set():
+                    return
+                os.write(emu.master, junk)
+
+        th = threading.Thread(target=flood, daemon=True)
+        th.start()
+        try:
+            with pytest.raises(StimulatorError, match="no acknowledgement"):
+                dev.send((Stim(20.0, 200.0, 40.0), OFF))
+        finally:
+            done.set()
+            th.join(timeout=5)
+        assert len(dev._buf) <= 1 << 16  # before: every byte that came, megabytes
+        dev.close()
+
+
+def test_the_udp_sensor_binds_loopback_by_default():
+    """The earlier test gave 127.0.0.1 in its spec, so it never tested the default: this one gives none."""
+    s = make_sensor("udp:0")
+    s.open()
+    try:
+        assert s.address[0] == "127.0.0.1"
+        others = []
+        for _, name in socket.if_nameindex():
+            try:
+                import fcntl
+                import struct
+
+                with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as q:
+                    req = fcntl.ioctl(q.fileno(), 0x8915, struct.pack("256s", name.encode()[:15]))
+                others.append(socket.inet_ntoa(req[20:24]))
+            except OSError:
+                continue
+        others = [a for a in others if not a.startswith("127.")]
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+            for a in others:  # sent to this machine's other addresses: not received
+                tx.sendto(b"10.0", (a, s.address[1]))
+            time.sleep(0.2)
+            assert s.received == 0
+            tx.sendto(b"20.0", s.address)
+            end = time.monotonic() + 10
+            while s.received == 0 and time.monotonic() < end:
+                time.sleep(0.01)
+        assert s.received == 1 and math.isclose(math.degrees(s.read(0.0).theta), 20.0)
+    finally:
+        s.close()
