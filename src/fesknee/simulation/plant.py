@@ -46,7 +46,8 @@ import numpy.typing as npt
 from ..model.fatigue import FITNESS_INDEX, fatigue_activation, fitness_step, relaxation_factor
 from ..model.knee import param_vector
 from ..model.params import Fatigue, Muscle, Subject
-from ..model.stimulation import Stim, recruitment
+from ..model.state import F_H, F_Q, OMEGA, THETA
+from ..model.stimulation import Stim, activation_tail, recruitment
 from .integrate import CLAMPED_RK4_STEP, MAX_STEP, _addr, integrate_segment, n_steps, run_one, run_schedule
 
 __all__ = [
@@ -153,14 +154,6 @@ _G_NEGLIGIBLE = 1e-6
 """Contraction share u+ / (u+ + u-) below which a step is pure relaxation (its force target < 1e-6 alpha F0)."""
 
 
-def _tail(s: float, window: float, decay: float, sat: float) -> float:
-    """Integral of the activation after the plateau over [T_w, s] (the scalar form of the model's)."""
-    r = s - window
-    if r <= 0.0:
-        return 0.0
-    return decay * (1.0 + sat) * math.log((1.0 + sat) / (sat + math.exp(-r / decay)))
-
-
 def _channel_step(t0: float, t1: float, lst: float, s: int, timing: Timing) -> tuple[str, float, int, float]:
     """One channel on the step [t0, t1] after its last pulse ``lst``: (kind, rate, source, contraction fraction).
 
@@ -176,7 +169,7 @@ def _channel_step(t0: float, t1: float, lst: float, s: int, timing: Timing) -> t
     if not decay > 0:
         return "r", rate_r, ZERO, 0.0
     h = t1 - t0
-    x = (_tail(t1 - lst, window, decay, sat) - _tail(t0 - lst, window, decay, sat)) / h
+    x = (activation_tail(t1 - lst, window, decay, sat) - activation_tail(t0 - lst, window, decay, sat)) / h
     x = min(x, 1.0)
     u_pos, u_neg = rate_c * x, rate_r * (1.0 - x)
     rate = u_pos + u_neg
@@ -498,7 +491,7 @@ class BatchState:
         th = np.atleast_1d(np.asarray(theta, dtype=float))
         n = len(th)
         x = np.zeros((n, 6))
-        x[:, 4], x[:, 5] = th, np.broadcast_to(np.asarray(omega, dtype=float), (n,))
+        x[:, THETA], x[:, OMEGA] = th, np.broadcast_to(np.asarray(omega, dtype=float), (n,))
         return cls(float(t), x, np.full((n, 2), -math.inf), np.zeros((n, 2)))
 
     @property
@@ -680,7 +673,7 @@ def simulate_clamped(
         # CasADi's stub has the C++ signature (buffer, size); its Python wrapper takes the buffer alone
         buf.set_arg(i, memoryview(arr))  # type: ignore[call-arg, arg-type]
     buf.set_res(0, memoryview(zout))  # type: ignore[call-arg, arg-type]
-    z[4] = float(theta0)
+    z[THETA] = float(theta0)
     n = int(round(duration / sample))
     k_move = int(round(move_start / sample))
     times = np.arange(n + 1) * sample
@@ -724,12 +717,12 @@ def simulate_clamped(
             if lp is not None:
                 last[c], prev[c] = t0 + lp, alphas[c]
         out[k + 1] = z
-    theta = out[:, 4]
+    theta = out[:, THETA]
     g = subject.geometry
     torque = np.column_stack(
         [geo.quadriceps_moment_arm(theta, g) * out[:, 2], geo.hamstrings_moment_arm(theta, g) * out[:, 3]]
     )
     if schedule is None:
-        return ClampedResponse(times, theta, out[:, 2:4].copy(), torque, alphas, fit)
+        return ClampedResponse(times, theta, out[:, F_Q : F_H + 1].copy(), torque, alphas, fit)
     used[n] = used[n - 1]
-    return ClampedResponse(times, theta, out[:, 2:4].copy(), torque, used, fit)
+    return ClampedResponse(times, theta, out[:, F_Q : F_H + 1].copy(), torque, used, fit)

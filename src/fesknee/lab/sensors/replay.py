@@ -108,18 +108,12 @@ def load_replay(path: str | Path, **options) -> tuple[np.ndarray, np.ndarray, st
         t, v = np.asarray(rec.time, float), np.asarray(rec.theta_deg, float)
         stated = "deg"  # the knee angle computed from the markers
     elif suffix in (".csv", ".txt"):
-        import io
-
-        import pandas as pd
-
-        from ...files import InputFileError, read_input_file
+        from ...files import read_csv
 
         try:
-            df = pd.read_csv(io.BytesIO(read_input_file(path, what="replay", max_bytes=MAX_REPLAY_BYTES)))
-        except InputFileError as exc:
+            df = read_csv(path, "replay file", max_bytes=MAX_REPLAY_BYTES, error=SensorError)
+        except SensorError as exc:
             raise SensorError(f"replay: {exc}") from None
-        except Exception as exc:  # noqa: BLE001 -- pandas' many parser errors
-            raise SensorError(f"replay: {path}: not a readable CSV file ({exc})") from None
         col = options.get("column", "theta_deg")
         for need in ("time", col):
             if need not in df.columns:
