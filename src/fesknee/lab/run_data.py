@@ -12,9 +12,10 @@ file and the field (``fesknee export``: exit 2, nothing written).
 Examples
 --------
 >>> import pandas as pd
->>> check_recording(pd.DataFrame({"k": [0, 1, 3], "t_s": [0.0, 0.01, 0.03]}), "r", period_s=0.01)
+>>> cols = {"theta_deg": 0.0, "q_current_mA": 0.0, "h_current_mA": 0.0}
+>>> check_recording(pd.DataFrame({"k": [0, 1, 3], "t_s": [0.0, 0.01, 0.03], **cols}), "r", period_s=0.01)
 0.01
->>> check_recording(pd.DataFrame({"k": [0, 1], "t_s": [0.0, 0.01]}), "r", period_s=-0.01)
+>>> check_recording(pd.DataFrame({"k": [0, 1], "t_s": [0.0, 0.01], **cols}), "r", period_s=-0.01)
 Traceback (most recent call last):
 ...
 ValueError: r: run.json's period_s is -0.01 s, not a loop period (allowed 0.0001 to 1 s)
