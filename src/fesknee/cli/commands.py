@@ -9,10 +9,9 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from ..model.params import PARAM_NAMES, list_subjects, load_subject
+from ..files import check_output_dir
 from ..safetext import rich_text
-from ..studies.scenarios import list_scenarios, load_scenario
-from .app import RAW_HELP, angle_or_rest, app, controllers_help, echo, guarded
+from .app import RAW_HELP, SET_HELP, angle_or_rest, app, controllers_help, echo, guarded
 
 console = Console()
 
@@ -26,6 +25,8 @@ def subjects(
     ),
 ) -> None:
     """List the shipped subjects, or show one with units and sources (--toml: a loadable copy)."""
+    from ..model.params import PARAM_NAMES, list_subjects, load_subject
+
     if name is None:
         if toml:
             raise ValueError("--toml needs a subject: fesknee subjects NAME --toml > me.toml")
@@ -59,7 +60,7 @@ def scenarios(
 ) -> None:
     """List the scenarios, or show one: its kind, start, reference, controller (--toml: the file)."""
     from ..studies.outputs import describe_scenario
-    from ..studies.scenarios import scenario_path
+    from ..studies.scenarios import list_scenarios, load_scenario, scenario_path
 
     if name is None:
         if toml:
@@ -108,8 +109,10 @@ def simulate(
         [], "--fault", help="inject KIND@T[:DURATION], times [s] (repeatable), e.g. sensor-nan@2:0.5"
     ),
     raw: bool = typer.Option(False, "--raw", help=RAW_HELP),
+    settings: list[str] = typer.Option([], "--set", help=SET_HELP),
 ) -> None:
     """Simulate a scenario; write trajectory.csv, metrics.json and figure.png into OUT."""
+    check_output_dir(out)  # before the numerical stack is imported
     from ..studies.outputs import simulate_to_folder, summary_line
 
     done = simulate_to_folder(
@@ -124,6 +127,7 @@ def simulate(
         noise_deg=noise,
         faults=fault,
         safety="envelope" if raw else "supervised",
+        settings=settings,
     )
     echo(summary_line(done.output))
     echo(f"wrote {out}/" + ", ".join(f.name for f in done.files))
@@ -140,13 +144,23 @@ def compare(
     ),
     out: Path = typer.Option(..., "--out", help="output folder (new, empty, or an earlier fesknee output)"),
     raw: bool = typer.Option(False, "--raw", help=RAW_HELP),
+    settings: list[str] = typer.Option(
+        [], "--set", help=SET_HELP + "; NAME:KEY=VALUE sets one compared controller's, KEY=VALUE every one's"
+    ),
 ) -> None:
     """Run several controllers on one scenario: figure.png (all signals), overlay figures and tidy metrics
     tables (CSV, Markdown)."""
+    check_output_dir(out)
     from ..studies.compare import compare_controllers
 
     files = compare_controllers(
-        scenario, subject, controllers, out, model=model_subject, safety="envelope" if raw else "supervised"
+        scenario,
+        subject,
+        controllers,
+        out,
+        model=model_subject,
+        safety="envelope" if raw else "supervised",
+        settings=settings,
     )
     echo(f"wrote {out}/" + ", ".join(f.name for f in files))
 
@@ -158,6 +172,8 @@ def reproduce(
     subject: str = typer.Option("healthy", "--subject", help="subject: a shipped name or a TOML file path"),
 ) -> None:
     """Run the chapter's studies and write the report into OUT."""
+    check_output_dir(out)
+    from ..model.params import load_subject
     from ..studies.report.build import build_report
 
     index = build_report(out, load_subject(subject), subject_arg=subject)

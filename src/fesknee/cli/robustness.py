@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from .app import RAW_HELP, UserError, app, controllers_help, guarded
+from .app import RAW_HELP, SET_HELP, UserError, app, controllers_help, guarded
 
 
 @app.command("robustness")
@@ -50,6 +50,7 @@ def robustness(
     ),
     out: Path = typer.Option(..., "--out", help="output folder (runs.parquet, summary.json, figures)"),
     raw: bool = typer.Option(False, "--raw", help=RAW_HELP),
+    settings: list[str] = typer.Option([], "--set", help=SET_HELP),
 ) -> None:
     """Monte-Carlo robustness: run the scenario on N plants drawn around the controller's model.
 
@@ -68,6 +69,8 @@ def robustness(
     )
 
     from ..files import check_output_dir
+
+    check_output_dir(out)  # before the numerical stack is imported
     from ..studies.robustness.backends import check_backend
     from ..studies.robustness.spec import SchedulerSecurityWarning, SweepFailed, SweepSpec, distribution_name
     from ..studies.robustness.sweep import run_sweep
@@ -89,6 +92,7 @@ def robustness(
         seed=seed,
         subject=subject,
         safety="envelope" if raw else "supervised",
+        controller_options=tuple(settings),
     )
     if batch < 1:
         raise UserError(f"--batch must be a positive number of runs, got {batch}")

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from .app import UserError, angle_or_rest, app, controllers_help, echo, guarded
+from .app import SET_HELP, UserError, angle_or_rest, app, controllers_help, echo, guarded, shown_later
 
 
 def _exit_table() -> str:
@@ -23,7 +23,7 @@ def _doc() -> str:
         "udp:PORT, replay:FILE, see docs/lab.md), calibrated by --calibration (from fesknee calibrate). "
         "The supervisor, the envelope and a dead-man stand between the controller and the stimulator. "
         "Ctrl-C, SIGTERM or the stop file end stimulation within one period; every exit leaves "
-        "stimulation stopped.\n\nExit status:\n\n" + _exit_table()
+        "stimulation stopped.\n\nExit status:\n\n" + shown_later("exit_codes", _exit_table)
     )
 
 
@@ -33,6 +33,7 @@ def run(
     controller: str | None = typer.Option(
         None, "--controller", help=controllers_help("default: the --reference scenario's; one of")
     ),
+    settings: list[str] = typer.Option([], "--set", help=SET_HELP),
     subject: str = typer.Option("healthy", "--subject", help="subject: name or TOML file (limits, model)"),
     device: str = typer.Option(
         "virtual", "--device", help="stimulator: virtual (simulated), rehastim2 or p24 (RehaStim P24, ScienceMode4)"
@@ -72,7 +73,8 @@ def run(
         None,
         "--frequency",
         help="stimulation frequency [Hz] the controller is designed for, the envelope holds and the device delivers "
-        "(default 40; a device refuses one it cannot deliver within 2 %: the RehaStim2 and the P24 pulse every "
+        "(default: --set actuation.frequency, else 40; a device refuses one it cannot deliver within 2 %: the "
+        "RehaStim2 and the P24 pulse every "
         "whole ms)",
     ),
     period_ms: float | None = typer.Option(
@@ -125,6 +127,7 @@ def run(
 
     opts = RunOptions(
         controller=controller,
+        controller_options=tuple(settings),
         subject=subject,
         device=device,
         port=port,

@@ -27,7 +27,8 @@ from typing import Any
 
 import numpy as np
 
-from ..control.registry import controller_names, make_controller
+from ..control.options import ControllerSpec
+from ..control.registry import controller_names
 from ..model.params import Subject
 from ..model.state import THETA
 from ..safety.chain import DEFAULT_SAFETY, check_safety
@@ -104,6 +105,8 @@ class ScenarioRun:
     Attributes
     ----------
     scenario, controller : the scenario and the controller's name
+    controller_options : the controller's design options beyond its defaults, as plain nested values
+        (``--set``; ``{}`` for the defaults)
     plant, model : the nominal plant (fatigue as the scenario says) and the controller's model
     runs : ``"nominal"`` and one ``"case<i>"`` per mismatch case run
     quiet : the nominal run without the torque pulses (the input deviation, Fig. 16), or None
@@ -117,6 +120,7 @@ class ScenarioRun:
     runs: Mapping[str, RunDescription]
     quiet: RunDescription | None
     envelope: Envelope | None
+    controller_options: Mapping[str, Any] = dataclasses.field(default_factory=dict)
 
     @property
     def nominal(self) -> RunDescription:
@@ -136,11 +140,13 @@ def scenario_run(
     mismatch_case: int | None = None,
     faults=(),
     safety: str = DEFAULT_SAFETY,
+    controller_options: Mapping[str, Any] | None = None,
     **simulate_options: Any,
 ) -> ScenarioRun:
     """Check every argument of :func:`run_closed_loop` once and describe its runs (see there)."""
     check_safety(safety)
     name = controller_name(scenario, controller)
+    spec = ControllerSpec(name, dict(controller_options or {}))
     model = model or plant
     plant = scenario.plant(plant)  # fatigue on or off as the scenario says
     envelope = None
@@ -151,7 +157,7 @@ def scenario_run(
         scenario,
         [plant],
         model,
-        make_controller(name, model),
+        spec.build(model),
         theta0_deg,
         duration,
         seeds=seed,
@@ -172,7 +178,7 @@ def scenario_run(
     for i in cases:
         runs[f"case{i}"] = on(scenario.plant(model.with_scaled(scenario.mismatch[i].factors)))
     quiet = dataclasses.replace(nominal, torque=None) if scenario.perturbations else None
-    return ScenarioRun(scenario, name, plant, model, runs, quiet, envelope)
+    return ScenarioRun(scenario, name, plant, model, runs, quiet, envelope, spec.to_json()["options"])
 
 
 def run_described(run: ScenarioRun) -> StudyOutput:
@@ -190,6 +196,7 @@ def run_described(run: ScenarioRun) -> StudyOutput:
     main_run, metrics = runs["nominal"]
     metrics = {
         "controller": run.controller,
+        "controller_options": dict(run.controller_options),
         "plant": run.plant.name,
         "model": run.model.name,
         "safety": run.nominal.safety,
@@ -230,13 +237,15 @@ def run_closed_loop(
     ``controller`` defaults to the scenario's (one of them must name it). ``safety`` is the chain
     between the controller and the muscle (:func:`fesknee.safety.chain.safety_chain`): the supervisor of
     ``fesknee run`` by default, ``"envelope"`` for the stateless envelope alone (the chapter's
-    unsupervised studies); injected ``faults`` need the supervisor. With ``mismatch_case`` i, the plant
+    unsupervised studies); injected ``faults`` need the supervisor. ``controller_options`` are the
+    controller's design options as plain nested values (:class:`~fesknee.control.options.ControllerSpec`,
+    ``--set``), recorded in the metrics. With ``mismatch_case`` i, the plant
     is the model scaled by the scenario's i-th mismatch factors (Fig. 14); for a robustness scenario
     without it, every case is run and the worst metrics are reported, the nominal run being the main
     result. Each plant starts at its own rest angle when the scenario's ``theta0_deg`` is ``"rest"``.
     ``options`` are :func:`scenario_run`'s (``theta0_deg``, ``duration``, ``seed``, ``noise_deg``,
-    ``mismatch_case``, ``faults``, ``safety`` and the simulation's own); the run is :func:`scenario_run`
-    (every check, once) then :func:`run_described`.
+    ``mismatch_case``, ``faults``, ``safety``, ``controller_options`` and the simulation's own); the run
+    is :func:`scenario_run` (every check, once) then :func:`run_described`.
     """
     return run_described(scenario_run(scenario, plant, controller, model, **options))
 

@@ -18,18 +18,20 @@ Examples
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from ..control.base import DEFAULT_PERIOD_S
+from ..control.options import ControllerSpec
 from ..files import check_output_dir, strict_json, write_output_dir
 from ..model.params import Subject, load_subject
 from ..model.state import THETA
 from ..safety.chain import DEFAULT_SAFETY
 from ..simulation.metrics import METRIC_DEFINITIONS, check_finite
-from .closed_loop import ScenarioRun, run_described, scenario_run
+from .closed_loop import ScenarioRun, controller_name, run_described, scenario_run
 from .open_loop import StudyOutput
 from .scenarios import RunOptions, Scenario, load_scenario
 
@@ -46,6 +48,8 @@ __all__ = [
 DEFINITIONS: dict[str, str] = {
     **METRIC_DEFINITIONS,
     "controller": "the controller's name",
+    "controller_options": "the options the controller was designed with beyond its defaults (--set KEY=VALUE; "
+    "groups nested: {'actuation': {'frequency': 20}}); {} for the defaults",
     "plant": "the simulated subject (the plant)",
     "model": "the subject the controller was designed on",
     "safety": "the chain between the controller and the muscle: 'supervised' (the supervisor of fesknee run: "
@@ -110,17 +114,20 @@ def describe_study(
     model: Subject | None = None,
     faults=(),
     safety: str = DEFAULT_SAFETY,
+    settings: Sequence[str] = (),
 ) -> ScenarioRun | None:
     """Every check of :func:`run_scenario`, once: a closed-loop scenario's described run
     (:func:`~fesknee.studies.closed_loop.scenario_run`), None for an open-loop one (whose options
-    are ``options``'s, checked when they were made)."""
+    are ``options``'s, checked when they were made). ``settings`` are the controller's design options
+    as ``KEY=VALUE`` strings (``--set``), checked against its config."""
     if scenario.kind != "closed-loop":
-        if controller or model is not None or faults or safety != DEFAULT_SAFETY:
+        if controller or model is not None or faults or safety != DEFAULT_SAFETY or settings:
             raise ValueError(
-                f"scenario '{scenario.name}' is open loop: --controller, --model-subject, --fault and --raw "
-                "do not apply"
+                f"scenario '{scenario.name}' is open loop: --controller, --model-subject, --fault, --raw "
+                "and --set do not apply"
             )
         return None
+    controller_options = ControllerSpec.parse(controller_name(scenario, controller), settings).options
     return scenario_run(
         scenario,
         subject,
@@ -132,6 +139,7 @@ def describe_study(
         options.noise_deg,
         faults=faults,
         safety=safety,
+        controller_options=controller_options,
     )
 
 
@@ -160,13 +168,18 @@ def run_scenario(
     model: Subject | None = None,
     faults=(),
     safety: str = DEFAULT_SAFETY,
+    settings: Sequence[str] = (),
 ) -> StudyOutput:
     """Run ``scenario`` on ``subject`` by its kind (open loop, reduced vs full, closed loop); the result
     is checked finite (:class:`~fesknee.simulation.metrics.NonFiniteRun` otherwise). ``safety`` is the
-    closed loop's chain (:func:`~fesknee.studies.closed_loop.run_closed_loop`)."""
+    closed loop's chain (:func:`~fesknee.studies.closed_loop.run_closed_loop`), ``settings`` the
+    controller's ``--set`` options (:func:`describe_study`)."""
     options = options or RunOptions()
     return run_study(
-        scenario, subject, options, describe_study(scenario, subject, options, controller, model, faults, safety)
+        scenario,
+        subject,
+        options,
+        describe_study(scenario, subject, options, controller, model, faults, safety, settings),
     )
 
 
@@ -238,6 +251,7 @@ def simulate_to_folder(
     noise_deg: float = 0.0,
     faults=(),
     safety: str = DEFAULT_SAFETY,
+    settings: Sequence[str] = (),
 ) -> SimulationDone:
     """Check everything, simulate ``scenario`` on ``subject`` and write the outputs into ``out``.
 
@@ -250,12 +264,14 @@ def simulate_to_folder(
     seed, noise_deg : seed and standard deviation [deg] of the measurement noise
     faults : ``KIND@T[:DURATION]`` strings to inject (closed loop; they need the supervisor)
     safety : ``"supervised"`` (the supervisor of ``fesknee run``) or ``"envelope"`` (the envelope alone)
+    settings : the controller's design options as ``KEY=VALUE`` strings (``--set``; nested keys dotted),
+        checked against its config before anything runs
     """
     options = RunOptions.checked(theta0_deg=theta0_deg, duration=duration, noise_deg=noise_deg, seed=seed)
     plant = load_subject(subject)
     model = load_subject(model_subject) if model_subject is not None else None
     sc = load_scenario(scenario)
-    run = describe_study(sc, plant, options, controller, model, faults, safety)
+    run = describe_study(sc, plant, options, controller, model, faults, safety, settings)
     check_output_dir(out)
     output = run_study(sc, plant, options, run)
     faults = run.nominal.faults if run is not None else ()
