@@ -53,6 +53,7 @@ from .deadman import DeadMan
 from .period import INFO_COLUMNS, Observer, PeriodRecord, Prepares, Syncs
 from .prefetch import prefetch_designs
 from .sensors.protocol import SensorPort
+from .signals import Backstop, handling, signal_name
 from .stimulators.base import AcknowledgesWithin, Stimulator, StimulatorError
 
 __all__ = [
@@ -65,6 +66,11 @@ __all__ = [
     "StartableReference",
     "RatedReference",
 ]
+
+WARMUP_S = 60.0
+"""Longest warm-up before the clock starts [s]: the controller's ``reset`` and first step, the designs
+prefetched, the observers prepared (a plugin that blocks there is ended:
+:class:`~fesknee.lab.signals.Backstop`)."""
 
 SWITCH_INTERVAL_S = 0.0005
 """The interpreter's thread switch interval during a run [s]: the dead-man and the devices' threads
@@ -254,29 +260,31 @@ class _Reference:
 
 
 @contextlib.contextmanager
-def _signals(request: _StopRequest, handle: bool, deadman: bool, armed: list[bool]) -> Iterator[None]:
-    """SIGTERM and SIGINT note a stop (``handle``); SIGUSR1 raises :class:`LoopHung` while ``armed``
-    (the dead-man's interrupt of a hung step). Main thread only; the previous handlers come back."""
+def _signals(request: _StopRequest, handle: bool, deadman: bool, armed: list[bool], hung: list[bool]) -> Iterator[None]:
+    """Every terminating signal (:func:`fesknee.lab.signals.terminating_signals`: SIGHUP, SIGQUIT, ...
+    as SIGTERM and SIGINT) notes a stop (``handle``); SIGUSR1 raises :class:`LoopHung` once the dead-man
+    tripped (``hung``) while ``armed`` (its interrupt of a hung step); another SIGUSR1 is a signal like
+    the others. Main thread only; the previous handlers come back."""
     in_main = threading.current_thread() is threading.main_thread()
 
     def on_signal(signum, frame):
-        request.note(f"signal:{signal.Signals(signum).name}")
+        if signum == signal.SIGUSR1 and hung[0]:
+            if armed[0]:
+                raise LoopHung("the dead-man stopped stimulation: the loop missed its heartbeat")
+            return
+        request.note(f"signal:{signal_name(signum)}")
 
     def on_hung(signum, frame):
-        if armed[0]:
+        if armed[0] and hung[0]:
             raise LoopHung("the dead-man stopped stimulation: the loop missed its heartbeat")
 
-    previous = {}
-    if handle and in_main:
-        for sig in (signal.SIGTERM, signal.SIGINT):
-            previous[sig] = signal.signal(sig, on_signal)
-    if deadman and in_main:
-        previous[signal.SIGUSR1] = signal.signal(signal.SIGUSR1, on_hung)
-    try:
+    with contextlib.ExitStack() as stack:
+        if handle:
+            stack.enter_context(handling(on_signal))
+        elif deadman and in_main:
+            previous = signal.signal(signal.SIGUSR1, on_hung)
+            stack.callback(signal.signal, signal.SIGUSR1, previous)
         yield
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
 
 
 @contextlib.contextmanager
@@ -344,7 +352,13 @@ def _device(
 
 @contextlib.contextmanager
 def _deadman_watching(
-    stimulator: Stimulator, timeout: float | None, t0: float, clock, request: _StopRequest, priority: int | None
+    stimulator: Stimulator,
+    timeout: float | None,
+    t0: float,
+    clock,
+    request: _StopRequest,
+    priority: int | None,
+    hung: list[bool],
 ) -> Iterator[DeadMan | None]:
     """The dead-man's monitor (``None`` without a ``timeout``); a trip notes the stop and, in the main
     thread, interrupts the loop (SIGUSR1 -> :class:`LoopHung`). Entered last, closed first."""
@@ -356,6 +370,7 @@ def _deadman_watching(
 
     def tripped():
         request.note("deadman")
+        hung[0] = True
         if in_main:
             signal.pthread_kill(main_ident, signal.SIGUSR1)
 
@@ -582,8 +597,9 @@ def run_realtime(
         real stimulator)
     stop_file : a path; the run stops when it appears (emergency stop)
     clock : monotonic clock [s]
-    handle_signals : install SIGTERM/SIGINT handlers, and let the dead-man interrupt a hung step
-        (main thread only)
+    handle_signals : handle every terminating signal as a stop (SIGTERM, SIGINT, SIGHUP, SIGQUIT, ...:
+        :mod:`fesknee.lab.signals`), let the dead-man interrupt a hung step, and end the process when
+        the loop does not come back (:class:`~fesknee.lab.signals.Backstop`; main thread only)
     priority : run the loop's thread under SCHED_FIFO at this priority (1-98; Linux, needs the
         privilege -- else the event ``loop:no_realtime_priority``); ``None``: the normal scheduler
     deadman : the dead-man's timeout [s] (``None``: no dead-man); see :mod:`fesknee.lab.deadman`
@@ -658,18 +674,25 @@ def run_chain(
         loop.controller = dataclasses.replace(loop.controller, controller=_Tap(loop.controller.controller, loop.slot))
     report, request = loop.report, loop.request
     armed = [True]  # the dead-man's interrupt raises only inside the loop, never in its clean-up
+    hung = [False]  # the dead-man tripped (its SIGUSR1 is then the interrupt, not a stop request)
     monitor: list[DeadMan | None] = [None]
+    in_main = threading.current_thread() is threading.main_thread()
     with contextlib.ExitStack() as stack:
         freeze = stack.enter_context(_gc_frozen())
-        stack.enter_context(_signals(request, handle_signals, deadman is not None, armed))
+        stack.enter_context(_signals(request, handle_signals, deadman is not None, armed, hung))
         stack.enter_context(_switch_interval(SWITCH_INTERVAL_S))
         old_policy = stack.enter_context(_scheduling(priority, report))
         stack.enter_context(_device(stimulator, loop.sensor, report, request, clock))
+        backstop = None
+        if handle_signals and in_main:  # a step that never comes back cannot keep the process (closed first)
+            backstop = stack.enter_context(Backstop(stimulator, lambda: request.reason, request.note, warmup=WARMUP_S))
         try:
             n = int(round(duration / period))
             t0 = loop.start(reference, plain, freeze, n)
+            if backstop is not None:
+                backstop.warmed_up()
             fifo = None if old_policy is None or priority is None else min(int(priority) + 1, 99)
-            monitor[0] = stack.enter_context(_deadman_watching(stimulator, deadman, t0, clock, request, fifo))
+            monitor[0] = stack.enter_context(_deadman_watching(stimulator, deadman, t0, clock, request, fifo, hung))
             loop.run(t0, n, monitor[0])
         except LoopHung:
             armed[0] = False

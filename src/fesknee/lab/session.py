@@ -31,6 +31,7 @@ from ..model.stimulation import DEFAULT_FREQUENCY_HZ
 from ..simulation.run import check_frequency, design_controller
 from . import sched
 from .realtime import RealtimeReport, run_chain
+from .signals import handling, signal_exit_code, signal_name
 from .stimulators import STIMULATORS
 from .stimulators.base import StimulatorError
 
@@ -83,8 +84,11 @@ EXIT_CODES: dict[int, str] = {
     7: "emergency stop: the stop file appeared",
     8: "sensor failed: frozen, not responding to stimulation, or another source took its stream's place "
     "(the verdict says which); stimulation was ramped to zero and not resumed",
+    129: "hung up (SIGHUP: the terminal closed, SSH dropped)",
     130: "interrupted by Ctrl-C (SIGINT)",
-    143: "terminated (SIGTERM)",
+    131: "quit (SIGQUIT, Ctrl-\\)",
+    143: "terminated (SIGTERM); every other terminating signal N ends the run the same way, with 128 + N "
+    "(SIGUSR2 140, SIGALRM 142, ...: docs/lab.md)",
 }
 """Exit status of ``fesknee run``: a failure (1, 3-6, 8) outranks how the run was stopped (7, 130, 143)."""
 
@@ -149,7 +153,7 @@ is room for jitter and transport)."""
 def outcome(report: RealtimeReport, max_fallback: float) -> tuple[int, str]:
     """(exit code, verdict) of a run (see :data:`EXIT_CODES`)."""
     r = report.stop_reason
-    if r.startswith("exception"):
+    if r.startswith("exception") or r.startswith("warmup"):
         return 1, r
     if r.startswith("device_error"):
         return 3, r
@@ -166,7 +170,7 @@ def outcome(report: RealtimeReport, max_fallback: float) -> tuple[int, str]:
             f"{report.periods} periods (more than {100 * max_fallback:g} %)"
         )
     if r.startswith("signal:"):
-        return (143 if r.endswith("SIGTERM") else 130), r
+        return signal_exit_code(r[len("signal:") :]), r
     if r == "stop_file":
         return 7, "emergency stop: the stop file appeared"
     return 0, "completed"
@@ -342,11 +346,40 @@ def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionRe
     from .run_folder import RunFolderLock
 
     p = check(o)
-    with RunFolderLock(p["out"]) if p["out"] is not None else contextlib.nullcontext():
-        return _session(o, echo, p)
+    guard = _EarlySignals()
+    try:
+        with handling(guard), RunFolderLock(p["out"]) if p["out"] is not None else contextlib.nullcontext():
+            return _session(o, echo, p, guard)
+    except _EarlySignal as sig:
+        why = f"terminated by {sig.name} before the run started: nothing was stimulated"
+        return SessionResult(signal_exit_code(sig.name), why, {"stop_reason": f"signal:{sig.name}"})
 
 
-def _session(o: RunOptions, echo: Callable[[str], None], p: dict) -> SessionResult:
+class _EarlySignal(BaseException):
+    """A terminating signal before the loop started (the sensor's wait, the device's start-up)."""
+
+    def __init__(self, name: str):
+        super().__init__(name)
+        self.name = name
+
+
+class _EarlySignals:
+    """The session's handler of every terminating signal outside the loop (the loop has its own): before
+    it, the session ends at once (:class:`_EarlySignal`); after it (``deferred``), the recording is
+    converted and ``run.json`` written whatever comes."""
+
+    def __init__(self) -> None:
+        self.deferred = False
+        self.got: str | None = None
+
+    def __call__(self, signum, frame) -> None:
+        self.got = self.got or signal_name(signum)
+        if not self.deferred:
+            self.deferred = True
+            raise _EarlySignal(signal_name(signum))
+
+
+def _session(o: RunOptions, echo: Callable[[str], None], p: dict, guard: _EarlySignals) -> SessionResult:
     """The session after :func:`check` (``p``: its prepared inputs)."""
     from ..safety.envelope import Envelope
     from ..safety.sensor import max_age_s
@@ -372,6 +405,8 @@ def _session(o: RunOptions, echo: Callable[[str], None], p: dict) -> SessionResu
     opened: list = []
     observers: list = []
     recorder = None
+    stim = None
+    rep = None
     old_policy = sched.set_fifo(o.priority or None)  # the sensor's and the stimulator's threads inherit it
     try:
         if scheme != "virtual":
@@ -427,7 +462,7 @@ def _session(o: RunOptions, echo: Callable[[str], None], p: dict) -> SessionResu
             f"{'recording into ' + str(p['out']) if p['out'] else 'not recording (give --out DIR)'}; "
             f"Ctrl-C or SIGTERM{' or ' + str(o.stop_file) if o.stop_file else ''} to stop"
         )
-        rep = None
+        guard.deferred = True  # the loop handles the signals; after it, nothing interrupts the clean-up
         try:
             rep = run_chain(
                 chain,
@@ -444,6 +479,11 @@ def _session(o: RunOptions, echo: Callable[[str], None], p: dict) -> SessionResu
         except Exception as exc:  # noqa: BLE001 -- stimulation is stopped (run_chain's ExitStack); report it
             rep = RealtimeReport(period=desc.period, stop_reason=f"exception: {type(exc).__name__}: {exc}")
     finally:
+        guard.deferred = True
+        if rep is None and stim is not None and stim is not sensor:  # ended before the loop took the device
+            with contextlib.suppress(Exception):
+                stim.stop()
+            stim.close()
         parquet = None
         if recorder is not None:
             parquet = recorder.close()
