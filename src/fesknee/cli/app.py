@@ -17,6 +17,8 @@ import typer
 from rich.markup import escape
 from typer.core import TyperArgument, TyperCommand, TyperGroup
 
+from ..safetext import printable
+
 # click's Context, Command and Parameter are typed Any here: typer >= 0.29 renders with its own copy of
 # click (typer._click), older typer with click itself, and the help below works with either.
 
@@ -141,9 +143,15 @@ class UserError(Exception):
     """An input error to report in one line with exit code 2."""
 
 
+def echo(message: object = "", err: bool = False, nl: bool = True) -> None:
+    """``typer.echo`` of text that may hold what a file said: control characters shown escaped
+    (:func:`fesknee.safetext.printable`), so no escape sequence in a subject reaches the terminal."""
+    typer.echo(printable(message), err=err, nl=nl)
+
+
 def fail(message: str) -> None:
     """Print ``message`` on stderr and exit with code 2."""
-    typer.echo(f"fesknee: error: {message}", err=True)
+    echo(f"fesknee: error: {message}", err=True)
     raise typer.Exit(code=2)
 
 
@@ -160,7 +168,7 @@ def guarded(fn):
         except BrokenPipeError:
             reader_left()
         except OSError as exc:  # not the user's input: the system failed under the work
-            typer.echo(f"fesknee: error: {exc}".replace("\n", "; "), err=True)
+            echo(f"fesknee: error: {exc}".replace("\n", "; "), err=True)
             raise typer.Exit(code=1) from None
 
     return wrapper
