@@ -577,6 +577,12 @@ def load_toml_model(path: str | Path, model: type[_M]) -> _M:
         raise ParameterError(str(exc)) from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ParameterError(f"{path}: not valid TOML: {exc}") from None
+    if model is Subject and isinstance(data.get("opensim"), dict):
+        raise ParameterError(
+            f"{path}: an OpenSim plant (an [opensim] table), not a fesknee subject: it can be the plant "
+            "(--subject of simulate, compare, robustness, physiology, synth), not a controller's model "
+            "(give --model-subject the subject 'fesknee identify opensim' fits to it)"
+        )
     try:
         return model.model_validate(data)
     except ValidationError as exc:

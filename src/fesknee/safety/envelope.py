@@ -176,6 +176,16 @@ class Envelope:
             **options,
         )
 
+    @classmethod
+    def from_plant(cls, plant: Any, device: DeviceLimits = REHASTIM2, **options: Any) -> Envelope:
+        """:meth:`from_subject` of a plant: a subject, or an external plant (an OpenSim model), whose
+        limits are its ``stimulation`` subject's and whose angle guard is its knee's range moved 5 deg in."""
+        if isinstance(plant, Subject):
+            return cls.from_subject(plant, device, **options)
+        lo, hi = plant.theta_range_deg
+        options.setdefault("angle_range_deg", (lo + 5.0, hi - 5.0))
+        return cls.from_subject(plant.stimulation, device, **options)
+
     # -- stateless checks -------------------------------------------------------------------
 
     def _channel(self, name: str, stim: Stim, i_max: float, q_max: float) -> tuple[Stim, list[str]]:

@@ -5,7 +5,9 @@ Every period Ts, for all N plants at once (one sample is one call of each)::
     θ(t) --sensor--> ObservationBatch --controller.step_batch--> commands (N, 2, 3)
          --link--> delivered (N, 2, 3) --advance_batch, held over Ts--> θ(t + Ts)
 
-The plant is the full model with its pulse trains (:func:`~fesknee.simulation.plant.advance_batch`).
+The plant is the full model with its pulse trains (:func:`~fesknee.simulation.plant.advance_batch`), or
+one external plant (an OpenSim model, :mod:`fesknee.simulation.plants`: N = 1, stepped by its own
+``advance``, no fatigue, no reference integrator).
 The controller is anything following :mod:`fesknee.control.base` (a scalar controller is stepped once
 per plant by :func:`~fesknee.control.base.as_batch`). The sensor and the link are hooks: the default
 sensor adds seeded Gaussian noise and quantisation, the default link delivers every command; fault
@@ -32,6 +34,7 @@ from ..model.stimulation import Stim
 from .closed_loop import ClosedLoopRun
 from .integrate import MAX_STEP
 from .plant import BatchState, PlantBatch, PlantState, advance, advance_batch, stim_alpha
+from .plants import ExternalPlant, is_external
 from .result import SimulationResult
 
 __all__ = [
@@ -197,7 +200,7 @@ def _broadcast(value: float | Sequence[float], n: int, name: str) -> np.ndarray:
 
 
 def run_loop(
-    plants: Subject | Sequence[Subject],
+    plants: Subject | ExternalPlant | Sequence[Subject | ExternalPlant],
     controller: Any,
     reference: Callable[[float], float],
     duration: float,
@@ -217,7 +220,8 @@ def run_loop(
 
     Parameters
     ----------
-    plants : one subject or N subjects (the plants' parameters; the controller has its own model)
+    plants : one subject or N subjects (the plants' parameters; the controller has its own model), or one
+        external plant (:class:`~fesknee.simulation.plants.ExternalPlant`)
     controller : one controller design for all plants (:mod:`fesknee.control.base`)
     reference : t [s] -> reference angle [rad], shared by the plants
     duration : simulated time [s], a whole number of periods, at most :data:`MAX_DURATION_S`
@@ -237,9 +241,11 @@ def run_loop(
     -------
     LoopResult
     """
-    subjects = [plants] if isinstance(plants, Subject) else list(plants)
-    batch = PlantBatch.of(subjects)
-    N = batch.n
+    listed: list[Any] = [plants] if isinstance(plants, Subject) or is_external(plants) else list(plants)  # type: ignore[arg-type]
+    external = _external(listed, method)
+    subjects: list[Subject] = [] if external is not None else listed
+    batch = PlantBatch.of(subjects) if external is None else None
+    N = len(listed)
     if not (isinstance(period, (int, float)) and math.isfinite(period) and period > 0):
         raise ValueError(f"period must be a finite number > 0 s, got {period!r}")
     if not (isinstance(duration, (int, float)) and math.isfinite(duration) and 0 < duration <= MAX_DURATION_S):
@@ -258,11 +264,19 @@ def run_loop(
     rec = _Record(n, N, period, batch)
     state = BatchState.initial(theta0s, omega0s)
     scalar = N == 1 and hasattr(controller, "step")  # one plant: the scalar protocol, no array round trips
+    if batch is not None:
+        alphas, muscles = batch.alphas, (subjects[0].quadriceps, subjects[0].hamstrings)
+    elif external is not None:
+        alphas, muscles = external.alphas, external.muscles
     lane: _ScalarLane | _BatchLane = (
-        _ScalarLane(controller, subjects[0], batch) if scalar else _BatchLane(controller, batch, N)
+        _ScalarLane(controller, muscles, alphas) if scalar else _BatchLane(controller, alphas, N)
     )
     # A few plants go through the scalar transition (the same numbers, less numpy overhead per sample).
-    singles = [state.item(i) for i in range(N)] if method == "reference" or N <= SCALAR_MAX_N else None
+    singles: list[Any] | None = (
+        [state.item(i) for i in range(N)] if method == "reference" or N <= SCALAR_MAX_N else None
+    )
+    if external is not None:
+        singles = [external.initial(float(theta0s[0]), float(omega0s[0]))]
     for k in range(n + 1):
         t = rec.time[k]
         r = float(reference(t))
@@ -285,7 +299,11 @@ def run_loop(
         rec.alpha[k] = lane.alphas(cmds, pairs)
         if k < n:
             t_next = rec.time[k + 1]
-            if singles is None:
+            if external is not None and singles is not None:
+                singles = [external.advance(singles[0], rec.stim[k][0], t_next, tq)]
+            elif batch is None:  # pragma: no cover - an external plant is stepped above
+                raise AssertionError("no plant to step")
+            elif singles is None:
                 state = advance_batch(state, cmds, t_next, batch, tq, max_step, alpha=rec.alpha[k])
             else:
                 pairs = pairs if pairs is not None else [_pair(c) for c in rec.stim[k]]
@@ -296,14 +314,32 @@ def run_loop(
     return rec.result()
 
 
+def _external(plants: list[Any], method: str) -> ExternalPlant | None:
+    """The one external plant of ``plants``, or None when they are all subjects; what it cannot do refused."""
+    ext = [p for p in plants if is_external(p)]
+    if not ext:
+        return None
+    if len(plants) != 1:
+        raise ValueError(
+            f"an OpenSim plant runs alone (N = 1), got {len(plants)} plants: run a sweep's plants one per process"
+        )
+    if method != "rk4":
+        raise ValueError(
+            f"an OpenSim plant integrates itself: method '{method}' is fesknee's plant's (use the default)"
+        )
+    plant: ExternalPlant = ext[0]
+    return plant
+
+
 class _Record:
     """What the loop records, sample by sample: (n + 1, N, ...) arrays, filled in place."""
 
-    def __init__(self, n: int, N: int, period: float, batch: PlantBatch):
+    def __init__(self, n: int, N: int, period: float, batch: PlantBatch | None):
         self.n, self.N, self.period = n, N, period
-        self.fatigues = () if batch.fatigues is None else tuple(bool(f) for f in batch.fatigues)
-        self.fit = None if batch.fatigues is None else np.empty((n + 1, N, 2))
-        self.fit0 = batch.initial_fitness() if batch.fatigues is not None else None
+        fatigues = None if batch is None else batch.fatigues  # an external plant never fatigues
+        self.fatigues = () if fatigues is None else tuple(bool(f) for f in fatigues)
+        self.fit = None if fatigues is None else np.empty((n + 1, N, 2))
+        self.fit0 = batch.initial_fitness() if batch is not None and fatigues is not None else None
         self.time = [k * period for k in range(n + 1)]
         self.xs = np.empty((n + 1, N, 6))
         self.stim = np.zeros((n + 1, N, 2, 3))
@@ -358,10 +394,10 @@ class _Record:
 class _ScalarLane:
     """One plant through the scalar protocol: ``Observation`` in, a ``(Stim, Stim)`` pair out."""
 
-    def __init__(self, controller: Any, plant: Subject, batch: PlantBatch) -> None:
-        self.controller, self.muscles = controller, (plant.quadriceps, plant.hamstrings)
+    def __init__(self, controller: Any, muscles: tuple[Any, Any], alphas: Callable[[np.ndarray], np.ndarray]) -> None:
+        self.controller, self.muscles = controller, muscles
         self.state: Any = None
-        self.batch = batch
+        self.batch_alphas = alphas
 
     def step(
         self, rec: _Record, k: int, t: float, theta: np.ndarray, stamp: np.ndarray | None, r: float, rate: float
@@ -385,7 +421,7 @@ class _ScalarLane:
 
     def alphas(self, cmds: np.ndarray, pairs: list[tuple[Stim, Stim]] | None) -> np.ndarray:
         if pairs is None or not all(isinstance(c, Stim) for c in pairs[0]):
-            return self.batch.alphas(cmds)
+            return self.batch_alphas(cmds)
         (q, h), (mq, mh) = pairs[0], self.muscles
         return np.array([[stim_alpha(q, mq), stim_alpha(h, mh)]])
 
@@ -393,8 +429,8 @@ class _ScalarLane:
 class _BatchLane:
     """N plants through the batched protocol: an ``ObservationBatch`` in, (N, 2, 3) commands out."""
 
-    def __init__(self, controller: Any, batch: PlantBatch, N: int) -> None:
-        self.controller, self.batch = as_batch(controller), batch
+    def __init__(self, controller: Any, alphas: Callable[[np.ndarray], np.ndarray], N: int) -> None:
+        self.controller, self.batch_alphas = as_batch(controller), alphas
         self.state: Any = None
         self.zeros = np.zeros(N)
 
@@ -409,7 +445,7 @@ class _BatchLane:
         return np.asarray(cmds, dtype=float), None
 
     def alphas(self, cmds: np.ndarray, pairs: list[tuple[Stim, Stim]] | None) -> np.ndarray:
-        return self.batch.alphas(cmds)
+        return self.batch_alphas(cmds)
 
 
 def _pair(row: np.ndarray) -> tuple[Stim, Stim]:

@@ -1,0 +1,228 @@
+"""An OpenSim model as a fesknee plant: one knee, two stimulation channels, N = 1.
+
+**Stimulation to excitation** (written once: :func:`excitation`). Each channel's command (current,
+pulse width, frequency) recruits alpha = :func:`~fesknee.model.stimulation.recruitment` of the
+``[opensim] stimulation`` subject's muscle, and a train at f Hz drives the fused activation
+alpha g(f) (:func:`~fesknee.model.fatigue.fatigue_activation`, g the force-frequency gain of that
+muscle's chemical input). Every muscle of the channel's group receives that value as its OpenSim
+excitation, held over the period; OpenSim's activation dynamics (Thelen 2003: 10 ms up, 40 ms down,
+floor 0.01) and contraction dynamics do the rest. Pulses are not resolved: the excitation is the
+train's fused level (``docs/opensim.md``).
+
+**One period** (:meth:`OpenSimPlant.advance`). The plant's state is an :class:`OpenSimState`: the
+angle and rate in fesknee's convention and OpenSim's continuous state vector y (joint angles and
+speeds, activations, fibre lengths), read-only. A step sends (t, y, the held excitations, the
+external torque, the period's end) to the model's worker process (:mod:`.worker`), which rebuilds a
+``SimTK::State`` from the model's initial state and y, sets the model's default controls to the
+excitations (the model has no controller; OpenSim recomputes its controls from these at every stage
+of every integrator step), integrates with OpenSim's Runge-Kutta-Merson integrator
+(error-controlled, ``accuracy``) and answers with the new y: state in, state out, nothing of the run
+kept anywhere else. A fixed-step integrator at the 10 ms period is unstable on the stiff tendons.
+
+An external torque (positive flexes) reaches the knee through a coordinate actuator fesknee adds to
+its in-memory copy of the model. What fesknee's plant has and this one has not -- fatigue, batches of
+plants, the reference integrator -- is refused where it is asked for.
+"""
+
+from __future__ import annotations
+
+import socket
+import subprocess
+import sys
+import tempfile
+import weakref
+from dataclasses import dataclass
+from multiprocessing.connection import Connection
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ...model.fatigue import fatigue_activation
+from ...model.params import Muscle, ParameterError
+from ...model.stimulation import Stim
+from ..plant import stim_alpha
+from . import require
+from .subject import OpenSimSubject, load_opensim_subject
+
+__all__ = ["OpenSimState", "OpenSimPlant", "excitation", "load_opensim_plant"]
+
+
+def excitation(stim: Stim, muscle: Muscle) -> float:
+    """Excitation in [0, 1] of a channel's muscles: alpha(current, pulse width) g(frequency); 0 when off.
+
+    >>> from fesknee.model.params import load_subject
+    >>> q = load_subject("healthy").quadriceps
+    >>> round(excitation(Stim(60.0, 300.0, 40.0), q), 3), excitation(Stim(0.0, 300.0, 40.0), q)
+    (0.453, 0.0)
+    """
+    if not stim.on:
+        return 0.0
+    return fatigue_activation(stim_alpha(stim, muscle), float(stim.frequency), muscle)
+
+
+@dataclass(frozen=True, eq=False)
+class OpenSimState:
+    """One plant state: time [s], fesknee's 6-vector ``x`` and OpenSim's state vector ``y`` (read-only).
+
+    ``x`` is (K_q, K_h, F_q, F_h, theta, omega) as for fesknee's plant, with F the channel's summed active
+    fibre force along the tendons [N] and K its summed fibre stiffness along the tendons [N/m]. ``y`` is
+    OpenSim's continuous state (joint angles and speeds, activations, fibre lengths): with the model's
+    fixed discrete variables it is the whole ``SimTK::State``.
+    """
+
+    t: float
+    x: np.ndarray
+    y: np.ndarray
+    fitness: None = None
+
+
+class OpenSimPlant:
+    """An OpenSim subject's model as a plant (see the module docstring); pickled as its subject.
+
+    The model lives in a worker process (:mod:`.worker`: OpenSim's bundled CasADi and fesknee's cannot
+    share one); this object computes the excitations and holds nothing of a run.
+    """
+
+    fatigues = False
+
+    def __init__(self, subject: OpenSimSubject):
+        self.subject = subject
+        self.name = subject.name
+        stim = subject.stimulation_subject()
+        self.stimulation = stim
+        self.muscles: tuple[Muscle, Muscle] = (stim.quadriceps, stim.hamstrings)
+        path = subject.model_path
+        if not path.is_file():
+            raise ParameterError(f"{subject.where()}: field 'opensim.model': no such file {path}")
+        self._worker = _Worker()
+        table = subject.opensim
+        spec = {
+            "where": subject.where(),
+            "model_path": str(path),
+            "model_name": path.name,
+            "knee": table.knee,
+            "flexion_sign": table.flexion_sign,
+            "extension_deg": table.extension_deg,
+            "quadriceps": list(table.quadriceps),
+            "hamstrings": list(table.hamstrings),
+            "locked_deg": dict(table.locked_deg),
+            "locked_m": dict(table.locked_m),
+            "accuracy": table.accuracy,
+            "scale": table.scale.model_dump(),
+        }
+        info = self._worker.call("build", spec)
+        lo, hi = info["theta_range_deg"]
+        self.theta_range_deg: tuple[float, float] = (float(lo), float(hi))
+        self.max_force: tuple[float, float] = (float(info["max_force"][0]), float(info["max_force"][1]))
+        """(quadriceps, hamstrings) summed max isometric force of each group [N] (after ``scale``)."""
+        self.coupled: tuple[str, ...] = tuple(info["coupled"])
+        self.carried_bodies: tuple[str, ...] = tuple(info["carried_bodies"])
+
+    def call(self, request: str, *args: Any) -> Any:
+        """Send ``request`` to the model's worker (:class:`~.worker.Server`'s method of that name)."""
+        return self._worker.call(request, *args)
+
+    # -- the transition ---------------------------------------------------------------------------
+
+    def _state(self, reply: tuple[float, np.ndarray, np.ndarray]) -> OpenSimState:
+        t, y, x = reply
+        y.setflags(write=False)
+        x.setflags(write=False)
+        return OpenSimState(float(t), x, y)
+
+    def initial(self, theta: float, omega: float = 0.0, t: float = 0.0) -> OpenSimState:
+        """The knee at ``theta`` [rad] moving at ``omega`` [rad/s], every muscle relaxed and in equilibrium."""
+        return self._state(self.call("initial", float(theta), float(omega), float(t)))
+
+    def excitations(self, command: np.ndarray) -> np.ndarray:
+        """(2,) excitation of (quadriceps, hamstrings) for a (2, 3) command (mA, us, Hz); a non-finite
+        channel stimulates nothing (the envelope has turned it off before it gets here)."""
+        c = np.asarray(command, dtype=float)
+        out = np.zeros(2)
+        for i in range(2):
+            if np.all(np.isfinite(c[i])):
+                out[i] = excitation(Stim(*map(float, c[i])), self.muscles[i])
+        return out
+
+    def alphas(self, stim: np.ndarray) -> np.ndarray:
+        """(N, 2) recruitment of (N, 2, 3) commands (what fesknee records as ``alpha``)."""
+        cmds = np.asarray(stim, dtype=float)
+        out = np.zeros(cmds.shape[:-1])
+        for k in np.ndindex(cmds.shape[:-2]):
+            for i in range(2):
+                c = cmds[k][i]
+                if np.all(np.isfinite(c)):
+                    out[k][i] = stim_alpha(Stim(*map(float, c)), self.muscles[i])
+        return out
+
+    def advance(self, state: OpenSimState, command: np.ndarray, t_next: float, tau_ext: float = 0.0) -> OpenSimState:
+        """The state at ``t_next`` [s] with ``command`` (2, 3) and ``tau_ext`` [N m, positive flexes] held."""
+        if not t_next > state.t:
+            raise ValueError(f"t_next ({t_next}) must be after the state's time ({state.t})")
+        exc = self.excitations(command)
+        return self._state(self.call("advance", state.t, state.y, exc, float(tau_ext), float(t_next)))
+
+    # -- what the rest of fesknee asks of a plant -------------------------------------------------
+
+    def close(self) -> None:
+        """Stop the worker process (also done when the plant is garbage-collected)."""
+        self._worker.close()
+
+    def __reduce__(self) -> tuple[type[OpenSimPlant], tuple[OpenSimSubject]]:
+        return (OpenSimPlant, (self.subject,))
+
+    def __repr__(self) -> str:
+        return f"OpenSimPlant({self.name!r}, {self.subject.model_path.name})"
+
+
+class _Worker:
+    """The child process that owns the model, and the socket to it."""
+
+    def __init__(self) -> None:
+        require()  # refuse early, with the install hint, when the bindings are absent
+        parent, child = socket.socketpair()
+        self._log = tempfile.TemporaryFile()  # noqa: SIM115 (closed by the finalizer, with the process)
+        self._proc = subprocess.Popen(
+            [sys.executable, "-m", "fesknee.simulation.opensim.worker", str(child.fileno())],
+            pass_fds=(child.fileno(),),
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=self._log,
+        )
+        child.close()
+        self._conn = Connection(parent.detach())
+        self._finalizer = weakref.finalize(self, _stop, self._proc, self._conn, self._log)
+
+    def call(self, request: str, *args: Any) -> Any:
+        try:
+            self._conn.send((request, args))
+            kind, reply = self._conn.recv()
+        except (EOFError, OSError, BrokenPipeError):
+            self._proc.wait(timeout=10)
+            self._log.seek(0)
+            tail = self._log.read().decode("utf-8", "replace")[-2000:]
+            raise RuntimeError(f"the OpenSim worker died (exit {self._proc.returncode}): {tail}") from None
+        if kind == "ok":
+            return reply
+        if kind == "model":
+            raise ParameterError(reply)
+        raise RuntimeError(f"OpenSim worker: {reply}")
+
+    def close(self) -> None:
+        self._finalizer()
+
+
+def _stop(proc: subprocess.Popen[bytes], conn: Connection, log: Any) -> None:
+    conn.close()  # the worker ends at end of file
+    try:
+        proc.wait(timeout=10)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+    log.close()
+
+
+def load_opensim_plant(path: str | Path) -> OpenSimPlant:
+    """Build the plant of an OpenSim subject file."""
+    return OpenSimPlant(load_opensim_subject(path))

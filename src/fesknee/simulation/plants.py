@@ -1,0 +1,83 @@
+"""What a plant is to the loop: fesknee's own model (a :class:`~fesknee.model.params.Subject`) or an
+external plant -- one fesknee does not integrate itself (an OpenSim model, :mod:`.opensim`).
+
+An :class:`ExternalPlant` is stepped one period at a time, state in, state out, one plant per loop
+(N = 1: a sweep runs its plants in separate processes). It records the same 6-vector as fesknee's
+plant (:class:`~fesknee.simulation.result.SimulationResult`), maps stimulation to recruitment with the
+muscles of its ``stimulation`` subject, whose current limits, with the knee's range, make its envelope
+(:meth:`~fesknee.safety.envelope.Envelope.from_plant`). What it cannot do is
+refused, not approximated: :func:`refuse_external` says so in one place.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from ..model.params import Muscle, ParameterError, Subject, load_subject, subject_path
+
+__all__ = ["ExternalPlant", "Plant", "is_external", "load_plant", "refuse_external", "plant_name"]
+
+
+@runtime_checkable
+class ExternalPlant(Protocol):
+    """A plant the loop steps through :meth:`advance` (see the module docstring)."""
+
+    name: str
+    fatigues: bool
+    stimulation: Subject
+    muscles: tuple[Muscle, Muscle]
+    max_force: tuple[float, float]
+    theta_range_deg: tuple[float, float]
+
+    def initial(self, theta: float, omega: float = 0.0, t: float = 0.0) -> Any:
+        """The state at rest-or-moving ``theta`` [rad], ``omega`` [rad/s], time ``t`` [s]; it has ``.t`` and ``.x``."""
+
+    def advance(self, state: Any, command: np.ndarray, t_next: float, tau_ext: float = 0.0) -> Any:
+        """The state at ``t_next`` with ``command`` (2, 3) and ``tau_ext`` [N m] held since ``state.t``."""
+
+    def alphas(self, stim: np.ndarray) -> np.ndarray:
+        """(N, 2) recruitment of (N, 2, 3) commands."""
+
+
+Plant = Subject | ExternalPlant
+"""Anything the loop can run: fesknee's model or an external plant."""
+
+
+def is_external(plant: Any) -> bool:
+    """Whether ``plant`` is an external plant (not a fesknee :class:`Subject`)."""
+    return not isinstance(plant, Subject) and isinstance(plant, ExternalPlant)
+
+
+def refuse_external(plant: Any, what: str) -> None:
+    """Raise :class:`ValueError` when ``plant`` is external: it cannot do ``what`` (e.g. ``"fatigue"``)."""
+    if is_external(plant):
+        raise ValueError(f"plant '{plant.name}' is an OpenSim model: it cannot {what}")
+
+
+def plant_name(plant: Any) -> str:
+    """The plant's name (a subject's or an external plant's)."""
+    return str(plant.name)
+
+
+def _opensim_file(name_or_file: str | Path) -> Path | None:
+    try:
+        path = subject_path(name_or_file)
+    except ParameterError:
+        return None
+    from .opensim.subject import is_opensim_file
+
+    return path if is_opensim_file(path) else None
+
+
+def load_plant(name_or_file: str | Path) -> Plant:
+    """A plant by ``--subject`` argument: a shipped or user's fesknee subject, or an OpenSim subject file
+    (a TOML with an ``[opensim]`` table; its model is built, which takes a second or two)."""
+    path = _opensim_file(name_or_file)
+    if path is None:
+        return load_subject(name_or_file)
+    from .opensim.plant import load_opensim_plant
+
+    return load_opensim_plant(path)
