@@ -31,6 +31,7 @@ import subprocess
 import sys
 import tempfile
 import weakref
+from collections.abc import Sequence
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
 from pathlib import Path
@@ -44,6 +45,7 @@ from ...model.stimulation import Stim
 from ..plant import stim_alpha
 from . import require
 from .subject import OpenSimSubject, load_opensim_subject
+from .worker import CHANNELS
 
 __all__ = ["OpenSimState", "OpenSimPlant", "excitation", "load_opensim_plant"]
 
@@ -164,6 +166,49 @@ class OpenSimPlant:
         return self._state(self.call("advance", state.t, state.y, exc, float(tau_ext), float(t_next)))
 
     # -- what the rest of fesknee asks of a plant -------------------------------------------------
+
+    # -- experiments on the model (what a lab measures; :mod:`fesknee.identification.opensim`) -----
+
+    def facts(self, angles_deg: Sequence[float]) -> dict[str, Any]:
+        """The model's own values at each angle (:meth:`.worker.Server.facts`): inertia about the knee,
+        gravity's torque, moment arms, carried mass, thigh inclination, max isometric forces."""
+        out: dict[str, Any] = self.call("facts", [float(a) for a in angles_deg])
+        return out
+
+    def static_torque(self, angles_deg: Sequence[float]) -> np.ndarray:
+        """The torque holding the relaxed knee still at each angle [N m, flexion positive] (a dynamometer
+        weighing the leg: gravity and every passive force)."""
+        return np.asarray(self.call("static_torque", [float(a) for a in angles_deg]), dtype=float)
+
+    def max_isometric_torque(self, muscle: str, angles_deg: Sequence[float], activation: float = 1.0) -> np.ndarray:
+        """The group's steady active knee torque at ``activation`` (default: full) at each angle [N m, its own
+        direction]: fibres in equilibrium, the torque at the floor activation taken off."""
+        args = (CHANNELS.index(muscle), [float(a) for a in angles_deg], float(activation))
+        return np.asarray(self.call("max_isometric_torque", *args), dtype=float)
+
+    def lengths(self, angles_deg: Sequence[float]) -> dict[str, np.ndarray]:
+        """Each group muscle's musculotendon length at each angle [m]."""
+        return {k: np.asarray(v) for k, v in self.call("lengths", [float(a) for a in angles_deg]).items()}
+
+    def clamped(self, theta: float, commands: np.ndarray, dt: float) -> np.ndarray:
+        """The knee locked at ``theta`` [rad], command row k (mA, us, Hz) held over [k dt, (k + 1) dt]: the
+        muscles' knee torque at each row's time [N m, extension positive], the value at rest taken off."""
+        exc = np.array([self.excitations(c) for c in np.asarray(commands, dtype=float)])
+        return np.asarray(self.call("clamped", float(theta), exc, float(dt)), dtype=float)
+
+    def rest_angle(self) -> float:
+        """The relaxed knee's equilibrium [rad]: where the holding torque crosses zero, restoring (brentq)."""
+        from scipy.optimize import brentq
+
+        lo, hi = self.theta_range_deg
+        grid = np.linspace(lo + 1.0, hi - 1.0, 27)
+        tau = self.static_torque(list(grid))
+        # holding torque h(theta) = -(applied): at a stable rest the applied torque falls through zero
+        for a, b, ta, tb in zip(grid[:-1], grid[1:], tau[:-1], tau[1:], strict=True):
+            if ta < 0 <= tb:
+                root = brentq(lambda d: float(self.static_torque([d])[0]), a, b, xtol=1e-6)
+                return float(np.radians(root))
+        raise ValueError(f"{self.subject.where()}: the relaxed knee has no rest angle within {lo:g}-{hi:g} deg")
 
     def close(self) -> None:
         """Stop the worker process (also done when the plant is garbage-collected)."""

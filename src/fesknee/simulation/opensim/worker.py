@@ -386,21 +386,25 @@ class Server:
         return out
 
     def _thigh_inclination_deg(self) -> float:
-        """The thigh below the horizontal [deg]: the line from the knee to the next joint down the shank at
-        full extension (hip, knee and ankle in line), as markers on them would show it."""
+        """The thigh below the horizontal [deg]: the line from the knee to the farthest joint down the shank
+        (the ankle) at full extension (hip, knee and ankle in line), as markers on them would show it."""
         st = self._state_at(0.0)
         joint = self.knee.getJoint()
         knee_at = _vec3(joint.getChildFrame().getPositionInGround(st))
         shank = joint.getChildFrame().findBaseFrame().getName()
         joints = self.model.getJointSet()
-        for i in range(joints.getSize()):
-            j = joints.get(i)
-            if j.getParentFrame().findBaseFrame().getName() == shank and j.getName() != joint.getName():
-                d = _vec3(j.getParentFrame().getPositionInGround(st)) - knee_at
-                up = -_vec3(self.model.getGravity())
-                up /= np.linalg.norm(up)
-                return float(math.degrees(math.asin(-float(d @ up) / np.linalg.norm(d))))
-        raise ModelError(f"{self.where}: no joint below the knee's body '{shank}' to measure the thigh's line")
+        below = [
+            _vec3(joints.get(i).getParentFrame().getPositionInGround(st)) - knee_at
+            for i in range(joints.getSize())
+            if joints.get(i).getParentFrame().findBaseFrame().getName() == shank
+            and joints.get(i).getName() != joint.getName()
+        ]
+        if not below:
+            raise ModelError(f"{self.where}: no joint below the knee's body '{shank}' to measure the thigh's line")
+        d = max(below, key=lambda v: float(np.linalg.norm(v)))
+        up = -_vec3(self.model.getGravity())
+        up /= np.linalg.norm(up)
+        return float(math.degrees(math.asin(float(np.clip(-float(d @ up) / np.linalg.norm(d), -1.0, 1.0)))))
 
     def static_torque(self, angles_deg: Sequence[float]) -> list[float]:
         """The torque that holds the relaxed knee still at each angle [N m, flexion positive]: minus the sum of
@@ -422,15 +426,51 @@ class Server:
             out.append(float(sum(s * tau.get(i) for i, s in enumerate(slopes))))
         return out
 
-    def max_isometric_torque(self, group: int, angles_deg: Sequence[float]) -> list[float]:
-        """The group's active torque at full activation, fibres in equilibrium, at each angle [N m, the
-        group's direction positive]: the torque at activation 1 minus at the floor."""
+    def max_isometric_torque(self, group: int, angles_deg: Sequence[float], activation: float = 1.0) -> list[float]:
+        """The group's active torque at ``activation`` (default full), fibres in equilibrium, at each angle
+        [N m, the group's direction positive]: the torque at that activation minus at the floor."""
         sign = 1.0 if group else -1.0
-        return [
-            sign
-            * (self._group_torque(math.radians(d), 1.0, (group,)) - self._group_torque(math.radians(d), None, (group,)))
-            for d in angles_deg
-        ]
+        out = []
+        for d in angles_deg:
+            th = math.radians(d)
+            out.append(sign * (self._group_torque(th, activation, (group,)) - self._group_torque(th, None, (group,))))
+        return out
+
+    def lengths(self, angles_deg: Sequence[float]) -> dict[str, list[float]]:
+        """Each group muscle's musculotendon path length at each angle [m]."""
+        out: dict[str, list[float]] = {m.getName(): [] for ms in self.groups for m in ms}
+        for deg in angles_deg:
+            st = self._state_at(math.radians(deg))
+            for ms in self.groups:
+                for m in ms:
+                    out[m.getName()].append(float(m.getLength(st)))
+        return out
+
+    def clamped(self, theta: float, excitations: np.ndarray, dt: float) -> list[float]:
+        """The knee locked at ``theta`` (a dynamometer), row k's excitations held over [k dt, (k + 1) dt]:
+        the muscles' knee torque at each row's time, extension positive, its value at rest taken off."""
+        st = self._state_at(theta)
+        muscles = self.model.getMuscles()
+        for i in range(muscles.getSize()):
+            muscles.get(i).setActivation(st, 0.0)
+        self._controls((0.0, 0.0), 0.0)
+        self.model.equilibrateMuscles(st)
+        self.knee.setLocked(st, True)
+        all_muscles = [muscles.get(i) for i in range(muscles.getSize())]
+
+        def torque(s: Any) -> float:  # every muscle: the dynamometer cannot tell them apart
+            self.model.realizeDynamics(s)
+            return float(-sum(self.sign * m.computeMomentArm(s, self.knee) * m.getTendonForce(s) for m in all_muscles))
+
+        rest = torque(st)
+        out = [0.0]
+        for k in range(len(excitations) - 1):
+            self._controls(excitations[k], 0.0)
+            st.invalidateAllCacheAtOrAbove(self.osim.Stage(self.osim.Stage.Velocity))  # the controls changed
+            self.manager.initialize(st)
+            st = self.osim.State(self.manager.integrate((k + 1) * dt))
+            out.append(torque(st) - rest)
+        return out
 
 
 def _serve(conn: Any) -> None:

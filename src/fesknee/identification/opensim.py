@@ -1,0 +1,463 @@
+"""Identification on an OpenSim leg: the experiments a lab runs, played on the model, fitted by fesknee.
+
+The experiments (:func:`run_experiments`), each on the OpenSim plant (:mod:`fesknee.simulation.opensim`)
+and each written in fesknee's own file formats:
+
+``weighing``
+    the relaxed knee held still by a dynamometer at :data:`WEIGHING_ANGLES_DEG` (a dynamometer's
+    gravity correction, at several angles): the holding torque, gravity and every passive force;
+``pendulum``
+    released from 45 deg with zero speed, no stimulation, the knee angle sampled at 100 Hz (an ideal
+    goniometer plus seeded noise), 20 s;
+``lengths``
+    the musculotendon length of each channel's muscles against the angle (what an imaging study or
+    a model gives; the chapter's Table 1 is fitted to such lengths) -- a channel's length is the mean
+    of its muscles' weighted by their maximal isometric force, so that its moment arm is theirs;
+``isometric``
+    the muscle identification's isometric protocol (:mod:`.muscle_synth`) at 30, 60 and 90 deg, the
+    knee locked, every muscle's torque read as the dynamometer reads it (rest taken off), per channel;
+``free-shank``
+    the free-shank protocol from the relaxed knee's rest, per channel.
+
+The fits (:func:`identify_opensim`) are fesknee's, in order: m g l (and the static passive torque's
+linear part, c0 + c1 theta) by least squares on the weighing; I (and F_v) by linear least squares on the
+pendulum with that m g l (the pendulum alone fixes only ratios such as m g l / I); then the pendulum
+identification (:func:`~.workflow.identify_recording`, every structure) with that segment; the geometry
+(:func:`~.workflow.identify_geometry`) from the lengths; each channel's muscle
+(:func:`~.muscle.identify_muscle`) from the isometric recording at 60 deg, then from the free-shank
+recording starting there. m itself is not identifiable (only m l enters the model) and is taken from
+the model's bodies. :func:`own_values` gives what the model itself says (its bodies' inertia and
+gravity torque, its moment arms and maximal isometric torques), side by side.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..model import geometry as geo
+from ..model.params import Subject
+from ..model.passive import STRUCTURES
+from .io import Recording
+from .kinematics import DEFAULT_CUTOFF_HZ, derivatives, detect_release, lowpass
+from .muscle_io import CHANNELS, MuscleRecording
+from .pendulum import fit_window
+
+__all__ = [
+    "WEIGHING_ANGLES_DEG",
+    "ISOMETRIC_ANGLES_DEG",
+    "FACT_ANGLES_DEG",
+    "Experiments",
+    "run_experiments",
+    "fit_segment",
+    "own_values",
+    "pendulum_rms_deg",
+    "identify_opensim",
+]
+
+WEIGHING_ANGLES_DEG = tuple(float(a) for a in range(0, 121, 5))
+"""Angles of the weighing [deg] (those within the knee's range)."""
+
+TORQUE_ANGLE_DEG = tuple(float(a) for a in range(0, 121, 10))
+"""Angles of the maximal torque-angle test [deg] (the physiology card's protocol: maximal current,
+500 us, 50 Hz, the fused plateau)."""
+
+TORQUE_ANGLE_STIM = (500.0, 50.0)
+"""Pulse width [us] and frequency [Hz] of the torque-angle test (at each muscle's maximal current)."""
+
+ISOMETRIC_ANGLES_DEG = (30.0, 60.0, 90.0)
+"""Angles of the isometric protocol [deg]; the muscle is fitted at the middle one."""
+
+FIT_ANGLE_DEG = 60.0
+"""The isometric recording the muscle identification fits (the others check it)."""
+
+FACT_ANGLES_DEG = (0.0, 45.0, 90.0)
+"""Angles at which the model's own values are reported [deg]."""
+
+GEOMETRY_STEP_DEG = 5.0
+"""Spacing of the length table [deg]."""
+
+PENDULUM_RELEASE_DEG = 45.0
+HOLD_S = 1.0
+"""The pendulum recording starts with the shank held still at the release angle for this long [s]."""
+PENDULUM_RATE_HZ = 100.0
+ISOMETRIC_RATE_HZ = 200.0
+"""The dynamometer's rate on the OpenSim leg [Hz]: each sample is one integration of the model."""
+FREE_SHANK_RATE_HZ = 100.0
+
+
+@dataclass
+class Experiments:
+    """What the lab recorded on the OpenSim leg (see the module docstring)."""
+
+    weighing_deg: np.ndarray
+    weighing_Nm: np.ndarray
+    pendulum: Recording
+    length_angles_deg: np.ndarray
+    lengths: dict[str, np.ndarray]
+    torque_angle: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
+    isometric: dict[tuple[str, float], MuscleRecording] = field(default_factory=dict)
+    free_shank: dict[str, MuscleRecording] = field(default_factory=dict)
+
+
+def _group_lengths(plant: Any, angles: np.ndarray) -> dict[str, np.ndarray]:
+    raw = plant.lengths(list(angles))
+    f0 = plant.facts([float(angles[0])])["max_isometric_force"]
+    out = {}
+    for g in CHANNELS:
+        names = getattr(plant.subject.opensim, g)
+        w = np.array([f0[n] for n in names])
+        out[g] = np.sum([wi * raw[n] for wi, n in zip(w, names, strict=True)], axis=0) / w.sum()
+    return out
+
+
+def _schedule(stim: np.ndarray, period: float):
+    from ..model.stimulation import OFF, Stim
+
+    n = len(stim) - 1
+
+    def schedule(t: float):
+        k = min(int(round(t / period)), n)
+        q, h = stim[k]
+        return (Stim(*q) if q[0] > 0 else OFF), (Stim(*h) if h[0] > 0 else OFF)
+
+    return schedule
+
+
+def run_experiments(
+    plant: Any,
+    pendulum_s: float = 20.0,
+    isometric_s: float = 30.0,
+    free_shank_s: float = 30.0,
+    noise_deg: float = 0.1,
+    noise_percent: float = 1.0,
+    seed: int = 0,
+    muscles: bool = True,
+) -> Experiments:
+    """Play every experiment on ``plant`` (an OpenSim plant); ``muscles=False`` skips the stimulated ones.
+
+    Noise is white, Gaussian and seeded: ``noise_deg`` on every angle, ``noise_percent`` of the largest
+    torque on the isometric torques (the weighing is a static mean: noise-free).
+    """
+    from ..simulation.open_loop import simulate_open_loop
+    from .muscle_synth import protocol_commands
+
+    rng = np.random.default_rng(seed)
+    lo, hi = plant.theta_range_deg
+    w_deg = np.array([a for a in WEIGHING_ANGLES_DEG if lo <= a <= hi])
+    w_Nm = plant.static_torque(list(w_deg))
+    res = simulate_open_loop(plant, duration=pendulum_s, theta0_deg=PENDULUM_RELEASE_DEG, period=1 / PENDULUM_RATE_HZ)
+    held = np.arange(int(round(HOLD_S * PENDULUM_RATE_HZ))) / PENDULUM_RATE_HZ  # the examiner's hand, then let go
+    t = np.concatenate([held, HOLD_S + np.asarray(res.time)])
+    th = np.concatenate([np.full(len(held), PENDULUM_RELEASE_DEG), np.asarray(res.theta_deg)])
+    th = th + rng.normal(0.0, noise_deg, len(t))
+    pend = Recording(t, th, PENDULUM_RATE_HZ, None, f"{plant.name}-pendulum.csv", "csv-angle")
+    g_deg = np.arange(max(0.0, math.ceil(lo)), min(120.0, math.floor(hi)) + 1e-9, GEOMETRY_STEP_DEG)
+    out = Experiments(w_deg, w_Nm, pend, g_deg, _group_lengths(plant, g_deg))
+    if not muscles:
+        return out
+    ta_deg = np.array([a for a in TORQUE_ANGLE_DEG if lo <= a <= hi])
+    for c, (muscle, m) in enumerate(zip(CHANNELS, plant.muscles, strict=True)):
+        cmd = np.zeros((2, 3))
+        cmd[c] = (float(m.max_current), *TORQUE_ANGLE_STIM)
+        level = float(plant.excitations(cmd)[c])
+        out.torque_angle[muscle] = (ta_deg, plant.max_isometric_torque(muscle, list(ta_deg), level))
+    for muscle in CHANNELS:
+        for angle in ISOMETRIC_ANGLES_DEG:
+            dt = 1.0 / ISOMETRIC_RATE_HZ
+            time = np.arange(int(round(isometric_s / dt)) + 1) * dt
+            stim = protocol_commands("isometric", plant.stimulation, time, muscle)
+            torque = plant.clamped(math.radians(angle), stim, dt)
+            sd = noise_percent / 100.0 * float(np.max(np.abs(torque)))
+            meas = torque + rng.normal(0.0, sd, len(torque))
+            out.isometric[(muscle, angle)] = MuscleRecording(
+                time, stim, np.full(len(time), angle), meas, f"{plant.name}-isometric-{muscle}-{angle:g}.csv"
+            )
+        dt = 1.0 / FREE_SHANK_RATE_HZ
+        time = np.arange(int(round(free_shank_s / dt)) + 1) * dt
+        stim = protocol_commands("free-shank", plant.stimulation, time, muscle)
+        rest = math.degrees(plant.rest_angle())
+        r = simulate_open_loop(plant, _schedule(stim, dt), free_shank_s, theta0_deg=rest, period=dt)
+        theta = np.asarray(r.theta_deg) + rng.normal(0.0, noise_deg, len(r.time))
+        out.free_shank[muscle] = MuscleRecording(time, stim, theta, None, f"{plant.name}-free-shank-{muscle}.csv")
+    return out
+
+
+def fit_segment(
+    exp: Experiments, inclination_deg: float, mass: float, cutoff: float = DEFAULT_CUTOFF_HZ
+) -> dict[str, Any]:
+    """I and m g l from the weighing and the pendulum (the module docstring), with their residuals.
+
+    I (and a viscosity F_v): linear least squares of I theta'' + F_v theta' = S(theta) over the pendulum
+    identification's fit window (:func:`~.pendulum.fit_window`; the angle low-pass filtered and
+    differentiated as there), S the weighed static torque (minus the holding torque, a cubic spline
+    through the weighing) -- no assumption on how S splits into gravity and passive torque. m g l: least
+    squares of S = m g l cos(theta + alpha) - K_e theta (Eq. 11's structure) over the swing's range. A
+    relaxed leg cannot tell gravity from a passive torque that depends on the angle alone: the split is
+    the structure's.
+    """
+    from scipy.interpolate import CubicSpline
+
+    a = math.radians(inclination_deg)
+    th_w = np.radians(exp.weighing_deg)
+    S_w = -np.asarray(exp.weighing_Nm, dtype=float)
+    S = CubicSpline(th_w, S_w)
+    rec = exp.pendulum
+    release = detect_release(rec.time, rec.theta_deg, rec.rate, cutoff)
+    th = np.radians(lowpass(rec.theta_deg, rec.rate, cutoff))
+    om, ac = derivatives(th, rec.rate)
+    i0, i1 = fit_window(rec.time, release, cutoff)
+    sl = slice(i0, i1)
+    lo, hi = float(th[sl].min()), float(th[sl].max())
+    if lo < th_w[0] - 1e-9 or hi > th_w[-1] + 1e-9:
+        raise ValueError(
+            f"the pendulum swings over {math.degrees(lo):.0f}-{math.degrees(hi):.0f} deg, beyond the weighing's "
+            f"{exp.weighing_deg[0]:g}-{exp.weighing_deg[-1]:g} deg"
+        )
+    Ap = np.column_stack([ac[sl], om[sl]])
+    bp = S(th[sl])
+    (inertia, f_v), *_ = np.linalg.lstsq(Ap, bp, rcond=None)
+    p_resid = bp - Ap @ np.array([inertia, f_v])
+    swing = (th_w >= lo - 1e-9) & (th_w <= hi + 1e-9)
+    swing |= np.convolve(swing, [1, 1, 1], mode="same") > 0  # one weighing angle beyond each end
+    Aw = np.column_stack([np.cos(th_w[swing] + a), -th_w[swing]])
+    (mgl, k_e), *_ = np.linalg.lstsq(Aw, S_w[swing], rcond=None)
+    w_resid = S_w[swing] - Aw @ np.array([mgl, k_e])
+    g = 9.81  # the subject file's gravity: the model's m g l becomes m l at fesknee's g
+    ml = float(mgl) / g
+    if not (inertia > 0 and ml > 0):
+        raise ValueError(
+            f"the weighing and the pendulum give I = {inertia:.4g} kg m^2 and m l = {ml:.4g} kg m: not a shank "
+            "(check the angle convention of the OpenSim subject file: flexion_sign, extension_deg)"
+        )
+    # m is not identified (only m l enters the model): the bodies' mass, or -- when the effective m l (the
+    # passive torque the split gives to gravity) needs more -- the least mass a rigid shank of this I and
+    # m l can have, I = m l^2 (all of it at the centre of mass)
+    m = max(float(mass), ml**2 / float(inertia))
+    return {
+        "inertia": float(inertia),
+        "mass_lever": ml,
+        "mass": m,
+        "mass_source": "the model's bodies" if m == float(mass) else "(m l)^2 / I: the model's bodies are lighter",
+        "com_distance": ml / m,
+        "viscosity_linear": float(f_v),
+        "stiffness_weighing": float(k_e),
+        "weighing_rms_Nm": float(np.sqrt(np.mean(w_resid**2))),
+        "weighing_torque_range_Nm": float(np.ptp(S_w[swing])),
+        "weighing_angles_deg": [float(x) for x in exp.weighing_deg[swing]],
+        "pendulum_residual_rms_Nm": float(np.sqrt(np.mean(p_resid**2))),
+        "pendulum_torque_rms_Nm": float(np.sqrt(np.mean(bp**2))),
+        "thigh_inclination_deg": float(inclination_deg),
+    }
+
+
+def fit_torque_angle(angles_deg: np.ndarray, torque: np.ndarray, subject: Subject, muscle: str) -> dict[str, float]:
+    """The force-length curve's optimal angle and width (Eq. 12 as :func:`~fesknee.model.knee.force_length_factors`
+    applies it) from a maximal isometric torque-angle curve, with ``subject``'s geometry: least squares of
+    torque = A r(theta) f_l(theta) (A the maximal force times the stimulation's recruitment and gain)."""
+    from scipy.optimize import least_squares
+
+    from ..model.knee import force_length_factors
+
+    th = np.radians(np.asarray(angles_deg, dtype=float))
+    arm = (geo.quadriceps_moment_arm if muscle == "quadriceps" else geo.hamstrings_moment_arm)(th, subject.geometry)
+    c = CHANNELS.index(muscle)
+
+    def model(p: np.ndarray) -> np.ndarray:
+        s = subject.replace(**{f"{muscle}.optimal_angle_deg": p[1], f"{muscle}.force_length_width": p[2]})
+        return p[0] * arm * np.asarray(force_length_factors(th, s)[c])
+
+    m0 = getattr(subject, muscle)
+    k = int(np.argmax(torque))
+    x0 = np.array([float(torque[k] / arm[k]), float(angles_deg[k]), m0.force_length_width])
+    sol = least_squares(
+        lambda p: model(p) - torque, x0, x_scale=np.abs(x0), bounds=([0, -10, 0.02], [np.inf, 150, 2.0])
+    )
+    return {
+        "force": float(sol.x[0]),
+        "optimal_angle_deg": float(sol.x[1]),
+        "force_length_width": float(sol.x[2]),
+        "rmse_Nm": float(np.sqrt(np.mean(sol.fun**2))),
+        "peak_Nm": float(np.max(torque)),
+    }
+
+
+def own_values(plant: Any, angles_deg: tuple[float, ...] = FACT_ANGLES_DEG) -> dict[str, Any]:
+    """What the OpenSim model itself says: shank mass, inertia about the knee and m l (from its bodies),
+    each channel's moment arm (mean of its muscles' weighted by max isometric force) at ``angles_deg``,
+    each channel's maximal isometric torque (full activation, peak over 0-120 deg) and its angle."""
+    lo, hi = plant.theta_range_deg
+    grid = [float(a) for a in np.arange(max(0.0, math.ceil(lo)), min(120.0, math.floor(hi)) + 1e-9, 5.0)]
+    facts = plant.facts(sorted(set(grid) | set(angles_deg)))
+    ang = facts["angles_deg"]
+    # gravity from the bodies: G = m g l cos(theta + phi), fitted over the grid (exact for a rigid shank)
+    A = np.column_stack([np.cos(np.radians(ang)), np.sin(np.radians(ang))])
+    (ca, sa), *_ = np.linalg.lstsq(A, np.asarray(facts["gravity_torque"]), rcond=None)
+    g = 9.80665
+    f0 = facts["max_isometric_force"]
+    arms = {}
+    for ch in CHANNELS:
+        names = getattr(plant.subject.opensim, ch)
+        w = np.array([f0[n] for n in names])
+        arms[ch] = {
+            f"{a:g}": float(np.dot(w, [facts["moment_arms"][n][ang.index(a)] for n in names]) / w.sum())
+            for a in angles_deg
+        }
+    tmax = {}
+    for ch in CHANNELS:
+        tq = plant.max_isometric_torque(ch, grid)
+        k = int(np.argmax(tq))
+        tmax[ch] = {"max_Nm": float(tq[k]), "at_deg": grid[k]}
+    inertia = np.asarray(facts["inertia"])
+    return {
+        "mass": facts["carried_mass"],
+        "carried_bodies": list(plant.carried_bodies),
+        "inertia": float(np.mean(inertia)),
+        "inertia_range": [float(inertia.min()), float(inertia.max())],
+        "mass_lever": float(math.hypot(ca, sa) / g),
+        "gravity_phase_deg": float(math.degrees(math.atan2(-sa, ca))),
+        "thigh_inclination_deg": facts["thigh_inclination_deg"],
+        "moment_arm_m": arms,
+        "max_isometric_force_N": dict(f0),
+        "max_isometric_torque": tmax,
+    }
+
+
+def pendulum_rms_deg(subject: Subject, rec: Recording) -> float:
+    """RMS difference [deg] between ``subject``'s pendulum (fesknee's plant, released as in ``rec``) and
+    ``rec``, from the release to the end."""
+    from ..simulation.open_loop import simulate_open_loop
+
+    release = detect_release(rec.time, rec.theta_deg, rec.rate, DEFAULT_CUTOFF_HZ)
+    k = int(np.searchsorted(rec.time, release))
+    t = rec.time[k:] - rec.time[k]
+    period = float(rec.time[1] - rec.time[0])
+    res = simulate_open_loop(subject, duration=float(t[-1]), theta0_deg=float(rec.theta_deg[k]), period=period)
+    n = min(len(res.theta_deg), len(t))
+    return float(np.sqrt(np.mean((np.asarray(res.theta_deg)[:n] - rec.theta_deg[k : k + n]) ** 2)))
+
+
+def _rel(a: float, b: float) -> float:
+    return float((a - b) / b)
+
+
+def identify_opensim(
+    plant: Any, exp: Experiments | None = None, seed: int = 0, muscles: bool = True, max_nfev: int = 60
+) -> dict[str, Any]:
+    """Run the experiments (unless given) and fit a fesknee subject (the module docstring).
+
+    Returns
+    -------
+    dict with ``subject`` (the identified :class:`~fesknee.model.params.Subject`), ``json`` (every fit's
+    values and residuals beside the model's own values), ``experiments`` and ``warnings``.
+    """
+    import warnings
+
+    from .muscle import identify_muscle
+    from .workflow import identify_geometry, identify_recording
+
+    exp = exp if exp is not None else run_experiments(plant, seed=seed, muscles=muscles)
+    own = own_values(plant)
+    seg = fit_segment(exp, own["thigh_inclination_deg"], own["mass"])
+    notes: list[str] = []
+    base = plant.stimulation
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        # the lengths' changes (the moment arms) are the model's, their level at 90 deg the base's: a path
+        # from the femur over a patella has no single thigh length (Eq. 1-2 need one)
+        th90 = math.radians(90.0)
+        level = {
+            "quadriceps": float(geo.quadriceps_length(th90, base.geometry)),
+            "hamstrings": float(geo.hamstrings_length(th90, base.geometry)),
+        }
+        shifted = {
+            ch: exp.lengths[ch] - float(np.interp(90.0, exp.length_angles_deg, exp.lengths[ch])) + level[ch]
+            for ch in CHANNELS
+        }
+        geom = identify_geometry(exp.length_angles_deg, shifted["quadriceps"], shifted["hamstrings"], base=base)
+        geometry_values = {k: geom[k] for k in ("thigh_length", "pulley_radius", "quad_insertion", "ham_insertion")}
+        base = base.replace(**{f"geometry.{k}": v for k, v in geometry_values.items()})
+        torque_angle = {}
+        if muscles:
+            for ch in CHANNELS:
+                torque_angle[ch] = fit_torque_angle(*exp.torque_angle[ch], base, ch)
+                base = base.replace(
+                    **{
+                        f"{ch}.optimal_angle_deg": torque_angle[ch]["optimal_angle_deg"],
+                        f"{ch}.force_length_width": torque_angle[ch]["force_length_width"],
+                    }
+                )
+        pend = identify_recording(
+            exp.pendulum,
+            (seg["inertia"], seg["mass"], seg["com_distance"]),
+            inclination_deg=seg["thigh_inclination_deg"],
+            base=base,
+            segment_source=f"{plant.name}: m l from the weighing, I from the pendulum (fesknee identify opensim)",
+            inclination_source=f"{plant.name}: hip, knee and ankle in line at full extension",
+        )
+        subject = pend["subject"]
+        fits: dict[str, Any] = {}
+        if muscles:
+            for ch in CHANNELS:
+                per_angle = {}
+                for angle in ISOMETRIC_ANGLES_DEG:
+                    got = identify_muscle(exp.isometric[(ch, angle)], subject, ch, max_nfev=max_nfev)
+                    per_angle[f"{angle:g}"] = {
+                        "values": got["fit"].values,
+                        "rmse_Nm": got["fit"].rmse,
+                        "nrmse": got["fit"].nrmse,
+                    }
+                    if angle == FIT_ANGLE_DEG:
+                        iso_subject = got["subject"]
+                free = identify_muscle(exp.free_shank[ch], iso_subject, ch, max_nfev=max_nfev)
+                subject = subject.replace(**{f"{ch}.{k}": v for k, v in free["fit"].values.items()})
+                fits[ch] = {
+                    "isometric": per_angle,
+                    "free_shank": {
+                        "values": free["fit"].values,
+                        "rmse_deg": free["fit"].rmse,
+                        "nrmse": free["fit"].nrmse,
+                    },
+                }
+    notes += [str(w.message) for w in caught]
+    data = subject.model_dump()
+    data.update(
+        name=f"{plant.name}-identified",
+        description=f"fesknee subject identified on the OpenSim leg {plant.name} (fesknee identify opensim)",
+    )
+    subject = Subject.model_validate(data)
+    rms = pendulum_rms_deg(subject, exp.pendulum)
+    ident_arms = {
+        "quadriceps": {
+            f"{a:g}": float(geo.quadriceps_moment_arm(math.radians(a), subject.geometry)) for a in FACT_ANGLES_DEG
+        },
+        "hamstrings": {
+            f"{a:g}": float(geo.hamstrings_moment_arm(math.radians(a), subject.geometry)) for a in FACT_ANGLES_DEG
+        },
+    }
+    payload: dict[str, Any] = {
+        "plant": plant.name,
+        "model": str(plant.subject.model_path),
+        "pendulum_rms_deg": rms,
+        "segment": {
+            "identified": {"inertia": seg["inertia"], "mass_lever": seg["mass_lever"]},
+            "opensim": {"inertia": own["inertia"], "mass_lever": own["mass_lever"]},
+            "relative_error": {
+                "inertia": _rel(seg["inertia"], own["inertia"]),
+                "mass_lever": _rel(seg["mass_lever"], own["mass_lever"]),
+            },
+            "fit": seg,
+        },
+        "pendulum": pend["json"],
+        "geometry": {"values": geometry_values, "rmse_mm": geom["rmse_mm"]},
+        "torque_angle": torque_angle,
+        "moment_arm_m": {"identified": ident_arms, "opensim": own["moment_arm_m"]},
+        "muscles": fits,
+        "opensim": own,
+        "structures": list(STRUCTURES),
+        "warnings": notes,
+    }
+    return {"subject": subject, "json": payload, "experiments": exp, "warnings": notes}
