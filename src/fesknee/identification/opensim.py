@@ -356,6 +356,7 @@ def identify_opensim(
     """
     import warnings
 
+    from .checks import IdentificationError
     from .muscle import identify_muscle
     from .workflow import identify_geometry, identify_recording
 
@@ -382,7 +383,18 @@ def identify_opensim(
         base = base.replace(**{f"geometry.{k}": v for k, v in geometry_values.items()})
         torque_angle = {}
         if muscles:
-            for ch in CHANNELS:
+            for ch, f0 in zip(CHANNELS, plant.max_force, strict=True):
+                # a stronger muscle has more fibres in parallel: its series and maximal stiffnesses scale with
+                # its force (Eq. 6 needs F0 < k_s L_c0); the fit starts from the model's group force
+                m = getattr(base, ch)
+                r = f0 / m.max_force
+                base = base.replace(
+                    **{
+                        f"{ch}.max_force": f0,
+                        f"{ch}.series_stiffness": m.series_stiffness * r,
+                        f"{ch}.max_stiffness": m.max_stiffness * r,
+                    }
+                )
                 torque_angle[ch] = fit_torque_angle(*exp.torque_angle[ch], base, ch)
                 base = base.replace(
                     **{
@@ -403,15 +415,23 @@ def identify_opensim(
         if muscles:
             for ch in CHANNELS:
                 per_angle = {}
-                for angle in ISOMETRIC_ANGLES_DEG:
-                    got = identify_muscle(exp.isometric[(ch, angle)], subject, ch, max_nfev=max_nfev)
+                got = identify_muscle(exp.isometric[(ch, FIT_ANGLE_DEG)], subject, ch, max_nfev=max_nfev)
+                iso_subject = got["subject"]
+                for angle in ISOMETRIC_ANGLES_DEG:  # the other angles check the fit: fitted alone, or refused
+                    try:
+                        other = (
+                            got
+                            if angle == FIT_ANGLE_DEG
+                            else identify_muscle(exp.isometric[(ch, angle)], subject, ch, max_nfev=max_nfev)
+                        )
+                    except IdentificationError as exc:
+                        per_angle[f"{angle:g}"] = {"refused": str(exc)}
+                        continue
                     per_angle[f"{angle:g}"] = {
-                        "values": got["fit"].values,
-                        "rmse_Nm": got["fit"].rmse,
-                        "nrmse": got["fit"].nrmse,
+                        "values": other["fit"].values,
+                        "rmse_Nm": other["fit"].rmse,
+                        "nrmse": other["fit"].nrmse,
                     }
-                    if angle == FIT_ANGLE_DEG:
-                        iso_subject = got["subject"]
                 free = identify_muscle(exp.free_shank[ch], iso_subject, ch, max_nfev=max_nfev)
                 subject = subject.replace(**{f"{ch}.{k}": v for k, v in free["fit"].values.items()})
                 fits[ch] = {

@@ -21,6 +21,7 @@ import numpy.typing as npt
 
 if TYPE_CHECKING:
     from fesknee.model.params import Subject
+    from fesknee.simulation.plants import ExternalPlant
     from fesknee.simulation.result import SimulationResult
 
 FloatArray = npt.NDArray[np.float64]
@@ -472,12 +473,14 @@ def input_sensitivity(
 
 
 def muscle_metrics(
-    run: Run, plant: Subject, unperturbed: Run | None = None, window: tuple[float, float] | None = None
+    run: Run, plant: Subject | ExternalPlant, unperturbed: Run | None = None, window: tuple[float, float] | None = None
 ) -> dict[str, float | None]:
-    """Every metric above for one run on ``plant`` (a :class:`~fesknee.model.params.Subject`)."""
-    out: dict[str, float | None] = dict(
-        mechanical_co_contraction(run, (plant.quadriceps.max_force, plant.hamstrings.max_force), window=window)
-    )
+    """Every metric above for one run on ``plant`` (a :class:`~fesknee.model.params.Subject`, or an external
+    plant: its channels' summed maximal isometric forces ``max_force``)."""
+    from fesknee.model.params import Subject
+
+    f0 = (plant.quadriceps.max_force, plant.hamstrings.max_force) if isinstance(plant, Subject) else plant.max_force
+    out: dict[str, float | None] = dict(mechanical_co_contraction(run, f0, window=window))
     out["antagonist_switches_per_s"] = antagonist_switches_per_s(run, window)
     out.update(chattering(run, window))
     out["input_sensitivity"] = input_sensitivity(run, unperturbed) if unperturbed is not None else None

@@ -12,7 +12,7 @@ refused, not approximated: :func:`refuse_external` says so in one place.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, Protocol, TypeGuard, runtime_checkable
 
 import numpy as np
 
@@ -41,12 +41,15 @@ class ExternalPlant(Protocol):
     def alphas(self, stim: np.ndarray) -> np.ndarray:
         """(N, 2) recruitment of (N, 2, 3) commands."""
 
+    def rest_angle(self) -> float:
+        """The relaxed knee's equilibrium [rad]."""
+
 
 Plant = Subject | ExternalPlant
 """Anything the loop can run: fesknee's model or an external plant."""
 
 
-def is_external(plant: Any) -> bool:
+def is_external(plant: Any) -> TypeGuard[ExternalPlant]:
     """Whether ``plant`` is an external plant (not a fesknee :class:`Subject`)."""
     return not isinstance(plant, Subject) and isinstance(plant, ExternalPlant)
 

@@ -23,6 +23,7 @@ import numpy as np
 from ..control.registry import make_controller
 from ..model.params import Subject
 from ..simulation.metrics import fatigue_metrics, muscle_metrics, tracking_metrics
+from ..simulation.plants import Plant
 from .open_loop import StudyOutput
 from .scenarios import Scenario
 from .simulate import simulate_closed_loop
@@ -61,7 +62,7 @@ def scenario_inputs(
     theta0_deg: float | str | None = None,
     duration: float | None = None,
     model: Subject | None = None,
-    plants: list[Subject] | None = None,
+    plants: list[Plant] | None = None,
 ) -> dict:
     """The loop's inputs a scenario defines: ``reference`` (t -> rad), ``reference_rate`` (t -> rad/s),
     ``duration`` [s], ``theta0`` [rad] and ``torque`` (t -> N m); the same for one run
@@ -79,7 +80,7 @@ def scenario_inputs(
         raise ValueError(f"scenario '{scenario.name}' uses the rest angle: give the subject (model=)")
     rest = rest_angle_deg(model) if scenario.reference_default_deg == REST else None
 
-    def start(p: Subject | None) -> float:  # None: th0 is a number (needs_model above)
+    def start(p: Plant | None) -> float:  # None: th0 is a number (needs_model above)
         return math.radians(rest_angle_deg(p) if th0 == REST else float(th0))
 
     return {
@@ -93,7 +94,7 @@ def scenario_inputs(
 
 def run_closed_loop(
     scenario: Scenario,
-    plant: Subject,
+    plant: Plant,
     controller: str | None = None,
     model: Subject | None = None,
     theta0_deg: float | str | None = None,
@@ -120,7 +121,13 @@ def run_closed_loop(
     if safety not in SAFETY_MODES:
         raise ValueError(f"unknown safety chain '{safety}': use one of {', '.join(SAFETY_MODES)}")
     name = controller_name(scenario, controller)
-    model = model or plant
+    if model is None:
+        if not isinstance(plant, Subject):
+            raise ValueError(
+                f"plant '{plant.name}' is an OpenSim model: a controller needs a fesknee model of it -- give "
+                "--model-subject (fesknee identify opensim fits one)"
+            )
+        model = plant
     plant = scenario.plant(plant)  # fatigue on or off as the scenario says
     T = duration or scenario.duration
     faults = check_faults(faults, T)
@@ -133,9 +140,9 @@ def run_closed_loop(
     if faults:
         from ..safety.envelope import Envelope
 
-        simulate_options = {**simulate_options, "faults": faults, "envelope": Envelope.from_subject(plant)}
+        simulate_options = {**simulate_options, "faults": faults, "envelope": Envelope.from_plant(plant)}
 
-    def once(p: Subject, perturbed: bool = True):
+    def once(p: Plant, perturbed: bool = True):
         inputs = scenario_inputs(scenario, theta0_deg, duration, model=model, plants=[p])
         run = simulate_closed_loop(
             p,
@@ -155,7 +162,7 @@ def run_closed_loop(
             metrics.update(fatigue_metrics(run))
         return run, metrics
 
-    plants = {"nominal": plant}
+    plants: dict[str, Plant] = {"nominal": plant}
     cases = range(len(scenario.mismatch)) if mismatch_case is None else [mismatch_case]
     for i in cases:
         plants[f"case{i}"] = scenario.plant(model.with_scaled(scenario.mismatch[i].factors))
@@ -188,7 +195,9 @@ def run_closed_loop(
             main_run,
             faults,
             simulate_options["envelope"],
-            (plant.passive.extension_stop_deg, plant.passive.flexion_stop_deg),
+            (plant.passive.extension_stop_deg, plant.passive.flexion_stop_deg)
+            if isinstance(plant, Subject)
+            else plant.theta_range_deg,
         )
     others = {k: r.result for k, (r, _) in runs.items() if k != "nominal"}
     return StudyOutput(main_run.result, metrics, others, run=main_run)

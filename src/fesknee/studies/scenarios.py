@@ -481,10 +481,13 @@ class Scenario(_Frozen):
 
 
 def rest_angle_deg(subject) -> float:
-    """``subject``'s passive rest angle [deg] (:func:`fesknee.model.passive.passive_equilibrium`), rounded to
-    1e-9 deg so that it reads the same in every file."""
+    """``subject``'s passive rest angle [deg] (:func:`fesknee.model.passive.passive_equilibrium`; an
+    external plant's own ``rest_angle``), rounded to 1e-9 deg so that it reads the same in every file."""
     from ..model.passive import passive_equilibrium
+    from ..simulation.plants import is_external
 
+    if is_external(subject):
+        return round(math.degrees(subject.rest_angle()), 9)
     return round(math.degrees(passive_equilibrium(subject)), 9)
 
 

@@ -25,13 +25,13 @@ import math
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from ..model.params import Subject
 from ..safety.chain import SAFETY_MODES, safety_chain
 from ..safety.envelope import Envelope
 from ..safety.faults import DeviceLink, FaultyController, FaultySensor, as_faults
 from ..safety.supervisor import Supervisor, SupervisorConfig
 from ..simulation.closed_loop import ClosedLoopRun
 from ..simulation.loop import LoopResult, NoisySensor, run_loop
+from ..simulation.plants import Plant
 
 __all__ = ["simulate_closed_loop", "simulate_batch", "CONTROLLER_FAULTS"]
 
@@ -53,6 +53,7 @@ def _chain(controller, subject, safety, envelope, supervisor, faults):
         # a simulated run's numbers must not depend on how loaded the machine is: the controller's
         # time is checked against its deadline only when an overrun is what the run is about
         supervisor = SupervisorConfig(deadline=math.inf)
+    envelope = envelope or Envelope.from_plant(subject)  # an OpenSim plant's limits are its stimulation's
     return safety_chain(controller, subject, safety, envelope, supervisor if safety == "supervised" else None)
 
 
@@ -68,7 +69,7 @@ def _hooks(faults, noise_deg, quantization_deg, duration):
 
 
 def simulate_batch(
-    plants: Sequence[Subject],
+    plants: Sequence[Plant],
     controller: Any,
     reference: Callable[[float], float],
     duration: float,
@@ -140,7 +141,7 @@ def simulate_batch(
 
 
 def simulate_closed_loop(
-    plant: Subject,
+    plant: Plant,
     controller: Any,
     reference: Callable[[float], float],
     duration: float,

@@ -210,6 +210,15 @@ class OpenSimPlant:
                 return float(np.radians(root))
         raise ValueError(f"{self.subject.where()}: the relaxed knee has no rest angle within {lo:g}-{hi:g} deg")
 
+    def with_fatigue(self, on: bool | None) -> OpenSimPlant:
+        """This plant (``on`` None or False); fatigue is refused: OpenSim's muscles have no fitness state."""
+        if on:
+            raise ParameterError(
+                f"{self.subject.where()}: an OpenSim plant has no fatigue (its muscles keep no fitness state): a "
+                "fatigue scenario cannot run on it"
+            )
+        return self
+
     def close(self) -> None:
         """Stop the worker process (also done when the plant is garbage-collected)."""
         self._worker.close()
