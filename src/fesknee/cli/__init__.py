@@ -92,6 +92,7 @@ from . import (  # noqa: E402
     physiology,  # noqa: F401
     robustness,  # noqa: F401
     run,  # noqa: F401
+    validate,  # noqa: F401
 )
 
 

@@ -432,6 +432,32 @@ def identify_muscle_cmd(
     _finish(result["json"], files)
 
 
+@identify_app.command("opensim")
+@guarded
+def identify_opensim_cmd(
+    subject_file: Path = typer.Argument(..., help="OpenSim subject file: a TOML with an [opensim] table"),
+    out: Path = typer.Option(..., "--out", help="output folder (new, empty, or an earlier fesknee output)"),
+    subject_out: Path | None = typer.Option(None, "--subject-out", help="also write the identified subject TOML here"),
+    seed: int = typer.Option(0, "--seed", help="seed of the recordings' noise"),
+    muscles: bool = typer.Option(
+        True, "--muscles/--no-muscles", help="run the stimulated protocols (--no-muscles: segment and passive only)"
+    ),
+) -> None:
+    """Run a lab's experiments on an OpenSim leg (weighing, pendulum, torque-angle, isometric, free shank) and
+    fit a fesknee subject to them; write the recordings, identification.json, subject.toml, pendulum.png."""
+    from ..identification.opensim import identify_to_folder
+
+    payload, files = identify_to_folder(subject_file, out, subject_out, seed=seed, muscles=muscles)
+    seg = payload["segment"]
+    for key, label, unit in (("inertia", "I", "kg m^2"), ("mass_lever", "m l", "kg m")):
+        typer.echo(
+            f"{label}: identified {seg['identified'][key]:.4g} {unit}, OpenSim's bodies {seg['opensim'][key]:.4g} "
+            f"{unit} ({100 * seg['relative_error'][key]:+.1f} %)"
+        )
+    typer.echo(f"pendulum: identified subject vs the OpenSim leg, {payload['pendulum_rms_deg']:.2f} deg RMS")
+    typer.echo(f"wrote {out}/ ({len(files)} files)")
+
+
 @synth_app.command("muscle")
 @guarded
 def synth_muscle_cmd(

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -56,6 +57,7 @@ __all__ = [
     "own_values",
     "pendulum_rms_deg",
     "identify_opensim",
+    "write_identification",
 ]
 
 WEIGHING_ANGLES_DEG = tuple(float(a) for a in range(0, 121, 5))
@@ -73,6 +75,9 @@ ISOMETRIC_ANGLES_DEG = (30.0, 60.0, 90.0)
 
 FIT_ANGLE_DEG = 60.0
 """The isometric recording the muscle identification fits (the others check it)."""
+
+FREE_SHANK_FIT = ("max_force", "contraction_rate", "relaxation_rate", "activation_decay")
+"""What the free-shank recording refits (the recruitment curve stays the dynamometer's ramps')."""
 
 FACT_ANGLES_DEG = (0.0, 45.0, 90.0)
 """Angles at which the model's own values are reported [deg]."""
@@ -432,7 +437,7 @@ def identify_opensim(
                         "rmse_Nm": other["fit"].rmse,
                         "nrmse": other["fit"].nrmse,
                     }
-                free = identify_muscle(exp.free_shank[ch], iso_subject, ch, max_nfev=max_nfev)
+                free = identify_muscle(exp.free_shank[ch], iso_subject, ch, free=FREE_SHANK_FIT, max_nfev=max_nfev)
                 subject = subject.replace(**{f"{ch}.{k}": v for k, v in free["fit"].values.items()})
                 fits[ch] = {
                     "isometric": per_angle,
@@ -481,3 +486,83 @@ def identify_opensim(
         "warnings": notes,
     }
     return {"subject": subject, "json": payload, "experiments": exp, "warnings": notes}
+
+
+def _table(header: tuple[str, ...], *cols: Any) -> str:
+    lines = [",".join(header)]
+    lines += [",".join(f"{float(v):.9g}" for v in row) for row in zip(*cols, strict=True)]
+    return "\n".join(lines) + "\n"
+
+
+def write_identification(result: dict[str, Any], folder: Path) -> None:
+    """Write an identification's files into ``folder`` (a staging folder: :func:`fesknee.files.write_output_dir`):
+    ``identification.json``, ``subject.toml``, each experiment's recording in fesknee's formats
+    (``weighing.csv``, ``pendulum.csv``, ``lengths.csv``, ``torque_angle.csv``, ``isometric-*.csv``,
+    ``free-shank-*.csv``) and ``pendulum.png`` (the leg's pendulum and the identified subject's)."""
+    from .._figure import subplots
+    from ..files import strict_json
+    from ..model.params import subject_to_toml
+    from ..simulation.open_loop import simulate_open_loop
+    from .muscle_io import muscle_csv
+
+    exp: Experiments = result["experiments"]
+    subject: Subject = result["subject"]
+    (folder / "identification.json").write_text(strict_json(result["json"]) + "\n")
+    (folder / "subject.toml").write_text(subject_to_toml(subject))
+    (folder / "weighing.csv").write_text(_table(("theta_deg", "holding_torque_Nm"), exp.weighing_deg, exp.weighing_Nm))
+    rec = exp.pendulum
+    (folder / "pendulum.csv").write_text(_table(("time", "theta_deg"), rec.time, rec.theta_deg))
+    (folder / "lengths.csv").write_text(
+        _table(("theta_deg", "L_q", "L_h"), exp.length_angles_deg, exp.lengths["quadriceps"], exp.lengths["hamstrings"])
+    )
+    if exp.torque_angle:
+        ang = exp.torque_angle["quadriceps"][0]
+        (folder / "torque_angle.csv").write_text(
+            _table(("theta_deg", "quadriceps_Nm", "hamstrings_Nm"), ang, *(exp.torque_angle[c][1] for c in CHANNELS))
+        )
+    for (ch, angle), r in exp.isometric.items():
+        (folder / f"isometric-{ch}-{angle:g}.csv").write_text(muscle_csv(r))
+    for ch, r in exp.free_shank.items():
+        (folder / f"free-shank-{ch}.csv").write_text(muscle_csv(r))
+    release = detect_release(rec.time, rec.theta_deg, rec.rate, DEFAULT_CUTOFF_HZ)
+    k = int(np.searchsorted(rec.time, release))
+    sim = simulate_open_loop(
+        subject, duration=float(rec.time[-1] - rec.time[k]), theta0_deg=float(rec.theta_deg[k]), period=1 / rec.rate
+    )
+    fig, ax = subplots(figsize=(8, 3.2))
+    ax.plot(
+        rec.time[k:] - rec.time[k], rec.theta_deg[k:], "k", lw=1.2, label=f"OpenSim leg ({result['json']['plant']})"
+    )
+    ax.plot(sim.time, sim.theta_deg, "C1--", lw=1.2, label="identified subject on fesknee's plant")
+    ax.set(xlabel="time after release [s]", ylabel="knee flexion [deg]")
+    ax.set_title(f"pendulum: RMS difference {result['json']['pendulum_rms_deg']:.2f} deg")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(folder / "pendulum.png", dpi=120)
+
+
+def identify_to_folder(
+    subject_file: str | Path,
+    out: str | Path,
+    subject_out: str | Path | None = None,
+    seed: int = 0,
+    muscles: bool = True,
+) -> tuple[dict[str, Any], list[Path]]:
+    """``fesknee identify opensim``: check the outputs, build the plant (refusing what does not fit), run the
+    experiments and the fits, write the folder all or nothing (and ``subject_out``). (payload, files)."""
+    from ..files import check_output_dir, check_output_file, write_output_dir, write_output_files
+    from ..model.params import subject_to_toml
+    from ..simulation.opensim.plant import load_opensim_plant
+
+    check_output_dir(out)
+    if subject_out is not None:
+        check_output_file(subject_out, (".toml",), option="--subject-out")
+    plant = load_opensim_plant(subject_file)
+    try:
+        result = identify_opensim(plant, seed=seed, muscles=muscles)
+    finally:
+        plant.close()
+    files = write_output_dir(out, lambda tmp: write_identification(result, tmp), command="identify opensim")
+    if subject_out is not None:
+        files += write_output_files({Path(subject_out): subject_to_toml(result["subject"])})
+    return result["json"], files

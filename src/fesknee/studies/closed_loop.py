@@ -43,6 +43,15 @@ def check_faults(faults, duration: float) -> tuple:
     return parsed
 
 
+def check_plant_and_model(plant: Plant, model: Subject | None) -> None:
+    """Refuse an external plant without a controller's model (it has no fesknee parameters to design on)."""
+    if model is None and not isinstance(plant, Subject):
+        raise ValueError(
+            f"plant '{plant.name}' is an OpenSim model: a controller needs a fesknee model of it -- give "
+            "--model-subject (fesknee identify opensim fits one)"
+        )
+
+
 def controller_name(scenario: Scenario, controller: str | None = None) -> str:
     """The controller to run: ``controller``, else the scenario's; a scenario that names none needs one
     (no silent default)."""
@@ -121,12 +130,9 @@ def run_closed_loop(
     if safety not in SAFETY_MODES:
         raise ValueError(f"unknown safety chain '{safety}': use one of {', '.join(SAFETY_MODES)}")
     name = controller_name(scenario, controller)
+    check_plant_and_model(plant, model)
     if model is None:
-        if not isinstance(plant, Subject):
-            raise ValueError(
-                f"plant '{plant.name}' is an OpenSim model: a controller needs a fesknee model of it -- give "
-                "--model-subject (fesknee identify opensim fits one)"
-            )
+        assert isinstance(plant, Subject)  # checked just above
         model = plant
     plant = scenario.plant(plant)  # fatigue on or off as the scenario says
     T = duration or scenario.duration

@@ -156,14 +156,17 @@ def compare_controllers(scenario, plant, names, out, model=None, safety: str = "
     controller runs behind (``"supervised"``, or ``"envelope"``: the chapter's unsupervised comparison)."""
     from ..model.params import load_subject
     from ..safety.chain import SAFETY_MODES
+    from ..simulation.plants import load_plant
+    from .closed_loop import check_plant_and_model
     from .scenarios import load_scenario
 
     names = parse_controllers(names)
     scenario = scenario if not isinstance(scenario, (str, Path)) else load_scenario(scenario)
     if scenario.kind != "closed-loop":
         raise ValueError(f"scenario '{scenario.name}' is {scenario.kind}: compare needs a closed-loop scenario")
-    plant = plant if not isinstance(plant, (str, Path)) else load_subject(plant)
     model = model if not isinstance(model, (str, Path)) else load_subject(model)
+    plant = plant if not isinstance(plant, (str, Path)) else load_plant(plant)
+    check_plant_and_model(plant, model)
     if safety not in SAFETY_MODES:
         raise ValueError(f"unknown safety chain '{safety}': use one of {', '.join(SAFETY_MODES)}")
     check_output_dir(out)

@@ -26,6 +26,7 @@ import numpy as np
 from ..files import check_output_dir, strict_json, write_output_dir
 from ..model.params import Subject, load_subject
 from ..simulation.metrics import METRIC_DEFINITIONS, check_finite
+from ..simulation.plants import Plant
 from .closed_loop import check_faults
 from .open_loop import StudyOutput
 from .scenarios import RunOptions, Scenario, load_scenario
@@ -101,7 +102,7 @@ def check_controller(name: str | None) -> None:
 
 def run_scenario(
     scenario: Scenario,
-    subject: Subject,
+    subject: Plant,
     options: RunOptions | None = None,
     controller: str | None = None,
     model: Subject | None = None,
@@ -119,10 +120,15 @@ def run_scenario(
             f"scenario '{scenario.name}' is open loop: --controller, --model-subject and --fault do not apply"
         )
     T = options.duration or scenario.duration
-    if scenario.kind == "open-loop":
-        out = open_loop.run_pendulum(scenario, subject, options.theta0_deg, options.duration)
-    elif scenario.kind == "reduced-vs-full":
-        out = open_loop.run_reduced_vs_full(scenario, subject, options.theta0_deg, options.duration)
+    if scenario.kind in ("open-loop", "reduced-vs-full"):
+        if not isinstance(subject, Subject):
+            raise ValueError(
+                f"scenario '{scenario.name}' is {scenario.kind}: an OpenSim plant runs closed-loop scenarios"
+            )
+        if scenario.kind == "open-loop":
+            out = open_loop.run_pendulum(scenario, subject, options.theta0_deg, options.duration)
+        else:
+            out = open_loop.run_reduced_vs_full(scenario, subject, options.theta0_deg, options.duration)
     else:
         from .closed_loop import run_closed_loop
 
@@ -145,7 +151,7 @@ def run_scenario(
     return out
 
 
-def start_note(scenario: Scenario, plant: Subject, theta0_deg: float) -> str:
+def start_note(scenario: Scenario, plant: Plant, theta0_deg: float) -> str:
     """One sentence on where a run starts: at the plant's passive rest angle, or how far from it and why."""
     from .scenarios import rest_angle_deg
 
@@ -172,7 +178,7 @@ def safety_note(safety: str | None) -> str:
     return ""
 
 
-def figure_text(scenario: Scenario, plant: Subject, output: StudyOutput) -> tuple[str, str]:
+def figure_text(scenario: Scenario, plant: Plant, output: StudyOutput) -> tuple[str, str]:
     """(title, caption) of a run's figure: the scenario, the controller and the plant in the title; the
     start angle against the plant's passive rest angle and the safety chain in the caption."""
     m = output.metrics
@@ -226,10 +232,20 @@ def simulate_to_folder(
     faults : ``KIND@T[:DURATION]`` strings to inject (closed loop; they need the supervisor)
     safety : ``"supervised"`` (the supervisor of ``fesknee run``) or ``"envelope"`` (the envelope alone)
     """
+    from ..simulation.plants import is_external, load_plant
+    from .closed_loop import check_plant_and_model
+
     options = RunOptions.checked(theta0_deg=theta0_deg, duration=duration, noise_deg=noise_deg, seed=seed)
-    plant = load_subject(subject)
     model = load_subject(model_subject) if model_subject is not None else None
     sc = load_scenario(scenario)
+    plant = load_plant(subject)
+    if is_external(plant) and sc.kind != "closed-loop":
+        raise ValueError(
+            f"scenario '{sc.name}' is {sc.kind}, fesknee's own model's study: an OpenSim plant runs closed-loop "
+            "scenarios (its pendulum test is fesknee identify opensim's)"
+        )
+    if sc.kind == "closed-loop":
+        check_plant_and_model(plant, model)
     if sc.kind == "closed-loop":
         from ..safety.chain import SAFETY_MODES
         from .closed_loop import controller_name

@@ -213,3 +213,145 @@ def validation_table(rows: list[dict[str, Any]]) -> tuple[list[dict[str, Any]], 
         v, why = verdict(mine)
         verdicts.append(f"- **{c}**: {v} -- {why}")
     return tidy, "\n".join(lines) + "\n\nVerdicts:\n\n" + "\n".join(verdicts) + "\n"
+
+
+def _code_version() -> str:
+    """The git commit of the source tree (and ``+changes`` when it differs), else the package version."""
+    import subprocess
+
+    import fesknee
+
+    root = Path(__file__).resolve().parents[3]
+    try:
+        head = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10)
+        dirty = subprocess.run(
+            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return f"fesknee {fesknee.__version__}"
+    if head.returncode != 0:
+        return f"fesknee {fesknee.__version__}"
+    return head.stdout.strip() + ("+changes" if dirty.stdout.strip() else "")
+
+
+def _figures(rows: list[dict[str, Any]], folder: Path) -> list[str]:
+    from .._figure import subplots
+
+    names = []
+    controllers = list(dict.fromkeys(r["controller"] for r in rows))
+    for s in SCENARIOS:
+        mine = [r for r in rows if r["scenario"] == s and "trace" in r]
+        if not mine:
+            continue
+        cols = 2
+        nrows = math.ceil(len(controllers) / cols)
+        fig, axes = subplots(nrows, cols, figsize=(10, 1.9 * nrows + 0.6), sharex=True, squeeze=False)
+        for i, c in enumerate(controllers):
+            ax = axes[i // cols][i % cols]
+            for r in mine:
+                if r["controller"] != c:
+                    continue
+                tr = r["trace"]
+                style = ("k", "OpenSim leg") if r["plant"] == "opensim" else ("C1--", "fesknee plant")
+                ax.plot(tr["time"], tr["theta_deg"], style[0], lw=1.0, label=style[1])
+                ref = tr["ref_deg"]
+            ax.plot(tr["time"], ref, ":", color="0.5", lw=1.0, label="reference")
+            ax.set_title(c, fontsize=9)
+            ax.set_ylabel("theta [deg]", fontsize=8)
+        for j in range(len(controllers), nrows * cols):
+            axes[j // cols][j % cols].axis("off")
+        axes[0][0].legend(fontsize=7)
+        for ax in axes[-1]:
+            ax.set_xlabel("time [s]")
+        fig.suptitle(f"{s}: the same controller on the OpenSim leg and on fesknee's plant", fontsize=10)
+        fig.tight_layout()
+        fig.savefig(folder / f"validation-{s}.png", dpi=110)
+        names.append(f"validation-{s}.png")
+    return names
+
+
+def validate_to_folder(
+    subject_file: str | Path,
+    out: str | Path,
+    model_subject: str | Path | None = None,
+    controllers: str | None = None,
+    workers: int = WORKERS,
+) -> dict[str, Any]:
+    """``fesknee validate opensim``: check everything, identify the leg unless ``model_subject`` is given, run the
+    study and write ``validation.md``, ``validation.csv``, ``validation.json``, ``model.toml`` and a figure per
+    scenario into ``out`` (all or nothing)."""
+    import csv
+    import io
+
+    from ..control.registry import controller_names
+    from ..files import check_output_dir, strict_json, write_output_dir
+    from ..model.params import load_subject, subject_to_toml
+    from ..simulation.opensim.plant import load_opensim_plant
+    from .compare import parse_controllers
+
+    check_output_dir(out)
+    if not (isinstance(workers, int) and 1 <= workers <= 16):
+        raise ValueError(f"--workers must be an integer from 1 to 16, got {workers!r}")
+    names = parse_controllers(controllers) if controllers else controller_names()
+    model = load_subject(model_subject) if model_subject is not None else None
+    plant = load_opensim_plant(subject_file)  # refuses a file that does not fit its model, before the work
+    ident = None
+    try:
+        if model is None:
+            from ..identification.opensim import identify_opensim
+
+            ident = identify_opensim(plant)
+            model = ident["subject"]
+        plant_name = plant.name
+    finally:
+        plant.close()
+    rows = run_validation(subject_file, model, names, workers=workers)
+    tidy, md = validation_table(rows)
+    version = _code_version()
+    head = (
+        f"# Validation on the OpenSim leg {plant_name}\n\n"
+        f"Plant: {Path(subject_file)} ({Path(str(load_opensim_plant_path(subject_file))).name}); controllers' model: "
+        f"{model.name} ({'identified here' if ident else model_subject}); code: {version}.\n\n"
+        "Each controller is designed on the model and runs behind the supervisor on the OpenSim leg and on "
+        "fesknee's plant of the model (leg / fesknee in each cell). Settling: per step [s] (- never); hold: "
+        "the 60 s hold succeeds (never out of +-5 deg for more than 1 s).\n\n"
+    )
+    verdicts = {
+        c: verdict([r for r in rows if r["controller"] == c]) for c in dict.fromkeys(r["controller"] for r in rows)
+    }
+
+    def write(tmp: Path) -> None:
+        (tmp / "validation.md").write_text(head + md)
+        keys = list(dict.fromkeys(k for r in tidy for k in r))
+        buf = io.StringIO()
+        w = csv.DictWriter(buf, fieldnames=keys)
+        w.writeheader()
+        for r in tidy:
+            w.writerow({k: (";".join(map(str, v)) if isinstance(v, list) else v) for k, v in r.items()})
+        (tmp / "validation.csv").write_text(buf.getvalue())
+        payload = {
+            "plant": str(subject_file),
+            "model": model.name,
+            "code": version,
+            "rows": tidy,
+            "verdicts": {c: {"verdict": v, "reason": why} for c, (v, why) in verdicts.items()},
+        }
+        if ident is not None:
+            payload["identification"] = ident["json"]
+        (tmp / "validation.json").write_text(strict_json(payload) + "\n")
+        (tmp / "model.toml").write_text(subject_to_toml(model))
+        _figures(rows, tmp)
+
+    files = write_output_dir(out, write, command="validate opensim")
+    summary = "\n".join(f"{c}: {v} ({why})" for c, (v, why) in verdicts.items())
+    return {"files": files, "rows": tidy, "verdicts": verdicts, "summary": summary}
+
+
+def load_opensim_plant_path(subject_file: str | Path) -> Path:
+    """The .osim file an OpenSim subject file names."""
+    from ..simulation.opensim.subject import load_opensim_subject
+
+    return load_opensim_subject(subject_file).model_path
