@@ -65,9 +65,14 @@ def _toml(folder: Path, name: str, **changes: str) -> Path:
     f=st.floats(1.0, 120.0),
 )
 def test_excitation_is_recruitment_times_the_force_frequency_gain(i, pw, f):
+    from fesknee.model.fatigue import fatigue_activation
+    from fesknee.simulation.plant import stim_alpha
+
     q = load_subject("healthy").quadriceps
     e = excitation(Stim(i, pw, f), q)
     assert 0.0 <= e <= 1.0
+    # the fused activation of fesknee's own muscle model: recruitment times the force-frequency gain
+    assert e == pytest.approx(fatigue_activation(stim_alpha(Stim(i, pw, f), q), f, q), rel=1e-12, abs=1e-15)
     a = recruitment(i, pw, q) if i > 0 and pw > 0 else 0.0
     assert e <= a + 1e-12  # the gain is below 1: a train never excites more than it recruits
     if a > 0:

@@ -3,16 +3,20 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING, cast
 
 import typer
 
 from . import app, guarded
 
+if TYPE_CHECKING:
+    from ..model.params import Subject
+
 
 @app.command("physiology")
 @guarded
 def physiology(
-    subject: str = typer.Argument(..., help="subject name or TOML file"),
+    subject: str = typer.Argument(..., help="subject name or TOML file (an OpenSim subject file: its leg)"),
     out: Path | None = typer.Option(None, "--out", help="folder for physiology.json, physiology_table.csv, figures"),
     population: str | None = typer.Option(
         None, "--population", help="bands to compare with: able_bodied or sci (default: by subject name)"
@@ -22,10 +26,12 @@ def physiology(
     from rich.console import Console
     from rich.table import Table
 
-    from ..model.params import load_subject
+    from ..simulation.plants import load_plant
     from ..studies.physiology import run_physiology
 
-    m, rows = run_physiology(load_subject(subject), out, population)
+    # an OpenSim plant has what the card asks of a subject: its channels' muscles (the stimulation's), no
+    # fatigue, a name, and its own dynamometer (fesknee.simulation.plant.simulate_clamped dispatches to it)
+    m, rows = run_physiology(cast("Subject", load_plant(subject)), out, population)
     table = Table(title=f"physiology card: {m.subject} ({rows[0].population} bands)")
     for col in ("property", "value", "unit", "band", "verdict", "source"):
         table.add_column(col, overflow="fold")

@@ -656,7 +656,10 @@ def simulate_clamped(
     (True, 0.0)
     """
     from ..model import geometry as geo
+    from .plants import is_external
 
+    if is_external(subject):  # an OpenSim leg at its own dynamometer (max_step is fesknee's integrator's)
+        return subject.simulate_clamped(command, duration, theta0, omega, stim_end, move_start, sample, on)
     if not duration > 0 or not sample > 0:
         raise ValueError(f"duration and sample must be > 0 s, got {duration}, {sample}")
     p = param_vector(subject)

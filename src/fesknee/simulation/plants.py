@@ -11,12 +11,17 @@ refused, not approximated: :func:`refuse_external` says so in one place.
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Protocol, TypeGuard, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, TypeGuard, runtime_checkable
 
 import numpy as np
 
 from ..model.params import Muscle, ParameterError, Subject, load_subject, subject_path
+
+if TYPE_CHECKING:
+    from .plant import ClampedResponse
 
 __all__ = ["ExternalPlant", "Plant", "is_external", "load_plant", "refuse_external", "plant_name"]
 
@@ -43,6 +48,19 @@ class ExternalPlant(Protocol):
 
     def rest_angle(self) -> float:
         """The relaxed knee's equilibrium [rad]."""
+
+    def simulate_clamped(
+        self,
+        command: Any,
+        duration: float,
+        theta0: float,
+        omega: float = 0.0,
+        stim_end: float = math.inf,
+        move_start: float = 0.0,
+        sample: float = 1e-3,
+        on: Callable[[float], bool] | None = None,
+    ) -> ClampedResponse:
+        """The plant at a dynamometer (:func:`fesknee.simulation.plant.simulate_clamped`'s arguments)."""
 
 
 Plant = Subject | ExternalPlant

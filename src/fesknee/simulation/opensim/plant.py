@@ -26,12 +26,13 @@ plants, the reference integrator -- is refused where it is asked for.
 
 from __future__ import annotations
 
+import math
 import socket
 import subprocess
 import sys
 import tempfile
 import weakref
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
 from pathlib import Path
@@ -39,10 +40,10 @@ from typing import Any
 
 import numpy as np
 
-from ...model.fatigue import fatigue_activation
+from ...model.fatigue import force_frequency_gain
 from ...model.params import Muscle, ParameterError
-from ...model.stimulation import Stim
-from ..plant import stim_alpha
+from ...model.stimulation import Stim, recruitment
+from ..plant import ClampedResponse
 from . import require
 from .subject import OpenSimSubject, load_opensim_subject
 from .worker import CHANNELS
@@ -50,17 +51,31 @@ from .worker import CHANNELS
 __all__ = ["OpenSimState", "OpenSimPlant", "excitation", "load_opensim_plant"]
 
 
+def excitation_array(commands: np.ndarray, muscle: Muscle) -> np.ndarray:
+    """(...,) excitation of (..., 3) commands (mA, us, Hz) of one channel: min(1, alpha(I, PW)) g(f), the fused
+    activation of the train (:func:`~fesknee.model.fatigue.fatigue_activation`: recruitment times the
+    force-frequency gain of ``muscle``'s chemical input); 0 where the channel is off or not finite."""
+    c = np.asarray(commands, dtype=float)
+    flat = c.reshape(-1, 3)
+    out = np.zeros(len(flat))
+    on = np.isfinite(flat).all(axis=1) & (flat > 0).all(axis=1)
+    if on.any():
+        alpha = np.minimum(1.0, np.asarray(recruitment(flat[on, 0], flat[on, 1], muscle), dtype=float))
+        freqs, where = np.unique(flat[on, 2], return_inverse=True)
+        gain = np.array([force_frequency_gain(muscle, float(f)) for f in freqs])
+        out[on] = alpha * gain[where]
+    return out.reshape(c.shape[:-1])
+
+
 def excitation(stim: Stim, muscle: Muscle) -> float:
-    """Excitation in [0, 1] of a channel's muscles: alpha(current, pulse width) g(frequency); 0 when off.
+    """Excitation in [0, 1] of a channel's muscles for one command (:func:`excitation_array`); 0 when off.
 
     >>> from fesknee.model.params import load_subject
     >>> q = load_subject("healthy").quadriceps
     >>> round(excitation(Stim(60.0, 300.0, 40.0), q), 3), excitation(Stim(0.0, 300.0, 40.0), q)
     (0.453, 0.0)
     """
-    if not stim.on:
-        return 0.0
-    return fatigue_activation(stim_alpha(stim, muscle), float(stim.frequency), muscle)
+    return float(excitation_array(np.array([stim.current, stim.pulse_width, stim.frequency], dtype=float), muscle))
 
 
 @dataclass(frozen=True, eq=False)
@@ -138,25 +153,21 @@ class OpenSimPlant:
         return self._state(self.call("initial", float(theta), float(omega), float(t)))
 
     def excitations(self, command: np.ndarray) -> np.ndarray:
-        """(2,) excitation of (quadriceps, hamstrings) for a (2, 3) command (mA, us, Hz); a non-finite
+        """(..., 2) excitation of (quadriceps, hamstrings) for (..., 2, 3) commands (mA, us, Hz); a non-finite
         channel stimulates nothing (the envelope has turned it off before it gets here)."""
         c = np.asarray(command, dtype=float)
-        out = np.zeros(2)
-        for i in range(2):
-            if np.all(np.isfinite(c[i])):
-                out[i] = excitation(Stim(*map(float, c[i])), self.muscles[i])
-        return out
+        return np.stack([excitation_array(c[..., i, :], m) for i, m in enumerate(self.muscles)], axis=-1)
 
     def alphas(self, stim: np.ndarray) -> np.ndarray:
-        """(N, 2) recruitment of (N, 2, 3) commands (what fesknee records as ``alpha``)."""
-        cmds = np.asarray(stim, dtype=float)
-        out = np.zeros(cmds.shape[:-1])
-        for k in np.ndindex(cmds.shape[:-2]):
-            for i in range(2):
-                c = cmds[k][i]
-                if np.all(np.isfinite(c)):
-                    out[k][i] = stim_alpha(Stim(*map(float, c)), self.muscles[i])
-        return out
+        """(..., 2) recruitment of (..., 2, 3) commands (what fesknee records as ``alpha``); 0 where off."""
+        c = np.asarray(stim, dtype=float)
+        out = []
+        for i, m in enumerate(self.muscles):
+            ch = c[..., i, :]
+            on = np.isfinite(ch).all(axis=-1) & (ch > 0).all(axis=-1)
+            a = np.asarray(recruitment(np.where(on, ch[..., 0], 0.0), np.where(on, ch[..., 1], 0.0), m), dtype=float)
+            out.append(np.where(on, a, 0.0))
+        return np.stack(out, axis=-1)
 
     def advance(self, state: OpenSimState, command: np.ndarray, t_next: float, tau_ext: float = 0.0) -> OpenSimState:
         """The state at ``t_next`` [s] with ``command`` (2, 3) and ``tau_ext`` [N m, positive flexes] held."""
@@ -193,7 +204,7 @@ class OpenSimPlant:
     def clamped(self, theta: float, commands: np.ndarray, dt: float) -> np.ndarray:
         """The knee locked at ``theta`` [rad], command row k (mA, us, Hz) held over [k dt, (k + 1) dt]: the
         muscles' knee torque at each row's time [N m, extension positive], the value at rest taken off."""
-        exc = np.array([self.excitations(c) for c in np.asarray(commands, dtype=float)])
+        exc = self.excitations(np.asarray(commands, dtype=float))
         return np.asarray(self.call("clamped", float(theta), exc, float(dt)), dtype=float)
 
     def rest_angle(self) -> float:
@@ -209,6 +220,56 @@ class OpenSimPlant:
                 root = brentq(lambda d: float(self.static_torque([d])[0]), a, b, xtol=1e-6)
                 return float(np.radians(root))
         raise ValueError(f"{self.subject.where()}: the relaxed knee has no rest angle within {lo:g}-{hi:g} deg")
+
+    def simulate_clamped(
+        self,
+        command: tuple[Stim, Stim] | Callable[[float], tuple[Stim, Stim]],
+        duration: float,
+        theta0: float,
+        omega: float = 0.0,
+        stim_end: float = math.inf,
+        move_start: float = 0.0,
+        sample: float = 1e-3,
+        on: Callable[[float], bool] | None = None,
+    ) -> ClampedResponse:
+        """:func:`fesknee.simulation.plant.simulate_clamped` on the OpenSim leg (its arguments, the same
+        response): the knee locked, or driven at ``omega`` from ``move_start``; each sample's command read at
+        its start and held as the muscles' excitation over it. Pulses are not resolved: a single pulse is one
+        sample of excitation."""
+        if not duration > 0 or not sample > 0:
+            raise ValueError(f"duration and sample must be > 0 s, got {duration}, {sample}")
+        n = int(round(duration / sample))
+        rows = np.zeros((n + 1, 2, 3))
+        for k in range(n + 1):
+            t = k * sample
+            cmd = command(t) if callable(command) else command
+            if t < stim_end - 1e-12 and (on is None or bool(on(t))):
+                rows[k] = [(c.current, c.pulse_width, c.frequency) if c.on else (0.0, 0.0, 0.0) for c in cmd]
+        exc = self.excitations(rows)
+        got = self.call("clamped_response", float(theta0), float(omega), float(move_start), exc, float(sample))
+        alpha = self.alphas(rows)
+        fixed = not callable(command)
+        return ClampedResponse(
+            np.asarray(got["time"]),
+            np.asarray(got["theta"]),
+            np.column_stack([got["F_q"], got["F_h"]]),
+            np.column_stack([got["tau_q"], got["tau_h"]]),
+            (float(alpha[0, 0]), float(alpha[0, 1])) if fixed else alpha,
+            None,
+        )
+
+    @property
+    def quadriceps(self) -> Muscle:
+        """The quadriceps channel's stimulation interface (the stimulation subject's muscle)."""
+        return self.muscles[0]
+
+    @property
+    def hamstrings(self) -> Muscle:
+        """The hamstrings channel's stimulation interface (the stimulation subject's muscle)."""
+        return self.muscles[1]
+
+    fatigue = None
+    """An OpenSim leg has no fatigue model."""
 
     def with_fatigue(self, on: bool | None) -> OpenSimPlant:
         """This plant (``on`` None or False); fatigue is refused: OpenSim's muscles have no fitness state."""

@@ -48,7 +48,9 @@ def _vec3(v: Any) -> np.ndarray:
 class Server:
     """One model, built from a subject's spec (a dict of the ``[opensim]`` fields and ``where``)."""
 
-    def __init__(self, spec: dict[str, Any]):
+    def __init__(self, spec: dict[str, Any], prescribe: tuple[float, float, float, float] | None = None):
+        """``prescribe`` = (theta0, omega, move_start, end): the knee driven as a dynamometer's motor drives
+        it, theta = theta0 + omega (t - move_start)+ up to ``end`` [rad, rad/s, s] (an isokinetic test)."""
         osim = self.osim = _osim()
         self.spec = spec
         self.where = spec["where"]
@@ -69,6 +71,15 @@ class Server:
         act.setMinControl(-math.inf)
         act.setMaxControl(math.inf)
         model.addForce(act)
+        if prescribe is not None:
+            th0, om, start, end = prescribe
+            f = osim.PiecewiseLinearFunction()
+            q0 = self.q_ext + self.sign * th0
+            for t in (0.0, start, end):
+                f.addPoint(t, q0 + self.sign * om * max(0.0, t - start))
+            knee = model.getCoordinateSet().get(spec["knee"])
+            knee.setPrescribedFunction(f)
+            knee.setDefaultIsPrescribed(True)
         self.state0 = model.initSystem()
         self.knee = model.getCoordinateSet().get(spec["knee"])
         acts = model.getActuators()
@@ -82,7 +93,8 @@ class Server:
         self.manager.setPerformAnalyses(False)
         self.manager.setRecordStatesTrajectory(False)
         self.manager.setIntegratorAccuracy(float(spec["accuracy"]))
-        self._check_directions()
+        if prescribe is None:  # a prescribed knee has no moment arm to check (the main model has been)
+            self._check_directions()
 
     # -- construction -----------------------------------------------------------------------------
 
@@ -470,6 +482,44 @@ class Server:
             self.manager.initialize(st)
             st = self.osim.State(self.manager.integrate((k + 1) * dt))
             out.append(torque(st) - rest)
+        return out
+
+    def clamped_response(
+        self, theta0: float, omega: float, move_start: float, excitations: np.ndarray, dt: float
+    ) -> dict[str, list[float]]:
+        """The knee driven by a dynamometer (locked at ``theta0``, or moving at ``omega`` [rad/s] from
+        ``move_start``), row k's excitations held over [k dt, (k + 1) dt]: each row's time, knee angle,
+        each group's active fibre force along its tendons [N] and its knee torque [N m] (quadriceps in
+        extension, hamstrings in flexion, as fesknee's dynamometer reports them)."""
+        n = len(excitations) - 1
+        srv = self if omega == 0.0 else Server(self.spec, (theta0, omega, move_start, (n + 1) * dt))
+        st = srv._state_at(theta0)
+        muscles = srv.model.getMuscles()
+        for i in range(muscles.getSize()):
+            muscles.get(i).setActivation(st, 0.0)
+        srv._controls((0.0, 0.0), 0.0)
+        srv.model.equilibrateMuscles(st)
+        if omega == 0.0:
+            srv.knee.setLocked(st, True)
+        out: dict[str, list[float]] = {"time": [], "theta": [], "F_q": [], "F_h": [], "tau_q": [], "tau_h": []}
+
+        def record(s: Any) -> None:
+            srv.model.realizeDynamics(s)
+            out["time"].append(float(s.getTime()))
+            out["theta"].append(srv.to_theta(srv.knee.getValue(s)))
+            for g, (fk, tk, sign) in enumerate((("F_q", "tau_q", -1.0), ("F_h", "tau_h", 1.0))):
+                f = [m.getActiveFiberForceAlongTendon(s) for m in srv.groups[g]]
+                arm = [sign * srv.sign * m.computeMomentArm(s, srv.knee) for m in srv.groups[g]]
+                out[fk].append(float(sum(f)))
+                out[tk].append(float(sum(a * x for a, x in zip(arm, f, strict=True))))
+
+        record(st)
+        for k in range(n):
+            srv._controls(excitations[k], 0.0)
+            st.invalidateAllCacheAtOrAbove(self.osim.Stage(self.osim.Stage.Velocity))  # the controls changed
+            srv.manager.initialize(st)
+            st = self.osim.State(srv.manager.integrate((k + 1) * dt))
+            record(st)
         return out
 
 
