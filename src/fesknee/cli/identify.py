@@ -15,6 +15,7 @@ import json
 import warnings
 from pathlib import Path
 
+import numpy as np
 import typer
 
 from . import UserError, app, guarded
@@ -72,6 +73,18 @@ def _subject(name: str):
     path = subject_path(name)
     check_input_file(path, MAX_SUBJECT_BYTES, "subject file")
     return load_subject(path)
+
+
+def _opensim(name: str) -> Path | None:
+    """The OpenSim subject file ``name`` names (a TOML with an [opensim] table), or None."""
+    from ..model.params import ParameterError, subject_path
+    from ..simulation.opensim.subject import is_opensim_file
+
+    try:
+        path = subject_path(name)
+    except ParameterError:
+        return None
+    return path if is_opensim_file(path) else None
 
 
 def _segment(body_mass, height, sex, inertia, mass, com, required: bool = True):
@@ -288,7 +301,9 @@ def identify_force_length(
 @synth_app.command("pendulum")
 @guarded
 def synth_pendulum_cmd(
-    subject: str = typer.Option("healthy", "--subject", help="subject name or TOML file"),
+    subject: str = typer.Option(
+        "healthy", "--subject", help="subject name or TOML file (an OpenSim subject file: its leg)"
+    ),
     theta0: float = typer.Option(45.0, "--theta0-deg", help="release angle [deg]"),
     noise_mm: float = typer.Option(1.0, "--noise-mm", help="marker noise sd per coordinate [mm]"),
     rate: float = typer.Option(50.0, "--rate", help="sampling rate [Hz]"),
@@ -341,6 +356,38 @@ def synth_pendulum_cmd(
     if passive not in STRUCTURES:
         raise UserError(f"unknown --passive '{passive}': use {', '.join(STRUCTURES)}")
     _planned(out=(out, ".c3d|.csv"))
+    if _opensim(subject):
+        given = {
+            "--viscosity": viscosity, "--stiffness": stiffness, "--rest-angle-deg": rest_angle,
+            "--baseline-torque": baseline_torque, "--inertia": inertia, "--mass": mass, "--com": com,
+            "--body-mass": body_mass, "--height": height,
+        }  # fmt: skip
+        bad = [k for k, v in given.items() if v is not None] + (["--passive"] if passive != "chapter" else [])
+        bad += ["--thigh-inclination-deg"] if thigh_inclination != 0 else []
+        bad += ["--gaps"] if gaps else []
+        if bad:
+            raise UserError(
+                f"{', '.join(bad)}: fesknee's pendulum model's options; an OpenSim leg swings as its model does"
+            )
+        if out.suffix.lower() != ".csv":
+            raise UserError(
+                f"an OpenSim leg's pendulum is a knee-angle recording: --out must be a .csv file, got {out}"
+            )
+        from ..identification.opensim import pendulum_test
+        from ..simulation.opensim.plant import load_opensim_plant
+
+        plant = load_opensim_plant(_opensim(subject))  # type: ignore[arg-type]
+        rec = pendulum_test(plant, np.random.default_rng(seed), theta0, duration, rate, noise_deg=0.0)
+        plant.close()
+        text = "time,theta_deg\n" + "".join(
+            f"{t:.9g},{th:.9g}\n" for t, th in zip(rec.time, rec.theta_deg, strict=True)
+        )
+        _finish_quiet({out: text})
+        typer.echo(
+            f"wrote {out} ({len(rec.time)} samples at {rate:g} Hz, the knee coordinate of {plant.name}, noise-free; "
+            "released at 1 s): identify it with fesknee identify opensim (the leg's segment comes from its weighing)"
+        )
+        return
     s = _subject(subject)
     seg, seg_source = _segment(body_mass, height, sex, inertia, mass, com, required=False)
     if seg is not None:
@@ -461,7 +508,11 @@ def identify_opensim_cmd(
 @synth_app.command("muscle")
 @guarded
 def synth_muscle_cmd(
-    subject: str = typer.Option("healthy", "--subject", help="subject name or TOML file (its muscle is the truth)"),
+    subject: str = typer.Option(
+        "healthy",
+        "--subject",
+        help="subject name or TOML file (its muscle is the truth; an OpenSim subject file: its leg)",
+    ),
     protocol: str = typer.Option("isometric", "--protocol", help="isometric (dynamometer) or free-shank"),
     out: Path = typer.Option(..., "--out", help="output CSV"),
     muscle: str = typer.Option("quadriceps", "--muscle", help="the stimulated muscle: quadriceps or hamstrings"),
@@ -495,6 +546,23 @@ def synth_muscle_cmd(
         if not lo <= v <= hi:
             raise UserError(f"{name} must be within [{lo}, {hi}] {unit}, got {v:g}")
     _planned(out=(out, ".csv"))
+    if _opensim(subject):
+        from ..identification.opensim import free_shank_test, isometric_test
+        from ..simulation.opensim.plant import load_opensim_plant
+
+        plant = load_opensim_plant(_opensim(subject))  # type: ignore[arg-type]
+        rng = np.random.default_rng(seed)
+        if protocol == "isometric":
+            rec = isometric_test(plant, muscle, angle, rng, duration, rate, noise_percent)
+        else:
+            rec = free_shank_test(plant, muscle, rng, duration, rate, noise_deg)
+        plant.close()
+        _finish_quiet({out: muscle_csv(rec)})
+        typer.echo(
+            f"wrote {out} ({len(rec.time)} samples at {rate:g} Hz, {protocol}, {muscle} of the OpenSim leg "
+            f"{plant.name})"
+        )
+        return
     s = _subject(subject)
     rec = synth_muscle(s, protocol, duration, rate, noise_percent, noise_deg, seed, angle, muscle)
     _finish_quiet({out: muscle_csv(rec)})

@@ -53,6 +53,9 @@ __all__ = [
     "FACT_ANGLES_DEG",
     "Experiments",
     "run_experiments",
+    "pendulum_test",
+    "isometric_test",
+    "free_shank_test",
     "fit_segment",
     "own_values",
     "pendulum_rms_deg",
@@ -132,6 +135,72 @@ def _schedule(stim: np.ndarray, period: float):
     return schedule
 
 
+def pendulum_test(
+    plant: Any,
+    rng: np.random.Generator,
+    theta0_deg: float = PENDULUM_RELEASE_DEG,
+    duration: float = 20.0,
+    rate: float = PENDULUM_RATE_HZ,
+    noise_deg: float = 0.1,
+) -> Recording:
+    """The pendulum test on the leg: held at ``theta0_deg`` for :data:`HOLD_S`, let go, no stimulation,
+    the knee angle at ``rate`` plus seeded Gaussian noise (a knee-angle recording)."""
+    from ..simulation.open_loop import simulate_open_loop
+
+    res = simulate_open_loop(plant, duration=duration, theta0_deg=theta0_deg, period=1 / rate)
+    held = np.arange(int(round(HOLD_S * rate))) / rate  # the examiner's hand, then let go
+    t = np.concatenate([held, HOLD_S + np.asarray(res.time)])
+    th = np.concatenate([np.full(len(held), theta0_deg), np.asarray(res.theta_deg)])
+    th = th + rng.normal(0.0, noise_deg, len(t)) if noise_deg > 0 else th
+    return Recording(t, th, rate, None, f"{plant.name}-pendulum.csv", "csv-angle")
+
+
+def isometric_test(
+    plant: Any,
+    muscle: str,
+    angle_deg: float,
+    rng: np.random.Generator,
+    duration: float = 30.0,
+    rate: float = ISOMETRIC_RATE_HZ,
+    noise_percent: float = 1.0,
+) -> MuscleRecording:
+    """The muscle identification's isometric protocol (:mod:`.muscle_synth`) on the leg, the knee locked at
+    ``angle_deg``: the dynamometer's torque (rest taken off) plus seeded noise."""
+    from .muscle_synth import protocol_commands
+
+    dt = 1.0 / rate
+    time = np.arange(int(round(duration / dt)) + 1) * dt
+    stim = protocol_commands("isometric", plant.stimulation, time, muscle)
+    torque = plant.clamped(math.radians(angle_deg), stim, dt)
+    sd = noise_percent / 100.0 * float(np.max(np.abs(torque)))
+    meas = torque + rng.normal(0.0, sd, len(torque)) if sd > 0 else torque
+    name = f"{plant.name}-isometric-{muscle}-{angle_deg:g}.csv"
+    return MuscleRecording(time, stim, np.full(len(time), float(angle_deg)), meas, name)
+
+
+def free_shank_test(
+    plant: Any,
+    muscle: str,
+    rng: np.random.Generator,
+    duration: float = 30.0,
+    rate: float = FREE_SHANK_RATE_HZ,
+    noise_deg: float = 0.1,
+) -> MuscleRecording:
+    """The free-shank protocol on the leg from its relaxed rest: the knee angle plus seeded noise."""
+    from ..simulation.open_loop import simulate_open_loop
+    from .muscle_synth import protocol_commands
+
+    dt = 1.0 / rate
+    time = np.arange(int(round(duration / dt)) + 1) * dt
+    stim = protocol_commands("free-shank", plant.stimulation, time, muscle)
+    rest = math.degrees(plant.rest_angle())
+    r = simulate_open_loop(plant, _schedule(stim, dt), duration, theta0_deg=rest, period=dt)
+    theta = (
+        np.asarray(r.theta_deg) + rng.normal(0.0, noise_deg, len(r.time)) if noise_deg > 0 else np.asarray(r.theta_deg)
+    )
+    return MuscleRecording(time, stim, theta, None, f"{plant.name}-free-shank-{muscle}.csv")
+
+
 def run_experiments(
     plant: Any,
     pendulum_s: float = 20.0,
@@ -147,19 +216,11 @@ def run_experiments(
     Noise is white, Gaussian and seeded: ``noise_deg`` on every angle, ``noise_percent`` of the largest
     torque on the isometric torques (the weighing is a static mean: noise-free).
     """
-    from ..simulation.open_loop import simulate_open_loop
-    from .muscle_synth import protocol_commands
-
     rng = np.random.default_rng(seed)
     lo, hi = plant.theta_range_deg
     w_deg = np.array([a for a in WEIGHING_ANGLES_DEG if lo <= a <= hi])
     w_Nm = plant.static_torque(list(w_deg))
-    res = simulate_open_loop(plant, duration=pendulum_s, theta0_deg=PENDULUM_RELEASE_DEG, period=1 / PENDULUM_RATE_HZ)
-    held = np.arange(int(round(HOLD_S * PENDULUM_RATE_HZ))) / PENDULUM_RATE_HZ  # the examiner's hand, then let go
-    t = np.concatenate([held, HOLD_S + np.asarray(res.time)])
-    th = np.concatenate([np.full(len(held), PENDULUM_RELEASE_DEG), np.asarray(res.theta_deg)])
-    th = th + rng.normal(0.0, noise_deg, len(t))
-    pend = Recording(t, th, PENDULUM_RATE_HZ, None, f"{plant.name}-pendulum.csv", "csv-angle")
+    pend = pendulum_test(plant, rng, duration=pendulum_s, noise_deg=noise_deg)
     g_deg = np.arange(max(0.0, math.ceil(lo)), min(120.0, math.floor(hi)) + 1e-9, GEOMETRY_STEP_DEG)
     out = Experiments(w_deg, w_Nm, pend, g_deg, _group_lengths(plant, g_deg))
     if not muscles:
@@ -172,22 +233,10 @@ def run_experiments(
         out.torque_angle[muscle] = (ta_deg, plant.max_isometric_torque(muscle, list(ta_deg), level))
     for muscle in CHANNELS:
         for angle in ISOMETRIC_ANGLES_DEG:
-            dt = 1.0 / ISOMETRIC_RATE_HZ
-            time = np.arange(int(round(isometric_s / dt)) + 1) * dt
-            stim = protocol_commands("isometric", plant.stimulation, time, muscle)
-            torque = plant.clamped(math.radians(angle), stim, dt)
-            sd = noise_percent / 100.0 * float(np.max(np.abs(torque)))
-            meas = torque + rng.normal(0.0, sd, len(torque))
-            out.isometric[(muscle, angle)] = MuscleRecording(
-                time, stim, np.full(len(time), angle), meas, f"{plant.name}-isometric-{muscle}-{angle:g}.csv"
+            out.isometric[(muscle, angle)] = isometric_test(
+                plant, muscle, angle, rng, isometric_s, noise_percent=noise_percent
             )
-        dt = 1.0 / FREE_SHANK_RATE_HZ
-        time = np.arange(int(round(free_shank_s / dt)) + 1) * dt
-        stim = protocol_commands("free-shank", plant.stimulation, time, muscle)
-        rest = math.degrees(plant.rest_angle())
-        r = simulate_open_loop(plant, _schedule(stim, dt), free_shank_s, theta0_deg=rest, period=dt)
-        theta = np.asarray(r.theta_deg) + rng.normal(0.0, noise_deg, len(r.time))
-        out.free_shank[muscle] = MuscleRecording(time, stim, theta, None, f"{plant.name}-free-shank-{muscle}.csv")
+        out.free_shank[muscle] = free_shank_test(plant, muscle, rng, free_shank_s, noise_deg=noise_deg)
     return out
 
 
