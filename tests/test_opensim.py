@@ -187,6 +187,8 @@ def test_quadriceps_extend_gravity_and_stops_hold(plant):
     on = simulate_open_loop(plant, constant(Stim(40.0, 300.0, 40.0)), duration=1.0, theta0_deg=rest)
     assert np.all(np.isfinite(on.states))
     assert on.theta_deg[-1] < rest - 20.0  # the quadriceps extend the knee
+    rate = np.gradient(on.theta_deg, on.time)  # the recorded speed is the angle's derivative
+    assert np.max(np.abs(on.omega_deg_s - rate)[1:-1]) < 0.05 * np.max(np.abs(rate)) + 1.0
     assert on.force_q[-1] > 10 * max(still.force_q[-1], 1.0)  # with an active force
 
 
@@ -222,3 +224,100 @@ def test_pendulum_identifies_the_models_own_inertia(plant):
     seg = fit_segment(exp, own["thigh_inclination_deg"], own["mass"])
     assert seg["inertia"] == pytest.approx(own["inertia"], rel=0.05)
     assert seg["pendulum_residual_rms_Nm"] < 0.2 * seg["pendulum_torque_rms_Nm"]
+
+
+# ---------------------------------------------------------------- the commands
+
+
+def _cli(*args: str):
+    from typer.testing import CliRunner
+
+    from fesknee.cli import app
+
+    return CliRunner().invoke(app, list(args))
+
+
+@needs_opensim
+def test_simulate_runs_a_short_closed_loop_on_the_leg(knee_dir, tmp_path):
+    import json
+
+    out = tmp_path / "run"
+    got = _cli(
+        "simulate", "--scenario", "extension-45", "--subject", str(knee_dir / "seated_knee.toml"),
+        "--model-subject", "healthy", "--controller", "pp", "--duration-s", "2", "--out", str(out),
+    )  # fmt: skip
+    assert got.exit_code == 0, got.output
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["plant"] == "seated-knee" and m["model"] == "healthy" and m["safety"] == "supervised"
+    traj = np.loadtxt(out / "trajectory.csv", delimiter=",", skiprows=1)
+    header = (out / "trajectory.csv").read_text().splitlines()[0].split(",")
+    th, i_q = traj[:, header.index("theta_deg")], traj[:, header.index("I_q_mA")]
+    assert th[0] == pytest.approx(90.0) and th[-1] < 80.0  # extends towards 45 deg once the step comes at 1 s
+    assert np.all(i_q <= load_subject("healthy").quadriceps.max_current + 1e-9)  # behind the envelope
+
+
+@needs_opensim
+def test_commands_refuse_what_an_opensim_plant_cannot_do(knee_dir, tmp_path):
+    toml = str(knee_dir / "seated_knee.toml")
+    got = _cli("simulate", "--scenario", "extension-45", "--subject", toml, "--out", str(tmp_path / "a"))
+    assert got.exit_code == 2 and "--model-subject" in got.output
+    got = _cli(
+        "simulate", "--scenario", "hold-45-fatigue", "--subject", toml, "--model-subject", "healthy",
+        "--out", str(tmp_path / "b"),
+    )  # fmt: skip
+    assert got.exit_code == 2 and "has no fatigue" in got.output
+    got = _cli("simulate", "--scenario", "pendulum", "--subject", toml, "--out", str(tmp_path / "c"))
+    assert got.exit_code == 2 and "closed-loop" in got.output
+    got = _cli(
+        "simulate",
+        "--scenario",
+        "extension-45",
+        "--subject",
+        "healthy",
+        "--model-subject",
+        toml,
+        "--out",
+        str(tmp_path / "d"),
+    )
+    assert got.exit_code == 2 and "an OpenSim plant" in got.output
+    assert not any((tmp_path / x).exists() for x in "abcd")
+
+
+@needs_opensim
+def test_identify_refuses_missing_names_with_exit_2(knee_dir, tmp_path):
+    bad = _toml(knee_dir, "cli-no-muscle", **{'["vasti"]': '["vastus_lateralis"]'})
+    got = _cli("identify", "opensim", str(bad), "--out", str(tmp_path / "id"))
+    assert got.exit_code == 2 and "vastus_lateralis" in got.output and "Traceback" not in got.output
+    bad = _toml(knee_dir, "cli-no-knee", **{'knee = "knee_angle"': 'knee = "knee_flexion"'})
+    got = _cli("identify", "opensim", str(bad), "--out", str(tmp_path / "id"))
+    assert got.exit_code == 2 and "knee_flexion" in got.output
+    assert not (tmp_path / "id").exists()
+
+
+# ---------------------------------------------------------------- the validation study's verdict (no OpenSim)
+
+
+def _row(plant, scenario, rmse, settled=True, hold=True):
+    return {
+        "plant": plant,
+        "scenario": scenario,
+        "rmse_deg": rmse,
+        "settling_time_s": [1.0 if settled else None],
+        "hold_success": hold if scenario == "hold-45-60s" else None,
+    }
+
+
+def test_verdict_separates_holding_degrading_and_failing():
+    from fesknee.studies.validation import verdict
+
+    good = [_row(p, s, 2.0) for p in ("opensim", "fesknee") for s in ("extension-45", "mpc-steps", "hold-45-60s")]
+    assert verdict(good)[0] == "holds"
+    worse = [dict(r, rmse_deg=4.5) if r["plant"] == "opensim" and r["scenario"] == "mpc-steps" else r for r in good]
+    v, why = verdict(worse)
+    assert v == "degrades" and "mpc-steps: 4.50 vs 2.00" in why
+    dropped = [
+        dict(r, hold_success=False) if r["plant"] == "opensim" and r["scenario"] == "hold-45-60s" else r for r in good
+    ]
+    assert verdict(dropped)[0] == "fails"
+    both = [dict(r, settling_time_s=[None]) if r["scenario"] == "extension-45" else r for r in good]
+    assert verdict(both)[0] == "fails on both"
