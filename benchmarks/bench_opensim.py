@@ -35,7 +35,6 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # the OpenSim worker inherit
 import sections
 from threadpoolctl import threadpool_limits
 
-from fesknee.control.registry import make_controller
 from fesknee.model.params import load_subject
 from fesknee.model.stimulation import Stim
 from fesknee.simulation.open_loop import constant, simulate_open_loop

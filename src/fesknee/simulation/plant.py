@@ -38,7 +38,7 @@ import math
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
-from typing import TypeAlias
+from typing import Protocol, TypeAlias
 
 import numpy as np
 import numpy.typing as npt
@@ -63,6 +63,7 @@ __all__ = [
     "stim_alpha",
     "step_inputs",
     "ClampedResponse",
+    "ClampedPlant",
     "simulate_clamped",
 ]
 
@@ -623,8 +624,25 @@ class ClampedResponse:
     fitness: np.ndarray | None = None
 
 
+class ClampedPlant(Protocol):
+    """A plant with its own dynamometer (an OpenSim leg, :mod:`fesknee.simulation.opensim`)."""
+
+    def simulate_clamped(
+        self,
+        command: tuple[Stim, Stim] | Callable[[float], tuple[Stim, Stim]],
+        duration: float,
+        theta0: float,
+        omega: float = 0.0,
+        stim_end: float = math.inf,
+        move_start: float = 0.0,
+        sample: float = 1e-3,
+        on: Callable[[float], bool] | None = None,
+    ) -> ClampedResponse:
+        """:func:`simulate_clamped` on this plant."""
+
+
 def simulate_clamped(
-    subject: Subject,
+    subject: Subject | ClampedPlant,
     command: tuple[Stim, Stim] | Callable[[float], tuple[Stim, Stim]],
     duration: float,
     theta0: float,
@@ -656,10 +674,12 @@ def simulate_clamped(
     (True, 0.0)
     """
     from ..model import geometry as geo
-    from .plants import is_external
 
-    if is_external(subject):  # an OpenSim leg at its own dynamometer (max_step is fesknee's integrator's)
-        return subject.simulate_clamped(command, duration, theta0, omega, stim_end, move_start, sample, on)
+    if not isinstance(subject, Subject):  # an external plant (an OpenSim leg) at its own dynamometer
+        clamped: ClampedResponse = subject.simulate_clamped(
+            command, duration, theta0, omega, stim_end, move_start, sample, on
+        )
+        return clamped
     if not duration > 0 or not sample > 0:
         raise ValueError(f"duration and sample must be > 0 s, got {duration}, {sample}")
     p = param_vector(subject)
