@@ -48,9 +48,9 @@ def _vec3(v: Any) -> np.ndarray:
 class Server:
     """One model, built from a subject's spec (a dict of the ``[opensim]`` fields and ``where``)."""
 
-    def __init__(self, spec: dict[str, Any], prescribe: tuple[float, float, float, float] | None = None):
-        """``prescribe`` = (theta0, omega, move_start, end): the knee driven as a dynamometer's motor drives
-        it, theta = theta0 + omega (t - move_start)+ up to ``end`` [rad, rad/s, s] (an isokinetic test)."""
+    def __init__(self, spec: dict[str, Any], prescribe: tuple[float, float, float] | None = None):
+        """``prescribe`` = (theta0, omega, move_start): the knee driven at a constant speed as a dynamometer's
+        motor drives it, theta = theta0 + omega (t - move_start) [rad, rad/s, s] (an isokinetic test)."""
         osim = self.osim = _osim()
         self.spec = spec
         self.where = spec["where"]
@@ -71,14 +71,11 @@ class Server:
         act.setMinControl(-math.inf)
         act.setMaxControl(math.inf)
         model.addForce(act)
-        if prescribe is not None:
-            th0, om, start, end = prescribe
-            f = osim.PiecewiseLinearFunction()
+        if prescribe is not None:  # q(t) = q0 + omega (t - move_start): a constant speed, no kink to step over
+            th0, om, start = prescribe
             q0 = self.q_ext + self.sign * th0
-            for t in (0.0, start, end):
-                f.addPoint(t, q0 + self.sign * om * max(0.0, t - start))
             knee = model.getCoordinateSet().get(spec["knee"])
-            knee.setPrescribedFunction(f)
+            knee.setPrescribedFunction(osim.LinearFunction(self.sign * om, q0 - self.sign * om * start))
             knee.setDefaultIsPrescribed(True)
         self.state0 = model.initSystem()
         self.knee = model.getCoordinateSet().get(spec["knee"])
@@ -492,18 +489,17 @@ class Server:
         each group's active fibre force along its tendons [N] and its knee torque [N m] (quadriceps in
         extension, hamstrings in flexion, as fesknee's dynamometer reports them)."""
         n = len(excitations) - 1
-        srv = self if omega == 0.0 else Server(self.spec, (theta0, omega, move_start, (n + 1) * dt))
-        st = srv._state_at(theta0)
-        muscles = srv.model.getMuscles()
+        k_move = int(round(move_start / dt)) if omega != 0.0 else n + 1
+        st = self._state_at(theta0)
+        muscles = self.model.getMuscles()
         for i in range(muscles.getSize()):
             muscles.get(i).setActivation(st, 0.0)
-        srv._controls((0.0, 0.0), 0.0)
-        srv.model.equilibrateMuscles(st)
-        if omega == 0.0:
-            srv.knee.setLocked(st, True)
+        self._controls((0.0, 0.0), 0.0)
+        self.model.equilibrateMuscles(st)
+        self.knee.setLocked(st, True)  # held still until the motion starts (all along, isometric)
         out: dict[str, list[float]] = {"time": [], "theta": [], "F_q": [], "F_h": [], "tau_q": [], "tau_h": []}
 
-        def record(s: Any) -> None:
+        def record(srv: Server, s: Any) -> None:
             srv.model.realizeDynamics(s)
             out["time"].append(float(s.getTime()))
             out["theta"].append(srv.to_theta(srv.knee.getValue(s)))
@@ -513,13 +509,19 @@ class Server:
                 out[fk].append(float(sum(f)))
                 out[tk].append(float(sum(a * x for a, x in zip(arm, f, strict=True))))
 
-        record(st)
+        srv: Server = self
+        record(srv, st)
         for k in range(n):
+            if k == k_move:  # the motor starts: the same muscles' states, the knee now driven at omega
+                moving = Server(self.spec, (theta0, omega, move_start))
+                st2 = moving._state_at(theta0, omega, float(st.getTime()))
+                st2.setZ(st.getZ())
+                srv, st = moving, st2
             srv._controls(excitations[k], 0.0)
             st.invalidateAllCacheAtOrAbove(self.osim.Stage(self.osim.Stage.Velocity))  # the controls changed
             srv.manager.initialize(st)
             st = self.osim.State(srv.manager.integrate((k + 1) * dt))
-            record(st)
+            record(srv, st)
         return out
 
 
