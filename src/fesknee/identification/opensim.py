@@ -85,6 +85,10 @@ FREE_SHANK_FIT = ("max_force", "contraction_rate", "relaxation_rate", "activatio
 FACT_ANGLES_DEG = (0.0, 45.0, 90.0)
 """Angles at which the model's own values are reported [deg]."""
 
+SWING_MARGIN = math.radians(2.0)
+"""How far the pendulum may swing beyond the weighing (the spline extrapolated; the model's range ends
+the weighing, not the swing: a coordinate's range is no joint stop) [rad]."""
+
 GEOMETRY_STEP_DEG = 5.0
 """Spacing of the length table [deg]."""
 
@@ -218,7 +222,7 @@ def run_experiments(
     """
     rng = np.random.default_rng(seed)
     lo, hi = plant.theta_range_deg
-    w_deg = np.array([a for a in WEIGHING_ANGLES_DEG if lo <= a <= hi])
+    w_deg = np.unique([*(a for a in WEIGHING_ANGLES_DEG if lo <= a <= hi), max(lo, 0.0), min(hi, 120.0)])
     w_Nm = plant.static_torque(list(w_deg))
     pend = pendulum_test(plant, rng, duration=pendulum_s, noise_deg=noise_deg)
     g_deg = np.arange(max(0.0, math.ceil(lo)), min(120.0, math.floor(hi)) + 1e-9, GEOMETRY_STEP_DEG)
@@ -266,7 +270,7 @@ def fit_segment(
     i0, i1 = fit_window(rec.time, release, cutoff)
     sl = slice(i0, i1)
     lo, hi = float(th[sl].min()), float(th[sl].max())
-    if lo < th_w[0] - 1e-9 or hi > th_w[-1] + 1e-9:
+    if lo < th_w[0] - SWING_MARGIN or hi > th_w[-1] + SWING_MARGIN:
         raise ValueError(
             f"the pendulum swings over {math.degrees(lo):.0f}-{math.degrees(hi):.0f} deg, beyond the weighing's "
             f"{exp.weighing_deg[0]:g}-{exp.weighing_deg[-1]:g} deg"
