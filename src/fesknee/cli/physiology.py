@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING, cast
 
 import typer
 
-from . import app, guarded
+from .app import app, guarded
 
 if TYPE_CHECKING:
     from ..model.params import Subject

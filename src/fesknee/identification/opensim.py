@@ -14,7 +14,7 @@ and each written in fesknee's own file formats:
     a model gives; the chapter's Table 1 is fitted to such lengths) -- a channel's length is the mean
     of its muscles' weighted by their maximal isometric force, so that its moment arm is theirs;
 ``isometric``
-    the muscle identification's isometric protocol (:mod:`.muscle_synth`) at 30, 60 and 90 deg, the
+    the muscle identification's isometric protocol (:mod:`.muscle.synth`) at 30, 60 and 90 deg, the
     knee locked, every muscle's torque read as the dynamometer reads it (rest taken off), per channel;
 ``free-shank``
     the free-shank protocol from the relaxed knee's rest, per channel.
@@ -42,10 +42,10 @@ import numpy as np
 from ..model import geometry as geo
 from ..model.params import Subject
 from ..model.passive import STRUCTURES
-from .io import Recording
 from .kinematics import DEFAULT_CUTOFF_HZ, derivatives, detect_release, lowpass
-from .muscle_io import CHANNELS, MuscleRecording
-from .pendulum import fit_window
+from .muscle.io import CHANNELS, MuscleRecording
+from .pendulum.fit import fit_window
+from .pendulum.io import Recording
 
 __all__ = [
     "WEIGHING_ANGLES_DEG",
@@ -168,9 +168,9 @@ def isometric_test(
     rate: float = ISOMETRIC_RATE_HZ,
     noise_percent: float = 1.0,
 ) -> MuscleRecording:
-    """The muscle identification's isometric protocol (:mod:`.muscle_synth`) on the leg, the knee locked at
+    """The muscle identification's isometric protocol (:mod:`.muscle.synth`) on the leg, the knee locked at
     ``angle_deg``: the dynamometer's torque (rest taken off) plus seeded noise."""
-    from .muscle_synth import protocol_commands
+    from .muscle.synth import protocol_commands
 
     dt = 1.0 / rate
     time = np.arange(int(round(duration / dt)) + 1) * dt
@@ -192,7 +192,7 @@ def free_shank_test(
 ) -> MuscleRecording:
     """The free-shank protocol on the leg from its relaxed rest: the knee angle plus seeded noise."""
     from ..simulation.open_loop import simulate_open_loop
-    from .muscle_synth import protocol_commands
+    from .muscle.synth import protocol_commands
 
     dt = 1.0 / rate
     time = np.arange(int(round(duration / dt)) + 1) * dt
@@ -415,7 +415,7 @@ def identify_opensim(
     import warnings
 
     from .checks import IdentificationError
-    from .muscle import identify_muscle
+    from .muscle.fit import identify_muscle
     from .workflow import identify_geometry, identify_recording
 
     exp = exp if exp is not None else run_experiments(plant, seed=seed, muscles=muscles)
@@ -556,7 +556,7 @@ def write_identification(result: dict[str, Any], folder: Path) -> None:
     from ..files import strict_json
     from ..model.params import subject_to_toml
     from ..simulation.open_loop import simulate_open_loop
-    from .muscle_io import muscle_csv
+    from .muscle.io import muscle_csv
 
     exp: Experiments = result["experiments"]
     subject: Subject = result["subject"]
