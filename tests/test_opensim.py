@@ -321,3 +321,44 @@ def test_verdict_separates_holding_degrading_and_failing():
     assert verdict(dropped)[0] == "fails"
     both = [dict(r, settling_time_s=[None]) if r["scenario"] == "extension-45" else r for r in good]
     assert verdict(both)[0] == "fails on both"
+
+
+@needs_opensim
+def test_robustness_draws_on_the_models_own_parameters(knee_dir, tmp_path):
+    from fesknee.simulation.opensim.subject import load_opensim_subject
+    from fesknee.studies.robustness.spec import SweepSpec
+
+    toml = str(knee_dir / "seated_knee.toml")
+    leg = load_opensim_subject(toml)
+    heavier = OpenSimPlant(leg.with_scaled({"shank_mass": 1.3, "quadriceps_max_isometric_force": 1.2}))
+    try:
+        base = OpenSimPlant(leg)
+        try:
+            a, b = base.facts([45.0]), heavier.facts([45.0])
+            assert b["inertia"][0] == pytest.approx(1.3 * a["inertia"][0], rel=1e-9)
+            assert b["gravity_torque"][0] == pytest.approx(1.3 * a["gravity_torque"][0], rel=1e-6)
+            assert (
+                heavier.max_force[0] == pytest.approx(1.2 * base.max_force[0])
+                and heavier.max_force[1] == base.max_force[1]
+            )
+        finally:
+            base.close()
+    finally:
+        heavier.close()
+    spec = SweepSpec("pp", "extension-45", 2, 0.2, params=("m", "I"), subject="healthy", plant=toml)
+    with pytest.raises(ValueError, match="its model's own parameters: shank_mass"):
+        spec.validate()
+    got = _cli(
+        "robustness",
+        "--controller",
+        "pp",
+        "--scenario",
+        "extension-45",
+        "--n",
+        "2",
+        "--subject",
+        toml,
+        "--out",
+        str(tmp_path / "r"),
+    )
+    assert got.exit_code == 2 and "--model-subject" in got.output

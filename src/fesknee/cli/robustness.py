@@ -8,6 +8,11 @@ import typer
 
 from .app import RAW_HELP, UserError, app, controllers_help, guarded
 
+OPENSIM_PARAMS = (
+    "shank_mass,quadriceps_max_isometric_force,quadriceps_optimal_fiber_length,quadriceps_tendon_slack_length"
+)
+"""``--params`` on an OpenSim leg when none are given: the segment's mass and the quadriceps' architecture."""
+
 
 @app.command("robustness")
 @guarded
@@ -18,15 +23,21 @@ def robustness(
     subject: str = typer.Option(
         "healthy",
         "--subject",
-        help="the controller's model (a shipped name or a TOML path): plants are drawn around it",
+        help="the controller's model (a shipped name or a TOML path): plants are drawn around it; or an OpenSim "
+        "subject file: the plants are that leg with its own parameters drawn (then give --model-subject)",
+    ),
+    model_subject: str | None = typer.Option(
+        None, "--model-subject", help="the controller's model when --subject is an OpenSim leg (name or TOML path)"
     ),
     spread: float = typer.Option(
         0.25, "--spread", help="half-width (uniform) or sd (normal) of the factors, in (0, 0.9] [1]"
     ),
-    params: str = typer.Option(
-        "m,com,I,F_v",
+    params: str | None = typer.Option(
+        None,
         "--params",
-        help="comma-separated parameters to vary: aliases m, com, I, F_v, K_e, F0_q, F0_h or 'table.field'",
+        help="comma-separated parameters to vary: aliases m, com, I, F_v, K_e, F0_q, F0_h or 'table.field' "
+        "(default m,com,I,F_v); on an OpenSim leg its [opensim.scale] names (default shank_mass and the "
+        "quadriceps' max_isometric_force, optimal_fiber_length, tendon_slack_length)",
     ),
     distribution: str = typer.Option("uniform", "--distribution", help="uniform or normal"),
     seed: int = typer.Option(0, "--seed", help="the sweep's seed: run i draws from child i of SeedSequence(seed)"),
@@ -70,7 +81,24 @@ def robustness(
         check_backend(workers, scheduler, security)
     for w in caught:
         typer.echo(f"fesknee: warning: {w.message}", err=True)
-    names = tuple(p.strip() for p in params.split(",") if p.strip())
+    from ..model.params import ParameterError, subject_path
+    from ..simulation.opensim.subject import is_opensim_file
+
+    try:
+        leg = subject if is_opensim_file(subject_path(subject)) else None
+    except ParameterError:
+        leg = None  # an unknown name: SweepSpec.validate says so
+    if leg is None and model_subject is not None:
+        raise UserError("--model-subject is for an OpenSim --subject: otherwise --subject is the controller's model")
+    if leg is not None:
+        if model_subject is None:
+            raise UserError(
+                f"--subject {subject} is an OpenSim leg: the controller needs a fesknee model of it -- give "
+                "--model-subject (fesknee identify opensim fits one)"
+            )
+        subject = str(model_subject)
+    default = OPENSIM_PARAMS if leg is not None else "m,com,I,F_v"
+    names = tuple(p.strip() for p in (params or default).split(",") if p.strip())
     spec = SweepSpec(
         controller=controller,
         scenario=scenario,
@@ -81,6 +109,7 @@ def robustness(
         seed=seed,
         subject=subject,
         safety="envelope" if raw else "supervised",
+        plant=leg,
     )
     if batch < 1:
         raise UserError(f"--batch must be a positive number of runs, got {batch}")

@@ -49,6 +49,9 @@ class ExternalPlant(Protocol):
     def rest_angle(self) -> float:
         """The relaxed knee's equilibrium [rad]."""
 
+    def close(self) -> None:
+        """Release what the plant holds (an OpenSim plant's worker process)."""
+
     def simulate_clamped(
         self,
         command: Any,

@@ -12,7 +12,8 @@ from ...model.params import Subject, load_subject
 from ..scenarios import Scenario, load_scenario
 
 if TYPE_CHECKING:
-    pass
+    from ...simulation.opensim.plant import OpenSimPlant
+    from ...simulation.plants import Plant
 from .spec import SweepSpec, draw_factors, run_seed, sweep_row
 
 __all__ = ["run_one", "DEFAULT_BATCH", "run_batch", "batches"]
@@ -33,7 +34,7 @@ def run_one(spec: SweepSpec, i: int, scenario: Scenario | None = None, model: Su
     model = model if model is not None else load_subject(spec.subject)
     error, cause, m = "", None, None
     try:
-        plant = model.with_scaled(draw_factors(spec, i))
+        plant: Plant = model.with_scaled(draw_factors(spec, i)) if spec.plant is None else _leg(spec, i)
     except ValueError as exc:  # ParameterError: physically inconsistent or not integrable
         error, cause = _reason(exc), "invalid_plant"
     else:
@@ -45,7 +46,18 @@ def run_one(spec: SweepSpec, i: int, scenario: Scenario | None = None, model: Su
             error, cause = _reason(exc), "non_finite"
         except Exception as exc:  # a failed run is a result of the sweep, not the end of it
             error, cause = _reason(exc), "error"
+        finally:
+            if not isinstance(plant, Subject):
+                plant.close()
     return sweep_row(spec, i, m, error, cause, t0)
+
+
+def _leg(spec: SweepSpec, i: int) -> OpenSimPlant:
+    """Run ``i``'s OpenSim plant: the leg of ``spec.plant`` with its own parameters drawn (a worker process)."""
+    from ...simulation.opensim.plant import OpenSimPlant
+    from ...simulation.opensim.subject import load_opensim_subject
+
+    return OpenSimPlant(load_opensim_subject(spec.plant or "").with_scaled(draw_factors(spec, i)))
 
 
 DEFAULT_BATCH = 250
@@ -69,6 +81,8 @@ def run_batch(spec: SweepSpec, indices, scenario: Scenario | None = None, model:
     scenario = scenario if scenario is not None else load_scenario(spec.scenario)
     model = model if model is not None else load_subject(spec.subject)
     indices = [int(i) for i in indices]
+    if spec.plant is not None:  # an OpenSim plant runs alone (N = 1): the batch's runs one after the other
+        return [run_one(spec, i, scenario, model) for i in indices]
     rows: dict[int, dict] = {}
     plants, idx = [], []
     for i in indices:

@@ -120,6 +120,9 @@ class SweepSpec:
     distribution : ``'uniform'`` or ``'normal'``
     seed : the sweep's seed (``SeedSequence(seed)``)
     subject : the controller's model, name or TOML file; the plants are drawn around it
+    plant : an OpenSim subject file (``docs/opensim.md``), or None: the plants are then that leg with its
+        own parameters drawn (``params`` from :data:`~fesknee.simulation.opensim.subject.SCALE_KEYS`), one
+        per run, and ``subject`` is the controller's model of it
     safety : the chain between the controller and the muscle: ``"supervised"`` (the supervisor of
         ``fesknee run``, the default) or ``"envelope"`` (the stateless envelope alone: the chapter's
         unsupervised study, ``--raw``)
@@ -134,6 +137,7 @@ class SweepSpec:
     seed: int = 0
     subject: str = "healthy"
     safety: str = "supervised"
+    plant: str | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "params", tuple(self.params))
@@ -160,6 +164,8 @@ class SweepSpec:
             raise ValueError(f"--seed must be a non-negative integer, got {self.seed}")
         if not self.params:
             raise ValueError("--params is empty: name at least one parameter, e.g. m,com,I,F_v")
+        if self.plant is not None:
+            return self._validate_opensim()
         full = []
         for p in self.params:
             try:
@@ -196,12 +202,51 @@ class SweepSpec:
                     ) from None
         return scenario, model
 
+    def _validate_opensim(self) -> tuple[Scenario, Subject]:
+        """:meth:`validate` for an OpenSim plant: its own parameters, each at its extremes within its range."""
+        from ...simulation.opensim.subject import SCALE_KEYS, load_opensim_subject
+
+        unknown = [p for p in self.params if p not in SCALE_KEYS]
+        if unknown:
+            raise ValueError(
+                f"--params {', '.join(unknown)}: an OpenSim plant's draws are its model's own parameters: "
+                f"{', '.join(SCALE_KEYS)}"
+            )
+        dup = sorted({p for p in self.params if self.params.count(p) > 1})
+        if dup:
+            raise ValueError(f"--params names the same parameter more than once: {', '.join(dup)}")
+        scenario = load_scenario(self.scenario)
+        if scenario.kind != "closed-loop":
+            raise ValueError(f"scenario '{scenario.name}' is {scenario.kind}: robustness needs a closed-loop scenario")
+        if scenario.fatigue:
+            raise ValueError(f"scenario '{scenario.name}' simulates fatigue: an OpenSim plant has none")
+        leg = load_opensim_subject(self.plant or "")
+        if not leg.model_path.is_file():
+            raise ParameterError(f"{leg.where()}: field 'opensim.model': no such file {leg.model_path}")
+        model = load_subject(self.subject)
+        lo, hi = _factor_bounds(self.spread, self.distribution)
+        for p in self.params:
+            for f in (lo, hi):
+                try:
+                    leg.with_scaled({p: f})
+                except ValueError as exc:
+                    reason = str(exc).splitlines()[0]
+                    raise ValueError(
+                        f"--spread {self.spread} takes '{p}' out of its range (factor {f:.3g}): {reason}"
+                    ) from None
+        return scenario, model
+
     def fingerprint(self) -> dict:
         """The arguments plus digests of the scenario and subject files (so an edited file is noticed)."""
         d = asdict(self)
         d["params"] = list(self.params)
         d["scenario_sha256"] = _sha256(scenario_path(self.scenario))
         d["subject_sha256"] = _sha256(subject_path(self.subject))
+        if self.plant is not None:
+            from ...simulation.opensim.subject import load_opensim_subject
+
+            d["plant_sha256"] = _sha256(Path(self.plant))
+            d["plant_model_sha256"] = _sha256(load_opensim_subject(self.plant).model_path)
         d["code_sha256"] = code_digest()
         return d
 

@@ -60,6 +60,8 @@ def run_sweep(
     if isinstance(batch, bool) or not isinstance(batch, (int, np.integer)) or batch < 1:
         raise ValueError(f"--batch must be a positive number of runs, got {batch!r}")
     scenario, model = spec.validate()
+    if spec.plant is not None:
+        batch = 1  # an OpenSim plant runs alone: one run per task spreads them over the workers
     fp = spec.fingerprint()
     out = check_output_dir(out)
     done = _existing(out, fp) if out.exists() else {}
