@@ -71,6 +71,9 @@ class Server:
         act.setMinControl(-math.inf)
         act.setMaxControl(math.inf)
         model.addForce(act)
+        # a clamped coordinate's setValue silently clips to its range; forward dynamics never clamps: unclamp
+        # it in this copy, so that a state is where it is asked to be (the range is checked where it matters)
+        model.getCoordinateSet().get(spec["knee"]).set_clamped(False)
         if prescribe is not None:  # q(t) = q0 + omega (t - move_start): a constant speed, no kink to step over
             th0, om, start = prescribe
             q0 = self.q_ext + self.sign * th0
@@ -249,10 +252,13 @@ class Server:
         a, b = (math.degrees(self.to_theta(q)) for q in (self.knee.getRangeMin(), self.knee.getRangeMax()))
         return (min(a, b), max(a, b))
 
-    def _state_at(self, theta: float, omega: float = 0.0, t: float = 0.0) -> Any:
+    def _state_at(self, theta: float, omega: float = 0.0, t: float = 0.0, check: bool = True) -> Any:
+        """The state at ``theta`` [rad] moving at ``omega``; ``check``: refuse an angle outside the knee
+        coordinate's range (the model's plausible range: a start there is refused; a dynamometer's imposed
+        motion, ``check=False``, may pass it -- forward dynamics has no such stop)."""
         lo, hi = self.theta_range_deg()
         deg = math.degrees(theta)
-        if not lo - 1e-9 <= deg <= hi + 1e-9:
+        if check and not lo - 1e-9 <= deg <= hi + 1e-9:
             raise ModelError(
                 f"{self.where}: knee angle {deg:.1f} deg is outside the range of '{self.spec['knee']}' in "
                 f"{self.model_name} (allowed: {lo:.4g} <= theta <= {hi:.4g} deg)"
@@ -327,7 +333,7 @@ class Server:
     def _slopes(self, theta: float) -> np.ndarray:
         """d q / d theta of every coordinate (the knee's sign, the coupled ones' slopes, 0 for the locked)."""
         cs = self.model.getCoordinateSet()
-        a, b = (self._state_at(theta + d) for d in (-_H, _H))
+        a, b = (self._state_at(theta + d, check=False) for d in (-_H, _H))
         return np.array([(cs.get(i).getValue(b) - cs.get(i).getValue(a)) / (2 * _H) for i in range(cs.getSize())])
 
     def _moving(self, theta: float, omega: float) -> Any:
@@ -341,7 +347,7 @@ class Server:
         return st
 
     def _gravity_potential(self, theta: float) -> float:
-        st = self._state_at(theta)
+        st = self._state_at(theta, check=False)  # a finite difference may step past the range's end
         g = _vec3(self.model.getGravity())
         bodies = self.model.getBodySet()
         pe = 0.0
@@ -490,7 +496,7 @@ class Server:
         extension, hamstrings in flexion, as fesknee's dynamometer reports them)."""
         n = len(excitations) - 1
         k_move = int(round(move_start / dt)) if omega != 0.0 else n + 1
-        st = self._state_at(theta0)
+        st = self._state_at(theta0, check=False)
         muscles = self.model.getMuscles()
         for i in range(muscles.getSize()):
             muscles.get(i).setActivation(st, 0.0)
@@ -514,7 +520,7 @@ class Server:
         for k in range(n):
             if k == k_move:  # the motor starts: the same muscles' states, the knee now driven at omega
                 moving = Server(self.spec, (theta0, omega, move_start))
-                st2 = moving._state_at(theta0, omega, float(st.getTime()))
+                st2 = moving._state_at(theta0, omega, float(st.getTime()), check=False)
                 st2.setZ(st.getZ())
                 srv, st = moving, st2
             srv._controls(excitations[k], 0.0)
