@@ -1,5 +1,5 @@
 """What a plant is to the loop: fesknee's own model (a :class:`~fesknee.model.params.Subject`) or an
-external plant -- one fesknee does not integrate itself (an OpenSim model, :mod:`.opensim`).
+external plant -- one fesknee does not integrate itself (an OpenSim model, :mod:`fesknee.simulation.opensim`).
 
 An :class:`ExternalPlant` is stepped one period at a time, state in, state out, one plant per loop
 (N = 1: a sweep runs its plants in separate processes). It records the same 6-vector as fesknee's

@@ -8,11 +8,11 @@ case). The table has each run's RMSE, settling times, overshoot, steady-state er
 co-contraction, and success on the hold (the angle never out of +-5 deg for more than 1 s once there:
 :func:`~fesknee.simulation.metrics.time_to_failure`). The verdict per controller (:func:`verdict`):
 
-``holds``     on the OpenSim leg every step settles, the hold succeeds, and each scenario's RMSE is
-              within :data:`RMSE_MARGIN` of fesknee's plant's (``RMSE_os <= 1.5 RMSE_fk + 1 deg``);
-``degrades``  every step settles and the hold succeeds, but an RMSE is outside that margin;
-``fails``     a step never settles on the leg or the hold fails there (``fails on both`` when it also
-              fails on fesknee's plant: the leg is not what it fails on).
+- ``holds``: on the OpenSim leg every step settles, the hold succeeds, and each scenario's RMSE is
+  within :data:`RMSE_MARGIN` of fesknee's plant's (``RMSE_os <= 1.5 RMSE_fk + 1 deg``);
+- ``degrades``: every step settles and the hold succeeds, but an RMSE is outside that margin;
+- ``fails``: a step never settles on the leg or the hold fails there (``fails on both`` when it also
+  fails on fesknee's plant: the leg is not what it fails on).
 
 Runs go in processes (:data:`WORKERS`): each OpenSim run builds its own plant (N = 1).
 """

@@ -268,8 +268,10 @@ class OpenSimPlant:
         """The hamstrings channel's stimulation interface (the stimulation subject's muscle)."""
         return self.muscles[1]
 
-    fatigue = None
-    """An OpenSim leg has no fatigue model."""
+    @property
+    def fatigue(self) -> None:
+        """None: an OpenSim leg has no fatigue model."""
+        return None
 
     def with_fatigue(self, on: bool | None) -> OpenSimPlant:
         """This plant (``on`` None or False); fatigue is refused: OpenSim's muscles have no fitness state."""

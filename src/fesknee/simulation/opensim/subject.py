@@ -19,7 +19,7 @@ The file is a plant, not a controller's model: ``--subject FILE`` of ``simulate`
 
 This module only parses and validates the fields; what needs the model itself (the names exist, the
 knee is free, every other coordinate is locked) is checked when the plant is built
-(:mod:`.plant`), with the same kind of message: file, field, what is allowed.
+(:mod:`fesknee.simulation.opensim.plant`), with the same kind of message: file, field, what is allowed.
 """
 
 from __future__ import annotations
