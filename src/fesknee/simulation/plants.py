@@ -6,29 +6,25 @@ An :class:`ExternalPlant` is stepped one period at a time, state in, state out, 
 plant (:class:`~fesknee.simulation.result.SimulationResult`), maps stimulation to recruitment with the
 muscles of its ``stimulation`` subject, whose current limits, with the knee's range, make its envelope
 (:meth:`~fesknee.safety.envelope.Envelope.from_plant`). What it cannot do is
-refused, not approximated: :func:`refuse_external` says so in one place.
+refused where it is asked for, not approximated (``docs/opensim.md``).
 """
 
 from __future__ import annotations
 
-import math
-from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Protocol, TypeGuard, runtime_checkable
+from typing import Any, Protocol, TypeGuard, runtime_checkable
 
 import numpy as np
 
 from ..model.params import Muscle, ParameterError, Subject, load_subject, subject_path
+from .plant import ClampedPlant
 
-if TYPE_CHECKING:
-    from .plant import ClampedResponse
-
-__all__ = ["ExternalPlant", "Plant", "is_external", "load_plant", "refuse_external", "plant_name"]
+__all__ = ["ExternalPlant", "Plant", "is_external", "load_plant"]
 
 
 @runtime_checkable
-class ExternalPlant(Protocol):
-    """A plant the loop steps through :meth:`advance` (see the module docstring)."""
+class ExternalPlant(ClampedPlant, Protocol):
+    """A plant the loop steps through :meth:`advance` (see the module docstring), with its own dynamometer."""
 
     name: str
     fatigues: bool
@@ -52,19 +48,6 @@ class ExternalPlant(Protocol):
     def close(self) -> None:
         """Release what the plant holds (an OpenSim plant's worker process)."""
 
-    def simulate_clamped(
-        self,
-        command: Any,
-        duration: float,
-        theta0: float,
-        omega: float = 0.0,
-        stim_end: float = math.inf,
-        move_start: float = 0.0,
-        sample: float = 1e-3,
-        on: Callable[[float], bool] | None = None,
-    ) -> ClampedResponse:
-        """The plant at a dynamometer (:func:`fesknee.simulation.plant.simulate_clamped`'s arguments)."""
-
 
 Plant = Subject | ExternalPlant
 """Anything the loop can run: fesknee's model or an external plant."""
@@ -73,17 +56,6 @@ Plant = Subject | ExternalPlant
 def is_external(plant: Any) -> TypeGuard[ExternalPlant]:
     """Whether ``plant`` is an external plant (not a fesknee :class:`Subject`)."""
     return not isinstance(plant, Subject) and isinstance(plant, ExternalPlant)
-
-
-def refuse_external(plant: Any, what: str) -> None:
-    """Raise :class:`ValueError` when ``plant`` is external: it cannot do ``what`` (e.g. ``"fatigue"``)."""
-    if is_external(plant):
-        raise ValueError(f"plant '{plant.name}' is an OpenSim model: it cannot {what}")
-
-
-def plant_name(plant: Any) -> str:
-    """The plant's name (a subject's or an external plant's)."""
-    return str(plant.name)
 
 
 def _opensim_file(name_or_file: str | Path) -> Path | None:
