@@ -362,3 +362,37 @@ def test_robustness_draws_on_the_models_own_parameters(knee_dir, tmp_path):
         str(tmp_path / "r"),
     )
     assert got.exit_code == 2 and "--model-subject" in got.output
+
+
+# ---------------------------------------------------------------- slow: the card, the whole identification
+
+
+@pytest.mark.slow
+@needs_opensim
+def test_physiology_card_on_the_leg(plant):
+    from fesknee.studies.physiology import measure
+
+    m = measure(plant)  # the card's own protocols at the leg's dynamometer
+    ff = m.card["force_frequency"]
+    freqs = sorted(ff, key=float)
+    assert all(ff[a] <= ff[b] + 1e-9 for a, b in zip(freqs, freqs[1:], strict=False))  # faster trains, more force
+    tv = m.card["torque_velocity_q"]
+    speeds = sorted(tv, key=float)
+    assert all(tv[a] >= tv[b] - 1e-9 for a, b in zip(speeds, speeds[1:], strict=False))  # faster shortening, less
+    assert 100.0 < m.card["max_torque_q_Nm"] < 250.0  # the vasti's 4530 N at 40 mm, fused at 50 Hz
+
+
+@pytest.mark.slow
+@needs_opensim
+def test_identification_on_the_leg_end_to_end(plant):
+    from fesknee.identification.opensim import identify_opensim, run_experiments
+
+    exp = run_experiments(plant, pendulum_s=10.0, isometric_s=10.0, free_shank_s=10.0, seed=1)
+    out = identify_opensim(plant, exp)
+    j = out["json"]
+    assert j["segment"]["relative_error"]["inertia"] == pytest.approx(0.0, abs=0.05)
+    assert j["pendulum_rms_deg"] < 3.0
+    q = out["subject"].quadriceps
+    arm = j["moment_arm_m"]
+    assert arm["identified"]["quadriceps"]["45"] == pytest.approx(arm["opensim"]["quadriceps"]["45"], rel=0.1)
+    assert 2000.0 < q.max_force < 10000.0
