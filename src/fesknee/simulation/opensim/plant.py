@@ -234,8 +234,9 @@ class OpenSimPlant:
     ) -> ClampedResponse:
         """:func:`fesknee.simulation.plant.simulate_clamped` on the OpenSim leg (its arguments, the same
         response): the knee locked, or driven at ``omega`` from ``move_start``; each sample's command read at
-        its start and held as the muscles' excitation over it. Pulses are not resolved: a single pulse is one
-        sample of excitation."""
+        its start and held as the muscles' excitation over it. Pulses are not resolved: a single pulse (a
+        command on for less than its period, ``stim_end``) excites at its recruitment alpha until
+        ``stim_end`` -- what follows is OpenSim's activation dynamics, not a twitch."""
         if not duration > 0 or not sample > 0:
             raise ValueError(f"duration and sample must be > 0 s, got {duration}, {sample}")
         n = int(round(duration / sample))
@@ -246,9 +247,13 @@ class OpenSimPlant:
             if t < stim_end - 1e-12 and (on is None or bool(on(t))):
                 rows[k] = [(c.current, c.pulse_width, c.frequency) if c.on else (0.0, 0.0, 0.0) for c in cmd]
         exc = self.excitations(rows)
-        got = self.call("clamped_response", float(theta0), float(omega), float(move_start), exc, float(sample))
         alpha = self.alphas(rows)
         fixed = not callable(command)
+        if not callable(command):  # a single pulse (on for less than its period): its recruitment, no fusion
+            for c, stim in enumerate(command):
+                if stim.on and stim_end < 1.0 / float(stim.frequency):
+                    exc[:, c] = np.where(rows[:, c, 0] > 0, alpha[:, c], 0.0)
+        got = self.call("clamped_response", float(theta0), float(omega), float(move_start), exc, float(sample))
         return ClampedResponse(
             np.asarray(got["time"]),
             np.asarray(got["theta"]),
