@@ -19,15 +19,17 @@ and each written in fesknee's own file formats:
 ``free-shank``
     the free-shank protocol from the relaxed knee's rest, per channel.
 
-The fits (:func:`identify_opensim`) are fesknee's, in order: m g l (and the static passive torque's
-linear part, c0 + c1 theta) by least squares on the weighing; I (and F_v) by linear least squares on the
-pendulum with that m g l (the pendulum alone fixes only ratios such as m g l / I); then the pendulum
-identification (:func:`~.workflow.identify_recording`, every structure) with that segment; the geometry
-(:func:`~.workflow.identify_geometry`) from the lengths; each channel's muscle
-(:func:`~.muscle.identify_muscle`) from the isometric recording at 60 deg, then from the free-shank
-recording starting there. m itself is not identifiable (only m l enters the model) and is taken from
-the model's bodies. :func:`own_values` gives what the model itself says (its bodies' inertia and
-gravity torque, its moment arms and maximal isometric torques), side by side.
+The fits (:func:`identify_opensim`) are fesknee's, in order: I (and a viscosity) by linear least
+squares of I theta'' + F_v theta' = S(theta) on the pendulum, S the weighed static torque; m g l by least
+squares of S = m g l cos(theta + alpha) - K_e theta (Eq. 11's split: a relaxed leg cannot tell gravity
+from an angle-dependent passive torque) (:func:`fit_segment`); the geometry (:func:`fit_geometry`:
+Eq. 1-2's moment arms on the lengths' slopes); the force-length curve from the torque-angle test
+(:func:`fit_torque_angle`); the pendulum identification (:func:`~.workflow.identify_recording`, every
+passive structure) with that segment; each channel's muscle (:func:`~.muscle.fit.identify_muscle`) from
+the isometric recording at 60 deg (30 and 90 deg fitted alone, as checks), then the free-shank recording
+refits F0 and the chemical input's rates. m itself is not identifiable (only m l enters the model).
+:func:`own_values` gives what the model itself says (its bodies' inertia and gravity torque, its moment
+arms and maximal isometric torques), side by side (``docs/opensim.md``).
 """
 
 from __future__ import annotations
@@ -53,6 +55,7 @@ __all__ = [
     "FACT_ANGLES_DEG",
     "Experiments",
     "run_experiments",
+    "fit_geometry",
     "pendulum_test",
     "isometric_test",
     "free_shank_test",
@@ -312,6 +315,46 @@ def fit_segment(
     }
 
 
+def fit_geometry(exp: Experiments, base: Subject) -> dict[str, Any]:
+    """Table 1's geometry from the lengths' changes: the moment arms, Eq. 1-2's derivatives.
+
+    Eq. 1 gives the quadriceps a constant moment arm r: r is the mean of the model's quadriceps moment arm
+    (the lengths' slope) over the table. L_0 and L_ii: least squares of Eq. 4's OH(theta) on the model's
+    hamstrings moment arm. L_iq sets only the quadriceps length's level, which the lengths of a path from the
+    femur over a patella do not give (no single thigh length): it keeps ``base``'s quadriceps length at 90 deg
+    (its force-length curve and strain rates are relative to it). The moment arms' RMS residuals come with it.
+    """
+    from scipy.optimize import least_squares
+
+    th = np.radians(exp.length_angles_deg)
+    arm_q = np.gradient(exp.lengths["quadriceps"], th)  # the quadriceps lengthen as the knee flexes
+    arm_h = -np.gradient(exp.lengths["hamstrings"], th)
+    r = float(np.mean(arm_q))
+    g0 = base.geometry
+
+    def resid(p: np.ndarray) -> np.ndarray:
+        return np.asarray(geo.hamstrings_moment_arm(th, (p[0], r, g0.quad_insertion, p[1]))) - arm_h
+
+    sol = least_squares(resid, np.array([g0.thigh_length, g0.ham_insertion]), bounds=([0.1, 0.005], [1.0, 0.3]))
+    L0, Lii = (float(x) for x in sol.x)
+    d = float(geo.quadriceps_length(math.pi / 2, g0)) - math.sqrt(L0**2 - r**2) - r * math.pi / 2
+    if not d > 0:
+        raise ValueError(
+            f"the base subject's quadriceps length at 90 deg ({float(geo.quadriceps_length(math.pi / 2, g0)):.3f} m) "
+            f"is too short for a thigh of {L0:.3f} m and a pulley of {1000 * r:.1f} mm: choose another "
+            "[opensim] stimulation subject"
+        )
+    values = {"thigh_length": L0, "pulley_radius": r, "quad_insertion": math.hypot(d, r), "ham_insertion": Lii}
+    return {
+        "values": values,
+        "moment_arm_rms_mm": {
+            "quadriceps": float(1000 * np.sqrt(np.mean((arm_q - r) ** 2))),
+            "hamstrings": float(1000 * np.sqrt(np.mean(sol.fun**2))),
+        },
+        "converged": bool(sol.success),
+    }
+
+
 def fit_torque_angle(angles_deg: np.ndarray, torque: np.ndarray, subject: Subject, muscle: str) -> dict[str, float]:
     """The force-length curve's optimal angle and width (Eq. 12 as :func:`~fesknee.model.knee.force_length_factors`
     applies it) from a maximal isometric torque-angle curve, with ``subject``'s geometry: least squares of
@@ -416,7 +459,7 @@ def identify_opensim(
 
     from .checks import IdentificationError
     from .muscle.fit import identify_muscle
-    from .workflow import identify_geometry, identify_recording
+    from .workflow import identify_recording
 
     exp = exp if exp is not None else run_experiments(plant, seed=seed, muscles=muscles)
     own = own_values(plant)
@@ -425,19 +468,8 @@ def identify_opensim(
     base = plant.stimulation
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        # the lengths' changes (the moment arms) are the model's, their level at 90 deg the base's: a path
-        # from the femur over a patella has no single thigh length (Eq. 1-2 need one)
-        th90 = math.radians(90.0)
-        level = {
-            "quadriceps": float(geo.quadriceps_length(th90, base.geometry)),
-            "hamstrings": float(geo.hamstrings_length(th90, base.geometry)),
-        }
-        shifted = {
-            ch: exp.lengths[ch] - float(np.interp(90.0, exp.length_angles_deg, exp.lengths[ch])) + level[ch]
-            for ch in CHANNELS
-        }
-        geom = identify_geometry(exp.length_angles_deg, shifted["quadriceps"], shifted["hamstrings"], base=base)
-        geometry_values = {k: geom[k] for k in ("thigh_length", "pulley_radius", "quad_insertion", "ham_insertion")}
+        geom = fit_geometry(exp, base)
+        geometry_values = geom["values"]
         base = base.replace(**{f"geometry.{k}": v for k, v in geometry_values.items()})
         torque_angle = {}
         if muscles:
@@ -530,7 +562,7 @@ def identify_opensim(
             "fit": seg,
         },
         "pendulum": pend["json"],
-        "geometry": {"values": geometry_values, "rmse_mm": geom["rmse_mm"]},
+        "geometry": geom,
         "torque_angle": torque_angle,
         "moment_arm_m": {"identified": ident_arms, "opensim": own["moment_arm_m"]},
         "muscles": fits,

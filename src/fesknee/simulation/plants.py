@@ -19,7 +19,7 @@ import numpy as np
 from ..model.params import Muscle, ParameterError, Subject, load_subject, subject_path
 from .plant import ClampedPlant
 
-__all__ = ["ExternalPlant", "Plant", "is_external", "load_plant"]
+__all__ = ["ExternalPlant", "Plant", "is_external", "load_plant", "opensim_plant"]
 
 
 @runtime_checkable
@@ -68,12 +68,18 @@ def _opensim_file(name_or_file: str | Path) -> Path | None:
     return path if is_opensim_file(path) else None
 
 
-def load_plant(name_or_file: str | Path) -> Plant:
-    """A plant by ``--subject`` argument: a shipped or user's fesknee subject, or an OpenSim subject file
-    (a TOML with an ``[opensim]`` table; its model is built, which takes a second or two)."""
+def opensim_plant(name_or_file: str | Path) -> ExternalPlant | None:
+    """The OpenSim plant of a ``--subject`` argument that names an OpenSim subject file (a TOML with an
+    ``[opensim]`` table; its model is built, which takes a second or two), else None."""
     path = _opensim_file(name_or_file)
     if path is None:
-        return load_subject(name_or_file)
+        return None
     from .opensim.plant import load_opensim_plant
 
     return load_opensim_plant(path)
+
+
+def load_plant(name_or_file: str | Path) -> Plant:
+    """A plant by ``--subject`` argument: an OpenSim subject file's plant (:func:`opensim_plant`), or a
+    shipped or user's fesknee subject."""
+    return opensim_plant(name_or_file) or load_subject(name_or_file)

@@ -232,13 +232,13 @@ def simulate_to_folder(
     faults : ``KIND@T[:DURATION]`` strings to inject (closed loop; they need the supervisor)
     safety : ``"supervised"`` (the supervisor of ``fesknee run``) or ``"envelope"`` (the envelope alone)
     """
-    from ..simulation.plants import is_external, load_plant
+    from ..simulation.plants import is_external, opensim_plant
     from .closed_loop import check_plant_and_model
 
     options = RunOptions.checked(theta0_deg=theta0_deg, duration=duration, noise_deg=noise_deg, seed=seed)
     model = load_subject(model_subject) if model_subject is not None else None
     sc = load_scenario(scenario)
-    plant = load_plant(subject)
+    plant = opensim_plant(subject) or load_subject(subject)
     if is_external(plant) and sc.kind != "closed-loop":
         raise ValueError(
             f"scenario '{sc.name}' is {sc.kind}, fesknee's own model's study: an OpenSim plant runs closed-loop "
