@@ -17,7 +17,7 @@ extensions = [
 ]
 
 source_suffix = {".rst": "restructuredtext", ".md": "myst-nb", ".ipynb": "myst-nb"}
-exclude_patterns = ["_build", "examples/*/build", "**.ipynb_checkpoints"]
+exclude_patterns = ["_build", "jupyter_execute", "examples/*/build", "**.ipynb_checkpoints"]  # jupyter_execute: myst-nb's executed copies
 root_doc = "index"
 
 autosummary_generate = True
@@ -29,7 +29,7 @@ numpydoc_validation_checks = {"GL08"}  # every public object has a docstring
 numpydoc_validation_exclude = {
     r"^fesknee(\.(control|identification|lab|model|safety|simulation|studies))?$",
     # documented by a string under the assignment, which autodoc shows and numpydoc's check cannot see
-    r"\.(DAQP_SETTINGS|OSQP_SETTINGS)$",
+    r"\.(DAQP_SETTINGS|OSQP_SETTINGS|DEVICE_LIMITS)$",
     r"\.StudyOutput\.run$",
 }
 

@@ -32,7 +32,9 @@ from .stimulators.base import StimulatorError
 
 __all__ = ["RunOptions", "SessionResult", "EXIT_CODES", "DEVICES", "MAX_DURATION_S", "outcome", "run_session"]
 
-DEVICES = ("virtual", "rehastim2")
+DEVICES = ("virtual", "rehastim2", "p24")
+STIMULATORS = ("rehastim2", "p24")
+"""The devices on a serial port (``--port``)."""
 MAX_DURATION_S = 7200.0
 """Longest run [s] (two hours: a lab session; a simulated scenario's cap is an hour)."""
 
@@ -46,10 +48,19 @@ EXIT_CODES: dict[int, str] = {
     "--max-fallback of the periods (e.g. a sensor that was non-finite most of the run)",
     6: "dead-man: the loop missed its heartbeat (a hung step); the monitor stopped stimulation",
     7: "emergency stop: the stop file appeared",
+    8: "sensor failed: frozen, not responding to stimulation, or another source took its stream's place "
+    "(the verdict says which); stimulation was ramped to zero and not resumed",
     130: "interrupted by Ctrl-C (SIGINT)",
     143: "terminated (SIGTERM)",
 }
-"""Exit status of ``fesknee run``: a failure (1, 3-6) outranks how the run was stopped (7, 130, 143)."""
+"""Exit status of ``fesknee run``: a failure (1, 3-6, 8) outranks how the run was stopped (7, 130, 143)."""
+
+SENSOR_FAILURES = {
+    "sensor:frozen": "the sensor froze (bit-identical values with fresh time stamps)",
+    "sensor:unresponsive": "the knee angle did not respond to the stimulation",
+    "sensor:impostor": "another source took the sensor's stream (refused)",
+}
+"""Events that make a run's exit status 8, and what each means."""
 
 
 @dataclass(frozen=True)
@@ -91,6 +102,11 @@ class SessionResult:
     summary: dict = field(default_factory=dict)
 
 
+AGE_MARGIN = 2.0 / 3.0
+"""A stream's nominal sample interval may be at most this fraction of the sample age bound (the rest
+is room for jitter and transport)."""
+
+
 def outcome(report: RealtimeReport, max_fallback: float) -> tuple[int, str]:
     """(exit code, verdict) of a run (see :data:`EXIT_CODES`)."""
     r = report.stop_reason
@@ -100,6 +116,9 @@ def outcome(report: RealtimeReport, max_fallback: float) -> tuple[int, str]:
         return 3, r
     if r == "deadman":
         return 6, "the loop missed its heartbeat: the dead-man stopped stimulation"
+    failed = next(((t, e) for t, e in report.events if e in SENSOR_FAILURES), None)
+    if failed is not None:
+        return 8, f"sensor failed at {failed[0]:.2f} s: {SENSOR_FAILURES[failed[1]]} ({failed[1]})"
     if report.latched:
         return 4, "the supervisor latched its fallback: stimulation was cut for good"
     if report.fallback_fraction > max_fallback:
@@ -159,22 +178,32 @@ def check(o: RunOptions) -> dict:
     from ..control.registry import controller_names
     from ..model.params import load_subject
     from ..safety.faults import as_faults
+    from ..safety.response import ResponseCheck
+    from ..safety.sensor import FROZEN_S, FROZEN_S_DEFAULT, SensorConfig
+    from ..safety.supervisor import SupervisorConfig
     from .calibration import load_calibration
     from .references import parse_reference
     from .sensors import make_sensor, parse_spec, sensor_schemes
 
     if o.device not in DEVICES:
         raise ValueError(f"--device must be one of {', '.join(DEVICES)}, got '{o.device}'")
-    if o.device == "rehastim2" and not o.port:
-        raise ValueError("--device rehastim2 needs --port (the stimulator's serial port)")
+    if o.device in STIMULATORS and not o.port:
+        raise ValueError(f"--device {o.device} needs --port (the stimulator's serial port)")
     if o.device == "virtual" and o.port:
-        raise ValueError("--port is only for --device rehastim2")
+        raise ValueError(f"--port is only for --device {' or '.join(STIMULATORS)}")
     if o.controller not in controller_names():
         raise ValueError(f"unknown controller '{o.controller}': use one of {', '.join(controller_names())}")
     if not (isinstance(o.priority, int) and 0 <= o.priority <= 98):
         raise ValueError(f"--priority must be within [0, 98], got {o.priority}")
     _finite("--ack-timeout-ms", o.ack_timeout_ms, 1.0, 10_000.0, "ms")
     _finite("--frequency", o.frequency_hz, 1.0, 100.0, "Hz")
+    if o.device == "p24":
+        from ..safety.envelope import P24
+
+        try:
+            P24.period_ms(o.frequency_hz)
+        except ValueError as exc:
+            raise ValueError(f"--frequency: {exc}") from None
     _finite("--theta0-deg", o.theta0_deg, -10.0, 160.0, "deg")
     _finite("--ramp-rate-deg-s", o.ramp_rate_deg_s, 1.0, 200.0, "deg/s")
     _finite("--deadman-ms", o.deadman_ms, 1.5 * 1e3 * o.period_s, 1000.0, "ms")
@@ -207,7 +236,14 @@ def check(o: RunOptions) -> dict:
         sensor.calibration = calibration
     report = _check_writable_file("--report", o.report) if o.report else None
     out = _check_out(o.out) if o.out else None
+    frozen = getattr(sensor, "frozen_s", None)
+    frozen_s = None if frozen == "off" else frozen if frozen is not None else FROZEN_S.get(scheme, FROZEN_S_DEFAULT)
+    age = getattr(sensor, "max_sample_age_ms", None)
+    supervisor = SupervisorConfig(
+        sensor=SensorConfig(max_frozen_s=frozen_s, max_sample_age_ms=age), response=ResponseCheck.from_subject(subject)
+    )
     return dict(
+        supervisor=supervisor,
         subject=subject,
         reference=reference,
         faults=faults,
@@ -222,15 +258,17 @@ def check(o: RunOptions) -> dict:
 def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionResult:
     """Run one session (see the module docstring); :class:`ValueError` for bad input (nothing run)."""
     from ..control.registry import make_controller
-    from ..safety.envelope import Envelope
+    from ..safety.envelope import DEVICE_LIMITS, REHASTIM2, Envelope
+    from ..safety.sensor import max_age_s
     from ..safety.supervisor import Supervisor
     from ..simulation.virtual import VirtualDevice
     from .recording import Recorder
 
     p = check(o)
     s, sensor, scheme = p["subject"], p["sensor"], p["scheme"]
-    env = Envelope.from_subject(s)
-    sup = Supervisor(make_controller(o.controller, s), env)
+    env = Envelope.from_subject(s, device=DEVICE_LIMITS.get(o.device, REHASTIM2))
+    sup = Supervisor(make_controller(o.controller, s), env, p["supervisor"])
+    age_s = max_age_s(p["supervisor"].sensor, o.period_s)
     opened: list = []
     observers: list = []
     recorder = None
@@ -242,10 +280,11 @@ def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionRe
             if not sensor.wait_for_sample(o.sensor_timeout_s):
                 raise ValueError(f"--sensor {o.sensor}: no sample within {o.sensor_timeout_s:g} s (--sensor-timeout-s)")
             rate = getattr(sensor, "nominal_rate", None)
-            if rate is not None and rate < 1.0 / o.period_s:
+            if rate is not None and 1.0 / rate > AGE_MARGIN * age_s:
                 raise ValueError(
-                    f"--sensor {o.sensor}: the stream sends {rate:g} Hz, fewer samples than the loop's "
-                    f"{1 / o.period_s:g} Hz (every period needs a new sample)"
+                    f"--sensor {o.sensor}: the stream sends {rate:g} Hz, a sample every {1e3 / rate:.1g} ms, too "
+                    f"slow for the sample age bound of {1e3 * age_s:g} ms (the interval may be at most "
+                    f"{AGE_MARGIN:g} of it); raise it with ?max_sample_age_ms=MS in the sensor spec"
                 )
         first = sensor.peek() if hasattr(sensor, "peek") else sensor.read(0.0)
         reference = p["reference"].start(first.theta, o.ramp_rate_deg_s)
@@ -253,10 +292,17 @@ def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionRe
         if o.device == "virtual":
             stim = sensor if scheme == "virtual" else VirtualDevice(s, theta0_deg=o.theta0_deg)
         else:
-            from .stimulators.rehastim2 import RehaStim2Device
+            assert o.port is not None  # check_options refuses a stimulator without a port
+            if o.device == "p24":
+                from .stimulators.p24 import P24Device
 
-            assert o.port is not None  # check_options refuses rehastim2 without a port
-            stim = RehaStim2Device(o.port, frequency=o.frequency_hz, envelope=env, ack_timeout=o.ack_timeout_ms / 1e3)
+                stim = P24Device(o.port, frequency=o.frequency_hz, envelope=env, ack_timeout=o.ack_timeout_ms / 1e3)
+            else:
+                from .stimulators.rehastim2 import RehaStim2Device
+
+                stim = RehaStim2Device(
+                    o.port, frequency=o.frequency_hz, envelope=env, ack_timeout=o.ack_timeout_ms / 1e3
+                )
             try:
                 stim.open()
             except StimulatorError as exc:
@@ -266,7 +312,7 @@ def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionRe
                 )
         if p["out"] is not None:
             p["out"].mkdir(parents=True, exist_ok=True)
-            recorder = Recorder(p["out"])
+            recorder = Recorder(p["out"], sensor=None if sensor is stim else sensor)
             observers.append(recorder)
         if o.live_port is not None:
             from .live import LiveView
@@ -326,11 +372,19 @@ def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionRe
         "verdict": verdict,
         **rep.summary(),
         "events_summary": events_summary(rep.events),
+        "stimulator": stim.describe() if hasattr(stim, "describe") else {"name": o.device},
         "commands_sent": len(delivered),
         "commands_inside_envelope": all(env.contains(c) for _, c in delivered),
         "last_command_off": bool(delivered) and not any(x.on for x in delivered[-1][1]),
         "recording": str(parquet) if parquet else (str(recorder.path) if recorder else None),
         "recorded_periods": recorder.rows if recorder else 0,
+        "recorded_samples": recorder.samples if recorder else 0,
+        "sensor_checks": {
+            "max_sample_age_ms": 1e3 * age_s,
+            "frozen_s": p["supervisor"].sensor.max_frozen_s,
+            "response": "sensor:unresponsive rule of fesknee.safety.response (defaults)",
+        },
+        "sensor_source": getattr(sensor, "source", None) or getattr(getattr(sensor, "guard", None), "identity", None),
         "options": {k: v for k, v in asdict(o).items() if k != "scenario_loader"},
         "command": sys.argv,
     }
