@@ -319,10 +319,13 @@ def fit_geometry(exp: Experiments, base: Subject) -> dict[str, Any]:
     """Table 1's geometry from the lengths' changes: the moment arms, Eq. 1-2's derivatives.
 
     Eq. 1 gives the quadriceps a constant moment arm r: r is the mean of the model's quadriceps moment arm
-    (the lengths' slope) over the table. L_0 and L_ii: least squares of Eq. 4's OH(theta) on the model's
-    hamstrings moment arm. L_iq sets only the quadriceps length's level, which the lengths of a path from the
-    femur over a patella do not give (no single thigh length): it keeps ``base``'s quadriceps length at 90 deg
-    (its force-length curve and strain rates are relative to it). The moment arms' RMS residuals come with it.
+    (the lengths' slope) over the table. L_ii: least squares of Eq. 4's OH(theta) on the model's hamstrings
+    moment arm, with ``base``'s thigh length L_0 (Eq. 4's moment arm peaks at or beyond 90 deg whatever
+    L_0; a leg whose hamstrings' arm peaks earlier -- leg6dof9musc's, the hip flexed -- would push L_0 to
+    its bound). L_iq sets only the quadriceps length's level, which the lengths of a path from the femur
+    over a patella do not give (no single thigh length): it keeps ``base``'s quadriceps length at 90 deg
+    (its force-length curve and strain rates are relative to it). The moment arms' RMS residuals come
+    with it.
     """
     from scipy.optimize import least_squares
 
@@ -331,12 +334,13 @@ def fit_geometry(exp: Experiments, base: Subject) -> dict[str, Any]:
     arm_h = -np.gradient(exp.lengths["hamstrings"], th)
     r = float(np.mean(arm_q))
     g0 = base.geometry
+    L0 = float(g0.thigh_length)
 
     def resid(p: np.ndarray) -> np.ndarray:
-        return np.asarray(geo.hamstrings_moment_arm(th, (p[0], r, g0.quad_insertion, p[1]))) - arm_h
+        return np.asarray(geo.hamstrings_moment_arm(th, (L0, r, g0.quad_insertion, p[0]))) - arm_h
 
-    sol = least_squares(resid, np.array([g0.thigh_length, g0.ham_insertion]), bounds=([0.1, 0.005], [1.0, 0.3]))
-    L0, Lii = (float(x) for x in sol.x)
+    sol = least_squares(resid, np.array([g0.ham_insertion]), bounds=([0.005], [0.3]))
+    Lii = float(sol.x[0])
     d = float(geo.quadriceps_length(math.pi / 2, g0)) - math.sqrt(L0**2 - r**2) - r * math.pi / 2
     if not d > 0:
         raise ValueError(
