@@ -574,7 +574,61 @@ def identify_opensim(
         "structures": list(STRUCTURES),
         "warnings": notes,
     }
+    payload["max_isometric_torque"] = {
+        "identified": subject_max_torque(subject),
+        "opensim": own["max_isometric_torque"],
+    }
+    payload["side_by_side"] = side_by_side(payload, subject)
     return {"subject": subject, "json": payload, "experiments": exp, "warnings": notes}
+
+
+def subject_max_torque(subject: Subject) -> dict[str, dict[str, float]]:
+    """A fesknee subject's maximal isometric torque per channel on fesknee's plant, as the torque-angle test
+    measures it on the leg (maximal current, 500 us, 50 Hz, the plateau of 0.8 s trains every 10 deg)."""
+    from ..model.stimulation import OFF, Stim
+    from ..simulation.plant import simulate_clamped
+
+    out = {}
+    for c, (ch, m) in enumerate(zip(CHANNELS, (subject.quadriceps, subject.hamstrings), strict=True)):
+        stim = Stim(float(m.max_current), *TORQUE_ANGLE_STIM)
+        tq = []
+        for a in TORQUE_ANGLE_DEG:
+            r = simulate_clamped(subject, (stim, OFF) if c == 0 else (OFF, stim), 0.8, math.radians(a))
+            tq.append(float(np.mean(r.torque[r.time > 0.6, c])))
+        k = int(np.argmax(tq))
+        out[ch] = {"max_Nm": tq[k], "at_deg": TORQUE_ANGLE_DEG[k]}
+    return out
+
+
+def side_by_side(payload: dict[str, Any], subject: Subject) -> list[dict[str, Any]]:
+    """Rows (quantity, unit, identified, opensim, relative difference) of what the model itself says."""
+    seg, own = payload["segment"], payload["opensim"]
+    rows = [
+        ("I, shank and foot about the knee", "kg m^2", seg["identified"]["inertia"], own["inertia"]),
+        ("m l", "kg m", seg["identified"]["mass_lever"], own["mass_lever"]),
+        ("m, shank and foot", "kg", subject.segment.mass, own["mass"]),
+    ]
+    arms = payload["moment_arm_m"]
+    for ch in CHANNELS:
+        for a in FACT_ANGLES_DEG:
+            k = f"{a:g}"
+            rows.append(
+                (f"{ch} moment arm at {k} deg", "mm", 1e3 * arms["identified"][ch][k], 1e3 * arms["opensim"][ch][k])
+            )
+    for ch in CHANNELS:
+        i, o = payload["max_isometric_torque"]["identified"][ch], payload["max_isometric_torque"]["opensim"][ch]
+        rows.append(
+            (
+                f"{ch} maximal isometric torque (at {i['at_deg']:g} / {o['at_deg']:g} deg)",
+                "N m",
+                i["max_Nm"],
+                o["max_Nm"],
+            )
+        )
+    return [
+        {"quantity": q, "unit": u, "identified": x, "opensim": y, "relative": (x - y) / y if y else None}
+        for q, u, x, y in rows
+    ]
 
 
 def _table(header: tuple[str, ...], *cols: Any) -> str:
@@ -597,6 +651,19 @@ def write_identification(result: dict[str, Any], folder: Path) -> None:
     exp: Experiments = result["experiments"]
     subject: Subject = result["subject"]
     (folder / "identification.json").write_text(strict_json(result["json"]) + "\n")
+    lines = [
+        f"# {result['json']['plant']}: the identified subject beside the OpenSim model's own values",
+        "",
+        f"Pendulum (released at {PENDULUM_RELEASE_DEG:g} deg): the identified subject on fesknee's plant against the "
+        f"leg, {result['json']['pendulum_rms_deg']:.2f} deg RMS.",
+        "",
+        "| quantity | unit | identified | OpenSim | relative |",
+        "|---|---|---:|---:|---:|",
+    ]
+    for r in result["json"]["side_by_side"]:
+        rel = "-" if r["relative"] is None else f"{100 * r['relative']:+.1f} %"
+        lines.append(f"| {r['quantity']} | {r['unit']} | {r['identified']:.4g} | {r['opensim']:.4g} | {rel} |")
+    (folder / "identification.md").write_text("\n".join(lines) + "\n")
     (folder / "subject.toml").write_text(subject_to_toml(subject))
     (folder / "weighing.csv").write_text(_table(("theta_deg", "holding_torque_Nm"), exp.weighing_deg, exp.weighing_Nm))
     rec = exp.pendulum
