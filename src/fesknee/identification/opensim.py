@@ -615,14 +615,18 @@ def side_by_side(payload: dict[str, Any], subject: Subject) -> list[dict[str, An
             rows.append(
                 (f"{ch} moment arm at {k} deg", "mm", 1e3 * arms["identified"][ch][k], 1e3 * arms["opensim"][ch][k])
             )
-    for ch in CHANNELS:
+    for ch in CHANNELS:  # both under the torque-angle test's stimulation (the leg's own maximum at activation 1)
         i, o = payload["max_isometric_torque"]["identified"][ch], payload["max_isometric_torque"]["opensim"][ch]
+        ta = payload["torque_angle"].get(ch)
+        if ta is None:
+            continue
         rows.append(
             (
-                f"{ch} maximal isometric torque (at {i['at_deg']:g} / {o['at_deg']:g} deg)",
+                f"{ch} maximal isometric torque, maximal current at 500 us and 50 Hz (identified at {i['at_deg']:g} "
+                f"deg; the model's own at full activation: {o['max_Nm']:.0f} N m at {o['at_deg']:g} deg)",
                 "N m",
                 i["max_Nm"],
-                o["max_Nm"],
+                ta["peak_Nm"],
             )
         )
     return [
