@@ -90,7 +90,7 @@ def test_the_supervised_loop_delivers_every_period_once_inside_the_envelope(emu)
     cmds = commands(emu)
     assert rep.stop_reason == "completed", rep.stop_reason
     assert len(cmds) == rep.periods >= 50  # every period's command reached the device, none twice
-    assert cmds == [c for t, c in dev.sent if t is not None]  # what it delivers is what the driver sent
+    assert cmds == [c for t, c in dev.delivered if t is not None]  # what it delivers is what the driver sent
     assert any(c[0].on for c in cmds) and all(ENV.contains(c) for c in cmds)
     packets = emu.packets
     assert all(p.error == "" and not p.name.startswith("unknown") and p.answer not in ("", "lost") for p in packets)
@@ -158,7 +158,7 @@ def _pulled_mid_run(emu, dev, fault, *args, duration=5.0):
 
     def inject():
         end = time.monotonic() + 20.0
-        while len(dev.sent) < 20 and time.monotonic() < end:
+        while len(dev.delivered) < 20 and time.monotonic() < end:
             time.sleep(0.01)
         at["t"] = time.monotonic()
         emu.call(fault, *args)

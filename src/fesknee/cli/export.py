@@ -6,6 +6,7 @@ from pathlib import Path
 
 import typer
 
+from ..control.base import DEFAULT_PERIOD_S
 from .app import app, guarded
 
 
@@ -40,7 +41,7 @@ def export(
     except ValueError:  # a recording from before the samples table
         samples = None
     written = []
-    period = 0.01
+    period = DEFAULT_PERIOD_S
     meta = (run / "run.json") if run.is_dir() else run.parent / "run.json"
     if meta.is_file():
         period = float(json.loads(meta.read_text()).get("period_s") or period)

@@ -46,7 +46,7 @@ ANGLE_RANGE_DEG = (-10.0, 160.0)
 class Reference:
     """A reference in degrees: ``kind`` (``constant``, ``scenario``, ``file``), a description, the
     sample times [s] and values [deg] (one value for a constant), and its duration [s] (``None``
-    for a constant)."""
+    for a constant); a scenario's also its controller and its loop period [s]."""
 
     kind: str
     description: str
@@ -56,6 +56,7 @@ class Reference:
     steps: bool = False
     controller: str | None = None
     note: str = ""
+    period_s: float | None = None
 
     def value_deg(self, t: float) -> float:
         """The reference at its own time ``t`` [deg]."""
@@ -130,17 +131,15 @@ def read_reference_csv(path: Path, what: str = "--reference") -> tuple[list[floa
     """(times [s], angles [deg]) of a reference file: a CSV with columns ``time`` [s] and ``theta_ref_deg``
     [deg], times finite and strictly increasing, angles within :data:`ANGLE_RANGE_DEG`; errors start with
     ``what`` (the option or the scenario field that named the file)."""
-    import pandas as pd
+    from ..files import InputFileError, read_csv
 
     path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"{what} {path}: no such file")
-    if path.stat().st_size > 50_000_000:
-        raise ValueError(f"{what} {path}: larger than 50 MB")
     try:
-        df = pd.read_csv(path)
-    except Exception as exc:  # noqa: BLE001 -- pandas' parser errors
-        raise ValueError(f"{what} {path}: not a readable CSV file ({exc})") from None
+        df = read_csv(path, "reference file")
+    except FileNotFoundError:
+        raise ValueError(f"{what} {path}: no such file") from None
+    except InputFileError as exc:
+        raise ValueError(f"{what} {exc}") from None
     cols = {str(c).strip().lower(): c for c in df.columns}
     col = cols.get("theta_ref_deg", cols.get("theta_deg"))
     if "time" not in cols or col is None:
@@ -170,7 +169,14 @@ def from_scenario(sc) -> Reference:
     knots, values, steps = sc.reference_table()
     _check_range(values, f"--reference {sc.name}")
     return Reference(
-        "scenario", sc.name, tuple(knots), tuple(values), float(sc.duration), steps=steps, controller=sc.controller
+        "scenario",
+        sc.name,
+        tuple(knots),
+        tuple(values),
+        float(sc.duration),
+        steps=steps,
+        controller=sc.controller,
+        period_s=float(sc.period_s),
     )
 
 
@@ -206,9 +212,9 @@ def parse_reference(text: str, load_scenario=None) -> Reference:
         value, note = constant
         _check_range([value], f"--reference {s}")
         return Reference("constant", f"{value:g} deg", (0.0,), (value,), note=note)
-    if "/" in s or s.lower().endswith((".csv", ".txt")):
+    if not s.startswith("scenario:") and ("/" in s or s.lower().endswith((".csv", ".txt"))):
         return _from_file(Path(s))
-    name = s[len("scenario:") :] if s.startswith("scenario:") else s
+    name = s[len("scenario:") :] if s.startswith("scenario:") else s  # scenario:FILE.toml for a scenario file
     if load_scenario is None:
         raise ValueError(f"--reference '{s}': not a number or a CSV file (and no scenario loader given)")
     try:

@@ -18,24 +18,58 @@ Examples
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import sys
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
+from ..control.base import DEFAULT_PERIOD_S
+from ..files import to_json
+from ..model.stimulation import DEFAULT_FREQUENCY_HZ
+from ..simulation.run import check_frequency, design_controller
 from . import sched
-from .realtime import RealtimeReport, run_realtime
+from .realtime import RealtimeReport, run_chain
+from .stimulators import STIMULATORS
 from .stimulators.base import StimulatorError
 
-__all__ = ["RunOptions", "SessionResult", "EXIT_CODES", "DEVICES", "MAX_DURATION_S", "outcome", "run_session"]
+__all__ = [
+    "RunOptions",
+    "SessionResult",
+    "EXIT_CODES",
+    "device_names",
+    "device_limits",
+    "SESSION_MAX_DURATION_S",
+    "outcome",
+    "run_session",
+]
 
-DEVICES = ("virtual", "rehastim2", "p24")
-STIMULATORS = ("rehastim2", "p24")
-"""The devices on a serial port (``--port``)."""
-MAX_DURATION_S = 7200.0
+VIRTUAL_DEVICE = "virtual"
+"""The simulated knee's ``--device`` name; every other is a driver of
+:data:`fesknee.lab.stimulators.STIMULATORS` (a stimulator on a serial port, ``--port``)."""
+
+
+def device_names() -> list[str]:
+    """Every ``--device``: the virtual knee, then the stimulators' drivers (users' plugins included)."""
+    return [VIRTUAL_DEVICE, *STIMULATORS.names()]
+
+
+def device_limits(device: str):
+    """What ``device`` can deliver: its :class:`~fesknee.safety.envelope.DeviceLimits`."""
+    from ..safety.envelope import VIRTUAL
+
+    if device == VIRTUAL_DEVICE:
+        return VIRTUAL
+    driver: Any = STIMULATORS.load(device)
+    return driver.limits
+
+
+DEADMAN_PERIODS = 2
+"""The dead-man's timeout by default, in periods (``--deadman-ms``; :mod:`fesknee.lab.deadman`)."""
+
+SESSION_MAX_DURATION_S = 7200.0
 """Longest run [s] (two hours: a lab session; a simulated scenario's cap is an hour)."""
 
 EXIT_CODES: dict[int, str] = {
@@ -65,7 +99,13 @@ SENSOR_FAILURES = {
 
 @dataclass(frozen=True)
 class RunOptions:
-    """Every option of ``fesknee run`` (units in the names; see ``fesknee run --help``)."""
+    """Every option of ``fesknee run`` (units in the names; see ``fesknee run --help``).
+
+    ``theta0_deg`` may be ``"rest"`` (the subject's passive rest angle); ``frequency_hz`` None is
+    :data:`~fesknee.model.stimulation.DEFAULT_FREQUENCY_HZ` (or, for a controller that chooses its
+    frequency itself, its own choice on a device that takes one per command); ``period_s`` None is the
+    ``--reference`` scenario's period, else :data:`~fesknee.control.base.DEFAULT_PERIOD_S`; ``deadman_ms``
+    None is :data:`DEADMAN_PERIODS` periods."""
 
     controller: str = "pid"
     subject: str = "healthy"
@@ -77,20 +117,20 @@ class RunOptions:
     reference: str = "45"
     scenario_loader: object = None
     ramp_rate_deg_s: float = 20.0
-    theta0_deg: float = 90.0
+    theta0_deg: float | str = 90.0
     stop_file: str | None = None
     report: str | None = None
     out: str | None = None
-    frequency_hz: float = 40.0
+    frequency_hz: float | None = None
     ack_timeout_ms: float = 50.0
     priority: int = 10
-    deadman_ms: float = 20.0
+    deadman_ms: float | None = None
     faults: tuple[str, ...] = ()
     live_port: int | None = None
     lsl_outlet: str | None = None
     max_fallback: float = 0.1
     sensor_timeout_s: float = 5.0
-    period_s: float = 0.01
+    period_s: float | None = None
 
 
 @dataclass
@@ -173,44 +213,68 @@ def _check_out(path: str) -> Path:
     return p
 
 
+def _design(o: RunOptions, subject) -> tuple[object, float | None, str]:
+    """(the controller designed on ``subject``, the run's one stimulation frequency [Hz], a note), by the
+    device's declared limits (:func:`device_limits`): the requested frequency (default
+    :data:`~fesknee.model.stimulation.DEFAULT_FREQUENCY_HZ`) as the device delivers it (refused when it
+    cannot), the controller designed for it; or None for a controller that chooses its frequency per
+    command, on a device that takes one per command."""
+    from ..control.registry import make_controller
+
+    limits = device_limits(o.device)
+    controller = make_controller(o.controller, subject)
+    chooses = getattr(getattr(controller, "config", None), "actuation", None) is None
+    if o.frequency_hz is None and chooses:
+        if not limits.per_command_frequency:
+            raise ValueError(
+                f"controller '{o.controller}' chooses the stimulation frequency per command; the {limits.name} "
+                "holds one frequency for the session: use --device virtual, or another controller"
+            )
+        return controller, None, ""
+    requested = check_frequency(DEFAULT_FREQUENCY_HZ if o.frequency_hz is None else o.frequency_hz)
+    assert requested is not None  # a number was given
+    try:
+        delivered = limits.deliverable_frequency(requested)
+    except ValueError as exc:
+        raise ValueError(f"--frequency {requested:g} Hz: {exc}") from None
+    note = ""
+    if delivered != requested:
+        note = (
+            f"--frequency {requested:g} Hz: the {limits.name} delivers {delivered:.4g} Hz "
+            f"({1e3 / delivered:.4g} ms between pulses); the controller, the envelope and the recording use it"
+        )
+    return design_controller(o.controller, subject, frequency=delivered), delivered, note
+
+
 def check(o: RunOptions) -> dict:
     """Every check that needs no device: the prepared inputs, or :class:`ValueError`."""
     from ..control.registry import controller_names
     from ..model.params import load_subject
-    from ..safety.faults import as_faults
+    from ..model.passive import rest_angle_deg
     from ..safety.response import ResponseCheck
     from ..safety.sensor import FROZEN_S, FROZEN_S_DEFAULT, SensorConfig
     from ..safety.supervisor import SupervisorConfig
+    from ..simulation.run import MAX_PERIOD_S, MIN_PERIOD_S, RunDescription, check_faults
     from .calibration import load_calibration
     from .references import parse_reference
     from .sensors import make_sensor, parse_spec, sensor_schemes
 
-    if o.device not in DEVICES:
-        raise ValueError(f"--device must be one of {', '.join(DEVICES)}, got '{o.device}'")
-    if o.device in STIMULATORS and not o.port:
+    if o.device not in device_names():
+        raise ValueError(f"--device must be one of {', '.join(device_names())}, got '{o.device}'")
+    if o.device != VIRTUAL_DEVICE and not o.port:
         raise ValueError(f"--device {o.device} needs --port (the stimulator's serial port)")
     if o.device == "virtual" and o.port:
-        raise ValueError(f"--port is only for --device {' or '.join(STIMULATORS)}")
+        raise ValueError(f"--port is only for --device {' or '.join(STIMULATORS.names())}")
     if o.controller not in controller_names():
         raise ValueError(f"unknown controller '{o.controller}': use one of {', '.join(controller_names())}")
     if not (isinstance(o.priority, int) and 0 <= o.priority <= 98):
         raise ValueError(f"--priority must be within [0, 98], got {o.priority}")
     _finite("--ack-timeout-ms", o.ack_timeout_ms, 1.0, 10_000.0, "ms")
-    _finite("--frequency", o.frequency_hz, 1.0, 100.0, "Hz")
-    if o.device == "p24":
-        from ..safety.envelope import P24
-
-        try:
-            P24.period_ms(o.frequency_hz)
-        except ValueError as exc:
-            raise ValueError(f"--frequency: {exc}") from None
-    _finite("--theta0-deg", o.theta0_deg, -10.0, 160.0, "deg")
+    if o.theta0_deg != "rest":
+        _finite("--theta0-deg", o.theta0_deg, -10.0, 160.0, "deg")
     _finite("--ramp-rate-deg-s", o.ramp_rate_deg_s, 1.0, 200.0, "deg/s")
-    _finite("--deadman-ms", o.deadman_ms, 1.5 * 1e3 * o.period_s, 1000.0, "ms")
     _finite("--max-fallback", o.max_fallback, 0.0, 1.0, "(a fraction of the periods)")
     _finite("--sensor-timeout-s", o.sensor_timeout_s, 0.1, 60.0, "s")
-    if o.duration_s is not None:
-        _finite("--duration-s", o.duration_s, o.period_s, MAX_DURATION_S, "s")
     if o.live_port is not None and not (
         isinstance(o.live_port, int) and (o.live_port == 0 or 1024 <= o.live_port <= 65535)
     ):
@@ -218,20 +282,29 @@ def check(o: RunOptions) -> dict:
     if o.stop_file is not None and Path(o.stop_file).exists():
         raise ValueError(f"the stop file {o.stop_file} exists already: remove it to start")
     reference = parse_reference(o.reference, o.scenario_loader)
+    period = o.period_s if o.period_s is not None else (reference.period_s or DEFAULT_PERIOD_S)
+    _finite("--period-ms", 1e3 * period, 1e3 * MIN_PERIOD_S, 1e3 * MAX_PERIOD_S, "ms")
+    deadman = DEADMAN_PERIODS * period if o.deadman_ms is None else o.deadman_ms / 1e3
+    _finite("--deadman-ms", 1e3 * deadman, 1.5 * 1e3 * period, 1000.0, "ms")
+    if o.duration_s is not None:
+        _finite("--duration-s", o.duration_s, period, SESSION_MAX_DURATION_S, "s")
     if o.duration_s is None and reference.duration is None:
         raise ValueError("--duration-s is needed with a constant --reference (a scenario or a file gives its own)")
-    faults = as_faults(o.faults, realtime=True)
-    for f in faults:
-        if f.kind == "device-disconnect":
-            raise ValueError(f"--fault {f.spec}: a disconnect is not injected in a real-time run: pull the link")
+    duration = float(o.duration_s) if o.duration_s is not None else float(reference.duration or 0.0)
     scheme, _, _ = parse_spec(o.sensor)
     if scheme not in sensor_schemes():
         raise ValueError(f"--sensor: unknown sensor '{scheme}': use one of {', '.join(sensor_schemes())}")
     subject = load_subject(o.subject)
+    theta0_deg = rest_angle_deg(subject) if o.theta0_deg == "rest" else float(o.theta0_deg)
+    faults = check_faults(o.faults, duration, "supervised", realtime=True)
+    for f in faults:
+        if f.kind == "device-disconnect":
+            raise ValueError(f"--fault {f.spec}: a disconnect is not injected in a real-time run: pull the link")
+    controller, frequency, frequency_note = _design(o, subject)
     calibration = load_calibration(o.calibration) if o.calibration else None
     if calibration is not None and scheme == "virtual":
         raise ValueError("--calibration does not apply to the virtual knee (it measures in fesknee degrees)")
-    sensor = make_sensor(o.sensor, plant=subject, theta0_deg=o.theta0_deg)
+    sensor = make_sensor(o.sensor, plant=subject, theta0_deg=theta0_deg)
     if calibration is not None:
         sensor.calibration = calibration
     report = _check_writable_file("--report", o.report) if o.report else None
@@ -242,7 +315,21 @@ def check(o: RunOptions) -> dict:
     supervisor = SupervisorConfig(
         sensor=SensorConfig(max_frozen_s=frozen_s, max_sample_age_ms=age), response=ResponseCheck.from_subject(subject)
     )
+    description = RunDescription(
+        plants=(subject,),
+        controller=controller,
+        reference=reference,
+        duration=duration,
+        theta0=(math.radians(theta0_deg),),
+        period=period,
+        frequency=frequency,
+        faults=faults,
+        supervisor=supervisor,
+        notes=(frequency_note,) if frequency_note else (),
+    )
     return dict(
+        description=description,
+        deadman=deadman,
         supervisor=supervisor,
         subject=subject,
         reference=reference,
@@ -257,18 +344,28 @@ def check(o: RunOptions) -> dict:
 
 def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionResult:
     """Run one session (see the module docstring); :class:`ValueError` for bad input (nothing run)."""
-    from ..control.registry import make_controller
-    from ..safety.envelope import DEVICE_LIMITS, REHASTIM2, Envelope
+    from ..safety.envelope import Envelope
     from ..safety.sensor import max_age_s
-    from ..safety.supervisor import Supervisor
+    from ..simulation.chain import build_chain
     from ..simulation.virtual import VirtualDevice
     from .recording import Recorder
 
     p = check(o)
-    s, sensor, scheme = p["subject"], p["sensor"], p["scheme"]
-    env = Envelope.from_subject(s, device=DEVICE_LIMITS.get(o.device, REHASTIM2))
-    sup = Supervisor(make_controller(o.controller, s), env, p["supervisor"])
-    age_s = max_age_s(p["supervisor"].sensor, o.period_s)
+    desc, s, sensor, scheme = p["description"], p["subject"], p["sensor"], p["scheme"]
+    device_env = Envelope.from_subject(s, device=device_limits(o.device))
+    chain = build_chain(
+        desc.controller,
+        s,
+        faults=desc.faults,
+        envelope=device_env,
+        supervisor=desc.supervisor,
+        frequency=desc.frequency,
+        wall_clock=True,
+    )
+    env = chain.controller.envelope  # the device's, held to the run's one frequency
+    age_s = max_age_s(p["supervisor"].sensor, desc.period)
+    for note in desc.notes:
+        echo(f"note: {note}")
     opened: list = []
     observers: list = []
     recorder = None
@@ -287,22 +384,14 @@ def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionRe
                     f"{AGE_MARGIN:g} of it); raise it with ?max_sample_age_ms=MS in the sensor spec"
                 )
         first = sensor.peek() if hasattr(sensor, "peek") else sensor.read(0.0)
-        reference = p["reference"].start(first.theta, o.ramp_rate_deg_s)
-        duration = o.duration_s if o.duration_s is not None else reference.duration
+        reference = desc.reference.start(first.theta, o.ramp_rate_deg_s)
+        duration = desc.duration
         if o.device == "virtual":
-            stim = sensor if scheme == "virtual" else VirtualDevice(s, theta0_deg=o.theta0_deg)
+            stim = sensor if scheme == "virtual" else VirtualDevice(s, theta0_deg=math.degrees(desc.theta0[0]))
         else:
-            assert o.port is not None  # check_options refuses a stimulator without a port
-            if o.device == "p24":
-                from .stimulators.p24 import P24Device
-
-                stim = P24Device(o.port, frequency=o.frequency_hz, envelope=env, ack_timeout=o.ack_timeout_ms / 1e3)
-            else:
-                from .stimulators.rehastim2 import RehaStim2Device
-
-                stim = RehaStim2Device(
-                    o.port, frequency=o.frequency_hz, envelope=env, ack_timeout=o.ack_timeout_ms / 1e3
-                )
+            assert o.port is not None and desc.frequency is not None  # check refuses a stimulator without them
+            driver = STIMULATORS.load(o.device)
+            stim = driver(o.port, frequency=desc.frequency, envelope=env, ack_timeout=o.ack_timeout_ms / 1e3)
             try:
                 stim.open()
             except StimulatorError as exc:
@@ -324,7 +413,7 @@ def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionRe
         if o.lsl_outlet:
             from .lsl_outlet import LSLOutlet
 
-            outlet = LSLOutlet(o.lsl_outlet, o.period_s)
+            outlet = LSLOutlet(o.lsl_outlet, desc.period)
             opened.append(outlet)
             observers.append(outlet)
         echo(
@@ -335,21 +424,20 @@ def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionRe
         )
         rep = None
         try:
-            rep = run_realtime(
-                sup,
+            rep = run_chain(
+                chain,
                 stim,
                 reference,
                 duration,
-                period=o.period_s,
+                desc.period,
                 sensor=None if stim is sensor else sensor,
                 stop_file=o.stop_file,
                 priority=o.priority or None,
-                deadman=o.deadman_ms / 1e3,
-                faults=p["faults"],
+                deadman=p["deadman"],
                 observers=observers,
             )
-        except Exception as exc:  # noqa: BLE001 -- stimulation is stopped (run_realtime's finally); report it
-            rep = RealtimeReport(period=o.period_s, stop_reason=f"exception: {type(exc).__name__}: {exc}")
+        except Exception as exc:  # noqa: BLE001 -- stimulation is stopped (run_chain's ExitStack); report it
+            rep = RealtimeReport(period=desc.period, stop_reason=f"exception: {type(exc).__name__}: {exc}")
     finally:
         parquet = None
         if recorder is not None:
@@ -358,7 +446,7 @@ def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionRe
             x.close()
         sched.restore(old_policy)
     code, verdict = outcome(rep, o.max_fallback)
-    delivered = stim.commands if isinstance(stim, VirtualDevice) else getattr(stim, "sent", [])
+    delivered = stim.delivered
     summary = {
         "controller": o.controller,
         "subject": s.name,
@@ -368,6 +456,8 @@ def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionRe
         "reference": p["reference"].description,
         "ramp_s": reference.ramp_s,
         "duration_s": duration,
+        "frequency": _frequency_summary(o, desc, env),
+        "notes": list(desc.notes),
         "exit_code": code,
         "verdict": verdict,
         **rep.summary(),
@@ -388,7 +478,7 @@ def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionRe
         "options": {k: v for k, v in asdict(o).items() if k != "scenario_loader"},
         "command": sys.argv,
     }
-    text = json.dumps(_json_ready(summary), indent=2)
+    text = to_json(summary, nonfinite="null")  # a record: written whatever happened
     if p["out"] is not None:
         (p["out"] / "run.json").write_text(text + "\n")
     if p["report"] is not None:
@@ -396,11 +486,14 @@ def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionRe
     return SessionResult(code, verdict, summary)
 
 
-def _json_ready(v):
-    if isinstance(v, dict):
-        return {str(k): _json_ready(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_json_ready(x) for x in v]
-    if isinstance(v, float):
-        return v if math.isfinite(v) else None
-    return v
+def _frequency_summary(o: RunOptions, desc, env) -> dict:
+    """The run's stimulation frequency as each part holds it: asked for, the device's (delivered), the
+    controller's design, the envelope's range (one number each when they agree)."""
+    actuation = getattr(getattr(desc.controller, "config", None), "actuation", None)
+    return {
+        "requested_hz": o.frequency_hz,
+        "device": o.device,
+        "delivered_hz": desc.frequency,
+        "controller_hz": actuation.frequency if actuation is not None else None,
+        "envelope_hz": [env.device.min_frequency, env.device.max_frequency],
+    }

@@ -43,6 +43,7 @@ The stateful envelope ramps a step up (here 20 mA per period):
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
@@ -95,6 +96,8 @@ class DeviceLimits:
     """[us]"""
     period_step_ms: float = 0.0
     """[ms]"""
+    per_command_frequency: bool = True
+    """each command may carry its own frequency (False: one frequency for the session, set at open)"""
 
     def __post_init__(self) -> None:
         for name in ("current_step", "pulse_width_step", "period_step_ms"):
@@ -131,9 +134,39 @@ class DeviceLimits:
             period = n * step
         return period
 
+    def deliverable_frequency(self, requested: float, tolerance: float | None = None) -> float:
+        """The frequency [Hz] the device delivers when a run asks for ``requested``: itself when the device
+        can stimulate at exactly that frequency (:meth:`period_ms`), else its nearest pulse period's when
+        within ``tolerance`` (relative; default :data:`FREQUENCY_TOLERANCE`) -- the run then holds that
+        one, and says so; :class:`ValueError` otherwise."""
+        tolerance = FREQUENCY_TOLERANCE if tolerance is None else tolerance
+        try:
+            self.period_ms(requested)
+            return float(requested)
+        except ValueError:
+            step = self.period_step_ms
+            if not (_is_number(requested) and self.min_frequency <= requested <= self.max_frequency) or step <= 0:
+                raise
+            nearest = 1000.0 / (max(1, round(1000.0 / requested / step)) * step)
+            if (
+                abs(nearest - requested) > tolerance * requested
+                or not self.min_frequency <= nearest <= self.max_frequency
+            ):
+                raise
+            return nearest
 
-REHASTIM2 = DeviceLimits()
-"""The RehaStim2 (ScienceMode2 through pysciencemode): 0-126 mA, 20-500 us; fesknee's range 1-100 Hz.
+
+FREQUENCY_TOLERANCE = 0.02
+"""Largest relative difference between the stimulation frequency a run asks for and the one a device
+delivers at its nearest pulse period that a run accepts (30 Hz on whole-ms periods: 30.30 Hz, 1 %)."""
+
+VIRTUAL = DeviceLimits(name="virtual")
+"""The simulated knee (:class:`~fesknee.simulation.virtual.VirtualDevice`): the RehaStim2's ranges, and
+any frequency in range on every command (the plant takes each command's)."""
+
+REHASTIM2 = DeviceLimits(period_step_ms=1.0, per_command_frequency=False)
+"""The RehaStim2 (ScienceMode2 through pysciencemode): 0-126 mA, 20-500 us; fesknee's range 1-100 Hz, one
+main stimulation interval of whole ms for the session (channel list mode, pysciencemode's ``init_channel``).
 Its driver rounds current and pulse width down to whole mA and us after the envelope."""
 
 P24 = DeviceLimits(
@@ -147,14 +180,16 @@ P24 = DeviceLimits(
     current_step=0.5,
     pulse_width_step=1.0,
     period_step_ms=1.0,
+    per_command_frequency=False,
 )
 """The RehaStim P24 (ScienceMode4 mid level through science_mode_4): current +-130 mA in 0.5 mA
 steps and 10-4095 us per phase (Hasomed's ``smpt_is_valid_point``); pulse periods of whole ms (the
 library's ``period_in_ms`` is an integer; the device itself takes 0.5 ms steps up to 16383 ms);
 fesknee's range 1-100 Hz, as for the RehaStim2. See ``docs/lab.md``."""
 
-DEVICE_LIMITS: Mapping[str, DeviceLimits] = MappingProxyType({d.name: d for d in (REHASTIM2, P24)})
-"""The one table of the stimulators' limits, by ``--device`` name (the virtual device uses the RehaStim2's)."""
+DEVICE_LIMITS: Mapping[str, DeviceLimits] = MappingProxyType({d.name: d for d in (VIRTUAL, REHASTIM2, P24)})
+"""The one table of the stimulators' limits, by ``--device`` name: what each can deliver, the frequency
+rule included (:meth:`DeviceLimits.deliverable_frequency`)."""
 
 DEFAULT_MAX_CHARGE_UC = 50.0
 """Default charge-per-phase limit [uC] (assumed clinical limit: 100 mA x 500 us; set it per subject)."""
@@ -259,6 +294,12 @@ class Envelope:
         lo, hi = plant.theta_range_deg
         options.setdefault("angle_range_deg", (lo + 5.0, hi - 5.0))
         return cls.from_subject(plant.stimulation, device, **options)
+
+    def holding_frequency(self, frequency: float) -> Envelope:
+        """This envelope with the device's frequency range narrowed to ``frequency`` [Hz]: the run's one
+        stimulation frequency (a command at another one is clamped to it, ``CHANNEL:frequency_limit``)."""
+        device = dataclasses.replace(self.device, min_frequency=float(frequency), max_frequency=float(frequency))
+        return dataclasses.replace(self, device=device)
 
     # -- stateless checks -------------------------------------------------------------------
 

@@ -16,6 +16,8 @@ import pandas as pd
 
 from .._figure import subplots
 from ..files import check_output_dir, write_output_dir
+from ..model.state import THETA
+from ..safety.chain import DEFAULT_SAFETY
 from .closed_loop import run_closed_loop
 from .figures import plot_comparison, windows_of
 from .outputs import safety_note, start_note
@@ -62,7 +64,7 @@ def _rounded(column: str, value):
     return float(f"{float(value):.6g}")
 
 
-def run_controllers(scenario, plant, names, model=None, safety: str = "supervised") -> dict:
+def run_controllers(scenario, plant, names, model=None, safety: str = DEFAULT_SAFETY) -> dict:
     """{name: StudyOutput} for each controller, behind the safety chain ``safety``."""
     return {n: run_closed_loop(scenario, plant, controller=n, model=model, safety=safety) for n in names}
 
@@ -132,7 +134,7 @@ def overlay_figures(outputs: dict, title: str = ""):
 
 def parse_controllers(text: str | list[str] | tuple[str, ...]) -> list[str]:
     """Controller names from ``"pp,mpc,hosm"`` (or a list), each checked; an empty list is refused."""
-    from .outputs import check_controller
+    from .closed_loop import check_controller
 
     names = [c.strip() for c in text.split(",")] if isinstance(text, str) else [str(c).strip() for c in text]
     names = [n for n in names if n]
@@ -146,7 +148,7 @@ def parse_controllers(text: str | list[str] | tuple[str, ...]) -> list[str]:
     return names
 
 
-def compare_controllers(scenario, plant, names, out, model=None, safety: str = "supervised") -> list[Path]:
+def compare_controllers(scenario, plant, names, out, model=None, safety: str = DEFAULT_SAFETY) -> list[Path]:
     """Check, run, then write ``figure.png``, ``metrics.csv``, ``steps.csv``, ``metrics.md``,
     ``<signal>.png`` and ``trajectory_<controller>.csv`` into ``out`` (all or nothing,
     :func:`fesknee.files.write_output_dir`).
@@ -155,7 +157,7 @@ def compare_controllers(scenario, plant, names, out, model=None, safety: str = "
     before anything is simulated and a run that goes non-finite is refused. ``safety`` is the chain every
     controller runs behind (``"supervised"``, or ``"envelope"``: the chapter's unsupervised comparison)."""
     from ..model.params import load_subject
-    from ..safety.chain import SAFETY_MODES
+    from ..safety.chain import check_safety
     from ..simulation.plants import load_plant
     from .closed_loop import check_plant_and_model
     from .scenarios import load_scenario
@@ -167,8 +169,7 @@ def compare_controllers(scenario, plant, names, out, model=None, safety: str = "
     model = model if not isinstance(model, (str, Path)) else load_subject(model)
     plant = plant if not isinstance(plant, (str, Path)) else load_plant(plant)
     check_plant_and_model(plant, model)
-    if safety not in SAFETY_MODES:
-        raise ValueError(f"unknown safety chain '{safety}': use one of {', '.join(SAFETY_MODES)}")
+    check_safety(safety)
     check_output_dir(out)
     outputs = run_controllers(scenario, plant, names, model, safety)
 
@@ -183,7 +184,7 @@ def compare_controllers(scenario, plant, names, out, model=None, safety: str = "
         caption = " ".join(
             (
                 "Same scenario, plant and model for every controller.",
-                start_note(scenario, plant, float(np.degrees(first.states[0, 4]))),
+                start_note(scenario, plant, float(np.degrees(first.states[0, THETA]))),
                 safety_note(safety),
             )
         )

@@ -27,12 +27,23 @@ from typing import Annotated, ClassVar, Final, Literal
 import numpy as np
 from pydantic import BeforeValidator, Field, PrivateAttr, model_validator
 
+from ..control.base import DEFAULT_PERIOD_S
 from ..model.params import ParameterError, _f, _Frozen, load_toml_model, resolve_data_file
+from ..model.passive import rest_angle_deg
 from ..model.stimulation import OFF, Stim
+from ..simulation.run import MAX_PERIOD_S, MIN_PERIOD_S
 
-__all__ = ["Scenario", "RunOptions", "load_scenario", "list_scenarios", "scenario_path", "MAX_DURATION_S"]
+__all__ = [
+    "Scenario",
+    "RunOptions",
+    "load_scenario",
+    "list_scenarios",
+    "scenario_path",
+    "rest_angle_deg",
+    "SCENARIO_MAX_DURATION_S",
+]
 
-MAX_DURATION_S = 3600.0
+SCENARIO_MAX_DURATION_S = 3600.0
 """Longest simulated time, in a scenario file or on the command line [s] (an hour: the 30-minute
 ``session`` and its like)."""
 
@@ -111,7 +122,7 @@ class Ramp(_Frozen):
     ``to_deg`` until ``stop`` (the next window, by default)."""
 
     start: float = _f("the move starts at", "s", ge=0)
-    duration: float = _f("time the move takes", "s", gt=0, le=MAX_DURATION_S)
+    duration: float = _f("time the move takes", "s", gt=0, le=SCENARIO_MAX_DURATION_S)
     to_deg: float = _angle("reference at the end of the move")
     from_deg: float | None = _angle(
         "reference at the start of the move; default: the reference just before", default=None
@@ -300,7 +311,14 @@ class Scenario(_Frozen):
     name: str = Field(description="short name")
     description: str = Field(default="", description="what it reproduces")
     kind: Literal["open-loop", "reduced-vs-full", "closed-loop"] = Field(description="how it is run")
-    duration: float = _f("simulated time", "s", gt=0, le=MAX_DURATION_S)
+    duration: float = _f("simulated time", "s", gt=0, le=SCENARIO_MAX_DURATION_S)
+    period_s: float = _f(
+        "the loop's sample period (closed loop; fesknee run takes it too, unless --period-ms says otherwise)",
+        "s",
+        ge=MIN_PERIOD_S,
+        le=MAX_PERIOD_S,
+        default=DEFAULT_PERIOD_S,
+    )
     theta0_deg: AngleOrRest = Field(
         default=REST,
         description='initial knee flexion angle [deg], or "rest": the plant\'s passive rest angle',
@@ -410,9 +428,11 @@ class Scenario(_Frozen):
             return 0.0 if np.ndim(t) == 0 else np.zeros(np.shape(t))
         return self._compiled(rest_deg).rate(t)
 
-    def reference_table(self, rest_deg: float | None = None, period: float = 0.01):
+    def reference_table(self, rest_deg: float | None = None, period: float | None = None):
         """(times [s], values [deg], piecewise_constant) describing the reference over the run: the knots of
-        a reference made of steps only (``piecewise_constant`` True), otherwise samples every ``period``."""
+        a reference made of steps only (``piecewise_constant`` True), otherwise samples every ``period``
+        (default: the scenario's)."""
+        period = self.period_s if period is None else period
         if self.reference_default_deg is None:
             raise ValueError(f"scenario '{self.name}' is {self.kind}: it has no reference")
         if not (self.ramps or self.min_jerk or self.sines or self._table is not None):
@@ -436,9 +456,11 @@ class Scenario(_Frozen):
         start = [0.0] if abs(th0 - float(self.reference_deg(0.0, rest_deg))) > band_deg else []
         return start + self.reference_changes(rest_deg)
 
-    def reference_changes(self, rest_deg: float | None = None, period: float = 0.01) -> list[float]:
-        """Times [s] where the reference jumps (its steps) inside the run, sampled every ``period`` as the loop
-        samples it (:func:`fesknee.simulation.metrics.reference_jumps`: a ramp or a sinusoid is not a step)."""
+    def reference_changes(self, rest_deg: float | None = None, period: float | None = None) -> list[float]:
+        """Times [s] where the reference jumps (its steps) inside the run, sampled every ``period`` (default:
+        the scenario's) as the loop samples it (:func:`fesknee.simulation.metrics.reference_jumps`: a ramp or
+        a sinusoid is not a step)."""
+        period = self.period_s if period is None else period
         from ..simulation.metrics import reference_jumps
 
         grid = np.round(np.arange(0, self.duration + period / 2, period), 10)
@@ -453,14 +475,20 @@ class Scenario(_Frozen):
         th0 = self.theta0_deg if override is None else override
         return rest_angle_deg(plant) if th0 == REST else float(th0)
 
+    def reference_rest_deg(self, model) -> float | None:
+        """The angle [deg] ``"rest"`` stands for in the reference: ``model``'s passive rest angle (the
+        controller's model; None when the reference is not ``"rest"``)."""
+        return rest_angle_deg(model) if self.reference_default_deg == REST else None
+
     def resolved(self, subject, plant=None) -> Scenario:
         """A copy with every ``"rest"`` replaced by a number [deg]: the initial angle by ``plant``'s rest angle
         (default: ``subject``'s), the reference by ``subject``'s (the controller's model)."""
-        changes = {}
+        changes: dict[str, float] = {}
         if self.theta0_deg == REST:
-            changes["theta0_deg"] = rest_angle_deg(plant if plant is not None else subject)
-        if self.reference_default_deg == REST:
-            changes["reference_default_deg"] = rest_angle_deg(subject)
+            changes["theta0_deg"] = self.initial_angle_deg(plant if plant is not None else subject)
+        rest = self.reference_rest_deg(subject)
+        if rest is not None:
+            changes["reference_default_deg"] = rest
         return self.model_copy(update=changes) if changes else self
 
     def torque(self, t: float) -> float:
@@ -480,17 +508,6 @@ class Scenario(_Frozen):
         return sched
 
 
-def rest_angle_deg(subject) -> float:
-    """``subject``'s passive rest angle [deg] (:func:`fesknee.model.passive.passive_equilibrium`; an
-    external plant's own ``rest_angle``), rounded to 1e-9 deg so that it reads the same in every file."""
-    from ..model.passive import passive_equilibrium
-    from ..simulation.plants import is_external
-
-    if is_external(subject):
-        return round(math.degrees(subject.rest_angle()), 9)
-    return round(math.degrees(passive_equilibrium(subject)), 9)
-
-
 class RunOptions(_Frozen):
     """Options of one run given outside the scenario file (the command line's ``--theta0-deg`` ...), with
     the same ranges as the file's fields; ``None`` keeps the scenario's value."""
@@ -500,7 +517,7 @@ class RunOptions(_Frozen):
         description='initial knee flexion angle [deg], or "rest"',
         json_schema_extra={"unit": "deg"},
     )
-    duration: float | None = _f("simulated time", "s", gt=0, le=MAX_DURATION_S, default=None)
+    duration: float | None = _f("simulated time", "s", gt=0, le=SCENARIO_MAX_DURATION_S, default=None)
     noise_deg: float = _f("measurement noise standard deviation", "deg", ge=0, le=10, default=0.0)
     seed: int = Field(default=0, ge=0, strict=True, description="seed of the measurement noise")
 

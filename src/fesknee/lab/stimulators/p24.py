@@ -82,7 +82,7 @@ class P24Device:
 
     Attributes
     ----------
-    sent : every command acknowledged by the device as delivered, as (t, command), stops included
+    delivered : every command acknowledged by the device as delivered, as (t, command), stops included
     written : the last frames written, as (command name, monotonic clock time [s] when the write
         began, after the encoding)
     encode_ms, wait_ms : per update, the library's encoding and the wait from the write to the
@@ -93,6 +93,8 @@ class P24Device:
     """
 
     name = "p24"
+    limits = P24
+    """What it can deliver (:data:`fesknee.safety.envelope.DEVICE_LIMITS`)."""
 
     def __init__(
         self,
@@ -114,7 +116,7 @@ class P24Device:
         self.period_ms = P24.period_ms(frequency)
         self.port, self.frequency, self.envelope, self.channels = port, float(frequency), envelope, tuple(channels)
         self.ack_timeout, self.connect_timeout, self.keepalive = float(ack_timeout), float(connect_timeout), keepalive
-        self.sent: list[tuple[float | None, Command]] = []
+        self.delivered: list[tuple[float | None, Command]] = []
         self.written: collections.deque[tuple[str, float]] = collections.deque(maxlen=WRITES_KEPT)
         self.encode_ms: collections.deque[float] = collections.deque(maxlen=WRITES_KEPT)
         self.wait_ms: collections.deque[float] = collections.deque(maxlen=WRITES_KEPT)
@@ -234,7 +236,7 @@ class P24Device:
 
     # -- the stimulator interface -------------------------------------------------------------------
 
-    def delivered(self, command: Command) -> Command:
+    def as_delivered(self, command: Command) -> Command:
         """``command`` as the device delivers it: current and phase width rounded down to its steps,
         frequency that of the device (0 for an off channel)."""
         out = []
@@ -267,12 +269,12 @@ class P24Device:
             raise StimulatorError(f"P24 on {self.port}: the link is down")
         if self.envelope is not None and not self.envelope.contains(command):
             raise ValueError(f"refused: {command} is outside the envelope")
-        out = self.delivered(command)
+        out = self.as_delivered(command)
         deadline = time.monotonic() + self.ack_timeout
         self._request(self._update(out), "MidLevelUpdate", deadline)
         self.encode_ms.append(self.encoded_ms)
         self.wait_ms.append(1e3 * (time.monotonic() - self.written[-1][1]))
-        self.sent.append((t, out))
+        self.delivered.append((t, out))
         if time.monotonic() - self._last_keepalive >= self.keepalive:
             self._keepalive(deadline)
 
@@ -312,7 +314,7 @@ class P24Device:
         if self._dev is None or self._dead:
             return
         self._write(self._sm.PacketMidLevelStop(), "MidLevelStop", stop=True)
-        self.sent.append((t, (OFF, OFF)))
+        self.delivered.append((t, (OFF, OFF)))
 
     def stop(self) -> None:
         """End stimulation (MidLevelStop, acknowledged); nothing more after an :meth:`emergency_stop`
@@ -322,7 +324,7 @@ class P24Device:
             return
         deadline = time.monotonic() + max(self.ack_timeout, 0.5)
         self._request(self._sm.PacketMidLevelStop(), "MidLevelStop", deadline, stop=True)
-        self.sent.append((None, (OFF, OFF)))
+        self.delivered.append((None, (OFF, OFF)))
 
     def close(self) -> None:
         """Close the port (after :meth:`stop`)."""
