@@ -396,3 +396,28 @@ def test_identification_on_the_leg_end_to_end(plant):
     arm = j["moment_arm_m"]
     assert arm["identified"]["quadriceps"]["45"] == pytest.approx(arm["opensim"]["quadriceps"]["45"], rel=0.1)
     assert 2000.0 < q.max_force < 10000.0
+
+
+@pytest.mark.slow
+@needs_opensim
+def test_validate_writes_the_table_and_a_verdict_per_controller(knee_dir, tmp_path):
+    import json
+
+    out = tmp_path / "val"
+    got = _cli(
+        "validate", "opensim", str(knee_dir / "seated_knee.toml"), "--model-subject", "healthy",
+        "--controllers", "pid", "--workers", "1", "--out", str(out),
+    )  # fmt: skip
+    assert got.exit_code == 0, got.output
+    v = json.loads((out / "validation.json").read_text())
+    rows = {(r["plant"], r["scenario"]): r for r in v["rows"]}
+    assert set(rows) == {(p, s) for p in ("opensim", "fesknee") for s in ("extension-45", "mpc-steps", "hold-45-60s")}
+    assert all(math.isfinite(r["rmse_deg"]) and r["rmse_deg"] > 0 for r in rows.values())
+    # the two plants are different legs: the same controller does not give the same trajectory
+    assert rows[("opensim", "extension-45")]["rmse_deg"] != rows[("fesknee", "extension-45")]["rmse_deg"]
+    assert v["verdicts"]["pid"]["verdict"] in ("holds", "degrades", "fails", "fails on both")
+    md = (out / "validation.md").read_text()
+    assert "| pid | hold-45-60s |" in md and "**pid**" in md
+    assert {p.name for p in out.glob("validation-*.png")} == {
+        f"validation-{s}.png" for s in ("extension-45", "mpc-steps", "hold-45-60s")
+    }
