@@ -14,7 +14,6 @@ import io
 import warnings
 from pathlib import Path
 
-import numpy as np
 import typer
 
 from ..files import to_json
@@ -376,6 +375,8 @@ def synth_pendulum_cmd(
         from ..simulation.opensim.plant import load_opensim_plant
 
         plant = load_opensim_plant(_opensim(subject))  # type: ignore[arg-type]
+        import numpy as np
+
         rec = pendulum_test(plant, np.random.default_rng(seed), theta0, duration, rate, noise_deg=0.0)
         plant.close()
         text = "time,theta_deg\n" + "".join(
@@ -546,6 +547,8 @@ def synth_muscle_cmd(
             raise UserError(f"{name} must be within [{lo}, {hi}] {unit}, got {v:g}")
     _planned(out=(out, ".csv"))
     if _opensim(subject):
+        import numpy as np
+
         from ..identification.opensim import free_shank_test, isometric_test
         from ..simulation.opensim.plant import load_opensim_plant
 

@@ -6,9 +6,9 @@ from pathlib import Path
 
 import typer
 
-from .app import app, controllers_help, guarded
+from .app import Typer, app, controllers_help, guarded
 
-validate_app = typer.Typer(no_args_is_help=True, help="Validate the controllers on a plant fesknee did not write.")
+validate_app = Typer(no_args_is_help=True, help="Validate the controllers on a plant fesknee did not write.")
 app.add_typer(validate_app, name="validate")
 
 
