@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from .app import RAW_HELP, UserError, app, controllers_help, guarded
+from .app import RAW_HELP, SET_HELP, UserError, app, controllers_help, guarded
 
 OPENSIM_PARAMS = (
     "shank_mass,quadriceps_max_isometric_force,quadriceps_optimal_fiber_length,quadriceps_tendon_slack_length"
@@ -53,6 +53,7 @@ def robustness(
     tls_key: Path | None = typer.Option(None, "--tls-key", help="tls://: this client's private key (PEM)"),
     out: Path = typer.Option(..., "--out", help="output folder (runs.parquet, summary.json, figures)"),
     raw: bool = typer.Option(False, "--raw", help=RAW_HELP),
+    settings: list[str] = typer.Option([], "--set", help=SET_HELP),
 ) -> None:
     """Monte-Carlo robustness: run the scenario on N plants drawn around the controller's model.
 
@@ -112,6 +113,7 @@ def robustness(
         subject=subject,
         safety="envelope" if raw else "supervised",
         plant=leg,
+        controller_options=tuple(settings),
     )
     if batch < 1:
         raise UserError(f"--batch must be a positive number of runs, got {batch}")
