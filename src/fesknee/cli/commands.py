@@ -10,7 +10,8 @@ from rich.console import Console
 from rich.table import Table
 
 from ..files import check_output_dir
-from .app import RAW_HELP, SET_HELP, angle_or_rest, app, controllers_help, guarded
+from ..safetext import rich_text
+from .app import RAW_HELP, SET_HELP, angle_or_rest, app, controllers_help, echo, guarded
 
 console = Console()
 
@@ -30,15 +31,15 @@ def subjects(
         if toml:
             raise ValueError("--toml needs a subject: fesknee subjects NAME --toml > me.toml")
         for n in list_subjects():
-            typer.echo(f"{n}\t{load_subject(n).description}")
+            echo(f"{n}\t{load_subject(n).description}")
         return
     s = load_subject(name)
     if toml:
         from ..studies.outputs import subject_toml
 
-        typer.echo(subject_toml(s), nl=False)
+        echo(subject_toml(s), nl=False)
         return
-    table = Table(title=f"{s.name}: {s.description}")
+    table = Table(title=rich_text(f"{s.name}: {s.description}"))
     for col in ("parameter", "value", "unit", "meaning", "source"):
         table.add_column(col, overflow="fold")
     for full in PARAM_NAMES:
@@ -46,9 +47,9 @@ def subjects(
         info = type(getattr(s, part)).model_fields[field]
         unit = (info.json_schema_extra or {}).get("unit", "")
         meaning = (info.description or "").rsplit(" [", 1)[0]
-        table.add_row(full, f"{s.get(full):g}", unit, meaning, s.sources.get(full, "-"))
+        table.add_row(full, f"{s.get(full):g}", unit, meaning, rich_text(s.sources.get(full, "-")))
     console.print(table)
-    typer.echo(f"fesknee subjects {name} --toml > me.toml writes a copy to edit; docs/files.md lists every field")
+    echo(f"fesknee subjects {name} --toml > me.toml writes a copy to edit; docs/files.md lists every field")
 
 
 @app.command("scenarios")
@@ -66,19 +67,19 @@ def scenarios(
             raise ValueError("--toml needs a scenario: fesknee scenarios NAME --toml > mine.toml")
         for n in list_scenarios():
             sc = load_scenario(n)
-            typer.echo(f"{n}\t{sc.kind}\t{sc.description}")
+            echo(f"{n}\t{sc.kind}\t{sc.description}")
         return
     sc = load_scenario(name)
     if toml:
-        typer.echo(scenario_path(name).read_text(), nl=False)
+        echo(scenario_path(name).read_text(), nl=False)
         return
-    table = Table(title=f"{sc.name} ({sc.kind}): {sc.description}", show_header=True)
+    table = Table(title=rich_text(f"{sc.name} ({sc.kind}): {sc.description}"), show_header=True)
     for col in ("", "value"):
         table.add_column(col, overflow="fold")
     for key, text in describe_scenario(sc):
-        table.add_row(key, text)
+        table.add_row(key, rich_text(text))
     console.print(table)
-    typer.echo(f"fesknee scenarios {name} --toml > mine.toml writes a copy to edit; docs/files.md lists every field")
+    echo(f"fesknee scenarios {name} --toml > mine.toml writes a copy to edit; docs/files.md lists every field")
 
 
 @app.command("simulate")
@@ -128,8 +129,8 @@ def simulate(
         safety="envelope" if raw else "supervised",
         settings=settings,
     )
-    typer.echo(summary_line(done.output))
-    typer.echo(f"wrote {out}/" + ", ".join(f.name for f in done.files))
+    echo(summary_line(done.output))
+    echo(f"wrote {out}/" + ", ".join(f.name for f in done.files))
 
 
 @app.command("compare")
@@ -161,7 +162,7 @@ def compare(
         safety="envelope" if raw else "supervised",
         settings=settings,
     )
-    typer.echo(f"wrote {out}/" + ", ".join(f.name for f in files))
+    echo(f"wrote {out}/" + ", ".join(f.name for f in files))
 
 
 @app.command("reproduce")
@@ -176,4 +177,4 @@ def reproduce(
     from ..studies.report.build import build_report
 
     index = build_report(out, load_subject(subject), subject_arg=subject)
-    typer.echo(f"report: {index}")
+    echo(f"report: {index}")
