@@ -27,17 +27,17 @@ import math
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from ..model.params import Subject
 from .chain import CONTROLLER_FAULTS, chain_of
 from .closed_loop import ClosedLoopRun
 from .loop import LoopResult, run_loop
+from .plants import Plant
 from .run import RunDescription, describe
 
 __all__ = ["simulate_closed_loop", "simulate_batch", "run_description", "CONTROLLER_FAULTS"]
 
 
 def simulate_batch(
-    plants: Sequence[Subject], controller: Any, reference: Callable[[float], float], duration: float, **options: Any
+    plants: Sequence[Plant], controller: Any, reference: Callable[[float], float], duration: float, **options: Any
 ) -> LoopResult:
     """Run ``controller`` behind the safety chain on N ``plants`` in lockstep: :func:`run_description` of
     :func:`~fesknee.simulation.run.describe` (every argument checked there, once).
@@ -81,7 +81,7 @@ def run_description(desc: RunDescription) -> LoopResult:
 
 
 def simulate_closed_loop(
-    plant: Subject,
+    plant: Plant,
     controller: Any,
     reference: Callable[[float], float],
     duration: float,

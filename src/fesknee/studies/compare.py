@@ -202,14 +202,17 @@ def compare_controllers(
     ``settings`` the controllers' design options (:func:`controller_settings`), recorded in ``metrics.csv``."""
     from ..model.params import load_subject
     from ..safety.chain import check_safety
+    from ..simulation.plants import load_plant
+    from .closed_loop import check_plant_and_model
     from .scenarios import load_scenario
 
     names = parse_controllers(names)
     scenario = scenario if not isinstance(scenario, (str, Path)) else load_scenario(scenario)
     if scenario.kind != "closed-loop":
         raise ValueError(f"scenario '{scenario.name}' is {scenario.kind}: compare needs a closed-loop scenario")
-    plant = plant if not isinstance(plant, (str, Path)) else load_subject(plant)
     model = model if not isinstance(model, (str, Path)) else load_subject(model)
+    plant = plant if not isinstance(plant, (str, Path)) else load_plant(plant)
+    check_plant_and_model(plant, model)
     check_safety(safety)
     options = controller_settings(names, settings)
     check_output_dir(out)
