@@ -14,10 +14,10 @@ from ..model.geometry import hamstrings_moment_arm
 from ..model.knee import force_length_factors, knee_torques, param_vector, unpack
 from ..model.params import Subject
 from ..model.reduced import reduced_equilibrium
-from ..model.stimulation import fused_input
+from ..model.stimulation import DEFAULT_FREQUENCY_HZ, fused_input
 
 
-def holding_request(theta: float, model: Subject, frequency: float = 40.0) -> float:
+def holding_request(theta: float, model: Subject, frequency: float = DEFAULT_FREQUENCY_HZ) -> float:
     """Signed recruitment (> 0 quadriceps, < 0 hamstrings) holding ``theta`` [rad] at rest, in [-1, 1]."""
     _, alpha = reduced_equilibrium(theta, model, frequency)
     if alpha >= 0:

@@ -250,7 +250,7 @@ def check(o: RunOptions) -> dict:
     """Every check that needs no device: the prepared inputs, or :class:`ValueError`."""
     from ..control.registry import controller_names
     from ..model.params import load_subject
-    from ..model.passive import rest_angle_deg
+    from ..model.passive import REST, angle_or_rest_deg
     from ..safety.response import ResponseCheck
     from ..safety.sensor import FROZEN_S, FROZEN_S_DEFAULT, SensorConfig
     from ..safety.supervisor import SupervisorConfig
@@ -270,7 +270,7 @@ def check(o: RunOptions) -> dict:
     if not (isinstance(o.priority, int) and 0 <= o.priority <= 98):
         raise ValueError(f"--priority must be within [0, 98], got {o.priority}")
     _finite("--ack-timeout-ms", o.ack_timeout_ms, 1.0, 10_000.0, "ms")
-    if o.theta0_deg != "rest":
+    if o.theta0_deg != REST:
         _finite("--theta0-deg", o.theta0_deg, -10.0, 160.0, "deg")
     _finite("--ramp-rate-deg-s", o.ramp_rate_deg_s, 1.0, 200.0, "deg/s")
     _finite("--max-fallback", o.max_fallback, 0.0, 1.0, "(a fraction of the periods)")
@@ -295,7 +295,7 @@ def check(o: RunOptions) -> dict:
     if scheme not in sensor_schemes():
         raise ValueError(f"--sensor: unknown sensor '{scheme}': use one of {', '.join(sensor_schemes())}")
     subject = load_subject(o.subject)
-    theta0_deg = rest_angle_deg(subject) if o.theta0_deg == "rest" else float(o.theta0_deg)
+    theta0_deg = angle_or_rest_deg(o.theta0_deg, subject)
     faults = check_faults(o.faults, duration, "supervised", realtime=True)
     for f in faults:
         if f.kind == "device-disconnect":

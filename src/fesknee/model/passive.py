@@ -33,7 +33,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Final
 
 import numpy as np
 import numpy.typing as npt
@@ -41,7 +41,9 @@ import numpy.typing as npt
 from ._math import Expr, ops
 
 __all__ = [
+    "REST",
     "rest_angle_deg",
+    "angle_or_rest_deg",
     "DEG",
     "PassiveTerms",
     "Structure",
@@ -282,3 +284,19 @@ def rest_angle_deg(subject: Any) -> float:
     reads the same in every file: what a ``"rest"`` angle stands for (a scenario's, ``fesknee run
     --theta0-deg rest``)."""
     return round(math.degrees(passive_equilibrium(subject)), 9)
+
+
+REST: Final = "rest"
+"""The value of an angle (a scenario's field, ``fesknee run --theta0-deg``) that means the subject's
+passive rest angle."""
+
+
+def angle_or_rest_deg(angle: float | str, subject: Any) -> float:
+    """``angle`` [deg], or ``subject``'s passive rest angle where it is :data:`REST`: the one place
+    ``"rest"`` becomes a number.
+
+    >>> from fesknee.model.params import load_subject
+    >>> angle_or_rest_deg(45.0, load_subject("healthy"))
+    45.0
+    """
+    return rest_angle_deg(subject) if angle == REST else float(angle)

@@ -38,6 +38,7 @@ from .result import SimulationResult
 __all__ = [
     "run_loop",
     "whole_periods",
+    "check_timing",
     "LoopResult",
     "NoisySensor",
     "PerfectLink",
@@ -175,6 +176,18 @@ class LoopResult:
         return ClosedLoopRun(res, info, list(self.events[i]) if self.events else [], self.theta_meas[i])
 
 
+def check_timing(period: float, duration: float, method: str) -> int:
+    """The number of periods of a run of ``duration`` s sampled every ``period`` s, integrated by
+    ``method`` (``"rk4"`` or ``"reference"``), each checked (a bad one: :class:`ValueError` naming it)."""
+    if not (isinstance(period, (int, float)) and math.isfinite(period) and period > 0):
+        raise ValueError(f"period must be a finite number > 0 s, got {period!r}")
+    if not (isinstance(duration, (int, float)) and math.isfinite(duration) and 0 < duration <= LOOP_MAX_DURATION_S):
+        raise ValueError(f"duration must be within (0, {LOOP_MAX_DURATION_S:g}] s, got {duration!r}")
+    if method not in ("rk4", "reference"):
+        raise ValueError(f"unknown integration method '{method}': use 'rk4' or 'reference'")
+    return whole_periods(duration, period)
+
+
 def whole_periods(duration: float, period: float) -> int:
     """Number of periods in ``duration``; a duration that is not a whole number of periods is an error."""
     n = duration / period
@@ -242,13 +255,7 @@ def run_loop(
     subjects = [plants] if isinstance(plants, Subject) else list(plants)
     batch = PlantBatch.of(subjects)
     N = batch.n
-    if not (isinstance(period, (int, float)) and math.isfinite(period) and period > 0):
-        raise ValueError(f"period must be a finite number > 0 s, got {period!r}")
-    if not (isinstance(duration, (int, float)) and math.isfinite(duration) and 0 < duration <= LOOP_MAX_DURATION_S):
-        raise ValueError(f"duration must be within (0, {LOOP_MAX_DURATION_S:g}] s, got {duration!r}")
-    if method not in ("rk4", "reference"):
-        raise ValueError(f"unknown integration method '{method}': use 'rk4' or 'reference'")
-    n = whole_periods(duration, period)
+    n = check_timing(period, duration, method)
     theta0s = per_plant(theta0, N, "theta0")
     omega0s = per_plant(omega0, N, "omega0")
     seed_arr = np.asarray(seeds)

@@ -27,7 +27,7 @@ from ..safety.chain import DEFAULT_SAFETY, check_safety
 from ..safety.envelope import Envelope
 from ..safety.faults import Fault, as_faults
 from ..safety.supervisor import SupervisorConfig
-from .loop import LOOP_MAX_DURATION_S, per_plant, whole_periods
+from .loop import check_timing, per_plant
 
 __all__ = [
     "RunDescription",
@@ -107,18 +107,18 @@ class RunDescription:
 
 
 def check_faults(
-    faults: Sequence[Fault | str], duration: float, safety: str, realtime: bool = False
+    faults: Sequence[Fault | str], duration: float, safety: str | None, realtime: bool = False
 ) -> tuple[Fault, ...]:
     """Faults parsed (``KIND@T[:DURATION]`` strings or :class:`~fesknee.safety.faults.Fault`) and checked
     once: each starts before the end of the run (one at or after it could never act), and they need
-    the supervisor (the stateless envelope alone catches none of them)."""
+    the supervisor (the stateless envelope alone catches none of them; ``safety=None``: not asked)."""
     parsed = as_faults(faults, realtime=realtime)
     for f in parsed:
         if f.start >= duration:
             raise ValueError(
                 f"--fault {f.spec}: starts at {f.start:g} s, at or after the end of the run ({duration:g} s)"
             )
-    if parsed and safety != "supervised":
+    if parsed and safety is not None and safety != "supervised":
         raise ValueError(
             "injected faults are caught by the supervisor: --raw (the envelope alone) cannot run them; "
             "drop --raw to inject --fault"
@@ -236,26 +236,12 @@ def describe(
     if not plants:
         raise ValueError("a batch needs at least one plant")
     check_safety(safety)
-    if not (isinstance(period, (int, float)) and math.isfinite(period) and period > 0):
-        raise ValueError(f"period must be a finite number > 0 s, got {period!r}")
-    if not (isinstance(duration, (int, float)) and math.isfinite(duration) and 0 < duration <= LOOP_MAX_DURATION_S):
-        raise ValueError(f"duration must be within (0, {LOOP_MAX_DURATION_S:g}] s, got {duration!r}")
-    whole_periods(duration, period)
-    if method not in ("rk4", "reference"):
-        raise ValueError(f"unknown integration method '{method}': use 'rk4' or 'reference'")
+    check_timing(period, duration, method)
     seed_arr = np.asarray(seeds)
     seed_list = [int(seed_arr)] * len(plants) if seed_arr.ndim == 0 else [int(s) for s in seed_arr]
     if len(seed_list) != len(plants):
         raise ValueError(f"got {len(seed_list)} seeds for {len(plants)} plants")
-    if faults_need_supervisor:
-        parsed = check_faults(faults, duration, safety)
-    else:
-        parsed = as_faults(faults)
-        for f in parsed:
-            if f.start >= duration:
-                raise ValueError(
-                    f"--fault {f.spec}: starts at {f.start:g} s, at or after the end of the run ({duration:g} s)"
-                )
+    parsed = check_faults(faults, duration, safety if faults_need_supervisor else None)
     return RunDescription(
         plants=plants,
         controller=controller,

@@ -22,14 +22,14 @@ import math
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Annotated, ClassVar, Final, Literal
+from typing import Annotated, ClassVar, Literal
 
 import numpy as np
 from pydantic import BeforeValidator, Field, PrivateAttr, model_validator
 
 from ..control.base import DEFAULT_PERIOD_S
 from ..model.params import ParameterError, _f, _Frozen, load_toml_model, resolve_data_file
-from ..model.passive import rest_angle_deg
+from ..model.passive import REST, angle_or_rest_deg, rest_angle_deg
 from ..model.stimulation import OFF, Stim
 from ..simulation.run import MAX_PERIOD_S, MIN_PERIOD_S
 
@@ -60,9 +60,6 @@ class StimSpec(_Frozen):
 
 ANGLE_RANGE_DEG = (-10.0, 160.0)
 """Allowed knee angles of a scenario [deg] (initial angle and reference)."""
-
-REST: Final = "rest"
-"""The value of an angle field that means the subject's passive rest angle."""
 
 
 def _angle_or_rest(value):
@@ -473,12 +470,13 @@ class Scenario(_Frozen):
         """The initial angle [deg] on ``plant`` (a :class:`~fesknee.model.params.Subject`): ``override`` if
         given, else ``theta0_deg``; ``"rest"`` is the plant's passive rest angle."""
         th0 = self.theta0_deg if override is None else override
-        return rest_angle_deg(plant) if th0 == REST else float(th0)
+        return angle_or_rest_deg(th0, plant)
 
     def reference_rest_deg(self, model) -> float | None:
         """The angle [deg] ``"rest"`` stands for in the reference: ``model``'s passive rest angle (the
         controller's model; None when the reference is not ``"rest"``)."""
-        return rest_angle_deg(model) if self.reference_default_deg == REST else None
+        d = self.reference_default_deg
+        return angle_or_rest_deg(d, model) if d == REST else None
 
     def resolved(self, subject, plant=None) -> Scenario:
         """A copy with every ``"rest"`` replaced by a number [deg]: the initial angle by ``plant``'s rest angle

@@ -41,7 +41,7 @@ import threading
 import time
 from typing import Any
 
-from ...model.stimulation import OFF, Stim
+from ...model.stimulation import DEFAULT_FREQUENCY_HZ, OFF, Stim
 from ...safety.envelope import P24, Command, Envelope
 from .base import StimulatorError
 
@@ -99,7 +99,7 @@ class P24Device:
     def __init__(
         self,
         port: str,
-        frequency: float = 40.0,
+        frequency: float = DEFAULT_FREQUENCY_HZ,
         envelope: Envelope | None = None,
         channels: tuple[int, int] = (1, 2),
         ack_timeout: float = 0.05,
