@@ -83,8 +83,8 @@ def test_frozen_value_check_is_optional():
     assert reasons == ["", "", "", "sensor:frozen", "sensor:frozen"]
 
 
-def test_sensor_fault_holds_then_ramps_to_zero_then_recovers():
-    sup = Supervisor(steady(), ENV, SupervisorConfig(hold_periods=3, ramp_periods=4, recovery_periods=2))
+def test_sensor_fault_holds_then_ramps_to_zero_then_recovers(supervisor_form):
+    sup = supervisor_form(steady(), ENV, SupervisorConfig(hold_periods=3, ramp_periods=4, recovery_periods=2))
     thetas = [1.0] * 6 + [math.nan] * 9 + [1.0] * 4
     out, _ = run(sup, thetas)
     currents = [c[0].current for c, _ in out]
@@ -111,9 +111,9 @@ def test_sensor_fault_holds_then_ramps_to_zero_then_recovers():
         (((STIM, OFF), {"solver_ok": 1.0, "alpha": math.inf}), "controller:solver_failure"),
     ],
 )
-def test_controller_faults_fall_back_at_once(bad, reason):
+def test_controller_faults_fall_back_at_once(bad, reason, supervisor_form):
     script = tuple([(STIM, OFF)] * 5 + [bad] * 30)
-    sup = Supervisor(Scripted(script), ENV, SupervisorConfig(ramp_periods=4))
+    sup = supervisor_form(Scripted(script), ENV, SupervisorConfig(ramp_periods=4))
     out, state = run(sup, [1.0] * 12)
     currents = [c[0].current for c, _ in out]
     assert out[5][1]["events"][0] == reason
@@ -122,15 +122,15 @@ def test_controller_faults_fall_back_at_once(bad, reason):
 
 
 @pytest.mark.parametrize("status", [1.0, 1])
-def test_successful_solves_pass(status):
-    sup = Supervisor(Scripted((((STIM, OFF), {"solver_ok": status, "u": 0.5}),)), ENV)
+def test_successful_solves_pass(status, supervisor_form):
+    sup = supervisor_form(Scripted((((STIM, OFF), {"solver_ok": status, "u": 0.5}),)), ENV)
     out, _ = run(sup, [1.0] * 3)
     assert all(info["fallback"] == 0.0 for _, info in out)
 
 
-def test_overrun_on_an_injected_clock_discards_the_late_command():
+def test_overrun_on_an_injected_clock_discards_the_late_command(supervisor_form):
     ticks = iter([0.0, 0.001, 1.0, 1.02, 2.0, 2.001])
-    sup = Supervisor(steady(), ENV, clock=lambda: next(ticks))
+    sup = supervisor_form(steady(), ENV, clock=lambda: next(ticks))
     out, _ = run(sup, [1.0] * 3)
     assert [i["events"][:1] for _, i in out] == [
         ("quadriceps:slew_limit",),
@@ -140,7 +140,7 @@ def test_overrun_on_an_injected_clock_discards_the_late_command():
     assert out[1][0][0].current == pytest.approx(20.0 * 0.95)
 
 
-def test_a_transient_controller_fault_resets_the_controller_on_resume():
+def test_a_transient_controller_fault_resets_the_controller_on_resume(supervisor_form):
     resets = []
 
     @dataclass(frozen=True)
@@ -150,21 +150,21 @@ def test_a_transient_controller_fault_resets_the_controller_on_resume():
             return 0
 
     script = tuple([(STIM, OFF)] * 3 + [RuntimeError()] + [(STIM, OFF)] * 10)
-    out, _ = run(Supervisor(Counting(script), ENV), [1.0] * 8)
+    out, _ = run(supervisor_form(Counting(script), ENV), [1.0] * 8)
     assert [i["fallback"] for _, i in out] == [0, 0, 0, 1, 0, 0, 0, 0]
     assert len(resets) == 2
 
 
-def test_latched_fallback_stays_off():
+def test_latched_fallback_stays_off(supervisor_form):
     script = tuple([(STIM, OFF)] * 5 + [RuntimeError()] + [(STIM, OFF)] * 40)
-    sup = Supervisor(Scripted(script), ENV, SupervisorConfig(latch=True, ramp_periods=4))
+    sup = supervisor_form(Scripted(script), ENV, SupervisorConfig(latch=True, ramp_periods=4))
     out, _ = run(sup, [1.0] * 20)
     assert all(c == (OFF, OFF) for c, _ in out[9:])
 
 
-def test_repeated_faults_latch():
+def test_repeated_faults_latch(supervisor_form):
     thetas = [1.0] * 5 + [math.nan, 1.0, 1.0, 1.0, 1.0] * 3 + [1.0] * 20
-    out, state = run(Supervisor(steady(60), ENV), thetas)
+    out, state = run(supervisor_form(steady(60), ENV), thetas)
     assert state.latched and out[-1][0] == (OFF, OFF)
     assert any("supervisor:latched" in i["events"] for _, i in out)
 
@@ -202,8 +202,8 @@ samples = st.tuples(
 )
 
 
-def _check(script, sensor):
-    sup = Supervisor(Scripted(tuple(script) or ((OFF, OFF),)), ENV, SupervisorConfig(deadline=math.inf))
+def _check(make, script, sensor):
+    sup = make(Scripted(tuple(script) or ((OFF, OFF),)), ENV, SupervisorConfig(deadline=math.inf))
     state = sup.reset(Observation(0.0, 1.0, 0.8))
     for k, (theta, dt) in enumerate(sensor):
         ts = None if dt is None else 0.01 * k + dt
@@ -214,12 +214,12 @@ def _check(script, sensor):
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.lists(outputs, max_size=10), st.lists(samples, max_size=15))
-def test_supervised_output_inside_envelope(script, sensor):
-    _check(script, sensor)
+def test_supervised_output_inside_envelope(supervisor_form, script, sensor):
+    _check(supervisor_form, script, sensor)
 
 
 @pytest.mark.slow
 @settings(max_examples=10_000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.lists(outputs, max_size=10), st.lists(samples, max_size=15))
-def test_supervised_output_inside_envelope_10k(script, sensor):
-    _check(script, sensor)
+def test_supervised_output_inside_envelope_10k(supervisor_form, script, sensor):
+    _check(supervisor_form, script, sensor)

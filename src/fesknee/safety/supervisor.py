@@ -69,6 +69,7 @@ from ..model.stimulation import OFF, Stim
 from .envelope import Command, Envelope, EnvelopeState
 from .response import ResponseCheck, ResponseState, observe
 from .sensor import Measurement, SensorConfig, SensorState, check_period
+from .supervisor_table import SOLVER_KEYS, calls, controller_faults
 
 if TYPE_CHECKING:  # the batch module imports this one
     from .supervisor_batch import BatchSupervisorState
@@ -189,13 +190,6 @@ def _number(v: object) -> TypeGuard[float]:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
-def _solver_failed(info: dict[str, Any]) -> bool:
-    """A failed solve: ``solver_ok`` present and not 1, or a non-finite ``u`` / ``alpha``."""
-    if "solver_ok" in info and not (_number(info["solver_ok"]) and info["solver_ok"] == 1):
-        return True
-    return any(k in info and not (_number(info[k]) and math.isfinite(info[k])) for k in ("u", "alpha"))
-
-
 @dataclass(frozen=True)
 class Supervisor:
     """``controller`` behind sensor checks, fault fallback and the stateful ``envelope``.
@@ -239,17 +233,22 @@ class Supervisor:
         cmd, reason = self._judge(cmd, info, elapsed, obs.period)
         return cmd, new_state, info, reason
 
+    def deadline(self, period: float) -> float:
+        """The controller's time budget per step [s] at the loop's ``period``."""
+        return self.config.deadline if self.config.deadline is not None else period
+
     def _judge(self, cmd: Any, info: dict[str, Any], elapsed: float, period: float) -> tuple[Command | None, str]:
-        """(the command, or None, and the fault reason or '') of a controller step that returned."""
+        """(the command, or None, and the fault reason or '') of a controller step that returned: the
+        one rule, :func:`controller_faults`, on this one result (a command the envelope cannot read as
+        two stimulations of numbers, and a value of ``info`` that is no number, as NaN)."""
         _, ev = self.envelope.apply(cmd)
         if any(e.split(":")[1] in _COMMAND_FAULTS for e in ev):
-            return None, "controller:non_finite"
-        if _solver_failed(info):
-            return None, "controller:solver_failure"
-        deadline = self.config.deadline if self.config.deadline is not None else period
-        if elapsed > deadline:
-            return None, "controller:overrun"
-        return cmd, ""
+            row = np.full((1, 2, 3), math.nan)
+        else:
+            row = np.array([[[s.current, s.pulse_width, s.frequency] for s in cmd]], dtype=float)
+        values = {k: np.array([float(info[k]) if _number(info[k]) else math.nan]) for k in SOLVER_KEYS if k in info}
+        reason = str(controller_faults(row, values, elapsed, self.deadline(period))[0])
+        return (None if reason else cmd), reason
 
     def _soft_start(self, command: Command, last: Command) -> Command:
         """``command`` with each channel's charge per phase at most last's + max_charge / resume_periods."""
@@ -279,17 +278,15 @@ class Supervisor:
         if ok and cfg.response is not None and state.response.unresponsive:
             ok, sensor_reason = False, "sensor:unresponsive"
         events: list[str] = []
-        good = (state.good + 1 if fresh else state.good) if ok else 0
         cmd: Command | None = None
         info: dict[str, Any] = {}
         reason = sensor_reason
         ctrl_state, needs_reset = state.controller, state.needs_reset or bool(sensor_reason)
         in_fault = bool(state.fault) or state.latched
-        call = (
-            ok
-            and not state.latched
-            and (not in_fault or good >= cfg.recovery_periods or state.fault.startswith("controller:"))
+        good_a, call_a = calls(
+            cfg.recovery_periods, ok, fresh, state.good, state.latched, in_fault, state.fault.startswith("controller:")
         )
+        good, call = int(good_a), bool(call_a)
         if call:
             cmd, new_ctrl, info, reason = call_controller(state, _driving(obs, sensor))
             # after a failed step the controller restarts from reset: its state (an integrator

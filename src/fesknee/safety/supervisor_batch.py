@@ -8,7 +8,8 @@ touching a channel that stimulates). A quiet run's new state is computed with nu
 runs at once; every other run goes through the scalar period
 (:meth:`~fesknee.safety.supervisor.Supervisor._step`) with its share of the controller's batched
 result. Run i's numbers are therefore :meth:`Supervisor.step`'s for run i alone
-(``tests/test_safety_supervisor_batch.py``).
+(``tests/test_safety_supervisor_batch.py``). Who steps the controller and what is a controller fault are
+:mod:`fesknee.safety.supervisor_table`'s rules, the same as the scalar form's.
 
 The wrapped controller is stepped for all N runs at once. A run whose controller must start again
 is reset (:func:`~fesknee.control.base.reset_where`); a run that does not call its controller at
@@ -32,6 +33,7 @@ from ..model.stimulation import Stim
 from .envelope import EnvelopeState
 from .response import ResponseState
 from .sensor import Measurement, SensorState, check_period, max_age_s
+from .supervisor_table import calls, controller_faults
 
 # ``sup`` is a :class:`~fesknee.safety.supervisor.Supervisor` and ``template`` its state: typed Any, since
 # importing them here, even for the type checker, would be an import cycle (supervisor imports this module)
@@ -206,21 +208,6 @@ def _quiet_envelope(sup: Supervisor, st: BatchSupervisorState, cmds: np.ndarray,
     return np.asarray(inside & np.all(~on | (rise_ok & ~guarded), axis=1), dtype=bool)
 
 
-def _quiet_controller(
-    sup: Supervisor, cmds: np.ndarray, info: dict[str, Any], elapsed: float, period: float
-) -> np.ndarray:
-    """True where the controller's result is no fault (see :meth:`Supervisor._judge`)."""
-    with np.errstate(invalid="ignore"):
-        ok = np.all(np.isfinite(cmds), axis=(1, 2)) & np.all(cmds >= 0, axis=(1, 2))
-        if "solver_ok" in info:
-            ok &= np.asarray(info["solver_ok"], dtype=float) == 1.0
-        for k in ("u", "alpha"):
-            if k in info:
-                ok &= np.isfinite(np.asarray(info[k], dtype=float))
-    deadline = sup.config.deadline if sup.config.deadline is not None else period
-    return np.asarray(ok & (elapsed <= deadline), dtype=bool)
-
-
 def step_batch(
     sup: Supervisor, st: BatchSupervisorState, obs: ObservationBatch
 ) -> tuple[np.ndarray, BatchSupervisorState, dict[str, Any]]:
@@ -245,8 +232,7 @@ def step_batch(
             ok_i = False
         ok[i], fresh[i] = ok_i, fresh_i
         drive[i] = math.nan if sen.theta is None else sen.theta
-    good = np.where(ok, np.where(fresh, st.good + 1, st.good), 0)
-    call = ok & ~st.latched & (~in_fault | (good >= cfg.recovery_periods) | ctrl_fault)
+    good, call = calls(cfg.recovery_periods, ok, fresh, st.good, st.latched, in_fault, ctrl_fault)
     fallback_theta = np.where(np.isfinite(st.s_theta), st.s_theta, np.where(np.isfinite(theta), theta, math.pi / 2))
     inner_obs = ObservationBatch(
         obs.t, np.where(call, drive, fallback_theta), obs.theta_ref, obs.theta_ref_rate, obs.period
@@ -270,7 +256,11 @@ def step_batch(
     elapsed = (sup.clock() - start) / n
     info = {k: v for k, v in info.items() if k != "events"}
     keys = tuple(dict.fromkeys(st.info_keys + tuple(info)))
-    ctrl_ok = np.zeros(n, bool) if raised else _quiet_controller(sup, cmds, info, elapsed, obs.period)
+    if raised:
+        reasons = np.full(n, "controller:exception")
+    else:
+        reasons = controller_faults(cmds, info, elapsed, sup.deadline(obs.period))
+    ctrl_ok = reasons == ""
     state_quiet = ~in_fault & (st.resume == 0)
     quiet = sample_quiet & state_quiet & call & ctrl_ok
     quiet &= _quiet_envelope(sup, st, cmds, np.where(quiet, theta, 0.0))
@@ -304,14 +294,9 @@ def step_batch(
     events: list[tuple[str, ...]] = [()] * n
     # every other run: the scalar period with its share of the batched result
     for i in np.flatnonzero(~q):
-        result: tuple[Any, Any, dict[str, Any], str]
-        if raised:
-            result = (None, None, {}, "controller:exception")
-        else:
-            cmd_i = _pair(cmds[i])
-            info_i = {k: float(info[k][i]) for k in info}
-            safe_cmd, reason = sup._judge(cmd_i, info_i, elapsed, obs.period)
-            result = (safe_cmd, None, info_i, reason)
+        info_i = {} if raised else {k: float(info[k][i]) for k in info}
+        reason = str(reasons[i])
+        result = (None if reason else _pair(cmds[i]), None, info_i, reason)
         safe, s_new, vals = sup._step(
             replace(st.item(int(i)), info_keys=keys), _measurement(obs, ts, int(i)), lambda *_, r=result: r
         )
