@@ -25,7 +25,7 @@ import numpy as np
 
 from .knee import FULL_JAC, Params, knee_torques, unpack
 from .params import _MODELS, PARAM_NAMES, Subject, refuse, register_physics_check
-from .state import OMEGA, THETA
+from .state import F_Q, OMEGA, THETA
 
 __all__ = [
     "INTEGRATOR_STEP_S",
@@ -174,7 +174,7 @@ def check_integrable(subject: Subject) -> None:
             remedies.append((cost, name, direction, bound))
     remedies.sort()
     where = f"at theta = {np.degrees(x[THETA]):.0f} deg, omega = {x[OMEGA]:g} rad/s" + (
-        ", muscles contracting" if x[2] > 0 else ", muscles relaxed"
+        ", muscles contracting" if x[F_Q] > 0 else ", muscles relaxed"
     )
     head = (
         f"too stiff for fesknee's fixed-step RK4 ({INTEGRATOR_STEP_S * 1e3:g} ms steps): the full model's "

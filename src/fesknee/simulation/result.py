@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..model.state import F_H, F_Q, OMEGA, THETA
+from ..model.state import F_H, F_Q, K_H, K_Q, OMEGA, THETA
 
 TRAJECTORY_COLUMNS = (
     "t_s",
@@ -105,8 +105,8 @@ class SimulationResult:
     def to_pandas(self) -> pd.DataFrame:
         """All signals: the trajectory columns, K_c, frequencies, tau_ext and the extras."""
         df = self.trajectory_frame()
-        df["K_q_N_m"] = self.states[:, 0]
-        df["K_h_N_m"] = self.states[:, 1]
+        df["K_q_N_m"] = self.states[:, K_Q]
+        df["K_h_N_m"] = self.states[:, K_H]
         df["f_q_Hz"] = self.stim[:, 0, 2]
         df["f_h_Hz"] = self.stim[:, 1, 2]
         df["tau_ext_N_m"] = self.tau_ext
