@@ -26,6 +26,8 @@ __all__ = ["SOLVER_KEYS", "calls", "controller_faults"]
 
 SOLVER_KEYS = ("solver_ok", "u", "alpha")
 
+_REASONS = np.array(["", "controller:overrun", "controller:solver_failure", "controller:non_finite"])
+
 
 def calls(
     recovery_periods: int,
@@ -68,9 +70,5 @@ def controller_faults(commands: np.ndarray, info: dict[str, Any], elapsed: float
         for k in ("u", "alpha"):
             if k in info:
                 solver |= ~np.isfinite(np.asarray(info[k], dtype=float))
-    overrun = np.full(n, elapsed > deadline)
-    return np.where(
-        bad_command,
-        "controller:non_finite",
-        np.where(solver, "controller:solver_failure", np.where(overrun, "controller:overrun", "")),
-    )
+    code = np.where(bad_command, 3, np.where(solver, 2, 1 if elapsed > deadline else 0))
+    return _REASONS[code]
