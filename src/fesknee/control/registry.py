@@ -29,6 +29,7 @@ from ..model.params import Subject
 __all__ = [
     "register_controller",
     "controller_names",
+    "shipped_names",
     "make_controller",
     "design_function",
     "ENTRY_POINT_GROUP",
@@ -42,9 +43,12 @@ _SHIPPED: dict[str, str] = {
     "hosm": "fesknee.control.hosm:design",
     "hosm-pcl": "fesknee.control.hosm_pcl:design_pcl",
     "hosm-chapter": "fesknee.control.hosm_pcl:design_chapter",
-    "mpc": "fesknee.control.mpc:design",
-    "nmpc": "fesknee.control.nmpc:design",
-    "pp": "fesknee.control.pp:design",
+    "mpc": "fesknee.control.mpc_two:design",
+    "mpc-q": "fesknee.control.mpc:design",
+    "nmpc": "fesknee.control.nmpc:design_two",
+    "nmpc-q": "fesknee.control.nmpc:design",
+    "pp": "fesknee.control.pp_two:design",
+    "pp-q": "fesknee.control.pp:design",
     "pp-classic": "fesknee.control.pp:design_classic",
     "pid": "fesknee.control.pid:design",
     "ilc": "fesknee.control.ilc:design",
@@ -66,6 +70,11 @@ def register_controller(name: str, design: Callable[..., Any] | str, replace: bo
     replace : allow replacing an existing name (a shipped controller cannot be replaced)
     """
     CONTROLLERS.register(name, design, replace)
+
+
+def shipped_names() -> list[str]:
+    """Names of the controllers fesknee ships (not users')."""
+    return list(_SHIPPED)
 
 
 def controller_names() -> list[str]:

@@ -108,6 +108,7 @@ class RunOptions:
     None is :data:`DEADMAN_PERIODS` periods."""
 
     controller: str = "pid"
+    controller_options: tuple[str, ...] = ()
     subject: str = "healthy"
     device: str = "virtual"
     port: str | None = None
@@ -213,16 +214,17 @@ def _check_out(path: str) -> Path:
     return p
 
 
-def _design(o: RunOptions, subject) -> tuple[object, float | None, str]:
-    """(the controller designed on ``subject``, the run's one stimulation frequency [Hz], a note), by the
-    device's declared limits (:func:`device_limits`): the requested frequency (default
-    :data:`~fesknee.model.stimulation.DEFAULT_FREQUENCY_HZ`) as the device delivers it (refused when it
-    cannot), the controller designed for it; or None for a controller that chooses its frequency per
-    command, on a device that takes one per command."""
-    from ..control.registry import make_controller
+def _design(o: RunOptions, subject, spec) -> tuple[object, float | None, str]:
+    """(the controller designed on ``subject`` with its ``--set`` options ``spec``, the run's one stimulation
+    frequency [Hz], a note), by the device's declared limits (:func:`device_limits`): the requested frequency
+    (``--frequency``, else ``--set actuation.frequency``, else
+    :data:`~fesknee.model.stimulation.DEFAULT_FREQUENCY_HZ`; the two given and different: refused) as the
+    device delivers it (refused when it cannot), the controller designed for it; or None for a controller
+    that chooses its frequency per command, on a device that takes one per command."""
+    from ..control.options import design_options
 
     limits = device_limits(o.device)
-    controller = make_controller(o.controller, subject)
+    controller = spec.build(subject)
     chooses = getattr(getattr(controller, "config", None), "actuation", None) is None
     if o.frequency_hz is None and chooses:
         if not limits.per_command_frequency:
@@ -231,7 +233,13 @@ def _design(o: RunOptions, subject) -> tuple[object, float | None, str]:
                 "holds one frequency for the session: use --device virtual, or another controller"
             )
         return controller, None, ""
-    requested = check_frequency(DEFAULT_FREQUENCY_HZ if o.frequency_hz is None else o.frequency_hz)
+    set_hz = spec.options.get("actuation", {}).get("frequency")
+    if o.frequency_hz is not None and set_hz is not None and float(set_hz) != float(o.frequency_hz):
+        raise ValueError(
+            f"--set actuation.frequency={set_hz:g} and --frequency {o.frequency_hz:g} disagree: give one of them"
+        )
+    wanted = o.frequency_hz if o.frequency_hz is not None else set_hz
+    requested = check_frequency(DEFAULT_FREQUENCY_HZ if wanted is None else float(wanted))
     assert requested is not None  # a number was given
     try:
         delivered = limits.deliverable_frequency(requested)
@@ -243,11 +251,13 @@ def _design(o: RunOptions, subject) -> tuple[object, float | None, str]:
             f"--frequency {requested:g} Hz: the {limits.name} delivers {delivered:.4g} Hz "
             f"({1e3 / delivered:.4g} ms between pulses); the controller, the envelope and the recording use it"
         )
-    return design_controller(o.controller, subject, frequency=delivered), delivered, note
+    options = design_options(o.controller, spec.options)
+    return design_controller(o.controller, subject, options, frequency=delivered), delivered, note
 
 
 def check(o: RunOptions) -> dict:
     """Every check that needs no device: the prepared inputs, or :class:`ValueError`."""
+    from ..control.options import ControllerSpec
     from ..control.registry import controller_names
     from ..model.params import load_subject
     from ..model.passive import REST, angle_or_rest_deg
@@ -267,6 +277,7 @@ def check(o: RunOptions) -> dict:
         raise ValueError(f"--port is only for --device {' or '.join(STIMULATORS.names())}")
     if o.controller not in controller_names():
         raise ValueError(f"unknown controller '{o.controller}': use one of {', '.join(controller_names())}")
+    spec = ControllerSpec.parse(o.controller, o.controller_options)  # --set, each checked
     if not (isinstance(o.priority, int) and 0 <= o.priority <= 98):
         raise ValueError(f"--priority must be within [0, 98], got {o.priority}")
     _finite("--ack-timeout-ms", o.ack_timeout_ms, 1.0, 10_000.0, "ms")
@@ -300,7 +311,7 @@ def check(o: RunOptions) -> dict:
     for f in faults:
         if f.kind == "device-disconnect":
             raise ValueError(f"--fault {f.spec}: a disconnect is not injected in a real-time run: pull the link")
-    controller, frequency, frequency_note = _design(o, subject)
+    controller, frequency, frequency_note = _design(o, subject, spec)
     calibration = load_calibration(o.calibration) if o.calibration else None
     if calibration is not None and scheme == "virtual":
         raise ValueError("--calibration does not apply to the virtual knee (it measures in fesknee degrees)")
@@ -328,6 +339,7 @@ def check(o: RunOptions) -> dict:
         notes=(frequency_note,) if frequency_note else (),
     )
     return dict(
+        spec=spec,
         description=description,
         deadman=deadman,
         supervisor=supervisor,
@@ -449,6 +461,7 @@ def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionRe
     delivered = stim.delivered
     summary = {
         "controller": o.controller,
+        "controller_options": p["spec"].to_json()["options"],
         "subject": s.name,
         "device": o.device,
         "sensor": o.sensor,

@@ -39,7 +39,13 @@ def run_one(spec: SweepSpec, i: int, scenario: Scenario | None = None, model: Su
     else:
         try:
             m = run_closed_loop(
-                scenario, plant, controller=spec.controller, model=model, seed=run_seed(spec, i), safety=spec.safety
+                scenario,
+                plant,
+                controller=spec.controller,
+                model=model,
+                seed=run_seed(spec, i),
+                safety=spec.safety,
+                controller_options=spec.controller_spec().options,
             ).metrics
         except NonFiniteRun as exc:
             error, cause = _reason(exc), "non_finite"
@@ -60,7 +66,6 @@ def run_batch(spec: SweepSpec, indices, scenario: Scenario | None = None, model:
     (a controller failing on one plant), each of its runs is run alone, so that one run cannot take
     the others with it.
     """
-    from ...control.registry import make_controller
     from ...simulation.metrics import NonFiniteRun, fatigue_metrics, tracking_metrics
     from ...simulation.simulate import run_description
     from ..closed_loop import scenario_description
@@ -79,7 +84,7 @@ def run_batch(spec: SweepSpec, indices, scenario: Scenario | None = None, model:
             rows[i] = sweep_row(spec, i, None, _reason(exc), "invalid_plant", t0)
     if plants:
         try:  # the spec was checked (SweepSpec.validate): the batch is described, not checked again
-            ctrl = make_controller(spec.controller, model)
+            ctrl = spec.controller_spec().build(model)
             seeds = [run_seed(spec, i) for i in idx]
             b = run_description(scenario_description(scenario, plants, model, ctrl, seeds=seeds, safety=spec.safety))
         except Exception:  # one run failing must not sink its batch: each alone, as run_one does
