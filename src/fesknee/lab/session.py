@@ -18,20 +18,20 @@ Examples
 
 from __future__ import annotations
 
+import contextlib
 import math
-import os
 import sys
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
-from pathlib import Path
 from typing import Any
 
 from ..control.base import DEFAULT_PERIOD_S
-from ..files import to_json
+from ..files import to_json, write_output_files
 from ..model.stimulation import DEFAULT_FREQUENCY_HZ
 from ..simulation.run import check_frequency, design_controller
 from . import sched
 from .realtime import RealtimeReport, run_chain
+from .signals import handling, signal_exit_code, signal_name
 from .stimulators import STIMULATORS
 from .stimulators.base import StimulatorError
 
@@ -84,8 +84,11 @@ EXIT_CODES: dict[int, str] = {
     7: "emergency stop: the stop file appeared",
     8: "sensor failed: frozen, not responding to stimulation, or another source took its stream's place "
     "(the verdict says which); stimulation was ramped to zero and not resumed",
+    129: "hung up (SIGHUP: the terminal closed, SSH dropped)",
     130: "interrupted by Ctrl-C (SIGINT)",
-    143: "terminated (SIGTERM)",
+    131: "quit (SIGQUIT, Ctrl-\\)",
+    143: "terminated (SIGTERM); every other terminating signal N ends the run the same way, with 128 + N "
+    "(SIGUSR2 140, SIGALRM 142, ...: docs/lab.md)",
 }
 """Exit status of ``fesknee run``: a failure (1, 3-6, 8) outranks how the run was stopped (7, 130, 143)."""
 
@@ -151,7 +154,7 @@ is room for jitter and transport)."""
 def outcome(report: RealtimeReport, max_fallback: float) -> tuple[int, str]:
     """(exit code, verdict) of a run (see :data:`EXIT_CODES`)."""
     r = report.stop_reason
-    if r.startswith("exception"):
+    if r.startswith("exception") or r.startswith("warmup"):
         return 1, r
     if r.startswith("device_error"):
         return 3, r
@@ -168,7 +171,7 @@ def outcome(report: RealtimeReport, max_fallback: float) -> tuple[int, str]:
             f"{report.periods} periods (more than {100 * max_fallback:g} %)"
         )
     if r.startswith("signal:"):
-        return (143 if r.endswith("SIGTERM") else 130), r
+        return signal_exit_code(r[len("signal:") :]), r
     if r == "stop_file":
         return 7, "emergency stop: the stop file appeared"
     return 0, "completed"
@@ -189,29 +192,14 @@ def _finite(name: str, v, lo: float, hi: float, unit: str) -> float:
     return float(v)
 
 
-def _check_writable_file(opt: str, path: str) -> Path:
-    p = Path(path)
-    if p.is_dir():
-        raise ValueError(f"{opt} {p} is a folder: give a file name (e.g. {p}/run.json)")
-    parent = p.parent if str(p.parent) else Path(".")
-    if not parent.is_dir():
-        raise ValueError(f"{opt} {p}: the folder {parent} does not exist")
-    if not os.access(parent, os.W_OK):
-        raise ValueError(f"{opt} {p}: the folder {parent} is not writable")
-    return p
-
-
-def _check_out(path: str) -> Path:
-    p = Path(path)
-    if p.exists() and not p.is_dir():
-        raise ValueError(f"--out {p} is a file: give a new (or empty) folder for the run")
-    if p.is_dir() and any(p.iterdir()):
-        raise ValueError(f"--out {p} is not empty: a run is never written over another; give a new folder")
-    parent = p.parent if str(p.parent) else Path(".")
-    probe = p if p.is_dir() else parent
-    if not probe.is_dir() or not os.access(probe, os.W_OK):
-        raise ValueError(f"--out {p}: {probe} is not a writable folder")
-    return p
+def _check_reference_duration(text: str, duration, how: str) -> None:
+    """The run's length when the reference gives it: within (0, :data:`SESSION_MAX_DURATION_S`] like
+    ``--duration-s``, whichever way the duration is given."""
+    if not (isinstance(duration, (int, float)) and math.isfinite(duration) and 0 < duration <= SESSION_MAX_DURATION_S):
+        raise ValueError(
+            f"--reference {text} lasts {duration:g} s{how}: a run lasts at most {SESSION_MAX_DURATION_S:g} s "
+            "(give --duration-s to play only its beginning)"
+        )
 
 
 def _design(o: RunOptions, subject, spec) -> tuple[object, float | None, str]:
@@ -267,6 +255,7 @@ def check(o: RunOptions) -> dict:
     from ..simulation.run import MAX_PERIOD_S, MIN_PERIOD_S, RunDescription, check_faults
     from .calibration import load_calibration
     from .references import parse_reference
+    from .run_folder import check_report_file, check_run_folder, check_stop_file
     from .sensors import make_sensor, parse_spec, sensor_schemes
 
     if o.device not in device_names():
@@ -290,8 +279,8 @@ def check(o: RunOptions) -> dict:
         isinstance(o.live_port, int) and (o.live_port == 0 or 1024 <= o.live_port <= 65535)
     ):
         raise ValueError(f"--live port must be 0 (any free port) or within [1024, 65535], got {o.live_port}")
-    if o.stop_file is not None and Path(o.stop_file).exists():
-        raise ValueError(f"the stop file {o.stop_file} exists already: remove it to start")
+    if o.stop_file is not None:
+        check_stop_file(o.stop_file)
     reference = parse_reference(o.reference, o.scenario_loader)
     period = o.period_s if o.period_s is not None else (reference.period_s or DEFAULT_PERIOD_S)
     _finite("--period-ms", 1e3 * period, 1e3 * MIN_PERIOD_S, 1e3 * MAX_PERIOD_S, "ms")
@@ -301,6 +290,8 @@ def check(o: RunOptions) -> dict:
         _finite("--duration-s", o.duration_s, period, SESSION_MAX_DURATION_S, "s")
     if o.duration_s is None and reference.duration is None:
         raise ValueError("--duration-s is needed with a constant --reference (a scenario or a file gives its own)")
+    if o.duration_s is None:
+        _check_reference_duration(o.reference, reference.duration, "")
     duration = float(o.duration_s) if o.duration_s is not None else float(reference.duration or 0.0)
     scheme, _, _ = parse_spec(o.sensor)
     if scheme not in sensor_schemes():
@@ -315,11 +306,16 @@ def check(o: RunOptions) -> dict:
     calibration = load_calibration(o.calibration) if o.calibration else None
     if calibration is not None and scheme == "virtual":
         raise ValueError("--calibration does not apply to the virtual knee (it measures in fesknee degrees)")
+    if calibration is not None:
+        calibration.check_sensor(o.sensor)
     sensor = make_sensor(o.sensor, plant=subject, theta0_deg=theta0_deg)
     if calibration is not None:
         sensor.calibration = calibration
-    report = _check_writable_file("--report", o.report) if o.report else None
-    out = _check_out(o.out) if o.out else None
+    unit_problem = getattr(sensor, "unit_problem", None)  # a replayed file that does not say what it holds
+    if callable(unit_problem) and (why := unit_problem()):
+        raise ValueError(f"--sensor {why}")
+    report = check_report_file(o.report) if o.report else None
+    out = check_run_folder(o.out) if o.out else None
     frozen = getattr(sensor, "frozen_s", None)
     frozen_s = None if frozen == "off" else frozen if frozen is not None else FROZEN_S.get(scheme, FROZEN_S_DEFAULT)
     age = getattr(sensor, "max_sample_age_ms", None)
@@ -355,14 +351,54 @@ def check(o: RunOptions) -> dict:
 
 
 def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionResult:
-    """Run one session (see the module docstring); :class:`ValueError` for bad input (nothing run)."""
+    """Run one session (see the module docstring); :class:`ValueError` for bad input (nothing run).
+
+    ``--out`` is claimed for this process (:class:`~fesknee.lab.run_folder.RunFolderLock`) from before
+    the devices are opened until ``run.json`` is written: a second run given it is refused."""
+    from .run_folder import RunFolderLock
+
+    p = check(o)
+    guard = _EarlySignals()
+    try:
+        with handling(guard), RunFolderLock(p["out"]) if p["out"] is not None else contextlib.nullcontext():
+            return _session(o, echo, p, guard)
+    except _EarlySignal as sig:
+        why = f"terminated by {sig.name} before the run started: nothing was stimulated"
+        return SessionResult(signal_exit_code(sig.name), why, {"stop_reason": f"signal:{sig.name}"})
+
+
+class _EarlySignal(BaseException):
+    """A terminating signal before the loop started (the sensor's wait, the device's start-up)."""
+
+    def __init__(self, name: str):
+        super().__init__(name)
+        self.name = name
+
+
+class _EarlySignals:
+    """The session's handler of every terminating signal outside the loop (the loop has its own): before
+    it, the session ends at once (:class:`_EarlySignal`); after it (``deferred``), the recording is
+    converted and ``run.json`` written whatever comes."""
+
+    def __init__(self) -> None:
+        self.deferred = False
+        self.got: str | None = None
+
+    def __call__(self, signum, frame) -> None:
+        self.got = self.got or signal_name(signum)
+        if not self.deferred:
+            self.deferred = True
+            raise _EarlySignal(signal_name(signum))
+
+
+def _session(o: RunOptions, echo: Callable[[str], None], p: dict, guard: _EarlySignals) -> SessionResult:
+    """The session after :func:`check` (``p``: its prepared inputs)."""
     from ..safety.envelope import Envelope
     from ..safety.sensor import max_age_s
     from ..simulation.chain import build_chain
     from ..simulation.virtual import VirtualDevice
     from .recording import Recorder
 
-    p = check(o)
     desc, s, sensor, scheme = p["description"], p["subject"], p["sensor"], p["scheme"]
     device_env = Envelope.from_subject(s, device=device_limits(o.device))
     chain = build_chain(
@@ -381,6 +417,8 @@ def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionRe
     opened: list = []
     observers: list = []
     recorder = None
+    stim = None
+    rep = None
     old_policy = sched.set_fifo(o.priority or None)  # the sensor's and the stimulator's threads inherit it
     try:
         if scheme != "virtual":
@@ -398,6 +436,8 @@ def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionRe
         first = sensor.peek() if hasattr(sensor, "peek") else sensor.read(0.0)
         reference = desc.reference.start(first.theta, o.ramp_rate_deg_s)
         duration = desc.duration
+        if o.duration_s is None:  # the ramp into it counts too
+            _check_reference_duration(o.reference, reference.duration, f" with its {reference.ramp_s:.3g} s ramp")
         if o.device == "virtual":
             stim = sensor if scheme == "virtual" else VirtualDevice(s, theta0_deg=math.degrees(desc.theta0[0]))
         else:
@@ -434,7 +474,7 @@ def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionRe
             f"{'recording into ' + str(p['out']) if p['out'] else 'not recording (give --out DIR)'}; "
             f"Ctrl-C or SIGTERM{' or ' + str(o.stop_file) if o.stop_file else ''} to stop"
         )
-        rep = None
+        guard.deferred = True  # the loop handles the signals; after it, nothing interrupts the clean-up
         try:
             rep = run_chain(
                 chain,
@@ -451,6 +491,11 @@ def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionRe
         except Exception as exc:  # noqa: BLE001 -- stimulation is stopped (run_chain's ExitStack); report it
             rep = RealtimeReport(period=desc.period, stop_reason=f"exception: {type(exc).__name__}: {exc}")
     finally:
+        guard.deferred = True
+        if rep is None and stim is not None and stim is not sensor:  # ended before the loop took the device
+            with contextlib.suppress(Exception):
+                stim.stop()
+            stim.close()
         parquet = None
         if recorder is not None:
             parquet = recorder.close()
@@ -493,9 +538,9 @@ def run_session(o: RunOptions, echo: Callable[[str], None] = print) -> SessionRe
     }
     text = to_json(summary, nonfinite="null")  # a record: written whatever happened
     if p["out"] is not None:
-        (p["out"] / "run.json").write_text(text + "\n")
+        write_output_files({p["out"] / "run.json": text})
     if p["report"] is not None:
-        p["report"].write_text(text + "\n")
+        write_output_files({p["report"]: text})
     return SessionResult(code, verdict, summary)
 
 

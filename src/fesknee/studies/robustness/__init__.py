@@ -5,7 +5,8 @@ parameters are the model's times random factors; run ``i``'s factors come from i
 (``SeedSequence(seed, spawn_key=(i,))``), so they depend on neither the backend, the order the runs
 finish in, nor ``n``. Results are journaled as they arrive, a rerun resumes, and ``runs.parquet``,
 ``summary.json`` and the figures are written when every run is done. The draws, the success rule, the
-backends (local processes, Dask over ``tcp://`` or ``tls://``) and resuming: ``docs/robustness.md``.
+backends (local processes, Dask over ``tls://``, or ``tcp://`` on this machine: plain tcp to another
+machine is refused unless ``insecure``) and resuming: ``docs/robustness.md``.
 
 One module per part: :mod:`.spec` (the arguments, the draws, a run's row), :mod:`.runs` (a run, a
 batch of runs in lockstep), :mod:`.journal` (resuming), :mod:`.summary` (the table, the summary, the
