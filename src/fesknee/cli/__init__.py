@@ -20,6 +20,7 @@ from . import (
     physiology,  # noqa: F401
     robustness,  # noqa: F401
     run,  # noqa: F401
+    validate,  # noqa: F401
 )
 from .app import app
 

@@ -73,6 +73,18 @@ def _subject(name: str):
     return load_subject(path)
 
 
+def _opensim(name: str) -> Path | None:
+    """The OpenSim subject file ``name`` names (a TOML with an [opensim] table), or None."""
+    from ..model.params import ParameterError, subject_path
+    from ..simulation.opensim.subject import is_opensim_file
+
+    try:
+        path = subject_path(name)
+    except ParameterError:
+        return None
+    return path if is_opensim_file(path) else None
+
+
 def _segment(body_mass, height, sex, inertia, mass, com, required: bool = True):
     """((I, m, l), source) from de Leva's anthropometry or given values, checked against the schema."""
     from pydantic import ValidationError
@@ -287,7 +299,9 @@ def identify_force_length(
 @synth_app.command("pendulum")
 @guarded
 def synth_pendulum_cmd(
-    subject: str = typer.Option("healthy", "--subject", help="subject name or TOML file"),
+    subject: str = typer.Option(
+        "healthy", "--subject", help="subject name or TOML file (an OpenSim subject file: its leg)"
+    ),
     theta0: float = typer.Option(45.0, "--theta0-deg", help="release angle [deg]"),
     noise_mm: float = typer.Option(1.0, "--noise-mm", help="marker noise sd per coordinate [mm]"),
     rate: float = typer.Option(50.0, "--rate", help="sampling rate [Hz]"),
@@ -340,6 +354,40 @@ def synth_pendulum_cmd(
     if passive not in STRUCTURES:
         raise UserError(f"unknown --passive '{passive}': use {', '.join(STRUCTURES)}")
     _planned(out=(out, ".c3d|.csv"))
+    if _opensim(subject):
+        given = {
+            "--viscosity": viscosity, "--stiffness": stiffness, "--rest-angle-deg": rest_angle,
+            "--baseline-torque": baseline_torque, "--inertia": inertia, "--mass": mass, "--com": com,
+            "--body-mass": body_mass, "--height": height,
+        }  # fmt: skip
+        bad = [k for k, v in given.items() if v is not None] + (["--passive"] if passive != "chapter" else [])
+        bad += ["--thigh-inclination-deg"] if thigh_inclination != 0 else []
+        bad += ["--gaps"] if gaps else []
+        if bad:
+            raise UserError(
+                f"{', '.join(bad)}: fesknee's pendulum model's options; an OpenSim leg swings as its model does"
+            )
+        if out.suffix.lower() != ".csv":
+            raise UserError(
+                f"an OpenSim leg's pendulum is a knee-angle recording: --out must be a .csv file, got {out}"
+            )
+        from ..identification.opensim import pendulum_test
+        from ..simulation.opensim.plant import load_opensim_plant
+
+        plant = load_opensim_plant(_opensim(subject))  # type: ignore[arg-type]
+        import numpy as np
+
+        rec = pendulum_test(plant, np.random.default_rng(seed), theta0, duration, rate, noise_deg=0.0)
+        plant.close()
+        text = "time,theta_deg\n" + "".join(
+            f"{t:.9g},{th:.9g}\n" for t, th in zip(rec.time, rec.theta_deg, strict=True)
+        )
+        _finish_quiet({out: text})
+        typer.echo(
+            f"wrote {out} ({len(rec.time)} samples at {rate:g} Hz, the knee coordinate of {plant.name}, noise-free; "
+            "released at 1 s): identify it with fesknee identify opensim (the leg's segment comes from its weighing)"
+        )
+        return
     s = _subject(subject)
     seg, seg_source = _segment(body_mass, height, sex, inertia, mass, com, required=False)
     if seg is not None:
@@ -431,10 +479,40 @@ def identify_muscle_cmd(
     _finish(result["json"], files)
 
 
+@identify_app.command("opensim")
+@guarded
+def identify_opensim_cmd(
+    subject_file: Path = typer.Argument(..., help="OpenSim subject file: a TOML with an [opensim] table"),
+    out: Path = typer.Option(..., "--out", help="output folder (new, empty, or an earlier fesknee output)"),
+    subject_out: Path | None = typer.Option(None, "--subject-out", help="also write the identified subject TOML here"),
+    seed: int = typer.Option(0, "--seed", help="seed of the recordings' noise"),
+    muscles: bool = typer.Option(
+        True, "--muscles/--no-muscles", help="run the stimulated protocols (--no-muscles: segment and passive only)"
+    ),
+) -> None:
+    """Run a lab's experiments on an OpenSim leg (weighing, pendulum, torque-angle, isometric, free shank) and
+    fit a fesknee subject to them; write the recordings, identification.json, subject.toml, pendulum.png."""
+    from ..identification.opensim import identify_to_folder
+
+    payload, files = identify_to_folder(subject_file, out, subject_out, seed=seed, muscles=muscles)
+    seg = payload["segment"]
+    for key, label, unit in (("inertia", "I", "kg m^2"), ("mass_lever", "m l", "kg m")):
+        typer.echo(
+            f"{label}: identified {seg['identified'][key]:.4g} {unit}, OpenSim's bodies {seg['opensim'][key]:.4g} "
+            f"{unit} ({100 * seg['relative_error'][key]:+.1f} %)"
+        )
+    typer.echo(f"pendulum: identified subject vs the OpenSim leg, {payload['pendulum_rms_deg']:.2f} deg RMS")
+    typer.echo(f"wrote {out}/ ({len(files)} files)")
+
+
 @synth_app.command("muscle")
 @guarded
 def synth_muscle_cmd(
-    subject: str = typer.Option("healthy", "--subject", help="subject name or TOML file (its muscle is the truth)"),
+    subject: str = typer.Option(
+        "healthy",
+        "--subject",
+        help="subject name or TOML file (its muscle is the truth; an OpenSim subject file: its leg)",
+    ),
     protocol: str = typer.Option("isometric", "--protocol", help="isometric (dynamometer) or free-shank"),
     out: Path = typer.Option(..., "--out", help="output CSV"),
     muscle: str = typer.Option("quadriceps", "--muscle", help="the stimulated muscle: quadriceps or hamstrings"),
@@ -468,6 +546,25 @@ def synth_muscle_cmd(
         if not lo <= v <= hi:
             raise UserError(f"{name} must be within [{lo}, {hi}] {unit}, got {v:g}")
     _planned(out=(out, ".csv"))
+    if _opensim(subject):
+        import numpy as np
+
+        from ..identification.opensim import free_shank_test, isometric_test
+        from ..simulation.opensim.plant import load_opensim_plant
+
+        plant = load_opensim_plant(_opensim(subject))  # type: ignore[arg-type]
+        rng = np.random.default_rng(seed)
+        if protocol == "isometric":
+            rec = isometric_test(plant, muscle, angle, rng, duration, rate, noise_percent)
+        else:
+            rec = free_shank_test(plant, muscle, rng, duration, rate, noise_deg)
+        plant.close()
+        _finish_quiet({out: muscle_csv(rec)})
+        typer.echo(
+            f"wrote {out} ({len(rec.time)} samples at {rate:g} Hz, {protocol}, {muscle} of the OpenSim leg "
+            f"{plant.name})"
+        )
+        return
     s = _subject(subject)
     rec = synth_muscle(s, protocol, duration, rate, noise_percent, noise_deg, seed, angle, muscle)
     _finish_quiet({out: muscle_csv(rec)})

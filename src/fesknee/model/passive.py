@@ -282,8 +282,9 @@ def affine_terms(F_v: float, K_e: float, c: float) -> PassiveTerms:
 def rest_angle_deg(subject: Any) -> float:
     """``subject``'s passive rest angle [deg] (:func:`passive_equilibrium`), rounded to 1e-9 deg so that it
     reads the same in every file: what a ``"rest"`` angle stands for (a scenario's, ``fesknee run
-    --theta0-deg rest``)."""
-    return round(math.degrees(passive_equilibrium(subject)), 9)
+    --theta0-deg rest``); an external plant (an OpenSim leg) gives its own ``rest_angle()``."""
+    own = getattr(subject, "rest_angle", None)
+    return round(math.degrees(own() if callable(own) else passive_equilibrium(subject)), 9)
 
 
 REST: Final = "rest"

@@ -24,6 +24,7 @@ from ..safety.envelope import Envelope
 from ..safety.faults import DeviceLink, Fault, FaultyController, FaultySensor, SensorFaults
 from ..safety.supervisor import Supervisor, SupervisorConfig
 from .loop import NoisySensor
+from .plants import Plant
 from .run import RunDescription
 
 __all__ = ["Chain", "build_chain", "chain_of", "CONTROLLER_FAULTS"]
@@ -57,7 +58,7 @@ class Chain:
 
 def _controller(
     controller: Any,
-    subject: Subject | None,
+    subject: Plant | None,
     safety: str | None,
     envelope: Envelope | None,
     supervisor: SupervisorConfig | None,
@@ -80,7 +81,9 @@ def _controller(
         and not any(f.kind == "overrun" for f in faults)
     ):
         supervisor = SupervisorConfig(deadline=math.inf)
-    return safety_chain(controller, subject, safety, envelope, supervisor if safety == "supervised" else None)
+    envelope = envelope or Envelope.from_plant(subject)  # an external plant's limits are its stimulation's
+    limits = subject if isinstance(subject, Subject) else subject.stimulation  # whose clinical limits
+    return safety_chain(controller, limits, safety, envelope, supervisor if safety == "supervised" else None)
 
 
 def chain_of(desc: RunDescription) -> Chain:
@@ -100,7 +103,7 @@ def chain_of(desc: RunDescription) -> Chain:
 
 def build_chain(
     controller: Any,
-    subject: Subject | None = None,
+    subject: Plant | None = None,
     *,
     safety: str | None = "supervised",
     faults: Sequence[Fault] = (),
@@ -117,7 +120,8 @@ def build_chain(
     ----------
     controller : a controller, or a ready :class:`~fesknee.safety.supervisor.Supervisor` (kept, the
         controller faults injected inside it)
-    subject : whose limits the envelope takes (the plant's); None: ``controller`` is used as given
+    subject : whose limits the envelope takes (the plant's: an external plant's are its ``stimulation``
+        subject's); None: ``controller`` is used as given
     safety : ``"supervised"`` or ``"envelope"`` (:data:`fesknee.safety.chain.SAFETY_MODES`), or None
         for no chain
     faults : the injected faults (parsed and range-checked)
@@ -131,7 +135,7 @@ def build_chain(
     """
     faults = tuple(faults)
     if frequency is not None and subject is not None:
-        envelope = (envelope or Envelope.from_subject(subject)).holding_frequency(frequency)
+        envelope = (envelope or Envelope.from_plant(subject)).holding_frequency(frequency)
     sensor: NoisySensor | FaultySensor = NoisySensor(noise, quantization)
     has_sensor_faults = any(f.kind.startswith("sensor-") for f in faults)
     if has_sensor_faults:

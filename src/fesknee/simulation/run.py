@@ -28,6 +28,7 @@ from ..safety.envelope import Envelope
 from ..safety.faults import Fault, as_faults
 from ..safety.supervisor import SupervisorConfig
 from .loop import check_timing, per_plant
+from .plants import Plant
 
 __all__ = [
     "RunDescription",
@@ -81,7 +82,7 @@ class RunDescription:
     method : ``"rk4"`` or ``"reference"`` (:func:`~fesknee.simulation.loop.run_loop`)
     """
 
-    plants: tuple[Subject, ...]
+    plants: tuple[Plant, ...]
     controller: Any
     reference: Any
     duration: float
@@ -178,7 +179,7 @@ def _nonnegative(name: str, v: float) -> float:
 
 
 def describe(
-    plants: Sequence[Subject],
+    plants: Sequence[Plant],
     controller: Any,
     reference: Callable[[float], float],
     duration: float,
@@ -202,7 +203,8 @@ def describe(
 
     Parameters
     ----------
-    plants : N plant subjects (the controller was designed on its own model)
+    plants : N plant subjects, or one external plant (:mod:`fesknee.simulation.plants`; the controller was
+        designed on its own model)
     controller : a controller (:mod:`fesknee.control.base`), or a ready
         :class:`~fesknee.safety.supervisor.Supervisor`
     reference : t [s] -> reference angle [rad]

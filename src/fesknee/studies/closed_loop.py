@@ -34,6 +34,7 @@ from ..model.state import THETA
 from ..safety.chain import DEFAULT_SAFETY, check_safety
 from ..safety.envelope import Envelope
 from ..simulation.metrics import fatigue_metrics, muscle_metrics, tracking_metrics
+from ..simulation.plants import Plant
 from ..simulation.run import RunDescription, describe
 from ..simulation.simulate import run_description
 from .open_loop import StudyOutput
@@ -42,6 +43,7 @@ from .scenarios import Scenario
 __all__ = [
     "ScenarioRun",
     "check_controller",
+    "check_plant_and_model",
     "controller_name",
     "scenario_description",
     "scenario_run",
@@ -55,6 +57,15 @@ def check_controller(name: str | None) -> None:
     """Raise :class:`ValueError` unless ``name`` is None or a registered controller."""
     if name is not None and name not in controller_names():
         raise ValueError(f"unknown controller '{name}': use one of {', '.join(controller_names())}")
+
+
+def check_plant_and_model(plant: Plant, model: Subject | None) -> None:
+    """Refuse an external plant without a controller's model (it has no fesknee parameters to design on)."""
+    if model is None and not isinstance(plant, Subject):
+        raise ValueError(
+            f"plant '{plant.name}' is an OpenSim model: a controller needs a fesknee model of it -- give "
+            "--model-subject (fesknee identify opensim fits one)"
+        )
 
 
 def controller_name(scenario: Scenario, controller: str | None = None) -> str:
@@ -72,7 +83,7 @@ def controller_name(scenario: Scenario, controller: str | None = None) -> str:
 
 def scenario_description(
     scenario: Scenario,
-    plants: Sequence[Subject],
+    plants: Sequence[Plant],
     model: Subject,
     controller: Any,
     theta0_deg: float | str | None = None,
@@ -115,7 +126,7 @@ class ScenarioRun:
 
     scenario: Scenario
     controller: str
-    plant: Subject
+    plant: Plant
     model: Subject
     runs: Mapping[str, RunDescription]
     quiet: RunDescription | None
@@ -130,7 +141,7 @@ class ScenarioRun:
 
 def scenario_run(
     scenario: Scenario,
-    plant: Subject,
+    plant: Plant,
     controller: str | None = None,
     model: Subject | None = None,
     theta0_deg: float | str | None = None,
@@ -147,11 +158,14 @@ def scenario_run(
     check_safety(safety)
     name = controller_name(scenario, controller)
     spec = ControllerSpec(name, dict(controller_options or {}))
-    model = model or plant
+    check_plant_and_model(plant, model)
+    if model is None:
+        assert isinstance(plant, Subject)  # checked just above
+        model = plant
     plant = scenario.plant(plant)  # fatigue on or off as the scenario says
     envelope = None
     if faults:
-        envelope = Envelope.from_subject(plant)
+        envelope = Envelope.from_plant(plant)
         simulate_options = {**simulate_options, "envelope": envelope}
     nominal = scenario_description(
         scenario,
@@ -168,7 +182,7 @@ def scenario_run(
         **simulate_options,
     )
 
-    def on(p: Subject) -> RunDescription:
+    def on(p: Plant) -> RunDescription:
         return dataclasses.replace(
             nominal, plants=(p,), theta0=(math.radians(scenario.initial_angle_deg(p, theta0_deg)),)
         )
@@ -223,14 +237,16 @@ def run_described(run: ScenarioRun) -> StudyOutput:
             main_run,
             run.nominal.faults,
             run.envelope,
-            (run.plant.passive.extension_stop_deg, run.plant.passive.flexion_stop_deg),
+            (run.plant.passive.extension_stop_deg, run.plant.passive.flexion_stop_deg)
+            if isinstance(run.plant, Subject)
+            else run.plant.theta_range_deg,
         )
     others = {k: r.result for k, (r, _) in runs.items() if k != "nominal"}
     return StudyOutput(main_run.result, metrics, others, run=main_run)
 
 
 def run_closed_loop(
-    scenario: Scenario, plant: Subject, controller: str | None = None, model: Subject | None = None, **options: Any
+    scenario: Scenario, plant: Plant, controller: str | None = None, model: Subject | None = None, **options: Any
 ) -> StudyOutput:
     """Run ``scenario`` with ``controller`` designed on ``model`` (default: the plant's parameters).
 

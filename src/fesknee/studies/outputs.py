@@ -31,6 +31,7 @@ from ..model.params import Subject, load_subject
 from ..model.state import THETA
 from ..safety.chain import DEFAULT_SAFETY
 from ..simulation.metrics import METRIC_DEFINITIONS, check_finite
+from ..simulation.plants import Plant
 from .closed_loop import ScenarioRun, controller_name, run_described, scenario_run
 from .open_loop import StudyOutput
 from .scenarios import RunOptions, Scenario, load_scenario
@@ -108,7 +109,7 @@ class SimulationDone:
 
 def describe_study(
     scenario: Scenario,
-    subject: Subject,
+    subject: Plant,
     options: RunOptions,
     controller: str | None = None,
     model: Subject | None = None,
@@ -121,6 +122,11 @@ def describe_study(
     are ``options``'s, checked when they were made). ``settings`` are the controller's design options
     as ``KEY=VALUE`` strings (``--set``), checked against its config."""
     if scenario.kind != "closed-loop":
+        if not isinstance(subject, Subject):
+            raise ValueError(
+                f"scenario '{scenario.name}' is {scenario.kind}, fesknee's own model's study: an OpenSim plant runs "
+                "closed-loop scenarios (its pendulum test is fesknee identify opensim's)"
+            )
         if controller or model is not None or faults or safety != DEFAULT_SAFETY or settings:
             raise ValueError(
                 f"scenario '{scenario.name}' is open loop: --controller, --model-subject, --fault, --raw "
@@ -143,13 +149,15 @@ def describe_study(
     )
 
 
-def run_study(scenario: Scenario, subject: Subject, options: RunOptions, run: ScenarioRun | None) -> StudyOutput:
+def run_study(scenario: Scenario, subject: Plant, options: RunOptions, run: ScenarioRun | None) -> StudyOutput:
     """Run what :func:`describe_study` described (nothing checked again); the result is checked finite
     (:class:`~fesknee.simulation.metrics.NonFiniteRun` otherwise)."""
     from . import open_loop
 
     if run is not None:
         out = run_described(run)
+    elif not isinstance(subject, Subject):  # describe_study refused it
+        raise TypeError(f"an external plant cannot run the {scenario.kind} scenario '{scenario.name}'")
     elif scenario.kind == "open-loop":
         out = open_loop.run_pendulum(scenario, subject, options.theta0_deg, options.duration)
     else:
@@ -162,7 +170,7 @@ def run_study(scenario: Scenario, subject: Subject, options: RunOptions, run: Sc
 
 def run_scenario(
     scenario: Scenario,
-    subject: Subject,
+    subject: Plant,
     options: RunOptions | None = None,
     controller: str | None = None,
     model: Subject | None = None,
@@ -183,7 +191,7 @@ def run_scenario(
     )
 
 
-def start_note(scenario: Scenario, plant: Subject, theta0_deg: float) -> str:
+def start_note(scenario: Scenario, plant: Plant, theta0_deg: float) -> str:
     """One sentence on where a run starts: at the plant's passive rest angle, or how far from it and why."""
     from .scenarios import rest_angle_deg
 
@@ -210,7 +218,7 @@ def safety_note(safety: str | None) -> str:
     return ""
 
 
-def figure_text(scenario: Scenario, plant: Subject, output: StudyOutput) -> tuple[str, str]:
+def figure_text(scenario: Scenario, plant: Plant, output: StudyOutput) -> tuple[str, str]:
     """(title, caption) of a run's figure: the scenario, the controller and the plant in the title; the
     start angle against the plant's passive rest angle and the safety chain in the caption."""
     m = output.metrics
@@ -267,10 +275,12 @@ def simulate_to_folder(
     settings : the controller's design options as ``KEY=VALUE`` strings (``--set``; nested keys dotted),
         checked against its config before anything runs
     """
+    from ..simulation.plants import opensim_plant
+
     options = RunOptions.checked(theta0_deg=theta0_deg, duration=duration, noise_deg=noise_deg, seed=seed)
-    plant = load_subject(subject)
     model = load_subject(model_subject) if model_subject is not None else None
     sc = load_scenario(scenario)
+    plant = opensim_plant(subject) or load_subject(subject)
     run = describe_study(sc, plant, options, controller, model, faults, safety, settings)
     check_output_dir(out)
     output = run_study(sc, plant, options, run)
