@@ -179,6 +179,7 @@ def test_force_frequency_rises_with_frequency_and_the_tetanus_is_slower_than_the
     assert c["tetanic_rise_ms"] > c["twitch_time_to_peak_ms"]
 
 
+@pytest.mark.slow  # four card measurements, 30 s of CPU; the default profile checks the card's values
 def test_the_card_follows_the_parameters_it_measures():
     """Change one parameter, the property it governs moves the right way (the card is not a constant)."""
     s = load_subject("healthy")

@@ -585,7 +585,9 @@ _VALID_CLOSED = {"name": "v", "kind": "closed-loop", "duration": 1.0, "theta0_de
 _VALID_OPEN = {"name": "v", "kind": "open-loop", "duration": 1.0, "theta0_deg": 30.0}
 
 
-@settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow], derandomize=True)
+# 3 drawn cases and the 3 explicit ones by default (57 s of CPU at 6: the heaviest default test); the
+# slow twin below draws 300
+@settings(max_examples=3, deadline=None, suppress_health_check=[HealthCheck.too_slow], derandomize=True)
 @given(subject_files(), scenario_files(), st.sampled_from(["pid", "hosm"]))
 @example(healthy_data(), _VALID_CLOSED, "hosm")
 @example(healthy_data(), _VALID_OPEN, "pid")
